@@ -24,9 +24,6 @@ from .spec import RobotSpec, check_actions
 
 __all__ = ["prior_shape", "prior_closed_form", "prior_ode", "segment_curvatures"]
 
-_SERIES = 1e-4  # below this theta^2 the trigonometric ratios use their Taylor series
-
-
 def segment_curvatures(actions: torch.Tensor, spec: RobotSpec) -> tuple[torch.Tensor, torch.Tensor]:
     """Segment lengths ``(B, n)`` (m) and curvatures ``(B, n, 3)`` (1/m) of the actions
     ``(B, 3n)`` (m): ``l = l0 + a0``, ``ux = -a2 / (l d)``, ``uy = a1 / (l d)``, ``uz = 0``."""
@@ -35,23 +32,6 @@ def segment_curvatures(actions: torch.Tensor, spec: RobotSpec) -> tuple[torch.Te
     scale = 1.0 / (length * spec.d)
     u = torch.stack((-a[..., 2] * scale, a[..., 1] * scale, torch.zeros_like(length)), dim=-1)
     return length, u
-
-
-def _ratios(theta2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``sin t / t``, ``(1 - cos t) / t^2``, ``(t - sin t) / t^3`` as functions of ``t^2``
-    (even functions, so no square root and a finite gradient at ``t = 0``)."""
-    small = theta2 < _SERIES
-    x = torch.where(small, torch.ones_like(theta2), theta2)
-    t = torch.sqrt(x)
-    sin_t, cos_t = torch.sin(t), torch.cos(t)
-    f1 = sin_t / t
-    f2 = (1.0 - cos_t) / x
-    f3 = (t - sin_t) / (x * t)
-    y = torch.where(small, theta2, torch.zeros_like(theta2))
-    s1 = 1.0 - y / 6.0 * (1.0 - y / 20.0 * (1.0 - y / 42.0))
-    s2 = 0.5 - y / 24.0 * (1.0 - y / 30.0 * (1.0 - y / 56.0))
-    s3 = 1.0 / 6.0 - y / 120.0 * (1.0 - y / 42.0 * (1.0 - y / 72.0))
-    return torch.where(small, s1, f1), torch.where(small, s2, f2), torch.where(small, s3, f3)
 
 
 def _hat(u: torch.Tensor) -> torch.Tensor:
@@ -87,33 +67,48 @@ def _check(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int) -> N
 
 
 def prior_closed_form(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 11) -> Shape:
-    """Exact constant-curvature shape. ``actions (B, 3n)`` (m) -> :class:`Shape`."""
+    """Exact constant-curvature shape. ``actions (B, 3n)`` (m) -> :class:`Shape`.
+
+    With ``w = u^ e3 = (uy, -ux, 0)``, ``kappa = |u|``, ``theta = kappa s``:
+    ``p(s) = ((1 - cos theta)/kappa^2) w + (sin theta / kappa) e3`` and
+    ``R(s) = I + (sin theta/kappa) u^ + ((1 - cos theta)/kappa^2) u^2`` (notes §1), written
+    with ``sinc`` so that the straight rod needs no special case and has finite gradients.
+    Written for few tensor operations: at batch 1 the cost is dispatch overhead."""
     _check(actions, spec, points_per_segment)
     bsz, n, k = actions.shape[0], spec.n_segments, int(points_per_segment)
-    length, u = segment_curvatures(actions, spec)
-    local, s = _arc_lengths(length, k)  # (B, n, K)
-    ux, uy = u[..., 0:1], u[..., 1:2]  # (B, n, 1)
-    kappa2 = ux * ux + uy * uy
-    f1, f2, f3 = _ratios(kappa2 * local * local)
-    a = f1 * local  # sin(ks)/k
-    b = f2 * local * local  # (1 - cos ks)/k^2
-    c = f3 * local * local * local * kappa2  # (ks - sin ks)/k
-    # p = s e3 + b u^ e3 + c' u^2 e3 with u^ e3 = (uy, -ux, 0), u^2 e3 = (0, 0, -k^2).
-    p = torch.stack((b * uy, -b * ux, local - c), dim=-1)  # (B, n, K, 3)
-    # R = I + a u^ + b u^2, u^2 = u u^T - k^2 I (uz = 0).
-    r = torch.stack((1.0 - b * uy * uy, b * ux * uy, a * uy,
-                     b * ux * uy, 1.0 - b * ux * ux, -a * ux,
-                     -a * uy, a * ux, 1.0 - b * kappa2.expand_as(b)), dim=-1)
-    r = r.reshape(bsz, n, k, 3, 3)
+    like = dict(dtype=actions.dtype, device=actions.device)
+    a3 = actions.view(bsz, n, 3)
+    length = a3[..., 0] + spec.l0  # (B, n)
+    w = a3[..., 1:] / (length * spec.d).unsqueeze(-1)  # (uy, -ux)
+    kappa2 = (w * w).sum(-1)
+    sigma = torch.linspace(0.0, 1.0, k, **like)
+    local = length.unsqueeze(-1) * sigma  # (B, n, K) arc length within each segment
+    theta = torch.sqrt(kappa2 + 1e-30).unsqueeze(-1) * local  # tiny floor: finite gradient at 0
+    halves = torch.tensor([1.0 / torch.pi, 0.5 / torch.pi], **like)
+    sc = torch.sinc(theta.unsqueeze(-1) * halves) * local.unsqueeze(-1)
+    a = sc[..., 0]  # sin(theta)/kappa
+    b = 0.5 * sc[..., 1] * sc[..., 1]  # (1 - cos theta)/kappa^2
+    p = torch.cat((b.unsqueeze(-1) * w.unsqueeze(-2), a.unsqueeze(-1)), -1)  # (B, n, K, 3)
+    ae, be = a[..., -1:], b[..., -1:]  # segment ends, (B, n, 1)
+    aw = ae * w
+    top = torch.cat((torch.eye(2, **like) - be.unsqueeze(-1) * (w.unsqueeze(-1) * w.unsqueeze(-2)),
+                     aw.unsqueeze(-1)), -1)
+    r_end = torch.cat((top, torch.cat((-aw, 1.0 - be * kappa2.unsqueeze(-1)), -1).unsqueeze(-2)), -2)
+    # Chain: T_world(j+1 start) = T_world(j start) T_j(l_j). The 3x3 products are broadcast
+    # multiply-and-sum: for tiny matrices several times cheaper than batched matmul.
     rot = _mount(spec, actions).expand(bsz, 3, 3)
-    pos = torch.zeros(bsz, 3, dtype=actions.dtype, device=actions.device)
-    pieces = []
-    for j in range(n):  # segments chain: T_world(j+1 start) = T_world(j start) T_j(l_j)
-        world = pos[:, None, :] + torch.einsum("bij,bkj->bki", rot, p[:, j])
-        pieces.append(world if j == 0 else world[:, 1:])
-        pos = world[:, -1]
-        rot = rot @ r[:, j, -1]
-    points = torch.cat(pieces, dim=1)
+    pos = torch.zeros(bsz, 3, **like)
+    starts_r, starts_p = [], []
+    p_end = p[:, :, -1]
+    for j in range(n):
+        starts_r.append(rot)
+        starts_p.append(pos)
+        pos = pos + (rot * p_end[:, j].unsqueeze(-2)).sum(-1)
+        rot = (rot.unsqueeze(-1) * r_end[:, j].unsqueeze(-3)).sum(-2)
+    world = p @ torch.stack(starts_r, 1).transpose(-1, -2) + torch.stack(starts_p, 1).unsqueeze(2)
+    points = torch.cat((world[:, 0, :1], world[:, :, 1:].reshape(bsz, n * (k - 1), 3)), 1)
+    s = torch.cat((torch.zeros(bsz, 1, **like),
+                   torch.cumsum((length / (k - 1)).unsqueeze(-1).expand(bsz, n, k - 1).reshape(bsz, -1), 1)), 1)
     return Shape(points=points, s=s, tip=pos, tip_rotation=rot, points_per_segment=k)
 
 

@@ -69,7 +69,7 @@ class RobotSpec:
     segment j sits at angle ``j * tendon_twist + k * pi / 2``."""
     pretension: float = 0.5
     """Tension every tendon carries at zero action (N)."""
-    coupling: float = 0.8
+    coupling: float = 0.98
     """Inter-segment coupling compensation ``beta`` of the tension mapping: segment j's
     commanded moment is ``EI (u_j - beta u_(j+1))``. ``beta = 1`` cancels the bending
     that distal tendons cause in proximal segments exactly (the prior's assumption);
@@ -241,6 +241,10 @@ def check_actions(actions: Any, spec: RobotSpec, *, atol: float = 1e-9) -> None:
                          f"{spec.n_segments}-segment robot, got {shape}")
     if shape[0] == 0:
         raise ValueError("actions is an empty batch (B = 0)")
+    if isinstance(actions, torch.Tensor):  # fast path: one fused check, details only on failure
+        bounds = torch.as_tensor(spec.action_bounds, dtype=actions.dtype, device=actions.device)
+        if bool(((actions.detach().abs() - bounds) <= atol).all()):
+            return
     a = actions.detach().cpu().numpy() if isinstance(actions, torch.Tensor) else np.asarray(actions)
     finite = np.isfinite(a)
     if not finite.all():

@@ -1,0 +1,76 @@
+"""Command line: ``python -m tdcr_lib {reproduce,data,bench,results}``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m tdcr_lib", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    rep = sub.add_parser("reproduce", help="run every notebook in order and write figures/ and results.md")
+    mode = rep.add_mutually_exclusive_group()
+    mode.add_argument("--fast", action="store_true", help="reduced sizes (sets TDCR_FAST=1; output in build/fast/figures)")
+    mode.add_argument("--full", action="store_true", help="paper-scale run (the default)")
+    rep.add_argument("--only", nargs="+", metavar="NN", help="run only these notebook numbers")
+
+    data = sub.add_parser("data", help="generate truth shape datasets (.npz)")
+    data.add_argument("--segments", type=int, nargs="+", default=[1, 2, 3, 4])
+    data.add_argument("--n", type=int, default=10000, help="samples per dataset")
+    data.add_argument("--seed", type=int, default=0)
+    data.add_argument("--payload", type=float, nargs="+", default=[0.0], help="tip payload(s) in kg")
+    data.add_argument("--points-per-segment", type=int, default=11)
+    data.add_argument("--out", type=Path, default=None, help="folder (default data/generated)")
+
+    bench = sub.add_parser("bench", help="run the benchmarks and write figures/benchmarks.md")
+    bench.add_argument("--fast", action="store_true", help="fewer repeats")
+    bench.add_argument("--only", nargs="+", help="benchmark names")
+    bench.add_argument("--out", type=Path, default=None)
+
+    sub.add_parser("results", help="re-assemble results.md from the notebooks' sections")
+
+    args = parser.parse_args(argv)
+    if args.command == "reproduce":
+        from .runner import ReproduceError, reproduce
+
+        try:
+            reproduce(fast=args.fast, only=args.only)
+        except ReproduceError as exc:
+            print(f"reproduce failed: {exc}", file=sys.stderr)
+            return 1
+        return 0
+    if args.command == "data":
+        from .data import make_dataset
+        from .report import repo_root
+        from .spec import RobotSpec
+
+        out = args.out or repo_root() / "data" / "generated"
+        for k in args.segments:
+            spec = RobotSpec.paper(k)
+            for payload in args.payload:
+                ds = make_dataset(spec, args.n, seed=args.seed, payload=payload,
+                                  points_per_segment=args.points_per_segment)
+                path = ds.save(out / f"shapes_{k}seg_{payload * 1e3:g}g_seed{args.seed}_n{args.n}.npz")
+                print(f"wrote {path} ({len(ds)} samples, {ds.metadata['redrawn']} redrawn)")
+        return 0
+    if args.command == "bench":
+        from .bench import run_benchmarks
+
+        if args.fast:
+            os.environ.setdefault("TDCR_FAST", "1")
+        run_benchmarks(fast=args.fast, only=args.only, out=args.out)
+        return 0
+    if args.command == "results":
+        from .report import assemble_results
+
+        print(assemble_results())
+        return 0
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""Where results go, and the study's results file.
+
+Figures and tables land in ``figures/`` at the repository root (``TDCR_FIGURES``
+overrides it). Under ``TDCR_FAST=1`` they go to ``build/fast/figures/`` instead, so a
+test run never overwrites the committed full-run results with reduced-size numbers.
+
+Each notebook writes its tables as one Markdown *section*
+(``figures/sections/NN_name.md``, :func:`write_section`); :func:`assemble_results`
+concatenates the sections in notebook order into ``figures/results.md``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+__all__ = ["fast_mode", "repo_root", "figures_dir", "write_section", "assemble_results",
+           "markdown_table", "git_commit"]
+
+
+def fast_mode() -> bool:
+    """True when ``TDCR_FAST=1`` (CI and tests): sizes and iteration counts shrink."""
+    value = os.environ.get("TDCR_FAST", "0").strip().lower()
+    if value in ("1", "true", "yes", "on"):
+        return True
+    if value in ("", "0", "false", "no", "off"):
+        return False
+    raise ValueError(f"TDCR_FAST must be 0 or 1, got {value!r}")
+
+
+def repo_root() -> Path:
+    """The repository root (the folder holding ``pyproject.toml`` above the package)."""
+    here = Path(__file__).resolve().parent.parent
+    if (here / "pyproject.toml").is_file():
+        return here
+    return Path.cwd()
+
+
+def figures_dir() -> Path:
+    """Output folder for figures and tables (created)."""
+    if os.environ.get("TDCR_FIGURES"):
+        out = Path(os.environ["TDCR_FIGURES"])
+    elif fast_mode():
+        out = repo_root() / "build" / "fast" / "figures"
+    else:
+        out = repo_root() / "figures"
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def git_commit() -> str:
+    """Current commit hash (with ``-dirty`` if the tree has changes), or ``unknown``."""
+    try:
+        root = repo_root()
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                             timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return (rev or "unknown") + ("-dirty" if rev and dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def markdown_table(header: list[str], rows: list[list]) -> str:
+    """A GitHub Markdown table; floats are written with 3 decimals."""
+    fmt = lambda v: f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_section(name: str, markdown: str) -> Path:
+    """Store one notebook's part of ``results.md`` as ``sections/<name>.md``."""
+    folder = figures_dir() / "sections"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.md"
+    path.write_text(markdown.rstrip() + "\n")
+    return path
+
+
+def assemble_results(mode: str | None = None) -> Path:
+    """Concatenate every section, in notebook order, into ``results.md``."""
+    out = figures_dir()
+    mode = mode or ("fast (TDCR_FAST=1)" if fast_mode() else "full")
+    parts = ["# tdcr_lib results\n",
+             "Every number below is produced by the notebooks in `notebooks/`; regenerate all of "
+             "them with `python -m tdcr_lib reproduce` (this file is rewritten at the end).\n",
+             f"Mode: {mode}. Commit: `{git_commit()}`.\n"]
+    for section in sorted((out / "sections").glob("*.md")):
+        parts.append(section.read_text())
+    path = out / "results.md"
+    path.write_text("\n".join(parts))
+    return path

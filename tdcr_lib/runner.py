@@ -1,0 +1,92 @@
+"""The main job: execute the study's notebooks in order and collect the results.
+
+Notebooks register themselves by file name: every ``notebooks/NN_*.ipynb`` runs, in the
+order of ``NN``. Each is executed headless with nbclient; a failing cell stops the run
+with a message naming the notebook, the cell and the error. Executed copies (with their
+outputs) are written to ``build/executed/``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+from nbclient import NotebookClient
+from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
+
+from .report import assemble_results, figures_dir, repo_root
+
+__all__ = ["ReproduceError", "study_notebooks", "run_notebook", "reproduce"]
+
+_PATTERN = re.compile(r"^(\d\d)_.+\.ipynb$")
+
+
+class ReproduceError(RuntimeError):
+    """A notebook of the study failed."""
+
+
+def study_notebooks(folder: Path | None = None) -> list[Path]:
+    """The study's notebooks in run order (``NN_name.ipynb``)."""
+    folder = Path(folder) if folder else repo_root() / "notebooks"
+    found = sorted(p for p in folder.glob("*.ipynb") if _PATTERN.match(p.name))
+    numbers = [p.name[:2] for p in found]
+    dupes = sorted({n for n in numbers if numbers.count(n) > 1})
+    if dupes:
+        raise ReproduceError(f"two notebooks share the number(s) {dupes} in {folder}")
+    return found
+
+
+def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None,
+                 log=print) -> Path:
+    """Execute one notebook top to bottom in its own folder; returns the executed copy."""
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                            resources={"metadata": {"path": str(path.parent)}})
+    code_cells = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
+    with client.setup_kernel():
+        for n, index in enumerate(code_cells, start=1):
+            cell = nb.cells[index]
+            t0 = time.perf_counter()
+            try:
+                client.execute_cell(cell, index)
+            except (CellExecutionError, CellTimeoutError, DeadKernelError) as exc:
+                first_line = cell.source.strip().splitlines()[0][:80] if cell.source.strip() else ""
+                detail = getattr(exc, "ename", type(exc).__name__)
+                value = getattr(exc, "evalue", str(exc).strip().splitlines()[-1] if str(exc).strip() else "")
+                raise ReproduceError(f"{path.name}: cell {index} (code cell {n} of {len(code_cells)}, "
+                                     f"'{first_line}') failed: {detail}: {value}") from None
+            dt = time.perf_counter() - t0
+            if dt > 5:
+                log(f"    cell {index} ({n}/{len(code_cells)}) {dt:.1f} s")
+    out_dir = out_dir or repo_root() / "build" / "executed"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / path.name
+    nbformat.write(nb, out)
+    return out
+
+
+def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> Path:
+    """Run every study notebook (or those whose number is in ``only``), then write
+    ``results.md``. ``fast`` sets ``TDCR_FAST=1`` for the notebooks' kernels."""
+    os.environ["TDCR_FAST"] = "1" if fast else "0"
+    notebooks = study_notebooks()
+    if only:
+        notebooks = [p for p in notebooks if p.name[:2] in {o.zfill(2) for o in only}]
+        if not notebooks:
+            raise ReproduceError(f"no notebook numbered {only}")
+    mode = "fast (TDCR_FAST=1)" if fast else "full"
+    log(f"tdcr_lib reproduce: {len(notebooks)} notebook(s), {mode} mode, figures -> {figures_dir()}")
+    start = time.perf_counter()
+    for i, path in enumerate(notebooks, start=1):
+        t0 = time.perf_counter()
+        log(f"[{i}/{len(notebooks)}] {path.name} ...")
+        sys.stdout.flush()
+        run_notebook(path, log=log)
+        log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
+    results = assemble_results(mode)
+    log(f"all notebooks ran in {time.perf_counter() - start:.1f} s; results: {results}")
+    return results
