@@ -1,0 +1,54 @@
+import json
+import subprocess
+import sys
+
+import nbformat
+import pytest
+
+from tdcr_lib import report, runner
+
+
+def _notebook(path, cells):
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell(c) for c in cells]
+    nbformat.write(nb, path)
+
+
+def test_study_notebooks_in_order(tmp_path):
+    for name in ("02_b.ipynb", "01_a.ipynb", "scratch.ipynb", "10_c.ipynb"):
+        _notebook(tmp_path / name, ["1"])
+    assert [p.name for p in runner.study_notebooks(tmp_path)] == ["01_a.ipynb", "02_b.ipynb", "10_c.ipynb"]
+    _notebook(tmp_path / "01_dup.ipynb", ["1"])
+    with pytest.raises(runner.ReproduceError, match="01"):
+        runner.study_notebooks(tmp_path)
+
+
+def test_failure_names_notebook_and_cell(tmp_path):
+    path = tmp_path / "01_broken.ipynb"
+    _notebook(path, ["x = 1", "import os\nassert os.environ['TDCR_FAST'] == '1'", "raise ValueError('boom 42')"])
+    with pytest.raises(runner.ReproduceError, match=r"01_broken.ipynb: cell 2 .*ValueError: boom 42"):
+        runner.run_notebook(path, out_dir=tmp_path / "out", log=lambda *a: None)
+
+
+def test_fast_mode_values(monkeypatch):
+    monkeypatch.setenv("TDCR_FAST", "1")
+    assert report.fast_mode()
+    monkeypatch.setenv("TDCR_FAST", "0")
+    assert not report.fast_mode()
+    monkeypatch.setenv("TDCR_FAST", "maybe")
+    with pytest.raises(ValueError, match="TDCR_FAST"):
+        report.fast_mode()
+
+
+def test_sections_assemble_in_order(tmp_path, monkeypatch):
+    monkeypatch.setenv("TDCR_FIGURES", str(tmp_path))
+    report.write_section("02_second", "## Two\n")
+    report.write_section("01_first", "## One\n")
+    text = report.assemble_results("test").read_text()
+    assert text.index("## One") < text.index("## Two")
+    assert "Mode: test" in text
+
+
+def test_cli_help():
+    out = subprocess.run([sys.executable, "-m", "tdcr_lib", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "reproduce" in out.stdout and "bench" in out.stdout
