@@ -16,6 +16,8 @@ Both are differentiable in the actions.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torchdiffeq import odeint
 
@@ -56,6 +58,14 @@ def _arc_lengths(length: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tens
     return local, glob
 
 
+@functools.lru_cache(maxsize=64)
+def _constants(spec: RobotSpec, k: int, dtype: torch.dtype, device: torch.device):
+    """Per-call constants of the closed form, cached (at batch 1 every tensor op counts)."""
+    like = dict(dtype=dtype, device=device)
+    return (torch.linspace(0.0, 1.0, k, **like), torch.tensor([1.0 / torch.pi, 0.5 / torch.pi], **like),
+            torch.eye(2, **like), torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3))
+
+
 def _check(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int) -> None:
     if not isinstance(actions, torch.Tensor):
         raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
@@ -77,26 +87,25 @@ def prior_closed_form(actions: torch.Tensor, spec: RobotSpec, points_per_segment
     _check(actions, spec, points_per_segment)
     bsz, n, k = actions.shape[0], spec.n_segments, int(points_per_segment)
     like = dict(dtype=actions.dtype, device=actions.device)
+    sigma, halves, eye2, mount = _constants(spec, k, actions.dtype, actions.device)
     a3 = actions.view(bsz, n, 3)
     length = a3[..., 0] + spec.l0  # (B, n)
     w = a3[..., 1:] / (length * spec.d).unsqueeze(-1)  # (uy, -ux)
     kappa2 = (w * w).sum(-1)
-    sigma = torch.linspace(0.0, 1.0, k, **like)
     local = length.unsqueeze(-1) * sigma  # (B, n, K) arc length within each segment
     theta = torch.sqrt(kappa2 + 1e-30).unsqueeze(-1) * local  # tiny floor: finite gradient at 0
-    halves = torch.tensor([1.0 / torch.pi, 0.5 / torch.pi], **like)
     sc = torch.sinc(theta.unsqueeze(-1) * halves) * local.unsqueeze(-1)
     a = sc[..., 0]  # sin(theta)/kappa
     b = 0.5 * sc[..., 1] * sc[..., 1]  # (1 - cos theta)/kappa^2
     p = torch.cat((b.unsqueeze(-1) * w.unsqueeze(-2), a.unsqueeze(-1)), -1)  # (B, n, K, 3)
     ae, be = a[..., -1:], b[..., -1:]  # segment ends, (B, n, 1)
     aw = ae * w
-    top = torch.cat((torch.eye(2, **like) - be.unsqueeze(-1) * (w.unsqueeze(-1) * w.unsqueeze(-2)),
+    top = torch.cat((eye2 - be.unsqueeze(-1) * (w.unsqueeze(-1) * w.unsqueeze(-2)),
                      aw.unsqueeze(-1)), -1)
     r_end = torch.cat((top, torch.cat((-aw, 1.0 - be * kappa2.unsqueeze(-1)), -1).unsqueeze(-2)), -2)
     # Chain: T_world(j+1 start) = T_world(j start) T_j(l_j). The 3x3 products are broadcast
     # multiply-and-sum: for tiny matrices several times cheaper than batched matmul.
-    rot = _mount(spec, actions).expand(bsz, 3, 3)
+    rot = mount.expand(bsz, 3, 3)
     pos = torch.zeros(bsz, 3, **like)
     starts_r, starts_p = [], []
     p_end = p[:, :, -1]
