@@ -202,6 +202,31 @@ def _tangent(y, rx, ry, kse, kbt):
 
 
 @njit(cache=True)
+def _termination_loads(y, r, tau, first, last, kse, kbt):
+    """Body-frame force and moment that tendons ``first .. last-1`` apply where they
+    terminate: ``F_i = -tau_i t_i^-`` at offset ``r_i``. Returns (f0, f1, f2, m0, m1, m2)."""
+    f0 = 0.0
+    f1 = 0.0
+    f2 = 0.0
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    for i in range(first, last):
+        t0, t1, t2 = _tangent(y, r[i, 0], r[i, 1], kse, kbt)
+        a0 = -tau[i] * t0
+        a1 = -tau[i] * t1
+        a2 = -tau[i] * t2
+        f0 += a0
+        f1 += a1
+        f2 += a2
+        c0, c1, c2 = _cross(r[i, 0], r[i, 1], 0.0, a0, a1, a2)
+        m0 += c0
+        m1 += c1
+        m2 += c2
+    return f0, f1, f2, m0, m1, m2
+
+
+@njit(cache=True)
 def _disk_jump(y, r, tau, j_end, n_tendons, kse, kbt, mat, ab, work, tpre):
     """Point loads at the disk ending segment ``j_end`` (not the tip): tendons of that
     segment terminate (``F = -tau t^-``); tendons of distal segments pass and are
@@ -211,24 +236,7 @@ def _disk_jump(y, r, tau, j_end, n_tendons, kse, kbt, mat, ab, work, tpre):
     first_end = 4 * j_end
     first_pass = first_end + 4
     # loads of the ending tendons and pre-jump tangents of the passing ones (body frame)
-    fe0 = 0.0
-    fe1 = 0.0
-    fe2 = 0.0
-    me0 = 0.0
-    me1 = 0.0
-    me2 = 0.0
-    for i in range(first_end, first_pass):
-        t0, t1, t2 = _tangent(y, r[i, 0], r[i, 1], kse, kbt)
-        f0 = -tau[i] * t0
-        f1 = -tau[i] * t1
-        f2 = -tau[i] * t2
-        fe0 += f0
-        fe1 += f1
-        fe2 += f2
-        c0, c1, c2 = _cross(r[i, 0], r[i, 1], 0.0, f0, f1, f2)
-        me0 += c0
-        me1 += c1
-        me2 += c2
+    fe0, fe1, fe2, me0, me1, me2 = _termination_loads(y, r, tau, first_end, first_pass, kse, kbt)
     for i in range(first_pass, n_tendons):
         t0, t1, t2 = _tangent(y, r[i, 0], r[i, 1], kse, kbt)
         tpre[i, 0] = t0
@@ -380,18 +388,13 @@ def _integrate(x, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount, st
     g3 = y[15]
     g4 = y[16]
     g5 = y[17]
-    for i in range(4 * (n_seg - 1), n_tendons):
-        t0, t1, t2 = _tangent(y, r[i, 0], r[i, 1], kse, kbt)
-        f0 = -tau[i] * t0
-        f1 = -tau[i] * t1
-        f2 = -tau[i] * t2
-        g0 -= f0
-        g1 -= f1
-        g2 -= f2
-        c0, c1, c2 = _cross(r[i, 0], r[i, 1], 0.0, f0, f1, f2)
-        g3 -= c0
-        g4 -= c1
-        g5 -= c2
+    f0, f1, f2, c0, c1, c2 = _termination_loads(y, r, tau, 4 * (n_seg - 1), n_tendons, kse, kbt)
+    g0 -= f0
+    g1 -= f1
+    g2 -= f2
+    g3 -= c0
+    g4 -= c1
+    g5 -= c2
     for i in range(3):
         fb = y[3 + i] * f_tip[0] + y[6 + i] * f_tip[1] + y[9 + i] * f_tip[2]
         mb = y[3 + i] * m_tip[0] + y[6 + i] * m_tip[1] + y[9 + i] * m_tip[2]
