@@ -194,7 +194,8 @@ def load_dataset(path: str | Path, spec: RobotSpec | None = None) -> ShapeDatase
         if not np.all(np.isfinite(getattr(ds, name))):
             raise DatasetError(f"{path}: array {name} holds non-finite values")
     if spec is not None and spec != file_spec:
-        diff = {k: (v, file_spec.to_dict()[k]) for k, v in spec.to_dict().items() if file_spec.to_dict()[k] != v}
+        in_file = file_spec.to_dict()
+        diff = {k: (v, in_file[k]) for k, v in spec.to_dict().items() if in_file[k] != v}
         raise DatasetError(f"{path}: dataset was made for a different robot; differing fields "
                            f"(expected, in file): {diff}")
     return ds

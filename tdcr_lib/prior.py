@@ -24,16 +24,21 @@ from torchdiffeq import odeint
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 
-__all__ = ["prior_shape", "prior_closed_form", "prior_ode", "segment_curvatures"]
+__all__ = ["prior_shape", "prior_closed_form", "prior_ode", "segment_curvatures", "sample_arc_lengths"]
+
+def _length_and_bend(actions: torch.Tensor, spec: RobotSpec) -> tuple[torch.Tensor, torch.Tensor]:
+    """The action convention, once: segment lengths ``l = l0 + a0`` ``(B, n)`` (m) and
+    ``w = (a1, a2) / (l d) = (uy, -ux)`` ``(B, n, 2)`` (1/m), i.e. ``u^ e3``."""
+    a = actions.reshape(actions.shape[0], spec.n_segments, 3)
+    length = a[..., 0] + spec.l0
+    return length, a[..., 1:] / (length * spec.d).unsqueeze(-1)
+
 
 def segment_curvatures(actions: torch.Tensor, spec: RobotSpec) -> tuple[torch.Tensor, torch.Tensor]:
     """Segment lengths ``(B, n)`` (m) and curvatures ``(B, n, 3)`` (1/m) of the actions
     ``(B, 3n)`` (m): ``l = l0 + a0``, ``ux = -a2 / (l d)``, ``uy = a1 / (l d)``, ``uz = 0``."""
-    a = actions.reshape(actions.shape[0], spec.n_segments, 3)
-    length = spec.l0 + a[..., 0]
-    scale = 1.0 / (length * spec.d)
-    u = torch.stack((-a[..., 2] * scale, a[..., 1] * scale, torch.zeros_like(length)), dim=-1)
-    return length, u
+    length, w = _length_and_bend(actions, spec)
+    return length, torch.stack((-w[..., 1], w[..., 0], torch.zeros_like(length)), dim=-1)
 
 
 def _hat(u: torch.Tensor) -> torch.Tensor:
@@ -44,18 +49,15 @@ def _hat(u: torch.Tensor) -> torch.Tensor:
                         -u[..., 1], u[..., 0], z), dim=-1).reshape(*u.shape, 3)
 
 
-def _mount(spec: RobotSpec, like: torch.Tensor) -> torch.Tensor:
-    return torch.as_tensor(spec.mount_rotation, dtype=like.dtype, device=like.device).reshape(3, 3)
-
-
-def _arc_lengths(length: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Local sample arc lengths ``(B, n, K)`` and global rest arc length ``(B, N)``."""
-    sigma = torch.linspace(0.0, 1.0, k, dtype=length.dtype, device=length.device)
-    local = length[..., None] * sigma  # (B, n, K)
+def sample_arc_lengths(length: torch.Tensor, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sampling layout shared by every model: for segment lengths ``(B, n)`` and the
+    normalised sample positions ``sigma (K,)`` (0 .. 1), the arc length within each
+    segment ``(B, n, K)`` and the rest arc length of each backbone point ``(B, N)``,
+    ``N = n (K - 1) + 1`` (segments share their boundary point)."""
+    local = length.unsqueeze(-1) * sigma  # (B, n, K)
     start = torch.cumsum(length, dim=1) - length  # (B, n)
-    glob = (start[..., None] + local)[:, :, 1:].reshape(length.shape[0], -1)
-    glob = torch.cat((torch.zeros_like(glob[:, :1]), glob), dim=1)
-    return local, glob
+    glob = (start.unsqueeze(-1) + local)[:, :, 1:].reshape(length.shape[0], -1)
+    return local, torch.cat((torch.zeros_like(glob[:, :1]), glob), dim=1)
 
 
 @functools.lru_cache(maxsize=64)
@@ -88,11 +90,9 @@ def prior_closed_form(actions: torch.Tensor, spec: RobotSpec, points_per_segment
     bsz, n, k = actions.shape[0], spec.n_segments, int(points_per_segment)
     like = dict(dtype=actions.dtype, device=actions.device)
     sigma, halves, eye2, mount = _constants(spec, k, actions.dtype, actions.device)
-    a3 = actions.view(bsz, n, 3)
-    length = a3[..., 0] + spec.l0  # (B, n)
-    w = a3[..., 1:] / (length * spec.d).unsqueeze(-1)  # (uy, -ux)
+    length, w = _length_and_bend(actions, spec)  # (B, n), (B, n, 2) = (uy, -ux)
     kappa2 = (w * w).sum(-1)
-    local = length.unsqueeze(-1) * sigma  # (B, n, K) arc length within each segment
+    local, s = sample_arc_lengths(length, sigma)  # (B, n, K) arc length within each segment
     theta = torch.sqrt(kappa2 + 1e-30).unsqueeze(-1) * local  # tiny floor: finite gradient at 0
     sc = torch.sinc(theta.unsqueeze(-1) * halves) * local.unsqueeze(-1)
     a = sc[..., 0]  # sin(theta)/kappa
@@ -116,8 +116,6 @@ def prior_closed_form(actions: torch.Tensor, spec: RobotSpec, points_per_segment
         rot = (rot.unsqueeze(-1) * r_end[:, j].unsqueeze(-3)).sum(-2)
     world = p @ torch.stack(starts_r, 1).transpose(-1, -2) + torch.stack(starts_p, 1).unsqueeze(2)
     points = torch.cat((world[:, 0, :1], world[:, :, 1:].reshape(bsz, n * (k - 1), 3)), 1)
-    s = torch.cat((torch.zeros(bsz, 1, **like),
-                   torch.cumsum((length / (k - 1)).unsqueeze(-1).expand(bsz, n, k - 1).reshape(bsz, -1), 1)), 1)
     return Shape(points=points, s=s, tip=pos, tip_rotation=rot, points_per_segment=k)
 
 
@@ -136,10 +134,11 @@ def prior_ode(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 
         raise ValueError(f"step must be positive, got {step}")
     bsz, k = actions.shape[0], int(points_per_segment)
     length, u = segment_curvatures(actions, spec)
-    local, s = _arc_lengths(length, k)
+    sigma, _, _, mount = _constants(spec, k, actions.dtype, actions.device)
+    local, s = sample_arc_lengths(length, sigma)
     hats = _hat(u)  # (B, n, 3, 3)
     state = torch.cat((torch.zeros(bsz, 3, dtype=actions.dtype, device=actions.device),
-                       _mount(spec, actions).expand(bsz, 3, 3).reshape(bsz, 9)), dim=1)
+                       mount.expand(bsz, 3, 3).reshape(bsz, 9)), dim=1)
     pieces = []
     for j in range(spec.n_segments):  # each segment's end state starts the next
         seg_len, hat = length[:, j], hats[:, j]

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from . import _rod_kernel as kernel
-from .prior import segment_curvatures
+from .prior import sample_arc_lengths, segment_curvatures
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 
@@ -136,10 +136,8 @@ def solve_rod(seg_lengths: np.ndarray, tensions: np.ndarray, spec: RobotSpec, *,
                        out["p_int"], out["rtip"], out["residual"], out["converged"], out["nint"])
     x = out["x"].copy()
     x[:, 3:] /= kernel.MOMENT_SCALE
-    sigma = np.linspace(0.0, 1.0, k)
-    start = np.cumsum(seg_lengths, axis=1) - seg_lengths
-    s = (start[..., None] + seg_lengths[..., None] * sigma)[:, :, 1:].reshape(bsz, -1)
-    s = np.concatenate((np.zeros((bsz, 1)), s), axis=1)
+    _, s = sample_arc_lengths(torch.from_numpy(seg_lengths), torch.linspace(0.0, 1.0, k, dtype=torch.float64))
+    s = s.numpy()
     return RodSolution(points=out["points"], s=s, tip_rotation=out["rtip"], base_wrench=x,
                        p_integral=out["p_int"], residual=out["residual"], converged=out["converged"],
                        n_integrations=out["nint"])
