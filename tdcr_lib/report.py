@@ -50,12 +50,14 @@ def figures_dir() -> Path:
 
 
 def git_commit() -> str:
-    """Current commit hash (with ``-dirty`` if the tree has changes), or ``unknown``."""
+    """Current commit hash (``-dirty`` if tracked files outside ``figures/`` changed), or ``unknown``."""
     try:
         root = repo_root()
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+        # outputs under figures/ do not make the code dirty (results.md always differs mid-run)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":(exclude)figures"], cwd=root,
                                capture_output=True, text=True, timeout=10).stdout.strip()
         return (rev or "unknown") + ("-dirty" if rev and dirty else "")
     except (OSError, subprocess.SubprocessError):
