@@ -1,4 +1,4 @@
-"""Command line: ``python -m tdcr_lib {reproduce,data,bench,results}``."""
+"""Command line: ``python -m tdcr_lib {reproduce,data,train,bench,results}``."""
 
 from __future__ import annotations
 
@@ -30,6 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--fast", action="store_true", help="fewer repeats")
     bench.add_argument("--only", nargs="+", help="benchmark names")
     bench.add_argument("--out", type=Path, default=None)
+
+    train = sub.add_parser("train", help="train the study's models and write data/models/ (the shipped files)")
+    train.add_argument("kind", choices=["shape_node"])
+    train.add_argument("--segments", type=int, nargs="+", default=[1, 2, 3, 4])
+    train.add_argument("--variants", nargs="+", default=["prior", "plain"], choices=["prior", "plain"],
+                       help="prior: the Shape-NODE; plain: the neural-ODE ablation")
+    train.add_argument("--iterations", type=int, default=None, help="default: the paper's 10k")
+    train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")
+    train.add_argument("--out", type=Path, default=None, help="folder for models/ and eval/ (default data/)")
 
     sub.add_parser("results", help="re-assemble results.md from the notebooks' sections")
 
@@ -63,6 +72,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.fast:
             os.environ.setdefault("TDCR_FAST", "1")
         run_benchmarks(fast=args.fast, only=args.only, out=args.out)
+        return 0
+    if args.command == "train":
+        from dataclasses import replace
+
+        from .shape_training import ShapeTrainConfig, train_study_models
+
+        config = ShapeTrainConfig()
+        if args.iterations is not None:
+            config = replace(config, iterations=args.iterations)
+        train_study_models(args.segments, variants=args.variants, n_train=args.n_train, config=config,
+                           out=args.out)
         return 0
     if args.command == "results":
         from .report import assemble_results

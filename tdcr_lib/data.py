@@ -73,6 +73,14 @@ class ShapeDataset:
                        device: torch.device | str | None = None) -> torch.Tensor:
         return torch.as_tensor(self.actions[index], dtype=dtype, device=device)
 
+    def subset(self, index) -> "ShapeDataset":
+        """The samples ``index`` (array of indices or a mask) as a new dataset; the
+        metadata is copied (``subset_of`` records the parent's checksum)."""
+        pick = {name: np.ascontiguousarray(getattr(self, name)[index]) for name in ARRAYS}
+        meta = dict(self.metadata)
+        meta["subset_of"] = self.checksum()
+        return ShapeDataset(spec=self.spec, metadata=meta, **pick)
+
     def checksum(self) -> str:
         """sha256 over every array's dtype, shape and bytes, in a fixed order."""
         h = hashlib.sha256()

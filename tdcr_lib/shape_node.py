@@ -140,7 +140,8 @@ class ShapeNODE(nn.Module):
         n, a = spec.n_segments, config.n_aug
         self.state_dim = 12 + a
         self.in_static = n + spec.n_actions  # segment one-hot + normalised actions
-        out_dim = (6 + a) if config.prior else self.state_dim
+        lie = config.solver == "lie_euler"
+        out_dim = (6 + a) if (config.prior or lie) else self.state_dim
         dims = [self.state_dim + self.in_static + 1, *config.hidden, out_dim]
         with torch.random.fork_rng(devices=[]):  # explicit seed, global RNG untouched
             torch.manual_seed(int(seed))
@@ -155,10 +156,13 @@ class ShapeNODE(nn.Module):
         col[[3, 7, 11]] = 1.0 / reach
         self.register_buffer("state_scale", col, persistent=False)
         self.register_buffer("action_scale", 1.0 / torch.as_tensor(spec.action_bounds, **like), persistent=False)
+        seg_reach = spec.l0 + spec.extension_bound
         if config.prior:
             scale = [config.strain_scale] * 3 + [config.curvature_scale] * 3 + [config.aug_scale] * a
-        else:  # d[R|p]/dsigma directly: rotation rates up to ~3 rad, lengths up to ~reach/n
-            scale = ([3.0] * 3 + [reach / n]) * 3 + [config.aug_scale] * a
+        elif lie:  # the whole twist per unit sigma: (v, w) up to the longest segment, 4 rad
+            scale = [seg_reach] * 3 + [4.0] * 3 + [config.aug_scale] * a
+        else:  # d[R|p]/dsigma directly: rotation rates up to 4 rad, lengths up to the longest segment
+            scale = ([4.0] * 3 + [seg_reach]) * 3 + [config.aug_scale] * a
         self.register_buffer("out_scale", torch.tensor(scale, **like), persistent=False)
         self.register_buffer("generators", _GENERATORS.to(**like), persistent=False)
         self.register_buffer("eye3", torch.eye(3, **like), persistent=False)

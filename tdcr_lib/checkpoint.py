@@ -1,0 +1,139 @@
+"""Checkpoints: a model's ``state_dict`` plus the metadata needed to rebuild and trust it.
+
+A checkpoint is one ``torch.save`` file holding plain data only, so it loads with
+``torch.load(weights_only=True)`` (no pickled code runs)::
+
+    {"format": "tdcr_lib.checkpoint/1", "kind": "shape_node", "state_dict": {...},
+     "spec": RobotSpec.to_dict(), "model_config": {...}, "train_config": {...},
+     "metrics": {...}, "dataset": {...}, "git_commit": "...", "package_version": "...",
+     "created": "ISO time"}
+
+:func:`load_checkpoint` names what is wrong with a bad file. :func:`load_pretrained`
+loads the models that ``python -m tdcr_lib train`` ships in ``data/models/``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .report import git_commit, repo_root
+from .spec import RobotSpec
+
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "load_pretrained", "pretrained_path",
+           "model_from_checkpoint"]
+
+FORMAT = "tdcr_lib.checkpoint/1"
+REQUIRED = ("format", "kind", "state_dict", "spec", "model_config", "metrics")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable, corrupt, or not what was asked for."""
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, kind: str, *, model_config: dict[str, Any],
+                    spec: RobotSpec, metrics: dict[str, Any] | None = None,
+                    train_config: dict[str, Any] | None = None, dataset: dict[str, Any] | None = None,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model.state_dict()`` with its metadata to ``path`` (atomically)."""
+    from . import __version__
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "format": FORMAT, "kind": str(kind),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "spec": spec.to_dict(), "model_config": dict(model_config), "metrics": dict(metrics or {}),
+        "train_config": dict(train_config or {}), "dataset": dict(dataset or {}),
+        "git_commit": git_commit(), "package_version": __version__,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+    record.update(extra or {})
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(record, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]:
+    """Read and check a checkpoint (``weights_only=True``); returns the record."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        record = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated zip, bad pickle opcodes, foreign objects
+        raise CheckpointError(f"{path}: unreadable or corrupt checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(record, dict):
+        raise CheckpointError(f"{path}: not a tdcr_lib checkpoint (holds a {type(record).__name__})")
+    missing = [k for k in REQUIRED if k not in record]
+    if missing:
+        raise CheckpointError(f"{path}: not a tdcr_lib checkpoint (missing {missing})")
+    if record["format"] != FORMAT:
+        raise CheckpointError(f"{path}: format {record['format']!r}, expected {FORMAT!r}")
+    if kind is not None and record["kind"] != kind:
+        raise CheckpointError(f"{path}: holds a {record['kind']!r} model, expected {kind!r}")
+    sd = record["state_dict"]
+    if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
+        raise CheckpointError(f"{path}: state_dict is not a mapping of tensors")
+    bad = [k for k, v in sd.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path}: non-finite values in {bad}")
+    try:
+        record["spec_obj"] = RobotSpec.from_dict(record["spec"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: invalid spec ({exc})") from exc
+    return record
+
+
+def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None = None,
+                          device: torch.device | str | None = None, path: str | Path = "checkpoint",
+                          **overrides: Any) -> torch.nn.Module:
+    """Rebuild the model a checkpoint record describes and load its weights.
+    ``overrides`` change solver settings (e.g. ``solver="rk4"``), not the architecture."""
+    kind = record["kind"]
+    if kind == "shape_node":
+        from .shape_node import ShapeNODE, ShapeNODEConfig
+
+        config = ShapeNODEConfig.from_dict({**record["model_config"], **overrides})
+        sd = record["state_dict"]
+        dt = dtype or next(iter(sd.values())).dtype
+        model = ShapeNODE(record["spec_obj"], config, dtype=dt, device=device)
+    else:
+        raise CheckpointError(f"{path}: unknown model kind {kind!r}")
+    try:
+        model.load_state_dict({k: v.to(dt) for k, v in record["state_dict"].items()})
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: weights do not fit the {kind} architecture ({exc})") from exc
+    model.checkpoint_metadata = {k: v for k, v in record.items() if k not in ("state_dict", "spec_obj")}
+    return model.eval()
+
+
+def pretrained_path(kind: str, n_segments: int, variant: str | None = None) -> Path:
+    """``data/models/<kind>[_<variant>]_<n>seg.pt``."""
+    name = kind if not variant else f"{kind}_{variant}"
+    return repo_root() / "data" / "models" / f"{name}_{int(n_segments)}seg.pt"
+
+
+def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None,
+                    dtype: torch.dtype | None = None, device: torch.device | str | None = None,
+                    **overrides: Any) -> torch.nn.Module:
+    """A model shipped in ``data/models`` (made by ``python -m tdcr_lib train``).
+
+    ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
+    ``variant="plain"`` -> the plain neural-ODE ablation. Metadata (config, metrics,
+    dataset, git commit) is on ``model.checkpoint_metadata``."""
+    if kind not in ("shape_node",):
+        raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node'")
+    path = pretrained_path(kind, n_segments, variant)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no pretrained {kind} for {n_segments} segments"
+                              + (f" ({variant})" if variant else "")
+                              + "; make it with `python -m tdcr_lib train`")
+    record = load_checkpoint(path, kind)
+    if record["spec_obj"].n_segments != int(n_segments):
+        raise CheckpointError(f"{path}: holds a {record['spec_obj'].n_segments}-segment model")
+    return model_from_checkpoint(record, dtype=dtype, device=device, path=path, **overrides)
