@@ -1,18 +1,23 @@
 """tdcr_lib: learned shape estimation and shape-aware control of tendon-driven continuum robots.
 
 The package face: the robot spec, the two rod models (the kinematic prior and the
-tendon-mechanics truth), shape datasets and the study runner.
+tendon-mechanics truth), shape datasets, the Shape-NODE and its training, the
+pretrained-model loader and the study runner.
 """
 
 __version__ = "0.1.0"
 
+from .checkpoint import CheckpointError, load_checkpoint, load_pretrained
 from .data import DatasetError, ShapeDataset, load_dataset, make_dataset
 from .prior import prior_shape
 from .report import fast_mode
 from .shape import Shape
+from .shape_node import ShapeNODE, ShapeNODEConfig
+from .shape_training import ShapeTrainConfig, shape_errors, train_shape_node
 from .spec import RobotSpec, check_actions
 from .truth import solve_rod, tendon_tensions, truth_shape
 
 __all__ = ["RobotSpec", "Shape", "prior_shape", "truth_shape", "solve_rod", "tendon_tensions",
            "make_dataset", "load_dataset", "ShapeDataset", "DatasetError", "check_actions",
-           "fast_mode", "__version__"]
+           "fast_mode", "ShapeNODE", "ShapeNODEConfig", "ShapeTrainConfig", "train_shape_node",
+           "shape_errors", "load_pretrained", "load_checkpoint", "CheckpointError", "__version__"]

@@ -229,8 +229,17 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
                                  "seed": dataset.metadata.get("seed"), "n_train": int(n_train),
                                  "test_indices": split["test"].tolist()},
                         extra={"history": {k: history[k] for k in ("iteration", "train_loss_mm",
-                                                                   "val_mean_dist_mm", "lr", "seconds")}})
+                                                                   "val_mean_dist_mm", "lr", "seconds")},
+                               "machine": _machine()})
     return model, history
+
+
+def _machine() -> dict[str, str]:
+    from .bench import machine_info
+
+    info = machine_info()
+    info.pop("commit", None)
+    return info
 
 
 def study_dataset(n_segments: int, n: int, seed: int = DATASET_SEED, *, folder: str | Path | None = None,
