@@ -85,7 +85,77 @@ def bench_prior(fast: bool) -> list[tuple]:
     return rows
 
 
-BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior}
+def _row(name: str, ms: float, target_ms: float | None) -> tuple:
+    if target_ms is None:
+        return (name, ms, "ms", "-", "-")
+    return (name, ms, "ms", f"< {target_ms:g}", "yes" if ms < target_ms else "NO")
+
+
+def bench_shape_node(fast: bool) -> list[tuple]:
+    """Shape-NODE (3 segments, float32, the paper's 256@256 MLP): forward and training
+    iteration at batch 256 per solver, batch 1 in torch and in the compiled engine, and
+    the full training time recorded in the shipped checkpoints."""
+    from .checkpoint import CheckpointError, load_checkpoint, pretrained_path
+    from .shape_node import ShapeNODE
+
+    spec = RobotSpec.paper(3)
+    rng = np.random.default_rng(0)
+    a256 = torch.from_numpy(spec.sample_actions(256, rng)).float()
+    reps = 5 if fast else 15
+    rows = []
+    for solver in ("lie_euler", "fixed_adams", "rk4"):
+        model = ShapeNODE(spec, solver=solver, seed=0)
+        with torch.no_grad():  # trained-like weights: a random last layer (zero at init)
+            model.layers[-1].weight.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(0))
+            model(a256)
+            fwd = _median_time(lambda: model(a256), reps)
+        opt = torch.optim.Adam(model.parameters(), 1e-3)
+        goal = model(a256).points.detach() + 1e-3
+
+        def step():
+            loss = (model(a256).points - goal).norm(dim=-1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        step()
+        it = _median_time(step, reps)
+        n = model.evaluations_per_forward()
+        rows.append(_row(f"Shape-NODE forward, batch 256, {solver} ({n} network evaluations)", fwd * 1e3,
+                         15.0 if solver == "lie_euler" else None))
+        rows.append(_row(f"Shape-NODE training iteration, batch 256, {solver}", it * 1e3,
+                         60.0 if solver == "lie_euler" else None))
+    model = ShapeNODE(spec, solver="lie_euler", seed=0)
+    a1 = a256[:1]
+    with torch.inference_mode():
+        model(a1)
+        b1 = _median_time(lambda: model(a1), 21 if fast else 101)
+    rows.append(_row("Shape-NODE batch 1, torch (inference_mode), lie_euler", b1 * 1e3, 1.5))
+    engine = model.inference_engine()
+    t0 = time.perf_counter()
+    engine(a1.double())
+    first = time.perf_counter() - t0
+    b1e = _median_time(lambda: engine(a1.double()), 51 if fast else 501)
+    rows.append(("Shape-NODE engine: first call (numba compile or cache load)", first * 1e3, "ms", "-", "-"))
+    rows.append(_row("Shape-NODE batch 1, compiled engine (numba, float64), lie_euler", b1e * 1e3, 1.5))
+    total, found = 0.0, []
+    for k in (1, 2, 3, 4):
+        try:
+            rec = load_checkpoint(pretrained_path("shape_node", k), "shape_node")
+        except CheckpointError:
+            continue
+        total += rec["metrics"]["seconds_total"]
+        found.append(k)
+    if found:
+        minutes = total / 60.0
+        rows.append((f"Shape-NODE full training, {rec['train_config']['iterations']} iterations, robots {found} "
+                     f"(recorded in data/models by `python -m tdcr_lib train`)", minutes, "min", "< 45",
+                     "yes" if minutes < 45 and len(found) == 4 else "NO"))
+    return rows
+
+
+BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior,
+                                                       "shape_node": bench_shape_node}
 
 
 def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None,

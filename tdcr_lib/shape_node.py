@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -41,7 +42,7 @@ from .prior import sample_arc_lengths, segment_curvatures
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 
-__all__ = ["ShapeNODE", "ShapeNODEConfig", "SOLVERS"]
+__all__ = ["ShapeNODE", "ShapeNODEConfig", "ShapeNODEEngine", "SOLVERS"]
 
 SOLVERS = ("lie_euler",) + odesolve.METHODS
 """``lie_euler`` (one network evaluation per step, exact on the prior) and the generic
@@ -333,6 +334,13 @@ class ShapeNODE(nn.Module):
                                            self.config.corrector_iters)
         return None if per is None else per * self.spec.n_segments
 
+    def inference_engine(self) -> "ShapeNODEEngine":
+        """A compiled (numba, float64, CPU) forward pass of the current weights, for
+        small batches without gradients, e.g. the control loop: ``engine(actions) ->
+        Shape`` (float64). Only the ``lie_euler`` solver. The weights are copied: later
+        changes to the model do not reach the engine."""
+        return ShapeNODEEngine(self)
+
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
@@ -357,3 +365,46 @@ def _se3_exp(w: torch.Tensor, v: torch.Tensor, generators: torch.Tensor) -> torc
     vmat = eye + b.unsqueeze(-1) * hat + c.unsqueeze(-1) * hat2
     p = torch.bmm(vmat, v.unsqueeze(-1))
     return torch.cat((rot, p), 2)
+
+
+class ShapeNODEEngine:
+    """Compiled inference of a :class:`ShapeNODE` (see :meth:`ShapeNODE.inference_engine`)."""
+
+    def __init__(self, model: ShapeNODE) -> None:
+        from . import _node_kernel
+
+        cfg = model.config
+        if cfg.solver != "lie_euler":
+            raise ValueError(f"the inference engine implements the lie_euler solver, the model uses {cfg.solver!r}")
+        self.spec, self.config = model.spec, cfg
+        f64 = lambda t: np.ascontiguousarray(t.detach().cpu().double().numpy())  # noqa: E731
+        first = model.layers[0]
+        d = model.state_dim
+        w_state_t = (first.weight[:, :d] * model.state_scale).t()
+        self._w = dict(
+            w_in=f64(w_state_t.index_select(0, model._lie_order)),
+            w_static=f64(first.weight[:, d:d + model.in_static].t()), w_sigma=f64(first.weight[:, -1]),
+            b0=f64(first.bias),
+            hidden_w=_node_kernel.as_typed_list([f64(l.weight.t()) for l in model.layers[1:-1]]),
+            hidden_b=_node_kernel.as_typed_list([f64(l.bias) for l in model.layers[1:-1]]),
+            w_last=f64(model.layers[-1].weight.t()), b_last=f64(model.layers[-1].bias),
+            out_scale=f64(model.out_scale))
+        self._mount = np.ascontiguousarray(np.asarray(model.spec.mount_rotation, dtype=np.float64).reshape(3, 3))
+        self._scale = np.ascontiguousarray(1.0 / np.asarray(model.spec.action_bounds, dtype=np.float64))
+        self._kernel = _node_kernel.forward
+
+    def __call__(self, actions: torch.Tensor) -> Shape:
+        """``actions (B, 3n)`` (m; tensor or array) -> :class:`Shape` (float64, CPU)."""
+        a = torch.as_tensor(actions).detach().to("cpu", torch.float64)
+        check_actions(a, self.spec)
+        cfg = self.config
+        length, u = segment_curvatures(a, self.spec)
+        qn = a.numpy() * self._scale
+        k = cfg.points_per_segment
+        points, tip, rot = self._kernel(length.numpy(), np.ascontiguousarray(u.numpy()), qn, self._mount,
+                                        prior=cfg.prior, n_steps=cfg.steps_per_segment,
+                                        stride=cfg.steps_per_segment // (k - 1), slope=cfg.negative_slope,
+                                        **self._w)
+        _, s = sample_arc_lengths(length, torch.linspace(0.0, 1.0, k, dtype=torch.float64))
+        return Shape(points=torch.from_numpy(points), s=s, tip=torch.from_numpy(tip),
+                     tip_rotation=torch.from_numpy(rot), points_per_segment=k)

@@ -120,11 +120,21 @@ def test_float32_and_float64_agree_and_outputs_keep_dtype():
     assert (p64 - p32.double()).abs().max() < 2e-6  # metres
 
 
-def test_gradients_are_exact():
+@pytest.mark.parametrize("solver, prior", [("lie_euler", True), ("lie_euler", False), ("fixed_adams", True)])
+def test_gradients_are_exact(solver, prior):
     spec = RobotSpec.paper(2)
-    model = _random_weights(ShapeNODE(spec, dtype=F64, hidden=(8, 8), n_aug=2, steps_per_segment=10))
+    model = _random_weights(ShapeNODE(spec, dtype=F64, hidden=(4, 4), n_aug=1, solver=solver, prior=prior))
     a = _actions(spec, 2).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x: model(x).points, (a,), eps=1e-7, atol=1e-6)
+    params = list(model.parameters())
+    flat = torch.cat([p.detach().reshape(-1) for p in params]).requires_grad_(True)
+
+    def of_weights(w):
+        chunks = torch.split(w, [p.numel() for p in params])
+        tensors = {name: c.view_as(p) for (name, p), c in zip(model.named_parameters(), chunks)}
+        return torch.func.functional_call(model, tensors, (a.detach(),)).points
+
+    assert torch.autograd.gradcheck(of_weights, (flat,), eps=1e-7, atol=1e-6)
     loss = model(a.detach()).points.square().sum()
     loss.backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
@@ -193,3 +203,32 @@ def test_same_seed_same_weights():
     a, b, c = ShapeNODE(spec, seed=5), ShapeNODE(spec, seed=5), ShapeNODE(spec, seed=6)
     assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters()))
     assert not torch.equal(a.layers[0].weight, c.layers[0].weight)
+
+
+@pytest.mark.parametrize("prior", [True, False])
+def test_compiled_engine_equals_the_torch_model(prior):
+    spec = RobotSpec.paper(3)
+    a = _actions(spec, 9, seed=4)
+    model = _random_weights(ShapeNODE(spec, dtype=F64, solver="lie_euler", prior=prior))
+    engine = model.inference_engine()
+    with torch.no_grad():
+        ref = model(a)
+    got = engine(a)
+    for name in ("points", "s", "tip", "tip_rotation"):
+        assert torch.allclose(getattr(got, name), getattr(ref, name), atol=1e-13, rtol=0), name
+    # a float32 model: the engine runs its weights in float64, within float32 rounding
+    m32 = ShapeNODE(spec, dtype=torch.float32, solver="lie_euler", prior=prior)
+    m32.load_state_dict({k: v.float() for k, v in model.state_dict().items()})
+    with torch.no_grad():
+        r32 = m32(a.float()).points.double()
+    assert (m32.inference_engine()(a).points - r32).abs().max() < 2e-6
+    assert (engine(a[:1]).points - ref.points[:1]).abs().max() < 1e-13  # batch 1, the control loop's case
+
+
+def test_engine_refuses_other_solvers_and_bad_actions():
+    spec = RobotSpec.paper(2)
+    with pytest.raises(ValueError, match="implements the lie_euler solver, the model uses 'rk4'"):
+        ShapeNODE(spec, solver="rk4").inference_engine()
+    engine = ShapeNODE(spec, solver="lie_euler").inference_engine()
+    with pytest.raises(ValueError, match=r"actions\[0, 0\] = 0.9 m is outside"):
+        engine(torch.tensor([[0.9, 0, 0, 0, 0, 0]]))

@@ -1,0 +1,106 @@
+"""Closed-loop trajectory tracking: any policy on any :class:`~tdcr_lib.robot.Robot`.
+
+A *policy* is an object with ``act(obs, targets) -> actions``: ``obs`` the robot's
+:class:`~tdcr_lib.robot.Observation`, ``targets (B, M, 3)`` the next ``M`` reference tip
+positions (the desired trajectory over the policy's horizon, the last one repeated at
+the end), ``actions (B, 3n)``; optionally ``reset(obs)`` before a run and a
+``horizon`` attribute (default 1).
+
+:func:`track` runs the loop ``measure -> act -> apply`` over a reference ``targets
+(T, 3)`` and returns a :class:`TrackingResult` with the per-axis RMSE/STD in mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .robot import Observation, Robot
+
+__all__ = ["track", "TrackingResult", "tracking_errors"]
+
+
+@dataclass
+class TrackingResult:
+    """One closed-loop run (``B`` robots in parallel), SI units; metrics in mm."""
+
+    targets: np.ndarray
+    """Reference ``(T, 3)``."""
+    tips: np.ndarray
+    """Tip after each step ``(B, T, 3)``: the true tip where the robot exposes it (simulation),
+    else the measured one."""
+    measured: np.ndarray
+    """Measured tip after each step ``(B, T, 3)`` (NaN where the sensor lost it)."""
+    actions: np.ndarray
+    """Applied actions ``(B, T, 3n)``."""
+    shapes: np.ndarray | None
+    """True backbone points after each step ``(B, T, N, 3)`` (simulation only)."""
+    metrics: dict[str, float] = field(default_factory=dict)
+    """:func:`tracking_errors` of ``tips`` against ``targets``."""
+    seconds_per_step: float = float("nan")
+    """Wall time of one policy decision (``act``), mean over the run."""
+
+
+def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
+    """Per-axis RMSE and STD (of the signed error) in mm, pooled over robots and steps,
+    and the mean and max Euclidean error. ``tips (B, T, 3)``, ``targets (T, 3)``."""
+    err = (np.asarray(tips) - np.asarray(targets)[None]) * 1e3
+    flat = err.reshape(-1, 3)
+    out = {}
+    for i, ax in enumerate("xyz"):
+        out[f"rmse_{ax}"] = float(np.sqrt(np.mean(flat[:, i] ** 2)))
+        out[f"std_{ax}"] = float(np.std(flat[:, i]))
+    dist = np.linalg.norm(flat, axis=1)
+    out["mean_dist"], out["max_dist"] = float(dist.mean()), float(dist.max())
+    return out
+
+
+def _window(targets: torch.Tensor, t: int, horizon: int) -> torch.Tensor:
+    idx = torch.clamp(torch.arange(t, t + horizon), max=targets.shape[0] - 1)
+    return targets[idx]
+
+
+def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10,
+          progress: bool = False) -> TrackingResult:
+    """Track ``targets (T, 3)`` (m) in closed loop.
+
+    The robot is reset to ``start_actions`` (default straight), then ``settle`` steps
+    steer it to ``targets[0]`` (not scored), then one step per reference point. The
+    robot is stopped on the way out, also on an error."""
+    ref = torch.as_tensor(np.asarray(targets), dtype=torch.float64)
+    if ref.ndim != 2 or ref.shape[1] != 3 or ref.shape[0] < 1:
+        raise ValueError(f"targets must be (T, 3) positions in metres, got {tuple(ref.shape)}")
+    if not bool(torch.isfinite(ref).all()):
+        raise ValueError("targets contain non-finite values")
+    horizon = int(getattr(policy, "horizon", 1))
+    import time
+
+    with robot:
+        obs = robot.reset(start_actions)
+        batch = obs.actions.shape[0]
+        if hasattr(policy, "reset"):
+            policy.reset(obs)
+        tips, measured, acts, shapes, spent = [], [], [], [], 0.0
+        n_steps = settle + ref.shape[0]
+        for step in tqdm(range(n_steps), disable=not progress, leave=False, desc="tracking"):
+            t = max(0, step - settle)
+            window = _window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
+            t0 = time.perf_counter()
+            actions = policy.act(obs, window)
+            spent += time.perf_counter() - t0
+            robot.apply(actions)
+            obs = robot.measure()
+            if step >= settle:
+                true_shape = getattr(robot, "shape", None)
+                tips.append((true_shape.tip if true_shape is not None else obs.tip).numpy())
+                measured.append(obs.tip.numpy() if obs.tip is not None else np.full((batch, 3), np.nan))
+                acts.append(obs.actions.numpy())
+                if true_shape is not None:
+                    shapes.append(true_shape.points.numpy())
+    tips_a = np.stack(tips, 1)
+    return TrackingResult(targets=ref.numpy(), tips=tips_a, measured=np.stack(measured, 1),
+                          actions=np.stack(acts, 1), shapes=np.stack(shapes, 1) if shapes else None,
+                          metrics=tracking_errors(tips_a, ref.numpy()), seconds_per_step=spent / n_steps)

@@ -1,0 +1,122 @@
+"""The robot interface, the simulated robot, the trajectories and the tracking loop."""
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import RobotSpec, truth_shape
+from tdcr_lib import trajectories as tr
+from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.robot import RobotError, SimRobot
+from tdcr_lib.tracking import track, tracking_errors
+
+SPEC = RobotSpec.paper(3)
+
+
+def test_sim_robot_is_the_truth_model_plus_seeded_noise():
+    a = torch.from_numpy(SPEC.sample_actions(2, np.random.default_rng(0)))
+    robot = SimRobot(SPEC, payload=0.01, noise=1e-3, batch=2, seed=4)
+    robot.reset()
+    robot.apply(a)
+    obs = robot.measure()
+    truth = truth_shape(a, SPEC, payload=0.01)
+    assert torch.allclose(robot.shape.points, truth.points, atol=1e-12)
+    assert 1e-4 < float((obs.tip - truth.tip).abs().mean()) < 3e-3  # noise of 1 mm std
+    assert torch.equal(obs.actions, a) and obs.time == pytest.approx(robot.dt)
+    again = SimRobot(SPEC, payload=0.01, noise=1e-3, batch=2, seed=4)
+    again.reset()
+    again.apply(a)
+    assert torch.equal(again.measure().tip, obs.tip)
+    tip_only = SimRobot(SPEC, sense_points=False).reset()
+    assert tip_only.points is None and tip_only.tip.shape == (1, 3)
+
+
+def test_sim_robot_rejects_bad_commands_and_keeps_its_state():
+    robot = SimRobot(SPEC)
+    with pytest.raises(RobotError, match="reset"):
+        robot.apply(torch.zeros(1, 9))
+    robot.reset()
+    before = robot.shape.tip.clone()
+    bad = torch.zeros(1, 9)
+    bad[0, 4] = 0.02
+    with pytest.raises(ValueError, match=r"actions\[0, 4\] = 0.02 m is outside the tendon displacement bound"):
+        robot.apply(bad)
+    bad[0, 4] = float("nan")
+    with pytest.raises(ValueError, match="not finite"):
+        robot.apply(bad)
+    with pytest.raises(ValueError, match=r"actions must have shape \(1, 9\)"):
+        robot.apply(torch.zeros(2, 9))
+    assert torch.equal(robot.shape.tip, before)
+    for kwargs, msg in (({"payload": -1.0}, "payload"), ({"noise": float("nan")}, "noise"), ({"batch": 0}, "batch")):
+        with pytest.raises(ValueError, match=msg):
+            SimRobot(SPEC, **kwargs)
+
+
+@pytest.mark.parametrize("name", sorted(tr.TRAJECTORIES))
+def test_trajectories_are_the_papers_and_reachable(name):
+    ref = tr.TRAJECTORIES[name](200)
+    assert ref.shape == (200, 3) and np.allclose(ref[:, 2], tr.DEFAULT_HEIGHT)
+    r = np.hypot(ref[:, 0], ref[:, 1])
+    assert r.max() <= 0.06 + 1e-12
+    # every point is inside the workspace: damped least squares on the prior reaches it
+    from tdcr_lib.robot import Observation
+    from tdcr_lib import prior_shape
+
+    goal = torch.from_numpy(ref[::10])
+    policy = JacobianPolicy(SPEC)
+    a = torch.zeros(goal.shape[0], 9, dtype=torch.float64)
+    for _ in range(30):
+        tip = prior_shape(a, SPEC).tip
+        a = policy.act(Observation(tip=tip, points=None, actions=a, time=0.0), goal.unsqueeze(1))
+    assert (prior_shape(a, SPEC).tip - goal).norm(dim=-1).max() < 1e-4
+    assert (a.abs() < torch.as_tensor(SPEC.action_bounds)).all()
+
+
+def test_trajectory_definitions():
+    c = tr.circle(100)
+    assert np.allclose(np.hypot(c[:, 0], c[:, 1]), 0.05)
+    s = tr.s_shape(100)
+    t = np.arange(100)
+    assert np.allclose(s[:, 0], 0.03 * np.cos(2 * np.pi * t / 100)) and np.allclose(s[:, 1], 0.05 * np.sin(4 * np.pi * t / 100))
+    q = tr.square(100)
+    assert np.allclose(np.abs(q[:, :2]).max(1), 0.03)  # on the perimeter of the 60 mm square
+    h = tr.helix(50)
+    assert h[0, 2] == pytest.approx(0.10) and h[-1, 2] == pytest.approx(0.13)
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        tr.circle(1)
+
+
+def test_tracking_errors_by_hand():
+    tips = np.zeros((1, 2, 3))
+    tips[0, :, 0] = [1e-3, -1e-3]
+    m = tracking_errors(tips, np.zeros((2, 3)))
+    assert m["rmse_x"] == pytest.approx(1.0) and m["std_x"] == pytest.approx(1.0) and m["rmse_y"] == 0.0
+
+
+def test_jacobian_policy_tracks_a_circle_in_closed_loop_despite_model_error():
+    """The prior misses the truth robot's tip by ~5 mm; feedback on the measured tip
+    removes that: the closed loop tracks to within the measurement noise."""
+    robot = SimRobot(SPEC, noise=0.0, batch=2, seed=0)
+    res = track(JacobianPolicy(SPEC), robot, tr.circle(40))
+    assert res.tips.shape == (2, 40, 3) and res.actions.shape == (2, 40, 9) and res.shapes.shape[:2] == (2, 40)
+    assert max(res.metrics[f"rmse_{ax}"] for ax in "xyz") < 1.0, res.metrics
+    open_loop = np.linalg.norm(res.tips[:, :1] - res.targets[:1], axis=-1)
+    assert open_loop.max() < 2e-3
+
+
+def test_track_rejects_bad_targets_and_stops_the_robot():
+    class Recorder(SimRobot):
+        stopped = False
+
+        def stop(self):
+            Recorder.stopped = True
+
+    class Broken(JacobianPolicy):
+        def act(self, obs, targets):
+            raise RuntimeError("policy failed")
+
+    with pytest.raises(ValueError, match=r"targets must be \(T, 3\)"):
+        track(JacobianPolicy(SPEC), SimRobot(SPEC), np.zeros((5, 2)))
+    with pytest.raises(RuntimeError, match="policy failed"):
+        track(Broken(SPEC), Recorder(SPEC), tr.circle(5))
+    assert Recorder.stopped
