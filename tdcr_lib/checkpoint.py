@@ -54,6 +54,12 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, kind: str, *, mode
     record.update(extra or {})
     tmp = path.with_name(path.name + ".tmp")
     torch.save(record, tmp)
+    try:  # never ship a file that the safe loader refuses
+        torch.load(tmp, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        tmp.unlink(missing_ok=True)
+        raise CheckpointError(f"{path}: the record holds objects that weights_only loading refuses ({exc}); "
+                              f"metadata must be plain str/int/float/bool/list/dict and tensors") from exc
     tmp.replace(path)
     return path
 

@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from .checkpoint import pretrained_path, save_checkpoint
 from .data import ShapeDataset, load_dataset, make_dataset
-from .report import repo_root
+from .report import git_commit, repo_root
 from .shape import Shape
 from .shape_node import ShapeNODE, ShapeNODEConfig
 from .spec import RobotSpec
@@ -183,6 +183,7 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     history: dict[str, Any] = {"iteration": [], "train_loss_mm": [], "val_mean_dist_mm": [], "lr": [],
                                "seconds": []}
     best, best_state, window = math.inf, None, []
+    commit = git_commit()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
     bar = tqdm(range(1, config.iterations + 1), desc=f"Shape-NODE {spec.n_segments} seg"
                + ("" if config.model.prior else " (plain)"), disable=not progress, leave=False)
@@ -230,14 +231,14 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
                                  "test_indices": split["test"].tolist()},
                         extra={"history": {k: history[k] for k in ("iteration", "train_loss_mm",
                                                                    "val_mean_dist_mm", "lr", "seconds")},
-                               "machine": _machine()})
+                               "machine": _machine(), "git_commit": commit})
     return model, history
 
 
 def _machine() -> dict[str, str]:
     from .bench import machine_info
 
-    info = machine_info()
+    info = {k: str(v) for k, v in machine_info().items()}  # plain str: torch's version is a str subclass
     info.pop("commit", None)
     return info
 

@@ -113,6 +113,15 @@ def test_corrupt_checkpoints_are_named(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+def test_checkpoints_with_unsafe_metadata_are_refused_at_save(tmp_path):
+    spec = RobotSpec.paper(1)
+    m = ShapeNODE(spec)
+    with pytest.raises(CheckpointError, match="weights_only loading refuses"):
+        save_checkpoint(tmp_path / "bad.pt", m, "shape_node", model_config=m.config.to_dict(), spec=spec,
+                        metrics={"torch": torch.__version__})  # a TorchVersion, not a plain str
+    assert not (tmp_path / "bad.pt").exists() and not (tmp_path / "bad.pt.tmp").exists()
+
+
 def test_checkpoint_overrides_change_the_solver_not_the_weights(tmp_path):
     path, m = _saved(tmp_path)
     other = model_from_checkpoint(load_checkpoint(path), solver="rk4", dtype=torch.float64)
