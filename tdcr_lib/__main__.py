@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--out", type=Path, default=None)
 
     train = sub.add_parser("train", help="train the study's models and write data/models/ (the shipped files)")
-    train.add_argument("kind", choices=["shape_node"])
+    train.add_argument("kind", choices=["shape_node", "control_node"])
     train.add_argument("--segments", type=int, nargs="+", default=[1, 2, 3, 4])
     train.add_argument("--variants", nargs="+", default=["prior", "plain"], choices=["prior", "plain"],
                        help="prior: the Shape-NODE; plain: the neural-ODE ablation")
@@ -78,6 +78,20 @@ def main(argv: list[str] | None = None) -> int:
 
         from .shape_training import ShapeTrainConfig, train_study_models
 
+        if args.kind == "control_node":
+            from .checkpoint import load_pretrained, pretrained_path
+            from .control_node import ControlTrainConfig, train_control_node
+
+            cfg = ControlTrainConfig()
+            if args.iterations is not None:
+                cfg = replace(cfg, iterations=args.iterations)
+            for k in args.segments:
+                path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / \
+                    pretrained_path("control_node", k).name
+                _, hist = train_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
+                print(f"{k} seg Control-NODE: validation tip error {hist['best_val_tip_error_mm']:.3f} mm, "
+                      f"{hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
+            return 0
         config = ShapeTrainConfig()
         if args.iterations is not None:
             config = replace(config, iterations=args.iterations)

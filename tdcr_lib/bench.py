@@ -154,8 +154,40 @@ def bench_shape_node(fast: bool) -> list[tuple]:
     return rows
 
 
+def bench_control_node(fast: bool) -> list[tuple]:
+    """One closed-loop control step at batch 1 (the Shape-NODE engine's shape estimate,
+    then the policy), and the policy's training time recorded in its shipped checkpoint."""
+    from .checkpoint import CheckpointError, load_checkpoint, pretrained_path
+    from .control_node import ControlNODE
+    from .robot import Observation
+    from .shape_node import ShapeNODE
+
+    spec = RobotSpec.paper(3)
+    policy = ControlNODE(spec, seed=0)
+    policy.shape_model = ShapeNODE(spec, solver="lie_euler", seed=0).inference_engine()
+    q = torch.from_numpy(spec.sample_actions(1, np.random.default_rng(0)))
+    obs = Observation(tip=torch.tensor([[0.03, 0.0, 0.12]], dtype=torch.float64), points=None, actions=q, time=0.0)
+    goal = torch.tensor([[[0.031, 0.001, 0.12]]], dtype=torch.float64)
+    policy.act(obs, goal)
+    step = _median_time(lambda: policy.act(obs, goal), 51 if fast else 501)
+    rows = [_row("Control-NODE control step, batch 1 (Shape-NODE engine + policy)", step * 1e3, 2.0)]
+    try:
+        rec = load_checkpoint(pretrained_path("control_node", 3), "control_node")
+        m = rec["metrics"]
+        rows.append((f"Control-NODE training iteration, batch {rec['train_config']['batch_size']}, horizon "
+                     f"M = {rec['model_config']['horizon']} (recorded in data/models)", m["seconds_per_iteration"] * 1e3,
+                     "ms", "-", "-"))
+        minutes = m["seconds_total"] / 60
+        rows.append((f"Control-NODE full training, {rec['train_config']['iterations']} iterations (recorded)", minutes,
+                     "min", "< 30", "yes" if minutes < 30 else "NO"))
+    except CheckpointError:
+        pass
+    return rows
+
+
 BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior,
-                                                       "shape_node": bench_shape_node}
+                                                       "shape_node": bench_shape_node,
+                                                       "control_node": bench_control_node}
 
 
 def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None,

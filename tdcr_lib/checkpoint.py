@@ -108,6 +108,13 @@ def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None =
         sd = record["state_dict"]
         dt = dtype or next(iter(sd.values())).dtype
         model = ShapeNODE(record["spec_obj"], config, dtype=dt, device=device)
+    elif kind == "control_node":
+        from .control_node import ControlNODE, ControlNODEConfig
+
+        config = ControlNODEConfig.from_dict({**record["model_config"], **overrides})
+        sd = record["state_dict"]
+        dt = dtype or next(iter(sd.values())).dtype
+        model = ControlNODE(record["spec_obj"], config, dtype=dt, device=device)
     else:
         raise CheckpointError(f"{path}: unknown model kind {kind!r}")
     try:
@@ -132,8 +139,8 @@ def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None,
     ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
     ``variant="plain"`` -> the plain neural-ODE ablation. Metadata (config, metrics,
     dataset, git commit) is on ``model.checkpoint_metadata``."""
-    if kind not in ("shape_node",):
-        raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node'")
+    if kind not in ("shape_node", "control_node"):
+        raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")
     path = pretrained_path(kind, n_segments, variant)
     if not path.is_file():
         raise CheckpointError(f"{path}: no pretrained {kind} for {n_segments} segments"

@@ -302,16 +302,17 @@ md(r"""
 The shipped models were trained through `lie_euler`. Evaluating the same weights with another
 solver integrates the *continuous* ODE those weights define; the difference to the trained map
 shows how much the model relies on its discretisation, and the timings what each solver costs
-(batch 256, float32, three segments, this machine).
+(batch 256, three segments, this machine; float64 here so that dopri5's tolerances mean something,
+the float32 timings are in `figures/benchmarks.md`).
 """)
 
 code(r"""
 test3 = tests[3]
-a3t = test3.actions_tensor(dtype=torch.float32)
-a256 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 2))).float()
+a3t = test3.actions_tensor()  # float64 here: dopri5's tolerances are below float32 rounding
+a256 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 2)))
 solver_rows = []
 for solver, steps in (("lie_euler", 10), ("lie_euler", 40), ("fixed_adams", 10), ("rk4", 10), ("dopri5", 10)):
-    m = load_pretrained("shape_node", n_segments=3, solver=solver, steps_per_segment=steps)
+    m = load_pretrained("shape_node", n_segments=3, solver=solver, steps_per_segment=steps, dtype=torch.float64)
     r = shape_errors(predict(m, a3t), test3.shape())
     with torch.no_grad():
         m(a256)
@@ -323,7 +324,7 @@ for solver, steps in (("lie_euler", 10), ("lie_euler", 40), ("fixed_adams", 10),
                         "adaptive" if n is None else str(n), r["rmse_x"], r["rmse_y"], r["rmse_z"], r["mean_dist"],
                         float(np.median(times) * 1e3)])
 solver_table = markdown_table(["solver", "network evaluations", "RMSE x̃", "ỹ", "z̃", "mean point dist.",
-                               "forward, batch 256 (ms)"], solver_rows)
+                               "forward, batch 256, float64 (ms)"], solver_rows)
 display(Markdown(solver_table))
 """)
 

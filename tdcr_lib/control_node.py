@@ -1,0 +1,320 @@
+"""The Control-NODE: a shape-aware policy trained MPC-style through a frozen Shape-NODE
+(paper §II-C, eq. 13, Table IV).
+
+The policy is an augmented neural ODE *in time* whose state is the robot's action ``q``
+plus ``n_aug`` augmented dimensions ``z``. One control step is one Euler step of::
+
+    q' = r * b * tanh(pi_theta(P, x, q, g, z))[:3n],    z' = tanh(pi_theta(...))[3n:]
+
+``P`` the backbone downsampled to ``n_shape_points`` points (from the Shape-NODE), ``x``
+the (measured) tip, ``g`` the next target, ``b`` the action bounds and ``r`` the largest
+action change per step as a fraction of them; ``q`` is kept inside the bounds. Because
+the policy outputs an action *rate* driven by the tip error it sees, it acts on the
+measured tip in closed loop: a model error shows up as a tip error and is corrected on the
+next step, as integral action would.
+
+Training (:func:`train_control_node`), each iteration: random reset actions, their shapes
+from the Shape-NODE, targets made by perturbing the reached tip over the ``M``-step
+horizon, then the policy rolled out ``M`` steps through the Shape-NODE with Gaussian
+observation noise, minimising eq. 13::
+
+    sum_k a|x_k - g_k|^2 + b|q_k - q_(k-1)|^2 + c|P_k - P_(k-1)|^2  +  l|x_M - g_M|^2
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from .robot import Observation
+from .spec import RobotSpec
+
+__all__ = ["ControlNODE", "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "shape_indices"]
+
+log = logging.getLogger("tdcr_lib.control_node")
+
+
+def shape_indices(n_points: int, k: int) -> list[int]:
+    """``k`` backbone point indices evenly spread over points ``1 .. n_points - 1`` (the
+    base is fixed, so it carries no information)."""
+    if k < 1 or k > n_points - 1:
+        raise ValueError(f"cannot pick {k} shape points from {n_points} (base excluded)")
+    return [int(round(v)) for v in np.linspace(0, n_points - 1, k + 1)[1:]]
+
+
+@dataclass(frozen=True)
+class ControlNODEConfig:
+    """Architecture of a :class:`ControlNODE` (saved in every checkpoint)."""
+
+    horizon: int = 3
+    """M, control steps per training rollout (and the targets the policy is given)."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths (paper: 256@256, LeakyReLU, Tanh output)."""
+    n_aug: int = 4
+    """Augmented state dimensions carried from step to step."""
+    n_shape_points: int = 10
+    """Backbone points of the shape input (paper: 10)."""
+    rate: float = 0.15
+    """Largest action change per control step, as a fraction of the action bounds."""
+    error_scale: float = 0.01
+    """Normalisation (m) of the tip error input ``g - x``."""
+    negative_slope: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or self.n_aug < 0 or self.n_shape_points < 1 or not self.hidden:
+            raise ValueError(f"bad Control-NODE architecture: {self}")
+        if not (0 < self.rate <= 1):
+            raise ValueError(f"rate must be in (0, 1], got {self.rate}")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["hidden"] = list(self.hidden)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ControlNODEConfig":
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown ControlNODEConfig fields: {unknown}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(int(h) for h in data["hidden"])
+        return cls(**data)
+
+
+class ControlNODE(nn.Module):
+    """The policy for robot ``spec``. :meth:`step` is one control step on tensors;
+    :meth:`act` is the closed-loop interface of :func:`tdcr_lib.track` (it estimates the
+    current shape with ``shape_model`` and carries ``z`` between calls)."""
+
+    def __init__(self, spec: RobotSpec, config: ControlNODEConfig | None = None, *,
+                 dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
+                 seed: int = 0, **overrides: Any) -> None:
+        super().__init__()
+        config = config or ControlNODEConfig()
+        if overrides:
+            config = ControlNODEConfig.from_dict({**config.to_dict(), **overrides})
+        self.spec, self.config = spec, config
+        n_q = spec.n_actions
+        n_in = 3 * config.n_shape_points + 3 + 3 + 3 + n_q + config.n_aug  # P, x, g, g - x, q, z
+        dims = [n_in, *config.hidden, n_q + config.n_aug]
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            self.layers = nn.ModuleList(nn.Linear(i, o, dtype=dtype, device=device)
+                                        for i, o in zip(dims[:-1], dims[1:]))
+        like = dict(dtype=dtype, device=device)
+        self.register_buffer("bounds", torch.as_tensor(spec.action_bounds, **like), persistent=False)
+        self.reach = spec.n_segments * (spec.l0 + spec.extension_bound)
+        self.horizon = config.horizon
+        self.shape_model = None
+        self._z: torch.Tensor | None = None
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.layers[0].weight.dtype
+
+    def points_input(self, points: torch.Tensor) -> torch.Tensor:
+        """``(B, N, 3)`` backbone -> ``(B, 3 k)`` the downsampled shape input."""
+        idx = shape_indices(points.shape[1], self.config.n_shape_points)
+        return points[:, idx].reshape(points.shape[0], -1)
+
+    def step(self, shape_in: torch.Tensor, tip: torch.Tensor, q: torch.Tensor, goal: torch.Tensor,
+             z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One control step. ``shape_in (B, 3k)``, ``tip (B, 3)``, ``q (B, 3n)``,
+        ``goal (B, 3)`` (m), ``z (B, a)`` -> next ``(q, z)``."""
+        cfg = self.config
+        x = torch.cat((shape_in / self.reach, tip / self.reach, goal / self.reach,
+                       (goal - tip) / cfg.error_scale, q / self.bounds, z), 1)
+        for layer in self.layers[:-1]:
+            x = nn.functional.leaky_relu(layer(x), cfg.negative_slope)
+        out = torch.tanh(self.layers[-1](x))
+        n_q = self.spec.n_actions
+        q_next = q + cfg.rate * self.bounds * out[:, :n_q]
+        q_next = torch.maximum(torch.minimum(q_next, self.bounds), -self.bounds)
+        return q_next, z + out[:, n_q:]
+
+    # ------------------------------------------------------------------ closed loop
+    def reset(self, obs: Observation) -> None:
+        self._z = None
+
+    def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
+        """Closed-loop step: ``targets (B, M, 3)``, the first is the next goal."""
+        if self.shape_model is None:
+            raise RuntimeError("set policy.shape_model (a Shape-NODE or its inference engine) before act()")
+        if obs.tip is None:
+            raise ValueError("the observation has no tip position (marker lost?)")
+        q = obs.actions.to(self.dtype)
+        with torch.no_grad():
+            shape = self.shape_model(q.double() if not isinstance(self.shape_model, nn.Module) else q)
+            if self._z is None or self._z.shape[0] != q.shape[0]:
+                self._z = q.new_zeros(q.shape[0], self.config.n_aug)
+            q_next, self._z = self.step(self.points_input(shape.points.to(self.dtype)), obs.tip.to(self.dtype), q,
+                                        targets[:, 0].to(self.dtype), self._z)
+        return q_next.double()
+
+
+@dataclass(frozen=True)
+class ControlTrainConfig:
+    """Control-NODE training; defaults are the paper's (Table IV) where it gives them."""
+
+    iterations: int = 10_000
+    batch_size: int = 256
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    """Cosine decay to this (the paper states no schedule)."""
+    alpha: float = 5000.0
+    beta: float = 100.0
+    gamma: float = 200.0
+    lam: float = 1000.0
+    """Eq. 13 weights: tip error, action change, shape change, terminal tip error."""
+    posture: float = 0.0
+    """Weight of a posture term ``|q_k / b|^2`` (not in the paper's eq. 13; off by
+    default). With 9 actions for a 3-D tip goal the redundancy is free and the actions
+    drift along the null space over a long closed-loop run; 0.005 did not cure that in a
+    1.5k-iteration trial (see the issue notes)."""
+    carry: float = 0.0
+    """Fraction of each batch that continues from the previous iteration's final actions
+    (so the policy also trains on the states its own long runs reach); the rest are
+    fresh resets. A continued sample restarts with probability ``restart``. Off by
+    default (0.5 made closed-loop runs unstable in a 1.5k-iteration trial)."""
+    restart: float = 0.05
+    target_speed: float = 0.0
+    """Std (m per step) of a per-rollout constant target velocity (moving targets, as
+    along a trajectory), added to the random steps; off by default."""
+    obs_noise: float = 0.00033
+    """Std (m) of the Gaussian noise on the observed tip and shape (paper)."""
+    reset_fraction: float = 0.8
+    """Reset actions uniform within this fraction of the bounds."""
+    target_offset: float = 0.004
+    """Std (m) of the first target's offset from the reached tip."""
+    target_step: float = 0.003
+    """Std (m) of each further target's step along the horizon."""
+    seed: int = 0
+    eval_every: int = 500
+    grad_clip: float = 1.0
+    model: ControlNODEConfig = field(default_factory=ControlNODEConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["model"] = self.model.to_dict()
+        return out
+
+
+def _rollout(policy: ControlNODE, shape_model, q0: torch.Tensor, start, targets: torch.Tensor,
+             cfg: ControlTrainConfig, gen: torch.Generator | None):
+    """Eq. 13 over one horizon from actions ``q0`` with Shape-NODE shape ``start``;
+    returns (loss, final tip error (B,))."""
+    pts, tip, q = start.points, start.tip, q0
+    z = q0.new_zeros(q0.shape[0], policy.config.n_aug)
+    loss = q0.new_zeros(())
+    prev_in = policy.points_input(pts)
+    noise = lambda t: t + cfg.obs_noise * torch.randn(t.shape, generator=gen, dtype=t.dtype) if gen is not None else t  # noqa: E731
+    for k in range(targets.shape[1]):
+        q_next, z = policy.step(noise(prev_in), noise(tip), q, targets[:, k], z)
+        shape = shape_model(q_next)
+        shape_in = policy.points_input(shape.points)
+        loss = loss + (cfg.alpha * (shape.tip - targets[:, k]).pow(2).sum(-1)
+                       + cfg.beta * (q_next - q).pow(2).sum(-1)
+                       + cfg.gamma * (shape_in - prev_in).pow(2).sum(-1)
+                       + cfg.posture * (q_next / policy.bounds).pow(2).sum(-1)).mean()
+        q, tip, prev_in = q_next, shape.tip, shape_in
+    loss = loss + cfg.lam * (tip - targets[:, -1]).pow(2).sum(-1).mean()
+    return loss, (tip - targets[:, -1]).norm(dim=-1), q.detach()
+
+
+def _sample(spec: RobotSpec, shape_model, cfg: ControlTrainConfig, batch: int, gen: torch.Generator,
+            dtype: torch.dtype, horizon: int, carried: torch.Tensor | None = None):
+    """Start actions (fresh resets, or ``carried`` ones where given and not restarted),
+    their Shape-NODE shapes, and targets: the reached tip plus an offset, a constant
+    per-rollout velocity and random steps."""
+    bounds = torch.as_tensor(spec.action_bounds, dtype=dtype)
+    q0 = (torch.rand(batch, spec.n_actions, generator=gen, dtype=dtype) * 2 - 1) * bounds * cfg.reset_fraction
+    if carried is not None:
+        n = int(round(cfg.carry * batch))
+        keep = torch.rand(n, generator=gen) >= cfg.restart
+        q0[:n][keep] = carried[:n][keep]
+    with torch.no_grad():
+        start = shape_model(q0)
+    steps = torch.randn(batch, horizon, 3, generator=gen, dtype=dtype) * cfg.target_step
+    steps = steps + torch.randn(batch, 1, 3, generator=gen, dtype=dtype) * cfg.target_speed
+    steps[:, 0] = torch.randn(batch, 3, generator=gen, dtype=dtype) * cfg.target_offset
+    return q0, start, start.tip.unsqueeze(1) + torch.cumsum(steps, 1)
+
+
+def train_control_node(shape_model, config: ControlTrainConfig | None = None, *, progress: bool = True,
+                       checkpoint=None) -> tuple[ControlNODE, dict[str, Any]]:
+    """Train a Control-NODE through the frozen ``shape_model`` (a trained Shape-NODE);
+    returns ``(policy, history)``. The policy with the lowest validation terminal tip
+    error (a fixed, seeded set of 1,024 rollouts) is kept."""
+    cfg = config or ControlTrainConfig()
+    spec = shape_model.spec
+    dtype = shape_model.dtype
+    for p in shape_model.parameters():
+        p.requires_grad_(False)
+    shape_model.eval()
+    policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    ratio = cfg.lr_final / cfg.lr
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, cfg.iterations) / cfg.iterations)))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    val_gen = torch.Generator().manual_seed(10_000 + cfg.seed)
+    val_q0, val_start, val_targets = _sample(spec, shape_model, cfg, 1024, val_gen, dtype, cfg.model.horizon)
+    history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
+    best, best_state, window = math.inf, None, []
+    t0 = time.perf_counter()
+    bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE", disable=not progress, leave=False)
+    carried = None
+    for it in bar:
+        q0, start, targets = _sample(spec, shape_model, cfg, cfg.batch_size, gen, dtype, cfg.model.horizon, carried)
+        loss, _, carried = _rollout(policy, shape_model, q0, start, targets, cfg, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+        opt.step()
+        sched.step()
+        window.append(float(loss.detach()))
+        if it % cfg.eval_every == 0 or it == cfg.iterations:
+            with torch.no_grad():
+                _, err, _ = _rollout(policy, shape_model, val_q0, val_start, val_targets, cfg, None)
+            val = float(err.mean()) * 1e3
+            history["iteration"].append(it)
+            history["loss"].append(float(np.mean(window)))
+            history["val_tip_error_mm"].append(val)
+            history["seconds"].append(time.perf_counter() - t0)
+            window = []
+            if val < best:
+                best, best_state = val, copy.deepcopy(policy.state_dict())
+            bar.set_postfix(loss=f"{history['loss'][-1]:.4f}", val_mm=f"{val:.3f}")
+            log.info("it %d: loss %.5f, val terminal tip error %.3f mm", it, history["loss"][-1], val)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    policy.load_state_dict(best_state)
+    policy.eval()
+    history.update(best_val_tip_error_mm=best, seconds_total=elapsed, seconds_per_iteration=elapsed / cfg.iterations)
+    if checkpoint is not None:
+        from .checkpoint import save_checkpoint
+        from .shape_training import _machine
+        from .report import git_commit
+
+        save_checkpoint(checkpoint, policy, "control_node", model_config=cfg.model.to_dict(), spec=spec,
+                        metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
+                                 "seconds_per_iteration": elapsed / cfg.iterations},
+                        train_config=cfg.to_dict(),
+                        extra={"history": history_plain(history), "machine": _machine(),
+                               "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
+                               "git_commit": git_commit()})
+    return policy, history
+
+
+def history_plain(history: dict[str, Any]) -> dict[str, list]:
+    return {k: list(history[k]) for k in ("iteration", "loss", "val_tip_error_mm", "seconds")}
