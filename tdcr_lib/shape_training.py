@@ -152,14 +152,16 @@ def _loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
 
 def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainConfig | None = None, *,
                      device: torch.device | str | None = None, progress: bool = True,
-                     checkpoint: str | Path | None = None) -> tuple[ShapeNODE, dict[str, Any]]:
+                     checkpoint: str | Path | None = None,
+                     commit: str | None = None) -> tuple[ShapeNODE, dict[str, Any]]:
     """Train a Shape-NODE for ``spec`` on ``dataset``; returns ``(model, history)``.
 
     The model returned holds the weights with the lowest validation mean point distance.
     ``history`` has per-evaluation lists ``iteration``, ``train_loss_mm`` (mean over the
     window), ``val_mean_dist_mm``, ``lr``, ``seconds``, and ``split`` (the index arrays),
     ``test_metrics`` (:func:`shape_errors` on the test split), ``seconds_per_iteration``.
-    With ``checkpoint`` the best model is saved there with its metadata."""
+    With ``checkpoint`` the best model is saved there with its metadata; ``commit`` is the
+    git commit to record (default: read now)."""
     config = config or ShapeTrainConfig()
     if dataset.spec != spec:
         raise ValueError("dataset was made for a different robot spec than the one to train")
@@ -183,7 +185,7 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     history: dict[str, Any] = {"iteration": [], "train_loss_mm": [], "val_mean_dist_mm": [], "lr": [],
                                "seconds": []}
     best, best_state, window = math.inf, None, []
-    commit = git_commit()  # the code that trains, recorded before anything can change it
+    commit = commit or git_commit()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
     bar = tqdm(range(1, config.iterations + 1), desc=f"Shape-NODE {spec.n_segments} seg"
                + ("" if config.model.prior else " (plain)"), disable=not progress, leave=False)
@@ -272,6 +274,7 @@ def train_study_models(segments=(1, 2, 3, 4), *, variants=("prior", "plain"), n_
     root = Path(out) if out is not None else repo_root() / "data"
     results = {}
     datasets = {}
+    commit = git_commit()  # one commit for the whole run: the code this process loaded
     for variant in variants:  # every robot's Shape-NODE first, then the ablation
         for k in segments:
             if k not in datasets:
@@ -284,7 +287,8 @@ def train_study_models(segments=(1, 2, 3, 4), *, variants=("prior", "plain"), n_
                 datasets[k] = ds
             cfg = config if variant == "prior" else replace(config, model=replace(config.model, prior=False))
             path = root / "models" / pretrained_path("shape_node", k, None if variant == "prior" else "plain").name
-            _, hist = train_shape_node(RobotSpec.paper(k), datasets[k], cfg, progress=progress, checkpoint=path)
+            _, hist = train_shape_node(RobotSpec.paper(k), datasets[k], cfg, progress=progress, checkpoint=path,
+                                       commit=commit)
             results[(k, variant)] = hist["test_metrics"]
             log.info("%d seg %s: test %s, %.1f ms/iteration", k, variant, hist["test_metrics"],
                      1e3 * hist["seconds_per_iteration"])
