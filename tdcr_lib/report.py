@@ -64,9 +64,9 @@ def git_commit() -> str:
         return "unknown"
 
 
-def markdown_table(header: list[str], rows: list[list]) -> str:
-    """A GitHub Markdown table; floats are written with 3 decimals."""
-    fmt = lambda v: f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
+def markdown_table(header: list[str], rows: list[list], digits: int = 3) -> str:
+    """A GitHub Markdown table; floats are written with ``digits`` decimals."""
+    fmt = lambda v: f"{v:.{digits}f}" if isinstance(v, float) else str(v)  # noqa: E731
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"

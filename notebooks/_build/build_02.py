@@ -236,13 +236,13 @@ table1 = markdown_table(
     ["robot", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
     [[f"{k} segment" + ("s" if k > 1 else "")]
      + [results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes] + [results[(k, "Shape-NODE")][f"std_{ax}"] for ax in axes]
-     + list(PAPER[k]) for k in (1, 2, 3, 4)])
+     + list(PAPER[k]) for k in (1, 2, 3, 4)], digits=4)
 compare = markdown_table(
     ["robot", "model", "RMSE x̃", "ỹ", "z̃", "tip RMSE x̃", "ỹ", "z̃", "mean point dist.", "max point dist."],
     [[f"{k}", name] + [results[(k, name)][f"rmse_{ax}"] for ax in axes]
      + [results[(k, name)][f"tip_rmse_{ax}"] for ax in axes]
      + [results[(k, name)]["mean_dist"], results[(k, name)]["max_dist"]]
-     for k in (1, 2, 3, 4) for name in ("Shape-NODE", "prior only", "plain NODE")])
+     for k in (1, 2, 3, 4) for name in ("Shape-NODE", "prior only", "plain NODE")], digits=4)
 display(Markdown("**Table I** (mm; ours on the gravity-loaded truth robot, the paper's on its simulator)\n\n" + table1))
 display(Markdown("**Shape-NODE against the prior alone and the plain neural ODE** (mm, same 50 shapes)\n\n" + compare))
 
@@ -289,7 +289,7 @@ for k in (1, 2, 3, 4):
     ax.tick_params(labelsize=6)
     r = results[(k, "Shape-NODE")]
     ax.set_title(f"({'abcd'[k - 1]}) {k} segment{'s' if k > 1 else ''}: RMSE "
-                 f"{r['rmse_x']:.2f}/{r['rmse_y']:.2f}/{r['rmse_z']:.2f} mm", fontsize=8)
+                 f"{r['rmse_x']:.3f}/{r['rmse_y']:.3f}/{r['rmse_z']:.3f} mm", fontsize=8)
 fig.suptitle("Shape-NODE on held-out shapes: truth solid, prediction transparent, prior dotted", fontsize=9)
 fig.tight_layout()
 fig.savefig(FIG / "fig_shape.png", dpi=150)
@@ -324,7 +324,7 @@ for solver, steps in (("lie_euler", 10), ("lie_euler", 40), ("fixed_adams", 10),
                         "adaptive" if n is None else str(n), r["rmse_x"], r["rmse_y"], r["rmse_z"], r["mean_dist"],
                         float(np.median(times) * 1e3)])
 solver_table = markdown_table(["solver", "network evaluations", "RMSE x̃", "ỹ", "z̃", "mean point dist.",
-                               "forward, batch 256, float64 (ms)"], solver_rows)
+                               "forward, batch 256, float64 (ms)"], solver_rows, digits=4)
 display(Markdown(solver_table))
 """)
 
