@@ -187,12 +187,6 @@ class ShapeNODE(nn.Module):
         return (f"segments={self.spec.n_segments}, prior={c.prior}, n_aug={c.n_aug}, solver={c.solver}, "
                 f"steps_per_segment={c.steps_per_segment}")
 
-    def initial_state(self, batch: int) -> torch.Tensor:
-        """``(B, 12 + n_aug)``: the base frame (mount rotation, origin) and ``z = 0``."""
-        top = torch.cat((self.mount, torch.zeros(3, 1, dtype=self.dtype, device=self.device)), 1)
-        y0 = torch.zeros(batch, self.state_dim, dtype=self.dtype, device=self.device)
-        return y0 + torch.cat((top.reshape(12), y0.new_zeros(self.config.n_aug)))
-
     def _prepare(self, actions: torch.Tensor) -> torch.Tensor:
         if not isinstance(actions, torch.Tensor):
             raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
@@ -211,7 +205,7 @@ class ShapeNODE(nn.Module):
         cfg, spec = self.config, self.spec
         bsz, n, k = q.shape[0], spec.n_segments, cfg.points_per_segment
         length, u = segment_curvatures(q, spec)  # (B, n), (B, n, 3)
-        first, *rest = self.layers
+        first = self.layers[0]
         w_state = first.weight[:, :self.state_dim] * self.state_scale  # (H, D)
         w_static = first.weight[:, self.state_dim:self.state_dim + self.in_static]
         w_sigma = first.weight[:, -1]
@@ -232,11 +226,11 @@ class ShapeNODE(nn.Module):
             static = torch.cat((eye_n[j].expand(bsz, n), qn), 1)
             c_j = torch.addmm(first.bias, static, w_static.t())  # (B, H), constant on the segment
             seg_len = length[:, j:j + 1]
-            base = torch.cat((e3, u[:, j]), 1) if cfg.prior else None
-
             if cfg.solver == "lie_euler":
                 rot, pos, z, positions = self._lie_euler(rot, pos, z, c_j, w_sigma, w_lie, u[:, j], seg_len)
             else:
+                base = torch.cat((e3, u[:, j]), 1) if cfg.prior else None
+
                 def field(t: float, y: torch.Tensor, c_j=c_j, seg_len=seg_len, base=base) -> torch.Tensor:
                     o = self._network(t, y, c_j, w_sigma, w_state_t)
                     if base is None:  # plain neural ODE: the network is the whole field
