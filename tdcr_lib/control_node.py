@@ -35,7 +35,10 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from .report import git_commit
 from .robot import Observation
+from .shape_node import NetworkConfig
+from .shape_training import _machine, cosine_schedule
 from .spec import RobotSpec
 
 __all__ = ["ControlNODE", "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "shape_indices"]
@@ -52,7 +55,7 @@ def shape_indices(n_points: int, k: int) -> list[int]:
 
 
 @dataclass(frozen=True)
-class ControlNODEConfig:
+class ControlNODEConfig(NetworkConfig):
     """Architecture of a :class:`ControlNODE` (saved in every checkpoint)."""
 
     horizon: int = 3
@@ -74,21 +77,6 @@ class ControlNODEConfig:
             raise ValueError(f"bad Control-NODE architecture: {self}")
         if not (0 < self.rate <= 1):
             raise ValueError(f"rate must be in (0, 1], got {self.rate}")
-
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["hidden"] = list(self.hidden)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ControlNODEConfig":
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"unknown ControlNODEConfig fields: {unknown}")
-        data = dict(data)
-        if "hidden" in data:
-            data["hidden"] = tuple(int(h) for h in data["hidden"])
-        return cls(**data)
 
 
 class ControlNODE(nn.Module):
@@ -263,14 +251,13 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
     shape_model.eval()
     policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
-    ratio = cfg.lr_final / cfg.lr
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, cfg.iterations) / cfg.iterations)))
+    sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
     gen = torch.Generator().manual_seed(cfg.seed)
     val_gen = torch.Generator().manual_seed(10_000 + cfg.seed)
     val_q0, val_start, val_targets = _sample(spec, shape_model, cfg, 1024, val_gen, dtype, cfg.model.horizon)
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
     best, best_state, window = math.inf, None, []
+    commit = git_commit()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
     bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE", disable=not progress, leave=False)
     carried = None
@@ -303,8 +290,6 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
     history.update(best_val_tip_error_mm=best, seconds_total=elapsed, seconds_per_iteration=elapsed / cfg.iterations)
     if checkpoint is not None:
         from .checkpoint import save_checkpoint
-        from .shape_training import _machine
-        from .report import git_commit
 
         save_checkpoint(checkpoint, policy, "control_node", model_config=cfg.model.to_dict(), spec=spec,
                         metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
@@ -312,7 +297,7 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
                         train_config=cfg.to_dict(),
                         extra={"history": history_plain(history), "machine": _machine(),
                                "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
-                               "git_commit": git_commit()})
+                               "git_commit": commit})
     return policy, history
 
 

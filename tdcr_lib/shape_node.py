@@ -54,8 +54,28 @@ _GENERATORS = torch.tensor([[0, 0, 0, 0, 0, -1, 0, 1, 0],
                             [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=torch.float64)
 
 
+class NetworkConfig:
+    """``to_dict``/``from_dict`` for the frozen config dataclasses of the two networks
+    (``hidden`` is a tuple in the config, a list in a checkpoint)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {name: getattr(self, name) for name in self.__dataclass_fields__}
+        out["hidden"] = list(self.hidden)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]):
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} fields: {unknown}")
+        kwargs = dict(data)
+        if "hidden" in kwargs:
+            kwargs["hidden"] = tuple(int(h) for h in kwargs["hidden"])
+        return cls(**kwargs)
+
+
 @dataclass(frozen=True)
-class ShapeNODEConfig:
+class ShapeNODEConfig(NetworkConfig):
     """Architecture and solver of a :class:`ShapeNODE` (saved in every checkpoint)."""
 
     hidden: tuple[int, ...] = (256, 256)
@@ -103,21 +123,6 @@ class ShapeNODEConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
-    def to_dict(self) -> dict[str, Any]:
-        out = dict(self.__dict__)
-        out["hidden"] = list(self.hidden)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ShapeNODEConfig":
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown ShapeNODEConfig fields: {unknown}")
-        kwargs = dict(data)
-        if "hidden" in kwargs:
-            kwargs["hidden"] = tuple(int(h) for h in kwargs["hidden"])
-        return cls(**kwargs)
 
 
 class ShapeNODE(nn.Module):

@@ -145,6 +145,14 @@ def shape_errors(pred: Shape, truth: Shape) -> dict[str, float]:
     return out
 
 
+def cosine_schedule(opt: torch.optim.Optimizer, lr: float, lr_final: float,
+                    iterations: int) -> torch.optim.lr_scheduler.LambdaLR:
+    """Cosine decay of ``opt``'s learning rate from ``lr`` to ``lr_final`` over ``iterations``."""
+    ratio = lr_final / lr
+    return torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, iterations) / iterations)))
+
+
 def _loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
     d2 = (pred - target).pow(2).sum(-1)
     return d2.mean() if kind == "mse" else torch.sqrt(d2 + 1e-18).mean()
@@ -177,9 +185,7 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     val_a, val_p = tensors(split["val"])
     model = ShapeNODE(spec, config.model, dtype=dtype, device=device, seed=config.seed)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    ratio = config.lr_final / config.lr
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, config.iterations) / config.iterations)))
+    sched = cosine_schedule(opt, config.lr, config.lr_final, config.iterations)
     gen = torch.Generator(device="cpu").manual_seed(config.seed)
     n_train = train_a.shape[0]
     history: dict[str, Any] = {"iteration": [], "train_loss_mm": [], "val_mean_dist_mm": [], "lr": [],
