@@ -33,7 +33,8 @@ def main(argv: list[str] | None = None) -> int:
 
     train = sub.add_parser("train", help="train the study's models and write data/models/ (the shipped files)")
     train.add_argument("kind", choices=["shape_node", "control_node"])
-    train.add_argument("--segments", type=int, nargs="+", default=[1, 2, 3, 4])
+    train.add_argument("--segments", type=int, nargs="+", default=None,
+                       help="robots (default: 1-4 for shape_node, 3 for control_node, as in the paper)")
     train.add_argument("--variants", nargs="+", default=["prior", "plain"], choices=["prior", "plain"],
                        help="prior: the Shape-NODE; plain: the neural-ODE ablation")
     train.add_argument("--iterations", type=int, default=None, help="default: the paper's 10k")
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = ControlTrainConfig()
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
-            for k in args.segments:
+            for k in args.segments or [3]:
                 path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / \
                     pretrained_path("control_node", k).name
                 _, hist = train_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         config = ShapeTrainConfig()
         if args.iterations is not None:
             config = replace(config, iterations=args.iterations)
-        train_study_models(args.segments, variants=args.variants, n_train=args.n_train, config=config,
+        train_study_models(args.segments or [1, 2, 3, 4], variants=args.variants, n_train=args.n_train, config=config,
                            out=args.out)
         return 0
     if args.command == "results":

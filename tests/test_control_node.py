@@ -66,3 +66,27 @@ def test_act_needs_a_shape_model_and_a_tip():
     assert policy.act(obs, torch.zeros(1, 1, 3)).shape == (1, 9)
     with pytest.raises(ValueError, match="rate must be in"):
         ControlNODEConfig(rate=0.0)
+
+
+def test_augmented_state_stays_bounded_over_a_long_run():
+    """The leaky augmented ODE keeps z in [-1, 1] however many steps (the unbounded
+    variant, aug_leak=0, integrates and leaves the training range)."""
+    policy = ControlNODE(SPEC, dtype=torch.float64, seed=3)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.mul_(5.0)
+    args = (torch.zeros(2, 30, dtype=torch.float64), torch.zeros(2, 3, dtype=torch.float64))
+    q = torch.zeros(2, 9, dtype=torch.float64)
+    goal = torch.full((2, 3), 0.1, dtype=torch.float64)
+    z = torch.zeros(2, 4, dtype=torch.float64)
+    z_free = z.clone()
+    free = ControlNODE(SPEC, dtype=torch.float64, seed=3, aug_leak=0.0)
+    free.load_state_dict(policy.state_dict())
+    with torch.no_grad():
+        for _ in range(100):
+            q, z = policy.step(*args, q, goal, z)
+            _, z_free = free.step(*args, torch.zeros(2, 9, dtype=torch.float64), goal, z_free)
+    assert z.abs().max() <= 1.0
+    assert z_free.abs().max() > 5.0
+    with pytest.raises(ValueError, match="aug_leak must be in"):
+        ControlNODEConfig(aug_leak=1.5)

@@ -63,12 +63,15 @@ The policy's state is the action $\mathbf q$ plus augmented dimensions $\mathbf 
 is one Euler step of an ODE in time,
 
 $$\mathbf q_{k} = \Pi_{\mathcal B}\big(\mathbf q_{k-1} + r\,\mathbf b\odot\tanh(\pi_\theta)_{q}\big),\qquad
-\mathbf z_k = \mathbf z_{k-1} + \tanh(\pi_\theta)_z,\qquad
+\mathbf z_k = \tanh(\pi_\theta)_z,\qquad
 \pi_\theta = \pi_\theta(\mathbf P_{k-1}, \mathbf x_{k-1}, \mathbf g_k, \mathbf g_k - \mathbf x_{k-1}, \mathbf q_{k-1}, \mathbf z_{k-1}),$$
 
 with $\mathbf P$ the backbone downsampled to 10 points (from the Shape-NODE), $\mathbf x$ the tip, $\mathbf g_k$
 the next target, $\mathbf b$ the action bounds, $r = 0.15$ the largest change per step and $\Pi_{\mathcal B}$ the clip
-to the bounds (the paper's Tanh outputs scaled to the action bounds). The network is the paper's
+to the bounds (the paper's Tanh outputs scaled to the action bounds). The augmented state is one
+Euler step of the leaky ODE $\dot{\mathbf z} = \tanh(\pi_\theta)_z - \mathbf z$, which keeps it in $[-1, 1]$ over a run of
+any length (a plain $\dot{\mathbf z} = \tanh(\pi_\theta)_z$ drifts out of the range the 3-step training rollouts
+visit, and the tracking error then grows along the run). The network is the paper's
 256@256 MLP. Training rolls the policy out $M$ steps through the frozen Shape-NODE from random reset
 actions toward targets made by perturbing the reached tip, with observation noise
 $\mathcal N(0, 0.33\,\mathrm{mm}^2)$, and minimises eq. 13,
