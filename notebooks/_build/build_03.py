@@ -50,7 +50,7 @@ from tdcr_lib.tracking import track
 FAST = fast_mode()
 RETRAIN = False                             # True: train the paper's 10k iterations here, overwriting the shipped policy
 ITERATIONS = 200 if FAST else (10_000 if RETRAIN else 0)   # 0: use the shipped policy and its recorded training
-N_POINTS = 60 if FAST else 200              # samples per trajectory period
+N_POINTS = 200                              # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 2 if FAST else 5                   # runs per trajectory (paper: 5), noise seeds and start states
 NOISE = 0.00033                             # m, measurement noise of the tip (the paper's training noise)
 SEED = 0
@@ -107,7 +107,7 @@ runs = [("shipped policy", hist)] + ([(f"this run ({ITERATIONS} it.)", run)] if 
 for label, h in runs:
     ax[0].semilogy(h["iteration"], h["loss"], label=label)
     ax[1].semilogy(h["iteration"], h["val_tip_error_mm"], label=label)
-ax[0].set_xlabel("iteration"); ax[0].set_ylabel("eq. 13 loss (mean over 500 iterations)"); ax[0].legend(fontsize=7)
+ax[0].set_xlabel("iteration"); ax[0].set_ylabel("eq. 13 loss (mean between evaluations)"); ax[0].legend(fontsize=7)
 ax[1].set_xlabel("iteration"); ax[1].set_ylabel("validation tip error after M steps (mm)")
 fig.suptitle("Control-NODE training through the Shape-NODE (random targets only)", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_control_training.png", dpi=150); plt.show()
@@ -161,7 +161,7 @@ for n in names:
     for c, r in (("Control-NODE", results[n]), ("Jacobian (prior)", baseline[n])):
         lines.append(f"{n},{c}," + ",".join(f"{r.metrics[k]:.6f}" for k in keys) + f",{N_RUNS},{N_POINTS},{r.seconds_per_step * 1e3:.4f}")
 (FIG / "table_trajectory_tracking.csv").write_text("\n".join(lines) + "\n")
-(FIG / "table_trajectory_tracking.md").write_text("# Table II: trajectory tracking on the truth robot (mm)\n\n" + table2
+_ = (FIG / "table_trajectory_tracking.md").write_text("# Table II: trajectory tracking on the truth robot (mm)\n\n" + table2
                                                   + "\n## Against the Jacobian controller\n\n" + compare)
 """)
 
@@ -216,7 +216,7 @@ start states), {N_POINTS} points per period, z = 120 mm. mm.
 Against a damped-least-squares Jacobian controller on the prior, same loop:
 
 {compare}
-Largest Control-NODE RMSE of any axis: {worst:.3f} mm. One decision (Shape-NODE engine + policy, batch 1): {step_ms:.2f} ms.
+Largest Control-NODE RMSE of any axis: {worst:.3f} mm. One decision (Shape-NODE engine + policy) for the {N_RUNS} runs as one batch: {step_ms:.2f} ms (batch 1: `python -m tdcr_lib bench`).
 Figures: `fig_traj.png`, `fig_control_training.png`. Regenerate: `python -m tdcr_lib reproduce --only 03`.
 '''
 write_section("03_control_node", section)
