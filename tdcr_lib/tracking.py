@@ -42,6 +42,8 @@ class TrackingResult:
     """:func:`tracking_errors` of ``tips`` against ``targets``."""
     seconds_per_step: float = float("nan")
     """Wall time of one policy decision (``act``), mean over the run."""
+    held_steps: int = 0
+    """Steps on which the tip was not measured and the actions were held (policy not asked)."""
 
 
 def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
@@ -68,8 +70,10 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     """Track ``targets (T, 3)`` (m) in closed loop.
 
     The robot is reset to ``start_actions`` (default straight), then ``settle`` steps
-    steer it to ``targets[0]`` (not scored), then one step per reference point. The
-    robot is stopped on the way out, also on an error."""
+    steer it to ``targets[0]`` (not scored), then one step per reference point. A step
+    whose measurement has no tip (a lost marker) holds the current actions without asking
+    the policy; wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a timeout.
+    The robot is stopped on the way out, also on an error or Ctrl-C."""
     ref = torch.as_tensor(np.asarray(targets), dtype=torch.float64)
     if ref.ndim != 2 or ref.shape[1] != 3 or ref.shape[0] < 1:
         raise ValueError(f"targets must be (T, 3) positions in metres, got {tuple(ref.shape)}")
@@ -83,14 +87,17 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         batch = obs.actions.shape[0]
         if hasattr(policy, "reset"):
             policy.reset(obs)
-        tips, measured, acts, shapes, spent = [], [], [], [], 0.0
+        tips, measured, acts, shapes, spent, held, decided = [], [], [], [], 0.0, 0, 0
         n_steps = settle + ref.shape[0]
         for step in tqdm(range(n_steps), disable=not progress, leave=False, desc="tracking"):
             t = max(0, step - settle)
             window = _window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
-            t0 = time.perf_counter()
-            actions = policy.act(obs, window)
-            spent += time.perf_counter() - t0
+            if obs.tip is None:  # the sensor lost the tip: hold, do not ask the policy
+                actions, held = obs.actions, held + 1
+            else:
+                t0 = time.perf_counter()
+                actions = policy.act(obs, window)
+                spent, decided = spent + time.perf_counter() - t0, decided + 1
             robot.apply(actions)
             obs = robot.measure()
             if step >= settle:
@@ -103,4 +110,5 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     tips_a = np.stack(tips, 1)
     return TrackingResult(targets=ref.numpy(), tips=tips_a, measured=np.stack(measured, 1),
                           actions=np.stack(acts, 1), shapes=np.stack(shapes, 1) if shapes else None,
-                          metrics=tracking_errors(tips_a, ref.numpy()), seconds_per_step=spent / n_steps)
+                          metrics=tracking_errors(tips_a, ref.numpy()), seconds_per_step=spent / max(decided, 1),
+                          held_steps=held)

@@ -1,0 +1,337 @@
+"""The hardware layer without hardware: the serial protocol against a fake firmware on a
+pseudo-terminal (real pyserial on the host side), the safety layer, calibration files
+and chessboard calibration on synthetic views."""
+
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import RobotSpec
+from tdcr_lib.hardware import (CalibrationError, CameraIntrinsics, CameraSource, HardwareConfig, HardwareRobot,
+                               MarkerLostError, MotorError, MotorMap, MotorProtocolError, MotorTimeoutError,
+                               RigidTransform, SafetyError, SafetyLayer, TendonMotorDriver, calibrate_chessboard,
+                               connect, fit_rigid_transform, logitech_like)
+from tdcr_lib.hardware.fake_firmware import FakeFirmware
+from tdcr_lib.hardware.protocol import ProtocolError, crc16, decode, encode
+from tdcr_lib.robot import Observation, Robot, SimRobot
+from tdcr_lib.tracking import track
+
+SPEC = RobotSpec.paper(3)
+B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
+
+
+# ---------------------------------------------------------------- protocol
+def test_frames_round_trip_and_bad_frames_are_named():
+    assert crc16(b"123456789") == 0x29B1
+    frame = encode("MOVE", 17, 0, 1500, -1500)
+    assert frame.startswith(b"MOVE 17 0 1500 -1500*") and frame.endswith(b"\n")
+    assert decode(frame) == ("MOVE", 17, ["0", "1500", "-1500"])
+    assert decode(frame[:-1] + b"\r\n")[0] == "MOVE"
+    with pytest.raises(ProtocolError, match="no newline"):
+        decode(frame[:-1])
+    with pytest.raises(ProtocolError, match="bad checksum"):
+        decode(frame.replace(b"1500 ", b"1501 ", 1))
+    with pytest.raises(ProtocolError, match="no '\\*XXXX' checksum"):
+        decode(b"ACK 3\n")
+    with pytest.raises(ProtocolError, match="non-integer sequence"):
+        body = b"ACK x"
+        decode(body + b"*%04X\n" % crc16(body))
+    with pytest.raises(ValueError, match="sequence number"):
+        encode("PING", 70000)
+
+
+# ---------------------------------------------------------------- driver vs fake firmware
+def test_driver_moves_reads_and_stops_on_close():
+    with FakeFirmware(9) as fw:
+        with TendonMotorDriver(fw.port, 9) as drv:
+            assert drv.version == "fake-1.0"
+            drv.move([10, -20, 30, 0, 0, 0, 0, 0, 5])
+            assert fw.moving and drv.read() == [10, -20, 30, 0, 0, 0, 0, 0, 5]
+        assert fw.log[-1] == "STOP" and not fw.moving and drv.stopped
+
+
+@pytest.mark.parametrize("fault,error,message", [
+    ("bad_checksum", MotorProtocolError, "bad checksum"),
+    ("malformed", MotorProtocolError, "checksum"),
+    ("truncated", MotorTimeoutError, "incomplete reply"),
+    ("wrong_seq", MotorProtocolError, "does not answer MOVE"),
+    ("refuse", MotorError, "error 5 \\(motor fault\\)"),
+    ("silent", MotorTimeoutError, "no reply from .* to MOVE"),
+])
+def test_every_line_fault_is_a_clear_error_and_leaves_the_motors_commanded_to_stop(fault, error, message):
+    with FakeFirmware(9, fault=fault, fault_on=("MOVE",), fault_after=1) as fw:
+        drv = TendonMotorDriver(fw.port, 9, timeout=0.1)
+        drv.move([1] * 9)  # the first MOVE is clean
+        assert fw.moving
+        with pytest.raises(error, match=message):
+            drv.move([2] * 9)
+        assert fw.log[-1] == "STOP" and not fw.moving and drv.stopped
+
+
+def test_a_silent_port_times_out_and_the_firmware_watchdog_stops_the_motors():
+    with FakeFirmware(9, fault="silent", fault_on=("READ", "STOP"), watchdog_s=0.15) as fw:
+        drv = TendonMotorDriver(fw.port, 9, timeout=0.1)
+        drv.move([3] * 9)
+        with pytest.raises(MotorTimeoutError, match="no reply .* to READ"):
+            drv.read()
+        assert fw.log[-1] == "STOP" and not fw.moving  # STOP was commanded (and executed)
+        assert not drv.stopped  # ... but could not be acknowledged
+        with pytest.raises(MotorTimeoutError):
+            drv.stop()
+    with FakeFirmware(9, watchdog_s=0.1) as fw:  # the host goes quiet mid-motion
+        drv = TendonMotorDriver(fw.port, 9, timeout=0.1)
+        drv.move([4] * 9)
+        time.sleep(0.35)
+        assert not fw.moving and fw.watchdog_trips == 1
+
+
+def test_no_firmware_at_all_and_a_wrong_channel_count():
+    master, slave = os.openpty()
+    try:
+        with pytest.raises(MotorTimeoutError, match="no reply from .* to PING"):
+            TendonMotorDriver(os.ttyname(slave), 9, timeout=0.1)
+    finally:
+        os.close(master), os.close(slave)
+    with pytest.raises(MotorError, match="cannot open serial port"):
+        TendonMotorDriver("/dev/does-not-exist", 9)
+    with FakeFirmware(6) as fw:
+        with pytest.raises(MotorError, match="drives 6 channels, expected 9"):
+            TendonMotorDriver(fw.port, 9)
+
+
+def test_motor_map(tmp_path):
+    m = MotorMap.identity(9, limit_um=20_000)
+    assert m.channels(np.full(9, 0.001)) == [1000] * 9
+    assert np.allclose(m.actions([1000] * 9), 0.001)
+    with pytest.raises(MotorError, match="channel 0 target 30000 um is outside its travel"):
+        m.channels(np.r_[0.03, np.zeros(8)])
+    again = MotorMap.load(m.save(tmp_path / "map.json"))
+    assert again == m
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ValueError, match="cannot read a motor map"):
+        MotorMap.load(tmp_path / "bad.json")
+
+
+# ---------------------------------------------------------------- safety layer
+class CountingSim(SimRobot):
+    def __init__(self, *a, lose=(), **k):
+        super().__init__(*a, **k)
+        self.stops, self.applied, self.lose = 0, [], set(lose)
+
+    def stop(self):
+        self.stops += 1
+
+    def apply(self, actions):
+        self.applied.append(torch.as_tensor(actions).clone())
+        super().apply(actions)
+
+    def measure(self):
+        obs = super().measure()
+        if self._steps in self.lose:
+            return Observation(tip=None, points=None, actions=obs.actions, time=obs.time)
+        return obs
+
+
+def test_safety_clamps_and_rate_limits_with_reports():
+    robot = CountingSim(SPEC)
+    with SafetyLayer(robot, max_step=0.1) as safe:
+        safe.reset()
+        safe.apply(B * 0.05)  # within the rate limit
+        safe.apply(B * 2.0)  # out of bounds and too fast
+        assert torch.allclose(robot.applied[-1], B * 0.15)
+        kinds = safe.summary()
+        assert kinds["clamp"] == 1 and kinds["rate_limit"] == 1
+        assert "clamped to" in [e for e in safe.events if e.kind == "clamp"][0].detail
+    assert robot.stops == 1  # the context manager stopped it
+
+
+@pytest.mark.parametrize("bad,match", [(torch.full((1, 9), float("nan")), "non-finite action nan"),
+                                       (torch.zeros(1, 7), "actions must have shape")])
+def test_safety_refuses_nan_and_wrong_shapes_and_stops(bad, match):
+    robot = CountingSim(SPEC)
+    safe = SafetyLayer(robot)
+    safe.reset()
+    with pytest.raises(SafetyError, match=match):
+        safe.apply(bad)
+    assert robot.stops == 1 and len(robot.applied) == 0
+
+
+def test_lost_marker_holds_then_stops():
+    robot = CountingSim(SPEC, dt=0.5, lose={2, 3, 4, 5, 6})
+    safe = SafetyLayer(robot, lost_timeout=1.0)
+    safe.reset()
+    step = B * 0.01
+    safe.apply(step)
+    assert safe.measure().tip is not None
+    safe.apply(step * 2)  # step 2: lost from here
+    assert safe.measure().tip is None and safe.marker_lost
+    safe.apply(step * 3)  # held: the command is ignored
+    assert torch.allclose(robot.applied[-1], step * 2)
+    safe.measure()  # t = 1.5 s: lost for 0.5 s
+    safe.apply(step * 4)
+    safe.measure()  # lost for 1.0 s: still within the timeout
+    safe.apply(step * 5)
+    with pytest.raises(MarkerLostError, match="not measured for 1.50 s"):
+        safe.measure()
+    assert robot.stops == 1 and safe.summary()["hold"] == 3
+
+
+def test_marker_found_again_resumes():
+    robot = CountingSim(SPEC, dt=0.5, lose={1})
+    safe = SafetyLayer(robot, lost_timeout=1.0)
+    safe.reset()
+    safe.apply(B * 0.01)
+    assert safe.measure().tip is None
+    safe.apply(B * 0.02)  # held
+    assert safe.measure().tip is not None and not safe.marker_lost
+    safe.apply(B * 0.03)
+    assert torch.allclose(robot.applied[-1], B * 0.03)
+    assert "marker_found" in safe.summary()
+
+
+def test_implausible_tip_counts_as_lost():
+    class Far(CountingSim):
+        def measure(self):
+            obs = super().measure()
+            return Observation(tip=torch.full((1, 3), 5.0, dtype=torch.float64), points=None,
+                               actions=obs.actions, time=obs.time)
+
+    safe = SafetyLayer(Far(SPEC))
+    assert safe.reset().tip is None and safe.summary()["implausible_tip"] == 1
+
+
+# ---------------------------------------------------------------- hardware robot, end to end with a fake rig
+class StillCamera(CameraSource):
+    """Frames of the twin at fixed poses would need pybullet; a blank frame: the marker is
+    never seen (the lost-marker path)."""
+
+    width, height = 640, 480
+
+    def __init__(self):
+        self.closed = False
+
+    def read(self):
+        return np.full((480, 640, 3), 255, np.uint8), time.monotonic()
+
+    def close(self):
+        self.closed = True
+
+
+def _files(tmp_path, port):
+    logitech_like().save(tmp_path / "cam.json")
+    RigidTransform(np.eye(3), np.zeros(3)).save(tmp_path / "base.json")
+    cfg = {"port": port, "intrinsics": "cam.json", "camera_to_base": "base.json", "dt": 0.01, "settle_s": 0.0,
+           "lost_timeout": 0.05, "timeout": 0.1}
+    (tmp_path / "robot.json").write_text(json.dumps(cfg))
+    return tmp_path / "robot.json"
+
+
+def test_connect_runs_the_rig_and_ctrl_c_stops_the_motors(tmp_path):
+    class Interrupting:
+        def act(self, obs, targets):
+            raise KeyboardInterrupt
+
+    with FakeFirmware(9) as fw:
+        safe = connect(_files(tmp_path, fw.port), SPEC, camera=StillCamera())
+        assert isinstance(safe.robot, HardwareRobot)
+        with pytest.raises(MarkerLostError):  # a blank camera: hold, then stop
+            track(Interrupting(), safe, np.array([[0.0, 0.0, 0.15]] * 20), settle=0)
+        assert fw.log[-1] == "STOP" and not fw.moving
+
+    class FixedTracker:  # the marker always seen at the straight pose
+        def detect(self, frame):
+            return type("Detection", (), {"tip": np.array([0.0, 0.0, 0.15])})()
+
+    with FakeFirmware(9) as fw:
+        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01,
+                              settle_s=0.0)
+        with pytest.raises(KeyboardInterrupt):
+            track(Interrupting(), SafetyLayer(robot), np.array([[0.0, 0.0, 0.15]] * 5), settle=0)
+        assert fw.log[-2:] == ["MOVE", "STOP"] and not fw.moving  # reset moved, Ctrl-C stopped
+
+
+def test_hardware_config_errors(tmp_path):
+    (tmp_path / "c.json").write_text(json.dumps({"port": "x", "intrinsics": "a", "camera_to_base": "b", "speed": 3}))
+    with pytest.raises(ValueError, match="unknown key\\(s\\) \\['speed'\\]"):
+        HardwareConfig.load(tmp_path / "c.json")
+    (tmp_path / "d.json").write_text(json.dumps({"port": "x"}))
+    with pytest.raises(ValueError, match="missing required key"):
+        HardwareConfig.load(tmp_path / "d.json")
+
+
+# ---------------------------------------------------------------- calibration
+def test_calibration_files_round_trip_and_corrupt_files_are_named(tmp_path):
+    cam = logitech_like()
+    again = CameraIntrinsics.load(cam.save(tmp_path / "cam.json"))
+    assert np.array_equal(again.K, cam.K) and again.image_size == (640, 480)
+    tf = RigidTransform(np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]), np.array([0.1, 0.2, 0.3]))
+    back = RigidTransform.load(tf.save(tmp_path / "tf.json"))
+    assert np.allclose(back.apply([1, 2, 3]), tf.apply([1, 2, 3]))
+    assert np.allclose(tf.inverse().apply(tf.apply([1, 2, 3])), [1, 2, 3])
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(CalibrationError, match="not valid JSON"):
+        CameraIntrinsics.load(tmp_path / "bad.json")
+    with pytest.raises(CalibrationError, match="is not a camera_intrinsics file"):
+        CameraIntrinsics.load(tmp_path / "tf.json")
+    data = json.loads((tmp_path / "cam.json").read_text())
+    data["K"] = [[1, 0], [0, 1]]
+    (tmp_path / "k.json").write_text(json.dumps(data))
+    with pytest.raises(CalibrationError, match="K has shape \\(2, 2\\)"):
+        CameraIntrinsics.load(tmp_path / "k.json")
+    data = json.loads((tmp_path / "tf.json").read_text())
+    data["R"] = [[1, 0, 0], [0, 1, 0], [0, 0, 2]]
+    (tmp_path / "r.json").write_text(json.dumps(data))
+    with pytest.raises(CalibrationError, match="not a rotation"):
+        RigidTransform.load(tmp_path / "r.json")
+    with pytest.raises(CalibrationError, match="does not exist"):
+        RigidTransform.load(tmp_path / "none.json")
+
+
+def test_fit_rigid_transform_recovers_a_known_pose():
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("xyz", [20, -35, 110], degrees=True).as_matrix()
+    tf = RigidTransform(R, np.array([0.05, -0.02, 0.36]))
+    pts = np.random.default_rng(0).uniform(-0.1, 0.1, (12, 3))
+    fit, rms = fit_rigid_transform(pts, tf.apply(pts))
+    assert rms < 1e-12 and np.allclose(fit.R, R) and np.allclose(fit.t, tf.t)
+    with pytest.raises(CalibrationError, match="collinear"):
+        fit_rigid_transform(np.outer(np.arange(4), [1, 0, 0.0]), np.outer(np.arange(4), [0, 1, 0.0]))
+
+
+def _chessboard_views(K, pattern=(9, 6), square=0.02, n=10, seed=0):
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    px = 40  # board texture: pixels per square, one square of margin
+    cols, rows = pattern[0] + 1, pattern[1] + 1
+    board = np.full(((rows + 2) * px, (cols + 2) * px), 255, np.uint8)
+    for r in range(rows):
+        for c in range(cols):
+            if (r + c) % 2 == 0:
+                board[(r + 1) * px:(r + 2) * px, (c + 1) * px:(c + 2) * px] = 0
+    # board pixel (u, v) -> board metres, the first inner corner at the origin
+    S = np.array([[square / px, 0, -2 * square], [0, square / px, -2 * square], [0, 0, 1]])
+    rng = np.random.default_rng(seed)
+    views = []
+    for _ in range(n):
+        R = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3), degrees=True).as_matrix()
+        t = np.array([rng.uniform(-0.06, -0.02), rng.uniform(-0.05, -0.02), rng.uniform(0.3, 0.4)])
+        H = K @ np.column_stack([R[:, 0], R[:, 1], t]) @ S
+        img = cv2.warpPerspective(board, H, (640, 480), flags=cv2.INTER_AREA, borderValue=255)
+        views.append(img)
+    return views
+
+
+def test_chessboard_calibration_recovers_the_intrinsics():
+    K = np.array([[610.0, 0, 322.0], [0, 605.0, 236.0], [0, 0, 1]])
+    cam = calibrate_chessboard(_chessboard_views(K), (9, 6), 0.02)
+    assert cam.rms_px < 0.5
+    assert abs(cam.K[0, 0] - 610) / 610 < 0.01 and abs(cam.K[1, 1] - 605) / 605 < 0.01
+    assert abs(cam.K[0, 2] - 322) < 3 and abs(cam.K[1, 2] - 236) < 3
+    with pytest.raises(CalibrationError, match="found in 0 of 2 images"):
+        calibrate_chessboard([np.full((480, 640), 255, np.uint8)] * 2)

@@ -1,0 +1,70 @@
+"""The digital twin: the rendered camera and the tracker against the known tip, the
+marker occluded (dropout through the safety layer), and the closed loop with the camera."""
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import RobotSpec
+from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.hardware import MarkerLostError, SafetyLayer
+from tdcr_lib.sim import TwinRobot, TwinScene, camera_looking_at
+from tdcr_lib.tracking import track
+
+SPEC = RobotSpec.paper(3)
+BOUNDS = np.asarray(SPEC.action_bounds)
+
+
+@pytest.fixture(scope="module")
+def twin():
+    robot = TwinRobot(SPEC, seed=0)
+    yield robot
+    robot.close()
+
+
+def test_camera_pose_helper_and_render_intrinsics():
+    tf = camera_looking_at((0, 0, 0.36), (0, 0, 0))
+    assert np.allclose(tf.R, [[1, 0, 0], [0, -1, 0], [0, 0, -1]]) and np.allclose(tf.t, [0, 0, 0.36])
+    K = TwinScene.render_intrinsics((640, 480), 600.0, 2).K
+    assert K[0, 2] == 319.75 and K[1, 2] == 239.25
+    with pytest.raises(ValueError, match="parallel"):
+        camera_looking_at((0, 0, 1), (0, 0, 0), up=(0, 0, 1))
+
+
+def test_tracker_median_error_under_1mm_across_the_workspace(twin):
+    """Rendered 640x480 frames at 40 random poses (actions uniform within 30 % of the
+    bounds): the tracked tip against the true tip."""
+    rng = np.random.default_rng(7)
+    errors, missed = [], 0
+    for _ in range(40):
+        twin.reset(torch.from_numpy(rng.uniform(-0.3, 0.3, (1, 9)) * BOUNDS))
+        obs = twin.measure()
+        if obs.tip is None:
+            missed += 1
+            continue
+        errors.append(float((obs.tip - twin.shape.tip).norm()) * 1e3)
+    assert missed <= 8, f"marker missed in {missed} of 40 frames"
+    assert np.median(errors) < 1.0, f"median tip error {np.median(errors):.3f} mm"
+
+
+def test_occluded_marker_is_held_then_stopped_by_the_safety_layer(twin):
+    safe = SafetyLayer(twin, lost_timeout=1.0)  # dt 0.5 s
+    obs = safe.reset()
+    assert obs.tip is not None
+    twin.scene.occlude(True)
+    try:
+        held = safe.robot.shape.tip.clone()
+        with pytest.raises(MarkerLostError, match="not measured for 1.50 s"):
+            track(JacobianPolicy(SPEC), safe, np.array([[0.03, 0.0, 0.12]] * 10), settle=0)
+        assert torch.equal(twin.shape.tip, held)  # nothing moved while the marker was lost
+        assert safe.summary()["hold"] >= 2
+    finally:
+        twin.scene.occlude(False)
+    assert twin.measure().tip is not None
+
+
+def test_closed_loop_with_the_camera(twin):
+    ref = np.stack([0.03 * np.cos(np.linspace(0, 1, 8)), 0.03 * np.sin(np.linspace(0, 1, 8)), np.full(8, 0.12)], 1)
+    res = track(JacobianPolicy(SPEC), SafetyLayer(twin, max_step=0.3), ref, settle=8)
+    assert res.held_steps == 0
+    assert res.metrics["mean_dist"] < 3.0, res.metrics
