@@ -2,22 +2,30 @@
 
 The package face: the robot spec, the two rod models (the kinematic prior and the
 tendon-mechanics truth), shape datasets, the Shape-NODE and its training, the
-pretrained-model loader and the study runner.
+Control-NODE and its training, the robot interface with the simulated robot and the
+closed loop, the pretrained-model loader and the study runner. The hardware layer is
+:mod:`tdcr_lib.hardware`, the PyBullet twin :mod:`tdcr_lib.sim`.
 """
 
 __version__ = "0.1.0"
 
+from . import trajectories
 from .checkpoint import CheckpointError, load_checkpoint, load_pretrained
+from .control_node import ControlNODE, ControlNODEConfig, ControlTrainConfig, train_control_node
 from .data import DatasetError, ShapeDataset, load_dataset, make_dataset
 from .prior import prior_shape
 from .report import fast_mode
+from .robot import Observation, Robot, RobotError, SimRobot
 from .shape import Shape
 from .shape_node import ShapeNODE, ShapeNODEConfig
 from .shape_training import ShapeTrainConfig, shape_errors, train_shape_node
 from .spec import RobotSpec, check_actions
+from .tracking import TrackingResult, track
 from .truth import solve_rod, tendon_tensions, truth_shape
 
 __all__ = ["RobotSpec", "Shape", "prior_shape", "truth_shape", "solve_rod", "tendon_tensions",
            "make_dataset", "load_dataset", "ShapeDataset", "DatasetError", "check_actions",
            "fast_mode", "ShapeNODE", "ShapeNODEConfig", "ShapeTrainConfig", "train_shape_node",
-           "shape_errors", "load_pretrained", "load_checkpoint", "CheckpointError", "__version__"]
+           "shape_errors", "load_pretrained", "load_checkpoint", "CheckpointError", "ControlNODE",
+           "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "Observation", "Robot", "RobotError",
+           "SimRobot", "track", "TrackingResult", "trajectories", "__version__"]

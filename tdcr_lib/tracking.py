@@ -48,9 +48,14 @@ class TrackingResult:
 
 def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
     """Per-axis RMSE and STD (of the signed error) in mm, pooled over robots and steps,
-    and the mean and max Euclidean error. ``tips (B, T, 3)``, ``targets (T, 3)``."""
+    and the mean and max Euclidean error. ``tips (B, T, 3)``, ``targets (T, 3)``; steps
+    with NaN tips (not measured) are left out."""
     err = (np.asarray(tips) - np.asarray(targets)[None]) * 1e3
     flat = err.reshape(-1, 3)
+    flat = flat[np.isfinite(flat).all(1)]  # steps without a measurement (hardware, lost marker)
+    if flat.shape[0] == 0:
+        return {**{f"{k}_{ax}": float("nan") for k in ("rmse", "std") for ax in "xyz"},
+                "mean_dist": float("nan"), "max_dist": float("nan")}
     out = {}
     for i, ax in enumerate("xyz"):
         out[f"rmse_{ax}"] = float(np.sqrt(np.mean(flat[:, i] ** 2)))
@@ -102,7 +107,10 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
             obs = robot.measure()
             if step >= settle:
                 true_shape = getattr(robot, "shape", None)
-                tips.append((true_shape.tip if true_shape is not None else obs.tip).numpy())
+                if true_shape is not None:
+                    tips.append(true_shape.tip.numpy())
+                else:  # hardware: the measured tip, NaN where the sensor lost it
+                    tips.append(obs.tip.numpy() if obs.tip is not None else np.full((batch, 3), np.nan))
                 measured.append(obs.tip.numpy() if obs.tip is not None else np.full((batch, 3), np.nan))
                 acts.append(obs.actions.numpy())
                 if true_shape is not None:

@@ -90,3 +90,18 @@ def test_augmented_state_stays_bounded_over_a_long_run():
     assert z_free.abs().max() > 5.0
     with pytest.raises(ValueError, match="aug_leak must be in"):
         ControlNODEConfig(aug_leak=1.5)
+
+
+def test_the_shipped_policy_loads_and_tracks_on_the_truth_robot():
+    """data/models/control_node_3seg.pt: loaded with weights_only, its recorded training
+    (the paper's 10k iterations) and a short closed-loop arc on the truth robot."""
+    import tdcr_lib
+
+    policy = tdcr_lib.load_pretrained("control_node", n_segments=3)
+    meta = policy.checkpoint_metadata
+    assert meta["train_config"]["iterations"] == 10_000 and meta["model_config"]["horizon"] == 3
+    assert meta["metrics"]["best_val_tip_error_mm"] < 1.0
+    policy.shape_model = tdcr_lib.load_pretrained("shape_node", n_segments=3).inference_engine()
+    ref = tr.circle(200)[:40]
+    res = tdcr_lib.track(policy, tdcr_lib.SimRobot(SPEC, noise=0.00033, seed=5), ref)
+    assert max(res.metrics[f"rmse_{a}"] for a in "xyz") < 1.0, res.metrics

@@ -59,11 +59,11 @@ from tdcr_lib.tracking import track
 BACKEND = "twin"                        # "twin" or "hardware"
 CONFIG = "robot.json"                   # hardware only: serial port, camera, calibration files
 FAST = fast_mode()
-N_POINTS = 60 if FAST else 200          # samples per trajectory period
+N_POINTS = 200                          # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 1 if FAST else 5               # runs per trajectory (paper: 5): camera-noise seeds and start states
 N_TRACKER = 20 if FAST else 200         # random poses for the tracker accuracy
 PAYLOADS_G = (0, 5, 10, 15, 20)         # paper: 5-20 g, plus none
-HELIX_POINTS = 80 if FAST else 300
+HELIX_POINTS = 300                      # helix samples (two turns)
 SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
@@ -110,7 +110,7 @@ code(r"""
 if BACKEND == "twin":
     twin = TwinRobot(spec, seed=SEED)
     bounds = np.asarray(spec.action_bounds)
-    show = torch.tensor([[0.01, 0.006, -0.003, 0.0, 0.004, 0.002, 0.0, -0.003, 0.004]], dtype=torch.float64)
+    show = torch.tensor([[0.0, 0.004, -0.002, 0.0, 0.003, 0.001, 0.0, -0.002, 0.003]], dtype=torch.float64)
     twin.reset(show)
     obs = twin.measure()
     frame = twin.tracker.draw(twin.last_frame, twin.last_detection)
