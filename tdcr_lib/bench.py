@@ -185,9 +185,53 @@ def bench_control_node(fast: bool) -> list[tuple]:
     return rows
 
 
+def bench_twin(fast: bool) -> list[tuple]:
+    """The camera-in-the-loop step on the digital twin: render a 640x480 frame, track the
+    marker, decide (shipped Control-NODE with the Shape-NODE engine), apply (truth solve and
+    scene update); and its parts."""
+    from .checkpoint import load_pretrained
+    from .hardware import SafetyLayer
+    from .sim import TwinRobot
+    from .trajectories import circle
+
+    spec = RobotSpec.paper(3)
+    robot = TwinRobot(spec, seed=0)
+    try:
+        policy = load_pretrained("control_node", n_segments=3)
+        policy.shape_model = load_pretrained("shape_node", n_segments=3).inference_engine()
+    except Exception:  # no shipped models: time an untrained policy (same cost)
+        from .control_node import ControlNODE
+        from .shape_node import ShapeNODE
+
+        policy = ControlNODE(spec, seed=0)
+        policy.shape_model = ShapeNODE(spec, solver="lie_euler", seed=0).inference_engine()
+    safe = SafetyLayer(robot)
+    obs = safe.reset()
+    ref = torch.as_tensor(circle(200))
+    n = 40 if fast else 200
+    frame = robot.scene.render()
+    render = _median_time(robot.scene.render, 11 if fast else 51)
+    detect = _median_time(lambda: robot.tracker.detect(frame), 11 if fast else 51)
+    times = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        goal = ref[[min(k + i, 199) for i in range(3)]].unsqueeze(0)
+        actions = policy.act(obs, goal) if obs.tip is not None else obs.actions
+        safe.apply(actions)
+        obs = safe.measure()
+        times.append(time.perf_counter() - t0)
+    robot.close()
+    step = float(np.median(times))
+    return [_row("twin: render one 640x480 frame (tiny renderer, blur, noise)", render * 1e3, None),
+            _row("twin: ArucoTracker.detect on that frame", detect * 1e3, None),
+            ("twin: whole loop step (decide, apply, render, detect), circle", 1.0 / step, "Hz", "> 30",
+             "yes" if 1.0 / step > 30 else "NO")]
+
+
 BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior,
                                                        "shape_node": bench_shape_node,
-                                                       "control_node": bench_control_node}
+                                                       "control_node": bench_control_node,
+                                                       "twin": bench_twin}
 
 
 def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None,
