@@ -5,6 +5,7 @@ and chessboard calibration on synthetic views."""
 import json
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -252,6 +253,22 @@ def test_connect_runs_the_rig_and_ctrl_c_stops_the_motors(tmp_path):
         with pytest.raises(KeyboardInterrupt):
             track(Interrupting(), SafetyLayer(robot), np.array([[0.0, 0.0, 0.15]] * 5), settle=0)
         assert fw.log[-2:] == ["MOVE", "STOP"] and not fw.moving  # reset moved, Ctrl-C stopped
+
+
+def test_connect_builds_the_cube_tracker(tmp_path):
+    path = _files(tmp_path, "unused")
+    cfg = json.loads(path.read_text())
+    cfg.update(marker_layout="cube", cube_side=0.028)
+    path.write_text(json.dumps(cfg))
+    with FakeFirmware(9) as fw:
+        safe = connect(replace(HardwareConfig.load(path), port=fw.port), SPEC, camera=StillCamera())
+        assert sorted(safe.robot.tracker.markers) == [0, 1, 2, 3, 4, 5]
+        safe.robot.close()
+        assert fw.log[-1] == "STOP"
+    cfg["marker_layout"] = "ring"
+    path.write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="marker_layout must be"):
+        connect(path, SPEC, camera=StillCamera())
 
 
 def test_hardware_config_errors(tmp_path):

@@ -28,7 +28,7 @@ import torch
 
 from ..robot import Observation, Robot, RobotError
 from ..spec import RobotSpec, check_actions
-from .aruco import ArucoTracker
+from .aruco import ArucoTracker, cube_markers
 from .calibration import CameraIntrinsics, RigidTransform
 from .camera import CameraSource, OpenCVCamera
 from .motors import MotorError, MotorMap, TendonMotorDriver
@@ -149,6 +149,12 @@ class HardwareConfig:
     motor_map: str | None = None
     """:meth:`MotorMap.save` file; default one channel per action, micrometres."""
     marker_length: float = 0.02
+    """Side of each marker's black square (m)."""
+    marker_layout: str = "single"
+    """``"single"``: one marker, id ``marker_id``, the tip at ``tip_offset`` in its frame;
+    ``"cube"``: six markers (ids ``marker_id`` .. ``marker_id + 5``) on a cube of edge
+    ``cube_side`` centred on the tip, as :func:`~.aruco.cube_markers` lays them out."""
+    cube_side: float = 0.028
     marker_id: int = 0
     dictionary: str = "DICT_4X4_50"
     tip_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -186,8 +192,11 @@ def connect(config: str | Path | HardwareConfig, spec: RobotSpec | None = None, 
     cfg = config if isinstance(config, HardwareConfig) else HardwareConfig.load(config)
     spec = spec or RobotSpec.paper(cfg.n_segments)
     intrinsics = CameraIntrinsics.load(cfg.intrinsics)
+    if cfg.marker_layout not in ("single", "cube"):
+        raise ValueError(f"marker_layout must be 'single' or 'cube', got {cfg.marker_layout!r}")
+    markers = cube_markers(cfg.cube_side, cfg.marker_id) if cfg.marker_layout == "cube" else None
     tracker = ArucoTracker(intrinsics, marker_length=cfg.marker_length, marker_id=cfg.marker_id,
-                           dictionary=cfg.dictionary, tip_offset=cfg.tip_offset,
+                           dictionary=cfg.dictionary, tip_offset=cfg.tip_offset, markers=markers,
                            camera_to_base=RigidTransform.load(cfg.camera_to_base))
     motor_map = MotorMap.load(cfg.motor_map) if cfg.motor_map else MotorMap.identity(spec.n_actions)
     drv = driver or TendonMotorDriver(cfg.port, motor_map.n_channels, baudrate=cfg.baudrate, timeout=cfg.timeout)
