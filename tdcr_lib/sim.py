@@ -79,7 +79,7 @@ class TwinScene:
         self.intrinsics = self.render_intrinsics(image_size, focal_px, self.supersample)
         self.camera_to_base = camera_to_base or camera_looking_at((0.0, 0.0, 0.36), (0.0, 0.0, 0.0))
         self._rng = np.random.default_rng(seed)
-        self.tracker_kwargs = dict(marker_length=marker_length, marker_id=marker_id, dictionary=dictionary)
+        self.dictionary = dictionary
         self._p = BulletClient(connection_mode=pybullet.DIRECT)
         self._pb = pybullet
         self._tmp = tempfile.TemporaryDirectory(prefix="tdcr_twin_")
@@ -149,7 +149,7 @@ class TwinScene:
 
     def tracker(self, **overrides) -> ArucoTracker:
         """An :class:`ArucoTracker` for this scene's camera and marker cube."""
-        kw = dict(marker_length=self.marker_length, dictionary=self.tracker_kwargs["dictionary"],
+        kw = dict(marker_length=self.marker_length, dictionary=self.dictionary,
                   markers=self.markers, camera_to_base=self.camera_to_base)
         kw.update(overrides)
         return ArucoTracker(self.intrinsics, **kw)
@@ -208,6 +208,12 @@ class TwinScene:
         body = self._p.createMultiBody(0, -1, vis, basePosition=list(map(float, centre)))
         self._obstacles.append(body)
         return body
+
+    def clear_obstacles(self) -> None:
+        """Remove every obstacle added by :meth:`add_sphere`."""
+        for body in self._obstacles:
+            self._p.removeBody(body)
+        self._obstacles = []
 
     def occlude(self, on: bool = True) -> None:
         """Put (or take away) a card between the camera and the workspace: the marker is not seen."""

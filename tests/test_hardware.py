@@ -222,6 +222,13 @@ class StillCamera(CameraSource):
         self.closed = True
 
 
+class FixedTracker:
+    """The marker always seen at the straight pose."""
+
+    def detect(self, frame):
+        return type("Detection", (), {"tip": np.array([0.0, 0.0, 0.15])})()
+
+
 def _files(tmp_path, port):
     logitech_like().save(tmp_path / "cam.json")
     RigidTransform(np.eye(3), np.zeros(3)).save(tmp_path / "base.json")
@@ -242,10 +249,6 @@ def test_connect_runs_the_rig_and_ctrl_c_stops_the_motors(tmp_path):
         with pytest.raises(MarkerLostError):  # a blank camera: hold, then stop
             track(Interrupting(), safe, np.array([[0.0, 0.0, 0.15]] * 20), settle=0)
         assert fw.log[-1] == "STOP" and not fw.moving
-
-    class FixedTracker:  # the marker always seen at the straight pose
-        def detect(self, frame):
-            return type("Detection", (), {"tip": np.array([0.0, 0.0, 0.15])})()
 
     with FakeFirmware(9) as fw:
         robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01,
@@ -352,3 +355,27 @@ def test_chessboard_calibration_recovers_the_intrinsics():
     assert abs(cam.K[0, 2] - 322) < 3 and abs(cam.K[1, 2] - 236) < 3
     with pytest.raises(CalibrationError, match="found in 0 of 2 images"):
         calibrate_chessboard([np.full((480, 640), 255, np.uint8)] * 2)
+
+
+def test_camera_sources_name_what_is_missing(tmp_path):
+    from tdcr_lib.hardware import CameraError, OpenCVCamera, VideoFileCamera
+
+    with pytest.raises(CameraError, match="does not exist"):
+        VideoFileCamera(tmp_path / "none.avi")
+    (tmp_path / "junk.avi").write_bytes(b"not a video")
+    with pytest.raises(CameraError, match="cannot decode video file"):
+        VideoFileCamera(tmp_path / "junk.avi")
+    with pytest.raises(CameraError, match="cannot open camera"):
+        OpenCVCamera(str(tmp_path / "no_such_stream.mjpg"))
+
+
+def test_a_target_outside_the_travel_stops_the_motors():
+    with FakeFirmware(9) as fw:
+        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(),
+                              motor_map=MotorMap.identity(9, limit_um=5_000), dt=0.001, settle_s=0.0)
+        assert robot.reset().tip is not None
+        robot.apply(B * 0.1)  # 3 mm extension: within the 5 mm travel
+        assert fw.moving
+        with pytest.raises(MotorError, match="outside its travel"):
+            robot.apply(B * 0.3)  # 9 mm: the map refuses before anything is sent
+        assert fw.log[-1] == "STOP" and not fw.moving

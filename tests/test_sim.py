@@ -68,3 +68,41 @@ def test_closed_loop_with_the_camera(twin):
     res = track(JacobianPolicy(SPEC), SafetyLayer(twin, max_step=0.3), ref, settle=8)
     assert res.held_steps == 0
     assert res.metrics["mean_dist"] < 3.0, res.metrics
+
+
+def test_recorded_frames_replay_through_the_video_camera(twin, tmp_path):
+    """Frames of the twin written to a video file, read back by VideoFileCamera, tracked:
+    the replay path a lab uses to re-run the tracker offline."""
+    import cv2
+
+    from tdcr_lib.hardware import CameraError, VideoFileCamera
+
+    path = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    assert writer.isOpened()
+    truth = []
+    for k in range(5):
+        twin.reset(torch.from_numpy(np.full((1, 9), 0.05 * k) * BOUNDS))
+        twin.measure()
+        writer.write(twin.last_frame)
+        truth.append(twin.shape.tip[0].numpy())
+    writer.release()
+    with VideoFileCamera(path) as cam:
+        assert (cam.width, cam.height) == (640, 480)
+        for k in range(5):
+            frame, t = cam.read()
+            assert t == pytest.approx(k / 30.0)
+            det = twin.tracker.detect(frame)
+            assert det is not None and np.linalg.norm(det.tip - truth[k]) < 2e-3  # JPEG-compressed frames
+        with pytest.raises(CameraError, match="ended after 5 frames"):
+            cam.read()
+
+
+def test_obstacles_are_drawn(twin):
+    twin.reset()
+    before = twin.scene.render().astype(int)
+    twin.scene.add_sphere((0.0, 0.04, 0.08), 0.01)
+    after = twin.scene.render().astype(int)
+    assert np.abs(after - before).max() > 100  # the sphere shows in the frame
+    twin.scene.clear_obstacles()
+    assert np.abs(twin.scene.render().astype(int) - before).max() < 30  # only sensor noise left

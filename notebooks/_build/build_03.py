@@ -16,10 +16,10 @@ the policy can be trained entirely *through the model*: no robot, no trajectorie
 targets. This notebook
 
 1. states the policy, an augmented neural ODE in time, and the paper's MPC-fashion loss (eq. 13);
-2. trains it on random targets only: a 200-iteration demonstration under `TDCR_FAST=1`; the shipped
-   policy `data/models/control_node_3seg.pt` is the paper's 10k iterations, made by
-   `python -m tdcr_lib train control_node` (or by this notebook with `RETRAIN = True`), and its
-   recorded training curve is plotted;
+2. trains it on random targets only: the paper's 10k iterations in a full run (to `build/full/models/`,
+   beside the shipped policy `data/models/control_node_3seg.pt`, which the same seed and code made
+   with `python -m tdcr_lib train control_node`; `RETRAIN = True` overwrites the shipped file), 200
+   iterations under `TDCR_FAST=1`; both training curves are plotted;
 3. runs the **shipped** policy in closed loop on the **truth robot** (`SimRobot`: the
    tendon-mechanics model, with measurement noise), not on the Shape-NODE, on the paper's four
    trajectories, none of which it has seen: **Table II** and the tracking figure;
@@ -48,8 +48,8 @@ from tdcr_lib.robot import SimRobot
 from tdcr_lib.tracking import track
 
 FAST = fast_mode()
-RETRAIN = False                             # True: train the paper's 10k iterations here, overwriting the shipped policy
-ITERATIONS = 200 if FAST else (10_000 if RETRAIN else 0)   # 0: use the shipped policy and its recorded training
+ITERATIONS = 200 if FAST else 10_000        # policy training here (paper: 10k; about 25 min on 2 CPU cores)
+RETRAIN = False                             # True: the run overwrites the shipped policy; False: it goes to build/
 N_POINTS = 200                              # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 2 if FAST else 5                   # runs per trajectory (paper: 5), noise seeds and start states
 NOISE = 0.00033                             # m, measurement noise of the tip (the paper's training noise)
@@ -90,23 +90,28 @@ shape_node = load_pretrained("shape_node", n_segments=3)
 shipped = pretrained_path("control_node", 3)
 if ITERATIONS:
     cfg = ControlTrainConfig(iterations=ITERATIONS, eval_every=50 if FAST else 500, seed=SEED)
-    out = (repo_root() / "build" / "fast" / "models" / "control_node_3seg.pt") if FAST else shipped
+    out = shipped if RETRAIN and not FAST else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped.name
     t0 = time.perf_counter()
     _, run = train_control_node(shape_node, cfg, checkpoint=out)
     print(f"trained {ITERATIONS} iterations, horizon M = {cfg.model.horizon}: {run['seconds_per_iteration'] * 1e3:.0f} "
           f"ms/iteration, {(time.perf_counter() - t0) / 60:.1f} min; validation terminal tip error "
           f"{run['best_val_tip_error_mm']:.3f} mm -> {out}")
-meta = load_pretrained("control_node", n_segments=3).checkpoint_metadata
+shipped_policy = load_pretrained("control_node", n_segments=3)
+meta = shipped_policy.checkpoint_metadata
+if ITERATIONS and not RETRAIN and not FAST:  # the same seed, code and budget: the same weights?
+    ours = torch.load(out, weights_only=True)["state_dict"]
+    diff = max((ours[k] - v).abs().max().item() for k, v in shipped_policy.state_dict().items())
+    print(f"largest weight difference between this run and the shipped policy: {diff:.3g}")
 hist = meta["history"]
 print(f"shipped policy {shipped.name}: {meta['train_config']['iterations']} iterations, M = {meta['model_config']['horizon']}, "
       f"{meta['metrics']['seconds_total'] / 60:.1f} min ({meta['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) "
       f"on {meta['machine']['cpu']} ({meta['machine']['cores']} cores), "
       f"commit {meta['git_commit']}; best validation terminal tip error {meta['metrics']['best_val_tip_error_mm']:.3f} mm")
 fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-runs = [("shipped policy", hist)] + ([(f"this run ({ITERATIONS} it.)", run)] if ITERATIONS and FAST else [])
-for label, h in runs:
-    ax[0].semilogy(h["iteration"], h["loss"], label=label)
-    ax[1].semilogy(h["iteration"], h["val_tip_error_mm"], label=label)
+runs = [("shipped policy", hist)] + ([(f"this run ({ITERATIONS} it.)", run)] if ITERATIONS and not RETRAIN else [])
+for (label, h), style in zip(runs, (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"))):
+    ax[0].semilogy(h["iteration"], h["loss"], label=label, **style)
+    ax[1].semilogy(h["iteration"], h["val_tip_error_mm"], label=label, **style)
 ax[0].set_xlabel("iteration"); ax[0].set_ylabel("eq. 13 loss (mean between evaluations)"); ax[0].legend(fontsize=7)
 ax[1].set_xlabel("iteration"); ax[1].set_ylabel("validation tip error after M steps (mm)")
 fig.suptitle("Control-NODE training through the Shape-NODE (random targets only)", fontsize=9)

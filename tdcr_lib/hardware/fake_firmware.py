@@ -23,7 +23,7 @@ import select
 import threading
 import tty
 
-from .protocol import MAX_LINE, ProtocolError, crc16, decode, encode
+from .protocol import MAX_LINE, ProtocolError, decode, encode
 
 __all__ = ["FakeFirmware"]
 
@@ -153,5 +153,3 @@ class FakeFirmware:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-assert crc16(b"123456789") == 0x29B1  # the protocol's check value

@@ -31,7 +31,7 @@ from ..spec import RobotSpec, check_actions
 from .aruco import ArucoTracker, cube_markers
 from .calibration import CameraIntrinsics, RigidTransform
 from .camera import CameraSource, OpenCVCamera
-from .motors import MotorError, MotorMap, TendonMotorDriver
+from .motors import MotorMap, TendonMotorDriver
 from .safety import SafetyLayer
 
 __all__ = ["HardwareRobot", "HardwareConfig", "connect"]
@@ -69,12 +69,11 @@ class HardwareRobot(Robot):
 
     def _command(self, a: torch.Tensor) -> None:
         try:
-            self.driver.move(self.motor_map.channels(a[0].numpy()))
-        except MotorError:
-            raise  # the driver has commanded STOP
-        except Exception:
+            targets = self.motor_map.channels(a[0].numpy())
+        except Exception:  # a target outside a channel's travel: stop what is running
             self.stop_quietly()
             raise
+        self.driver.move(targets)  # on any line error the driver has commanded STOP
         self._actions = a
 
     def reset(self, actions: torch.Tensor | None = None) -> Observation:
