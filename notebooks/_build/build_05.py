@@ -90,9 +90,16 @@ $$\lambda_i\,(u_i, v_i, 1)^\top = K\,(R_{cm}\mathbf X_i + \mathbf t_{cm}),\qquad
 \mathbf X_i \in \{(\mp\tfrac{s}{2}, \pm\tfrac{s}{2}, 0)\},$$
 
 and `cv2.solvePnP(..., SOLVEPNP_IPPE_SQUARE)` inverts that for the marker pose $(R_{cm}, \mathbf t_{cm})$ from
-the four detected corners. The tip is a fixed offset $\mathbf o$ in the marker frame (the marker sits on a
-3 mm cap beyond the tip), and the camera's pose in the base frame $(R_{bc}, \mathbf t_{bc})$ maps it into the
-robot's frame: $\mathbf p_{tip} = R_{bc}(R_{cm}\mathbf o + \mathbf t_{cm}) + \mathbf t_{bc}$.
+the four detected corners. Each marker has a fixed pose $(R_{tm}, \mathbf t_{tm})$ on the tip, so the tip lies at
+$\mathbf o = -R_{tm}^\top \mathbf t_{tm}$ in the marker frame, and the camera's pose in the base frame $(R_{bc}, \mathbf t_{bc})$
+maps it into the robot's frame: $\mathbf p_{tip} = R_{bc}(R_{cm}\mathbf o + \mathbf t_{cm}) + \mathbf t_{bc}$.
+
+One flat marker is not enough for this robot: the policy tilts the tip far enough that the marker is seen
+more than 55 degrees off its normal, where the pose of a 20 mm marker becomes unreliable (2-9 mm errors), and
+then turns it away altogether. The tip therefore carries a closed **cube of six markers** (20 mm markers on a
+28 mm cube centred on the tip, `cube_markers`): from any direction one face is within 54.7 degrees of the line
+of sight. A lone face is trusted up to 55 degrees; where two or three faces are in view, one `solvePnP` over
+all their corners (8-12 points, not coplanar) gives the pose without the single-marker tilt ambiguity.
 
 Depth comes from the marker's apparent size, so the corners must be right to a small fraction of a
 pixel: 0.2 px on a 50 px marker at 0.25 m is a 1 mm depth error. `ArucoTracker` therefore refines each
@@ -100,10 +107,11 @@ side of the marker as a line through many sub-pixel edge points (the mid-level c
 profile across the edge) and intersects the lines; OpenCV's `cornerSubPix`, built for chessboard
 saddles, pulls these L-shaped corners about 0.2 px inward.
 
-In the twin the camera sits on a mast of the base frame 0.36 m above the base plate, looking down the
-robot's axis, so the marker on the tip cap faces it (the paper's camera is "at the base"; any pose works,
-the tracker is given the transform). Frames are rendered at twice the resolution and area-averaged (as a
-lens and sensor integrate), with Gaussian pixel noise of 2 grey levels.
+In the twin the camera (640x480, f = 600 px, a Logitech C920-class webcam) sits on a mast of the base frame
+0.36 m above the base, looking down the robot's axis (the paper's camera is "at the base"; any pose works, the
+tracker is given the transform). Frames are rendered by PyBullet's CPU renderer, blurred by a 0.7 px Gaussian
+lens and given 2 grey levels of sensor noise; the principal point is where the renderer puts it
+(`TwinScene.render_intrinsics`: a pixel-convention detail worth a millimetre of depth).
 """)
 
 code(r"""
