@@ -189,9 +189,10 @@ def bench_twin(fast: bool) -> list[tuple]:
     """The camera-in-the-loop step on the digital twin: render a 640x480 frame, track the
     marker, decide (shipped Control-NODE with the Shape-NODE engine), apply (truth solve and
     scene update); and its parts."""
-    from .checkpoint import load_pretrained
+    from .checkpoint import CheckpointError, load_pretrained
     from .hardware import SafetyLayer
     from .sim import TwinRobot
+    from .tracking import reference_window
     from .trajectories import circle
 
     spec = RobotSpec.paper(3)
@@ -199,7 +200,7 @@ def bench_twin(fast: bool) -> list[tuple]:
     try:
         policy = load_pretrained("control_node", n_segments=3)
         policy.shape_model = load_pretrained("shape_node", n_segments=3).inference_engine()
-    except Exception:  # no shipped models: time an untrained policy (same cost)
+    except CheckpointError:  # no shipped models: time an untrained policy (same cost)
         from .control_node import ControlNODE
         from .shape_node import ShapeNODE
 
@@ -215,7 +216,7 @@ def bench_twin(fast: bool) -> list[tuple]:
     times = []
     for k in range(n):
         t0 = time.perf_counter()
-        goal = ref[[min(k + i, 199) for i in range(3)]].unsqueeze(0)
+        goal = reference_window(ref, k, policy.horizon).unsqueeze(0)
         actions = policy.act(obs, goal) if obs.tip is not None else obs.actions
         safe.apply(actions)
         obs = safe.measure()

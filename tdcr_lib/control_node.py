@@ -210,7 +210,7 @@ class ControlTrainConfig:
 def _rollout(policy: ControlNODE, shape_model, q0: torch.Tensor, start, targets: torch.Tensor,
              cfg: ControlTrainConfig, gen: torch.Generator | None):
     """Eq. 13 over one horizon from actions ``q0`` with Shape-NODE shape ``start``;
-    returns (loss, final tip error (B,))."""
+    returns (loss, final tip error (B,), final actions (B, 3n) detached)."""
     pts, tip, q = start.points, start.tip, q0
     z = q0.new_zeros(q0.shape[0], policy.config.n_aug)
     loss = q0.new_zeros(())

@@ -28,11 +28,24 @@ from .shape import Shape
 from .spec import RobotSpec, check_actions
 from .truth import truth_shape
 
-__all__ = ["Observation", "Robot", "SimRobot", "RobotError"]
+__all__ = ["Observation", "Robot", "SimRobot", "RobotError", "as_robot_actions"]
 
 
 class RobotError(RuntimeError):
     """The robot could not do what it was asked (a failed solve, a lost sensor...)."""
+
+
+def as_robot_actions(actions, spec: RobotSpec, batch: int) -> torch.Tensor:
+    """``actions`` as a float64 CPU tensor ``(batch, 3n)`` (a single ``(3n,)`` vector is
+    taken as batch 1), checked against the bounds (:func:`~tdcr_lib.spec.check_actions`
+    names the bad value)."""
+    a = torch.as_tensor(actions, dtype=torch.float64).detach().cpu()
+    if a.ndim == 1:
+        a = a.unsqueeze(0)
+    if a.shape != (batch, spec.n_actions):
+        raise ValueError(f"actions must have shape ({batch}, {spec.n_actions}) for this robot, got {tuple(a.shape)}")
+    check_actions(a, spec)
+    return a
 
 
 @dataclass
@@ -125,14 +138,7 @@ class SimRobot(Robot):
         return self._actions.clone()
 
     def _as_actions(self, actions) -> torch.Tensor:
-        a = torch.as_tensor(actions, dtype=torch.float64).detach().cpu()
-        if a.ndim == 1:
-            a = a.unsqueeze(0)
-        if a.shape[0] != self.batch:
-            raise ValueError(f"actions must have shape ({self.batch}, {self.spec.n_actions}) for this robot, "
-                             f"got {tuple(a.shape)}")
-        check_actions(a, self.spec)
-        return a
+        return as_robot_actions(actions, self.spec, self.batch)
 
     def _solve(self, actions: torch.Tensor) -> Shape:
         with warnings.catch_warnings():  # an unconverged solve raises below, naming the sample

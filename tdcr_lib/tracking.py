@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .robot import Observation, Robot
+from .robot import Robot
 
 __all__ = ["track", "TrackingResult", "tracking_errors"]
 
@@ -65,7 +65,8 @@ def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _window(targets: torch.Tensor, t: int, horizon: int) -> torch.Tensor:
+def reference_window(targets: torch.Tensor, t: int, horizon: int) -> torch.Tensor:
+    """The ``horizon`` reference points from step ``t`` on, the last one repeated past the end."""
     idx = torch.clamp(torch.arange(t, t + horizon), max=targets.shape[0] - 1)
     return targets[idx]
 
@@ -96,7 +97,7 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         n_steps = settle + ref.shape[0]
         for step in tqdm(range(n_steps), disable=not progress, leave=False, desc="tracking"):
             t = max(0, step - settle)
-            window = _window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
+            window = reference_window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
             if obs.tip is None:  # the sensor lost the tip: hold, do not ask the policy
                 actions, held = obs.actions, held + 1
             else:
@@ -107,11 +108,10 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
             obs = robot.measure()
             if step >= settle:
                 true_shape = getattr(robot, "shape", None)
-                if true_shape is not None:
-                    tips.append(true_shape.tip.numpy())
-                else:  # hardware: the measured tip, NaN where the sensor lost it
-                    tips.append(obs.tip.numpy() if obs.tip is not None else np.full((batch, 3), np.nan))
-                measured.append(obs.tip.numpy() if obs.tip is not None else np.full((batch, 3), np.nan))
+                seen = obs.tip.numpy() if obs.tip is not None else np.full((batch, 3), np.nan)
+                # the true tip where the robot exposes it; on hardware the measured one (NaN where lost)
+                tips.append(true_shape.tip.numpy() if true_shape is not None else seen)
+                measured.append(seen)
                 acts.append(obs.actions.numpy())
                 if true_shape is not None:
                     shapes.append(true_shape.points.numpy())

@@ -18,7 +18,7 @@ from tdcr_lib.hardware import (CalibrationError, CameraIntrinsics, CameraSource,
                                connect, fit_rigid_transform, logitech_like)
 from tdcr_lib.hardware.fake_firmware import FakeFirmware
 from tdcr_lib.hardware.protocol import ProtocolError, crc16, decode, encode
-from tdcr_lib.robot import Observation, Robot, SimRobot
+from tdcr_lib.robot import Observation, SimRobot
 from tdcr_lib.tracking import track
 
 SPEC = RobotSpec.paper(3)

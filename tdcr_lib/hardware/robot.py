@@ -21,13 +21,12 @@ import logging
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-from ..robot import Observation, Robot, RobotError
-from ..spec import RobotSpec, check_actions
+from ..robot import Observation, Robot, RobotError, as_robot_actions
+from ..spec import RobotSpec
 from .aruco import ArucoTracker, cube_markers
 from .calibration import CameraIntrinsics, RigidTransform
 from .camera import CameraSource, OpenCVCamera
@@ -59,13 +58,7 @@ class HardwareRobot(Robot):
         self.last_detection = None
 
     def _as_actions(self, actions) -> torch.Tensor:
-        a = torch.as_tensor(actions, dtype=torch.float64).detach().cpu()
-        if a.ndim == 1:
-            a = a.unsqueeze(0)
-        if a.shape != (1, self.spec.n_actions):
-            raise ValueError(f"actions must have shape (1, {self.spec.n_actions}) for the hardware, got {tuple(a.shape)}")
-        check_actions(a, self.spec)
-        return a
+        return as_robot_actions(actions, self.spec, 1)
 
     def _command(self, a: torch.Tensor) -> None:
         try:
