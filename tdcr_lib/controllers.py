@@ -1,57 +1,187 @@
-"""Baseline controllers (policies for :func:`tdcr_lib.tracking.track`).
+"""Classical controllers (policies for :func:`tdcr_lib.tracking.track`), the baselines every
+tracking table puts beside the learned policy.
 
-:class:`JacobianPolicy` is the classical model-based feedback controller: damped least
-squares on the tip Jacobian of a differentiable shape model (the prior, or a trained
-Shape-NODE), driven by the *measured* tip error::
+:class:`JacobianPolicy` is resolved-rate control on the tip Jacobian ``J = d tip / d a`` of a
+differentiable shape model (the prior, or a trained Shape-NODE), with damped least squares
+``J+ = J^T (J J^T + lambda^2 I)^-1``. At step ``k`` the policy gets the encoders ``q``, the
+measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the previous one):
 
-    a_(k+1) = clip(a_k + J^T (J J^T + lambda^2 I)^-1 (g_k - x_k)),   J = d tip / d a at a_k
+* plain feedback (default)::
 
-It is the reference the learned policy is compared with, and it exercises the tracking
-loop without any training.
+      c = q + K J+ (g_k - x)
+
+* ``feedforward=True``, the reference velocity fed forward::
+
+      c = q + J+ ((g_k - g_(k-1)) + K (g_(k-1) - x))
+
+* ``compensate=True`` (with feedforward): the tip is predicted over the measurement
+  latency from the encoders' motion, ``x_now = x + J (q - q_then)``, and a nominal
+  first-order servo lag ``tau`` (identified from a step response,
+  :func:`identify_servo_lag`) is inverted, the step kept within the servos' speed limits::
+
+      d = clip(J+ ((g_k - g_(k-1)) + K (g_(k-1) - x_now)), -v dt, v dt),   c = q + d / (1 - exp(-dt / tau))
+
+* ``feedback=False``: the paper's open-loop baseline. It never reads the measurement: it
+  integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
+  model's tip (which is ``J+ dx_ref`` once the model's tip is on the reference).
+
+Commands are kept ``margin`` (fraction) inside the bounds.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import math
+from typing import Callable, Sequence
 
+import numpy as np
 import torch
 
 from .prior import prior_shape
-from .robot import Observation
+from .robot import Observation, Robot
 from .spec import RobotSpec
 
-__all__ = ["JacobianPolicy"]
+__all__ = ["JacobianPolicy", "identify_servo_lag", "ServoIdentification"]
 
 
 class JacobianPolicy:
-    """Resolved-rate damped-least-squares tip control on ``model`` (default: the prior).
+    """Resolved-rate damped-least-squares tip control on ``model`` (default: the prior);
+    see the module doc for the variants.
 
-    ``model(actions (B, 3n)) -> Shape`` must be differentiable. ``gain`` scales the step
-    (1: go for the target in one step), ``damping`` (m) is ``lambda``; actions are kept
-    ``margin`` (fraction) inside the bounds."""
+    ``model(actions (B, 3n)) -> Shape`` must be differentiable. ``gain`` is ``K``,
+    ``damping`` (m) is ``lambda``. ``compensate=True`` needs ``dt`` (s), ``servo_tau`` (s, the
+    nominal lag) and optionally ``speed_limits`` (m/s per channel, ``None`` entries for none)
+    and ``latency`` (control periods) -- what a lab knows from its datasheet and one step
+    response, never the simulator's hidden values."""
 
     horizon = 1
 
     def __init__(self, spec: RobotSpec, model: Callable | None = None, *, gain: float = 1.0,
-                 damping: float = 0.005, margin: float = 0.02) -> None:
+                 damping: float = 0.005, margin: float = 0.02, feedforward: bool = False,
+                 feedback: bool = True, compensate: bool = False, dt: float | None = None,
+                 servo_tau: float | None = None, speed_limits: Sequence[float | None] | None = None,
+                 latency: int = 1) -> None:
+        if not (math.isfinite(gain) and gain > 0):
+            raise ValueError(f"gain must be positive, got {gain}")
+        if compensate:
+            if not feedback:
+                raise ValueError("compensate=True needs feedback (the open-loop baseline has nothing to compensate)")
+            if dt is None or not dt > 0:
+                raise ValueError(f"compensate=True needs the control period dt > 0 (s), got {dt}")
+            if servo_tau is None or not (math.isfinite(servo_tau) and servo_tau >= 0):
+                raise ValueError(f"compensate=True needs a nominal servo_tau >= 0 (s), got {servo_tau}")
+            if int(latency) < 0:
+                raise ValueError(f"latency must be >= 0 control periods, got {latency}")
         self.spec = spec
         self.model = model if model is not None else (lambda a: prior_shape(a, spec))
         self.gain, self.damping = float(gain), float(damping)
+        self.feedforward, self.feedback, self.compensate = bool(feedforward or compensate), bool(feedback), bool(compensate)
+        self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
+        n = spec.n_actions
+        if speed_limits is not None and len(speed_limits) != n:
+            raise ValueError(f"speed_limits must have {n} entries (one per action), got {len(speed_limits)}")
+        self.speed_limits = None if speed_limits is None else torch.tensor(
+            [np.inf if v is None else float(v) for v in speed_limits], dtype=torch.float64)
         self.bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64) * (1.0 - margin)
+        params = next(iter(getattr(self.model, "parameters", lambda: iter(()))()), None)
+        self._dtype = params.dtype if params is not None else torch.float64
+        self.reset(None)
+
+    def reset(self, obs: Observation | None) -> None:
+        """Forget the previous target, the encoder history and (open loop) the command."""
+        self._prev_goal: torch.Tensor | None = None
+        self._q_hist: list[torch.Tensor] = []
+        self._command = None if obs is None else obs.actions.to(torch.float64).clone()
+
+    def _tip_and_jacobian(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The model's tip ``(B, 3)`` and Jacobian ``(B, 3, 3n)`` at ``a (B, 3n)``."""
+        a = a.detach().requires_grad_(True)
+        with torch.enable_grad():
+            tip = self.model(a.to(self._dtype)).tip.to(torch.float64)
+            rows = [torch.autograd.grad(tip[:, i].sum(), a, retain_graph=i < 2)[0] for i in range(3)]
+        return tip.detach(), torch.stack(rows, 1)
+
+    def _solve(self, jac: torch.Tensor, err: torch.Tensor) -> torch.Tensor:
+        jjt = jac @ jac.transpose(1, 2) + self.damping ** 2 * torch.eye(3, dtype=torch.float64)
+        return (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err.unsqueeze(-1))).squeeze(-1)
+
+    def _clip(self, a: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(torch.minimum(a, self.bounds), -self.bounds)
 
     def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
         """``targets (B, M, 3)``: the first is the next goal. Returns ``(B, 3n)``."""
+        goal = targets[:, 0].to(torch.float64)
+        prev = goal if self._prev_goal is None or self._prev_goal.shape != goal.shape else self._prev_goal
+        self._prev_goal = goal.clone()
+        if not self.feedback:  # open loop: the model's own tip, never the measurement
+            c = obs.actions.to(torch.float64) if self._command is None else self._command
+            tip, jac = self._tip_and_jacobian(c)
+            self._command = self._clip(c + self._solve(jac, goal - tip))
+            return self._command.clone()
         if obs.tip is None:
             raise ValueError("JacobianPolicy needs a measured tip; the observation has none")
-        a = obs.actions.to(torch.float64)
-        params = next(iter(getattr(self.model, "parameters", lambda: iter(()))()), None)
-        dtype = params.dtype if params is not None else torch.float64
+        q = obs.actions.to(torch.float64)
+        x = obs.tip.to(torch.float64)
+        _, jac = self._tip_and_jacobian(q)
+        if self.compensate:  # the tip now, from the encoders' motion since the frame was taken
+            self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1):]
+            x = x + (jac @ (q - self._q_hist[0]).unsqueeze(-1)).squeeze(-1)
+        if self.feedforward:
+            err = (goal - prev) + self.gain * (prev - x)
+        else:
+            err = self.gain * (goal - x)
+        step = self._solve(jac, err)
+        if self.compensate:
+            if self.speed_limits is not None:
+                lim = self.speed_limits * self.dt
+                step = torch.maximum(torch.minimum(step, lim), -lim)
+            if self.servo_tau > 0:
+                step = step / (1.0 - math.exp(-self.dt / self.servo_tau))
+        return self._clip(q + step)
 
-        def tip(x):
-            return self.model(x.to(dtype)).tip.to(torch.float64).sum(0)
 
-        jac = torch.autograd.functional.jacobian(tip, a).permute(1, 0, 2)  # (B, 3, 3n)
-        err = (targets[:, 0].to(torch.float64) - obs.tip.to(torch.float64)).unsqueeze(-1)  # (B, 3, 1)
-        jjt = jac @ jac.transpose(1, 2) + self.damping ** 2 * torch.eye(3, dtype=torch.float64)
-        step = jac.transpose(1, 2) @ torch.linalg.solve(jjt, err)
-        return torch.maximum(torch.minimum(a + self.gain * step.squeeze(-1), self.bounds), -self.bounds)
+class ServoIdentification(dict):
+    """What :func:`identify_servo_lag` found: ``tau`` (s), ``residual`` (m, RMS of the fit),
+    ``channels``, ``step`` (m), ``dt`` (s), and the recorded ``response`` (steps x channels)."""
+
+
+def identify_servo_lag(robot: Robot, *, channels: Sequence[int] | None = None, step: float = 0.0005,
+                       n_steps: int = 12) -> ServoIdentification:
+    """A nominal first-order servo lag from a step response, the way a lab identifies it once:
+    from rest at zero, command a step of ``step`` (m, small enough that no speed limit is
+    reached) on each of ``channels`` (default: every tendon channel), read the encoders
+    (:attr:`Observation.actions`) for ``n_steps`` periods and fit
+    ``q_k = step (1 - exp(-k dt / tau))`` by least squares over ``tau``. The same code runs on
+    the simulated robot, the twin and the hardware. The robot is stopped afterwards."""
+    from scipy.optimize import minimize_scalar
+
+    spec = robot.spec
+    chans = [j for j in range(spec.n_actions) if j % 3 != 0] if channels is None else [int(c) for c in channels]
+    if not chans or any(not 0 <= c < spec.n_actions for c in chans):
+        raise ValueError(f"channels must be action indices in [0, {spec.n_actions}), got {channels}")
+    bounds = np.asarray(spec.action_bounds)
+    if not (0 < step < 0.5 * bounds[chans].min()):
+        raise ValueError(f"step must be positive and below half the channels' bounds, got {step}")
+    try:
+        obs = robot.reset()
+        batch = obs.actions.shape[0]
+        cmd = torch.zeros(batch, spec.n_actions, dtype=torch.float64)
+        cmd[:, chans] = step
+        resp = []
+        for _ in range(int(n_steps)):
+            robot.apply(cmd)
+            resp.append(robot.measure().actions[:, chans].to(torch.float64).mean(0).numpy())
+    finally:
+        robot.stop()
+    resp = np.asarray(resp)  # (n_steps, channels)
+    k = np.arange(1, resp.shape[0] + 1)[:, None]
+    dt = float(robot.dt)
+
+    def sse(tau):
+        return float(np.sum((resp - step * (1 - np.exp(-k * dt / tau))) ** 2))
+
+    if np.allclose(resp, step, atol=1e-9 * step):  # reached within one period: no lag to see
+        tau = 0.0
+    else:
+        tau = float(minimize_scalar(sse, bounds=(1e-3, 10.0), method="bounded").x)
+    resid = math.sqrt(sse(tau) / resp.size) if tau > 0 else float(np.sqrt(np.mean((resp - step) ** 2)))
+    return ServoIdentification(tau=tau, residual=resid, channels=chans, step=step, dt=dt, response=resp.tolist())

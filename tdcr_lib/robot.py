@@ -18,12 +18,14 @@ noise on what it reports.
 from __future__ import annotations
 
 import abc
+import math
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from .regime import CALIB_CENTRE, Regime
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 from .truth import truth_shape
@@ -57,7 +59,8 @@ class Observation:
     points: torch.Tensor | None
     """Measured backbone points ``(B, N, 3)`` (m) where the sensor gives them, else ``None``."""
     actions: torch.Tensor
-    """The actions currently applied ``(B, 3n)`` (m): known to the robot, not measured."""
+    """The actions the encoders read ``(B, 3n)`` (m): where the actuators are, which on a
+    lagging rig is not the last command."""
     time: float
     """Seconds since :meth:`Robot.reset`."""
 
@@ -84,28 +87,45 @@ class Robot(abc.ABC):
     def stop(self) -> None:
         """Stop all motion (hardware: motors stopped). Simulated robots do nothing."""
 
+    def close(self) -> None:
+        """Stop, and release what the robot holds (hardware: the serial port and the
+        camera; the twin: its scene). Simulated robots hold nothing."""
+        self.stop()
+
     def __enter__(self) -> "Robot":
         return self
 
     def __exit__(self, *exc) -> None:
-        self.stop()
+        self.close()
 
 
 class SimRobot(Robot):
-    """The truth model as a robot.
+    """The truth model as a robot, in a :class:`~tdcr_lib.regime.Regime`.
 
-    ``payload`` (kg) hangs on the tip, unknown to any controller. ``noise`` (m) is the
-    standard deviation of Gaussian noise on each reported tip coordinate and backbone
-    point (``points_noise`` separately, default the same). ``batch`` independent copies
-    are stepped together; ``seed`` makes the noise reproducible; ``dt`` is the control
-    period (s). ``sense_points=False`` reports the tip only, like a camera on a marker.
+    ``payload`` (kg) hangs on the tip, unknown to any controller. ``regime`` (default
+    :meth:`Regime.paper`) sets the control period, the servos (lag, speed limits), the
+    tendon backlash, the measurement latency, the tip noise, lost frames and the
+    calibration error; ``noise`` (m), when given, replaces the regime's tip noise (the
+    std of Gaussian noise on each reported tip coordinate; ``points_noise`` on each
+    backbone point, default the same). ``batch`` independent copies are stepped together;
+    ``seed`` makes every random effect reproducible (noise, lost frames and the calibration
+    error each from its own stream); ``sense_points=False`` reports the tip only, like a
+    camera on a marker. A lost frame loses the tip of every copy in the batch (one camera
+    clock); run ``batch=1`` for independent losses.
+
+    :attr:`Observation.actions` is what the encoders read (the servos' positions), not the
+    last command; :attr:`command` is the last command.
     """
 
-    def __init__(self, spec: RobotSpec, payload: float = 0.0, noise: float = 0.0, *, batch: int = 1,
-                 seed: int = 0, dt: float = 0.5, sense_points: bool = True,
-                 points_noise: float | None = None, points_per_segment: int = 11) -> None:
+    def __init__(self, spec: RobotSpec, payload: float = 0.0, noise: float | None = None, *,
+                 regime: Regime | None = None, batch: int = 1, seed: int = 0, dt: float | None = None,
+                 sense_points: bool = True, points_noise: float | None = None,
+                 points_per_segment: int = 11) -> None:
         if not isinstance(spec, RobotSpec):
             raise TypeError(f"spec must be a RobotSpec, got {type(spec).__name__}")
+        regime = Regime.paper() if regime is None else regime
+        if not isinstance(regime, Regime):
+            raise TypeError(f"regime must be a Regime, got {type(regime).__name__}")
         if not (np.isfinite(payload) and payload >= 0):
             raise ValueError(f"payload must be a non-negative mass in kg, got {payload}")
         for name, value in (("noise", noise), ("points_noise", points_noise)):
@@ -113,17 +133,31 @@ class SimRobot(Robot):
                 raise ValueError(f"{name} must be a non-negative standard deviation in m, got {value}")
         if int(batch) < 1:
             raise ValueError(f"batch must be at least 1, got {batch}")
-        if not dt > 0:
-            raise ValueError(f"dt must be positive, got {dt}")
-        self.spec, self.payload, self.noise = spec, float(payload), float(noise)
+        if dt is not None:
+            if not dt > 0:
+                raise ValueError(f"dt must be positive, got {dt}")
+            regime = regime.replace(dt=float(dt))
+        if noise is not None:
+            regime = regime.replace(tip_noise=float(noise))
+        self.spec, self.regime, self.payload = spec, regime, float(payload)
+        self.noise = regime.tip_noise
         self.points_noise = self.noise if points_noise is None else float(points_noise)
-        self.batch, self.dt, self.sense_points = int(batch), float(dt), bool(sense_points)
+        self.batch, self.dt, self.sense_points = int(batch), regime.dt, bool(sense_points)
         self.points_per_segment = int(points_per_segment)
         self._seed = int(seed)
         self._rng = torch.Generator().manual_seed(self._seed)
         self._shape: Shape | None = None
-        self._actions = torch.zeros(self.batch, spec.n_actions, dtype=torch.float64)
+        n = spec.n_actions
+        self._q = torch.zeros(self.batch, n, dtype=torch.float64)  # encoders
+        self._command = self._q.clone()
+        self._rod = self._q.clone()  # what the rod sees (after backlash)
+        self._history: list[Shape] = []
         self._steps = 0
+        self._bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64)
+        limits = regime.speed_limits(spec.n_segments)
+        self._vmax = torch.tensor([np.inf if v is None else v for v in limits], dtype=torch.float64)
+        self._tendon = torch.tensor([j % 3 != 0 for j in range(n)])
+        self._calib = self._calibration_error()
 
     # ------------------------------------------------------------------ state
     @property
@@ -135,10 +169,45 @@ class SimRobot(Robot):
 
     @property
     def actions(self) -> torch.Tensor:
-        return self._actions.clone()
+        """What the encoders read ``(B, 3n)`` (m)."""
+        return self._q.clone()
+
+    @property
+    def command(self) -> torch.Tensor:
+        """The last command ``(B, 3n)`` (m)."""
+        return self._command.clone()
+
+    @property
+    def time(self) -> float:
+        """Seconds since :meth:`reset`."""
+        return self._steps * self.dt
+
+    @property
+    def sensed_shape(self) -> Shape:
+        """The true shape the sensor sees now: ``regime.latency`` periods old."""
+        if not self._history:
+            raise RobotError("the robot has not been reset")
+        return self._history[0]
 
     def _as_actions(self, actions) -> torch.Tensor:
         return as_robot_actions(actions, self.spec, self.batch)
+
+    def _calibration_error(self):
+        """Per copy, the rigid error ``(R (B,3,3), t (B,3))`` of the lab calibration, or ``None``."""
+        r = self.regime
+        if r.calibration != "lab" or (r.calib_rotation == 0 and r.calib_offset == 0):
+            return None
+        gen = torch.Generator().manual_seed(self._seed + 7_919)
+        axis = torch.randn(self.batch, 3, generator=gen, dtype=torch.float64)
+        axis = axis / axis.norm(dim=1, keepdim=True)
+        offset = torch.randn(self.batch, 3, generator=gen, dtype=torch.float64)
+        offset = r.calib_offset * offset / offset.norm(dim=1, keepdim=True)
+        k = torch.zeros(self.batch, 3, 3, dtype=torch.float64)  # Rodrigues: R = exp(theta [axis]x)
+        k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+        k = k - k.transpose(1, 2)
+        th = r.calib_rotation
+        R = torch.eye(3, dtype=torch.float64) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)
+        return R, offset
 
     def _solve(self, actions: torch.Tensor) -> Shape:
         with warnings.catch_warnings():  # an unconverged solve raises below, naming the sample
@@ -151,25 +220,60 @@ class SimRobot(Robot):
                              f"{actions[bad].tolist()}; the robot keeps its previous state")
         return shape
 
+    def _servo(self, command: torch.Tensor) -> torch.Tensor:
+        """The encoders after one period toward ``command`` (module doc of :mod:`~tdcr_lib.regime`, 1)."""
+        r = self.regime
+        if r.servo_tau == 0 and r.tendon_speed is None and r.extension_speed is None:
+            return command.clone()
+        alpha = 1.0 if r.servo_tau == 0 else 1.0 - math.exp(-r.dt / r.servo_tau)
+        step = alpha * (command - self._q)
+        lim = self._vmax * r.dt
+        return self._q + torch.maximum(torch.minimum(step, lim), -lim)
+
+    def _play(self, q: torch.Tensor) -> torch.Tensor:
+        """The tendon displacement after the backlash (play operator, 2), within the bounds."""
+        b = self.regime.backlash
+        if b == 0:
+            return q.clone()
+        half = b / 2
+        out = torch.where(self._tendon, torch.minimum(torch.maximum(self._rod, q - half), q + half), q)
+        return torch.maximum(torch.minimum(out, self._bounds), -self._bounds)
+
     # ------------------------------------------------------------------ interface
     def reset(self, actions: torch.Tensor | None = None) -> Observation:
+        """Put the robot at ``actions`` (default straight) at rest, tendons taut, and measure."""
         a = self._as_actions(torch.zeros(self.batch, self.spec.n_actions) if actions is None else actions)
         self._rng = torch.Generator().manual_seed(self._seed)
-        self._shape, self._actions, self._steps = self._solve(a), a, 0
+        self._loss_rng = np.random.default_rng([self._seed, 104_729])
+        self._shape, self._q, self._command, self._rod, self._steps = self._solve(a), a, a.clone(), a.clone(), 0
+        self._history = [self._shape] * (self.regime.latency + 1)
         return self.measure()
 
     def apply(self, actions: torch.Tensor) -> None:
+        """Command ``actions`` and advance one control period."""
         if self._shape is None:
             raise RobotError("reset() the robot before applying actions")
-        a = self._as_actions(actions)
-        self._shape, self._actions = self._solve(a), a
+        c = self._as_actions(actions)
+        q = self._servo(c)
+        rod = self._play(q)
+        shape = self._solve(rod)
+        self._shape, self._q, self._rod, self._command = shape, q, rod, c
+        self._history = self._history[1:] + [shape]
         self._steps += 1
 
     def measure(self) -> Observation:
-        shape = self.shape
-        tip = shape.tip + self.noise * torch.randn(shape.tip.shape, generator=self._rng, dtype=torch.float64)
+        seen = self.sensed_shape
+        tip = seen.tip + self.noise * torch.randn(seen.tip.shape, generator=self._rng, dtype=torch.float64)
         points = None
         if self.sense_points:
-            points = shape.points + self.points_noise * torch.randn(shape.points.shape, generator=self._rng,
-                                                                    dtype=torch.float64)
-        return Observation(tip=tip, points=points, actions=self._actions.clone(), time=self._steps * self.dt)
+            points = seen.points + self.points_noise * torch.randn(seen.points.shape, generator=self._rng,
+                                                                   dtype=torch.float64)
+        if self._calib is not None:  # p -> R (p - c) + c + t
+            R, t = self._calib
+            c = torch.tensor(CALIB_CENTRE, dtype=torch.float64)
+            tip = (R @ (tip - c).unsqueeze(-1)).squeeze(-1) + c + t
+            if points is not None:
+                points = (points - c) @ R.transpose(1, 2) + c + t.unsqueeze(1)
+        if self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss:
+            tip = points = None
+        return Observation(tip=tip, points=points, actions=self._q.clone(), time=self.time)

@@ -17,6 +17,7 @@ the tracker is given the same camera-to-base transform the renderer used.
 from __future__ import annotations
 
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -25,14 +26,19 @@ import torch
 from .hardware.aruco import ArucoTracker, cube_markers
 from .hardware.calibration import CameraIntrinsics, RigidTransform, logitech_like
 from .hardware.camera import CameraSource
+from .regime import Regime
 from .robot import Observation, Robot, SimRobot
 from .shape import Shape
 from .spec import RobotSpec
 
-__all__ = ["TwinScene", "TwinCamera", "TwinRobot", "camera_looking_at"]
+__all__ = ["TwinScene", "TwinCamera", "TwinRobot", "TwinCalibration", "calibrate_twin", "camera_looking_at"]
 
 _AWAY = np.array([50.0, 50.0, 50.0])
 """Where hidden bodies go: outside the camera's view frustum (they cost no render time)."""
+CHESSBOARD_PATTERN = (9, 6)
+"""Inner corners (columns, rows) of the twin's calibration chessboard."""
+CHESSBOARD_SQUARE = 0.015
+"""Its squares (m): 15 mm, so that the whole board fits the view at 0.2-0.3 m."""
 CUBE_MARGIN = 1.4
 """Cube edge over marker side: a white quiet zone of 0.2 marker sides around each marker."""
 
@@ -122,6 +128,7 @@ class TwinScene:
             self._faces[mid] = body
         self._obstacles: list[int] = []
         self._occluder: int | None = None
+        self._board: int | None = None
         self._view, self._proj = self._matrices()
         self.shape: Shape | None = None
 
@@ -196,6 +203,39 @@ class TwinScene:
             p.resetBasePositionAndOrientation(body, (pts[-1] + R @ m.t).tolist(), _quat_from_matrix(R @ m.R))
         self.shape = shape
 
+    def hide_robot(self) -> None:
+        """Move the robot's body and marker cube out of view (until the next :meth:`update`)."""
+        for b in [*self._balls, *self._disks, *self._faces.values()]:
+            self._p.resetBasePositionAndOrientation(b, _AWAY.tolist(), [0, 0, 0, 1])
+
+    def show_chessboard(self, pose: RigidTransform | None, pattern: tuple[int, int] = CHESSBOARD_PATTERN,
+                        square: float = CHESSBOARD_SQUARE) -> None:
+        """Put a printed chessboard (``pattern`` inner corners, ``square`` m squares, one white
+        square of margin) at ``pose`` (board-to-base; the board in its x-y plane, facing +z),
+        or take it away with ``None``."""
+        p = self._p
+        if self._board is None:
+            import cv2
+
+            cols, rows = pattern[0] + 1, pattern[1] + 1
+            px = 40
+            tex = np.full(((rows + 2) * px, (cols + 2) * px), 255, np.uint8)
+            for r in range(rows):
+                for c in range(cols):
+                    if (r + c) % 2 == 0:
+                        tex[(r + 1) * px:(r + 2) * px, (c + 1) * px:(c + 2) * px] = 0
+            tex_path = Path(self._tmp.name) / "chessboard.png"
+            cv2.imwrite(str(tex_path), cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR))
+            obj_path = Path(self._tmp.name) / "board.obj"
+            obj_path.write_text(_grid_quad_obj((cols + 2) * square / 2, 16, (rows + 2) * square / 2))
+            vis = p.createVisualShape(self._pb.GEOM_MESH, fileName=str(obj_path), meshScale=[1, 1, 1])
+            self._board = p.createMultiBody(0, -1, vis, basePosition=_AWAY.tolist())
+            p.changeVisualShape(self._board, -1, textureUniqueId=p.loadTexture(str(tex_path)), rgbaColor=[1, 1, 1, 1])
+        if pose is None:
+            p.resetBasePositionAndOrientation(self._board, _AWAY.tolist(), [0, 0, 0, 1])
+        else:
+            p.resetBasePositionAndOrientation(self._board, pose.t.tolist(), _quat_from_matrix(pose.R))
+
     def marker_pose(self, marker_id: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(centre, R)`` of a marker (default the top one) in the base frame."""
         body = self._faces[min(self._faces) if marker_id is None else marker_id]
@@ -241,8 +281,8 @@ class TwinScene:
             pass
 
 
-def _grid_quad_obj(half: float, n: int) -> str:
-    """A square ``2 half`` wide in the x-y plane facing +z, as an OBJ mesh of ``n x n``
+def _grid_quad_obj(half: float, n: int, half_y: float | None = None) -> str:
+    """A rectangle ``2 half`` by ``2 half_y`` (default square) in the x-y plane facing +z, as an OBJ mesh of ``n x n``
     cells with texture coordinates. The tiny renderer interpolates texture coordinates
     affinely within a triangle; on a two-triangle quad seen at a slant that bends the
     marker's straight edges at the diagonal (and the detector loses it), on a fine grid
@@ -251,7 +291,7 @@ def _grid_quad_obj(half: float, n: int) -> str:
     for j in range(n + 1):
         for i in range(n + 1):
             u, v = i / n, j / n
-            lines.append(f"v {(2 * u - 1) * half:.9g} {(2 * v - 1) * half:.9g} 0")
+            lines.append(f"v {(2 * u - 1) * half:.9g} {(2 * v - 1) * (half if half_y is None else half_y):.9g} 0")
             lines.append(f"vt {u:.9g} {v:.9g}")
     lines.append("vn 0 0 1")
     for j in range(n):
@@ -284,21 +324,171 @@ class TwinCamera(CameraSource):
         return self.scene.render(), float(self._clock())
 
 
+@dataclass
+class TwinCalibration:
+    """What :func:`calibrate_twin` found, the README's lab procedure run on the twin."""
+
+    intrinsics: CameraIntrinsics
+    """From :func:`~tdcr_lib.hardware.calibrate_chessboard` on rendered chessboard views."""
+    camera_to_base: RigidTransform
+    """From :func:`~tdcr_lib.hardware.fit_rigid_transform` on tracked jig poses."""
+    reprojection_rms: float
+    """Chessboard reprojection RMS (px)."""
+    rigid_residual: float
+    """RMS residual of the rigid fit (m)."""
+    views: int
+    """Chessboard views in which the board was found (of ``views_shown``)."""
+    views_shown: int
+    jig_poses: int
+    check: dict
+    """On ``check_poses`` other poses, the tracked tip against the true tip with the
+    calibrated and with the exact camera model (mm): ``bias`` (mean error vector),
+    ``bias_norm``, ``rmse`` (Euclidean), ``median``; keys suffixed ``_exact`` for the
+    exact model; the calibration's own error, without the tracker noise both share:
+    ``rotation_deg`` and ``offset_mm`` (at the poses' centroid) of the rigid map from the
+    exact-model to the calibrated-model tips, and ``difference_rms_mm`` between them."""
+
+    def summary(self) -> dict[str, float]:
+        c = self.check
+        return {"reprojection_rms_px": self.reprojection_rms, "rigid_residual_mm": self.rigid_residual * 1e3,
+                "views": self.views, "jig_poses": self.jig_poses, "tip_bias_mm": c["bias_norm"],
+                "tip_rmse_mm": c["rmse"], "tip_rmse_exact_mm": c["rmse_exact"],
+                "rotation_deg": c["rotation_deg"], "offset_mm": c["offset_mm"],
+                "difference_rms_mm": c["difference_rms_mm"]}
+
+
+def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, check_poses: int = 20,
+                   payload: float = 0.0, seed: int = 0) -> TwinCalibration:
+    """Calibrate the twin's camera as a lab calibrates its own (README, "Calibration"):
+
+    1. ``views`` renders of a printed chessboard (9 x 6 inner corners, 15 mm squares) held at
+       0.22-0.32 m from the camera, tilted up to 30 degrees, the robot out of view ->
+       :func:`calibrate_chessboard` -> intrinsics (with distortion) and the reprojection RMS;
+    2. the tip at ``jig_poses`` known positions (actions within 30 % of the bounds; a jig
+       fixes the tip, the truth model gives where) tracked in the camera frame with those
+       intrinsics -> :func:`fit_rigid_transform` -> camera-to-base and its residual;
+    3. ``check_poses`` further poses tracked with the calibrated and with the exact model,
+       against the true tip: the tip bias that the calibration leaves."""
+    from scipy.spatial.transform import Rotation
+
+    from .hardware.calibration import calibrate_chessboard, fit_rigid_transform
+
+    rng = np.random.default_rng(seed)
+    spec = scene.spec
+    eye, R_cam = scene.camera_to_base.t, scene.camera_to_base.R
+    images = []
+    scene.hide_robot()
+    for _ in range(int(views)):
+        dist = rng.uniform(0.22, 0.32)
+        centre = eye + dist * R_cam[:, 2] + R_cam[:, :2] @ rng.uniform(-0.02, 0.02, 2)
+        tilt = Rotation.from_rotvec(np.r_[rng.uniform(-1, 1, 2) * np.radians(30) / np.sqrt(2), 0.0])
+        spin = Rotation.from_rotvec([0, 0, rng.uniform(-np.pi, np.pi)])
+        facing = R_cam @ np.diag([1.0, -1.0, -1.0])  # board +z toward the camera
+        scene.show_chessboard(RigidTransform(facing @ (tilt * spin).as_matrix(), centre))
+        images.append(scene.render())
+    scene.show_chessboard(None)
+    intr = calibrate_chessboard(images, CHESSBOARD_PATTERN, CHESSBOARD_SQUARE)
+    bounds = np.asarray(spec.action_bounds)
+    sim = SimRobot(spec, payload, noise=0.0, sense_points=False, points_per_segment=scene.points_per_segment)
+
+    def tracked(tracker, n):
+        cam, true = [], []
+        for _ in range(n):
+            sim.reset(torch.from_numpy(rng.uniform(-0.3, 0.3, (1, spec.n_actions)) * bounds))
+            scene.update(sim.shape)
+            det = tracker.detect(scene.render())
+            if det is not None:
+                cam.append(det.tip)
+                true.append(sim.shape.tip[0].numpy())
+        return np.asarray(cam), np.asarray(true)
+
+    in_camera = scene.tracker(camera_to_base=RigidTransform(np.eye(3), np.zeros(3)))
+    in_camera = ArucoTracker(intr, marker_length=in_camera.marker_length, dictionary=scene.dictionary,
+                             markers=scene.markers)
+    cam, base = tracked(in_camera, int(jig_poses))
+    if len(cam) < 4:
+        raise RuntimeError(f"the marker was found in {len(cam)} of {jig_poses} jig poses; need 4")
+    cam_to_base, resid = fit_rigid_transform(cam, base)
+    calibrated = ArucoTracker(intr, marker_length=in_camera.marker_length, dictionary=scene.dictionary,
+                              markers=scene.markers, camera_to_base=cam_to_base)
+    exact = scene.tracker()
+    check: dict = {}
+    errs = {"": [], "_exact": []}
+    exact_pts, cal_pts = [], []
+    for _ in range(int(check_poses)):
+        sim.reset(torch.from_numpy(rng.uniform(-0.3, 0.3, (1, spec.n_actions)) * bounds))
+        scene.update(sim.shape)
+        frame = scene.render()
+        d_cal, d_ex = calibrated.detect(frame), exact.detect(frame)
+        if d_cal is None or d_ex is None:
+            continue
+        truth = sim.shape.tip[0].numpy()
+        errs[""].append((d_cal.tip - truth) * 1e3)
+        errs["_exact"].append((d_ex.tip - truth) * 1e3)
+        exact_pts.append(d_ex.tip)
+        cal_pts.append(d_cal.tip)
+    for suffix, e in errs.items():
+        e = np.asarray(e)
+        check["bias" + suffix] = e.mean(0).tolist()
+        check["bias_norm" + suffix] = float(np.linalg.norm(e.mean(0)))
+        check["rmse" + suffix] = float(np.sqrt(np.mean(np.sum(e ** 2, 1))))
+        check["median" + suffix] = float(np.median(np.linalg.norm(e, axis=1)))
+    # the calibration's own error, without the tracker noise both models share: the rigid map
+    # from the exact-model tips to the calibrated-model tips, about the poses' centroid
+    exact_pts, cal_pts = np.asarray(exact_pts), np.asarray(cal_pts)
+    err_map, _ = fit_rigid_transform(exact_pts, cal_pts)
+    centre = exact_pts.mean(0)
+    check["rotation_deg"] = float(np.degrees(Rotation.from_matrix(err_map.R).magnitude()))
+    check["offset_mm"] = float(np.linalg.norm(err_map.apply(centre) - centre) * 1e3)
+    check["difference_rms_mm"] = float(np.sqrt(np.mean(np.sum((cal_pts - exact_pts) ** 2, 1))) * 1e3)
+    check["poses"] = len(exact_pts)
+    return TwinCalibration(intr, cam_to_base, float(intr.rms_px), resid, views=intr.views, views_shown=len(images),
+                           jig_poses=len(cam), check=check)
+
+
 class TwinRobot(Robot):
     """The digital twin, batch 1: truth mechanics (with an unknown tip ``payload``, kg)
-    for the body, the rendered camera and :class:`ArucoTracker` for the measurement.
+    for the body, the rendered camera and :class:`ArucoTracker` for the measurement, in a
+    :class:`~tdcr_lib.regime.Regime` (default the paper's): the servos, backlash and
+    latency act as in :class:`SimRobot` (the frame is rendered from the shape
+    ``regime.latency`` periods old), frames are lost with ``regime.frame_loss``, and the
+    tip noise comes from the rendered frames, not from ``regime.tip_noise``. With
+    ``regime.calibration == "lab"`` the tracker uses a :class:`TwinCalibration`
+    (``calibration``, or one made by :func:`calibrate_twin` on construction), not the
+    renderer's exact camera.
+
     ``measure()`` reports the tracked tip (``None`` when the marker is not found) and no
     backbone points, like the real rig; :attr:`shape` is the true shape, :attr:`last_frame`
-    the last rendered image and :attr:`last_detection` its detection."""
+    the last rendered image and :attr:`last_detection` its detection. ``close()`` releases
+    the scene if the twin made it."""
 
-    def __init__(self, spec: RobotSpec, payload: float = 0.0, *, dt: float = 0.5, seed: int = 0,
-                 scene: TwinScene | None = None, **scene_kwargs) -> None:
-        self.spec, self.dt, self.payload = spec, float(dt), float(payload)
+    def __init__(self, spec: RobotSpec, payload: float = 0.0, *, regime: Regime | None = None,
+                 dt: float | None = None, seed: int = 0, scene: TwinScene | None = None,
+                 calibration: TwinCalibration | None = None, **scene_kwargs) -> None:
+        regime = Regime.paper() if regime is None else regime
+        if not isinstance(regime, Regime):
+            raise TypeError(f"regime must be a Regime, got {type(regime).__name__}")
+        if dt is not None:
+            regime = regime.replace(dt=float(dt))
+        self.spec, self.regime, self.dt, self.payload = spec, regime, regime.dt, float(payload)
+        self._owns_scene = scene is None
         self.scene = scene or TwinScene(spec, seed=seed, **scene_kwargs)
-        self._sim = SimRobot(spec, payload, noise=0.0, batch=1, dt=dt, sense_points=False,
+        body = regime.replace(tip_noise=0.0, frame_loss=0.0, calibration="exact", calib_rotation=0.0,
+                              calib_offset=0.0)
+        self._sim = SimRobot(spec, payload, regime=body, batch=1, seed=seed, sense_points=False,
                              points_per_segment=self.scene.points_per_segment)
-        self.tracker = self.scene.tracker()
-        self.camera = TwinCamera(self.scene, clock=lambda: self._sim._steps * self.dt)
+        self.calibration = None
+        if regime.calibration == "lab":
+            self.calibration = calibration or calibrate_twin(self.scene, payload=payload, seed=seed)
+            c = self.calibration
+            self.tracker = ArucoTracker(c.intrinsics, marker_length=self.scene.marker_length,
+                                        dictionary=self.scene.dictionary, markers=self.scene.markers,
+                                        camera_to_base=c.camera_to_base)
+        else:
+            self.tracker = self.scene.tracker()
+        self.camera = TwinCamera(self.scene, clock=lambda: self._sim.time)
+        self._seed = int(seed)
+        self._loss_rng = np.random.default_rng([self._seed, 104_729])
         self.last_frame: np.ndarray | None = None
         self.last_detection = None
 
@@ -306,21 +496,28 @@ class TwinRobot(Robot):
     def shape(self) -> Shape:
         return self._sim.shape
 
+    @property
+    def actions(self) -> torch.Tensor:
+        return self._sim.actions
+
     def reset(self, actions: torch.Tensor | None = None) -> Observation:
         self._sim.reset(actions)
-        self.scene.update(self._sim.shape)
+        self._loss_rng = np.random.default_rng([self._seed, 104_729])
         return self.measure()
 
     def apply(self, actions: torch.Tensor) -> None:
         self._sim.apply(actions)
-        self.scene.update(self._sim.shape)
 
     def measure(self) -> Observation:
+        self.scene.update(self._sim.sensed_shape)
         frame, t = self.camera.read()
         det = self.tracker.detect(frame)
+        if self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss:
+            det = None  # the frame was dropped on its way (USB, exposure)
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
         return Observation(tip=tip, points=None, actions=self._sim.actions, time=t)
 
     def close(self) -> None:
-        self.scene.close()
+        if self._owns_scene:
+            self.scene.close()

@@ -12,6 +12,8 @@ the end), ``actions (B, 3n)``; optionally ``reset(obs)`` before a run and a
 
 from __future__ import annotations
 
+import logging
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +23,8 @@ from tqdm.auto import tqdm
 from .robot import Robot
 
 __all__ = ["track", "TrackingResult", "tracking_errors"]
+
+log = logging.getLogger("tdcr_lib.tracking")
 
 
 @dataclass
@@ -35,7 +39,7 @@ class TrackingResult:
     measured: np.ndarray
     """Measured tip after each step ``(B, T, 3)`` (NaN where the sensor lost it)."""
     actions: np.ndarray
-    """Applied actions ``(B, T, 3n)``."""
+    """The actions the encoders read after each step ``(B, T, 3n)``."""
     shapes: np.ndarray | None
     """True backbone points after each step ``(B, T, N, 3)`` (simulation only)."""
     metrics: dict[str, float] = field(default_factory=dict)
@@ -77,34 +81,36 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
 
     The robot is reset to ``start_actions`` (default straight), then ``settle`` steps
     steer it to ``targets[0]`` (not scored), then one step per reference point. A step
-    whose measurement has no tip (a lost marker) holds the current actions without asking
-    the policy; wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a timeout.
-    The robot is stopped on the way out, also on an error or Ctrl-C."""
+    whose measurement has no tip (a lost marker or frame) holds the last command without
+    asking the policy; wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a
+    timeout. The robot is stopped on the way out, also on an error or Ctrl-C; it is not
+    closed (one connection serves many runs: close it, or leave its ``with`` block, when
+    done)."""
     ref = torch.as_tensor(np.asarray(targets), dtype=torch.float64)
     if ref.ndim != 2 or ref.shape[1] != 3 or ref.shape[0] < 1:
         raise ValueError(f"targets must be (T, 3) positions in metres, got {tuple(ref.shape)}")
     if not bool(torch.isfinite(ref).all()):
         raise ValueError("targets contain non-finite values")
     horizon = int(getattr(policy, "horizon", 1))
-    import time
 
-    with robot:
+    try:
         obs = robot.reset(start_actions)
         batch = obs.actions.shape[0]
         if hasattr(policy, "reset"):
             policy.reset(obs)
+        command = obs.actions.clone()
         tips, measured, acts, shapes, spent, held, decided = [], [], [], [], 0.0, 0, 0
         n_steps = settle + ref.shape[0]
         for step in tqdm(range(n_steps), disable=not progress, leave=False, desc="tracking"):
             t = max(0, step - settle)
             window = reference_window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
-            if obs.tip is None:  # the sensor lost the tip: hold, do not ask the policy
-                actions, held = obs.actions, held + 1
+            if obs.tip is None:  # the sensor lost the tip: hold the last command, do not ask the policy
+                held += 1
             else:
                 t0 = time.perf_counter()
-                actions = policy.act(obs, window)
+                command = policy.act(obs, window)
                 spent, decided = spent + time.perf_counter() - t0, decided + 1
-            robot.apply(actions)
+            robot.apply(command)
             obs = robot.measure()
             if step >= settle:
                 true_shape = getattr(robot, "shape", None)
@@ -115,6 +121,13 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
                 acts.append(obs.actions.numpy())
                 if true_shape is not None:
                     shapes.append(true_shape.points.numpy())
+    except BaseException as exc:  # an error or Ctrl-C on its way out: stop, without masking it
+        try:
+            robot.stop()
+        except Exception as stop_exc:
+            log.error("stop after %s failed: %s", type(exc).__name__, stop_exc)
+        raise
+    robot.stop()
     tips_a = np.stack(tips, 1)
     return TrackingResult(targets=ref.numpy(), tips=tips_a, measured=np.stack(measured, 1),
                           actions=np.stack(acts, 1), shapes=np.stack(shapes, 1) if shapes else None,

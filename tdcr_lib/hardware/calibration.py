@@ -62,6 +62,8 @@ class CameraIntrinsics:
     dist: np.ndarray
     image_size: tuple[int, int]
     rms_px: float = float("nan")
+    views: int = 0
+    """Chessboard views the calibration used (0 for nominal values)."""
 
     def __post_init__(self) -> None:
         K = np.asarray(self.K, dtype=float)
@@ -77,7 +79,8 @@ class CameraIntrinsics:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({"kind": "camera_intrinsics", "K": self.K.tolist(), "dist": self.dist.tolist(),
-                                    "image_size": list(self.image_size), "rms_px": self.rms_px}, indent=1))
+                                    "image_size": list(self.image_size), "rms_px": self.rms_px,
+                                    "views": self.views}, indent=1))
         return path
 
     @classmethod
@@ -88,7 +91,8 @@ class CameraIntrinsics:
             dist = np.asarray(data["dist"], dtype=float).reshape(-1)
             if len(size) != 2 or dist.size not in (0, 4, 5, 8, 12, 14) or not np.isfinite(dist).all():
                 raise ValueError(f"image_size {data['image_size']} / dist {data['dist']}")
-            return cls(_matrix(data["K"], (3, 3), "K", path), dist, size, float(data.get("rms_px", float("nan"))))
+            return cls(_matrix(data["K"], (3, 3), "K", path), dist, size, float(data.get("rms_px", float("nan"))),
+                       int(data.get("views", 0)))
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{path}: bad camera intrinsics ({exc})") from None
 
@@ -195,4 +199,4 @@ def calibrate_chessboard(images: Sequence[np.ndarray], pattern: tuple[int, int] 
         raise CalibrationError(f"the {pattern[0]}x{pattern[1]} chessboard was found in {len(obj_pts)} of "
                                f"{len(images)} images; need at least {min_views}")
     rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
-    return CameraIntrinsics(K, dist.reshape(-1), size, float(rms))
+    return CameraIntrinsics(K, dist.reshape(-1), size, float(rms), len(obj_pts))

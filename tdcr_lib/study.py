@@ -1,0 +1,222 @@
+"""The study's experiment toolkit: run controllers over trajectories and runs in the same
+loop, summarise them, and write the tables with the paper's numbers beside ours.
+
+::
+
+    ev = evaluate({"Jacobian (prior)": JacobianPolicy(spec), ...},
+                  trajectories_at(period=10.0, dt=0.1),
+                  lambda batch, seed: SimRobot(spec, regime=Regime.lab(), batch=batch, seed=seed),
+                  n_runs=5, seed=0)
+    ev.cell("Jacobian (prior)", "circle").rmse_mean      # mm, mean over runs, per axis
+    write_table(ev, FIG / "table_x", title=..., paper=PAPER_TABLE2)
+
+Every controller meets the same start states and the same robot seeds on a trajectory, so
+the rows differ only by the controller.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from . import trajectories as tr
+from .robot import Robot
+from .tracking import TrackingResult, track, tracking_errors
+
+__all__ = ["PAPER_TABLE2", "PAPER_TABLE3", "TRAJECTORY_NAMES", "Cell", "Evaluation", "evaluate",
+           "trajectories_at", "write_table", "results_table", "tune_gain"]
+
+AXES = ("x", "y", "z")
+TRAJECTORY_NAMES = {"circle": "Circle", "square": "Square", "s_shape": "S-shape", "ellipse": "Ellipse"}
+PAPER_TABLE2 = {"circle": (4.432, 2.621, 1.77, 2.259, 1.840, 1.051), "square": (6.059, 2.332, 1.578, 3.577, 1.412, 0.963),
+                "s_shape": (1.092, 2.854, 1.400, 1.150, 1.684, 0.996), "ellipse": (5.176, 2.822, 0.998, 2.584, 1.779, 0.724)}
+"""The paper's Table II (its simulator): RMSE x, y, z then STD x, y, z (mm) per trajectory."""
+PAPER_TABLE3 = {"circle": (3.11, 3.41, 3.23, 3.81, 3.01, 3.021), "square": (5.04, 4.31, 4.81, 2.61, 3.72, 3.01),
+                "s_shape": (2.12, 2.22, 1.83, 2.01, 2.04, 1.86), "ellipse": (3.16, 3.82, 2.18, 2.41, 2.79, 2.43)}
+"""The paper's Table III (its real robot), same layout."""
+
+
+def trajectories_at(period: float, dt: float, names=tuple(TRAJECTORY_NAMES)) -> dict[str, np.ndarray]:
+    """The four tracking trajectories sampled once per control period ``dt`` (s) over one
+    ``period`` (s): ``round(period / dt)`` samples each."""
+    n = int(round(period / dt))
+    return {k: tr.TRAJECTORIES[k](n) for k in names}
+
+
+@dataclass
+class Cell:
+    """One controller on one trajectory over ``n`` runs; metrics in mm."""
+
+    results: list[TrackingResult]
+    runs: list[dict[str, float]]
+    """:func:`tracking_errors` of each run."""
+    decision_ms: float
+
+    def _axes(self, key: str) -> np.ndarray:
+        return np.array([[r[f"{key}_{a}"] for a in AXES] for r in self.runs])  # (runs, 3)
+
+    @property
+    def rmse_mean(self) -> np.ndarray:
+        """Per-axis RMSE, mean over runs ``(3,)``."""
+        return self._axes("rmse").mean(0)
+
+    @property
+    def rmse_std(self) -> np.ndarray:
+        """Per-axis RMSE, std over runs ``(3,)``."""
+        return self._axes("rmse").std(0)
+
+    @property
+    def mean_rmse(self) -> float:
+        """The mean over axes of the per-axis RMSE (mean over runs): one number per cell."""
+        return float(self.rmse_mean.mean())
+
+    @property
+    def max_error(self) -> float:
+        """The largest Euclidean tip error of any run and step."""
+        return float(max(r["max_dist"] for r in self.runs))
+
+    @property
+    def pooled(self) -> dict[str, float]:
+        """:func:`tracking_errors` over every run's steps together."""
+        tips = np.concatenate([r.tips for r in self.results], 0)
+        return tracking_errors(tips, self.results[0].targets)
+
+
+@dataclass
+class Evaluation:
+    """:func:`evaluate`'s cells by ``(controller, trajectory)``."""
+
+    cells: dict[tuple[str, str], Cell] = field(default_factory=dict)
+
+    @property
+    def controllers(self) -> list[str]:
+        return list(dict.fromkeys(c for c, _ in self.cells))
+
+    @property
+    def trajectories(self) -> list[str]:
+        return list(dict.fromkeys(t for _, t in self.cells))
+
+    def cell(self, controller: str, trajectory: str) -> Cell:
+        return self.cells[(controller, trajectory)]
+
+    def best(self, trajectory: str, among=None) -> str:
+        """The controller (of ``among``, default all) with the lowest mean RMSE on ``trajectory``."""
+        names = list(among) if among is not None else self.controllers
+        return min(names, key=lambda c: self.cell(c, trajectory).mean_rmse)
+
+    def mean_over_trajectories(self, controller: str) -> float:
+        return float(np.mean([self.cell(controller, t).mean_rmse for t in self.trajectories]))
+
+
+def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.ndarray],
+             make_robot: Callable[[int, int], Robot], *, n_runs: int, seed: int = 0, batched: bool = True,
+             start_fraction: float = 0.3, settle: int = 10, progress: bool = True) -> Evaluation:
+    """Every controller on every trajectory, ``n_runs`` runs each.
+
+    ``make_robot(batch, seed)`` builds the robot; with ``batched`` the runs are one robot of
+    ``batch = n_runs`` stepped together (``SimRobot``), else ``n_runs`` robots of batch 1 run
+    one after another (the twin, hardware). Runs start from actions uniform within
+    ``start_fraction`` of the bounds; a trajectory's starts and robot seeds are drawn once
+    from ``seed`` and shared by every controller."""
+    if n_runs < 1:
+        raise ValueError(f"n_runs must be at least 1, got {n_runs}")
+    ev = Evaluation()
+    rng = np.random.default_rng(seed)
+    total = len(controllers) * len(trajectories) * (1 if batched else n_runs)
+    bar = tqdm(total=total, disable=not progress, desc="evaluate", leave=False)
+    for traj, ref in trajectories.items():
+        spec = None
+        starts_u = rng.uniform(-start_fraction, start_fraction, (n_runs, 1 << 6))
+        seeds = [int(s) for s in rng.integers(1 << 30, size=n_runs)]
+        for name, policy in controllers.items():
+            results = []
+            if batched:
+                robot = make_robot(n_runs, seeds[0])
+                spec = robot.spec
+                start = torch.from_numpy(starts_u[:, :spec.n_actions] * np.asarray(spec.action_bounds))
+                try:
+                    results.append(track(policy, robot, ref, start_actions=start, settle=settle))
+                finally:
+                    robot.close()
+                bar.update()
+            else:
+                for k in range(n_runs):
+                    robot = make_robot(1, seeds[k])
+                    spec = robot.spec
+                    start = torch.from_numpy(starts_u[k:k + 1, :spec.n_actions] * np.asarray(spec.action_bounds))
+                    try:
+                        results.append(track(policy, robot, ref, start_actions=start, settle=settle))
+                    finally:
+                        robot.close()
+                    bar.update()
+            runs = [tracking_errors(r.tips[b:b + 1], r.targets) for r in results for b in range(r.tips.shape[0])]
+            ms = float(np.mean([r.seconds_per_step for r in results])) * 1e3
+            ev.cells[(name, traj)] = Cell(results, runs, ms)
+    bar.close()
+    return ev
+
+
+def tune_gain(make_policy: Callable[[float], object], reference: np.ndarray, make_robot: Callable[[int, int], Robot],
+              gains, *, n_runs: int, seed: int = 0, batched: bool = True) -> tuple[float, dict[float, Cell]]:
+    """The gain of ``make_policy(gain)`` with the lowest mean RMSE on ``reference`` (a
+    trajectory that is not evaluated), and each gain's :class:`Cell`."""
+    cells = {}
+    for g in gains:
+        ev = evaluate({"tuned": make_policy(float(g))}, {"tuning": reference}, make_robot, n_runs=n_runs,
+                      seed=seed, batched=batched, progress=False)
+        cells[float(g)] = ev.cell("tuned", "tuning")
+    best = min(cells, key=lambda g: cells[g].mean_rmse)
+    return best, cells
+
+
+def _pm(mean: float, std: float) -> str:
+    return f"{mean:.3f} ± {std:.3f}"
+
+
+def results_table(ev: Evaluation, *, paper: Mapping[str, tuple] | None = None,
+                  paper_label: str = "paper (its Control-NODE)") -> str:
+    """Markdown: a row per (trajectory, controller): RMSE x / y / z (mean ± std over runs),
+    their mean, the max error and the decision time; the paper's RMSE row per trajectory.
+    The best mean RMSE of each trajectory is in bold."""
+    header = ["trajectory", "controller", "RMSE x", "RMSE y", "RMSE z", "mean RMSE", "max error", "decision (ms)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for t in ev.trajectories:
+        best = ev.best(t)
+        for c in ev.controllers:
+            cell = ev.cell(c, t)
+            mean = f"{cell.mean_rmse:.3f}"
+            lines.append("| " + " | ".join([TRAJECTORY_NAMES.get(t, t), c]
+                                          + [_pm(m, s) for m, s in zip(cell.rmse_mean, cell.rmse_std)]
+                                          + [f"**{mean}**" if c == best else mean, f"{cell.max_error:.2f}",
+                                             f"{cell.decision_ms:.1f}"]) + " |")
+        if paper is not None and t in paper:
+            p = paper[t]
+            lines.append("| " + " | ".join([TRAJECTORY_NAMES.get(t, t), paper_label, *(f"{v:.3f}" for v in p[:3]),
+                                            f"{np.mean(p[:3]):.3f}", "—", "—"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_table(ev: Evaluation, stem: str | Path, *, title: str, paper: Mapping[str, tuple] | None = None,
+                extra: Mapping[str, object] | None = None) -> str:
+    """``stem.md`` (title + :func:`results_table`) and ``stem.csv`` (a row per cell: per-axis
+    RMSE mean and std over runs, mean RMSE, max error, decision time, runs; ``extra``
+    columns with the same value on every row). Returns the markdown table."""
+    stem = Path(stem)
+    table = results_table(ev, paper=paper)
+    stem.with_suffix(".md").write_text(f"# {title}\n\n{table}")
+    extra = dict(extra or {})
+    cols = ["trajectory", "controller", *(f"rmse_{a}_mm" for a in AXES), *(f"rmse_{a}_std_mm" for a in AXES),
+            "mean_rmse_mm", "max_error_mm", "decision_ms", "runs", *extra]
+    rows = [",".join(cols)]
+    for (c, t), cell in ev.cells.items():
+        vals = [t, c, *(f"{v:.6f}" for v in cell.rmse_mean), *(f"{v:.6f}" for v in cell.rmse_std),
+                f"{cell.mean_rmse:.6f}", f"{cell.max_error:.6f}", f"{cell.decision_ms:.4f}", str(len(cell.runs)),
+                *(str(v) for v in extra.values())]
+        rows.append(",".join(vals))
+    stem.with_suffix(".csv").write_text("\n".join(rows) + "\n")
+    return table
