@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
 
     sub.add_parser("results", help="re-assemble results.md from the notebooks' sections")
 
+    seal = sub.add_parser("seal", help="add the weights' sha256 to checkpoints made before it was recorded")
+    seal.add_argument("paths", type=Path, nargs="+")
+
     args = parser.parse_args(argv)
     if args.command == "reproduce":
         from .runner import ReproduceError, reproduce
@@ -98,6 +101,16 @@ def main(argv: list[str] | None = None) -> int:
             config = replace(config, iterations=args.iterations)
         train_study_models(args.segments or [1, 2, 3, 4], variants=args.variants, n_train=args.n_train, config=config,
                            out=args.out)
+        return 0
+    if args.command == "seal":
+        from .checkpoint import CheckpointError, seal_checkpoint
+
+        try:
+            for path in args.paths:
+                print(f"{path}: weights sha256 {seal_checkpoint(path)}")
+        except CheckpointError as exc:
+            print(f"seal failed: {exc}", file=sys.stderr)
+            return 1
         return 0
     if args.command == "results":
         from .report import assemble_results

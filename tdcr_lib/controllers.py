@@ -25,7 +25,16 @@ measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the p
   integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
   model's tip (which is ``J+ dx_ref`` once the model's tip is on the reference).
 
-Commands are kept ``margin`` (fraction) inside the bounds.
+Commands are kept ``margin`` (fraction) inside the bounds. The Jacobian comes from
+autograd (a differentiable torch model, the prior) or from central differences
+(``jacobian="central"``: any callable, e.g. the Shape-NODE's compiled engine, which is
+float64 and 2-3x faster at these batch sizes).
+
+On a step without a measured tip (a lost frame) :func:`~tdcr_lib.tracking.track` calls
+:meth:`JacobianPolicy.skip`: the uncompensated and open-loop variants return ``None`` (the
+loop holds the last command); the compensated one dead-reckons, the tip predicted from the
+last frame and the encoders' motion since it was taken, ``x_now = x_last + J (q - q_last)``,
+and acts on that.
 """
 
 from __future__ import annotations
@@ -59,9 +68,13 @@ class JacobianPolicy:
                  damping: float = 0.005, margin: float = 0.02, feedforward: bool = False,
                  feedback: bool = True, compensate: bool = False, dt: float | None = None,
                  servo_tau: float | None = None, speed_limits: Sequence[float | None] | None = None,
-                 latency: int = 1) -> None:
+                 latency: int = 1, jacobian: str = "autograd", fd_step: float = 1e-6) -> None:
         if not (math.isfinite(gain) and gain > 0):
             raise ValueError(f"gain must be positive, got {gain}")
+        if jacobian not in ("autograd", "central"):
+            raise ValueError(f"jacobian must be 'autograd' or 'central', got {jacobian!r}")
+        if not fd_step > 0:
+            raise ValueError(f"fd_step must be positive (m), got {fd_step}")
         if compensate:
             if not feedback:
                 raise ValueError("compensate=True needs feedback (the open-loop baseline has nothing to compensate)")
@@ -76,6 +89,7 @@ class JacobianPolicy:
         self.gain, self.damping = float(gain), float(damping)
         self.feedforward, self.feedback, self.compensate = bool(feedforward or compensate), bool(feedback), bool(compensate)
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
+        self.jacobian, self.fd_step = jacobian, float(fd_step)
         n = spec.n_actions
         if speed_limits is not None and len(speed_limits) != n:
             raise ValueError(f"speed_limits must have {n} entries (one per action), got {len(speed_limits)}")
@@ -90,10 +104,33 @@ class JacobianPolicy:
         """Forget the previous target, the encoder history and (open loop) the command."""
         self._prev_goal: torch.Tensor | None = None
         self._q_hist: list[torch.Tensor] = []
+        self._anchor: tuple[torch.Tensor, torch.Tensor] | None = None
         self._command = None if obs is None else obs.actions.to(torch.float64).clone()
+
+    def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
+        """A step without a tip: ``None`` (hold the last command), or for the compensated
+        variant a command on the dead-reckoned tip (module doc)."""
+        if not self.compensate or self._anchor is None:
+            return None
+        q = obs.actions.to(torch.float64)
+        self._remember(q)
+        x_last, q_last = self._anchor
+        _, jac = self._tip_and_jacobian(q)
+        x_now = x_last + (jac @ (q - q_last).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x_now, jac, targets)
+
+    def _remember(self, q: torch.Tensor) -> None:
+        self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1):]
 
     def _tip_and_jacobian(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The model's tip ``(B, 3)`` and Jacobian ``(B, 3, 3n)`` at ``a (B, 3n)``."""
+        if self.jacobian == "central":
+            b, n = a.shape
+            eye = self.fd_step * torch.eye(n, dtype=torch.float64)
+            x = torch.cat([a.unsqueeze(1), a.unsqueeze(1) + eye, a.unsqueeze(1) - eye], 1).reshape(-1, n)
+            tips = self.model(x.to(self._dtype)).tip.to(torch.float64).reshape(b, 2 * n + 1, 3)
+            jac = (tips[:, 1:n + 1] - tips[:, n + 1:]).transpose(1, 2) / (2 * self.fd_step)
+            return tips[:, 0], jac
         a = a.detach().requires_grad_(True)
         with torch.enable_grad():
             tip = self.model(a.to(self._dtype)).tip.to(torch.float64)
@@ -109,10 +146,8 @@ class JacobianPolicy:
 
     def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
         """``targets (B, M, 3)``: the first is the next goal. Returns ``(B, 3n)``."""
-        goal = targets[:, 0].to(torch.float64)
-        prev = goal if self._prev_goal is None or self._prev_goal.shape != goal.shape else self._prev_goal
-        self._prev_goal = goal.clone()
         if not self.feedback:  # open loop: the model's own tip, never the measurement
+            goal = targets[:, 0].to(torch.float64)
             c = obs.actions.to(torch.float64) if self._command is None else self._command
             tip, jac = self._tip_and_jacobian(c)
             self._command = self._clip(c + self._solve(jac, goal - tip))
@@ -123,8 +158,16 @@ class JacobianPolicy:
         x = obs.tip.to(torch.float64)
         _, jac = self._tip_and_jacobian(q)
         if self.compensate:  # the tip now, from the encoders' motion since the frame was taken
-            self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1):]
+            self._remember(q)
+            self._anchor = (x.clone(), self._q_hist[0])
             x = x + (jac @ (q - self._q_hist[0]).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x, jac, targets)
+
+    def _law(self, q: torch.Tensor, x: torch.Tensor, jac: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """The feedback law of the module doc on the tip ``x`` (measured, or predicted)."""
+        goal = targets[:, 0].to(torch.float64)
+        prev = goal if self._prev_goal is None or self._prev_goal.shape != goal.shape else self._prev_goal
+        self._prev_goal = goal.clone()
         if self.feedforward:
             err = (goal - prev) + self.gain * (prev - x)
         else:

@@ -8,7 +8,9 @@ A :class:`Robot` is commanded with actions and observed through its sensors::
 
 Robots are batch-first: a :class:`SimRobot` can be ``B`` independent copies stepped
 together (the truth solves run in parallel); hardware is ``B = 1``. Every robot is a
-context manager whose exit calls :meth:`Robot.stop` (hardware: motors stopped).
+context manager whose exit calls :meth:`Robot.close`: stop (hardware: motors stopped),
+then release (hardware: port and camera closed). A run (:func:`~tdcr_lib.tracking.track`)
+only stops it, so one connection serves many runs.
 
 :class:`SimRobot` runs the tendon-mechanics truth model (:func:`tdcr_lib.truth_shape`)
 with an optional tip payload the controller is not told about, and Gaussian measurement
@@ -18,6 +20,7 @@ noise on what it reports.
 from __future__ import annotations
 
 import abc
+import logging
 import math
 import warnings
 from dataclasses import dataclass
@@ -31,6 +34,8 @@ from .spec import RobotSpec, check_actions
 from .truth import truth_shape
 
 __all__ = ["Observation", "Robot", "SimRobot", "RobotError", "as_robot_actions"]
+
+log = logging.getLogger("tdcr_lib.robot")
 
 
 class RobotError(RuntimeError):
@@ -87,16 +92,28 @@ class Robot(abc.ABC):
     def stop(self) -> None:
         """Stop all motion (hardware: motors stopped). Simulated robots do nothing."""
 
+    def release(self) -> None:
+        """Free what the robot holds (hardware: the serial port and the camera; the twin:
+        its scene). Simulated robots hold nothing."""
+
     def close(self) -> None:
-        """Stop, and release what the robot holds (hardware: the serial port and the
-        camera; the twin: its scene). Simulated robots hold nothing."""
-        self.stop()
+        """Stop, then release (also when the stop fails)."""
+        try:
+            self.stop()
+        finally:
+            self.release()
 
     def __enter__(self) -> "Robot":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        try:  # an error (or Ctrl-C) is on its way out: stop and release, and do not mask it
+            self.close()
+        except Exception as close_exc:
+            log.error("closing the robot after %s failed: %s", exc_type.__name__, close_exc)
 
 
 class SimRobot(Robot):
@@ -171,6 +188,12 @@ class SimRobot(Robot):
     def actions(self) -> torch.Tensor:
         """What the encoders read ``(B, 3n)`` (m)."""
         return self._q.clone()
+
+    @property
+    def rod_actions(self) -> torch.Tensor:
+        """What the rod sees ``(B, 3n)`` (m): the encoders after the tendon backlash. A real
+        robot has no sensor for it; shown here to explain the backlash."""
+        return self._rod.clone()
 
     @property
     def command(self) -> torch.Tensor:

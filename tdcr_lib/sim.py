@@ -460,7 +460,7 @@ class TwinRobot(Robot):
     ``measure()`` reports the tracked tip (``None`` when the marker is not found) and no
     backbone points, like the real rig; :attr:`shape` is the true shape, :attr:`last_frame`
     the last rendered image and :attr:`last_detection` its detection. ``close()`` releases
-    the scene if the twin made it."""
+    the scene if the twin made it (pass ``scene=`` to share one)."""
 
     def __init__(self, spec: RobotSpec, payload: float = 0.0, *, regime: Regime | None = None,
                  dt: float | None = None, seed: int = 0, scene: TwinScene | None = None,
@@ -518,6 +518,7 @@ class TwinRobot(Robot):
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
         return Observation(tip=tip, points=None, actions=self._sim.actions, time=t)
 
-    def close(self) -> None:
+    def release(self) -> None:
+        """Close the scene if this twin made it."""
         if self._owns_scene:
             self.scene.close()

@@ -29,7 +29,9 @@ from .robot import Robot
 from .tracking import TrackingResult, track, tracking_errors
 
 __all__ = ["PAPER_TABLE2", "PAPER_TABLE3", "TRAJECTORY_NAMES", "Cell", "Evaluation", "evaluate",
-           "trajectories_at", "write_table", "results_table", "tune_gain"]
+           "trajectories_at", "write_table", "results_table", "tune_gain", "tune_classical",
+           "classical_controller", "classical_controllers", "CLASSICAL", "UNCOMPENSATED", "COMPENSATED", "OPEN_LOOP",
+           "GAINS", "tuning_table"]
 
 AXES = ("x", "y", "z")
 TRAJECTORY_NAMES = {"circle": "Circle", "square": "Square", "s_shape": "S-shape", "ellipse": "Ellipse"}
@@ -114,46 +116,43 @@ class Evaluation:
 
 
 def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.ndarray],
-             make_robot: Callable[[int, int], Robot], *, n_runs: int, seed: int = 0, batched: bool = True,
-             start_fraction: float = 0.3, settle: int = 10, progress: bool = True) -> Evaluation:
-    """Every controller on every trajectory, ``n_runs`` runs each.
+             make_robot: Callable[[int, int], Robot], *, spec, n_runs: int, seed: int = 0, batched: bool = True,
+             start_fraction: float = 0.3, settle_s: float = 5.0, progress: bool = True) -> Evaluation:
+    """Every controller on every trajectory, ``n_runs`` runs each, for the robot ``spec``.
 
     ``make_robot(batch, seed)`` builds the robot; with ``batched`` the runs are one robot of
     ``batch = n_runs`` stepped together (``SimRobot``), else ``n_runs`` robots of batch 1 run
     one after another (the twin, hardware). Runs start from actions uniform within
-    ``start_fraction`` of the bounds; a trajectory's starts and robot seeds are drawn once
-    from ``seed`` and shared by every controller."""
+    ``start_fraction`` of the bounds, then ``settle_s`` seconds steer toward the first point
+    unscored (``round(settle_s / robot.dt)`` steps: 10 in the paper regime, 50 at 10 Hz, where
+    the speed-limited servos need the time). A trajectory's start states and robot seeds are drawn
+    from ``seed`` (batched: the starts, then one seed; one after another: a start and a seed
+    per run) and shared by every controller, so the rows differ only by the controller."""
     if n_runs < 1:
         raise ValueError(f"n_runs must be at least 1, got {n_runs}")
     ev = Evaluation()
     rng = np.random.default_rng(seed)
+    bounds = np.asarray(spec.action_bounds)
+    n = spec.n_actions
     total = len(controllers) * len(trajectories) * (1 if batched else n_runs)
     bar = tqdm(total=total, disable=not progress, desc="evaluate", leave=False)
     for traj, ref in trajectories.items():
-        spec = None
-        starts_u = rng.uniform(-start_fraction, start_fraction, (n_runs, 1 << 6))
-        seeds = [int(s) for s in rng.integers(1 << 30, size=n_runs)]
+        if batched:
+            draws = [(torch.from_numpy(rng.uniform(-start_fraction, start_fraction, (n_runs, n)) * bounds),
+                      int(rng.integers(1 << 30)))]
+        else:
+            draws = [(torch.from_numpy(rng.uniform(-start_fraction, start_fraction, (1, n)) * bounds),
+                      int(rng.integers(1 << 30))) for _ in range(n_runs)]
         for name, policy in controllers.items():
             results = []
-            if batched:
-                robot = make_robot(n_runs, seeds[0])
-                spec = robot.spec
-                start = torch.from_numpy(starts_u[:, :spec.n_actions] * np.asarray(spec.action_bounds))
+            for start, robot_seed in draws:
+                robot = make_robot(start.shape[0], robot_seed)
                 try:
-                    results.append(track(policy, robot, ref, start_actions=start, settle=settle))
+                    results.append(track(policy, robot, ref, start_actions=start,
+                                         settle=int(round(settle_s / robot.dt))))
                 finally:
                     robot.close()
                 bar.update()
-            else:
-                for k in range(n_runs):
-                    robot = make_robot(1, seeds[k])
-                    spec = robot.spec
-                    start = torch.from_numpy(starts_u[k:k + 1, :spec.n_actions] * np.asarray(spec.action_bounds))
-                    try:
-                        results.append(track(policy, robot, ref, start_actions=start, settle=settle))
-                    finally:
-                        robot.close()
-                    bar.update()
             runs = [tracking_errors(r.tips[b:b + 1], r.targets) for r in results for b in range(r.tips.shape[0])]
             ms = float(np.mean([r.seconds_per_step for r in results])) * 1e3
             ev.cells[(name, traj)] = Cell(results, runs, ms)
@@ -162,16 +161,86 @@ def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.nd
 
 
 def tune_gain(make_policy: Callable[[float], object], reference: np.ndarray, make_robot: Callable[[int, int], Robot],
-              gains, *, n_runs: int, seed: int = 0, batched: bool = True) -> tuple[float, dict[float, Cell]]:
+              gains, *, spec, n_runs: int, seed: int = 0, batched: bool = True) -> tuple[float, dict[float, Cell]]:
     """The gain of ``make_policy(gain)`` with the lowest mean RMSE on ``reference`` (a
     trajectory that is not evaluated), and each gain's :class:`Cell`."""
     cells = {}
     for g in gains:
-        ev = evaluate({"tuned": make_policy(float(g))}, {"tuning": reference}, make_robot, n_runs=n_runs,
+        ev = evaluate({"tuned": make_policy(float(g))}, {"tuning": reference}, make_robot, spec=spec, n_runs=n_runs,
                       seed=seed, batched=batched, progress=False)
         cells[float(g)] = ev.cell("tuned", "tuning")
     best = min(cells, key=lambda g: cells[g].mean_rmse)
     return best, cells
+
+
+UNCOMPENSATED = ("Jacobian (prior)", "Jacobian (prior) + ff", "Jacobian (Shape-NODE)", "Jacobian (Shape-NODE) + ff")
+"""The classical feedback controllers without a model of the actuation."""
+COMPENSATED = "compensated Jacobian (Shape-NODE)"
+OPEN_LOOP = "open-loop J+ (Shape-NODE)"
+CLASSICAL = (*UNCOMPENSATED, COMPENSATED, OPEN_LOOP)
+"""Every classical row of the tracking tables."""
+GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
+"""The gain grid of :func:`tune_classical`."""
+
+
+def classical_controller(name: str, spec, shape_model, *, gain: float = 1.0, regime=None,
+                         servo_tau: float = 0.0):
+    """The classical row ``name`` (one of :data:`CLASSICAL`) as a :class:`JacobianPolicy`.
+    The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
+    latency, and the nominal ``servo_tau`` identified from a step response. The Shape-NODE
+    rows take ``shape_model``'s compiled engine where it has one (Jacobian by central
+    differences) and pass any other model to autograd."""
+    from .controllers import JacobianPolicy
+    from .regime import Regime
+
+    regime = regime or Regime.paper()
+    kw: dict = {}
+    model = None
+    if "Shape-NODE" in name:
+        model = shape_model
+        if hasattr(shape_model, "inference_engine"):  # packing the weights takes a millisecond
+            model, kw = shape_model.inference_engine(), {"jacobian": "central"}
+    if name == OPEN_LOOP:
+        return JacobianPolicy(spec, model, feedback=False, **kw)
+    if name == COMPENSATED:
+        return JacobianPolicy(spec, model, gain=gain, compensate=True, dt=regime.dt, servo_tau=servo_tau,
+                              speed_limits=regime.speed_limits(spec.n_segments), latency=regime.latency, **kw)
+    if name in UNCOMPENSATED:
+        return JacobianPolicy(spec, model, gain=gain, feedforward=name.endswith("+ ff"), **kw)
+    raise ValueError(f"unknown classical controller {name!r}; known: {list(CLASSICAL)}")
+
+
+def tune_classical(spec, shape_model, reference: np.ndarray, make_robot: Callable[[int, int], Robot], *,
+                   regime, servo_tau: float, gains=GAINS, n_runs: int = 3, seed: int = 0,
+                   batched: bool = True) -> tuple[dict[str, float], dict[str, dict[float, Cell]]]:
+    """Tune the gain of every classical feedback row on ``reference`` (not an evaluated
+    trajectory): returns the chosen gain per row and every gain's :class:`Cell`."""
+    chosen, cells = {}, {}
+    for name in (*UNCOMPENSATED, COMPENSATED):
+        chosen[name], cells[name] = tune_gain(
+            lambda g, name=name: classical_controller(name, spec, shape_model, gain=g, regime=regime,
+                                                      servo_tau=servo_tau),
+            reference, make_robot, gains, spec=spec, n_runs=n_runs, seed=seed, batched=batched)
+    return chosen, cells
+
+
+def classical_controllers(spec, shape_model, gains: Mapping[str, float], *, regime=None,
+                          servo_tau: float = 0.0) -> dict[str, object]:
+    """Every row of :data:`CLASSICAL`, with the tuned ``gains``."""
+    return {name: classical_controller(name, spec, shape_model, gain=gains.get(name, 1.0), regime=regime,
+                                       servo_tau=servo_tau) for name in CLASSICAL}
+
+
+def tuning_table(cells: Mapping[str, Mapping[float, Cell]], chosen: Mapping[str, float]) -> str:
+    """Markdown: mean RMSE (mm) of each classical row at each gain; the chosen gain in bold."""
+    gains = sorted({g for c in cells.values() for g in c})
+    lines = ["| controller | " + " | ".join(f"K = {g:g}" for g in gains) + " | chosen |",
+             "|" + "---|" * (len(gains) + 2)]
+    for name, by_gain in cells.items():
+        vals = [(f"**{by_gain[g].mean_rmse:.3f}**" if g == chosen[name] else f"{by_gain[g].mean_rmse:.3f}")
+                if g in by_gain else "—" for g in gains]
+        lines.append(f"| {name} | " + " | ".join(vals) + f" | {chosen[name]:g} |")
+    return "\n".join(lines) + "\n"
 
 
 def _pm(mean: float, std: float) -> str:
@@ -202,13 +271,13 @@ def results_table(ev: Evaluation, *, paper: Mapping[str, tuple] | None = None,
 
 
 def write_table(ev: Evaluation, stem: str | Path, *, title: str, paper: Mapping[str, tuple] | None = None,
-                extra: Mapping[str, object] | None = None) -> str:
-    """``stem.md`` (title + :func:`results_table`) and ``stem.csv`` (a row per cell: per-axis
+                extra: Mapping[str, object] | None = None, note: str = "") -> str:
+    """``stem.md`` (title, ``note``, :func:`results_table`) and ``stem.csv`` (a row per cell: per-axis
     RMSE mean and std over runs, mean RMSE, max error, decision time, runs; ``extra``
     columns with the same value on every row). Returns the markdown table."""
     stem = Path(stem)
     table = results_table(ev, paper=paper)
-    stem.with_suffix(".md").write_text(f"# {title}\n\n{table}")
+    stem.with_suffix(".md").write_text(f"# {title}\n\n" + (note.rstrip() + "\n\n" if note else "") + table)
     extra = dict(extra or {})
     cols = ["trajectory", "controller", *(f"rmse_{a}_mm" for a in AXES), *(f"rmse_{a}_std_mm" for a in AXES),
             "mean_rmse_mm", "max_error_mm", "decision_ms", "runs", *extra]

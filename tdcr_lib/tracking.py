@@ -3,7 +3,8 @@
 A *policy* is an object with ``act(obs, targets) -> actions``: ``obs`` the robot's
 :class:`~tdcr_lib.robot.Observation`, ``targets (B, M, 3)`` the next ``M`` reference tip
 positions (the desired trajectory over the policy's horizon, the last one repeated at
-the end), ``actions (B, 3n)``; optionally ``reset(obs)`` before a run and a
+the end), ``actions (B, 3n)``; optionally ``reset(obs)`` before a run, ``skip(obs, targets) -> actions | None`` on a
+step without a tip (``None`` or no ``skip``: the loop holds the last command) and a
 ``horizon`` attribute (default 1).
 
 :func:`track` runs the loop ``measure -> act -> apply`` over a reference ``targets
@@ -46,8 +47,11 @@ class TrackingResult:
     """:func:`tracking_errors` of ``tips`` against ``targets``."""
     seconds_per_step: float = float("nan")
     """Wall time of one policy decision (``act``), mean over the run."""
+    seconds_total: float = float("nan")
+    """Wall time of the whole run (reset, settling and scored steps)."""
     held_steps: int = 0
-    """Steps on which the tip was not measured and the actions were held (policy not asked)."""
+    """Steps on which the tip was not measured (the policy not asked to act: the last
+    command held, or the policy's ``skip`` gave one)."""
 
 
 def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
@@ -82,7 +86,7 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     The robot is reset to ``start_actions`` (default straight), then ``settle`` steps
     steer it to ``targets[0]`` (not scored), then one step per reference point. A step
     whose measurement has no tip (a lost marker or frame) holds the last command without
-    asking the policy; wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a
+    asking the policy to act (a policy's ``skip`` may give a dead-reckoned one); wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a
     timeout. The robot is stopped on the way out, also on an error or Ctrl-C; it is not
     closed (one connection serves many runs: close it, or leave its ``with`` block, when
     done)."""
@@ -93,6 +97,7 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         raise ValueError("targets contain non-finite values")
     horizon = int(getattr(policy, "horizon", 1))
 
+    started = time.perf_counter()
     try:
         obs = robot.reset(start_actions)
         batch = obs.actions.shape[0]
@@ -104,8 +109,11 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         for step in tqdm(range(n_steps), disable=not progress, leave=False, desc="tracking"):
             t = max(0, step - settle)
             window = reference_window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
-            if obs.tip is None:  # the sensor lost the tip: hold the last command, do not ask the policy
-                held += 1
+            if obs.tip is None:  # the sensor lost the tip: hold the last command, unless the
+                held += 1        # policy's skip() dead-reckons one (it is never asked to act)
+                blind = policy.skip(obs, window) if hasattr(policy, "skip") else None
+                if blind is not None:
+                    command = blind
             else:
                 t0 = time.perf_counter()
                 command = policy.act(obs, window)
@@ -132,4 +140,4 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     return TrackingResult(targets=ref.numpy(), tips=tips_a, measured=np.stack(measured, 1),
                           actions=np.stack(acts, 1), shapes=np.stack(shapes, 1) if shapes else None,
                           metrics=tracking_errors(tips_a, ref.numpy()), seconds_per_step=spent / max(decided, 1),
-                          held_steps=held)
+                          held_steps=held, seconds_total=time.perf_counter() - started)

@@ -255,7 +255,45 @@ def test_connect_runs_the_rig_and_ctrl_c_stops_the_motors(tmp_path):
                               settle_s=0.0)
         with pytest.raises(KeyboardInterrupt):
             track(Interrupting(), SafetyLayer(robot), np.array([[0.0, 0.0, 0.15]] * 5), settle=0)
-        assert fw.log[-2:] == ["MOVE", "STOP"] and not fw.moving  # reset moved, Ctrl-C stopped
+        assert fw.log[-3:] == ["MOVE", "READ", "STOP"] and not fw.moving  # reset moved and read, Ctrl-C stopped
+
+
+def test_one_connection_serves_many_runs_and_closing_stops_and_releases(tmp_path):
+    class Still:
+        def act(self, obs, targets):
+            return obs.actions
+
+    with FakeFirmware(9) as fw:
+        path = _files(tmp_path, fw.port)
+        cameras = []
+        for attempt in range(2):  # a second connect() after the first one closed
+            cameras.append(StillCamera())
+            with connect(path, SPEC, camera=cameras[-1]) as robot:
+                robot.robot.tracker = FixedTracker()
+                opened = fw.log.count("PING")
+                for _ in range(3):  # three runs on one connection: the port stays open
+                    res = track(Still(), robot, np.array([[0.0, 0.0, 0.15]] * 4), settle=0)
+                    assert res.tips.shape == (1, 4, 3) and robot.robot.driver._ser.is_open
+                assert fw.log.count("PING") == opened  # no reconnect between runs
+                assert fw.log[-1] == "STOP"
+            assert not robot.robot.driver._ser.is_open and cameras[-1].closed and not fw.moving
+            robot.close()  # twice is harmless
+        assert fw.log.count("PING") == 2
+
+
+def test_observation_actions_are_the_encoders_read_from_the_motors():
+    with FakeFirmware(9) as fw:
+        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01,
+                              settle_s=0.0)
+        robot.reset()
+        a = torch.zeros(1, 9, dtype=torch.float64)
+        a[0, 1] = 0.0025
+        robot.apply(a)
+        fw.positions[1] = 2000  # the motor is still on its way: 2.0 of 2.5 mm
+        obs = robot.measure()
+        assert obs.actions[0, 1].item() == pytest.approx(0.002) and fw.log[-1] == "READ"
+        robot.close()
+        assert fw.log[-1] == "STOP"
 
 
 def test_connect_builds_the_cube_tracker(tmp_path):

@@ -22,8 +22,15 @@ targets. This notebook
    iterations under `TDCR_FAST=1`; both training curves are plotted;
 3. runs the **shipped** policy in closed loop on the **truth robot** (`SimRobot`: the
    tendon-mechanics model, with measurement noise), not on the Shape-NODE, on the paper's four
-   trajectories, none of which it has seen: **Table II** and the tracking figure;
-4. compares it with a classical damped-least-squares Jacobian controller on the same loop.
+   trajectories, none of which it has seen: **Table II** in the *paper regime* (the paper's
+   quasi-static robot) and the tracking figure;
+4. puts the strongest classical controllers in the same loop: damped-least-squares Jacobian
+   control on the prior and on the Shape-NODE, with and without reference feedforward, a
+   variant that compensates the actuation, and the paper's open-loop baseline, each gain tuned
+   on a trajectory that is not evaluated;
+5. repeats it all in the **lab regime**, the main benchmark: servos that lag and have a speed limit,
+   tendon backlash, a camera frame one period old, lost frames, a calibrated camera; with a
+   sweep over three speeds, an ablation that switches on one effect at a time, and marker dropout.
 
 Regenerate: `python -m tdcr_lib reproduce --only 03`.
 """)
@@ -42,10 +49,10 @@ from tdcr_lib import RobotSpec, load_pretrained, prior_shape
 from tdcr_lib import trajectories as tr
 from tdcr_lib.checkpoint import pretrained_path
 from tdcr_lib.control_node import ControlTrainConfig, train_control_node
-from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib import Regime, study
+from tdcr_lib.controllers import identify_servo_lag
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
 from tdcr_lib.robot import SimRobot
-from tdcr_lib.tracking import track
 
 FAST = fast_mode()
 ITERATIONS = 200 if FAST else 10_000        # policy training here (paper: 10k; about 25 min on 2 CPU cores)
@@ -53,6 +60,11 @@ RETRAIN = False                             # True: the run overwrites the shipp
 N_POINTS = 200                              # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 2 if FAST else 5                   # runs per trajectory (paper: 5), noise seeds and start states
 NOISE = 0.00033                             # m, measurement noise of the tip (the paper's training noise)
+N_TUNE_RUNS = 2 if FAST else 3              # runs per gain when tuning the classical controllers
+GAINS = (0.7, 0.85, 1.0) if FAST else study.GAINS   # the tuning grid of the classical gains
+LAB_PERIOD = 10.0                           # s, the headline lab speed (100 samples at 10 Hz)
+SWEEP_PERIODS = (20.0, 10.0, 5.0)           # s, the lab speed sweep
+SWEEP_TRAJ = ("circle", "square") if FAST else tuple(study.TRAJECTORY_NAMES)  # trajectories of sweep and ablation
 SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
@@ -119,55 +131,74 @@ fig.tight_layout(); fig.savefig(FIG / "fig_control_training.png", dpi=150); plt.
 """)
 
 md(r"""
-## 2. Closed loop on the truth robot: Table II
+## 2. Closed loop on the truth robot: Table II (paper regime)
 
-The **shipped** policy (in a full run, the one just trained) drives `SimRobot`: every step it
-receives the measured tip (truth + 0.33 mm noise) and its current actions, the Shape-NODE's
+The **shipped** policy (in a full run, the one just trained) drives `SimRobot` in the paper regime
+(`Regime.paper()`: each command is reached within the 0.5 s period, the tip is measured at once with
+0.33 mm noise): every step it receives the measured tip and its current actions, the Shape-NODE's
 compiled engine estimates the current shape from the actions, and the policy's next action is
 applied to the truth model. Each trajectory is run `N_RUNS` times with different noise seeds and
 random start states (actions uniform within 30 % of the bounds); after 10 settling steps toward
 the first point, every step is scored: per-axis RMSE and STD of the true tip against the reference.
 The trajectories (circle r = 50 mm, square 60 mm sides, the paper's S-shape, an ellipse 50 x 30 mm)
-lie in the plane z = 120 mm. The damped-least-squares Jacobian controller on the prior runs the
-same loop as a reference.
+lie in the plane z = 120 mm.
+
+**The classical rows, in the same loop** (same start states, same noise seeds). Resolved-rate
+control on the tip Jacobian $J = \partial \mathbf x/\partial \mathbf q$ of a model, damped least squares
+$J^+ = J^\top(JJ^\top + \lambda^2 I)^{-1}$ with $\lambda$ = 5 mm, acting on the measured tip $\mathbf x$ and the encoders $\mathbf q$:
+
+* feedback: $\mathbf c = \mathbf q + K J^+(\mathbf g_k - \mathbf x)$;
+* with reference feedforward ("+ ff"): $\mathbf c = \mathbf q + J^+\big((\mathbf g_k - \mathbf g_{k-1}) + K(\mathbf g_{k-1} - \mathbf x)\big)$;
+* compensated: the feedforward law on the tip predicted over the camera's latency from the encoders'
+  motion, $\mathbf x_{now} = \mathbf x + J(\mathbf q - \mathbf q_{then})$, its step limited to the servos' speed and divided
+  by $1 - e^{-\Delta t/\tau}$ to invert a nominal servo lag $\tau$ identified from a step response (section 5);
+* open loop (the paper's section V baseline): $\mathbf c_k = \mathbf c_{k-1} + J^+(\mathbf g_k - f(\mathbf c_{k-1}))$ on the model's own
+  tip $f$, never reading the camera.
+
+The model is the prior or the Shape-NODE; the gain $K$ of each feedback row is tuned on a helix
+(radius 30 mm, two turns), which no table evaluates. In the paper regime the compensated law has
+nothing to compensate (no lag, no latency, no speed limit: it equals "+ ff"), and with $K = 1$ the
+feedforward law equals plain feedback.
 """)
 
 code(r"""
 policy = load_pretrained("control_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()
-PAPER = {"circle": (4.432, 2.621, 1.77, 2.259, 1.840, 1.051), "square": (6.059, 2.332, 1.578, 3.577, 1.412, 0.963),
-         "s_shape": (1.092, 2.854, 1.400, 1.150, 1.684, 0.996), "ellipse": (5.176, 2.822, 0.998, 2.584, 1.779, 0.724)}
-results, baseline = {}, {}
-rng = np.random.default_rng(SEED)
-bounds = np.asarray(spec.action_bounds)
-for name, fn in tr.TRAJECTORIES.items():
-    ref = fn(N_POINTS)
-    start = torch.from_numpy(rng.uniform(-0.3, 0.3, (N_RUNS, spec.n_actions)) * bounds)
-    seed = int(rng.integers(1 << 30))
-    results[name] = track(policy, SimRobot(spec, noise=NOISE, batch=N_RUNS, seed=seed), ref, start_actions=start)
-    baseline[name] = track(JacobianPolicy(spec), SimRobot(spec, noise=NOISE, batch=N_RUNS, seed=seed), ref,
-                           start_actions=start)
+names = study.TRAJECTORY_NAMES
 axes = ("x", "y", "z")
-names = {"circle": "Circle", "square": "Square", "s_shape": "S-shape", "ellipse": "Ellipse"}
+
+
+def sim(regime):
+    return lambda batch, seed: SimRobot(spec, regime=regime, batch=batch, seed=seed)
+
+
+paper = Regime.paper()
+assert paper.tip_noise == NOISE
+tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
+gains_paper, tuning_paper = study.tune_classical(spec, shape_node, tr.helix(N_POINTS), sim(paper), regime=paper,
+                                                 servo_tau=tau_paper, gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED + 100)
+display(Markdown(f"**Gain tuning, paper regime** (mean RMSE over axes, mm, on the helix; identified servo lag "
+                 f"{tau_paper:.3f} s)\n\n" + study.tuning_table(tuning_paper, gains_paper)))
+rows_paper = {"Control-NODE": policy, **study.classical_controllers(spec, shape_node, gains_paper, regime=paper,
+                                                                   servo_tau=tau_paper)}
+t0 = time.perf_counter()
+ev_paper = study.evaluate(rows_paper, {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}, sim(paper), spec=spec,
+                          n_runs=N_RUNS, seed=SEED)
+print(f"paper regime: {len(rows_paper)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
+results = {n: ev_paper.cell("Control-NODE", n).pooled for n in names}
 table2 = markdown_table(
     ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [[names[n]] + [results[n].metrics[f"rmse_{a}"] for a in axes] + [results[n].metrics[f"std_{a}"] for a in axes]
-     + list(PAPER[n]) for n in names])
-compare = markdown_table(
-    ["trajectory", "controller", "RMSE x̃", "ỹ", "z̃", "mean error", "max error", "decision time (ms)"],
-    [[names[n], c] + [r.metrics[f"rmse_{a}"] for a in axes] + [r.metrics["mean_dist"], r.metrics["max_dist"],
-                                                                r.seconds_per_step * 1e3]
-     for n in names for c, r in (("Control-NODE", results[n]), ("Jacobian (prior)", baseline[n]))])
-display(Markdown("**Table II** (mm; closed loop on the truth robot; the paper's on its simulator)\n\n" + table2))
-display(Markdown("**Against the damped-least-squares Jacobian controller**\n\n" + compare))
-keys = ["rmse_x", "rmse_y", "rmse_z", "std_x", "std_y", "std_z", "mean_dist", "max_dist"]
-lines = ["trajectory,controller," + ",".join(f"{k}_mm" for k in keys) + ",runs,points,decision_ms"]
-for n in names:
-    for c, r in (("Control-NODE", results[n]), ("Jacobian (prior)", baseline[n])):
-        lines.append(f"{n},{c}," + ",".join(f"{r.metrics[k]:.6f}" for k in keys) + f",{N_RUNS},{N_POINTS},{r.seconds_per_step * 1e3:.4f}")
-(FIG / "table_trajectory_tracking.csv").write_text("\n".join(lines) + "\n")
-_ = (FIG / "table_trajectory_tracking.md").write_text("# Table II: trajectory tracking on the truth robot (mm)\n\n" + table2
-                                                  + "\n## Against the Jacobian controller\n\n" + compare)
+    [[names[n]] + [results[n][f"rmse_{a}"] for a in axes] + [results[n][f"std_{a}"] for a in axes]
+     + list(study.PAPER_TABLE2[n]) for n in names])
+display(Markdown("**Table II** (Control-NODE, mm, pooled over runs; closed loop on the truth robot; the paper's on its "
+                 "simulator)\n\n" + table2))
+compare_paper = study.write_table(
+    ev_paper, FIG / "table_trajectory_tracking", title="Table II: trajectory tracking on the truth robot, paper regime (mm)",
+    paper=study.PAPER_TABLE2, note="Control-NODE, pooled over runs, beside the paper's:\n\n" + table2
+    + "\nEvery controller in the same loop: RMSE per axis, mean ± std over runs:\n",
+    extra={"regime": "paper", "points": N_POINTS})
+display(Markdown("**Every controller, paper regime** (RMSE per axis mean ± std over runs; the best mean in bold)\n\n"
+                 + compare_paper))
 """)
 
 md(r"""
@@ -181,7 +212,7 @@ code(r"""
 fig = plt.figure(figsize=(13, 3.9))
 for i, n in enumerate(names):
     ax = fig.add_subplot(1, 4, i + 1, projection="3d")
-    r = results[n]
+    r = ev_paper.cell("Control-NODE", n).results[0]
     ref = r.targets * 1e3
     ax.scatter(*ref[::2].T, color="red", s=4, label="reference")
     every = max(1, r.shapes.shape[1] // 12)
@@ -192,44 +223,302 @@ for i, n in enumerate(names):
     ax.set_xlim(-70, 70); ax.set_ylim(-70, 70); ax.set_zlim(0, 140); ax.set_box_aspect((1, 1, 1))
     ax.set_xlabel("x (mm)", fontsize=7); ax.set_ylabel("y (mm)", fontsize=7); ax.set_zlabel("z (mm)", fontsize=7)
     ax.tick_params(labelsize=6)
-    m = r.metrics
+    m = results[n]
     ax.set_title(f"({'abcd'[i]}) {names[n]}: RMSE {m['rmse_x']:.2f}/{m['rmse_y']:.2f}/{m['rmse_z']:.2f} mm", fontsize=8)
-fig.suptitle("Control-NODE in closed loop on the truth robot: reference red, backbone by time, tip black", fontsize=9)
+fig.suptitle("Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
+             fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_traj.png", dpi=150); plt.show()
 """)
 
 md(r"""
-## 4. Results and the targets
+## 4. The lab regime: what a real rig adds
 
-Every Table II cell at or below the paper's, checked on the shipped policy. The policy was trained
-on random targets only; the four trajectories are new to it.
+In the paper regime every command is reached before the next measurement, and the measurement is
+instantaneous: any feedback law then passes the 0.33 mm noise straight through, and the table above
+cannot tell controllers apart. A lab's rig is different (`Regime.lab()`, per 0.1 s control period,
+per actuator channel $i$):
+
+* **servos** that lag and have a speed limit: $q_{k+1} = q_k + \mathrm{clip}\big((1 - e^{-\Delta t/\tau})(c_k - q_k),\ \pm v_i\Delta t\big)$,
+  $\tau$ = 0.15 s, $v$ = 10 mm/s per tendon and 20 mm/s per extension, $q$ what the encoders read;
+* **backlash** on each tendon, a play operator of dead band $b$ = 0.2 mm between the encoder and the tendon:
+  after a reversal the motor turns $b$ before the tendon moves;
+* **latency**: the tip the controller receives was measured one period (100 ms) earlier;
+* **lost frames**: 2 % of frames give no tip (the loop then holds its last command);
+* **calibration**: the camera model comes from a chessboard and a rigid fit of jig poses, not from the
+  renderer; on `SimRobot`, which has no camera, that is a fixed rigid error of the reported tip of the
+  size notebook 05 measures on the twin.
+
+A controller may know $\Delta t$, the speed limits and the latency (a datasheet, one measurement); it never reads
+$\tau$, $b$ or the payload. What a lab does to learn its lag is a step response on the encoders, below with
+`identify_servo_lag`, the same code a lab runs on its robot.
+""")
+
+code(r"""
+lab = Regime.lab()
+display(Markdown(markdown_table(["field", "paper", "lab"], [[k, str(v), str(lab.to_dict()[k])]
+                                                            for k, v in paper.to_dict().items()])))
+ident = identify_servo_lag(SimRobot(spec, regime=lab))
+tau_nom = ident["tau"]
+print(f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um) from a "
+      f"{ident['step'] * 1e3:.1f} mm step on channels {ident['channels']}")
+# what backlash does: a tendon driven back and forth; the encoder follows the servo, the tendon lags at reversals
+probe = SimRobot(spec, regime=lab, noise=0.0)
+probe.reset()
+tri = np.concatenate([np.linspace(0, 1.5e-3, 15), np.linspace(1.5e-3, -1.5e-3, 30), np.linspace(-1.5e-3, 0, 15)])
+cmd_log, enc_log, rod_log = [], [], []
+for v in tri:
+    a = torch.zeros(1, 9, dtype=torch.float64); a[0, 1] = v
+    probe.apply(a)
+    cmd_log.append(v); enc_log.append(probe.actions[0, 1].item()); rod_log.append(probe.rod_actions[0, 1].item())
+fig, ax = plt.subplots(1, 2, figsize=(10, 3.2))
+k = np.arange(1, len(ident["response"]) + 1) * lab.dt
+ax[0].step(np.r_[0, k], np.r_[0, np.full(len(k), ident["step"])] * 1e3, where="post", color="gray", label="command")
+ax[0].plot(np.r_[0, k], np.r_[0, np.asarray(ident["response"]).mean(1)] * 1e3, "o", label="encoders (mean of channels)")
+kk = np.linspace(0, k[-1], 100)
+ax[0].plot(kk, ident["step"] * (1 - np.exp(-kk / tau_nom)) * 1e3, "-", label=f"fit, tau = {tau_nom:.3f} s")
+ax[0].set_xlabel("time (s)"); ax[0].set_ylabel("tendon displacement (mm)"); ax[0].legend(fontsize=7)
+ax[0].set_title("(a) step response: the nominal servo lag", fontsize=8)
+tt = np.arange(1, len(tri) + 1) * lab.dt
+ax[1].plot(tt, np.array(cmd_log) * 1e3, color="gray", label="command")
+ax[1].plot(tt, np.array(enc_log) * 1e3, label="encoder")
+ax[1].plot(tt, np.array(rod_log) * 1e3, label="tendon (after backlash)")
+ax[1].set_xlabel("time (s)"); ax[1].set_ylabel("tendon displacement (mm)"); ax[1].legend(fontsize=7)
+ax[1].set_title("(b) a tendon driven back and forth: lag and the 0.2 mm dead band at reversals", fontsize=8)
+fig.tight_layout(); fig.savefig(FIG / "fig_lab_actuation.png", dpi=140); plt.show()
+assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, the servo's is {lab.servo_tau} s"
+""")
+
+md(r"""
+## 5. Table II in the lab regime (the headline: 10 s period)
+
+The same trajectories sampled at 10 Hz over a 10 s period (100 points; the circle's tip at 31 mm/s),
+the same controllers, each gain tuned again on the helix at the same speed. The Control-NODE is the
+shipped policy as it is: trained through a plant that moves instantly.
+""")
+
+code(r"""
+lab_refs = study.trajectories_at(LAB_PERIOD, lab.dt)
+tune_ref = tr.helix(int(round(LAB_PERIOD / lab.dt)))
+gains_lab, tuning_lab = study.tune_classical(spec, shape_node, tune_ref, sim(lab), regime=lab, servo_tau=tau_nom,
+                                             gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED + 100)
+display(Markdown(f"**Gain tuning, lab regime** (mean RMSE over axes, mm, on the helix over {LAB_PERIOD:.0f} s)\n\n"
+                 + study.tuning_table(tuning_lab, gains_lab)))
+rows_lab = {"Control-NODE": policy, **study.classical_controllers(spec, shape_node, gains_lab, regime=lab,
+                                                                 servo_tau=tau_nom)}
+t0 = time.perf_counter()
+ev_lab = study.evaluate(rows_lab, lab_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED)
+print(f"lab regime: {len(rows_lab)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
+table2_lab = study.write_table(ev_lab, FIG / "table_trajectory_tracking_lab",
+                               title=f"Table II, lab regime: {LAB_PERIOD:.0f} s period at 10 Hz, truth robot (mm)",
+                               paper=study.PAPER_TABLE2, extra={"regime": "lab", "period_s": LAB_PERIOD})
+display(Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; the best mean in bold; the paper's "
+                 "row is its quasi-static simulator)\n\n" + table2_lab))
+""")
+
+md(r"""
+### Error over time
+
+The circle at the 10 s period, run 0: the Euclidean tip error of each controller along the run. The
+plain feedback laws trail the reference (the servo lag plus the old frame); the compensated law removes
+most of that; open loop carries the model's error.
+""")
+
+code(r"""
+fig, ax = plt.subplots(figsize=(9, 3.2))
+for c in ev_lab.controllers:
+    r = ev_lab.cell(c, "circle").results[0]
+    err = np.linalg.norm(r.tips[0] - r.targets, axis=1) * 1e3
+    ax.plot(np.arange(len(err)) * lab.dt, err, lw=1.2 if c in ("Control-NODE", study.COMPENSATED) else 0.8, label=c)
+ax.set_xlabel("time (s)"); ax.set_ylabel("tip error (mm)"); ax.set_yscale("log"); ax.legend(fontsize=6, ncol=2)
+ax.set_title(f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0", fontsize=9)
+fig.tight_layout(); fig.savefig(FIG / "fig_lab_error.png", dpi=140); plt.show()
+""")
+
+md(r"""
+### The speed sweep
+
+The same controllers (gains as tuned at 10 s) at periods of 20, 10 and 5 s (200, 100 and 50 samples;
+the circle's tip at 16, 31 and 63 mm/s).
+""")
+
+code(r"""
+sweep = {}
+for period in SWEEP_PERIODS:
+    refs = {n: r for n, r in study.trajectories_at(period, lab.dt).items() if n in SWEEP_TRAJ}
+    if period == LAB_PERIOD:
+        sweep[period] = study.Evaluation({k: v for k, v in ev_lab.cells.items() if k[1] in SWEEP_TRAJ})
+    else:
+        sweep[period] = study.evaluate(rows_lab, refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED + int(period))
+rows = []
+for c in rows_lab:
+    rows.append([c] + [sweep[p].mean_over_trajectories(c) for p in SWEEP_PERIODS]
+                + [max(sweep[p].cell(c, t).max_error for t in sweep[p].trajectories) for p in SWEEP_PERIODS])
+sweep_md = markdown_table(["controller"] + [f"mean RMSE, {p:.0f} s" for p in SWEEP_PERIODS]
+                          + [f"max error, {p:.0f} s" for p in SWEEP_PERIODS], rows)
+display(Markdown(f"**Speed sweep, lab regime** (mm; mean over {', '.join(names[t] for t in SWEEP_TRAJ)} and runs)\n\n" + sweep_md))
+(FIG / "table_speed_sweep.md").write_text(f"# Lab regime speed sweep (mm; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs)\n\n" + sweep_md)
+(FIG / "table_speed_sweep.csv").write_text(
+    "controller," + ",".join(f"mean_rmse_{p:.0f}s_mm" for p in SWEEP_PERIODS) + ","
+    + ",".join(f"max_error_{p:.0f}s_mm" for p in SWEEP_PERIODS) + "\n"
+    + "\n".join(",".join([r[0]] + [f"{v:.6f}" for v in r[1:]]) for r in rows) + "\n")
+fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
+for r in rows:
+    ax[0].plot(SWEEP_PERIODS, r[1:4], "o-", label=r[0]); ax[1].plot(SWEEP_PERIODS, r[4:7], "o-", label=r[0])
+for a, lab_y in zip(ax, ("mean RMSE over axes (mm)", "max tip error (mm)")):
+    a.set_xlabel("trajectory period (s)"); a.set_ylabel(lab_y); a.set_yscale("log"); a.invert_xaxis()
+    a.set_xticks(SWEEP_PERIODS); a.set_xticklabels([f"{p:.0f}" for p in SWEEP_PERIODS])
+ax[0].legend(fontsize=6)
+fig.suptitle("Lab regime: error against speed (faster to the right)", fontsize=9)
+fig.tight_layout(); fig.savefig(FIG / "fig_speed_sweep.png", dpi=140); plt.show()
+""")
+
+md(r"""
+### What each effect costs: the ablation
+
+The best classical controller of the 10 s table, with one lab effect switched on at a time (the
+10 Hz loop and the 0.33 mm noise always on), then all of them. Its servo lag is identified again on
+each variant of the rig (a lab identifies the rig it has: no lag, no lag to invert), its gain stays
+as tuned.
+""")
+
+code(r"""
+classical_lab = [c for c in rows_lab if c in study.CLASSICAL]
+best_classical = min(classical_lab, key=ev_lab.mean_over_trajectories)
+abl_refs = {n: r for n, r in lab_refs.items() if n in SWEEP_TRAJ}
+ablation = {}
+for effects in [(), ("lag",), ("latency",), ("backlash",), ("calibration",), ("frame_loss",), None]:
+    regime = lab if effects is None else lab.only(*effects)
+    label = "all (lab)" if effects is None else (" + ".join(effects) if effects else "none (10 Hz, noise only)")
+    tau_r = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    ctrl = {best_classical: study.classical_controller(best_classical, spec, shape_node, gain=gains_lab.get(best_classical, 1.0),
+                                                       regime=regime, servo_tau=tau_r)}
+    ev = study.evaluate(ctrl, abl_refs, sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
+    ablation[label] = ev
+abl_rows = [[label, ev.mean_over_trajectories(best_classical), max(ev.cell(best_classical, t).max_error
+                                                                    for t in ev.trajectories)]
+            for label, ev in ablation.items()]
+abl_md = markdown_table(["effect switched on", "mean RMSE (mm)", "max error (mm)"], abl_rows)
+display(Markdown(f"**Ablation of the lab regime**, {best_classical}, {LAB_PERIOD:.0f} s period\n\n" + abl_md))
+(FIG / "table_lab_ablation.md").write_text(f"# Lab-regime ablation: {best_classical}, {LAB_PERIOD:.0f} s period "
+                                           f"({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n" + abl_md)
+""")
+
+md(r"""
+### Marker dropout
+
+The best controller of the 10 s table with 30 % of frames lost at random (the loop holds its last
+command on a lost frame), against the same runs with the lab's 2 %.
+""")
+
+code(r"""
+best_lab = min(rows_lab, key=ev_lab.mean_over_trajectories)
+drop = study.evaluate({best_lab: rows_lab[best_lab]}, lab_refs, sim(lab.replace(frame_loss=0.3)), spec=spec,
+                      n_runs=N_RUNS, seed=SEED, progress=False)
+drop_ratio = drop.mean_over_trajectories(best_lab) / ev_lab.mean_over_trajectories(best_lab)
+held = np.mean([r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(best_lab, t).results])
+print(f"{best_lab}: mean RMSE {ev_lab.mean_over_trajectories(best_lab):.3f} mm with 2 % lost frames, "
+      f"{drop.mean_over_trajectories(best_lab):.3f} mm with 30 % ({held:.0%} of steps held): ratio {drop_ratio:.2f}")
+""")
+
+md(r"""
+## 6. Results and the targets
+
+Checked on the shipped policy: every Control-NODE cell of Table II (paper regime) at or below the
+paper's; the lab regime separates the controllers (the best classical controller measurably worse than
+in the paper regime, open loop clearly worst); 30 % marker dropout costs the best controller less than
+a factor of 2. The text below is written from the numbers.
 """)
 
 code(r"""
 meta = policy.checkpoint_metadata
-worst = max(results[n].metrics[f"rmse_{a}"] for n in names for a in axes)
-step_ms = np.mean([results[n].seconds_per_step for n in names]) * 1e3
+worst = max(results[n][f"rmse_{a}"] for n in names for a in axes)
+classical_paper = [c for c in rows_paper if c in study.CLASSICAL]
+best_paper = min(classical_paper, key=ev_paper.mean_over_trajectories)
+cn_paper, cl_paper = ev_paper.mean_over_trajectories("Control-NODE"), ev_paper.mean_over_trajectories(best_paper)
+cn_lab, cl_lab = ev_lab.mean_over_trajectories("Control-NODE"), ev_lab.mean_over_trajectories(best_classical)
+unc_lab = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
+open_lab = ev_lab.mean_over_trajectories(study.OPEN_LOOP)
+wins_paper = {n: ev_paper.best(n) for n in names}
+wins_lab = {n: ev_lab.best(n) for n in names}
+
+
+def verdict(ev, best_cl, cn, cl, label):
+    who = "the Control-NODE" if cn < cl else best_cl
+    return (f"In the {label} the lowest mean RMSE over the four trajectories is {who}'s: Control-NODE {cn:.3f} mm, "
+            f"best classical ({best_cl}) {cl:.3f} mm, ratio {cn / cl:.2f}. Per trajectory the best row is "
+            + ", ".join(f"{names[n]}: {ev.best(n)}" for n in names) + ".")
+
+
+text_paper = verdict(ev_paper, best_paper, cn_paper, cl_paper, "paper regime")
+text_lab = verdict(ev_lab, best_classical, cn_lab, cl_lab, "lab regime at the 10 s period")
+why = (f"Why: in the paper regime any feedback law reaches its target within one period, so the rows sit near the "
+       f"{NOISE * 1e3:.2f} mm measurement noise and differ little; in the lab regime a law that ignores the servo lag and "
+       f"the old frame trails the reference (best uncompensated, {unc_lab}: {ev_lab.mean_over_trajectories(unc_lab):.3f} mm), "
+       f"the compensated law predicts the tip over the latency and inverts the identified lag "
+       f"({ev_lab.mean_over_trajectories(study.COMPENSATED):.3f} mm), and the shipped Control-NODE, trained through a plant "
+       f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop never sees the camera and keeps the Shape-NODE's "
+       f"error and the backlash ({open_lab:.3f} mm, the worst row).")
+print(text_paper); print(text_lab); print(why)
 section = f'''## Trajectory tracking, Table II (notebook 03)
 
 Shipped Control-NODE (`data/models/control_node_3seg.pt`: {meta['train_config']['iterations']} iterations, horizon
 M = {meta['model_config']['horizon']}, trained on random targets through the shipped 3-segment Shape-NODE in
 {meta['metrics']['seconds_total'] / 60:.1f} min, {meta['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) in closed
-loop on the truth robot with {NOISE * 1e3:.2f} mm tip-measurement noise; {N_RUNS} runs per trajectory (noise seeds and random
-start states), {N_POINTS} points per period, z = 120 mm. mm.
+loop on the truth robot; {N_RUNS} runs per trajectory (noise seeds and random start states), z = 120 mm. mm.
+
+**Paper regime** (`Regime.paper()`: quasi-static, {NOISE * 1e3:.2f} mm tip noise, {N_POINTS} points per period), the
+Control-NODE pooled over runs beside the paper's:
 
 {table2}
-Against a damped-least-squares Jacobian controller on the prior, same loop:
+Every controller in the same loop (RMSE per axis, mean ± std over runs; gains tuned on a helix, not evaluated:
+{', '.join(f'{k} K = {v:g}' for k, v in gains_paper.items())}):
 
-{compare}
-Largest Control-NODE RMSE of any axis: {worst:.3f} mm. One decision (Shape-NODE engine + policy) for the {N_RUNS} runs as one batch: {step_ms:.2f} ms (batch 1: `python -m tdcr_lib bench`).
-Figures: `fig_traj.png`, `fig_control_training.png`. Regenerate: `python -m tdcr_lib reproduce --only 03`.
+{compare_paper}
+{text_paper}
+
+**Lab regime** (`Regime.lab()`: 10 Hz, servo lag 0.15 s and speed limits 10/20 mm/s, 0.2 mm tendon backlash, the
+frame one period old, 2 % lost frames, calibrated camera; {LAB_PERIOD:.0f} s period, 100 points; gains tuned again:
+{', '.join(f'{k} K = {v:g}' for k, v in gains_lab.items())}; identified servo lag {tau_nom:.3f} s):
+
+{table2_lab}
+{text_lab}
+
+{why}
+
+Speed sweep ({', '.join(names[t] for t in SWEEP_TRAJ)}):
+
+{sweep_md}
+Ablation ({best_classical}, one effect at a time):
+
+{abl_md}
+Marker dropout: {best_lab} with 30 % of frames lost, mean RMSE {drop.mean_over_trajectories(best_lab):.3f} mm against
+{ev_lab.mean_over_trajectories(best_lab):.3f} mm with the lab's 2 % (ratio {drop_ratio:.2f}, target at most 2).
+
+Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
+Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_error.png`, `fig_speed_sweep.png`.
+Regenerate: `python -m tdcr_lib reproduce --only 03`.
 '''
 write_section("03_control_node", section)
+# the paper's targets, on the shipped policy
 for n in names:
     for i, a in enumerate(axes):
-        assert results[n].metrics[f"rmse_{a}"] <= PAPER[n][i], f"{n} RMSE {a}: {results[n].metrics[f'rmse_{a}']:.3f} > {PAPER[n][i]}"
-        assert results[n].metrics[f"std_{a}"] <= PAPER[n][3 + i], f"{n} STD {a}: {results[n].metrics[f'std_{a}']:.3f} > {PAPER[n][3 + i]}"
-print("targets met; largest RMSE", round(worst, 3), "mm")
+        assert results[n][f"rmse_{a}"] <= study.PAPER_TABLE2[n][i], f"{n} RMSE {a}: {results[n][f'rmse_{a}']:.3f} > paper"
+        assert results[n][f"std_{a}"] <= study.PAPER_TABLE2[n][3 + i], f"{n} STD {a}: {results[n][f'std_{a}']:.3f} > paper"
+# the lab regime separates controllers: the best classical is measurably worse than in the paper regime ...
+assert cl_lab > 1.2 * cl_paper, f"best classical: lab {cl_lab:.3f} mm vs paper {cl_paper:.3f} mm"
+# ... open loop is clearly the worst row on every trajectory ...
+for n in names:
+    assert ev_lab.cell(study.OPEN_LOOP, n).mean_rmse > 1.5 * ev_lab.cell(best_classical, n).mean_rmse, n
+# ... and the feedback rows spread (the spread the paper regime does not show)
+spread_lab = max(ev_lab.mean_over_trajectories(c) for c in study.UNCOMPENSATED) / cl_lab
+assert spread_lab > 1.2, f"lab spread {spread_lab:.2f}"
+# the best controller of the lab table keeps within 2x under 30 % dropout
+assert drop_ratio <= 2.0, f"30 % dropout: {drop_ratio:.2f} x"
+# the ablation: the lab's effects together cost the best classical controller something measurable
+full, none = (ablation[k].mean_over_trajectories(best_classical) for k in ("all (lab)", "none (10 Hz, noise only)"))
+assert full > 1.2 * none, abl_rows
+print(f"targets met; paper-regime largest Control-NODE RMSE {worst:.3f} mm; best classical lab/paper "
+      f"{cl_lab / cl_paper:.2f}x; open loop {open_lab:.3f} mm; dropout ratio {drop_ratio:.2f}")
 """)
 
 nb = nbf.v4.new_notebook()

@@ -224,6 +224,9 @@ class TendonMotorDriver:
         self.stopped = True
 
     def close(self) -> None:
+        """Command STOP, then close the port (a second call does nothing)."""
+        if not getattr(self._ser, "is_open", True):
+            return
         try:
             self.stop()
         except MotorError as exc:

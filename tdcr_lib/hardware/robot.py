@@ -11,7 +11,9 @@ through :class:`~.safety.SafetyLayer`; :func:`connect` builds both from a JSON f
 
 (relative paths are relative to the config file; every key is listed in
 :class:`HardwareConfig`). ``stop()`` commands STOP; any motor error has already
-commanded it.
+commanded it. The port and the camera are opened once, by :func:`connect`, and serve
+every run; ``close()`` (or leaving the ``with`` block) stops the motors and closes both.
+:attr:`Observation.actions` is read from the motors' encoders every step.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ class HardwareRobot(Robot):
         self.dt, self.settle_s, self._clock, self._sleep = float(dt), float(settle_s), clock, sleep
         self._actions = torch.zeros(1, spec.n_actions, dtype=torch.float64)
         self._t0: float | None = None
+        self._closed = False
         self._last_apply: float | None = None
         self.last_frame: np.ndarray | None = None
         self.last_detection = None
@@ -87,11 +90,13 @@ class HardwareRobot(Robot):
         self._last_apply = self._clock()
 
     def measure(self) -> Observation:
+        """The tracked tip in the latest frame and the encoders (``READ``, through the motor
+        map's inverse): where the motors are, not the last command."""
         frame, t = self.camera.read()
         det = self.tracker.detect(frame)
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
-        return Observation(tip=tip, points=None, actions=self._actions.clone(),
+        return Observation(tip=tip, points=None, actions=self.readback(),
                            time=self._clock() - (self._t0 if self._t0 is not None else self._clock()))
 
     def readback(self) -> torch.Tensor:
@@ -107,18 +112,20 @@ class HardwareRobot(Robot):
         except Exception as exc:  # the line is down: the firmware watchdog stops the motors
             log.error("could not confirm STOP: %s", exc)
 
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.stop()
-        else:  # do not mask the error that got us here
-            self.stop_quietly()
+    def release(self) -> None:
+        """Close the serial port (after one more STOP) and the camera; :meth:`close` stops
+        first."""
+        try:
+            self.driver.close()
+        finally:
+            self.camera.close()
+            self._closed = True
 
     def close(self) -> None:
-        try:
-            self.stop_quietly()
-        finally:
-            self.driver.close()
-            self.camera.close()
+        """Stop the motors, then close the port and the camera; a second call does nothing
+        (the motors were stopped by the first)."""
+        if not self._closed:
+            super().close()
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,8 @@
   applied actions whatever is commanded; after ``lost_timeout`` seconds of loss it stops
   the robot and raises :class:`MarkerLostError`.
 * **Stop on exit**: as a context manager it stops the robot on any exit, including an
-  exception or Ctrl-C (``KeyboardInterrupt``).
+  exception or Ctrl-C (``KeyboardInterrupt``), and then releases it (on hardware the
+  serial port and the camera are closed).
 """
 
 from __future__ import annotations
@@ -159,14 +160,14 @@ class SafetyLayer(Robot):
         self._event("stop", "robot stopped")
         self.robot.stop()
 
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.stop()
-            return
-        try:  # an error (or Ctrl-C) is on its way out: stop, and do not mask it
-            self.stop()
-        except Exception as stop_exc:
-            log.error("stop after %s failed: %s", exc_type.__name__, stop_exc)
+    def release(self) -> None:
+        """Release the wrapped robot (hardware: the port and the camera are closed)."""
+        self.robot.release()
+
+    def close(self) -> None:
+        """Stop and release the wrapped robot (its own :meth:`~tdcr_lib.robot.Robot.close`)."""
+        self._event("stop", "robot stopped and released")
+        self.robot.close()
 
     def summary(self) -> dict[str, int]:
         """Event counts by kind."""
