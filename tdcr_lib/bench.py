@@ -229,10 +229,53 @@ def bench_twin(fast: bool) -> list[tuple]:
              "yes" if 1.0 / step > 30 else "NO")]
 
 
+def bench_twin_lab(fast: bool) -> list[tuple]:
+    """The lab regime's camera-in-the-loop step on the twin (10 Hz loop, lagging servos, the
+    calibrated camera): decide, apply, render, detect, for the slowest row of the tracking
+    tables (the compensated Jacobian on the Shape-NODE) and the Control-NODE. Target: under
+    the 100 ms control period, so the loop holds 10 Hz."""
+    from .checkpoint import load_pretrained
+    from .controllers import identify_servo_lag
+    from .hardware import SafetyLayer
+    from .regime import Regime
+    from .sim import TwinRobot, TwinScene, calibrate_twin
+    from .study import COMPENSATED, classical_controller
+    from .tracking import reference_window
+    from .trajectories import circle
+
+    spec, lab = RobotSpec.paper(3), Regime.lab()
+    calib = calibrate_twin(TwinScene(spec, seed=0), seed=0)
+    shape_node = load_pretrained("shape_node", n_segments=3)
+    cnode = load_pretrained("control_node", n_segments=3)
+    cnode.shape_model = shape_node.inference_engine()
+    tau = identify_servo_lag(TwinRobot(spec, regime=lab, calibration=calib))["tau"]
+    rows = []
+    for label, policy in (("compensated Jacobian (Shape-NODE)",
+                           classical_controller(COMPENSATED, spec, shape_node, gain=0.85, regime=lab, servo_tau=tau)),
+                          ("Control-NODE", cnode)):
+        safe = SafetyLayer(TwinRobot(spec, regime=lab, seed=0, calibration=calib))
+        obs = safe.reset()
+        policy.reset(obs)
+        ref = torch.as_tensor(circle(100))
+        times = []
+        for k in range(40 if fast else 100):
+            t0 = time.perf_counter()
+            goal = reference_window(ref, k, policy.horizon).unsqueeze(0)
+            actions = policy.act(obs, goal) if obs.tip is not None else safe.robot.actions
+            safe.apply(actions)
+            obs = safe.measure()
+            times.append(time.perf_counter() - t0)
+        safe.close()
+        step = float(np.median(times)) * 1e3
+        rows.append((f"twin, lab regime: whole loop step (decide, apply, render, detect), {label}", step, "ms",
+                     "< 100 (10 Hz)", "yes" if step < 100 else "NO"))
+    return rows
+
+
 BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior,
                                                        "shape_node": bench_shape_node,
                                                        "control_node": bench_control_node,
-                                                       "twin": bench_twin}
+                                                       "twin": bench_twin, "twin_lab": bench_twin_lab}
 
 
 def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None,

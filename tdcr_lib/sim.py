@@ -31,7 +31,8 @@ from .robot import Observation, Robot, SimRobot
 from .shape import Shape
 from .spec import RobotSpec
 
-__all__ = ["TwinScene", "TwinCamera", "TwinRobot", "TwinCalibration", "calibrate_twin", "camera_looking_at"]
+__all__ = ["TwinScene", "TwinCamera", "TwinRobot", "TwinCalibration", "calibrate_twin", "chessboard_pose",
+           "camera_looking_at"]
 
 _AWAY = np.array([50.0, 50.0, 50.0])
 """Where hidden bodies go: outside the camera's view frustum (they cost no render time)."""
@@ -357,6 +358,21 @@ class TwinCalibration:
                 "difference_rms_mm": c["difference_rms_mm"]}
 
 
+def chessboard_pose(scene: TwinScene, rng: np.random.Generator) -> RigidTransform:
+    """A random pose of the calibration board in front of the scene's camera, as a person
+    holds it: 0.22-0.32 m away, within 20 mm of the optical axis, tilted up to 30 degrees,
+    turned any way in its plane."""
+    from scipy.spatial.transform import Rotation
+
+    eye, R_cam = scene.camera_to_base.t, scene.camera_to_base.R
+    dist = rng.uniform(0.22, 0.32)
+    centre = eye + dist * R_cam[:, 2] + R_cam[:, :2] @ rng.uniform(-0.02, 0.02, 2)
+    tilt = Rotation.from_rotvec(np.r_[rng.uniform(-1, 1, 2) * np.radians(30) / np.sqrt(2), 0.0])
+    spin = Rotation.from_rotvec([0, 0, rng.uniform(-np.pi, np.pi)])
+    facing = R_cam @ np.diag([1.0, -1.0, -1.0])  # the board's +z toward the camera
+    return RigidTransform(facing @ (tilt * spin).as_matrix(), centre)
+
+
 def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, check_poses: int = 20,
                    payload: float = 0.0, seed: int = 0) -> TwinCalibration:
     """Calibrate the twin's camera as a lab calibrates its own (README, "Calibration"):
@@ -375,16 +391,10 @@ def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, ch
 
     rng = np.random.default_rng(seed)
     spec = scene.spec
-    eye, R_cam = scene.camera_to_base.t, scene.camera_to_base.R
     images = []
     scene.hide_robot()
     for _ in range(int(views)):
-        dist = rng.uniform(0.22, 0.32)
-        centre = eye + dist * R_cam[:, 2] + R_cam[:, :2] @ rng.uniform(-0.02, 0.02, 2)
-        tilt = Rotation.from_rotvec(np.r_[rng.uniform(-1, 1, 2) * np.radians(30) / np.sqrt(2), 0.0])
-        spin = Rotation.from_rotvec([0, 0, rng.uniform(-np.pi, np.pi)])
-        facing = R_cam @ np.diag([1.0, -1.0, -1.0])  # board +z toward the camera
-        scene.show_chessboard(RigidTransform(facing @ (tilt * spin).as_matrix(), centre))
+        scene.show_chessboard(chessboard_pose(scene, rng))
         images.append(scene.render())
     scene.show_chessboard(None)
     intr = calibrate_chessboard(images, CHESSBOARD_PATTERN, CHESSBOARD_SQUARE)

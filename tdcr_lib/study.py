@@ -117,7 +117,8 @@ class Evaluation:
 
 def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.ndarray],
              make_robot: Callable[[int, int], Robot], *, spec, n_runs: int, seed: int = 0, batched: bool = True,
-             start_fraction: float = 0.3, settle_s: float = 5.0, progress: bool = True) -> Evaluation:
+             start_fraction: float = 0.3, settle_s: float = 5.0, close_robots: bool = True,
+             progress: bool = True) -> Evaluation:
     """Every controller on every trajectory, ``n_runs`` runs each, for the robot ``spec``.
 
     ``make_robot(batch, seed)`` builds the robot; with ``batched`` the runs are one robot of
@@ -127,7 +128,9 @@ def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.nd
     unscored (``round(settle_s / robot.dt)`` steps: 10 in the paper regime, 50 at 10 Hz, where
     the speed-limited servos need the time). A trajectory's start states and robot seeds are drawn
     from ``seed`` (batched: the starts, then one seed; one after another: a start and a seed
-    per run) and shared by every controller, so the rows differ only by the controller."""
+    per run) and shared by every controller, so the rows differ only by the controller.
+    Each robot is closed after its run unless ``close_robots=False`` (a hardware connection
+    that ``make_robot`` hands out again: close it yourself)."""
     if n_runs < 1:
         raise ValueError(f"n_runs must be at least 1, got {n_runs}")
     ev = Evaluation()
@@ -151,7 +154,8 @@ def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.nd
                     results.append(track(policy, robot, ref, start_actions=start,
                                          settle=int(round(settle_s / robot.dt))))
                 finally:
-                    robot.close()
+                    if close_robots:
+                        robot.close()
                 bar.update()
             runs = [tracking_errors(r.tips[b:b + 1], r.targets) for r in results for b in range(r.tips.shape[0])]
             ms = float(np.mean([r.seconds_per_step for r in results])) * 1e3
@@ -271,12 +275,13 @@ def results_table(ev: Evaluation, *, paper: Mapping[str, tuple] | None = None,
 
 
 def write_table(ev: Evaluation, stem: str | Path, *, title: str, paper: Mapping[str, tuple] | None = None,
-                extra: Mapping[str, object] | None = None, note: str = "") -> str:
+                extra: Mapping[str, object] | None = None, note: str = "",
+                paper_label: str = "paper (its Control-NODE)") -> str:
     """``stem.md`` (title, ``note``, :func:`results_table`) and ``stem.csv`` (a row per cell: per-axis
     RMSE mean and std over runs, mean RMSE, max error, decision time, runs; ``extra``
     columns with the same value on every row). Returns the markdown table."""
     stem = Path(stem)
-    table = results_table(ev, paper=paper)
+    table = results_table(ev, paper=paper, paper_label=paper_label)
     stem.with_suffix(".md").write_text(f"# {title}\n\n" + (note.rstrip() + "\n\n" if note else "") + table)
     extra = dict(extra or {})
     cols = ["trajectory", "controller", *(f"rmse_{a}_mm" for a in AXES), *(f"rmse_{a}_std_mm" for a in AXES),

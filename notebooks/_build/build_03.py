@@ -318,18 +318,23 @@ display(Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs,
 md(r"""
 ### Error over time
 
-The circle at the 10 s period, run 0: the Euclidean tip error of each controller along the run. The
-plain feedback laws trail the reference (the servo lag plus the old frame); the compensated law removes
-most of that; open loop carries the model's error.
+The circle at the 10 s period, run 0: the Euclidean tip error along the run of the Control-NODE, the
+best uncompensated law, the compensated law and open loop. The uncompensated law trails the reference
+(the servo lag plus the old frame; its worst moment is the start, when the reference begins to move);
+the compensated law removes part of that; open loop, blind to the lagging servos, trails furthest.
 """)
 
 code(r"""
 fig, ax = plt.subplots(figsize=(9, 3.2))
-for c in ev_lab.controllers:
+best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
+for c, col in zip(("Control-NODE", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
+                  ("tab:blue", "tab:green", "tab:red", "tab:gray")):
     r = ev_lab.cell(c, "circle").results[0]
     err = np.linalg.norm(r.tips[0] - r.targets, axis=1) * 1e3
-    ax.plot(np.arange(len(err)) * lab.dt, err, lw=1.2 if c in ("Control-NODE", study.COMPENSATED) else 0.8, label=c)
-ax.set_xlabel("time (s)"); ax.set_ylabel("tip error (mm)"); ax.set_yscale("log"); ax.legend(fontsize=6, ncol=2)
+    ax.plot(np.arange(len(err)) * lab.dt, err, lw=1.0, color=col,
+            label=f"{c} (mean RMSE {ev_lab.cell(c, 'circle').mean_rmse:.2f} mm)")
+ax.set_xlabel("time (s)"); ax.set_ylabel("tip error (mm)"); ax.set_yscale("log")
+ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 ax.set_title(f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_lab_error.png", dpi=140); plt.show()
 """)
@@ -375,31 +380,33 @@ fig.tight_layout(); fig.savefig(FIG / "fig_speed_sweep.png", dpi=140); plt.show(
 md(r"""
 ### What each effect costs: the ablation
 
-The best classical controller of the 10 s table, with one lab effect switched on at a time (the
-10 Hz loop and the 0.33 mm noise always on), then all of them. Its servo lag is identified again on
-each variant of the rig (a lab identifies the rig it has: no lag, no lag to invert), its gain stays
-as tuned.
+The best classical controller of the 10 s table and the best uncompensated one, with one lab effect
+switched on at a time (the 10 Hz loop and the 0.33 mm noise always on), then all of them. The servo lag
+is identified again on each variant of the rig (a lab identifies the rig it has: no lag, no lag to
+invert); the gains stay as tuned.
 """)
 
 code(r"""
 classical_lab = [c for c in rows_lab if c in study.CLASSICAL]
 best_classical = min(classical_lab, key=ev_lab.mean_over_trajectories)
+best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
 abl_refs = {n: r for n, r in lab_refs.items() if n in SWEEP_TRAJ}
 ablation = {}
 for effects in [(), ("lag",), ("latency",), ("backlash",), ("calibration",), ("frame_loss",), None]:
     regime = lab if effects is None else lab.only(*effects)
     label = "all (lab)" if effects is None else (" + ".join(effects) if effects else "none (10 Hz, noise only)")
     tau_r = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    ctrl = {best_classical: study.classical_controller(best_classical, spec, shape_node, gain=gains_lab.get(best_classical, 1.0),
-                                                       regime=regime, servo_tau=tau_r)}
-    ev = study.evaluate(ctrl, abl_refs, sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
-    ablation[label] = ev
-abl_rows = [[label, ev.mean_over_trajectories(best_classical), max(ev.cell(best_classical, t).max_error
-                                                                    for t in ev.trajectories)]
+    ctrl = {c: study.classical_controller(c, spec, shape_node, gain=gains_lab[c], regime=regime, servo_tau=tau_r)
+            for c in dict.fromkeys((best_classical, best_uncomp))}
+    ablation[label] = study.evaluate(ctrl, abl_refs, sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
+abl_cols = list(dict.fromkeys((best_classical, best_uncomp)))
+abl_rows = [[label] + [v for c in abl_cols for v in (ev.mean_over_trajectories(c),
+                                                     max(ev.cell(c, t).max_error for t in ev.trajectories))]
             for label, ev in ablation.items()]
-abl_md = markdown_table(["effect switched on", "mean RMSE (mm)", "max error (mm)"], abl_rows)
-display(Markdown(f"**Ablation of the lab regime**, {best_classical}, {LAB_PERIOD:.0f} s period\n\n" + abl_md))
-(FIG / "table_lab_ablation.md").write_text(f"# Lab-regime ablation: {best_classical}, {LAB_PERIOD:.0f} s period "
+abl_md = markdown_table(["effect switched on"] + [f"{h}, {c}" for c in abl_cols for h in ("mean RMSE", "max error")],
+                        abl_rows)
+display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm)\n\n" + abl_md))
+(FIG / "table_lab_ablation.md").write_text(f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period "
                                            f"({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n" + abl_md)
 """)
 
@@ -451,13 +458,17 @@ def verdict(ev, best_cl, cn, cl, label):
 
 text_paper = verdict(ev_paper, best_paper, cn_paper, cl_paper, "paper regime")
 text_lab = verdict(ev_lab, best_classical, cn_lab, cl_lab, "lab regime at the 10 s period")
-why = (f"Why: in the paper regime any feedback law reaches its target within one period, so the rows sit near the "
-       f"{NOISE * 1e3:.2f} mm measurement noise and differ little; in the lab regime a law that ignores the servo lag and "
+open_paper = ev_paper.mean_over_trajectories(study.OPEN_LOOP)
+fb_paper = min(ev_paper.mean_over_trajectories(c) for c in rows_paper if c != study.OPEN_LOOP)
+why = (f"Why: in the paper regime any feedback law reaches its target within one period, so the feedback rows sit near "
+       f"the {NOISE * 1e3:.2f} mm measurement noise (best {fb_paper:.3f} mm: the tuned feedforward laws filter some of it), and "
+       f"open loop, which never reads the noisy tip, gets {open_paper:.3f} mm: on the unloaded truth robot the Shape-NODE's own "
+       f"tip error is far below the camera noise, so in that regime the model beats the measurement. In the lab regime a law that ignores the servo lag and "
        f"the old frame trails the reference (best uncompensated, {unc_lab}: {ev_lab.mean_over_trajectories(unc_lab):.3f} mm), "
        f"the compensated law predicts the tip over the latency and inverts the identified lag "
        f"({ev_lab.mean_over_trajectories(study.COMPENSATED):.3f} mm), and the shipped Control-NODE, trained through a plant "
-       f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop never sees the camera and keeps the Shape-NODE's "
-       f"error and the backlash ({open_lab:.3f} mm, the worst row).")
+       f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop, blind, now keeps every actuation error (its commands "
+       f"run ahead of the lagging, speed-limited servos, and the backlash is never seen): {open_lab:.3f} mm, the worst row.")
 print(text_paper); print(text_lab); print(why)
 section = f'''## Trajectory tracking, Table II (notebook 03)
 
@@ -488,7 +499,7 @@ frame one period old, 2 % lost frames, calibrated camera; {LAB_PERIOD:.0f} s per
 Speed sweep ({', '.join(names[t] for t in SWEEP_TRAJ)}):
 
 {sweep_md}
-Ablation ({best_classical}, one effect at a time):
+Ablation (one effect at a time; mm):
 
 {abl_md}
 Marker dropout: {best_lab} with 30 % of frames lost, mean RMSE {drop.mean_over_trajectories(best_lab):.3f} mm against

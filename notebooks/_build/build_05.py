@@ -31,9 +31,14 @@ It shows
    marker-to-tip offset, the camera-to-base transform), a frame with the detected marker, and the
    tracker's accuracy across the workspace;
 2. the safety layer at work (clamps, rate limit, a lost marker held and then stopped);
-3. **Table III**: the shipped Control-NODE tracking the four trajectories with the camera in the loop;
-4. the **payload helix**: 0-20 g on the tip, not told to the controller;
-5. the loop rate (render, detect, policy, apply).
+3. the camera **calibrated as a lab calibrates it** (chessboard intrinsics, a rigid fit on jig poses) and
+   the tip error the calibration leaves;
+4. **Table III** in both regimes: the shipped Control-NODE and every classical controller of notebook 03
+   tracking the trajectories with the camera in the loop, in the paper regime (the paper's quasi-static
+   robot, exact camera) and the lab regime (lagging servos, backlash, an old frame, lost frames, the
+   calibrated camera);
+5. the **payload helix**: 0-20 g on the tip, not told to the controller;
+6. the loop rate (render, detect, policy, apply).
 
 Regenerate: `python -m tdcr_lib reproduce --only 05`.
 """)
@@ -49,11 +54,12 @@ import cv2
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import RobotSpec, load_pretrained
+from tdcr_lib import Regime, RobotSpec, SimRobot, load_pretrained, study
 from tdcr_lib import trajectories as tr
+from tdcr_lib.controllers import identify_servo_lag
 from tdcr_lib.hardware import MarkerLostError, SafetyLayer, connect
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, write_section
-from tdcr_lib.sim import TwinRobot
+from tdcr_lib.sim import CHESSBOARD_PATTERN, TwinRobot, TwinScene, calibrate_twin, chessboard_pose
 from tdcr_lib.tracking import track
 
 BACKEND = "twin"                        # "twin" or "hardware"
@@ -61,6 +67,11 @@ CONFIG = "robot.json"                   # hardware only: serial port, camera, ca
 FAST = fast_mode()
 N_POINTS = 200                          # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 1 if FAST else 5               # runs per trajectory (paper: 5): camera-noise seeds and start states
+TABLE3_TRAJ = ("circle", "square") if FAST else tuple(study.TRAJECTORY_NAMES)   # Table III's trajectories
+LAB_PERIOD = 10.0                       # s, the lab regime's trajectory period (100 samples at 10 Hz)
+GAINS = (0.85, 1.0) if FAST else study.GAINS   # the tuning grid of the classical gains (as notebook 03)
+REGIME_LAB = Regime.lab()               # twin: the lab rig simulated; hardware: what the controllers are told
+                                        # about your rig (dt, speed limits, latency): edit to your datasheet
 N_TRACKER = 20 if FAST else 200         # random poses for the tracker accuracy
 PAYLOADS_G = (0, 5, 10, 15, 20)         # paper: 5-20 g, plus none
 HELIX_POINTS = 300                      # helix samples (two turns)
@@ -70,13 +81,17 @@ spec = RobotSpec.paper(3)
 print(f"tdcr_lib {tdcr_lib.__version__}, backend {BACKEND}, fast mode: {FAST}, figures -> {FIG}")
 
 
-def make_robot(payload=0.0, seed=0):
-    # Every experiment drives the robot through the safety layer.
-    if BACKEND == "twin":
-        return SafetyLayer(TwinRobot(spec, payload=payload, seed=seed))
-    if BACKEND == "hardware":
-        return connect(CONFIG, spec)
+if BACKEND not in ("twin", "hardware"):
     raise ValueError(f"BACKEND must be 'twin' or 'hardware', got {BACKEND!r}")
+ROBOT = connect(CONFIG, spec) if BACKEND == "hardware" else None  # one connection for every run, closed at the end
+
+
+def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
+    # Every experiment drives the robot through the safety layer. The twin: a fresh, seeded one per run
+    # (close it after); hardware: the one connection (the rig is whatever regime it is in).
+    if BACKEND == "twin":
+        return SafetyLayer(TwinRobot(spec, payload=payload, seed=seed, regime=regime, calibration=calibration))
+    return ROBOT
 """)
 
 md(r"""
@@ -177,55 +192,126 @@ if BACKEND == "twin":
     except MarkerLostError as exc:
         print("MarkerLostError:", exc)
     safe.robot.scene.occlude(False)
+    safe.close()
     display(Markdown(markdown_table(["t (s)", "event", "detail"], [[e.time, e.kind, e.detail] for e in safe.events])))
 """)
 
 md(r"""
-## 3. Table III: trajectory tracking with the camera in the loop
+## 3. Calibrating the camera as a lab does
 
-The shipped Control-NODE (notebook 03) with the Shape-NODE's engine for the shape input gets, every step,
-only the tip the tracker found in the frame. Each trajectory runs `N_RUNS` times (different camera-noise
-seeds and random start states); the error is the **true** tip against the reference (on hardware: the
-tracked tip).
+So far the tracker was handed the renderer's exact camera. A lab has no such thing: it calibrates.
+In the lab regime the twin does what the README's "Calibration" section asks of a lab
+(`calibrate_twin`): 15 views of a printed chessboard (9 x 6 inner corners, 15 mm squares) held in front
+of the camera give the intrinsics and distortion (`calibrate_chessboard`, OpenCV's `calibrateCamera`);
+the tip pinned at 12 known positions (a jig), tracked in the camera frame with those intrinsics, gives
+the camera-to-base transform (`fit_rigid_transform`, Kabsch). What the calibration leaves is measured
+on 20 further poses, tracked once with the calibrated and once with the exact camera model. The size of
+that error, a rigid map of the tip, is what `SimRobot` applies in `Regime.lab()` (it has no camera).
 """)
 
 code(r"""
+CALIB = None
+if BACKEND == "twin":
+    t0 = time.perf_counter()
+    CALIB = calibrate_twin(TwinScene(spec, seed=SEED), seed=SEED)
+    calib_s = time.perf_counter() - t0
+    cs = CALIB.summary()
+    display(Markdown(markdown_table(
+        ["quantity", "value"],
+        [["chessboard views used", f"{CALIB.views} of {CALIB.views_shown}"],
+         ["reprojection RMS (px)", cs["reprojection_rms_px"]],
+         ["focal length fx / fy (px; rendered: 600)", f"{CALIB.intrinsics.K[0, 0]:.1f} / {CALIB.intrinsics.K[1, 1]:.1f}"],
+         ["principal point (px; rendered: 320, 239)", f"{CALIB.intrinsics.K[0, 2]:.1f}, {CALIB.intrinsics.K[1, 2]:.1f}"],
+         ["jig poses tracked", CALIB.jig_poses],
+         ["rigid-fit residual (mm)", cs["rigid_residual_mm"]],
+         ["tip bias with the calibrated camera (mm)", cs["tip_bias_mm"]],
+         ["tip RMSE calibrated / exact camera (mm)", f"{cs['tip_rmse_mm']:.3f} / {cs['tip_rmse_exact_mm']:.3f}"],
+         ["calibration error: rotation (deg) / offset (mm)", f"{cs['rotation_deg']:.3f} / {cs['offset_mm']:.3f}"],
+         ["SimRobot's lab calibration error: rotation (deg) / offset (mm)",
+          f"{np.degrees(REGIME_LAB.calib_rotation):.3f} / {REGIME_LAB.calib_offset * 1e3:.3f}"],
+         ["time (s)", calib_s]])))
+    # one of the views, with the corners OpenCV found
+    scene = TwinScene(spec, seed=SEED)
+    scene.hide_robot()
+    scene.show_chessboard(chessboard_pose(scene, np.random.default_rng(SEED)))
+    view = scene.render()
+    found, corners = cv2.findChessboardCorners(cv2.cvtColor(view, cv2.COLOR_BGR2GRAY), CHESSBOARD_PATTERN)
+    cv2.drawChessboardCorners(view, CHESSBOARD_PATTERN, corners, found)
+    scene.close()
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    ax.imshow(cv2.cvtColor(view, cv2.COLOR_BGR2RGB)); ax.axis("off")
+    ax.set_title(f"a calibration view in the twin: the 9x6 inner corners found; reprojection RMS over "
+                 f"{CALIB.views} views {cs['reprojection_rms_px']:.2f} px", fontsize=8)
+    fig.tight_layout(); fig.savefig(FIG / "fig_calibration.png", dpi=110); plt.show()
+else:
+    print("hardware: the tracker uses the lab's calibration files named in", CONFIG)
+""")
+
+md(r"""
+## 4. Table III: trajectory tracking with the camera in the loop, in both regimes
+
+Every controller of notebook 03's tables drives the twin, which measures the tip only from the
+rendered frame through `ArucoTracker` and the safety layer. The classical gains are tuned as in notebook
+03 (on the simulated robot of each regime, on a helix no table evaluates); the compensated controller's
+servo lag is identified from a step response on the robot itself. Each trajectory runs `N_RUNS` times
+(camera-noise seeds and random start states, shared by every row); the error is the **true** tip against
+the reference (on hardware: the tracked tip).
+
+* **paper regime**: each command reached within the period, the exact camera, 200 points per period;
+* **lab regime**: 10 Hz, lagging and speed-limited servos, backlash, the frame one period old, 2 % lost
+  frames, the **calibrated** camera of section 3; the 10 s period (100 points).
+""")
+
+code(r"""
+import logging
+
+logging.getLogger("tdcr_lib.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
 policy = load_pretrained("control_node", n_segments=3)
-policy.shape_model = load_pretrained("shape_node", n_segments=3).inference_engine()
-PAPER3 = {"circle": (3.11, 3.41, 3.23, 3.81, 3.01, 3.021), "square": (5.04, 4.31, 4.81, 2.61, 3.72, 3.01),
-          "s_shape": (2.12, 2.22, 1.83, 2.01, 2.04, 1.86), "ellipse": (3.16, 3.82, 2.18, 2.41, 2.79, 2.43)}
-names = {"circle": "Circle", "square": "Square", "s_shape": "S-shape", "ellipse": "Ellipse"}
+shape_node = load_pretrained("shape_node", n_segments=3)
+policy.shape_model = shape_node.inference_engine()
+names = study.TRAJECTORY_NAMES
 axes = ("x", "y", "z")
-rng = np.random.default_rng(SEED + 1)
-bounds = np.asarray(spec.action_bounds)
-results, rates = {}, []
-for name, fn in tr.TRAJECTORIES.items():
-    ref = fn(N_POINTS)
-    runs = []
-    for k in range(N_RUNS):
-        start = torch.from_numpy(rng.uniform(-0.3, 0.3, (1, spec.n_actions)) * bounds)
-        robot = make_robot(seed=int(rng.integers(1 << 30)))
-        t0 = time.perf_counter()
-        runs.append(track(policy, robot, ref, start_actions=start))
-        rates.append((len(ref) + 10) / (time.perf_counter() - t0))
-    tips = np.concatenate([r.tips for r in runs], 0)
-    results[name] = {"runs": runs, "metrics": tdcr_lib.tracking.tracking_errors(tips, ref), "tips": tips}
+regimes = {"paper": Regime.paper(), "lab": REGIME_LAB} if BACKEND == "twin" else {"lab": REGIME_LAB}
+ev3, gains3, taus = {}, {}, {}
+for key, regime in regimes.items():
+    sim = lambda batch, seed, regime=regime: SimRobot(spec, regime=regime, batch=batch, seed=seed)  # noqa: E731
+    taus[key] = identify_servo_lag(make_robot(regime=regime, calibration=CALIB))["tau"]  # on the robot itself
+    n_tune = N_POINTS if key == "paper" else int(round(LAB_PERIOD / regime.dt))
+    gains3[key], _ = study.tune_classical(spec, shape_node, tr.helix(n_tune), sim, regime=regime, servo_tau=taus[key],
+                                          gains=GAINS, n_runs=2, seed=SEED + 100)
+    rows = {"Control-NODE": policy, **study.classical_controllers(spec, shape_node, gains3[key], regime=regime,
+                                                                 servo_tau=taus[key])}
+    refs = ({n: tr.TRAJECTORIES[n](N_POINTS) for n in TABLE3_TRAJ} if key == "paper"
+            else {n: r for n, r in study.trajectories_at(LAB_PERIOD, regime.dt).items() if n in TABLE3_TRAJ})
+    t0 = time.perf_counter()
+    ev3[key] = study.evaluate(rows, refs, lambda batch, seed, regime=regime: make_robot(seed=seed, regime=regime,
+                                                                                          calibration=CALIB),
+                              spec=spec, n_runs=N_RUNS, seed=SEED + 1, batched=False, close_robots=BACKEND == "twin")
+    print(f"{key} regime: {len(rows)} controllers x {len(refs)} trajectories x {N_RUNS} runs with the camera in "
+          f"{(time.perf_counter() - t0) / 60:.1f} min; identified servo lag {taus[key]:.3f} s; gains "
+          + ", ".join(f"{k} {v:g}" for k, v in gains3[key].items()))
+first = next(iter(ev3))
+results = {n: ev3[first].cell("Control-NODE", n).pooled for n in ev3[first].trajectories}
 table3 = markdown_table(
     ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [[names[n]] + [results[n]["metrics"][f"rmse_{a}"] for a in axes] + [results[n]["metrics"][f"std_{a}"] for a in axes]
-     + list(PAPER3[n]) for n in names])
-display(Markdown(f"**Table III** ({BACKEND}, camera in the loop; mm)\n\n" + table3))
-keys = ["rmse_x", "rmse_y", "rmse_z", "std_x", "std_y", "std_z", "mean_dist", "max_dist"]
-lines = ["trajectory,backend," + ",".join(f"{k}_mm" for k in keys) + ",runs,points"]
-lines += [f"{n},{BACKEND}," + ",".join(f"{results[n]['metrics'][k]:.6f}" for k in keys) + f",{N_RUNS},{N_POINTS}"
-          for n in names]
-(FIG / "table_real_robot_tracking.csv").write_text("\n".join(lines) + "\n")
-(FIG / "table_real_robot_tracking.md").write_text(f"# Table III: tracking with the camera in the loop ({BACKEND}, mm)\n\n" + table3)
-
+    [[names[n]] + [results[n][f"rmse_{a}"] for a in axes] + [results[n][f"std_{a}"] for a in axes]
+     + list(study.PAPER_TABLE3[n]) for n in results])
+display(Markdown(f"**Table III** (Control-NODE, {BACKEND}, {first} regime, camera in the loop, pooled over runs; mm)\n\n"
+                 + table3))
+tables3 = {}
+for key, ev in ev3.items():
+    stem = "table_real_robot_tracking" + ("" if key == "paper" else "_lab")
+    tables3[key] = study.write_table(
+        ev, FIG / stem, title=f"Table III: tracking with the camera in the loop ({BACKEND}, {key} regime, mm)",
+        paper=study.PAPER_TABLE3, paper_label="paper (its real robot)",
+        note=("Control-NODE, pooled over runs, beside the paper's:\n\n" + table3 if key == first else ""),
+        extra={"backend": BACKEND, "regime": key})
+    display(Markdown(f"**Every controller, {key} regime** ({BACKEND}; RMSE per axis mean ± std over runs; best in "
+                     "bold)\n\n" + tables3[key]))
 fig = plt.figure(figsize=(13, 3.9))
-for i, n in enumerate(names):
+for i, n in enumerate(results):
     ax = fig.add_subplot(1, 4, i + 1, projection="3d")
-    r = results[n]["runs"][0]
+    r = ev3[first].cell("Control-NODE", n).results[0]
     ax.scatter(*(r.targets[::2] * 1e3).T, color="red", s=4)
     if r.shapes is not None:
         cols = plt.cm.viridis(np.linspace(0, 1, r.shapes.shape[1]))
@@ -233,18 +319,20 @@ for i, n in enumerate(names):
             ax.plot(*(r.shapes[0, t] * 1e3).T, color=cols[t], lw=1.0, alpha=0.8)
     ax.plot(*(r.tips[0] * 1e3).T, color="black", lw=0.8)
     ax.set_xlim(-70, 70); ax.set_ylim(-70, 70); ax.set_zlim(0, 140); ax.set_box_aspect((1, 1, 1)); ax.tick_params(labelsize=6)
-    m = results[n]["metrics"]
+    m = results[n]
     ax.set_title(f"({'abcd'[i]}) {names[n]}: RMSE {m['rmse_x']:.2f}/{m['rmse_y']:.2f}/{m['rmse_z']:.2f} mm", fontsize=8)
-fig.suptitle(f"Control-NODE with the camera in the loop ({BACKEND}): reference red, backbone by time, tip black", fontsize=9)
+fig.suptitle(f"Control-NODE with the camera in the loop ({BACKEND}, {first} regime): reference red, backbone by time, "
+             "tip black", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_real_traj.png", dpi=150); plt.show()
 """)
 
 md(r"""
-## 4. The payload helix
+## 5. The payload helix
 
 The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g hung on
-the tip. The controller is not told: the Shape-NODE it uses was trained without payload, and only the
-tracked tip shows the sag, which the closed loop corrects. (On hardware, attach each weight when asked.)
+the tip, in the paper regime. The controller is not told: the Shape-NODE it uses was trained without
+payload, and only the tracked tip shows the sag, which the closed loop corrects. (On hardware, attach each
+weight when asked.)
 """)
 
 code(r"""
@@ -255,6 +343,8 @@ for g in PAYLOADS_G:
         input(f"attach {g} g to the tip and press Enter")
     robot = make_robot(payload=g * 1e-3, seed=SEED + g)
     payload_runs[g] = track(policy, robot, helix)
+    if BACKEND == "twin":
+        robot.close()
 rows = [[g, *(payload_runs[g].metrics[f"rmse_{a}"] for a in axes), payload_runs[g].metrics["mean_dist"]]
         for g in PAYLOADS_G]
 display(Markdown(markdown_table(["payload (g)", "RMSE x̃", "ỹ", "z̃", "mean error (mm)"], rows)))
@@ -273,34 +363,67 @@ fig.tight_layout(); fig.savefig(FIG / "fig_real_payload.png", dpi=150); plt.show
 """)
 
 md(r"""
-## 5. Loop rate, results and the targets
+## 6. Loop rate, results and the targets
+
+The loop rate is the whole step (decide, apply, render or grab, detect) over each run's wall time. The
+lab loop must hold its 10 Hz: under 100 ms a step for every controller (the bench measures the same,
+`python -m tdcr_lib bench --only twin`).
 """)
 
 code(r"""
-loop_hz = float(np.median(rates))
-worst = {n: max(results[n]["metrics"][f"rmse_{a}"] for a in axes) for n in names}
+ev_dt = {k: r.dt for k, r in regimes.items()}
+steps = {}
+for k, ev in ev3.items():
+    per = {c: float(np.median([r.seconds_total / (len(r.targets) + round(5.0 / ev_dt[k]))
+                               for t in ev.trajectories for r in ev.cell(c, t).results])) * 1e3 for c in ev.controllers}
+    steps[k] = per
+loop_hz = 1e3 / float(np.median(list(steps[first].values())))
+slowest = {k: max(v, key=v.get) for k, v in steps.items()}
+texts = []
+for key, ev in ev3.items():
+    classical = [c for c in ev.controllers if c in study.CLASSICAL]
+    best_cl = min(classical, key=ev.mean_over_trajectories)
+    cn, cl = ev.mean_over_trajectories("Control-NODE"), ev.mean_over_trajectories(best_cl)
+    texts.append(f"{key.capitalize()} regime ({BACKEND}): Control-NODE {cn:.3f} mm mean RMSE, best classical ({best_cl}) "
+                 f"{cl:.3f} mm (ratio {cn / cl:.2f}); open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
+                 "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + ".")
+print("\n".join(texts))
 section = f'''## Camera in the loop, Table III (notebook 05, backend `{BACKEND}`)
 
-Shipped Control-NODE, tip from `ArucoTracker` on {'rendered 640x480 frames of the PyBullet twin' if BACKEND == 'twin' else 'the lab camera'}
-every step, through the safety layer; {N_RUNS} runs per trajectory, {N_POINTS} points per period. mm.
+Every controller, tip from `ArucoTracker` on {'rendered 640x480 frames of the PyBullet twin' if BACKEND == 'twin' else 'the lab camera'}
+every step, through the safety layer; {N_RUNS} runs per trajectory ({', '.join(names[t] for t in TABLE3_TRAJ)}). mm.
 
-{table3}
-Payload helix (tip RMSE, Euclidean, mm): {', '.join(f'{g} g: {rmse[g]:.2f}' for g in PAYLOADS_G)}; 20 g / 0 g = {rmse[PAYLOADS_G[-1]] / rmse[0]:.2f}.
-Loop rate (render or grab, detect, policy, apply; median over runs): {loop_hz:.1f} Hz.
-''' + (f'''Tracker on {tracker_stats['poses']} rendered poses (actions within 30 % of the bounds): detected {tracker_stats['detected']},
+''' + "\n".join(f"**{k.capitalize()} regime**\n\n{tables3[k]}" for k in tables3) + "\n" + "\n\n".join(texts) + f'''
+
+Payload helix (paper regime, Control-NODE; tip RMSE, Euclidean, mm): {', '.join(f'{g} g: {rmse[g]:.2f}' for g in PAYLOADS_G)}; 20 g / 0 g = {rmse[PAYLOADS_G[-1]] / rmse[0]:.2f}.
+Loop (decide, apply, render or grab, detect; median over runs and controllers): {', '.join(f'{k} regime {1e3 / np.median(list(v.values())):.1f} Hz, slowest row {slowest[k]} {v[slowest[k]]:.0f} ms/step' for k, v in steps.items())}.
+''' + (f'''Tracker on {tracker_stats['poses']} rendered poses (actions within 30 % of the bounds, exact camera): detected {tracker_stats['detected']},
 median error {tracker_stats['median']:.3f} mm, 90th percentile {tracker_stats['p90']:.3f} mm.
-''' if BACKEND == "twin" else "") + '''Figures: `fig_camera_frame.png`, `fig_tracker_accuracy.png`, `fig_real_traj.png`, `fig_real_payload.png`.
+Calibration of the twin (lab regime): {CALIB.views} chessboard views, reprojection RMS {cs['reprojection_rms_px']:.3f} px; rigid fit on {CALIB.jig_poses} jig poses,
+residual {cs['rigid_residual_mm']:.3f} mm; tip bias {cs['tip_bias_mm']:.3f} mm, tip RMSE {cs['tip_rmse_mm']:.3f} mm against {cs['tip_rmse_exact_mm']:.3f} mm with the exact camera;
+calibration error {cs['rotation_deg']:.3f} deg / {cs['offset_mm']:.3f} mm (SimRobot's lab regime: {np.degrees(REGIME_LAB.calib_rotation):.3f} deg / {REGIME_LAB.calib_offset * 1e3:.3f} mm).
+''' if BACKEND == "twin" else "") + '''Figures: `fig_camera_frame.png`, `fig_tracker_accuracy.png`, `fig_calibration.png`, `fig_real_traj.png`, `fig_real_payload.png`.
 Regenerate: `python -m tdcr_lib reproduce --only 05`.
 '''
 write_section("05_real_robot", section)
-print(section)
-for n in names:
+if BACKEND == "hardware":
+    ROBOT.close()  # the one connection: motors stopped, port and camera closed
+for n in results:
     for i, a in enumerate(axes):
-        assert results[n]["metrics"][f"rmse_{a}"] <= PAPER3[n][i], f"{n} RMSE {a} above the paper's {PAPER3[n][i]}"
-        assert results[n]["metrics"][f"std_{a}"] <= PAPER3[n][3 + i], f"{n} STD {a} above the paper's {PAPER3[n][3 + i]}"
+        assert results[n][f"rmse_{a}"] <= study.PAPER_TABLE3[n][i], f"{n} RMSE {a} above the paper's {study.PAPER_TABLE3[n][i]}"
+        assert results[n][f"std_{a}"] <= study.PAPER_TABLE3[n][3 + i], f"{n} STD {a} above the paper's {study.PAPER_TABLE3[n][3 + i]}"
 assert rmse[PAYLOADS_G[-1]] <= 1.5 * rmse[0], f"20 g RMSE {rmse[PAYLOADS_G[-1]]:.2f} > 1.5 x the 0 g {rmse[0]:.2f}"
 if BACKEND == "twin":
     assert tracker_stats["median"] < 1.0, f"tracker median {tracker_stats['median']:.3f} mm"
+    assert CALIB.reprojection_rms < 0.5, f"reprojection RMS {CALIB.reprojection_rms:.3f} px"
+    lab_ev, paper_ev = ev3["lab"], ev3["paper"]
+    best_lab = min((c for c in lab_ev.controllers if c in study.CLASSICAL), key=lab_ev.mean_over_trajectories)
+    best_paper = min((c for c in paper_ev.controllers if c in study.CLASSICAL), key=paper_ev.mean_over_trajectories)
+    # the lab regime separates the controllers on the twin too: the best classical worse than in the paper regime,
+    # open loop the worst row on every trajectory
+    assert lab_ev.mean_over_trajectories(best_lab) > 1.2 * paper_ev.mean_over_trajectories(best_paper)
+    for t in lab_ev.trajectories:
+        assert lab_ev.cell(study.OPEN_LOOP, t).mean_rmse > 1.5 * lab_ev.cell(best_lab, t).mean_rmse, t
 print("targets met")
 """)
 
