@@ -11,7 +11,7 @@ import torch
 from tdcr_lib import (CheckpointError, RobotSpec, Shape, ShapeNODE, ShapeNODEConfig, ShapeTrainConfig,
                       load_checkpoint, load_dataset, load_pretrained, make_dataset, prior_shape, shape_errors,
                       train_shape_node)
-from tdcr_lib.checkpoint import model_from_checkpoint, pretrained_path, save_checkpoint
+from tdcr_lib.checkpoint import model_from_checkpoint, pretrained_path, save_checkpoint, weights_sha256
 from tdcr_lib.report import repo_root
 from tdcr_lib.shape_training import predict, split_indices
 
@@ -102,10 +102,15 @@ def test_corrupt_checkpoints_are_named(tmp_path):
     record = torch.load(path, weights_only=True)
     record["state_dict"]["layers.0.weight"][0, 0] = float("nan")
     torch.save(record, tmp_path / "nan.pt")
+    with pytest.raises(CheckpointError, match=r"nan.pt: the weights do not match their recorded sha256"):
+        load_checkpoint(tmp_path / "nan.pt")
+    record["weights_sha256"] = weights_sha256(record["state_dict"])  # NaN weights with a matching digest
+    torch.save(record, tmp_path / "nan.pt")
     with pytest.raises(CheckpointError, match=r"non-finite values in \['layers.0.weight'\]"):
         load_checkpoint(tmp_path / "nan.pt")
     record = torch.load(path, weights_only=True)
     record["state_dict"]["layers.0.weight"] = torch.zeros(3, 3)
+    record["weights_sha256"] = weights_sha256(record["state_dict"])
     torch.save(record, tmp_path / "shape.pt")
     with pytest.raises(CheckpointError, match="weights do not fit the shape_node architecture"):
         model_from_checkpoint(load_checkpoint(tmp_path / "shape.pt"), path=tmp_path / "shape.pt")

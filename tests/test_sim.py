@@ -106,3 +106,32 @@ def test_obstacles_are_drawn(twin):
     assert np.abs(after - before).max() > 100  # the sphere shows in the frame
     twin.scene.clear_obstacles()
     assert np.abs(twin.scene.render().astype(int) - before).max() < 30  # only sensor noise left
+
+
+def test_the_twin_calibrated_as_a_lab_does_and_driven_in_the_lab_regime():
+    """calibrate_twin: chessboard intrinsics near the renderer's, a rigid fit of jig poses;
+    the lab twin renders the one-period-old shape, reads fresh encoders, and is tracked with
+    the calibrated camera."""
+    from tdcr_lib import Regime
+    from tdcr_lib.sim import calibrate_twin
+
+    scene = TwinScene(SPEC, seed=1)
+    calib = calibrate_twin(scene, views=12, jig_poses=8, check_poses=8, seed=1)
+    K, K0 = calib.intrinsics.K, scene.intrinsics.K
+    assert calib.views >= 10 and calib.reprojection_rms < 0.5
+    assert abs(K[0, 0] - K0[0, 0]) < 6 and abs(K[0, 2] - K0[0, 2]) < 4 and abs(K[1, 2] - K0[1, 2]) < 4
+    assert calib.rigid_residual < 1e-3 and calib.check["rmse"] < 2.0 and calib.check["poses"] >= 6
+    lab = Regime.lab(frame_loss=0.0)
+    twin = TwinRobot(SPEC, regime=lab, scene=scene, calibration=calib, seed=1)
+    assert twin.tracker.camera_to_base is calib.camera_to_base
+    twin.reset()
+    before = twin.shape.tip.clone()
+    a = torch.zeros(1, 9, dtype=torch.float64)
+    a[0, 1] = 0.004
+    twin.apply(a)
+    obs = twin.measure()
+    assert obs.actions[0, 1].item() < 0.004  # the servo lags the command
+    assert (obs.tip - before).norm() < 2e-3 < (twin.shape.tip - before).norm()  # the frame shows the old pose
+    twin.close()  # a shared scene stays open
+    scene.render()
+    scene.close()

@@ -1,0 +1,51 @@
+"""The experiment toolkit: every row meets the same starts and seeds, the same seed gives
+the same table, and the tables are written with the paper beside ours."""
+
+import numpy as np
+import pytest
+
+from tdcr_lib import Regime, RobotSpec, SimRobot, study
+from tdcr_lib import trajectories as tr
+from tdcr_lib.controllers import JacobianPolicy
+
+SPEC = RobotSpec.paper(3)
+
+
+def _make(regime):
+    return lambda batch, seed: SimRobot(SPEC, regime=regime, batch=batch, seed=seed)
+
+
+def test_rows_share_starts_and_seeds_and_the_same_seed_gives_the_same_table(tmp_path):
+    refs = {"circle": tr.circle(12), "square": tr.square(12)}
+    rows = {"a": JacobianPolicy(SPEC), "b": JacobianPolicy(SPEC), "half": JacobianPolicy(SPEC, gain=0.5)}
+    ev = study.evaluate(rows, refs, _make(Regime.lab()), spec=SPEC, n_runs=2, seed=3, progress=False)
+    again = study.evaluate(rows, refs, _make(Regime.lab()), spec=SPEC, n_runs=2, seed=3, progress=False)
+    for key, cell in ev.cells.items():
+        assert cell.runs == again.cells[key].runs and len(cell.runs) == 2
+    for t in refs:  # the same controller twice: the same numbers (same starts, same noise)
+        assert ev.cell("a", t).runs == ev.cell("b", t).runs
+        assert ev.cell("a", t).runs != ev.cell("half", t).runs
+    cell = ev.cell("a", "circle")
+    assert cell.mean_rmse == pytest.approx(np.mean([[r[f"rmse_{a}"] for a in "xyz"] for r in cell.runs]))
+    assert cell.max_error == max(r["max_dist"] for r in cell.runs)
+    table = study.write_table(ev, tmp_path / "t", title="T", paper=study.PAPER_TABLE2, extra={"regime": "lab"})
+    md, csv = (tmp_path / "t.md").read_text(), (tmp_path / "t.csv").read_text().splitlines()
+    assert md.startswith("# T") and table in md and "paper (its Control-NODE)" in md and "| 4.432 |" in md
+    assert len(csv) == 1 + 6 and csv[0].endswith(",runs,regime") and csv[1].startswith("circle,a,")
+    assert md.count("**") == 2 * 2  # the best mean of each trajectory in bold
+    with pytest.raises(ValueError, match="n_runs"):
+        study.evaluate(rows, refs, _make(Regime.lab()), spec=SPEC, n_runs=0)
+
+
+def test_tuning_picks_the_lowest_error_gain_and_every_classical_row_builds():
+    best, cells = study.tune_gain(lambda g: JacobianPolicy(SPEC, gain=g), tr.helix(20), _make(Regime.lab()),
+                                  (0.3, 1.0), spec=SPEC, n_runs=1, seed=0)
+    assert best == min(cells, key=lambda g: cells[g].mean_rmse) and set(cells) == {0.3, 1.0}
+    rows = study.classical_controllers(SPEC, None, {n: 0.9 for n in study.CLASSICAL}, regime=Regime.lab(),
+                                       servo_tau=0.15)
+    assert list(rows) == list(study.CLASSICAL)
+    assert rows[study.COMPENSATED].compensate and not rows[study.OPEN_LOOP].feedback
+    assert rows["Jacobian (prior) + ff"].feedforward and rows["Jacobian (prior)"].gain == 0.9
+    with pytest.raises(ValueError, match="unknown classical controller"):
+        study.classical_controller("PID", SPEC, None)
+    assert study.trajectories_at(10.0, 0.1)["circle"].shape == (100, 3)
