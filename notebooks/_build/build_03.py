@@ -383,7 +383,9 @@ md(r"""
 The best classical controller of the 10 s table and the best uncompensated one, with one lab effect
 switched on at a time (the 10 Hz loop and the 0.33 mm noise always on), then all of them. The servo lag
 is identified again on each variant of the rig (a lab identifies the rig it has: no lag, no lag to
-invert); the gains stay as tuned.
+invert); the gains stay as tuned on the full rig, and a gain tuned on one rig need not suit another:
+on a one-period-old measurement the plain law $x_{k+1} = x_k + K(g - x_{k-1})$ has the characteristic roots of
+$z^2 - z + K$, of modulus $\sqrt K$, so without the servo lag that damps it, it is stable only for $K < 1$.
 """)
 
 code(r"""
