@@ -29,8 +29,7 @@ coupling), and the integration runs proximal to distal, so the state cannot carr
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np

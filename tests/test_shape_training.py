@@ -1,7 +1,5 @@
 """Shape-NODE training, metrics, checkpoints and the shipped pretrained models."""
 
-import io
-import zipfile
 from dataclasses import replace
 
 import numpy as np

@@ -1,6 +1,5 @@
 """The checks of ../shared/physics-notes.md §4 on the tendon-mechanics truth model."""
 
-import math
 
 import numpy as np
 import pytest
