@@ -248,7 +248,11 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
     shape_node = load_pretrained("shape_node", n_segments=3)
     cnode = load_pretrained("control_node", n_segments=3)
     cnode.shape_model = shape_node.inference_engine()
-    tau = identify_servo_lag(TwinRobot(spec, regime=lab, calibration=calib))["tau"]
+    probe = TwinRobot(spec, regime=lab, calibration=calib)
+    try:
+        tau = identify_servo_lag(probe)["tau"]
+    finally:
+        probe.close()
     rows = []
     for label, policy in (("compensated Jacobian (Shape-NODE)",
                            classical_controller(COMPENSATED, spec, shape_node, gain=0.85, regime=lab, servo_tau=tau)),

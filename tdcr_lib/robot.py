@@ -175,6 +175,7 @@ class SimRobot(Robot):
         self._vmax = torch.tensor([np.inf if v is None else v for v in limits], dtype=torch.float64)
         self._tendon = torch.tensor([j % 3 != 0 for j in range(n)])
         self._calib = self._calibration_error()
+        self._calib_centre = torch.tensor(CALIB_CENTRE, dtype=torch.float64)
 
     # ------------------------------------------------------------------ state
     @property
@@ -292,8 +293,7 @@ class SimRobot(Robot):
             points = seen.points + self.points_noise * torch.randn(seen.points.shape, generator=self._rng,
                                                                    dtype=torch.float64)
         if self._calib is not None:  # p -> R (p - c) + c + t
-            R, t = self._calib
-            c = torch.tensor(CALIB_CENTRE, dtype=torch.float64)
+            (R, t), c = self._calib, self._calib_centre
             tip = (R @ (tip - c).unsqueeze(-1)).squeeze(-1) + c + t
             if points is not None:
                 points = (points - c) @ R.transpose(1, 2) + c + t.unsqueeze(1)
