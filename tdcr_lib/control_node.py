@@ -44,9 +44,31 @@ from .shape_node import NetworkConfig
 from .shape_training import _machine, cosine_schedule
 from .spec import RobotSpec
 
-__all__ = ["ControlNODE", "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "shape_indices"]
+__all__ = ["ControlNODE", "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "shape_indices",
+           "prior_dls_steps"]
 
 log = logging.getLogger("tdcr_lib.control_node")
+
+
+def prior_dls_steps(q: torch.Tensor, errors: torch.Tensor, spec: RobotSpec, damping: float = 0.005,
+                    fd_step: float = 1e-6) -> torch.Tensor:
+    """``J+ e`` for each of ``errors (B, M, 3)`` (m) with ``J`` the kinematic prior's tip
+    Jacobian at ``q (B, 3n)`` (central differences of the closed form, float64) and
+    ``J+ = J^T (J J^T + damping^2 I)^-1``; returns ``(B, M, 3n)`` in ``q``'s dtype. No
+    gradient flows through it (a feature, like the observation)."""
+    from .prior import prior_closed_form
+
+    with torch.no_grad():
+        b, n = q.shape
+        lim = torch.as_tensor(spec.action_bounds, dtype=torch.float64, device=q.device) - 2 * fd_step
+        a = torch.maximum(torch.minimum(q.to(torch.float64), lim), -lim)  # keep the stencil inside the bounds
+        eye = fd_step * torch.eye(n, dtype=torch.float64, device=q.device)
+        x = torch.cat((a.unsqueeze(1) + eye, a.unsqueeze(1) - eye), 1).reshape(-1, n)
+        tips = prior_closed_form(x, spec, points_per_segment=2).tip.reshape(b, 2 * n, 3)
+        jac = (tips[:, :n] - tips[:, n:]).transpose(1, 2) / (2 * fd_step)  # (B, 3, n)
+        jjt = jac @ jac.transpose(1, 2) + damping ** 2 * torch.eye(3, dtype=torch.float64, device=q.device)
+        sol = torch.linalg.solve(jjt, errors.to(torch.float64).transpose(1, 2))  # (B, 3, M)
+        return (jac.transpose(1, 2) @ sol).transpose(1, 2).to(q.dtype)
 
 
 def shape_indices(n_points: int, k: int) -> list[int]:
@@ -78,7 +100,23 @@ class ControlNODEConfig(NetworkConfig):
     """The augmented state follows ``z' = (tanh(pi)_z - z) * aug_leak`` (Euler step 1), so
     it stays in [-1, 1] over a run of any length; 0 gives the unbounded ``z' = tanh(pi)_z``."""
 
+    variant: str = "paper"
+    """``"paper"``: the paper's policy (next target only, action-rate output on the measured
+    tip). ``"lab"``: the policy for a rig whose servos lag and whose camera is late
+    (:mod:`tdcr_lib.control_lab`): it sees ``horizon`` preview targets, the Shape-NODE's tip
+    at the fresh encoders, the model's bias measured on the late frame, whether the frame
+    arrived, and its own pending command."""
+    bias_scale: float = 0.01
+    """Normalisation (m) of the lab variant's bias input ``x_meas - f(q_frame)``."""
+    prior_steps: bool = True
+    """Lab variant: also give the policy, for each preview target, the damped-least-squares
+    action step ``J+ (g_j - x_est)`` on the kinematic prior's tip Jacobian at the encoders
+    (5 mm damping, central differences of the closed form): the direction in action space
+    that the network would otherwise have to learn as an inverse of the whole workspace."""
+
     def __post_init__(self) -> None:
+        if self.variant not in ("paper", "lab"):
+            raise ValueError(f"variant must be 'paper' or 'lab', got {self.variant!r}")
         if not (0 <= self.aug_leak <= 1):
             raise ValueError(f"aug_leak must be in [0, 1], got {self.aug_leak}")
         if self.horizon < 1 or self.n_aug < 0 or self.n_shape_points < 1 or not self.hidden:
@@ -101,7 +139,11 @@ class ControlNODE(nn.Module):
             config = ControlNODEConfig.from_dict({**config.to_dict(), **overrides})
         self.spec, self.config = spec, config
         n_q = spec.n_actions
-        n_in = 3 * config.n_shape_points + 3 + 3 + 3 + n_q + config.n_aug  # P, x, g, g - x, q, z
+        if config.variant == "lab":  # P, f(q), bias, frame flag, preview errors, q, pending command, z
+            n_in = 3 * config.n_shape_points + 3 + 3 + 1 + 3 * config.horizon + 2 * n_q + config.n_aug
+            n_in += n_q * config.horizon if config.prior_steps else 0
+        else:  # P, x, g, g - x, q, z
+            n_in = 3 * config.n_shape_points + 3 + 3 + 3 + n_q + config.n_aug
         dims = [n_in, *config.hidden, n_q + config.n_aug]
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seed))
@@ -112,7 +154,11 @@ class ControlNODE(nn.Module):
         self.reach = spec.n_segments * (spec.l0 + spec.extension_bound)
         self.horizon = config.horizon
         self.shape_model = None
+        self.latency = 1
+        """Lab variant: control periods between the frame and the encoders it is paired
+        with (the rig's known camera latency; 0 for a quasi-static robot)."""
         self._z: torch.Tensor | None = None
+        self._lab_state: dict[str, Any] | None = None
 
     @property
     def dtype(self) -> torch.dtype:
@@ -140,12 +186,74 @@ class ControlNODE(nn.Module):
         z_next = z + out[:, n_q:] if leak == 0 else (1 - leak) * z + leak * out[:, n_q:]
         return q_next, z_next
 
+    def step_lab(self, shape_in: torch.Tensor, tip_model: torch.Tensor, bias: torch.Tensor, seen: torch.Tensor,
+                 preview: torch.Tensor, q: torch.Tensor, command: torch.Tensor,
+                 z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of the lab variant. ``shape_in (B, 3k)`` and ``tip_model (B, 3)``: the
+        Shape-NODE at the encoders ``q (B, 3n)``; ``bias (B, 3)``: the measured tip minus the
+        model's tip at the encoders the frame belongs to (held over lost frames);
+        ``seen (B, 1)``: 1 where this step's frame arrived; ``preview (B, M, 3)``: the next
+        ``M`` targets; ``command (B, 3n)``: the last command (the servos still move toward
+        it). Returns the next command ``q + r b tanh(pi)`` (within the bounds) and ``z``."""
+        cfg = self.config
+        if preview.shape[1] != cfg.horizon:
+            raise ValueError(f"the lab policy takes {cfg.horizon} preview targets, got {preview.shape[1]}")
+        est = (tip_model + bias).unsqueeze(1)  # the best estimate of the tip now
+        rel = (preview - est) / cfg.error_scale
+        feats = [shape_in / self.reach, tip_model / self.reach, bias / cfg.bias_scale, seen,
+                 rel.reshape(q.shape[0], -1), q / self.bounds, (command - q) / (cfg.rate * self.bounds), z]
+        if cfg.prior_steps:
+            steps = prior_dls_steps(q.detach(), (preview - est).detach(), self.spec)
+            feats.append((steps / (cfg.rate * self.bounds)).reshape(q.shape[0], -1))
+        x = torch.cat(feats, 1)
+        for layer in self.layers[:-1]:
+            x = nn.functional.leaky_relu(layer(x), cfg.negative_slope)
+        out = torch.tanh(self.layers[-1](x))
+        n_q = self.spec.n_actions
+        c = q + cfg.rate * self.bounds * out[:, :n_q]
+        c = torch.maximum(torch.minimum(c, self.bounds), -self.bounds)
+        leak = cfg.aug_leak
+        z_next = z + out[:, n_q:] if leak == 0 else (1 - leak) * z + leak * out[:, n_q:]
+        return c, z_next
+
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:
         self._z = None
+        self._lab_state = None
+
+    def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
+        """A step without a frame: the paper variant holds the last command (``None``); the
+        lab variant acts on its held bias, told that the frame is missing."""
+        if self.config.variant != "lab" or self._lab_state is None:
+            return None
+        return self._act_lab(obs, targets, seen=False)
+
+    def _act_lab(self, obs: Observation, targets: torch.Tensor, seen: bool) -> torch.Tensor:
+        q = obs.actions.to(self.dtype)
+        st = self._lab_state
+        if st is None or st["z"].shape[0] != q.shape[0]:
+            st = self._lab_state = {"z": q.new_zeros(q.shape[0], self.config.n_aug), "command": q.clone(),
+                                    "tips": [], "bias": q.new_zeros(q.shape[0], 3)}
+        with torch.no_grad():
+            shape = self.shape_model(q.double() if not isinstance(self.shape_model, nn.Module) else q)
+            tip_model = shape.tip.to(self.dtype)
+            st["tips"] = (st["tips"] + [tip_model])[-(self.latency + 1):]
+            if seen:  # the frame shows the robot ``latency`` periods ago: pair it with the model's tip then
+                st["bias"] = obs.tip.to(self.dtype) - st["tips"][0]
+            flag = q.new_full((q.shape[0], 1), 1.0 if seen else 0.0)
+            c, st["z"] = self.step_lab(self.points_input(shape.points.to(self.dtype)), tip_model, st["bias"], flag,
+                                       targets.to(self.dtype), q, st["command"], st["z"])
+            st["command"] = c
+        return c.double()
 
     def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
         """Closed-loop step: ``targets (B, M, 3)``, the first is the next goal."""
+        if self.config.variant == "lab":
+            if self.shape_model is None:
+                raise RuntimeError("set policy.shape_model (a Shape-NODE or its inference engine) before act()")
+            if obs.tip is None:
+                raise ValueError("the observation has no tip position (marker lost?)")
+            return self._act_lab(obs, targets, seen=True)
         if self.shape_model is None:
             raise RuntimeError("set policy.shape_model (a Shape-NODE or its inference engine) before act()")
         if obs.tip is None:
