@@ -37,7 +37,13 @@ def main(argv: list[str] | None = None) -> int:
                        help="robots (default: 1-4 for shape_node, 3 for control_node, as in the paper)")
     train.add_argument("--variants", nargs="+", default=["prior", "plain"], choices=["prior", "plain"],
                        help="prior: the Shape-NODE; plain: the neural-ODE ablation")
-    train.add_argument("--iterations", type=int, default=None, help="default: the paper's 10k")
+    train.add_argument("--variant", default="paper", choices=["paper", "lab"],
+                       help="control_node: the paper's policy, or the lab rig's (preview, trained through the actuation)")
+    train.add_argument("--ablation", default=None, choices=["no_preview", "no_actuation", "no_prior_steps"],
+                       help="control_node --variant lab: train an ablation row (one ingredient removed; "
+                            "written as control_node_lab_<ablation>_<n>seg.pt)")
+    train.add_argument("--iterations", type=int, default=None,
+                       help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)")
     train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")
     train.add_argument("--out", type=Path, default=None, help="folder for models/ and eval/ (default data/)")
 
@@ -82,6 +88,23 @@ def main(argv: list[str] | None = None) -> int:
 
         from .shape_training import ShapeTrainConfig, train_study_models
 
+        if args.kind == "control_node" and args.variant == "lab":
+            from .checkpoint import load_pretrained, pretrained_path
+            from .control_lab import LabTrainConfig, ablation_config, train_lab_control_node
+            from .report import fast_mode
+
+            cfg = LabTrainConfig() if args.ablation is None else ablation_config(args.ablation)
+            if fast_mode():
+                cfg = replace(cfg, iterations=60, eval_every=20, n_pool=256, n_val=16)
+            if args.iterations is not None:
+                cfg = replace(cfg, iterations=args.iterations)
+            for k in args.segments or [3]:
+                name = pretrained_path("control_node", k, "lab" + (f"_{args.ablation}" if args.ablation else "")).name
+                path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
+                _, hist = train_lab_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
+                print(f"{k} seg Control-NODE (lab): validation tip RMSE {hist['best_val_tip_error_mm']:.3f} mm, "
+                      f"{hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
+            return 0
         if args.kind == "control_node":
             from .checkpoint import load_pretrained, pretrained_path
             from .control_node import ControlTrainConfig, train_control_node

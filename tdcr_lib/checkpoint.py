@@ -162,6 +162,7 @@ def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None =
         sd = record["state_dict"]
         dt = dtype or next(iter(sd.values())).dtype
         model = ControlNODE(record["spec_obj"], config, dtype=dt, device=device)
+        model.latency = int(record.get("latency", 1))  # the lab variant's camera latency (periods)
     else:
         raise CheckpointError(f"{path}: unknown model kind {kind!r}")
     try:
@@ -184,7 +185,9 @@ def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None,
     """A model shipped in ``data/models`` (made by ``python -m tdcr_lib train``).
 
     ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
-    ``variant="plain"`` -> the plain neural-ODE ablation. Metadata (config, metrics,
+    ``variant="plain"`` -> the plain neural-ODE ablation;
+    ``load_pretrained("control_node", n_segments=3, variant="lab")`` -> the lab rig's policy
+    (:mod:`tdcr_lib.control_lab`). Metadata (config, metrics,
     dataset, git commit) is on ``model.checkpoint_metadata``."""
     if kind not in ("shape_node", "control_node"):
         raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")

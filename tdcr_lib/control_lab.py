@@ -58,7 +58,8 @@ from .report import git_commit
 from .shape_training import _machine, cosine_schedule
 from .spec import RobotSpec
 
-__all__ = ["LabTrainConfig", "train_lab_control_node", "target_curves", "lab_policy_config"]
+__all__ = ["LabTrainConfig", "train_lab_control_node", "target_curves", "lab_policy_config", "ABLATIONS",
+           "ablation_config"]
 
 log = logging.getLogger("tdcr_lib.control_lab")
 
@@ -73,13 +74,14 @@ def lab_policy_config(**overrides: Any) -> ControlNODEConfig:
 class LabTrainConfig:
     """Training of the lab Control-NODE; every field is a named knob with its reason."""
 
-    iterations: int = 4000
+    iterations: int = 3000
     batch_size: int = 128
     """Episodes run in parallel."""
     rollout: int = 8
     """Periods per iteration (the back-propagation window, 0.8 s at 10 Hz: longer than the
     servo lag plus the latency, so a command's whole effect is inside it)."""
-    lr: float = 1e-3
+    lr: float = 5e-4
+    """Half the paper's 1e-3: at 1e-3 the episode rollouts destabilised within 200 iterations."""
     lr_final: float = 1e-5
     alpha: float = 5000.0
     """Tip error weight (the paper's)."""
@@ -161,6 +163,28 @@ class LabTrainConfig:
             return Regime.paper().replace(dt=self.dt)
         return Regime.lab().replace(dt=self.dt, servo_tau=self.tau_nominal, tendon_speed=self.tendon_speed,
                                     extension_speed=self.extension_speed, latency=self.latency)
+
+
+ABLATIONS = {
+    "no_preview": "the policy sees only the next target (horizon 1), as the paper's",
+    "no_actuation": "trained on the quasi-static plant: no lag, speed limit, latency or backlash",
+    "no_prior_steps": "without the prior's damped-least-squares step inputs",
+}
+"""The ablation rows of the lab recipe (``python -m tdcr_lib train control_node --variant lab
+--ablation NAME``): one ingredient removed each."""
+
+
+def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainConfig:
+    """``base`` (default :class:`LabTrainConfig`) with the ingredient ``name`` of
+    :data:`ABLATIONS` removed."""
+    base = base or LabTrainConfig()
+    if name == "no_preview":
+        return replace(base, model=replace(base.model, horizon=1))
+    if name == "no_actuation":
+        return replace(base, actuation=False)
+    if name == "no_prior_steps":
+        return replace(base, model=replace(base.model, prior_steps=False))
+    raise ValueError(f"unknown ablation {name!r}; known: {sorted(ABLATIONS)}")
 
 
 # ---------------------------------------------------------------------------- targets

@@ -1,0 +1,146 @@
+"""The lab Control-NODE: its inputs, its training plant, its training signal, checkpoints and
+the closed-loop interface on the lab-regime robot."""
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import Regime, RobotSpec, ShapeNODE
+from tdcr_lib.checkpoint import load_checkpoint, model_from_checkpoint
+from tdcr_lib.control_lab import LabTrainConfig, _Episodes, lab_policy_config, target_curves, train_lab_control_node
+from tdcr_lib.control_node import ControlNODE, ControlNODEConfig, prior_dls_steps
+from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.prior import prior_closed_form
+from tdcr_lib.robot import Observation, SimRobot
+from tdcr_lib.tracking import track
+from tdcr_lib import trajectories as tr
+
+SPEC = RobotSpec.paper(3)
+B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def prior_model():
+    return ShapeNODE(SPEC, solver="lie_euler", dtype=torch.float64)  # untrained = the prior
+
+
+def test_config_validation_names_the_bad_value():
+    with pytest.raises(ValueError, match="variant must be 'paper' or 'lab', got 'lba'"):
+        ControlNODEConfig(variant="lba")
+    with pytest.raises(ValueError, match="needs a lab-variant policy"):
+        LabTrainConfig(model=ControlNODEConfig())
+    with pytest.raises(ValueError, match="tau_range"):
+        LabTrainConfig(tau_range=(0.0, 1.0))
+    with pytest.raises(ValueError, match="frame_loss"):
+        LabTrainConfig(frame_loss=1.0)
+
+
+def test_prior_dls_steps_match_the_jacobian_controller():
+    gen = torch.Generator().manual_seed(0)
+    q = (torch.rand(3, 9, generator=gen, dtype=torch.float64) * 2 - 1) * B * 0.5
+    err = 0.003 * torch.randn(3, 2, 3, generator=gen, dtype=torch.float64)
+    got = prior_dls_steps(q, err, SPEC)
+    ref = JacobianPolicy(SPEC, lambda a: prior_closed_form(a, SPEC))
+    _, jac = ref._tip_and_jacobian(q)
+    for j in range(2):
+        np.testing.assert_allclose(got[:, j].numpy(), ref._solve(jac, err[:, j]).numpy(), rtol=1e-5, atol=1e-9)
+    # at the bounds the stencil stays inside them (no error), and the step is finite
+    assert torch.isfinite(prior_dls_steps(B.expand(2, -1).clone(), err[:2], SPEC)).all()
+
+
+def test_lab_step_keeps_commands_in_bounds_and_checks_the_preview():
+    cfg = lab_policy_config(hidden=(32, 32))
+    policy = ControlNODE(SPEC, cfg, dtype=torch.float64, seed=1)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.mul_(20.0)  # saturate the outputs
+    n = 4
+    q = (B * 0.99).expand(n, -1)
+    args = dict(shape_in=torch.zeros(n, 30, dtype=torch.float64), tip_model=torch.zeros(n, 3, dtype=torch.float64),
+                bias=torch.zeros(n, 3, dtype=torch.float64), seen=torch.ones(n, 1, dtype=torch.float64), q=q,
+                command=q.clone(), z=torch.zeros(n, cfg.n_aug, dtype=torch.float64))
+    c, z = policy.step_lab(preview=0.01 * torch.randn(n, cfg.horizon, 3, dtype=torch.float64), **args)
+    assert (c.abs() <= B + 1e-15).all() and ((c - q).abs() <= cfg.rate * B + 1e-12).all()
+    assert z.shape == (n, cfg.n_aug) and (z.abs() <= 1).all()
+    with pytest.raises(ValueError, match=f"takes {cfg.horizon} preview targets, got 2"):
+        policy.step_lab(preview=torch.zeros(n, 2, 3, dtype=torch.float64), **args)
+
+
+def test_target_curves_are_reachable_and_at_the_drawn_speeds(prior_model):
+    gen = torch.Generator().manual_seed(0)
+    curves = target_curves(prior_model, 32, 60, dt=0.1, speed_range=(0.01, 0.02), gen=gen)
+    assert curves.shape == (32, 60, 3) and torch.isfinite(curves).all()
+    speed = (curves[:, 1:] - curves[:, :-1]).norm(dim=-1) / 0.1
+    # arc-length re-timing: every step moves at the drawn speed (chords a little shorter on bends)
+    assert 0.008 < float(speed.median()) < 0.021 and float(speed.max()) < 0.0205
+    # reachable: every point is the model's tip at some action within the bounds, so it lies in its workspace
+    assert float(curves[..., 2].min()) > -0.05 and float(curves.norm(dim=-1).max()) < SPEC.n_segments * (SPEC.l0 + SPEC.extension_bound)
+
+
+def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_model):
+    cfg = LabTrainConfig(batch_size=8, episode_steps=12, hold_steps=(2, 2), n_pool=8, model=lab_policy_config(hidden=(16, 16)))
+    policy = ControlNODE(SPEC, cfg.model, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(0)
+    pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
+    ep = _Episodes(policy, prior_model, cfg, pool, gen, 8, stagger=False)
+    for _ in range(3):
+        q = ep.state["q"].clone()
+        ep.step(True)
+        assert ((ep.state["q"] - q).abs() <= ep.vmax + 1e-12).all()  # the datasheet speed limit per period
+        # the tendon play operator: the rod within half the drawn backlash of the encoders
+        gap = (ep.state["rod"] - ep.state["q"]).abs()[:, ep.tendon]
+        assert (gap <= ep.state["play"] / 2 + 1e-12).all()
+    ep.state["t"][:] = 14
+    ep.detach()
+    assert (ep.state["t"] == 0).all() and not ep.state["q"].requires_grad
+
+
+def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
+    cfg = LabTrainConfig(iterations=40, batch_size=32, eval_every=20, n_pool=64, n_val=8, episode_steps=40,
+                         model=lab_policy_config(hidden=(64, 64)))
+    from tdcr_lib.control_lab import _validate
+
+    untrained = ControlNODE(SPEC, cfg.model, dtype=torch.float64, seed=cfg.seed)
+    val_pool = target_curves(prior_model, 8, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000))
+    before = _validate(untrained, prior_model, cfg, val_pool)
+    policy, hist = train_lab_control_node(prior_model, cfg, progress=False, checkpoint=tmp_path / "lab.pt")
+    assert hist["iteration"] == [20, 40]
+    assert hist["best_val_tip_error_mm"] < 0.5 * before  # the untrained policy barely moves: tens of mm
+    record = load_checkpoint(tmp_path / "lab.pt", "control_node")
+    again = model_from_checkpoint(record)
+    assert again.config.variant == "lab" and again.latency == 1
+    assert record["train_config"]["tau_nominal"] == 0.15 and "validation" in record
+    assert all(torch.equal(a, b) for a, b in zip(again.parameters(), policy.parameters()))
+    # closed loop on the lab-regime truth robot, through track(), lost frames included
+    again.shape_model = prior_model
+    robot = SimRobot(SPEC, regime=Regime.lab().replace(frame_loss=0.3), batch=2, seed=3)
+    res = track(again, robot, tr.circle(15), settle=5)
+    assert res.held_steps > 0 and np.isfinite(res.tips).all() and res.actions.shape == (2, 15, 9)
+
+
+def test_lab_act_pairs_the_late_frame_with_the_old_encoders():
+    policy = ControlNODE(SPEC, lab_policy_config(hidden=(8, 8)), dtype=torch.float64)
+    seen = []
+    policy.shape_model = lambda q: prior_closed_form(q, SPEC)
+    orig = policy.step_lab
+
+    def spy(shape_in, tip_model, bias, flag, preview, q, command, z):
+        seen.append((bias.clone(), flag.clone()))
+        return orig(shape_in, tip_model, bias, flag, preview, q, command, z)
+
+    policy.step_lab = spy
+    q0 = torch.zeros(1, 9, dtype=torch.float64)
+    q1 = q0.clone()
+    q1[0, 1] = 0.004
+    tip0 = prior_closed_form(q0, SPEC).tip
+    window = torch.zeros(1, policy.config.horizon, 3, dtype=torch.float64)
+    policy.act(Observation(tip=tip0, points=None, actions=q0, time=0.0), window)
+    # the next frame still shows the robot at q0 (one period late): the bias stays zero
+    policy.act(Observation(tip=tip0 + 0.001, points=None, actions=q1, time=0.1), window)
+    np.testing.assert_allclose(seen[1][0].numpy(), np.full((1, 3), 0.001), atol=1e-12)
+    # a lost frame: the bias is held and the policy is told
+    cmd = policy.skip(Observation(tip=None, points=None, actions=q1, time=0.2), window)
+    assert cmd.shape == (1, 9) and float(seen[2][1]) == 0.0
+    np.testing.assert_allclose(seen[2][0].numpy(), seen[1][0].numpy())
+    with pytest.raises(ValueError, match="no tip position"):
+        policy.act(Observation(tip=None, points=None, actions=q1, time=0.2), window)
