@@ -39,9 +39,9 @@ def main(argv: list[str] | None = None) -> int:
                        help="prior: the Shape-NODE; plain: the neural-ODE ablation")
     train.add_argument("--variant", default="paper", choices=["paper", "lab"],
                        help="control_node: the paper's policy, or the lab rig's (preview, trained through the actuation)")
-    train.add_argument("--ablation", default=None, choices=["no_preview", "no_actuation", "no_prior_steps"],
-                       help="control_node --variant lab: train an ablation row (one ingredient removed; "
-                            "written as control_node_lab_<ablation>_<n>seg.pt)")
+    train.add_argument("--ablation", default=None, choices=["none", "no_preview", "no_actuation", "no_prior_steps"],
+                       help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
+                            "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)")
     train.add_argument("--iterations", type=int, default=None,
                        help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)")
     train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")

@@ -182,6 +182,27 @@ def bench_control_node(fast: bool) -> list[tuple]:
                      "min", "< 30", "yes" if minutes < 30 else "NO"))
     except CheckpointError:
         pass
+    # the lab variant: the Shape-NODE engine, the prior's DLS steps for the preview, the policy
+    from .control_lab import lab_policy_config
+
+    lab = ControlNODE(spec, lab_policy_config(), seed=0)
+    lab.shape_model = policy.shape_model
+    window = goal.expand(1, lab.config.horizon, 3).contiguous()
+    lab.act(obs, window)
+    step = _median_time(lambda: lab.act(obs, window), 51 if fast else 501)
+    rows.append(_row(f"Control-NODE (lab) control step, batch 1 (Shape-NODE engine, prior DLS steps for "
+                     f"{lab.config.horizon} preview targets, policy)", step * 1e3, 1.0))
+    try:
+        rec = load_checkpoint(pretrained_path("control_node", 3, "lab"), "control_node")
+        m = rec["metrics"]
+        rows.append((f"Control-NODE (lab) training iteration, {rec['train_config']['batch_size']} episodes x "
+                     f"{rec['train_config']['rollout']} periods (recorded in data/models)", m["seconds_per_iteration"] * 1e3,
+                     "ms", "-", "-"))
+        minutes = m["seconds_total"] / 60
+        rows.append((f"Control-NODE (lab) full training, {rec['train_config']['iterations']} iterations (recorded)",
+                     minutes, "min", "< 45", "yes" if minutes < 45 else "NO"))
+    except CheckpointError:
+        pass
     return rows
 
 

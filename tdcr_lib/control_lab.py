@@ -176,8 +176,10 @@ ABLATIONS = {
 
 def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainConfig:
     """``base`` (default :class:`LabTrainConfig`) with the ingredient ``name`` of
-    :data:`ABLATIONS` removed."""
+    :data:`ABLATIONS` removed (``"none"``: ``base`` itself, the reference row)."""
     base = base or LabTrainConfig()
+    if name == "none":  # the reference row: the full recipe, trained at the ablations' budget
+        return base
     if name == "no_preview":
         return replace(base, model=replace(base.model, horizon=1))
     if name == "no_actuation":

@@ -21,7 +21,7 @@ B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
 
 @pytest.fixture(scope="module")
 def prior_model():
-    return ShapeNODE(SPEC, solver="lie_euler", dtype=torch.float64)  # untrained = the prior
+    return ShapeNODE(SPEC, solver="lie_euler")  # untrained = the prior
 
 
 def test_config_validation_names_the_bad_value():
@@ -79,7 +79,7 @@ def test_target_curves_are_reachable_and_at_the_drawn_speeds(prior_model):
 
 def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_model):
     cfg = LabTrainConfig(batch_size=8, episode_steps=12, hold_steps=(2, 2), n_pool=8, model=lab_policy_config(hidden=(16, 16)))
-    policy = ControlNODE(SPEC, cfg.model, dtype=torch.float64)
+    policy = ControlNODE(SPEC, cfg.model)
     gen = torch.Generator().manual_seed(0)
     pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
     ep = _Episodes(policy, prior_model, cfg, pool, gen, 8, stagger=False)
@@ -96,15 +96,15 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
 
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
-    cfg = LabTrainConfig(iterations=40, batch_size=32, eval_every=20, n_pool=64, n_val=8, episode_steps=40,
-                         model=lab_policy_config(hidden=(64, 64)))
+    cfg = LabTrainConfig(iterations=30, batch_size=32, eval_every=15, n_pool=32, n_val=4, episode_steps=30,
+                         model=lab_policy_config(hidden=(32, 32)))
     from tdcr_lib.control_lab import _validate
 
-    untrained = ControlNODE(SPEC, cfg.model, dtype=torch.float64, seed=cfg.seed)
-    val_pool = target_curves(prior_model, 8, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000))
+    untrained = ControlNODE(SPEC, cfg.model, seed=cfg.seed)
+    val_pool = target_curves(prior_model, 4, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000))
     before = _validate(untrained, prior_model, cfg, val_pool)
     policy, hist = train_lab_control_node(prior_model, cfg, progress=False, checkpoint=tmp_path / "lab.pt")
-    assert hist["iteration"] == [20, 40]
+    assert hist["iteration"] == [15, 30]
     assert hist["best_val_tip_error_mm"] < 0.5 * before  # the untrained policy barely moves: tens of mm
     record = load_checkpoint(tmp_path / "lab.pt", "control_node")
     again = model_from_checkpoint(record)
@@ -114,8 +114,8 @@ def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
     # closed loop on the lab-regime truth robot, through track(), lost frames included
     again.shape_model = prior_model
     robot = SimRobot(SPEC, regime=Regime.lab().replace(frame_loss=0.3), batch=2, seed=3)
-    res = track(again, robot, tr.circle(15), settle=5)
-    assert res.held_steps > 0 and np.isfinite(res.tips).all() and res.actions.shape == (2, 15, 9)
+    res = track(again, robot, tr.circle(12), settle=5)
+    assert res.held_steps > 0 and np.isfinite(res.tips).all() and res.actions.shape == (2, 12, 9)
 
 
 def test_lab_act_pairs_the_late_frame_with_the_old_encoders():

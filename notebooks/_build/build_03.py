@@ -30,7 +30,11 @@ targets. This notebook
    on a trajectory that is not evaluated;
 5. repeats it all in the **lab regime**, the main benchmark: servos that lag and have a speed limit,
    tendon backlash, a camera frame one period old, lost frames, a calibrated camera; with a
-   sweep over three speeds, an ablation that switches on one effect at a time, and marker dropout.
+   sweep over three speeds, an ablation that switches on one effect at a time, and marker dropout;
+6. trains a second policy for the lab rig, the **lab Control-NODE** (`variant="lab"`): it sees the coming
+   targets, and it is trained MPC-style through the Shape-NODE *and* the rig's known actuation, with what a
+   lab cannot know randomised; it runs in every lab table beside the classical rows, with an ablation of its
+   recipe and an unknown payload of 0-20 g.
 
 Regenerate: `python -m tdcr_lib reproduce --only 03`.
 """)
@@ -49,6 +53,7 @@ from tdcr_lib import RobotSpec, load_pretrained, prior_shape
 from tdcr_lib import trajectories as tr
 from tdcr_lib.checkpoint import pretrained_path
 from tdcr_lib.control_node import ControlTrainConfig, train_control_node
+from tdcr_lib.control_lab import ABLATIONS, LabTrainConfig, train_lab_control_node
 from tdcr_lib import Regime, study
 from tdcr_lib.controllers import identify_servo_lag
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
@@ -57,6 +62,10 @@ from tdcr_lib.robot import SimRobot
 FAST = fast_mode()
 ITERATIONS = 200 if FAST else 10_000        # policy training here (paper: 10k; about 25 min on 2 CPU cores)
 RETRAIN = False                             # True: the run overwrites the shipped policy; False: it goes to build/
+LAB_ITERATIONS = 60 if FAST else 3000       # lab policy training here (about 25 min on 2 CPU cores)
+RETRAIN_LAB = False                         # True: overwrite the shipped lab policy
+PAYLOADS_G = (0, 5, 10, 15, 20)             # g, the unknown payload of the lab helix
+N_PAYLOAD_RUNS = 1 if FAST else 3           # runs per payload
 N_POINTS = 200                              # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 2 if FAST else 5                   # runs per trajectory (paper: 5), noise seeds and start states
 NOISE = 0.00033                             # m, measurement noise of the tip (the paper's training noise)
@@ -179,8 +188,10 @@ gains_paper, tuning_paper = study.tune_classical(spec, shape_node, tr.helix(N_PO
                                                  servo_tau=tau_paper, gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED + 100)
 display(Markdown(f"**Gain tuning, paper regime** (mean RMSE over axes, mm, on the helix; identified servo lag "
                  f"{tau_paper:.3f} s)\n\n" + study.tuning_table(tuning_paper, gains_paper)))
-rows_paper = {"Control-NODE": policy, **study.classical_controllers(spec, shape_node, gains_paper, regime=paper,
-                                                                   servo_tau=tau_paper)}
+lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
+lab_policy_paper.shape_model, lab_policy_paper.latency = shape_node.inference_engine(), paper.latency
+rows_paper = {"Control-NODE": policy, "Control-NODE (lab)": lab_policy_paper,
+              **study.classical_controllers(spec, shape_node, gains_paper, regime=paper, servo_tau=tau_paper)}
 t0 = time.perf_counter()
 ev_paper = study.evaluate(rows_paper, {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}, sim(paper), spec=spec,
                           n_runs=N_RUNS, seed=SEED)
@@ -289,11 +300,82 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 """)
 
 md(r"""
-## 5. Table II in the lab regime (the headline: 10 s period)
+## 5. A policy for the lab rig: the lab Control-NODE
+
+The paper's policy sees one target and is trained through a plant that moves instantly. A learned policy's
+real edge over a one-step Jacobian law is that it can *plan*: see the coming targets, know that its motors
+lag and its camera is late, and act ahead of time. The lab Control-NODE (`ControlNODEConfig(variant="lab")`,
+`tdcr_lib.control_lab`) is the same augmented neural ODE in time (the paper's 256@256 MLP, a leaky augmented
+state $\mathbf z$), given what a lab rig has:
+
+$$\mathbf c_k = \Pi_{\mathcal B}\big(\mathbf q_k + r\,\mathbf b\odot\tanh(\pi_\theta)_q\big),\qquad
+\pi_\theta = \pi_\theta\Big(\mathbf P(\mathbf q_k),\ f(\mathbf q_k),\ \mathbf e_k,\ s_k,\ \{\mathbf g_{k+j} - \hat{\mathbf x}_k\}_{j<M},\
+\{J^+_{\text{prior}}(\mathbf q_k)(\mathbf g_{k+j} - \hat{\mathbf x}_k)\}_{j<M},\ \mathbf q_k,\ \mathbf c_{k-1} - \mathbf q_k,\ \mathbf z_k\Big)$$
+
+* $\mathbf P(\mathbf q_k)$, $f(\mathbf q_k)$: the Shape-NODE's backbone and tip at the **fresh encoders** (the camera is late, the encoders are not);
+* $\mathbf e_k = \mathbf x^{\text{meas}} - f(\mathbf q_{k-L})$: the model's bias, the late frame paired with the encoders *of its own time*
+  ($L$ = 1 period, the rig's known latency), held over lost frames; $s_k$ = 1 when this period's frame arrived;
+* $\hat{\mathbf x}_k = f(\mathbf q_k) + \mathbf e_k$, the best estimate of the tip now, and the **preview**: the next $M$ = 5 targets relative to it;
+* the damped-least-squares step of the kinematic prior toward each preview target (5 mm damping): the direction in action
+  space, which the network would otherwise have to learn as an inverse of the whole workspace;
+* the pending command $\mathbf c_{k-1} - \mathbf q_k$ (the servos still move toward it).
+
+**Training** (eq. 13 through the frozen Shape-NODE) runs *episodes*: 128 robots each follow a smooth reachable target curve
+(the Shape-NODE's tips along random action curves, 5-70 mm/s, 30 % with corners) for 12 s after holding its first point, and
+every iteration continues every episode by 8 periods (truncated back-propagation through time), so the policy trains on the
+states its own long runs reach. Between command and tip sits the lab's **known** actuation (the servo law with the datasheet
+speed limits and the identified lag, the one-period-old frame) and what a lab **cannot know**, drawn per episode and never an
+input: the true lag (0.67-1.33 x the identified 0.15 s), tendon backlash (0-0.4 mm), a tip offset standing for payload,
+calibration and model error (0-15 mm of sag, 2 mm sideways, drifting), 0.33 mm noise and 5 % lost frames. The loss per period:
+
+$$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$
+
+with $\mathbf x_k$ the *true* tip after the period and $w_k$ = 0.1 while an episode holds its first point and settles (a start
+error of centimetres would otherwise drown the tracking), 1 after; $\gamma$ is a tenth of the paper's because at the lab's tip
+speeds the paper's weight holds the robot back. Validation: 128 held-out episodes in closed loop through the same plant; the
+best weights are kept. Shipped: `data/models/control_node_lab_3seg.pt`, made by
+`python -m tdcr_lib train control_node --variant lab`; here it is trained again (`LAB_ITERATIONS`, to `build/` unless
+`RETRAIN_LAB`).
+""")
+
+code(r"""
+shipped_lab = pretrained_path("control_node", 3, "lab")
+if LAB_ITERATIONS:
+    lab_cfg = LabTrainConfig(iterations=LAB_ITERATIONS, seed=SEED, **(dict(eval_every=20, n_pool=256, n_val=16) if FAST else {}))
+    out_lab = shipped_lab if RETRAIN_LAB and not FAST else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped_lab.name
+    _, run_lab = train_lab_control_node(shape_node, lab_cfg, checkpoint=out_lab)
+    print(f"trained {LAB_ITERATIONS} iterations: {run_lab['seconds_per_iteration'] * 1e3:.0f} ms/iteration, "
+          f"{run_lab['seconds_total'] / 60:.1f} min; validation RMSE {run_lab['best_val_tip_error_mm']:.3f} mm -> {out_lab}")
+lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
+lab_policy.shape_model = shape_node.inference_engine()
+assert lab_policy.latency == lab.latency, "the lab policy pairs frames with the rig's latency"
+meta_lab = lab_policy.checkpoint_metadata
+hist_lab = meta_lab["history"]
+print(f"shipped lab policy {shipped_lab.name}: {meta_lab['train_config']['iterations']} iterations, preview M = "
+      f"{meta_lab['model_config']['horizon']}, {meta_lab['metrics']['seconds_total'] / 60:.1f} min "
+      f"({meta_lab['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) on {meta_lab['machine']['cpu']} "
+      f"({meta_lab['machine']['cores']} cores), commit {meta_lab['git_commit']}; best validation RMSE "
+      f"{meta_lab['metrics']['best_val_tip_error_mm']:.3f} mm")
+fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+runs = [("shipped lab policy", hist_lab)] + ([(f"this run ({LAB_ITERATIONS} it.)", run_lab)] if LAB_ITERATIONS and not RETRAIN_LAB else [])
+for (label, h), style in zip(runs, (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"))):
+    ax[0].semilogy(h["iteration"], h["loss"], label=label, **style)
+    ax[1].plot(h["iteration"], h["val_tip_error_mm"], label=label, **style)
+ax[0].set_xlabel("iteration"); ax[0].set_ylabel("loss (mean between evaluations)"); ax[0].legend(fontsize=7)
+ax[1].set_xlabel("iteration"); ax[1].set_ylabel("validation tip RMSE (mm)")
+ax[1].set_ylim(0, 3.0)
+fig.suptitle("Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
+             "(validation: held-out closed-loop episodes)", fontsize=8)
+fig.tight_layout(); fig.savefig(FIG / "fig_lab_policy_training.png", dpi=150); plt.show()
+""")
+
+md(r"""
+## 6. Table II in the lab regime (the headline: 10 s period)
 
 The same trajectories sampled at 10 Hz over a 10 s period (100 points; the circle's tip at 31 mm/s),
-the same controllers, each gain tuned again on the helix at the same speed. The Control-NODE is the
-shipped policy as it is: trained through a plant that moves instantly.
+the same controllers, each gain tuned again on the helix at the same speed. The paper's Control-NODE is
+the shipped policy as it is, trained through a plant that moves instantly; the lab Control-NODE is the
+policy of section 5.
 """)
 
 code(r"""
@@ -303,8 +385,8 @@ gains_lab, tuning_lab = study.tune_classical(spec, shape_node, tune_ref, sim(lab
                                              gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED + 100)
 display(Markdown(f"**Gain tuning, lab regime** (mean RMSE over axes, mm, on the helix over {LAB_PERIOD:.0f} s)\n\n"
                  + study.tuning_table(tuning_lab, gains_lab)))
-rows_lab = {"Control-NODE": policy, **study.classical_controllers(spec, shape_node, gains_lab, regime=lab,
-                                                                 servo_tau=tau_nom)}
+rows_lab = {"Control-NODE": policy, "Control-NODE (lab)": lab_policy,
+            **study.classical_controllers(spec, shape_node, gains_lab, regime=lab, servo_tau=tau_nom)}
 t0 = time.perf_counter()
 ev_lab = study.evaluate(rows_lab, lab_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED)
 print(f"lab regime: {len(rows_lab)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
@@ -318,7 +400,7 @@ display(Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs,
 md(r"""
 ### Error over time
 
-The circle at the 10 s period, run 0: the Euclidean tip error along the run of the Control-NODE, the
+The circle at the 10 s period, run 0: the Euclidean tip error along the run of both Control-NODEs, the
 best uncompensated law, the compensated law and open loop. The uncompensated law trails the reference
 (the servo lag plus the old frame; its worst moment is the start, when the reference begins to move);
 the compensated law removes part of that; open loop, blind to the lagging servos, trails furthest.
@@ -327,8 +409,8 @@ the compensated law removes part of that; open loop, blind to the lagging servos
 code(r"""
 fig, ax = plt.subplots(figsize=(9, 3.2))
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
-for c, col in zip(("Control-NODE", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
-                  ("tab:blue", "tab:green", "tab:red", "tab:gray")):
+for c, col in zip(("Control-NODE", "Control-NODE (lab)", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
+                  ("tab:blue", "tab:purple", "tab:green", "tab:red", "tab:gray")):
     r = ev_lab.cell(c, "circle").results[0]
     err = np.linalg.norm(r.tips[0] - r.targets, axis=1) * 1e3
     ax.plot(np.arange(len(err)) * lab.dt, err, lw=1.0, color=col,
@@ -430,12 +512,82 @@ print(f"{best_lab}: mean RMSE {ev_lab.mean_over_trajectories(best_lab):.3f} mm w
 """)
 
 md(r"""
-## 6. Results and the targets
+## 7. The lab policy: what each ingredient is worth, and an unknown payload
 
-Checked on the shipped policy: every Control-NODE cell of Table II (paper regime) at or below the
+**Ablation of the recipe.** Each row is a policy trained by the same code with one ingredient removed
+(`python -m tdcr_lib train control_node --variant lab --ablation NAME`), at a reduced budget (the
+iterations in the table), beside the full recipe at that same budget (`none`) and the shipped policy;
+all in the lab regime at the 10 s period, on the runs of the sweep's trajectories. A policy trained on
+the quasi-static plant is still run with the rig's latency known (it pairs each frame with the encoders
+of its time), so the row isolates what training through the actuation adds.
+""")
+
+code(r"""
+abl_policies = {}
+for name in ("none", *ABLATIONS):
+    p = load_pretrained("control_node", n_segments=3, variant=f"lab_{name}")
+    p.shape_model, p.latency = shape_node.inference_engine(), lab.latency
+    abl_policies[name] = p
+abl_rows_lab = {f"lab Control-NODE, {'full recipe' if k == 'none' else k.replace('_', ' ')} "
+                f"({p.checkpoint_metadata['train_config']['iterations']} it.)": p for k, p in abl_policies.items()}
+ev_recipe = study.evaluate(abl_rows_lab, abl_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
+recipe_rows = [[c, ev_recipe.mean_over_trajectories(c), max(ev_recipe.cell(c, t).max_error for t in ev_recipe.trajectories)]
+               for c in abl_rows_lab]
+recipe_rows.append([f"shipped lab Control-NODE ({meta_lab['train_config']['iterations']} it.)",
+                    np.mean([ev_lab.cell("Control-NODE (lab)", t).mean_rmse for t in abl_refs]),
+                    max(ev_lab.cell("Control-NODE (lab)", t).max_error for t in abl_refs)])
+recipe_md = markdown_table(["policy", "mean RMSE (mm)", "max error (mm)"], recipe_rows)
+removed = {k: v for k, v in zip(("none", *ABLATIONS), recipe_rows)}
+display(Markdown(f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s period, {', '.join(names[t] for t in SWEEP_TRAJ)}, "
+                 f"{N_RUNS} runs; what each removal means: " + "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
+                 + ")\n\n" + recipe_md))
+(FIG / "table_lab_policy_ablation.md").write_text(
+    f"# Ablation of the lab Control-NODE's recipe ({LAB_PERIOD:.0f} s period; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n"
+    + recipe_md + "\n" + "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items()) + "\n")
+""")
+
+md(r"""
+**An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g hung
+on the tip of the lab-regime robot. No controller is told: the Shape-NODE was trained without payload, and
+20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it.
+""")
+
+code(r"""
+helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
+payload_rows = {"Control-NODE (lab)": lab_policy, study.COMPENSATED: rows_lab[study.COMPENSATED],
+                best_uncomp: rows_lab[best_uncomp]}
+payload_ev = {}
+for g in PAYLOADS_G:
+    payload_ev[g] = study.evaluate(payload_rows, {"helix": helix_lab},
+                                   lambda batch, seed, g=g: SimRobot(spec, payload=g * 1e-3, regime=lab, batch=batch, seed=seed),
+                                   spec=spec, n_runs=N_PAYLOAD_RUNS, seed=SEED + 200, progress=False)
+pay_table = [[g] + [f"{payload_ev[g].cell(c, 'helix').mean_rmse:.3f} ± "
+                    f"{np.std([np.mean([m[f'rmse_{a}'] for a in axes]) for m in payload_ev[g].cell(c, 'helix').runs]):.3f}"
+                    for c in payload_rows] for g in PAYLOADS_G]
+pay_ratio = {c: payload_ev[PAYLOADS_G[-1]].cell(c, "helix").mean_rmse / payload_ev[0].cell(c, "helix").mean_rmse
+             for c in payload_rows}
+pay_md = markdown_table(["payload (g)"] + [f"{c}: mean RMSE ± std over runs" for c in payload_rows], pay_table)
+pay_md += "\n20 g / 0 g: " + ", ".join(f"{c} {v:.2f}" for c, v in pay_ratio.items()) + "\n"
+display(Markdown(f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s period, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md))
+(FIG / "table_lab_payload.md").write_text(f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md)
+fig, ax = plt.subplots(figsize=(6, 3.2))
+for c in payload_rows:
+    m = [payload_ev[g].cell(c, "helix").mean_rmse for g in PAYLOADS_G]
+    ax.plot(PAYLOADS_G, m, "o-", label=c)
+ax.set_xlabel("payload on the tip (g), unknown to every controller"); ax.set_ylabel("mean RMSE over axes (mm)")
+ax.set_ylim(bottom=0); ax.legend(fontsize=7)
+ax.set_title(f"Helix in the lab regime ({LAB_PERIOD:.0f} s period) with an unknown payload", fontsize=9)
+fig.tight_layout(); fig.savefig(FIG / "fig_lab_payload.png", dpi=140); plt.show()
+""")
+
+md(r"""
+## 8. Results and the targets
+
+Checked on the shipped policies: every Control-NODE cell of Table II (paper regime) at or below the
 paper's; the lab regime separates the controllers (the best classical controller measurably worse than
 in the paper regime, open loop clearly worst); 30 % marker dropout costs the best controller less than
-a factor of 2. The text below is written from the numbers.
+a factor of 2; and the lab Control-NODE's targets, each printed as met or **not met** with its numbers.
+The text below is written from the numbers.
 """)
 
 code(r"""
@@ -472,6 +624,47 @@ why = (f"Why: in the paper regime any feedback law reaches its target within one
        f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop, blind, now keeps every actuation error (its commands "
        f"run ahead of the lagging, speed-limited servos, and the backlash is never seen): {open_lab:.3f} mm, the worst row.")
 print(text_paper); print(text_lab); print(why)
+# ---- the lab Control-NODE's targets (issue: the lab policy)
+LAB = "Control-NODE (lab)"
+tgt = []
+
+
+def target(name, value, limit, unit=""):
+    ok = bool(value <= limit)
+    tgt.append([name, f"{value:.3f}{unit}", f"<= {limit:.3f}{unit}", "met" if ok else "**not met**"])
+    return ok
+
+
+for n in names:
+    unc = min(study.UNCOMPENSATED, key=lambda c: ev_lab.cell(c, n).mean_rmse)
+    target(f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
+           ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(unc, n).mean_rmse, 0.7)
+    target(f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
+           ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse, 1.0)
+    target(f"lab 10 s, {names[n]}: max error", ev_lab.cell(LAB, n).max_error, 3.0, " mm")
+fast_p = min(SWEEP_PERIODS)
+target(f"lab {fast_p:.0f} s: max error ({', '.join(SWEEP_TRAJ)})", max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories), 5.0, " mm")
+better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
+best_fb = min((c for c in rows_paper if c in study.CLASSICAL and c != study.OPEN_LOOP), key=ev_paper.mean_over_trajectories)
+target(f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
+       ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(best_fb), 1.1)
+target(f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
+       ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(study.OPEN_LOOP), 1.1)
+target(f"paper regime: {better} max error", max(ev_paper.cell(better, n).max_error for n in names), 2.0, " mm")
+target("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
+target("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
+targets_md = markdown_table(["target (lab Control-NODE)", "measured", "target", ""], tgt)
+display(Markdown("**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n" + targets_md))
+lab_mean, comp_mean = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(study.COMPENSATED)
+text_labpol = (f"The lab Control-NODE, trained through the rig's known actuation with what a lab cannot know randomised, "
+               f"tracks at {lab_mean:.3f} mm mean RMSE over the four trajectories in the lab regime (10 s period), against "
+               f"{comp_mean:.3f} mm for the compensated Jacobian (ratio {lab_mean / comp_mean:.2f}), "
+               f"{ev_lab.mean_over_trajectories(unc_lab):.3f} mm for the best uncompensated law ({unc_lab}) and {cn_lab:.3f} mm "
+               f"for the paper's policy. In the paper regime it is {ev_paper.mean_over_trajectories(LAB):.3f} mm (trained for a "
+               f"lagging 10 Hz rig, it over-drives a robot that reaches every command), the paper's policy "
+               f"{cn_paper:.3f} mm, the best feedback law {ev_paper.mean_over_trajectories(best_fb):.3f} mm and open loop "
+               f"{open_paper:.3f} mm.")
+print(text_labpol)
 section = f'''## Trajectory tracking, Table II (notebook 03)
 
 Shipped Control-NODE (`data/models/control_node_3seg.pt`: {meta['train_config']['iterations']} iterations, horizon
@@ -498,6 +691,19 @@ frame one period old, 2 % lost frames, calibrated camera; {LAB_PERIOD:.0f} s per
 
 {why}
 
+{text_labpol}
+
+The lab Control-NODE's targets (`data/models/control_node_lab_3seg.pt`: {meta_lab['train_config']['iterations']} iterations,
+{meta_lab['metrics']['seconds_total'] / 60:.1f} min on {meta_lab['machine']['cpu']}, {meta_lab['machine']['cores']} cores):
+
+{targets_md}
+Ablation of its recipe ({LAB_PERIOD:.0f} s period; mm):
+
+{recipe_md}
+Payload helix, lab regime ({N_PAYLOAD_RUNS} runs per mass; mm):
+
+{pay_md}
+
 Speed sweep ({', '.join(names[t] for t in SWEEP_TRAJ)}):
 
 {sweep_md}
@@ -508,7 +714,8 @@ Marker dropout: {best_lab} with 30 % of frames lost, mean RMSE {drop.mean_over_t
 {ev_lab.mean_over_trajectories(best_lab):.3f} mm with the lab's 2 % (ratio {drop_ratio:.2f}, target at most 2).
 
 Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
-Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_error.png`, `fig_speed_sweep.png`.
+Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_policy_training.png`, `fig_lab_error.png`,
+`fig_speed_sweep.png`, `fig_lab_payload.png`.
 Regenerate: `python -m tdcr_lib reproduce --only 03`.
 '''
 write_section("03_control_node", section)

@@ -36,7 +36,7 @@ It shows
 4. **Table III** in both regimes: the shipped Control-NODE and every classical controller of notebook 03
    tracking the trajectories with the camera in the loop, in the paper regime (the paper's quasi-static
    robot, exact camera) and the lab regime (lagging servos, backlash, an old frame, lost frames, the
-   calibrated camera);
+   calibrated camera), where the lab Control-NODE of notebook 03 runs beside them;
 5. the **payload helix**: 0-20 g on the tip, not told to the controller;
 6. the loop rate (render, detect, policy, apply).
 
@@ -279,8 +279,12 @@ for key, regime in regimes.items():
     n_tune = N_POINTS if key == "paper" else int(round(LAB_PERIOD / regime.dt))
     gains3[key], _ = study.tune_classical(spec, shape_node, tr.helix(n_tune), sim, regime=regime, servo_tau=taus[key],
                                           gains=GAINS, n_runs=2, seed=SEED + 100)
-    rows = {"Control-NODE": policy, **study.classical_controllers(spec, shape_node, gains3[key], regime=regime,
-                                                                 servo_tau=taus[key])}
+    rows = {"Control-NODE": policy}
+    if key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
+        lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
+        lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
+        rows["Control-NODE (lab)"] = lab_policy
+    rows.update(study.classical_controllers(spec, shape_node, gains3[key], regime=regime, servo_tau=taus[key]))
     refs = ({n: tr.TRAJECTORIES[n](N_POINTS) for n in TABLE3_TRAJ} if key == "paper"
             else {n: r for n, r in study.trajectories_at(LAB_PERIOD, regime.dt).items() if n in TABLE3_TRAJ})
     t0 = time.perf_counter()
@@ -387,6 +391,18 @@ for key, ev in ev3.items():
     texts.append(f"{key.capitalize()} regime ({BACKEND}): Control-NODE {cn:.3f} mm mean RMSE, best classical ({best_cl}) "
                  f"{cl:.3f} mm (ratio {cn / cl:.2f}); open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
                  "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + ".")
+if "lab" in ev3 and "Control-NODE (lab)" in ev3["lab"].controllers:
+    ev_l = ev3["lab"]
+    unc = min((c for c in ev_l.controllers if c in study.UNCOMPENSATED), key=ev_l.mean_over_trajectories)
+    lab_tgt = [[names[t], ev_l.cell("Control-NODE (lab)", t).mean_rmse / ev_l.cell(unc, t).mean_rmse,
+                ev_l.cell("Control-NODE (lab)", t).mean_rmse / ev_l.cell(study.COMPENSATED, t).mean_rmse,
+                ev_l.cell("Control-NODE (lab)", t).max_error] for t in ev_l.trajectories]
+    lab_tgt_md = markdown_table(["trajectory", f"RMSE / best uncompensated ({unc}) (target <= 0.7)",
+                                 "RMSE / compensated (target <= 1.0)", "max error, mm (target <= 3)"], lab_tgt)
+    met = all(r[1] <= 0.7 and r[2] <= 1.0 and r[3] <= 3.0 for r in lab_tgt)
+    texts.append(f"Lab Control-NODE with the camera in the loop ({BACKEND}, lab regime): mean RMSE "
+                 f"{ev_l.mean_over_trajectories('Control-NODE (lab)'):.3f} mm; its targets are "
+                 + ("met" if met else "**not met**") + ":\n\n" + lab_tgt_md)
 print("\n".join(texts))
 section = f'''## Camera in the loop, Table III (notebook 05, backend `{BACKEND}`)
 
