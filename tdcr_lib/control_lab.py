@@ -31,8 +31,8 @@ batch, is eq. 13 without the terminal term (an episode does not end with the chu
 
 with ``x_k`` the true tip after the period (the backlash, offset and servo state
 included), ``c`` the command, ``P`` the backbone input points, and ``w_k`` =
-``hold_weight`` during an episode's hold at its first point and the ``settle_steps``
-after it (the start transient, which the lab's tables do not score either), 1 after.
+``hold_weight`` during an episode's hold at its first point (the approach from a random
+start, which the tables do not score either), 1 from the first period of the motion on.
 
 Validation: ``n_val`` held-out episodes run closed-loop through the same plant, scored
 after the hold and settling as the tracking tables are; the weights with the lowest mean
@@ -92,13 +92,17 @@ class LabTrainConfig:
     (2-6 mm per period) costs as much as a millimetre of tracking error and holds the
     robot back; at the paper's quasi-static 0.5 s steps it was a smoothness term."""
     hold_weight: float = 0.1
-    """Weight of the tip error during the hold at the first point and the settling after
-    it (large start errors would otherwise dominate the gradient)."""
-    settle_steps: int = 20
+    """Weight of the tip error while an episode holds its first point (the approach from a
+    random start; its errors of centimetres would otherwise dominate the gradient)."""
+    settle_steps: int = 0
+    """Periods after the hold still weighted ``hold_weight``. 0: the motion is scored from its
+    first period, as the tables score it; 20 (a first version) left the start of the motion
+    nearly unweighted, and the shipped policy of that version trailed by 2.5 mm there."""
     episode_steps: int = 120
     """Periods of each target curve (12 s at 10 Hz)."""
-    hold_steps: tuple[int, int] = (10, 40)
-    """Range of the periods an episode first holds its first point (the tables settle 50)."""
+    hold_steps: tuple[int, int] = (40, 60)
+    """Range of the periods an episode first holds its first point (the tables settle 50);
+    long enough to reach it from a random start, since the motion after it is fully scored."""
     # ---- the plant: what the lab knows
     actuation: bool = True
     """False: train on the quasi-static plant (no lag, no speed limit, no latency, no
@@ -351,11 +355,11 @@ class _Episodes:
 def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor) -> float:
     """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are."""
     gen = torch.Generator().manual_seed(20_000 + cfg.seed)
-    ep = _Episodes(policy, shape_model, replace(cfg, hold_steps=(30, 30)), val_pool, gen, val_pool.shape[0], False)
+    ep = _Episodes(policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False)
     ep.state["traj"] = torch.arange(val_pool.shape[0])
     sq, count = torch.zeros(3, dtype=ep.dtype), 0
     with torch.no_grad():
-        for _ in range(30 + cfg.episode_steps):
+        for _ in range(50 + cfg.episode_steps):
             _, scored = ep.weights()
             err, _, _, _ = ep.step(False)
             sq = sq + (err[scored] ** 2).sum(0)

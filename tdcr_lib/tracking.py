@@ -84,7 +84,9 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     """Track ``targets (T, 3)`` (m) in closed loop.
 
     The robot is reset to ``start_actions`` (default straight), then ``settle`` steps
-    steer it to ``targets[0]`` (not scored), then one step per reference point. A step
+    steer it to ``targets[0]`` (not scored), then one step per reference point. The policy's
+    window at each step is the reference as the robot meets it: ``targets[0]`` held over the
+    settling steps, so a preview shows the motion only in the last steps before it starts. A step
     whose measurement has no tip (a lost marker or frame) holds the last command without
     asking the policy to act (a policy's ``skip`` may give a dead-reckoned one); wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a
     timeout. The robot is stopped on the way out, also on an error or Ctrl-C; it is not
@@ -107,8 +109,10 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         tips, measured, acts, shapes, spent, held, decided = [], [], [], [], 0.0, 0, 0
         n_steps = settle + ref.shape[0]
         for step in tqdm(range(n_steps), disable=not progress, leave=False, desc="tracking"):
-            t = max(0, step - settle)
-            window = reference_window(ref, t, horizon).unsqueeze(0).expand(batch, -1, -1)
+            # the reference as the robot meets it: ref[0] held over the settling steps, then the
+            # trajectory; a preview window near the end of the settling shows the start of the motion
+            window = ref[torch.clamp(torch.arange(step, step + horizon) - settle, 0, ref.shape[0] - 1)]
+            window = window.unsqueeze(0).expand(batch, -1, -1)
             if obs.tip is None:  # the sensor lost the tip: hold the last command, unless the
                 held += 1        # policy's skip() dead-reckons one (it is never asked to act)
                 blind = policy.skip(obs, window) if hasattr(policy, "skip") else None

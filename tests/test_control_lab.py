@@ -97,7 +97,7 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
     cfg = LabTrainConfig(iterations=30, batch_size=32, eval_every=15, n_pool=32, n_val=4, episode_steps=30,
-                         model=lab_policy_config(hidden=(32, 32)))
+                         hold_steps=(5, 10), model=lab_policy_config(hidden=(32, 32)))
     from tdcr_lib.control_lab import _validate
 
     untrained = ControlNODE(SPEC, cfg.model, seed=cfg.seed)

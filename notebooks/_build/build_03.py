@@ -330,8 +330,9 @@ calibration and model error (0-15 mm of sag, 2 mm sideways, drifting), 0.33 mm n
 
 $$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$
 
-with $\mathbf x_k$ the *true* tip after the period and $w_k$ = 0.1 while an episode holds its first point and settles (a start
-error of centimetres would otherwise drown the tracking), 1 after; $\gamma$ is a tenth of the paper's because at the lab's tip
+with $\mathbf x_k$ the *true* tip after the period and $w_k$ = 0.1 while an episode holds its first point (40-60 periods: the
+approach from a random start, whose error of centimetres would otherwise drown the tracking), 1 from the first period of the
+motion on, as the tables score it; $\gamma$ is a tenth of the paper's because at the lab's tip
 speeds the paper's weight holds the robot back. Validation: 128 held-out episodes in closed loop through the same plant; the
 best weights are kept. Shipped: `data/models/control_node_lab_3seg.pt`, made by
 `python -m tdcr_lib train control_node --variant lab`; here it is trained again (`LAB_ITERATIONS`, to `build/` unless
