@@ -282,17 +282,6 @@ class ControlTrainConfig:
     gamma: float = 200.0
     lam: float = 1000.0
     """Eq. 13 weights: tip error, action change, shape change, terminal tip error."""
-    posture: float = 0.0
-    """Weight of a posture term ``|q_k / b|^2`` (not in the paper's eq. 13; off by
-    default). With 9 actions for a 3-D tip goal the redundancy is free and the actions
-    drift along the null space over a long closed-loop run; 0.005 did not cure that in a
-    1.5k-iteration trial (see the issue notes)."""
-    carry: float = 0.0
-    """Fraction of each batch that continues from the previous iteration's final actions
-    (so the policy also trains on the states its own long runs reach); the rest are
-    fresh resets. A continued sample restarts with probability ``restart``. Off by
-    default (0.5 made closed-loop runs unstable in a 1.5k-iteration trial)."""
-    restart: float = 0.05
     target_speed: float = 0.0
     """Std (m per step) of a per-rollout constant target velocity (moving targets, as
     along a trajectory), added to the random steps; off by default."""
@@ -330,24 +319,18 @@ def _rollout(policy: ControlNODE, shape_model, q0: torch.Tensor, start, targets:
         shape_in = policy.points_input(shape.points)
         loss = loss + (cfg.alpha * (shape.tip - targets[:, k]).pow(2).sum(-1)
                        + cfg.beta * (q_next - q).pow(2).sum(-1)
-                       + cfg.gamma * (shape_in - prev_in).pow(2).sum(-1)
-                       + cfg.posture * (q_next / policy.bounds).pow(2).sum(-1)).mean()
+                       + cfg.gamma * (shape_in - prev_in).pow(2).sum(-1)).mean()
         q, tip, prev_in = q_next, shape.tip, shape_in
     loss = loss + cfg.lam * (tip - targets[:, -1]).pow(2).sum(-1).mean()
     return loss, (tip - targets[:, -1]).norm(dim=-1), q.detach()
 
 
 def _sample(spec: RobotSpec, shape_model, cfg: ControlTrainConfig, batch: int, gen: torch.Generator,
-            dtype: torch.dtype, horizon: int, carried: torch.Tensor | None = None):
-    """Start actions (fresh resets, or ``carried`` ones where given and not restarted),
-    their Shape-NODE shapes, and targets: the reached tip plus an offset, a constant
-    per-rollout velocity and random steps."""
+            dtype: torch.dtype, horizon: int):
+    """Random reset actions, their Shape-NODE shapes, and targets: the reached tip plus an
+    offset, a constant per-rollout velocity and random steps."""
     bounds = torch.as_tensor(spec.action_bounds, dtype=dtype)
     q0 = (torch.rand(batch, spec.n_actions, generator=gen, dtype=dtype) * 2 - 1) * bounds * cfg.reset_fraction
-    if carried is not None:
-        n = int(round(cfg.carry * batch))
-        keep = torch.rand(n, generator=gen) >= cfg.restart
-        q0[:n][keep] = carried[:n][keep]
     with torch.no_grad():
         start = shape_model(q0)
     steps = torch.randn(batch, horizon, 3, generator=gen, dtype=dtype) * cfg.target_step
@@ -378,10 +361,9 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
     commit = git_commit()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
     bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE", disable=not progress, leave=False)
-    carried = None
     for it in bar:
-        q0, start, targets = _sample(spec, shape_model, cfg, cfg.batch_size, gen, dtype, cfg.model.horizon, carried)
-        loss, _, carried = _rollout(policy, shape_model, q0, start, targets, cfg, gen)
+        q0, start, targets = _sample(spec, shape_model, cfg, cfg.batch_size, gen, dtype, cfg.model.horizon)
+        loss, _, _ = _rollout(policy, shape_model, q0, start, targets, cfg, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)

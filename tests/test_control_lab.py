@@ -86,25 +86,25 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
     for _ in range(3):
         q = ep.state["q"].clone()
         ep.step(True)
-        assert ((ep.state["q"] - q).abs() <= ep.vmax + 1e-12).all()  # the datasheet speed limit per period
+        assert ((ep.state["q"] - q).abs() <= ep.vmax + 1e-8).all()  # the datasheet speed limit per period (float32)
         # the tendon play operator: the rod within half the drawn backlash of the encoders
         gap = (ep.state["rod"] - ep.state["q"]).abs()[:, ep.tendon]
-        assert (gap <= ep.state["play"] / 2 + 1e-12).all()
+        assert (gap <= ep.state["play"] / 2 + 1e-8).all()
     ep.state["t"][:] = 14
     ep.detach()
     assert (ep.state["t"] == 0).all() and not ep.state["q"].requires_grad
 
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
-    cfg = LabTrainConfig(iterations=30, batch_size=32, eval_every=15, n_pool=32, n_val=4, episode_steps=30,
-                         hold_steps=(5, 10), model=lab_policy_config(hidden=(32, 32)))
+    cfg = LabTrainConfig(iterations=40, batch_size=32, rollout=4, lr=3e-3, eval_every=20, n_pool=32, n_val=4,
+                         episode_steps=30, hold_steps=(5, 10), model=lab_policy_config(hidden=(64, 64)))
     from tdcr_lib.control_lab import _validate
 
     untrained = ControlNODE(SPEC, cfg.model, seed=cfg.seed)
     val_pool = target_curves(prior_model, 4, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000))
     before = _validate(untrained, prior_model, cfg, val_pool)
     policy, hist = train_lab_control_node(prior_model, cfg, progress=False, checkpoint=tmp_path / "lab.pt")
-    assert hist["iteration"] == [15, 30]
+    assert hist["iteration"] == [20, 40]
     assert hist["best_val_tip_error_mm"] < 0.5 * before  # the untrained policy barely moves: tens of mm
     record = load_checkpoint(tmp_path / "lab.pt", "control_node")
     again = model_from_checkpoint(record)
