@@ -120,3 +120,30 @@ def test_track_rejects_bad_targets_and_stops_the_robot():
     with pytest.raises(RuntimeError, match="policy failed"):
         track(Broken(SPEC), Recorder(SPEC), tr.circle(5))
     assert Recorder.stopped
+
+
+def test_track_previews_the_reference_as_the_robot_meets_it():
+    """Over the settling steps the reference is its first point held: a preview window shows
+    the motion only in the last ``horizon - 1`` steps before it starts."""
+
+    class Recorder:
+        horizon = 3
+
+        def __init__(self):
+            self.windows = []
+
+        def act(self, obs, targets):
+            self.windows.append(targets[0].clone())
+            return obs.actions
+
+    ref = np.stack([np.array([0.0, 0.0, 0.15]) + k * np.array([0.001, 0.0, 0.0]) for k in range(6)])
+    rec = Recorder()
+    track(rec, SimRobot(RobotSpec.paper(3), noise=0.0), ref, settle=4)
+    w = torch.stack(rec.windows).numpy()  # (settle + T, horizon, 3)
+    assert w.shape == (10, 3, 3)
+    # window k holds the targets of steps k, k+1, k+2; the first scored step (k = 4) aims at ref[0]
+    np.testing.assert_allclose(w[:3], np.broadcast_to(ref[0], (3, 3, 3)))  # held: no motion in view
+    np.testing.assert_allclose(w[3], [ref[0], ref[0], ref[1]])            # the motion comes into view
+    np.testing.assert_allclose(w[4], ref[:3])                             # the first scored step
+    np.testing.assert_allclose(w[5], ref[1:4])
+    np.testing.assert_allclose(w[-1], [ref[5], ref[5], ref[5]])           # the last point repeated
