@@ -738,6 +738,18 @@ assert drop_ratio <= 2.0, f"30 % dropout: {drop_ratio:.2f} x"
 # the ablation: the lab's effects together cost the best classical controller something measurable
 full, none = (ablation[k].mean_over_trajectories(best_classical) for k in ("all (lab)", "none (10 Hz, noise only)"))
 assert full > 1.2 * none, abl_rows
+# the lab Control-NODE (the targets above that this policy meets, asserted at their thresholds; the table says which
+# are not met): at or below the compensated Jacobian on every trajectory, at most 0.7x the best uncompensated law
+# over the four, within 3 mm on the circle, the square and the ellipse ...
+for n in names:
+    assert ev_lab.cell(LAB, n).mean_rmse <= ev_lab.cell(study.COMPENSATED, n).mean_rmse, n
+assert lab_mean <= 0.7 * ev_lab.mean_over_trajectories(unc_lab), (lab_mean, unc_lab)
+for n in ("circle", "square", "ellipse"):
+    assert ev_lab.cell(LAB, n).max_error <= 3.0, (n, ev_lab.cell(LAB, n).max_error)
+# ... and each ingredient of its recipe earns its place: removing any one is worse at the same budget
+full_recipe = recipe_rows[0][1]
+for row in recipe_rows[1:len(ABLATIONS) + 1]:
+    assert row[1] > full_recipe, (row, full_recipe)
 print(f"targets met; paper-regime largest Control-NODE RMSE {worst:.3f} mm; best classical lab/paper "
       f"{cl_lab / cl_paper:.2f}x; open loop {open_lab:.3f} mm; dropout ratio {drop_ratio:.2f}")
 """)
