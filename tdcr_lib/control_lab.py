@@ -48,14 +48,13 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .control_node import ControlNODE, ControlNODEConfig, history_plain
+from .control_node import ControlNODE, ControlNODEConfig, finish_training, record_evaluation
 from .regime import Regime
 from .report import git_commit
-from .shape_training import _machine, cosine_schedule
+from .shape_training import cosine_schedule
 from .spec import RobotSpec
 
 __all__ = ["LabTrainConfig", "train_lab_control_node", "target_curves", "lab_policy_config", "ABLATIONS",
@@ -263,7 +262,7 @@ class _Episodes:
         return torch.rand(*shape, generator=self.gen, dtype=self.dtype)
 
     def _reset(self, mask: torch.Tensor) -> None:
-        cfg, n, B = self.cfg, int(mask.sum()), self.batch
+        cfg, n = self.cfg, int(mask.sum())
         if n == 0:
             return
         q0 = (self._rand(n, self.bounds.shape[0]) * 2 - 1) * self.bounds * cfg.start_fraction
@@ -412,29 +411,12 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
             raise FloatingPointError(f"lab Control-NODE training diverged at iteration {it} (loss {window[-1]})")
         if it % cfg.eval_every == 0 or it == cfg.iterations:
             val = _validate(policy, shape_model, cfg, val_pool)
-            history["iteration"].append(it)
-            history["loss"].append(float(np.mean(window)))
-            history["val_tip_error_mm"].append(val)
-            history["seconds"].append(time.perf_counter() - t0)
-            window = []
-            if val < best:
+            if record_evaluation(history, it, window, val, t0, bar) < best:
                 best, best_state = val, copy.deepcopy(policy.state_dict())
-            bar.set_postfix(loss=f"{history['loss'][-1]:.4f}", val_mm=f"{val:.3f}")
+            window = []
             log.info("it %d: loss %.5f, validation RMSE %.3f mm", it, history["loss"][-1], val)
     bar.close()
-    elapsed = time.perf_counter() - t0
-    policy.load_state_dict(best_state)
-    policy.eval()
-    history.update(best_val_tip_error_mm=best, seconds_total=elapsed, seconds_per_iteration=elapsed / cfg.iterations)
-    if checkpoint is not None:
-        from .checkpoint import save_checkpoint
-
-        save_checkpoint(checkpoint, policy, "control_node", model_config=cfg.model.to_dict(), spec=spec,
-                        metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
-                                 "seconds_per_iteration": elapsed / cfg.iterations},
-                        train_config=cfg.to_dict(),
-                        extra={"history": history_plain(history), "machine": _machine(), "latency": policy.latency,
-                               "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
-                               "git_commit": commit, "validation": "mean tip RMSE over axes (mm), held-out episodes "
-                                                                   "through the training plant"})
+    finish_training(policy, history, best, best_state, t0, cfg, shape_model, checkpoint, commit,
+                    extra={"latency": policy.latency,
+                           "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant"})
     return policy, history

@@ -176,6 +176,12 @@ class ControlNODE(nn.Module):
         cfg = self.config
         x = torch.cat((shape_in / self.reach, tip / self.reach, goal / self.reach,
                        (goal - tip) / cfg.error_scale, q / self.bounds, z), 1)
+        return self._head(x, q, z)
+
+    def _head(self, x: torch.Tensor, q: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The MLP on the inputs ``x``, then the Euler step of both variants: the action
+        ``q + r b tanh(pi)_q`` within the bounds, and the leaky augmented state."""
+        cfg = self.config
         for layer in self.layers[:-1]:
             x = nn.functional.leaky_relu(layer(x), cfg.negative_slope)
         out = torch.tanh(self.layers[-1](x))
@@ -205,16 +211,7 @@ class ControlNODE(nn.Module):
         if cfg.prior_steps:
             steps = prior_dls_steps(q.detach(), (preview - est).detach(), self.spec)
             feats.append((steps / (cfg.rate * self.bounds)).reshape(q.shape[0], -1))
-        x = torch.cat(feats, 1)
-        for layer in self.layers[:-1]:
-            x = nn.functional.leaky_relu(layer(x), cfg.negative_slope)
-        out = torch.tanh(self.layers[-1](x))
-        n_q = self.spec.n_actions
-        c = q + cfg.rate * self.bounds * out[:, :n_q]
-        c = torch.maximum(torch.minimum(c, self.bounds), -self.bounds)
-        leak = cfg.aug_leak
-        z_next = z + out[:, n_q:] if leak == 0 else (1 - leak) * z + leak * out[:, n_q:]
-        return c, z_next
+        return self._head(torch.cat(feats, 1), q, z)
 
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:
@@ -374,31 +371,46 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
             with torch.no_grad():
                 _, err, _ = _rollout(policy, shape_model, val_q0, val_start, val_targets, cfg, None)
             val = float(err.mean()) * 1e3
-            history["iteration"].append(it)
-            history["loss"].append(float(np.mean(window)))
-            history["val_tip_error_mm"].append(val)
-            history["seconds"].append(time.perf_counter() - t0)
-            window = []
-            if val < best:
+            if record_evaluation(history, it, window, val, t0, bar) < best:
                 best, best_state = val, copy.deepcopy(policy.state_dict())
-            bar.set_postfix(loss=f"{history['loss'][-1]:.4f}", val_mm=f"{val:.3f}")
+            window = []
             log.info("it %d: loss %.5f, val terminal tip error %.3f mm", it, history["loss"][-1], val)
     bar.close()
+    finish_training(policy, history, best, best_state, t0, cfg, shape_model, checkpoint, commit)
+    return policy, history
+
+
+def record_evaluation(history: dict[str, Any], it: int, window: list[float], val: float, t0: float, bar) -> float:
+    """Append one evaluation (iteration, mean loss since the last one, validation error,
+    seconds) to ``history`` and the progress bar; returns ``val``."""
+    history["iteration"].append(it)
+    history["loss"].append(float(np.mean(window)))
+    history["val_tip_error_mm"].append(val)
+    history["seconds"].append(time.perf_counter() - t0)
+    bar.set_postfix(loss=f"{history['loss'][-1]:.4f}", val_mm=f"{val:.3f}")
+    return val
+
+
+def finish_training(policy: ControlNODE, history: dict[str, Any], best: float, best_state, t0: float, cfg,
+                    shape_model, checkpoint, commit: str, extra: dict[str, Any] | None = None) -> None:
+    """Keep the best weights, time the run into ``history`` and, if ``checkpoint`` is a path,
+    save the policy with its provenance (``cfg`` is the training config: ``.model``,
+    ``.iterations``, ``.to_dict()``)."""
     elapsed = time.perf_counter() - t0
     policy.load_state_dict(best_state)
     policy.eval()
     history.update(best_val_tip_error_mm=best, seconds_total=elapsed, seconds_per_iteration=elapsed / cfg.iterations)
-    if checkpoint is not None:
-        from .checkpoint import save_checkpoint
+    if checkpoint is None:
+        return
+    from .checkpoint import save_checkpoint
 
-        save_checkpoint(checkpoint, policy, "control_node", model_config=cfg.model.to_dict(), spec=spec,
-                        metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
-                                 "seconds_per_iteration": elapsed / cfg.iterations},
-                        train_config=cfg.to_dict(),
-                        extra={"history": history_plain(history), "machine": _machine(),
-                               "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
-                               "git_commit": commit})
-    return policy, history
+    save_checkpoint(checkpoint, policy, "control_node", model_config=cfg.model.to_dict(), spec=policy.spec,
+                    metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
+                             "seconds_per_iteration": elapsed / cfg.iterations},
+                    train_config=cfg.to_dict(),
+                    extra={"history": history_plain(history), "machine": _machine(),
+                           "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
+                           "git_commit": commit, **(extra or {})})
 
 
 def history_plain(history: dict[str, Any]) -> dict[str, list]:
