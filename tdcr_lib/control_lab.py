@@ -52,7 +52,6 @@ import torch
 from tqdm.auto import tqdm
 
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, record_evaluation
-from .regime import Regime
 from .report import git_commit
 from .shape_training import cosine_schedule
 from .spec import RobotSpec
@@ -160,12 +159,6 @@ class LabTrainConfig:
         out["model"] = self.model.to_dict()
         return out
 
-    def regime(self) -> Regime:
-        """The lab regime this training assumes (nominal values)."""
-        if not self.actuation:
-            return Regime.paper().replace(dt=self.dt)
-        return Regime.lab().replace(dt=self.dt, servo_tau=self.tau_nominal, tendon_speed=self.tendon_speed,
-                                    extension_speed=self.extension_speed, latency=self.latency)
 
 
 ABLATIONS = {
@@ -302,12 +295,12 @@ class _Episodes:
         k = k.clamp(0, self.pool.shape[1] - 1)
         return self.pool[st["traj"][:, None], k]
 
-    def weights(self) -> torch.Tensor:
+    def weights(self) -> tuple[torch.Tensor, torch.Tensor]:
         st = self.state
         scored = st["t"] >= st["hold"] + self.cfg.settle_steps
         return torch.where(scored, 1.0, self.cfg.hold_weight).to(self.dtype), scored
 
-    def step(self, train: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One period; returns (true tip error vector (B, 3), command change (B, 3n), shape
         change (B, 3k), weights (B,)) and advances the episodes."""
         cfg, st, policy, B = self.cfg, self.state, self.policy, self.batch
@@ -360,7 +353,7 @@ def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor) 
     with torch.no_grad():
         for _ in range(50 + cfg.episode_steps):
             _, scored = ep.weights()
-            err, _, _, _ = ep.step(False)
+            err, _, _, _ = ep.step()
             sq = sq + (err[scored] ** 2).sum(0)
             count += int(scored.sum())
     return float(torch.sqrt(sq / max(count, 1)).mean()) * 1e3
@@ -397,7 +390,7 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
     for it in bar:
         loss = torch.zeros((), dtype=dtype)
         for _ in range(cfg.rollout):
-            err, dc, dp, w = episodes.step(True)
+            err, dc, dp, w = episodes.step()
             loss = loss + (cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1)
                            + cfg.gamma * dp.pow(2).sum(-1)).mean()
         opt.zero_grad(set_to_none=True)

@@ -85,7 +85,7 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
     ep = _Episodes(policy, prior_model, cfg, pool, gen, 8, stagger=False)
     for _ in range(3):
         q = ep.state["q"].clone()
-        ep.step(True)
+        ep.step()
         assert ((ep.state["q"] - q).abs() <= ep.vmax + 1e-8).all()  # the datasheet speed limit per period (float32)
         # the tendon play operator: the rod within half the drawn backlash of the encoders
         gap = (ep.state["rod"] - ep.state["q"]).abs()[:, ep.tendon]
