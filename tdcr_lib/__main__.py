@@ -37,8 +37,13 @@ def main(argv: list[str] | None = None) -> int:
                        help="robots (default: 1-4 for shape_node, 3 for control_node, as in the paper)")
     train.add_argument("--variants", nargs="+", default=["prior", "plain"], choices=["prior", "plain"],
                        help="prior: the Shape-NODE; plain: the neural-ODE ablation")
-    train.add_argument("--variant", default="paper", choices=["paper", "lab"],
-                       help="control_node: the paper's policy, or the lab rig's (preview, trained through the actuation)")
+    train.add_argument("--variant", default="paper", choices=["paper", "lab", "obstacle"],
+                       help="control_node: the paper's policy, the lab rig's (preview, trained through the actuation), "
+                            "or the obstacle-aware lab policy (clearance inputs and term)")
+    train.add_argument("--term", default="hinge", choices=["hinge", "paper", "none"],
+                       help="control_node --variant obstacle: the clearance term (hinge: ours, written as "
+                            "control_node_obstacle_<n>seg.pt; paper: the paper's binary term, "
+                            "control_node_obstacle_paper_<n>seg.pt; none: no term)")
     train.add_argument("--ablation", default=None, choices=["none", "no_preview", "no_actuation", "no_prior_steps"],
                        help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
                             "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)")
@@ -88,6 +93,25 @@ def main(argv: list[str] | None = None) -> int:
 
         from .shape_training import ShapeTrainConfig, train_study_models
 
+        if args.kind == "control_node" and args.variant == "obstacle":
+            from .checkpoint import load_pretrained, pretrained_path
+            from .control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
+            from .report import fast_mode
+
+            cfg = ObstacleTrainConfig(clearance_term=args.term)
+            if fast_mode():
+                cfg = replace(cfg, iterations=40, eval_every=20, n_pool=256, n_val=16)
+            if args.iterations is not None:
+                cfg = replace(cfg, iterations=args.iterations)
+            for k in args.segments or [3]:
+                variant = "obstacle" + ("" if args.term == "hinge" else f"_{args.term}")
+                name = pretrained_path("control_node", k, variant).name
+                path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
+                _, hist = train_obstacle_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
+                print(f"{k} seg Control-NODE (obstacle, {args.term}): validation RMSE {hist['val_rmse_mm'][-1]:.3f} mm, "
+                      f"least clearance {hist['val_min_clearance_mm'][-1]:.1f} mm (last evaluation), best score "
+                      f"{hist['best_val_tip_error_mm']:.3f}, {hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
+            return 0
         if args.kind == "control_node" and args.variant == "lab":
             from .checkpoint import load_pretrained, pretrained_path
             from .control_lab import LabTrainConfig, ablation_config, train_lab_control_node

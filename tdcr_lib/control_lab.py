@@ -146,7 +146,7 @@ class LabTrainConfig:
         if self.rollout < 1 or self.episode_steps < self.rollout or self.batch_size < 1:
             raise ValueError(f"bad lab training sizes: rollout {self.rollout}, episode {self.episode_steps}, "
                              f"batch {self.batch_size}")
-        if self.model.variant != "lab":
+        if self.model.variant not in ("lab", "obstacle"):
             raise ValueError(f"the lab training needs a lab-variant policy, got variant={self.model.variant!r}")
         lo, hi = self.tau_range
         if not (0 < lo <= hi):
@@ -187,11 +187,14 @@ def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainCo
 
 # ---------------------------------------------------------------------------- targets
 def target_curves(shape_model, n: int, steps: int, *, dt: float, speed_range=(0.005, 0.07),
-                  corner_fraction: float = 0.3, gen: torch.Generator, chunk: int = 4096) -> torch.Tensor:
+                  corner_fraction: float = 0.3, gen: torch.Generator, chunk: int = 4096,
+                  return_actions: bool = False):
     """``(n, steps, 3)`` reachable tip curves: the Shape-NODE's tips along random smooth
     action curves (three sinusoids per channel around a random centre within 30 % of the
     bounds, amplitudes up to 20 % each), a ``corner_fraction`` of them piecewise linear between random waypoints (within 50 %),
-    each re-timed to a mean tip speed drawn log-uniformly in ``speed_range`` (m/s)."""
+    each re-timed to a mean tip speed drawn log-uniformly in ``speed_range`` (m/s). With
+    ``return_actions`` also the action curves re-timed alike ``(n, steps, 3n)``: one body
+    that reaches each target (the obstacle training places its obstacles on it)."""
     spec = shape_model.spec
     dtype = shape_model.dtype
     b = torch.as_tensor(spec.action_bounds, dtype=dtype)
@@ -228,7 +231,13 @@ def target_curves(shape_model, n: int, steps: int, *, dt: float, speed_range=(0.
     w = ((want - a0) / (a1 - a0).clamp_min(1e-12)).unsqueeze(-1)
     p0 = tips.gather(1, (idx - 1).unsqueeze(-1).expand(-1, -1, 3))
     p1 = tips.gather(1, idx.unsqueeze(-1).expand(-1, -1, 3))
-    return p0 + w * (p1 - p0)
+    curves = p0 + w * (p1 - p0)
+    if not return_actions:
+        return curves
+    n_a = spec.n_actions
+    a0 = acts.gather(1, (idx - 1).unsqueeze(-1).expand(-1, -1, n_a))
+    a1 = acts.gather(1, idx.unsqueeze(-1).expand(-1, -1, n_a))
+    return curves, a0 + w * (a1 - a0)
 
 
 # ---------------------------------------------------------------------------- the plant
@@ -236,8 +245,12 @@ class _Episodes:
     """``B`` episodes through the training plant; all state batch-first tensors."""
 
     def __init__(self, policy: ControlNODE, shape_model, cfg: LabTrainConfig, pool: torch.Tensor,
-                 gen: torch.Generator, batch: int, stagger: bool) -> None:
+                 gen: torch.Generator, batch: int, stagger: bool, obstacles=None) -> None:
+        """``obstacles(traj (n,), gen) -> (n, K, 6)``, when given, draws each new episode's
+        packed obstacles (the obstacle training), given to the policy every period."""
         self.policy, self.model, self.cfg, self.pool, self.gen = policy, shape_model, cfg, pool, gen
+        self.draw_obstacles = obstacles
+        self.last_points: torch.Tensor | None = None
         spec = shape_model.spec
         self.dtype = dtype = shape_model.dtype
         self.bounds = torch.as_tensor(spec.action_bounds, dtype=dtype)
@@ -274,6 +287,8 @@ class _Episodes:
                "tips": shape.tip.unsqueeze(0).repeat(self.latency + 1, 1, 1),       # model tip at the encoders, oldest first
                "true": (shape.tip + offset).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
                "points": self.policy.points_input(shape.points)}
+        if self.draw_obstacles is not None:
+            new["obstacles"] = self.draw_obstacles(traj, self.gen)
         if not self.state:
             self.state = new
             return
@@ -314,7 +329,7 @@ class _Episodes:
             bias = torch.where(seen > 0, frame - tips[0], st["bias"])
         preview = self.targets(policy.config.horizon)
         c, z = policy.step_lab(policy.points_input(obs_shape.points), tip_model, bias, seen, preview, q,
-                               st["command"], st["z"])
+                               st["command"], st["z"], st.get("obstacles"))
         if cfg.actuation:
             alpha = 1.0 - torch.exp(-cfg.dt / st["tau"])
             q_new = q + torch.maximum(torch.minimum(alpha * (c - q), self.vmax), -self.vmax)
@@ -326,6 +341,8 @@ class _Episodes:
         shape = self.model(rod)
         offset = st["offset"] + cfg.offset_drift * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
         true_tip = shape.tip + offset
+        frac = (shape.s / shape.s[:, -1:]).unsqueeze(-1)  # the offset grows along the body, as a payload's sag
+        self.last_points = shape.points + frac * offset.unsqueeze(1)  # the true body (the obstacle loss)
         points = policy.points_input(shape.points)
         err = true_tip - preview[:, 0]
         dc = c - st["command"]
@@ -344,11 +361,17 @@ class _Episodes:
         self._reset(done)
 
 
-def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor) -> float:
-    """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are."""
+def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None,
+              on_step=None) -> float:
+    """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are.
+    ``obstacles`` (the episodes' obstacle draw, see :class:`_Episodes`); ``on_step(episodes,
+    scored)`` is called after every period (the obstacle training's clearance record)."""
     gen = torch.Generator().manual_seed(20_000 + cfg.seed)
-    ep = _Episodes(policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False)
+    ep = _Episodes(policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False,
+                   obstacles=obstacles)
     ep.state["traj"] = torch.arange(val_pool.shape[0])
+    if obstacles is not None:  # the draw made at construction was for random curves: redraw for these
+        ep.state["obstacles"] = obstacles(ep.state["traj"], gen)
     sq, count = torch.zeros(3, dtype=ep.dtype), 0
     with torch.no_grad():
         for _ in range(50 + cfg.episode_steps):
@@ -356,6 +379,8 @@ def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor) 
             err, _, _, _ = ep.step()
             sq = sq + (err[scored] ** 2).sum(0)
             count += int(scored.sum())
+            if on_step is not None:
+                on_step(ep, scored)
     return float(torch.sqrt(sq / max(count, 1)).mean()) * 1e3
 
 

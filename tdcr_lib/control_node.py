@@ -105,7 +105,9 @@ class ControlNODEConfig(NetworkConfig):
     tip). ``"lab"``: the policy for a rig whose servos lag and whose camera is late
     (:mod:`tdcr_lib.control_lab`): it sees ``horizon`` preview targets, the Shape-NODE's tip
     at the fresh encoders, the model's bias measured on the late frame, whether the frame
-    arrived, and its own pending command."""
+    arrived, and its own pending command. ``"obstacle"``: the lab variant plus, for each of
+    the ``n_shape_points`` body points, its clearance from the nearest obstacle and the
+    direction away from it (:mod:`tdcr_lib.control_obstacle`)."""
     bias_scale: float = 0.01
     """Normalisation (m) of the lab variant's bias input ``x_meas - f(q_frame)``."""
     prior_steps: bool = True
@@ -114,9 +116,15 @@ class ControlNODEConfig(NetworkConfig):
     (5 mm damping, central differences of the closed form): the direction in action space
     that the network would otherwise have to learn as an inverse of the whole workspace."""
 
+    clearance_scale: float = 0.02
+    """Obstacle variant: normalisation (m) of the clearance inputs."""
+    clearance_far: float = 0.05
+    """Obstacle variant: clearances beyond this (m) are given as this (nothing near; also what
+    a free workspace gives)."""
+
     def __post_init__(self) -> None:
-        if self.variant not in ("paper", "lab"):
-            raise ValueError(f"variant must be 'paper' or 'lab', got {self.variant!r}")
+        if self.variant not in ("paper", "lab", "obstacle"):
+            raise ValueError(f"variant must be 'paper', 'lab' or 'obstacle', got {self.variant!r}")
         if not (0 <= self.aug_leak <= 1):
             raise ValueError(f"aug_leak must be in [0, 1], got {self.aug_leak}")
         if self.horizon < 1 or self.n_aug < 0 or self.n_shape_points < 1 or not self.hidden:
@@ -139,9 +147,10 @@ class ControlNODE(nn.Module):
             config = ControlNODEConfig.from_dict({**config.to_dict(), **overrides})
         self.spec, self.config = spec, config
         n_q = spec.n_actions
-        if config.variant == "lab":  # P, f(q), bias, frame flag, preview errors, q, pending command, z
+        if config.variant in ("lab", "obstacle"):  # P, f(q), bias, frame flag, preview errors, q, command, z
             n_in = 3 * config.n_shape_points + 3 + 3 + 1 + 3 * config.horizon + 2 * n_q + config.n_aug
             n_in += n_q * config.horizon if config.prior_steps else 0
+            n_in += 4 * config.n_shape_points if config.variant == "obstacle" else 0  # clearance, direction
         else:  # P, x, g, g - x, q, z
             n_in = 3 * config.n_shape_points + 3 + 3 + 3 + n_q + config.n_aug
         dims = [n_in, *config.hidden, n_q + config.n_aug]
@@ -194,13 +203,15 @@ class ControlNODE(nn.Module):
 
     def step_lab(self, shape_in: torch.Tensor, tip_model: torch.Tensor, bias: torch.Tensor, seen: torch.Tensor,
                  preview: torch.Tensor, q: torch.Tensor, command: torch.Tensor,
-                 z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                 z: torch.Tensor, obstacles: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One step of the lab variant. ``shape_in (B, 3k)`` and ``tip_model (B, 3)``: the
         Shape-NODE at the encoders ``q (B, 3n)``; ``bias (B, 3)``: the measured tip minus the
         model's tip at the encoders the frame belongs to (held over lost frames);
         ``seen (B, 1)``: 1 where this step's frame arrived; ``preview (B, M, 3)``: the next
         ``M`` targets; ``command (B, 3n)``: the last command (the servos still move toward
-        it). Returns the next command ``q + r b tanh(pi)`` (within the bounds) and ``z``."""
+        it). Returns the next command ``q + r b tanh(pi)`` (within the bounds) and ``z``.
+        The obstacle variant also takes the packed ``obstacles (B, K, 6)``
+        (:func:`tdcr_lib.obstacles.pack`; ``K = 0`` for none)."""
         cfg = self.config
         if preview.shape[1] != cfg.horizon:
             raise ValueError(f"the lab policy takes {cfg.horizon} preview targets, got {preview.shape[1]}")
@@ -211,7 +222,29 @@ class ControlNODE(nn.Module):
         if cfg.prior_steps:
             steps = prior_dls_steps(q.detach(), (preview - est).detach(), self.spec)
             feats.append((steps / (cfg.rate * self.bounds)).reshape(q.shape[0], -1))
+        if cfg.variant == "obstacle":
+            if obstacles is None:
+                raise ValueError("the obstacle policy needs the packed obstacles (B, K, 6); K = 0 for none")
+            feats.append(self.clearance_input(shape_in, bias, obstacles))
         return self._head(torch.cat(feats, 1), q, z)
+
+    def clearance_input(self, shape_in: torch.Tensor, bias: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
+        """The obstacle variant's input ``(B, 4k)``: for each of the ``k`` body points, its
+        clearance from the nearest obstacle (the body radius taken off, clamped at
+        ``clearance_far``, over ``clearance_scale``) and the unit direction away from it. The
+        points are the Shape-NODE's at the encoders moved by the measured tip bias in
+        proportion to their place along the body (a payload's sag grows toward the tip). An
+        observation: no gradient flows through it."""
+        from .obstacles import nearest
+
+        cfg = self.config
+        with torch.no_grad():
+            b, k = shape_in.shape[0], cfg.n_shape_points
+            frac = torch.arange(1, k + 1, dtype=shape_in.dtype, device=shape_in.device) / k
+            pts = shape_in.reshape(b, k, 3) + frac[None, :, None] * bias.unsqueeze(1)
+            d, n = nearest(pts, obstacles.to(pts.dtype), far=1.0)
+            c = (d - self.spec.body_radius).clamp(max=cfg.clearance_far) / cfg.clearance_scale
+            return torch.cat((c, n.reshape(b, -1)), 1)
 
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:
@@ -221,7 +254,7 @@ class ControlNODE(nn.Module):
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
         """A step without a frame: the paper variant holds the last command (``None``); the
         lab variant acts on its held bias, told that the frame is missing."""
-        if self.config.variant != "lab" or self._lab_state is None:
+        if self.config.variant == "paper" or self._lab_state is None:
             return None
         return self._act_lab(obs, targets, seen=False)
 
@@ -238,14 +271,19 @@ class ControlNODE(nn.Module):
             if seen:  # the frame shows the robot ``latency`` periods ago: pair it with the model's tip then
                 st["bias"] = obs.tip.to(self.dtype) - st["tips"][0]
             flag = q.new_full((q.shape[0], 1), 1.0 if seen else 0.0)
+            obst = None
+            if self.config.variant == "obstacle":
+                from .obstacles import pack
+
+                obst = pack(obs.obstacles, q.shape[0], dtype=self.dtype, device=q.device)
             c, st["z"] = self.step_lab(self.points_input(shape.points.to(self.dtype)), tip_model, st["bias"], flag,
-                                       targets.to(self.dtype), q, st["command"], st["z"])
+                                       targets.to(self.dtype), q, st["command"], st["z"], obst)
             st["command"] = c
         return c.double()
 
     def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
         """Closed-loop step: ``targets (B, M, 3)``, the first is the next goal."""
-        if self.config.variant == "lab":
+        if self.config.variant in ("lab", "obstacle"):
             if self.shape_model is None:
                 raise RuntimeError("set policy.shape_model (a Shape-NODE or its inference engine) before act()")
             if obs.tip is None:

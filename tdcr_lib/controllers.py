@@ -25,6 +25,18 @@ measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the p
   integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
   model's tip (which is ``J+ dx_ref`` once the model's tip is on the reference).
 
+* ``avoid=True`` (with any feedback variant): whole-body obstacle avoidance by redundancy
+  resolution, the standard approach for continuum robots. The model's backbone points
+  ``p_i(q)`` at the encoders give a repulsive potential on their clearances ``c_i`` from the
+  obstacles of :attr:`Observation.obstacles` (body radius included),
+  ``U(q) = sum_i 0.5 max(0, d_0 - c_i)^2`` (m^2) with the influence distance ``d_0``, and its
+  gradient is projected into the tip Jacobian's null space, so that it bends the body away
+  without moving the tip (to first order)::
+
+      c = q + step + (I - J+ J) (-k_o grad_q U)
+
+  ``grad_q U`` by central differences over the same stencil as the Jacobian (or autograd).
+
 Commands are kept ``margin`` (fraction) inside the bounds. The Jacobian comes from
 autograd (a differentiable torch model, the prior) or from central differences
 (``jacobian="central"``: any callable, e.g. the Shape-NODE's compiled engine, which is
@@ -68,13 +80,21 @@ class JacobianPolicy:
                  damping: float = 0.005, margin: float = 0.02, feedforward: bool = False,
                  feedback: bool = True, compensate: bool = False, dt: float | None = None,
                  servo_tau: float | None = None, speed_limits: Sequence[float | None] | None = None,
-                 latency: int = 1, jacobian: str = "autograd", fd_step: float = 1e-6) -> None:
+                 latency: int = 1, jacobian: str = "autograd", fd_step: float = 1e-6, avoid: bool = False,
+                 avoid_gain: float = 0.004, avoid_distance: float = 0.015) -> None:
         if not (math.isfinite(gain) and gain > 0):
             raise ValueError(f"gain must be positive, got {gain}")
         if jacobian not in ("autograd", "central"):
             raise ValueError(f"jacobian must be 'autograd' or 'central', got {jacobian!r}")
         if not fd_step > 0:
             raise ValueError(f"fd_step must be positive (m), got {fd_step}")
+        if avoid:
+            if not feedback:
+                raise ValueError("avoid=True needs feedback (the open-loop baseline reads no observation)")
+            if not (math.isfinite(avoid_gain) and avoid_gain > 0):
+                raise ValueError(f"avoid_gain must be positive, got {avoid_gain}")
+            if not (math.isfinite(avoid_distance) and avoid_distance > 0):
+                raise ValueError(f"avoid_distance must be positive (m), got {avoid_distance}")
         if compensate:
             if not feedback:
                 raise ValueError("compensate=True needs feedback (the open-loop baseline has nothing to compensate)")
@@ -90,6 +110,8 @@ class JacobianPolicy:
         self.feedforward, self.feedback, self.compensate = bool(feedforward or compensate), bool(feedback), bool(compensate)
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
         self.jacobian, self.fd_step = jacobian, float(fd_step)
+        self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
+        self._obstacles, self._grad_u = None, None
         n = spec.n_actions
         if speed_limits is not None and len(speed_limits) != n:
             raise ValueError(f"speed_limits must have {n} entries (one per action), got {len(speed_limits)}")
@@ -113,6 +135,7 @@ class JacobianPolicy:
         if not self.compensate or self._anchor is None:
             return None
         q = obs.actions.to(torch.float64)
+        self._set_obstacles(obs, q.shape[0])
         self._remember(q)
         x_last, q_last = self._anchor
         _, jac = self._tip_and_jacobian(q)
@@ -122,20 +145,44 @@ class JacobianPolicy:
     def _remember(self, q: torch.Tensor) -> None:
         self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1):]
 
+    def _potential(self, points: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
+        """``U`` of the module doc for backbones ``points (B', N, 3)`` and packed ``obstacles (B', K, 6)``."""
+        from .obstacles import signed_distance
+
+        clear = signed_distance(points, obstacles).amin(-1) - self.spec.body_radius  # (B', N)
+        return 0.5 * (self.avoid_distance - clear).clamp_min(0).pow(2).sum(-1)
+
     def _tip_and_jacobian(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The model's tip ``(B, 3)`` and Jacobian ``(B, 3, 3n)`` at ``a (B, 3n)``."""
+        """The model's tip ``(B, 3)`` and Jacobian ``(B, 3, 3n)`` at ``a (B, 3n)``; with
+        ``avoid`` and obstacles, also stores ``grad_q U`` ``(B, 3n)`` in ``self._grad_u``."""
+        obst = self._obstacles if self.avoid else None
         if self.jacobian == "central":
             b, n = a.shape
             eye = self.fd_step * torch.eye(n, dtype=torch.float64)
             x = torch.cat([a.unsqueeze(1), a.unsqueeze(1) + eye, a.unsqueeze(1) - eye], 1).reshape(-1, n)
-            tips = self.model(x.to(self._dtype)).tip.to(torch.float64).reshape(b, 2 * n + 1, 3)
+            shape = self.model(x.to(self._dtype))
+            tips = shape.tip.to(torch.float64).reshape(b, 2 * n + 1, 3)
             jac = (tips[:, 1:n + 1] - tips[:, n + 1:]).transpose(1, 2) / (2 * self.fd_step)
+            if obst is not None:
+                pts = shape.points.to(torch.float64)
+                u = self._potential(pts, obst.repeat_interleave(2 * n + 1, 0)).reshape(b, 2 * n + 1)
+                self._grad_u = (u[:, 1:n + 1] - u[:, n + 1:]) / (2 * self.fd_step)
             return tips[:, 0], jac
         a = a.detach().requires_grad_(True)
         with torch.enable_grad():
-            tip = self.model(a.to(self._dtype)).tip.to(torch.float64)
-            rows = [torch.autograd.grad(tip[:, i].sum(), a, retain_graph=i < 2)[0] for i in range(3)]
+            shape = self.model(a.to(self._dtype))
+            tip = shape.tip.to(torch.float64)
+            rows = [torch.autograd.grad(tip[:, i].sum(), a, retain_graph=True)[0] for i in range(3)]
+            if obst is not None:
+                u = self._potential(shape.points.to(torch.float64), obst)
+                self._grad_u = torch.autograd.grad(u.sum(), a)[0]
         return tip.detach(), torch.stack(rows, 1)
+
+    def _set_obstacles(self, obs: Observation, batch: int) -> None:
+        from .obstacles import pack
+
+        self._obstacles = pack(obs.obstacles, batch) if self.avoid and obs.obstacles else None
+        self._grad_u = None
 
     def _solve(self, jac: torch.Tensor, err: torch.Tensor) -> torch.Tensor:
         jjt = jac @ jac.transpose(1, 2) + self.damping ** 2 * torch.eye(3, dtype=torch.float64)
@@ -156,6 +203,7 @@ class JacobianPolicy:
             raise ValueError("JacobianPolicy needs a measured tip; the observation has none")
         q = obs.actions.to(torch.float64)
         x = obs.tip.to(torch.float64)
+        self._set_obstacles(obs, q.shape[0])
         _, jac = self._tip_and_jacobian(q)
         if self.compensate:  # the tip now, from the encoders' motion since the frame was taken
             self._remember(q)
@@ -173,6 +221,9 @@ class JacobianPolicy:
         else:
             err = self.gain * (goal - x)
         step = self._solve(jac, err)
+        if self._obstacles is not None and self._grad_u is not None:  # the null-space push away
+            push = -self.avoid_gain * self._grad_u
+            step = step + push - self._solve(jac, (jac @ push.unsqueeze(-1)).squeeze(-1))
         if self.compensate:
             if self.speed_limits is not None:
                 lim = self.speed_limits * self.dt

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from .regime import CALIB_CENTRE, Regime
+from .obstacles import check_obstacles
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 from .truth import truth_shape
@@ -68,6 +69,9 @@ class Observation:
     lagging rig is not the last command."""
     time: float
     """Seconds since :meth:`Robot.reset`."""
+    obstacles: tuple = ()
+    """The static obstacles of the robot's world (:mod:`tdcr_lib.obstacles`), as the lab
+    measured them once (as it measures its camera); empty for a free workspace."""
 
 
 class Robot(abc.ABC):
@@ -132,12 +136,17 @@ class SimRobot(Robot):
 
     :attr:`Observation.actions` is what the encoders read (the servos' positions), not the
     last command; :attr:`command` is the last command.
+
+    ``obstacles`` (:class:`~tdcr_lib.obstacles.Sphere`, :class:`~tdcr_lib.obstacles.Cylinder`)
+    are reported in every :class:`Observation`; the truth model does not collide with them
+    (the body passes through), so :func:`~tdcr_lib.tracking.track` counts every step a real
+    robot would have hit one.
     """
 
     def __init__(self, spec: RobotSpec, payload: float = 0.0, noise: float | None = None, *,
                  regime: Regime | None = None, batch: int = 1, seed: int = 0, dt: float | None = None,
                  sense_points: bool = True, points_noise: float | None = None,
-                 points_per_segment: int = 11) -> None:
+                 points_per_segment: int = 11, obstacles=()) -> None:
         if not isinstance(spec, RobotSpec):
             raise TypeError(f"spec must be a RobotSpec, got {type(spec).__name__}")
         regime = Regime.paper() if regime is None else regime
@@ -157,6 +166,7 @@ class SimRobot(Robot):
         if noise is not None:
             regime = regime.replace(tip_noise=float(noise))
         self.spec, self.regime, self.payload = spec, regime, float(payload)
+        self.obstacles = check_obstacles(obstacles)
         self.noise = regime.tip_noise
         self.points_noise = self.noise if points_noise is None else float(points_noise)
         self.batch, self.dt, self.sense_points = int(batch), regime.dt, bool(sense_points)
@@ -299,4 +309,5 @@ class SimRobot(Robot):
                 points = (points - c) @ R.transpose(1, 2) + c + t.unsqueeze(1)
         if self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss:
             tip = points = None
-        return Observation(tip=tip, points=points, actions=self._q.clone(), time=self.time)
+        return Observation(tip=tip, points=points, actions=self._q.clone(), time=self.time,
+                           obstacles=self.obstacles)

@@ -26,6 +26,7 @@ import torch
 from .hardware.aruco import ArucoTracker, cube_markers
 from .hardware.calibration import CameraIntrinsics, RigidTransform, logitech_like
 from .hardware.camera import CameraSource
+from .obstacles import Sphere, check_obstacles
 from .regime import Regime
 from .robot import Observation, Robot, SimRobot
 from .shape import Shape
@@ -100,7 +101,7 @@ class TwinScene:
         n_pts = spec.n_segments * (self.points_per_segment - 1) + 1
         ball = p.createVisualShape(pybullet.GEOM_SPHERE, radius=0.0022, rgbaColor=[0.2, 0.35, 0.8, 1])
         self._balls = [p.createMultiBody(0, -1, ball) for _ in range(n_pts)]
-        disk = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=spec.d + 0.0015, length=0.002,
+        disk = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=spec.body_radius, length=0.002,
                                    rgbaColor=[0.85, 0.85, 0.85, 1])
         self._disks = [p.createMultiBody(0, -1, disk, basePosition=_AWAY.tolist()) for _ in range(spec.n_segments)]
         # the marker cube on the tip: six textured quads, each a marker in
@@ -243,15 +244,25 @@ class TwinScene:
         pos, quat = self._p.getBasePositionAndOrientation(body)
         return np.asarray(pos), np.asarray(self._p.getMatrixFromQuaternion(quat)).reshape(3, 3)
 
-    def add_sphere(self, centre, radius: float, rgba=(0.9, 0.3, 0.2, 1.0)) -> int:
-        """An obstacle (drawn only: the truth model does not collide)."""
-        vis = self._p.createVisualShape(self._pb.GEOM_SPHERE, radius=float(radius), rgbaColor=list(rgba))
-        body = self._p.createMultiBody(0, -1, vis, basePosition=list(map(float, centre)))
+    def add_sphere(self, centre, radius: float, rgba=(0.3, 0.75, 0.3, 1.0)) -> int:
+        """A sphere obstacle (drawn only: the truth model does not collide)."""
+        return self.add_obstacle(Sphere(centre, radius), rgba)
+
+    def add_obstacle(self, obstacle, rgba=(0.3, 0.75, 0.3, 1.0)) -> int:
+        """Draw a :class:`~tdcr_lib.obstacles.Sphere` or :class:`~tdcr_lib.obstacles.Cylinder`
+        (the truth model does not collide with it)."""
+        (obstacle,) = check_obstacles([obstacle])
+        if isinstance(obstacle, Sphere):
+            vis = self._p.createVisualShape(self._pb.GEOM_SPHERE, radius=obstacle.radius, rgbaColor=list(rgba))
+        else:
+            vis = self._p.createVisualShape(self._pb.GEOM_CYLINDER, radius=obstacle.radius,
+                                            length=obstacle.z_max - obstacle.z_min, rgbaColor=list(rgba))
+        body = self._p.createMultiBody(0, -1, vis, basePosition=list(map(float, obstacle.center)))
         self._obstacles.append(body)
         return body
 
     def clear_obstacles(self) -> None:
-        """Remove every obstacle added by :meth:`add_sphere`."""
+        """Remove every obstacle added by :meth:`add_obstacle`."""
         for body in self._obstacles:
             self._p.removeBody(body)
         self._obstacles = []
@@ -474,7 +485,7 @@ class TwinRobot(Robot):
 
     def __init__(self, spec: RobotSpec, payload: float = 0.0, *, regime: Regime | None = None,
                  dt: float | None = None, seed: int = 0, scene: TwinScene | None = None,
-                 calibration: TwinCalibration | None = None, **scene_kwargs) -> None:
+                 calibration: TwinCalibration | None = None, obstacles=(), **scene_kwargs) -> None:
         regime = Regime.paper() if regime is None else regime
         if not isinstance(regime, Regime):
             raise TypeError(f"regime must be a Regime, got {type(regime).__name__}")
@@ -485,8 +496,9 @@ class TwinRobot(Robot):
         self.scene = scene or TwinScene(spec, seed=seed, **scene_kwargs)
         body = regime.replace(tip_noise=0.0, frame_loss=0.0, calibration="exact", calib_rotation=0.0,
                               calib_offset=0.0)
+        self.obstacles = check_obstacles(obstacles)
         self._sim = SimRobot(spec, payload, regime=body, batch=1, seed=seed, sense_points=False,
-                             points_per_segment=self.scene.points_per_segment)
+                             points_per_segment=self.scene.points_per_segment, obstacles=self.obstacles)
         self.calibration = None
         if regime.calibration == "lab":
             self.calibration = calibration or calibrate_twin(self.scene, payload=payload, seed=seed)
@@ -497,6 +509,7 @@ class TwinRobot(Robot):
         else:
             self.tracker = self.scene.tracker()
         self.camera = TwinCamera(self.scene, clock=lambda: self._sim.time)
+        self._drawn = [self.scene.add_obstacle(o) for o in self.obstacles]  # in the rendered image
         self._seed = int(seed)
         self._loss_rng = np.random.default_rng([self._seed, 104_729])
         self.last_frame: np.ndarray | None = None
@@ -526,9 +539,14 @@ class TwinRobot(Robot):
             det = None  # the frame was dropped on its way (USB, exposure)
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
-        return Observation(tip=tip, points=None, actions=self._sim.actions, time=t)
+        return Observation(tip=tip, points=None, actions=self._sim.actions, time=t, obstacles=self.obstacles)
 
     def release(self) -> None:
-        """Close the scene if this twin made it."""
+        """Close the scene if this twin made it (else take this twin's obstacles out of it)."""
         if self._owns_scene:
             self.scene.close()
+        else:
+            for body in self._drawn:
+                self.scene._p.removeBody(body)
+                self.scene._obstacles.remove(body)
+            self._drawn = []

@@ -62,6 +62,10 @@ class RobotSpec:
     """Mass of one spacer disk (kg); disks are smeared into the line density."""
     disk_spacing: float = 0.010
     """Distance between spacer disks (m)."""
+    body_radius: float = 0.009
+    """Radius of the body around the backbone (m): the spacer disks, which carry the tendons
+    at ``d`` and so reach past it. An obstacle must clear this, not the backbone line
+    (:mod:`tdcr_lib.obstacles`)."""
 
     tendon_twist: float = math.pi / 6
     """Rotation of each segment's tendon pattern about the backbone relative to the
@@ -87,7 +91,7 @@ class RobotSpec:
             raise ValueError(f"RobotSpec.n_segments must be 1-4, got {self.n_segments}")
         object.__setattr__(self, "n_segments", int(self.n_segments))
         positive = ["l0", "d", "ds", "extension_bound", "tendon_bound", "backbone_radius",
-                    "youngs_modulus", "backbone_density", "disk_spacing"]
+                    "youngs_modulus", "backbone_density", "disk_spacing", "body_radius"]
         non_negative = ["disk_mass", "pretension", "coupling"]
         for name in positive + non_negative + ["poisson_ratio", "tendon_twist"]:
             value = getattr(self, name)
@@ -116,6 +120,9 @@ class RobotSpec:
         if self.backbone_radius >= self.d:
             raise ValueError(f"RobotSpec.backbone_radius ({self.backbone_radius}) must be below "
                              f"the tendon offset d ({self.d})")
+        if self.body_radius <= self.d:
+            raise ValueError(f"RobotSpec.body_radius ({self.body_radius}) must exceed the tendon offset d "
+                             f"({self.d}): the spacer disks carry the tendons")
         if self.coupling > 1.0:
             raise ValueError(f"RobotSpec.coupling must lie in [0, 1], got {self.coupling}")
         mount = _vector(self, "mount_rotation", 9)

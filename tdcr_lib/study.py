@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 from . import trajectories as tr
 from .robot import Robot
-from .tracking import TrackingResult, track, tracking_errors
+from .tracking import TrackingResult, clearance_metrics, track, tracking_errors
 
 __all__ = ["PAPER_TABLE2", "PAPER_TABLE3", "TRAJECTORY_NAMES", "Cell", "Evaluation", "evaluate",
            "trajectories_at", "write_table", "results_table", "tune_gain", "tune_classical",
@@ -81,6 +81,23 @@ class Cell:
     def max_error(self) -> float:
         """The largest Euclidean tip error of any run and step."""
         return float(max(r["max_dist"] for r in self.runs))
+
+    @property
+    def min_clearance(self) -> float:
+        """The body's smallest clearance from an obstacle over every run and step (mm);
+        NaN without obstacles."""
+        return float(min((r["min_clearance"] for r in self.runs), default=float("nan"))) \
+            if "min_clearance" in self.runs[0] else float("nan")
+
+    @property
+    def collisions(self) -> int:
+        """Steps in collision, summed over the runs (0 without obstacles)."""
+        return int(sum(r.get("collisions", 0) for r in self.runs))
+
+    @property
+    def start_collisions(self) -> int:
+        """Runs that started in collision."""
+        return int(sum(r.get("start_collisions", 0) for r in self.runs))
 
     @property
     def pooled(self) -> dict[str, float]:
@@ -157,7 +174,10 @@ def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.nd
                     if close_robots:
                         robot.close()
                 bar.update()
-            runs = [tracking_errors(r.tips[b:b + 1], r.targets) for r in results for b in range(r.tips.shape[0])]
+            runs = [{**tracking_errors(r.tips[b:b + 1], r.targets),
+                     **(clearance_metrics(r.clearance[b:b + 1], r.start_clearance[b:b + 1])
+                        if r.clearance is not None else {})}
+                    for r in results for b in range(r.tips.shape[0])]
             ms = float(np.mean([r.seconds_per_step for r in results])) * 1e3
             ev.cells[(name, traj)] = Cell(results, runs, ms)
     bar.close()

@@ -21,9 +21,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from .obstacles import clearance as body_clearance
 from .robot import Robot
 
-__all__ = ["track", "TrackingResult", "tracking_errors"]
+__all__ = ["track", "TrackingResult", "tracking_errors", "clearance_metrics"]
 
 log = logging.getLogger("tdcr_lib.tracking")
 
@@ -52,6 +53,13 @@ class TrackingResult:
     held_steps: int = 0
     """Steps on which the tip was not measured (the policy not asked to act: the last
     command held, or the policy's ``skip`` gave one)."""
+    clearance: np.ndarray | None = None
+    """Where the robot has obstacles and exposes its true shape: the body's clearance from the
+    nearest obstacle after each step ``(B, T)`` (m; the minimum over the backbone points, body
+    radius included; negative: a collision)."""
+    start_clearance: np.ndarray | None = None
+    """The same at the start state ``(B,)`` (m), before any control: a start already in
+    collision is counted in ``metrics["start_collisions"]`` and logged, not scored silently."""
 
 
 def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
@@ -73,6 +81,13 @@ def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
     return out
 
 
+def clearance_metrics(clearance: np.ndarray, start_clearance: np.ndarray) -> dict[str, float]:
+    """``min_clearance`` (mm, over robots and steps), ``collisions`` (steps with a clearance
+    below zero, summed over robots) and ``start_collisions`` (robots that started in one)."""
+    return {"min_clearance": float(np.min(clearance)) * 1e3, "collisions": float(np.sum(clearance < 0)),
+            "start_collisions": float(np.sum(np.asarray(start_clearance) < 0))}
+
+
 def reference_window(targets: torch.Tensor, t: int, horizon: int) -> torch.Tensor:
     """The ``horizon`` reference points from step ``t`` on, the last one repeated past the end."""
     idx = torch.clamp(torch.arange(t, t + horizon), max=targets.shape[0] - 1)
@@ -91,7 +106,11 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     asking the policy to act (a policy's ``skip`` may give a dead-reckoned one); wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a
     timeout. The robot is stopped on the way out, also on an error or Ctrl-C; it is not
     closed (one connection serves many runs: close it, or leave its ``with`` block, when
-    done)."""
+    done).
+
+    A robot with ``obstacles`` that exposes its true shape (the simulated robot, the twin) adds
+    :func:`clearance_metrics` to the metrics: the body's clearance at every backbone point and
+    scored step, and whether a run started in collision (logged as a warning)."""
     ref = torch.as_tensor(np.asarray(targets), dtype=torch.float64)
     if ref.ndim != 2 or ref.shape[1] != 3 or ref.shape[0] < 1:
         raise ValueError(f"targets must be (T, 3) positions in metres, got {tuple(ref.shape)}")
@@ -103,6 +122,14 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     try:
         obs = robot.reset(start_actions)
         batch = obs.actions.shape[0]
+        obstacles = tuple(getattr(robot, "obstacles", ()) or ())
+        watch = bool(obstacles) and getattr(robot, "shape", None) is not None
+        radius = robot.spec.body_radius
+        start_clear = body_clearance(robot.shape.points.numpy(), obstacles, radius).min(-1) if watch else None
+        if watch and (start_clear < 0).any():
+            log.warning("%d of %d runs start in collision (clearance %.1f mm at the start state)",
+                        int((start_clear < 0).sum()), batch, float(start_clear.min()) * 1e3)
+        clear = []
         if hasattr(policy, "reset"):
             policy.reset(obs)
         command = obs.actions.clone()
@@ -133,6 +160,8 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
                 acts.append(obs.actions.numpy())
                 if true_shape is not None:
                     shapes.append(true_shape.points.numpy())
+                    if watch:
+                        clear.append(body_clearance(shapes[-1], obstacles, radius).min(-1))
     except BaseException as exc:  # an error or Ctrl-C on its way out: stop, without masking it
         try:
             robot.stop()
@@ -141,7 +170,12 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         raise
     robot.stop()
     tips_a = np.stack(tips, 1)
+    metrics = tracking_errors(tips_a, ref.numpy())
+    clear_a = np.stack(clear, 1) if watch else None
+    if watch:
+        metrics.update(clearance_metrics(clear_a, start_clear))
     return TrackingResult(targets=ref.numpy(), tips=tips_a, measured=np.stack(measured, 1),
                           actions=np.stack(acts, 1), shapes=np.stack(shapes, 1) if shapes else None,
-                          metrics=tracking_errors(tips_a, ref.numpy()), seconds_per_step=spent / max(decided, 1),
-                          held_steps=held, seconds_total=time.perf_counter() - started)
+                          metrics=metrics, seconds_per_step=spent / max(decided, 1),
+                          held_steps=held, seconds_total=time.perf_counter() - started, clearance=clear_a,
+                          start_clearance=start_clear)

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..obstacles import check_obstacles, from_dict
 from ..robot import Observation, Robot, RobotError, as_robot_actions
 from ..spec import RobotSpec
 from .aruco import ArucoTracker, cube_markers
@@ -45,10 +46,11 @@ class HardwareRobot(Robot):
 
     def __init__(self, spec: RobotSpec, driver: TendonMotorDriver, camera: CameraSource, tracker: ArucoTracker,
                  *, motor_map: MotorMap | None = None, dt: float = 0.1, settle_s: float = 1.0,
-                 clock=time.monotonic, sleep=time.sleep) -> None:
+                 clock=time.monotonic, sleep=time.sleep, obstacles=()) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         self.spec, self.driver, self.camera, self.tracker = spec, driver, camera, tracker
+        self.obstacles = check_obstacles(obstacles)  # measured once by the lab, reported every step
         self.motor_map = motor_map or MotorMap.identity(spec.n_actions)
         if self.motor_map.n_channels != driver.n_channels:
             raise ValueError(f"the motor map has {self.motor_map.n_channels} channels, the driver {driver.n_channels}")
@@ -97,7 +99,8 @@ class HardwareRobot(Robot):
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
         return Observation(tip=tip, points=None, actions=self.readback(),
-                           time=self._clock() - (self._t0 if self._t0 is not None else self._clock()))
+                           time=self._clock() - (self._t0 if self._t0 is not None else self._clock()),
+                           obstacles=self.obstacles)
 
     def readback(self) -> torch.Tensor:
         """The actions the motors report having reached (through the motor map's inverse)."""
@@ -161,6 +164,10 @@ class HardwareConfig:
     settle_s: float = 1.0
     max_step: float = 0.2
     lost_timeout: float = 1.0
+    obstacles: tuple = ()
+    """The workspace's static obstacles as the lab measured them, each a dict
+    ``{"kind": "sphere", "center": [x, y, z], "radius": r}`` or ``{"kind": "cylinder",
+    "center_xy": [x, y], "radius": r, "z_max": h}`` (m, base frame)."""
 
     @classmethod
     def load(cls, path: str | Path) -> "HardwareConfig":
@@ -181,6 +188,11 @@ class HardwareConfig:
                 data[key] = str(path.parent / data[key])
         if "tip_offset" in data:
             data["tip_offset"] = tuple(float(v) for v in data["tip_offset"])
+        if "obstacles" in data:
+            try:
+                data["obstacles"] = tuple(from_dict(o) for o in data["obstacles"])
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{path}: bad obstacle: {exc}") from None
         return cls(**data)
 
 
@@ -204,5 +216,6 @@ def connect(config: str | Path | HardwareConfig, spec: RobotSpec | None = None, 
     except Exception:
         drv.close()
         raise
-    robot = HardwareRobot(spec, drv, cam, tracker, motor_map=motor_map, dt=cfg.dt, settle_s=cfg.settle_s)
+    robot = HardwareRobot(spec, drv, cam, tracker, motor_map=motor_map, dt=cfg.dt, settle_s=cfg.settle_s,
+                          obstacles=cfg.obstacles)
     return SafetyLayer(robot, max_step=cfg.max_step, lost_timeout=cfg.lost_timeout)

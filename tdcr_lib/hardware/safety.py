@@ -151,7 +151,7 @@ class SafetyLayer(Robot):
         elif self._lost_since is not None:
             self._event("marker_found", f"tip measured again after {obs.time - self._lost_since:.2f} s")
             self._lost_since = None
-        return Observation(tip=tip, points=obs.points, actions=obs.actions, time=obs.time)
+        return Observation(tip=tip, points=obs.points, actions=obs.actions, time=obs.time, obstacles=obs.obstacles)
 
     def measure(self) -> Observation:
         return self._watch(self.robot.measure())

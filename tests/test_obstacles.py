@@ -1,0 +1,155 @@
+"""Obstacles: geometry, bad input, the robots and track()'s clearance metrics, the paper's
+term (inert), the clearance term, the null-space Jacobian and the obstacle policy."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import RobotSpec, SimRobot, track
+from tdcr_lib.control_node import ControlNODE
+from tdcr_lib.control_obstacle import (ObstacleTrainConfig, clearance_loss, obstacle_policy_config,
+                                       paper_obstacle_term, widen_from)
+from tdcr_lib.control_lab import lab_policy_config
+from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.obstacles import Cylinder, Sphere, clearance, from_dict, nearest, pack, signed_distance
+from tdcr_lib.prior import prior_shape
+from tdcr_lib.robot import Observation
+
+SPEC = RobotSpec.paper(3)
+
+
+def test_sphere_and_cylinder_distances_are_exact():
+    s = Sphere((0.0, 0.0, 0.1), 0.01)
+    c = Cylinder((0.02, 0.0), 0.005, z_max=0.05)
+    pts = np.array([[0, 0, 0.12], [0.02, 0, 0.06], [0.03, 0, 0.03], [0.03, 0, 0.07], [0.02, 0, 0.04]])
+    assert np.allclose(s.distance(pts[:1]), 0.01)
+    assert np.allclose(c.distance(pts[1:]), [0.01, 0.005, math.hypot(0.005, 0.02), -0.005])
+    d, n = nearest(torch.tensor(pts).unsqueeze(0), pack([s, c]))
+    assert torch.allclose(d[0], torch.tensor([0.01, 0.01, 0.005, min(math.hypot(0.005, 0.02), 0.0324), -0.005],
+                                             dtype=torch.float64), atol=2e-4)
+    assert torch.allclose(n[0, 2], torch.tensor([1.0, 0, 0], dtype=torch.float64))  # beside the post: radial
+    assert torch.allclose(n[0].norm(dim=-1), torch.ones(5, dtype=torch.float64))
+    assert np.allclose(clearance(pts, [s, c], 0.009), np.minimum(s.distance(pts), c.distance(pts)) - 0.009)
+    assert np.isinf(clearance(pts, [], 0.009)).all()
+
+
+def test_signed_distance_gradient_is_the_outward_normal():
+    p = torch.tensor([[[0.013, -0.004, 0.11]]], dtype=torch.float64, requires_grad=True)
+    o = pack([Sphere((0.0, 0.0, 0.1), 0.01)])
+    signed_distance(p, o).sum().backward()
+    _, n = nearest(p.detach(), o)
+    assert torch.allclose(p.grad[0, 0], n[0, 0])
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda: Sphere((0.0, float("nan"), 0.1), 0.01), "finite"),
+    (lambda: Sphere((0.0, 0.0, 0.1), 0.0), "positive"),
+    (lambda: Sphere((0.0, 0.0, 0.1), -0.01), "positive"),
+    (lambda: Sphere((0.0, 0.0), 0.01), "3 numbers"),
+    (lambda: Cylinder((0.0, float("inf")), 0.01, z_max=0.1), "finite"),
+    (lambda: Cylinder((0.0, 0.0), 0.0, z_max=0.1), "positive"),
+    (lambda: Cylinder((0.0, 0.0), 0.01, z_max=0.0), "above"),
+    (lambda: from_dict({"kind": "cube", "center": [0, 0, 0]}), "kind"),
+])
+def test_bad_obstacles_are_value_errors_naming_the_value(bad, match):
+    with pytest.raises(ValueError, match=match):
+        bad()
+
+
+def test_robot_reports_its_obstacles_and_rejects_others():
+    obst = (Sphere((0.03, 0.0, 0.08), 0.01),)
+    robot = SimRobot(SPEC, obstacles=obst)
+    assert robot.reset().obstacles == obst
+    with pytest.raises(TypeError, match="Sphere or a Cylinder"):
+        SimRobot(SPEC, obstacles=[(0.0, 0.0, 0.1)])
+    with pytest.raises(ValueError, match="body_radius"):
+        RobotSpec.paper(3, body_radius=0.005)
+
+
+class _Hold:
+    def act(self, obs, targets):
+        return obs.actions
+
+
+def test_track_scores_clearance_and_reports_a_start_in_collision(caplog):
+    straight = prior_shape(torch.zeros(1, 9, dtype=torch.float64), SPEC).points[0].numpy()
+    inside = Sphere(tuple(straight[15]), 0.005)            # on the straight body: a start in collision
+    beside = Sphere(tuple(straight[15] + [0.024, 0, 0]), 0.01)  # 24 mm from the axis: 5 mm clear
+    ref = np.tile(straight[-1], (5, 1))
+    r = track(_Hold(), SimRobot(SPEC, obstacles=[inside]), ref, settle=0)
+    assert r.metrics["start_collisions"] == 1 and r.metrics["collisions"] == 5
+    assert "start in collision" in caplog.text
+    r = track(_Hold(), SimRobot(SPEC, obstacles=[beside]), ref, settle=0)
+    assert r.metrics["collisions"] == 0 and r.metrics["start_collisions"] == 0
+    assert r.metrics["min_clearance"] == pytest.approx(24 - 10 - 9, abs=0.2)  # mm
+    assert r.clearance.shape == (1, 5)
+    assert "min_clearance" not in track(_Hold(), SimRobot(SPEC), ref, settle=0).metrics
+
+
+def test_the_papers_term_has_zero_gradient_wrt_the_policy():
+    """The paper's ``100 * lt(||o - p||^2, 0.01)`` gives the policy's weights no gradient."""
+    policy = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)
+    q = torch.zeros(4, 9, dtype=torch.float64)
+    shape = prior_shape(q, SPEC, points_per_segment=11)
+    obst = pack([Sphere((0.01, 0.0, 0.08), 0.01)], 4)
+    k = policy.config.n_shape_points
+    c, _ = policy.step_lab(policy.points_input(shape.points), shape.tip, torch.zeros(4, 3, dtype=torch.float64),
+                           torch.ones(4, 1, dtype=torch.float64), shape.tip.unsqueeze(1).repeat(1, 5, 1), q, q,
+                           torch.zeros(4, 8, dtype=torch.float64), obst)
+    body = prior_shape(c, SPEC).points
+    term = paper_obstacle_term(body, obst[:, 0, :3])
+    assert float(term.mean()) > 0  # it fires: the body is within 10 cm of the centre
+    assert term.grad_fn is None    # ... and is cut off from the graph: lt() has no derivative
+    tip_loss = 5000 * (prior_shape(c, SPEC).tip - 0.001).pow(2).sum(-1).mean()
+    params = list(policy.parameters())
+    g_tip = torch.autograd.grad(tip_loss, params, retain_graph=True)
+    g_with = torch.autograd.grad(tip_loss + term.mean(), params, retain_graph=True)
+    assert all(torch.equal(a, b) for a, b in zip(g_tip, g_with))  # adding it changes no gradient
+    hinge = clearance_loss(body, obst, SPEC.body_radius, margin=0.01, softness=0.002)
+    grads = torch.autograd.grad(hinge.mean(), params)
+    assert sum(float(g.abs().sum()) for g in grads) > 0  # ours does shape the policy
+    assert k == 10
+
+
+def test_widened_policy_acts_as_the_lab_policy_until_trained():
+    lab = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=3)
+    obst = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)
+    widen_from(obst, lab)
+    q = 0.002 * torch.randn(3, 9, dtype=torch.float64)
+    shape = prior_shape(q, SPEC, points_per_segment=11)
+    args = (lab.points_input(shape.points), shape.tip, torch.zeros(3, 3, dtype=torch.float64),
+            torch.ones(3, 1, dtype=torch.float64), shape.tip.unsqueeze(1).repeat(1, 5, 1) + 0.003, q, q,
+            torch.zeros(3, 8, dtype=torch.float64))
+    a, _ = lab.step_lab(*args)
+    b, _ = obst.step_lab(*args, pack([Sphere((0.01, 0.0, 0.08), 0.01)], 3))
+    assert torch.allclose(a, b)
+    with pytest.raises(ValueError, match="packed obstacles"):
+        obst.step_lab(*args)
+
+
+def test_obstacle_config_checks_its_terms():
+    with pytest.raises(ValueError, match="clearance_term"):
+        ObstacleTrainConfig(clearance_term="magic")
+    with pytest.raises(ValueError, match="obstacle-variant"):
+        ObstacleTrainConfig(model=lab_policy_config())
+
+
+def test_null_space_avoidance_pushes_the_body_away_and_keeps_the_tip():
+    straight = prior_shape(torch.zeros(1, 9, dtype=torch.float64), SPEC).points[0]
+    obst = (Sphere(tuple((straight[12] + torch.tensor([0.016, 0.002, 0.0])).tolist()), 0.01),)
+    q = torch.zeros(1, 9, dtype=torch.float64)
+    tip = prior_shape(q, SPEC).tip
+    obs = Observation(tip=tip, points=None, actions=q, time=0.0, obstacles=obst)
+    goal = tip.unsqueeze(1)
+    plain = JacobianPolicy(SPEC).act(obs, goal)
+    avoid = JacobianPolicy(SPEC, avoid=True, avoid_gain=0.002).act(obs, goal)
+    assert torch.allclose(plain, q, atol=1e-12)  # on target: the tip law does nothing
+    moved = prior_shape(avoid, SPEC)
+    before = clearance(prior_shape(q, SPEC).points.numpy(), obst, SPEC.body_radius).min()
+    after = clearance(moved.points.numpy(), obst, SPEC.body_radius).min()
+    assert after > before + 1e-4  # the body moved away ...
+    assert float((moved.tip - tip).norm()) < 0.2 * float((moved.points - prior_shape(q, SPEC).points).norm(dim=-1).max())
+    with pytest.raises(ValueError, match="feedback"):
+        JacobianPolicy(SPEC, avoid=True, feedback=False)
