@@ -187,7 +187,9 @@ def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None,
     ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
     ``variant="plain"`` -> the plain neural-ODE ablation;
     ``load_pretrained("control_node", n_segments=3, variant="lab")`` -> the lab rig's policy
-    (:mod:`tdcr_lib.control_lab`). Metadata (config, metrics,
+    (:mod:`tdcr_lib.control_lab`); ``variant="obstacle"`` the obstacle-aware one and
+    ``"obstacle_paper"`` the same trained with the paper's binary term
+    (:mod:`tdcr_lib.control_obstacle`). Metadata (config, metrics,
     dataset, git commit) is on ``model.checkpoint_metadata``."""
     if kind not in ("shape_node", "control_node"):
         raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")

@@ -214,7 +214,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     ``init_policy`` is the lab policy to start from (``config.init == "lab"``; default the
     shipped one). Returns ``(policy, history)``; the weights with the best validation score
     (tip RMSE in mm plus the mean shortfall of the episodes' least clearance below 5 mm, in
-    mm) are kept."""
+    mm, over the scored periods after the hold, as the tables score a run) are kept."""
     cfg = config or ObstacleTrainConfig()
     spec = shape_model.spec
     dtype = shape_model.dtype
@@ -270,9 +270,9 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
         if it % cfg.eval_every == 0 or it == cfg.iterations or it == 1:
             least = torch.full((cfg.n_val,), math.inf, dtype=dtype)
 
-            def record(ep, scored, least=least):
+            def record(ep, scored, least=least):  # the scored periods only, as track() scores a run
                 c = signed_distance(ep.last_points, ep.state["obstacles"]).amin((1, 2)) - br
-                least.copy_(torch.minimum(least, c))
+                least.copy_(torch.where(scored, torch.minimum(least, c), least))
 
             rmse = _validate(policy, shape_model, cfg, val_pool, obstacles=val_draw, on_step=record)
             has = torch.isfinite(least) & (least < 1.0)  # episodes with an obstacle

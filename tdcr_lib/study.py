@@ -31,7 +31,8 @@ from .tracking import TrackingResult, clearance_metrics, track, tracking_errors
 __all__ = ["PAPER_TABLE2", "PAPER_TABLE3", "TRAJECTORY_NAMES", "Cell", "Evaluation", "evaluate",
            "trajectories_at", "write_table", "results_table", "tune_gain", "tune_classical",
            "classical_controller", "classical_controllers", "CLASSICAL", "UNCOMPENSATED", "COMPENSATED", "OPEN_LOOP",
-           "GAINS", "tuning_table"]
+           "GAINS", "tuning_table", "AVOIDING", "AVOID_GAINS", "obstacle_scenarios", "SCENARIO_NAMES",
+           "moved_obstacles", "avoiding_controller", "obstacle_score", "tune_avoidance", "obstacle_table", "obstacle_csv"]
 
 AXES = ("x", "y", "z")
 TRAJECTORY_NAMES = {"circle": "Circle", "square": "Square", "s_shape": "S-shape", "ellipse": "Ellipse"}
@@ -314,3 +315,111 @@ def write_table(ev: Evaluation, stem: str | Path, *, title: str, paper: Mapping[
         rows.append(",".join(vals))
     stem.with_suffix(".csv").write_text("\n".join(rows) + "\n")
     return table
+
+
+# ---------------------------------------------------------------------------- obstacles (notebook 04)
+AVOIDING = "compensated Jacobian + null-space avoidance (Shape-NODE)"
+"""The classical whole-body baseline: the compensated Jacobian with ``avoid=True``."""
+AVOID_GAINS = (0.001, 0.002, 0.004, 0.008, 0.016)
+"""The grid of :func:`tune_avoidance` (the null-space gain ``k_o``)."""
+
+
+def obstacle_scenarios() -> dict[str, tuple[str, tuple]]:
+    """The four obstacle scenarios of notebook 04, after the paper's figure "obs" (which gives
+    no positions): ``name -> (trajectory, obstacles)``. Each obstacle sits where the body of
+    an obstacle-free controller passes on that trajectory at the lab regime's 10 s period
+    (read from runs of the lab Control-NODE and the compensated Jacobian, notebook 04
+    section 1), at least 25 mm from the reference, so that the tip can follow the
+    reference while the body must make room."""
+    from .obstacles import Cylinder, Sphere
+
+    return {
+        "circle_above": ("circle", (Sphere((-0.021, -0.031, 0.061), 0.010),)),
+        "circle_beside": ("circle", (Sphere((0.018, -0.022, 0.070), 0.010),)),
+        "square_above": ("square", (Sphere((0.001, -0.016, 0.045), 0.008),)),
+        "square_post": ("square", (Cylinder((0.005, -0.030), 0.006, z_max=0.070),)),
+    }
+
+
+SCENARIO_NAMES = {"circle_above": "Circle above a sphere", "circle_beside": "Circle beside a sphere",
+                  "square_above": "Square above a sphere", "square_post": "Square beside a post"}
+
+
+def moved_obstacles(obstacles: tuple, rng: np.random.Generator, *, turn_deg: float = 25.0,
+                    lift: float = 0.008) -> tuple:
+    """``obstacles`` turned about the robot's axis by an angle uniform in ``+-turn_deg`` and
+    lifted by ``+-lift`` (m): the unseen positions of notebook 04 (inside the training region:
+    on the body's path, off the reference)."""
+    from .obstacles import Cylinder, Sphere
+
+    a = np.deg2rad(rng.uniform(-turn_deg, turn_deg))
+    dz = rng.uniform(-lift, lift)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    out = []
+    for o in obstacles:
+        if isinstance(o, Sphere):
+            xy = rot @ np.asarray(o.center[:2])
+            out.append(Sphere((xy[0], xy[1], o.center[2] + dz), o.radius))
+        else:
+            xy = rot @ np.asarray(o.center_xy)
+            out.append(Cylinder(tuple(xy), o.radius, z_max=o.z_max + dz, z_min=o.z_min))
+    return tuple(out)
+
+
+def avoiding_controller(spec, shape_model, *, gain: float, avoid_gain: float, regime, servo_tau: float):
+    """:data:`AVOIDING` as a :class:`JacobianPolicy` (the compensated law plus the null-space term)."""
+    pol = classical_controller(COMPENSATED, spec, shape_model, gain=gain, regime=regime, servo_tau=servo_tau)
+    pol.avoid, pol.avoid_gain = True, float(avoid_gain)
+    return pol
+
+
+def obstacle_score(cell: Cell) -> float:
+    """How :func:`tune_avoidance` ranks a gain: the mean RMSE (mm) plus 10 per collision step
+    and 1 per mm of the least clearance below 5 mm."""
+    return cell.mean_rmse + 10.0 * cell.collisions + max(0.0, 5.0 - cell.min_clearance)
+
+
+def tune_avoidance(make_policy: Callable[[float], object], reference: np.ndarray,
+                   make_robot: Callable[[int, int], Robot], gains=AVOID_GAINS, *, spec, n_runs: int,
+                   seed: int = 0) -> tuple[float, dict[float, Cell]]:
+    """The null-space gain with the lowest :func:`obstacle_score` on ``reference`` with its
+    obstacles (a scenario no table evaluates)."""
+    cells = {}
+    for g in gains:
+        ev = evaluate({"tuned": make_policy(float(g))}, {"tuning": reference}, make_robot, spec=spec,
+                      n_runs=n_runs, seed=seed, progress=False)
+        cells[float(g)] = ev.cell("tuned", "tuning")
+    return min(cells, key=lambda g: obstacle_score(cells[g])), cells
+
+
+def obstacle_table(evs: Mapping[str, Evaluation], *, names: Mapping[str, str] | None = None) -> str:
+    """Markdown: per scenario and controller, the mean RMSE (mm, mean over axes and runs), the
+    max error, the least clearance (mm, over runs and steps) and the steps in collision (summed
+    over the runs, of ``runs x steps``). ``evs``: scenario -> its one-trajectory
+    :class:`Evaluation`."""
+    names = names or SCENARIO_NAMES
+    lines = ["| scenario | controller | mean RMSE | max error | min clearance | collision steps |",
+             "|---|---|---|---|---|---|"]
+    for sc, ev in evs.items():
+        (traj,) = ev.trajectories
+        for c in ev.controllers:
+            cell = ev.cell(c, traj)
+            steps = sum(r.tips.shape[0] * r.tips.shape[1] for r in cell.results)
+            lines.append(f"| {names.get(sc, sc)} | {c} | {cell.mean_rmse:.3f} | {cell.max_error:.2f} | "
+                         f"{cell.min_clearance:.1f} | {cell.collisions} / {steps} |")
+    return "\n".join(lines) + "\n"
+
+
+def obstacle_csv(evs: Mapping[str, Evaluation], path: str | Path, **extra) -> None:
+    """The cells of :func:`obstacle_table` as CSV (``extra`` columns on every row)."""
+    cols = ["scenario", "trajectory", "controller", "mean_rmse_mm", "max_error_mm", "min_clearance_mm",
+            "collision_steps", "start_collisions", "runs", *extra]
+    rows = [",".join(cols)]
+    for sc, ev in evs.items():
+        (traj,) = ev.trajectories
+        for c in ev.controllers:
+            cell = ev.cell(c, traj)
+            rows.append(",".join([sc, traj, c, f"{cell.mean_rmse:.6f}", f"{cell.max_error:.6f}",
+                                  f"{cell.min_clearance:.6f}", str(cell.collisions), str(cell.start_collisions),
+                                  str(len(cell.runs)), *(str(v) for v in extra.values())]))
+    Path(path).write_text("\n".join(rows) + "\n")
