@@ -97,9 +97,10 @@ class ObstacleTrainConfig(LabTrainConfig):
     """The obstacle policy's training: the lab recipe (every field of :class:`LabTrainConfig`)
     and the obstacle terms below."""
 
-    iterations: int = 1200
-    """Fine-tuning from the lab policy (``init``): it tracks already."""
-    lr: float = 2e-4
+    iterations: int = 2000
+    """Fine-tuning from the lab policy (``init``): it tracks already. A first run of 1200 at
+    lr 2e-4 still improved its validation score at the end (3.0, from 12 at the start)."""
+    lr: float = 3e-4
     """Below the lab training's 5e-4: a fine-tuning that should not forget the tracking."""
     clearance_term: str = "hinge"
     """One of :data:`CLEARANCE_TERMS`."""

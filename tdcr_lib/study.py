@@ -336,7 +336,7 @@ def obstacle_scenarios() -> dict[str, tuple[str, tuple]]:
     return {
         "circle_above": ("circle", (Sphere((-0.021, -0.031, 0.061), 0.010),)),
         "circle_beside": ("circle", (Sphere((0.018, -0.022, 0.070), 0.010),)),
-        "square_above": ("square", (Sphere((0.001, -0.016, 0.045), 0.008),)),
+        "square_above": ("square", (Sphere((0.008, -0.032, 0.068), 0.009),)),
         "square_post": ("square", (Cylinder((0.005, -0.030), 0.006, z_max=0.070),)),
     }
 

@@ -153,3 +153,48 @@ def test_null_space_avoidance_pushes_the_body_away_and_keeps_the_tip():
     assert float((moved.tip - tip).norm()) < 0.2 * float((moved.points - prior_shape(q, SPEC).points).norm(dim=-1).max())
     with pytest.raises(ValueError, match="feedback"):
         JacobianPolicy(SPEC, avoid=True, feedback=False)
+
+
+def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
+    from tdcr_lib import load_pretrained
+    from tdcr_lib.checkpoint import load_checkpoint, model_from_checkpoint
+    from tdcr_lib.control_obstacle import ObstacleDraw, train_obstacle_control_node
+
+    sn = load_pretrained("shape_node", n_segments=3)
+    cfg = ObstacleTrainConfig(iterations=2, batch_size=8, n_pool=32, n_val=8, eval_every=1, rollout=2)
+    path = tmp_path / "obst.pt"
+    policy, hist = train_obstacle_control_node(sn, cfg, progress=False, checkpoint=path)
+    assert len(hist["val_rmse_mm"]) == 2 and all(np.isfinite(hist["loss"]))
+    back = model_from_checkpoint(load_checkpoint(path, "control_node"))
+    assert back.config.variant == "obstacle" and back.latency == 1
+    assert back.checkpoint_metadata["obstacle_history"]["val_colliding_episodes"] == hist["val_colliding_episodes"]
+    # the draws: obstacles on the body, off the reference by the configured clearance
+    from tdcr_lib.control_lab import target_curves
+
+    pool, acts = target_curves(sn, 16, 40, dt=0.1, gen=torch.Generator().manual_seed(1), return_actions=True)
+    rows = ObstacleDraw(sn, replace_cfg(cfg), pool, acts)(torch.arange(16), torch.Generator().manual_seed(2))
+    real = rows[:, 0, 0] < 1.0
+    assert rows.shape == (16, 1, 6) and bool(real.any())
+    ref_clear = signed_distance(pool, rows.to(pool.dtype)).amin((1, 2)) - SPEC.body_radius
+    assert bool((ref_clear[real] >= cfg.reference_clearance - 1e-9).all())
+
+
+def replace_cfg(cfg):
+    from dataclasses import replace
+
+    return replace(cfg, obstacle_fraction=1.0, episode_steps=30)
+
+
+def test_twin_draws_its_obstacles_and_takes_them_out_of_a_shared_scene():
+    pytest.importorskip("pybullet")
+    from tdcr_lib.sim import TwinRobot, TwinScene
+
+    scene = TwinScene(SPEC)
+    try:
+        obst = (Sphere((0.03, 0.0, 0.08), 0.01), Cylinder((-0.03, 0.0), 0.006, z_max=0.06))
+        twin = TwinRobot(SPEC, scene=scene, obstacles=obst)
+        assert len(scene._obstacles) == 2 and twin.reset().obstacles == obst
+        twin.close()
+        assert scene._obstacles == []
+    finally:
+        scene.close()
