@@ -3,17 +3,18 @@
 The package face: the robot spec, the two rod models (the kinematic prior and the
 tendon-mechanics truth), shape datasets, the Shape-NODE and its training, the
 Control-NODE and its training, the two regimes (paper and lab), the robot interface with
-the simulated robot and the closed loop, the study's experiment toolkit, the pretrained-model loader and the study runner. The hardware layer is
+the simulated robot and the closed loop, obstacles (:mod:`tdcr_lib.obstacles`), the study's experiment toolkit, the pretrained-model loader and the study runner. The hardware layer is
 :mod:`tdcr_lib.hardware`, the PyBullet twin :mod:`tdcr_lib.sim`.
 """
 
 __version__ = "0.1.0"
 
-from . import study, trajectories
+from . import obstacles, study, trajectories
 from .checkpoint import CheckpointError, load_checkpoint, load_pretrained
 from .control_node import ControlNODE, ControlNODEConfig, ControlTrainConfig, train_control_node
 from .data import DatasetError, ShapeDataset, load_dataset, make_dataset
 from .prior import prior_shape
+from .obstacles import Cylinder, Sphere
 from .regime import Regime
 from .report import fast_mode
 from .robot import Observation, Robot, RobotError, SimRobot
@@ -29,4 +30,5 @@ __all__ = ["RobotSpec", "Shape", "prior_shape", "truth_shape", "solve_rod", "ten
            "fast_mode", "ShapeNODE", "ShapeNODEConfig", "ShapeTrainConfig", "train_shape_node",
            "shape_errors", "load_pretrained", "load_checkpoint", "CheckpointError", "ControlNODE",
            "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "Observation", "Robot", "RobotError",
-           "SimRobot", "track", "TrackingResult", "trajectories", "Regime", "study", "__version__"]
+           "SimRobot", "track", "TrackingResult", "trajectories", "Regime", "study", "obstacles", "Sphere", "Cylinder",
+           "__version__"]

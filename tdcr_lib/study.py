@@ -136,7 +136,7 @@ class Evaluation:
 def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.ndarray],
              make_robot: Callable[[int, int], Robot], *, spec, n_runs: int, seed: int = 0, batched: bool = True,
              start_fraction: float = 0.3, settle_s: float = 5.0, close_robots: bool = True,
-             progress: bool = True) -> Evaluation:
+             progress: bool = True, obstacles=(), start_clearance: float = 0.005) -> Evaluation:
     """Every controller on every trajectory, ``n_runs`` runs each, for the robot ``spec``.
 
     ``make_robot(batch, seed)`` builds the robot; with ``batched`` the runs are one robot of
@@ -148,7 +148,10 @@ def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.nd
     from ``seed`` (batched: the starts, then one seed; one after another: a start and a seed
     per run) and shared by every controller, so the rows differ only by the controller.
     Each robot is closed after its run unless ``close_robots=False`` (a hardware connection
-    that ``make_robot`` hands out again: close it yourself)."""
+    that ``make_robot`` hands out again: close it yourself). With ``obstacles`` (those the
+    robots hold), a start whose body (the truth model at the start actions, no payload) is
+    within ``start_clearance`` (m) of one is drawn again from the same stream, so no run starts
+    in collision."""
     if n_runs < 1:
         raise ValueError(f"n_runs must be at least 1, got {n_runs}")
     ev = Evaluation()
@@ -157,13 +160,28 @@ def evaluate(controllers: Mapping[str, object], trajectories: Mapping[str, np.nd
     n = spec.n_actions
     total = len(controllers) * len(trajectories) * (1 if batched else n_runs)
     bar = tqdm(total=total, disable=not progress, desc="evaluate", leave=False)
+    def starts(k: int) -> torch.Tensor:
+        a = rng.uniform(-start_fraction, start_fraction, (k, n)) * bounds
+        if obstacles:
+            from .obstacles import clearance
+            from .truth import truth_shape
+
+            for _ in range(100):
+                pts = truth_shape(torch.from_numpy(a), spec).points.numpy()
+                bad = clearance(pts, obstacles, spec.body_radius).min(-1) < start_clearance
+                if not bad.any():
+                    break
+                a[bad] = rng.uniform(-start_fraction, start_fraction, (int(bad.sum()), n)) * bounds
+            else:
+                raise RuntimeError(f"no start state within {start_fraction} of the bounds keeps "
+                                   f"{start_clearance * 1e3:.0f} mm from the obstacles after 100 draws")
+        return torch.from_numpy(a)
+
     for traj, ref in trajectories.items():
         if batched:
-            draws = [(torch.from_numpy(rng.uniform(-start_fraction, start_fraction, (n_runs, n)) * bounds),
-                      int(rng.integers(1 << 30)))]
+            draws = [(starts(n_runs), int(rng.integers(1 << 30)))]
         else:
-            draws = [(torch.from_numpy(rng.uniform(-start_fraction, start_fraction, (1, n)) * bounds),
-                      int(rng.integers(1 << 30))) for _ in range(n_runs)]
+            draws = [(starts(1), int(rng.integers(1 << 30))) for _ in range(n_runs)]
         for name, policy in controllers.items():
             results = []
             for start, robot_seed in draws:
@@ -381,13 +399,13 @@ def obstacle_score(cell: Cell) -> float:
 
 def tune_avoidance(make_policy: Callable[[float], object], reference: np.ndarray,
                    make_robot: Callable[[int, int], Robot], gains=AVOID_GAINS, *, spec, n_runs: int,
-                   seed: int = 0) -> tuple[float, dict[float, Cell]]:
+                   seed: int = 0, obstacles=()) -> tuple[float, dict[float, Cell]]:
     """The null-space gain with the lowest :func:`obstacle_score` on ``reference`` with its
-    obstacles (a scenario no table evaluates)."""
+    ``obstacles`` (a scenario no table evaluates)."""
     cells = {}
     for g in gains:
         ev = evaluate({"tuned": make_policy(float(g))}, {"tuning": reference}, make_robot, spec=spec,
-                      n_runs=n_runs, seed=seed, progress=False)
+                      n_runs=n_runs, seed=seed, progress=False, obstacles=obstacles)
         cells[float(g)] = ev.cell("tuned", "tuning")
     return min(cells, key=lambda g: obstacle_score(cells[g])), cells
 

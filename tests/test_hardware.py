@@ -417,3 +417,23 @@ def test_a_target_outside_the_travel_stops_the_motors():
         with pytest.raises(MotorError, match="outside its travel"):
             robot.apply(B * 0.3)  # 9 mm: the map refuses before anything is sent
         assert fw.log[-1] == "STOP" and not fw.moving
+
+
+def test_config_obstacles_reach_every_observation(tmp_path):
+    from tdcr_lib.obstacles import Cylinder, Sphere
+
+    path = _files(tmp_path, "unused")
+    cfg = json.loads(path.read_text())
+    cfg["obstacles"] = [{"kind": "sphere", "center": [0.03, 0.0, 0.08], "radius": 0.01},
+                        {"kind": "cylinder", "center_xy": [-0.03, 0.0], "radius": 0.006, "z_max": 0.06}]
+    path.write_text(json.dumps(cfg))
+    loaded = HardwareConfig.load(path)
+    assert loaded.obstacles == (Sphere((0.03, 0.0, 0.08), 0.01), Cylinder((-0.03, 0.0), 0.006, z_max=0.06))
+    with FakeFirmware(9) as fw:
+        safe = connect(replace(loaded, port=fw.port), SPEC, camera=StillCamera())
+        assert safe.measure().obstacles == loaded.obstacles
+        safe.close()
+    cfg["obstacles"] = [{"kind": "sphere", "center": [0.03, float("nan"), 0.08], "radius": 0.01}]
+    path.write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="bad obstacle.*finite"):
+        HardwareConfig.load(path)

@@ -198,3 +198,20 @@ def test_twin_draws_its_obstacles_and_takes_them_out_of_a_shared_scene():
         assert scene._obstacles == []
     finally:
         scene.close()
+
+
+def test_evaluate_draws_starts_clear_of_the_obstacles():
+    from tdcr_lib import study
+
+    straight = prior_shape(torch.zeros(1, 9, dtype=torch.float64), SPEC).points[0].numpy()
+    ref = np.tile(straight[-1], (3, 1))
+    near = (Sphere(tuple(straight[15] + [0.02, 0, 0]), 0.008),)  # 3 mm from the straight body: some starts hit it
+    make = lambda b, s: SimRobot(SPEC, batch=b, seed=s, obstacles=near)  # noqa: E731
+    ev = study.evaluate({"hold": _Hold()}, {"here": ref}, make, spec=SPEC, n_runs=4, seed=0, settle_s=0.0,
+                        progress=False, obstacles=near)
+    start = ev.cell("hold", "here").results[0].start_clearance
+    assert (start >= 0.005).all() and ev.cell("hold", "here").start_collisions == 0
+    on_axis = (Sphere(tuple(straight[15]), 0.01),)
+    with pytest.raises(RuntimeError, match="no start state"):
+        study.evaluate({"hold": _Hold()}, {"here": ref}, make, spec=SPEC, n_runs=2, seed=0, settle_s=0.0,
+                       progress=False, obstacles=on_axis, start_fraction=0.01)

@@ -211,7 +211,7 @@ mid = run.shapes[0, run.shapes.shape[1] // 2]
 tune_obst = (Sphere(tuple(np.round(mid[mid.shape[0] // 2], 3)), 0.010),)
 k_o, tune_cells = study.tune_avoidance(
     lambda g: study.avoiding_controller(spec, shape_node, gain=tip_gain, avoid_gain=g, regime=lab, servo_tau=tau_lab),
-    helix_lab, sim(lab, tune_obst), spec=spec, n_runs=N_TUNE_RUNS, seed=SEED + 100)
+    helix_lab, sim(lab, tune_obst), spec=spec, n_runs=N_TUNE_RUNS, seed=SEED + 100, obstacles=tune_obst)
 display(Markdown(f"tip gain K = {tip_gain:g} (helix); tuning obstacle {tune_obst[0]}\n\n"
                  "| k_o | mean RMSE | min clearance | collision steps |\n|---|---|---|---|\n"
                  + "\n".join(f"| {'**%g**' % g if g == k_o else '%g' % g} | {c.mean_rmse:.3f} | {c.min_clearance:.1f} | "
@@ -249,7 +249,7 @@ A, B, C, D = ("(a) Control-NODE (lab), no obstacle input", "(b) Control-NODE, pa
               "(c) Control-NODE, clearance term (ours)", "(d) " + study.AVOIDING)
 t0 = time.perf_counter()
 ev_lab = {name: study.evaluate(rows(lab, tau_lab, tip_gain), {traj: lab_refs[traj]}, sim(lab, obst), spec=spec,
-                               n_runs=N_RUNS, seed=SEED, progress=False)
+                               n_runs=N_RUNS, seed=SEED, progress=False, obstacles=obst)
           for name, (traj, obst) in SCEN.items()}
 print(f"lab regime: 4 scenarios x 5 controllers x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
 table_lab = study.obstacle_table(ev_lab)
@@ -310,6 +310,26 @@ fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_clearance.png", dpi=110); pl
 """)
 
 md(r"""
+The digital twin draws the obstacles in its camera image (notebook 05's scene): below, scenario (a)'s
+sphere seen by the camera above the robot, with the clearance policy's body half-way round the circle
+and the marker the tracker detects on the tip.
+""")
+
+code(r"""
+from tdcr_lib.sim import TwinRobot
+
+traj_a, obst_a = SCEN["circle_above"]
+res_a = ev_lab["circle_above"].cell(C, traj_a).results[0]
+with TwinRobot(spec, obstacles=obst_a) as twin:
+    seen = twin.reset(torch.as_tensor(res_a.actions[0, res_a.actions.shape[1] // 2]).unsqueeze(0))
+    frame = twin.last_frame
+fig, ax = plt.subplots(figsize=(5.5, 4.2))
+ax.imshow(frame); ax.set_axis_off()
+ax.set_title(f"twin camera, scenario (a): tip {'detected' if seen.tip is not None else 'not detected'}", fontsize=9)
+fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_camera.png", dpi=100); plt.show()
+""")
+
+md(r"""
 ## 7. The paper regime
 
 The same scenarios and rows on the paper's quasi-static robot (no lag, no latency; 200 samples per
@@ -330,7 +350,7 @@ ev_paper = {}
 for name, (traj, obst) in list(SCEN.items())[:PAPER_SCENARIOS]:
     ctrl = {"Control-NODE (paper), no obstacle input": paper_ctrl, **rows(paper, tau_paper, paper_gain)}
     ev_paper[name] = study.evaluate(ctrl, {traj: tr.TRAJECTORIES[traj](N_POINTS)}, sim(paper, obst), spec=spec,
-                                    n_runs=N_RUNS, seed=SEED, progress=False)
+                                    n_runs=N_RUNS, seed=SEED, progress=False, obstacles=obst)
 print(f"paper regime: {len(ev_paper)} scenarios in {time.perf_counter() - t0:.0f} s")
 table_paper = study.obstacle_table(ev_paper)
 (FIG / "table_obstacles_paper.md").write_text(f"# Obstacle avoidance, paper regime ({N_RUNS} runs; mm)\n\n" + table_paper)
@@ -355,7 +375,7 @@ for name, (traj, obst) in SCEN.items():
         r = rows(lab, tau_lab, tip_gain)
         ev_moved[f"{name}_moved{j + 1}"] = study.evaluate({k: r[k] for k in (A, C, D)}, {traj: lab_refs[traj]},
                                                           sim(lab, moved), spec=spec, n_runs=N_RUNS, seed=SEED + 1 + j,
-                                                          progress=False)
+                                                          progress=False, obstacles=moved)
         print(f"{name}_moved{j + 1}: {moved[0]}")
 names_moved = {k: study.SCENARIO_NAMES[k.rsplit("_moved", 1)[0]] + f", moved {k[-1]}" for k in ev_moved}
 table_moved = study.obstacle_table(ev_moved, names=names_moved)
@@ -464,7 +484,7 @@ collides in {sum(v > 0 for v in free_coll.values())} of 4 scenarios):
 {targets_md}
 
 Null-space gain k_o = {k_o:g}, tip gain {tip_gain:g} (lab), {paper_gain:g} (paper). Figures: `fig_obstacles.png`,
-`fig_obstacle_clearance.png`, `fig_obstacle_through.png`, `fig_obstacle_training.png`. Regenerate with
+`fig_obstacle_clearance.png`, `fig_obstacle_camera.png`, `fig_obstacle_through.png`, `fig_obstacle_training.png`. Regenerate with
 `python -m tdcr_lib reproduce --only 04`.
 '''
 write_section("04_obstacle_avoidance", section)
