@@ -412,19 +412,19 @@ def tune_avoidance(make_policy: Callable[[float], object], reference: np.ndarray
 
 def obstacle_table(evs: Mapping[str, Evaluation], *, names: Mapping[str, str] | None = None) -> str:
     """Markdown: per scenario and controller, the mean RMSE (mm, mean over axes and runs), the
-    max error, the least clearance (mm, over runs and steps) and the steps in collision (summed
-    over the runs, of ``runs x steps``). ``evs``: scenario -> its one-trajectory
+    max error, the least clearance (mm, over runs and steps), the steps in collision (summed
+    over the runs, of ``runs x steps``) and the decision time. ``evs``: scenario -> its one-trajectory
     :class:`Evaluation`."""
     names = names or SCENARIO_NAMES
-    lines = ["| scenario | controller | mean RMSE | max error | min clearance | collision steps |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| scenario | controller | mean RMSE | max error | min clearance | collision steps | decision (ms) |",
+             "|---|---|---|---|---|---|---|"]
     for sc, ev in evs.items():
         (traj,) = ev.trajectories
         for c in ev.controllers:
             cell = ev.cell(c, traj)
             steps = sum(r.tips.shape[0] * r.tips.shape[1] for r in cell.results)
             lines.append(f"| {names.get(sc, sc)} | {c} | {cell.mean_rmse:.3f} | {cell.max_error:.2f} | "
-                         f"{cell.min_clearance:.1f} | {cell.collisions} / {steps} |")
+                         f"{cell.min_clearance:.1f} | {cell.collisions} / {steps} | {cell.decision_ms:.1f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -74,6 +74,11 @@ class SafetyLayer(Robot):
         return getattr(self.robot, "shape", None)
 
     @property
+    def obstacles(self) -> tuple:
+        """The wrapped robot's obstacles (so that ``track()`` scores the clearance through the layer)."""
+        return tuple(getattr(self.robot, "obstacles", ()) or ())
+
+    @property
     def marker_lost(self) -> bool:
         return self._lost_since is not None
 
