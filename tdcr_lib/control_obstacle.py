@@ -34,8 +34,9 @@ with one obstacle with probability ``obstacle_fraction``: a sphere, or with prob
 generated the episode's target curve at a random period and arc fraction, shifted
 sideways by up to its radius plus the body radius, so that the natural motion would hit
 it; a draw whose reference passes within ``reference_clearance`` of the obstacle is
-replaced (up to ``tries`` times, then the episode has none). That is the documented
-region: obstacles that meet the body of a reachable reference between ``arc_range`` of
+replaced (up to ``tries`` times, then the episode has none). A ``through_fraction`` of the
+obstacles sit on the reference instead, so that the policy learns to keep clear before it
+tracks. That is the documented region: obstacles that meet the body of a reachable reference between ``arc_range`` of
 its length, radii within ``sphere_radius`` / ``cylinder_radius``.
 
 **Start.** The weights start from the shipped lab policy (``init="lab"``), its first layer
@@ -126,6 +127,11 @@ class ObstacleTrainConfig(LabTrainConfig):
     """m, the least clearance the episode's reference tip keeps from its obstacle (body radius
     included): a reference that the tip can follow without touching it."""
     tries: int = 4
+    through_fraction: float = 0.15
+    """Share of the obstacles put *on* the reference instead (a sphere centred on the target tip
+    at a random period): no tip can both track and keep clear there, and these episodes teach
+    that clearance comes first. A first shipped version without them tracked straight through
+    such an obstacle (notebook 04, section 9)."""
     eval_every: int = 100
     init: str = "lab"
     """``"lab"``: start from the shipped lab policy (:func:`widen_from`); ``"scratch"``: seeded init."""
@@ -205,6 +211,14 @@ class ObstacleDraw:
             ok = (~done) & (ref_clear >= cfg.reference_clearance) & (cyl.logical_not() | (top > 0.02))
             rows[ok] = cand[ok]
             done = done | ok
+        # a share on the reference itself: a sphere centred on the target at a random period
+        through = rand(n) < cfg.through_fraction * cfg.obstacle_fraction
+        if bool(through.any()):
+            k = torch.randint(10, cfg.episode_steps, (n,), generator=gen)  # along the curve, past its start
+            g = self.pool[traj, k]
+            r_s = cfg.sphere_radius[0] + (cfg.sphere_radius[1] - cfg.sphere_radius[0]) * rand(n)
+            on = torch.stack((g[:, 0], g[:, 1], g[:, 2], g[:, 2], r_s, torch.zeros_like(r_s)), 1)
+            rows[through] = on[through]
         return rows.unsqueeze(1)
 
 
@@ -244,7 +258,8 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     episodes = _Episodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True, obstacles=draw)
     br = spec.body_radius
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": [],
-                               "val_rmse_mm": [], "val_min_clearance_mm": [], "val_colliding_episodes": []}
+                               "val_rmse_mm": [], "val_min_clearance_mm": [], "val_colliding_episodes": [],
+                               "val_shortfall_mm": []}
     best, best_state, window = math.inf, None, []
     bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (obstacle)", disable=not progress, leave=False)
     for it in bar:
@@ -282,6 +297,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
             history["val_rmse_mm"].append(rmse)
             history["val_min_clearance_mm"].append(float(least[has].min()) * 1e3 if bool(has.any()) else math.nan)
             history["val_colliding_episodes"].append(int((least[has] < 0).sum()))
+            history["val_shortfall_mm"].append(shortfall)
             if record_evaluation(history, it, window, val, t0, bar) < best:
                 best, best_state = val, copy.deepcopy(policy.state_dict())
             window = []
@@ -294,7 +310,8 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
                            "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
                                          "(mm), held-out obstacle episodes through the training plant",
                            "obstacle_history": {k: list(history[k]) for k in
-                                                ("val_rmse_mm", "val_min_clearance_mm", "val_colliding_episodes")}})
+                                                ("val_rmse_mm", "val_min_clearance_mm", "val_colliding_episodes",
+                                                 "val_shortfall_mm")}})
     return policy, history
 
 

@@ -177,12 +177,16 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     assert rows.shape == (16, 1, 6) and bool(real.any())
     ref_clear = signed_distance(pool, rows.to(pool.dtype)).amin((1, 2)) - SPEC.body_radius
     assert bool((ref_clear[real] >= cfg.reference_clearance - 1e-9).all())
+    # the share on the reference: the target passes through the obstacle
+    rows = ObstacleDraw(sn, replace_cfg(cfg, through_fraction=1.0), pool, acts)(torch.arange(16),
+                                                                               torch.Generator().manual_seed(2))
+    assert bool((signed_distance(pool, rows.to(pool.dtype)).amin((1, 2)) < 0).all())
 
 
-def replace_cfg(cfg):
+def replace_cfg(cfg, **kw):
     from dataclasses import replace
 
-    return replace(cfg, obstacle_fraction=1.0, episode_steps=30)
+    return replace(cfg, obstacle_fraction=1.0, episode_steps=30, **{"through_fraction": 0.0, **kw})
 
 
 def test_twin_draws_its_obstacles_and_takes_them_out_of_a_shared_scene():

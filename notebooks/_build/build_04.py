@@ -148,7 +148,10 @@ points from the Shape-NODE at the encoders, moved by the measured tip bias along
 obstacle enters as geometry relative to the body, so one policy serves spheres and posts anywhere in its
 training region: each training episode (75 %) gets one obstacle placed on the body that generated its
 target curve, at 25-85 % of its length, shifted sideways by up to its radius plus the body radius,
-spheres of 6-14 mm and posts of 5-10 mm radius, never within 10 mm of the reference. The weights start
+spheres of 6-14 mm and posts of 5-10 mm radius, never within 10 mm of the reference; and 15 % of the
+obstacles sit *on* the reference instead, where no tip can both track and keep clear, so that the
+policy learns that clearance comes first (a first version trained without them tracked straight through
+such an obstacle, section 9). The weights start
 from the shipped lab policy, widened by zero columns, so at iteration 0 it *is* the lab policy. The
 paper-term policy is trained the same way with the paper's term in place of ours.
 
@@ -170,11 +173,12 @@ for t, p in shipped.items():
     h, oh = p.checkpoint_metadata["history"], p.checkpoint_metadata["obstacle_history"]
     label = {"hinge": "clearance term (ours)", "paper": "paper's binary term"}[t]
     ax[0].plot(h["iteration"], oh["val_rmse_mm"], label=label)
-    ax[1].plot(h["iteration"], oh["val_min_clearance_mm"], label=label)
+    ax[1].plot(h["iteration"], oh["val_shortfall_mm"], label=label)
     ax[2].plot(h["iteration"], oh["val_colliding_episodes"], label=label)
-for a, y in zip(ax, ("validation tip RMSE (mm)", "least clearance (mm)", "colliding episodes (of ~96)")):
+for a, y in zip(ax, ("validation tip RMSE (mm)", "mean clearance shortfall below 5 mm (mm)",
+                     "colliding episodes (of ~96 with an obstacle)")):
     a.set_xlabel("iteration"); a.set_ylabel(y); a.grid(alpha=0.3)
-ax[1].axhline(5, color="k", lw=0.8, ls="--"); ax[0].legend()
+ax[0].legend()
 fig.suptitle("The shipped obstacle policies' training (held-out episodes through the training plant)")
 fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_training.png", dpi=110); plt.show()
 for t, p in shipped.items():
@@ -304,9 +308,10 @@ for k, (name, (traj, obst)) in enumerate(SCEN.items()):
         ax[k].plot(np.arange(res.clearance.shape[1]) * lab.dt, res.clearance[0] * 1e3, color=col, label=c[:3], lw=1.2)
     ax[k].axhline(0, color="k", lw=0.8); ax[k].axhline(5, color="k", lw=0.8, ls="--")
     ax[k].set_title(study.SCENARIO_NAMES[name], fontsize=9); ax[k].set_xlabel("time (s)"); ax[k].grid(alpha=0.3)
-ax[0].set_ylabel("least body clearance (mm)"); ax[0].legend(fontsize=8)
+ax[0].set_ylabel("least body clearance (mm)")
+fig.legend(*ax[0].get_legend_handles_labels(), loc="center right", fontsize=8)
 fig.suptitle("Clearance over time, run 1 of each scenario (below 0: collision; dashed: the 5 mm target)", fontsize=10)
-fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_clearance.png", dpi=110); plt.show()
+fig.tight_layout(rect=(0, 0, 0.96, 1)); fig.savefig(FIG / "fig_obstacle_clearance.png", dpi=110); plt.show()
 """)
 
 md(r"""
@@ -324,7 +329,7 @@ with TwinRobot(spec, obstacles=obst_a) as twin:
     seen = twin.reset(torch.as_tensor(res_a.actions[0, res_a.actions.shape[1] // 2]).unsqueeze(0))
     frame = twin.last_frame
 fig, ax = plt.subplots(figsize=(5.5, 4.2))
-ax.imshow(frame); ax.set_axis_off()
+ax.imshow(frame[..., ::-1]); ax.set_axis_off()  # the camera's BGR frame, shown as RGB
 ax.set_title(f"twin camera, scenario (a): tip {'detected' if seen.tip is not None else 'not detected'}", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_camera.png", dpi=100); plt.show()
 """)
@@ -388,8 +393,9 @@ md(r"""
 ## 9. A reference that runs through the obstacle
 
 The circle with a sphere (8 mm) sitting on it: no controller can both track and keep clear. A tip
-controller follows the reference into the obstacle; the clearance term trades tracking for clearance,
-and the null-space term, which only acts in the tip's null space, cannot.
+controller follows the reference into the obstacle; the clearance policy, trained with 15 % of its
+obstacles on the reference, should give up tracking for clearance; the null-space term acts only in the
+tip's null space and cannot. The printed numbers say what each did.
 """)
 
 code(r"""
