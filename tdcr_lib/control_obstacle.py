@@ -314,7 +314,3 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
                                                  "val_shortfall_mm")}})
     return policy, history
 
-
-def term_config(term: str, base: ObstacleTrainConfig | None = None) -> ObstacleTrainConfig:
-    """``base`` with its clearance term set to ``term`` (one of :data:`CLEARANCE_TERMS`)."""
-    return replace(base or ObstacleTrainConfig(), clearance_term=term)

@@ -115,7 +115,7 @@ centre, $\lVert\cdot\rVert^2 < 0.01$ m$^2$, not the 1 cm the text says; the publ
 """)
 
 code(r"""
-probe = ControlNODE_probe = load_pretrained("control_node", n_segments=3, variant="obstacle")
+probe = load_pretrained("control_node", n_segments=3, variant="obstacle")
 q = (torch.rand(64, 9, generator=torch.Generator().manual_seed(SEED), dtype=shape_node.dtype) * 2 - 1) * 0.3 \
     * probe.bounds
 shape = shape_node(q)
