@@ -338,7 +338,7 @@ def write_table(ev: Evaluation, stem: str | Path, *, title: str, paper: Mapping[
 # ---------------------------------------------------------------------------- obstacles (notebook 04)
 AVOIDING = "compensated Jacobian + null-space avoidance (Shape-NODE)"
 """The classical whole-body baseline: the compensated Jacobian with ``avoid=True``."""
-AVOID_GAINS = (0.001, 0.002, 0.004, 0.008, 0.016)
+AVOID_GAINS = (0.002, 0.004, 0.008, 0.016, 0.032, 0.064)
 """The grid of :func:`tune_avoidance` (the null-space gain ``k_o``)."""
 
 

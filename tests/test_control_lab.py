@@ -25,7 +25,7 @@ def prior_model():
 
 
 def test_config_validation_names_the_bad_value():
-    with pytest.raises(ValueError, match="variant must be 'paper' or 'lab', got 'lba'"):
+    with pytest.raises(ValueError, match="variant must be 'paper', 'lab' or 'obstacle', got 'lba'"):
         ControlNODEConfig(variant="lba")
     with pytest.raises(ValueError, match="needs a lab-variant policy"):
         LabTrainConfig(model=ControlNODEConfig())
@@ -124,9 +124,9 @@ def test_lab_act_pairs_the_late_frame_with_the_old_encoders():
     policy.shape_model = lambda q: prior_closed_form(q, SPEC)
     orig = policy.step_lab
 
-    def spy(shape_in, tip_model, bias, flag, preview, q, command, z):
+    def spy(shape_in, tip_model, bias, flag, preview, q, command, z, obstacles=None):
         seen.append((bias.clone(), flag.clone()))
-        return orig(shape_in, tip_model, bias, flag, preview, q, command, z)
+        return orig(shape_in, tip_model, bias, flag, preview, q, command, z, obstacles)
 
     policy.step_lab = spy
     q0 = torch.zeros(1, 9, dtype=torch.float64)

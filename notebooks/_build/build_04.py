@@ -464,6 +464,27 @@ targets_md = "| target | measured | |\n|---|---|---|\n" + "\n".join(f"| {a} | {b
 display(Markdown(targets_md))
 free_coll = {n: ev.cell(A, ev.trajectories[0]).collisions for n, ev in ev_lab.items()}
 print("obstacle-free lab policy, collision steps per scenario:", free_coll)
+
+# which approach wins where, from the numbers above
+lines = []
+for n, ev in ev_lab.items():
+    t = ev.trajectories[0]
+    c, d = ev.cell(C, t), ev.cell(D, t)
+    win = "the clearance policy" if c.mean_rmse < d.mean_rmse else "the null-space Jacobian"
+    lines.append(f"* {study.SCENARIO_NAMES[n]}: tracking won by {win} ({c.mean_rmse:.3f} vs {d.mean_rmse:.3f} mm); "
+                 f"least clearance {c.min_clearance:.1f} vs {d.min_clearance:.1f} mm; collision steps {c.collisions} vs "
+                 f"{d.collisions}")
+pc = [(n, ev.cell(C, ev.trajectories[0]), ev.cell(D, ev.trajectories[0])) for n, ev in ev_paper.items()]
+lines.append(f"* paper regime: the null-space Jacobian wins every scenario on tracking (mean RMSE "
+             f"{np.mean([d.mean_rmse for _, _, d in pc]):.3f} vs {np.mean([c.mean_rmse for _, c, _ in pc]):.3f} mm for the "
+             f"lab-trained clearance policy, which expects servos that lag); both keep clear ("
+             f"{sum(c.collisions for _, c, _ in pc)} and {sum(d.collisions for _, _, d in pc)} collision steps)"
+             if all(d.mean_rmse < c.mean_rmse for _, c, d in pc) else
+             "* paper regime: " + "; ".join(f"{study.SCENARIO_NAMES[n]} {c.mean_rmse:.3f} vs {d.mean_rmse:.3f} mm"
+                                           for n, c, d in pc))
+wins_md = "**Which approach wins where** (lab regime unless said; clearance policy vs null-space Jacobian)\n\n" \
+    + "\n".join(lines)
+display(Markdown(wins_md))
 """)
 
 md(r"""
@@ -485,6 +506,8 @@ collides in {sum(v > 0 for v in free_coll.values())} of 4 scenarios):
 **Unseen obstacle positions** (lab regime):
 
 {table_moved}
+{wins_md}
+
 **Targets**
 
 {targets_md}
