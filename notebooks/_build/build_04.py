@@ -180,7 +180,7 @@ for a, y in zip(ax, ("validation tip RMSE (mm)", "mean clearance shortfall below
     a.set_xlabel("iteration"); a.set_ylabel(y); a.grid(alpha=0.3)
 ax[0].legend()
 fig.suptitle("The shipped obstacle policies' training (held-out episodes through the training plant)")
-fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_training.png", dpi=110); plt.show()
+fig.tight_layout(rect=(0, 0, 1, 0.93)); fig.savefig(FIG / "fig_obstacle_training.png", dpi=110); plt.show()
 for t, p in shipped.items():
     m = p.checkpoint_metadata
     print(f"{t}: {m['train_config']['iterations']} iterations, {m['metrics']['seconds_total'] / 60:.1f} min, "
