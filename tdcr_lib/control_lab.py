@@ -51,7 +51,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from .control_node import ControlNODE, ControlNODEConfig, finish_training, record_evaluation
+from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 from .report import git_commit
 from .shape_training import cosine_schedule
 from .spec import RobotSpec
@@ -384,6 +384,28 @@ def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, 
     return float(torch.sqrt(sq / max(count, 1)).mean()) * 1e3
 
 
+def lab_loss_terms(cfg: LabTrainConfig, err: torch.Tensor, dc: torch.Tensor, dp: torch.Tensor,
+                   w: torch.Tensor) -> torch.Tensor:
+    """The lab loss of one period per episode ``(B,)`` (module doc)."""
+    return cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1) + cfg.gamma * dp.pow(2).sum(-1)
+
+
+def optimiser_step(policy, opt, sched, loss: torch.Tensor, episodes: "_Episodes", cfg: LabTrainConfig, it: int,
+                   name: str) -> float:
+    """Back-propagate ``loss`` through the chunk, step (gradient clipped) and continue the
+    episodes; returns the loss, refusing a non-finite one."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+    opt.step()
+    sched.step()
+    episodes.detach()
+    value = float(loss.detach())
+    if not math.isfinite(value):
+        raise FloatingPointError(f"{name} training diverged at iteration {it} (loss {value})")
+    return value
+
+
 def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *, progress: bool = True,
                            checkpoint=None) -> tuple[ControlNODE, dict[str, Any]]:
     """Train the lab Control-NODE through the frozen ``shape_model`` (module doc); returns
@@ -391,9 +413,7 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
     cfg = config or LabTrainConfig()
     spec: RobotSpec = shape_model.spec
     dtype = shape_model.dtype
-    for p in shape_model.parameters():
-        p.requires_grad_(False)
-    shape_model.eval()
+    freeze(shape_model)
     policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
     policy.latency = cfg.latency if cfg.actuation else 0
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
@@ -415,18 +435,8 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
     for it in bar:
         loss = torch.zeros((), dtype=dtype)
         for _ in range(cfg.rollout):
-            err, dc, dp, w = episodes.step()
-            loss = loss + (cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1)
-                           + cfg.gamma * dp.pow(2).sum(-1)).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
-        opt.step()
-        sched.step()
-        episodes.detach()
-        window.append(float(loss.detach()))
-        if not math.isfinite(window[-1]):
-            raise FloatingPointError(f"lab Control-NODE training diverged at iteration {it} (loss {window[-1]})")
+            loss = loss + lab_loss_terms(cfg, *episodes.step()).mean()
+        window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "lab Control-NODE"))
         if it % cfg.eval_every == 0 or it == cfg.iterations:
             val = _validate(policy, shape_model, cfg, val_pool)
             if record_evaluation(history, it, window, val, t0, bar) < best:

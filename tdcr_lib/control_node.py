@@ -382,9 +382,7 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
     cfg = config or ControlTrainConfig()
     spec = shape_model.spec
     dtype = shape_model.dtype
-    for p in shape_model.parameters():
-        p.requires_grad_(False)
-    shape_model.eval()
+    freeze(shape_model)
     policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
@@ -416,6 +414,13 @@ def train_control_node(shape_model, config: ControlTrainConfig | None = None, *,
     bar.close()
     finish_training(policy, history, best, best_state, t0, cfg, shape_model, checkpoint, commit)
     return policy, history
+
+
+def freeze(shape_model):
+    """``shape_model`` without gradients, in eval mode (every policy trains through it frozen)."""
+    for p in shape_model.parameters():
+        p.requires_grad_(False)
+    return shape_model.eval()
 
 
 def record_evaluation(history: dict[str, Any], it: int, window: list[float], val: float, t0: float, bar) -> float:

@@ -56,8 +56,9 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from .control_lab import LabTrainConfig, _Episodes, _validate, lab_policy_config, target_curves
-from .control_node import ControlNODE, ControlNODEConfig, finish_training, record_evaluation
+from .control_lab import (LabTrainConfig, _Episodes, _validate, lab_loss_terms, lab_policy_config,
+                          optimiser_step, target_curves)
+from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 from .obstacles import signed_distance
 from .report import git_commit
 from .shape_training import cosine_schedule
@@ -233,9 +234,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     cfg = config or ObstacleTrainConfig()
     spec = shape_model.spec
     dtype = shape_model.dtype
-    for p in shape_model.parameters():
-        p.requires_grad_(False)
-    shape_model.eval()
+    freeze(shape_model)
     policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
     if cfg.init == "lab":
         if init_policy is None:
@@ -265,8 +264,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     for it in bar:
         loss = torch.zeros((), dtype=dtype)
         for _ in range(cfg.rollout):
-            err, dc, dp, w = episodes.step()
-            terms = cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1) + cfg.gamma * dp.pow(2).sum(-1)
+            terms = lab_loss_terms(cfg, *episodes.step())
             obst = episodes.state["obstacles"]
             if cfg.clearance_term == "hinge":
                 terms = terms + cfg.clear_weight * clearance_loss(episodes.last_points, obst, br, margin=cfg.margin,
@@ -274,15 +272,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
             elif cfg.clearance_term == "paper":
                 terms = terms + cfg.paper_weight * paper_obstacle_term(episodes.last_points, obst[:, 0, :3])
             loss = loss + terms.mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
-        opt.step()
-        sched.step()
-        episodes.detach()
-        window.append(float(loss.detach()))
-        if not math.isfinite(window[-1]):
-            raise FloatingPointError(f"obstacle Control-NODE training diverged at iteration {it} (loss {window[-1]})")
+        window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "obstacle Control-NODE"))
         if it % cfg.eval_every == 0 or it == cfg.iterations or it == 1:
             least = torch.full((cfg.n_val,), math.inf, dtype=dtype)
 

@@ -227,7 +227,7 @@ GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 
 
 def classical_controller(name: str, spec, shape_model, *, gain: float = 1.0, regime=None,
-                         servo_tau: float = 0.0):
+                         servo_tau: float = 0.0, avoid_gain: float | None = None):
     """The classical row ``name`` (one of :data:`CLASSICAL`) as a :class:`JacobianPolicy`.
     The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
     latency, and the nominal ``servo_tau`` identified from a step response. The Shape-NODE
@@ -237,12 +237,12 @@ def classical_controller(name: str, spec, shape_model, *, gain: float = 1.0, reg
     from .regime import Regime
 
     regime = regime or Regime.paper()
-    kw: dict = {}
+    kw: dict = {} if avoid_gain is None else {"avoid": True, "avoid_gain": avoid_gain}  # null-space avoidance
     model = None
     if "Shape-NODE" in name:
         model = shape_model
         if hasattr(shape_model, "inference_engine"):  # packing the weights takes a millisecond
-            model, kw = shape_model.inference_engine(), {"jacobian": "central"}
+            model, kw = shape_model.inference_engine(), {**kw, "jacobian": "central"}
     if name == OPEN_LOOP:
         return JacobianPolicy(spec, model, feedback=False, **kw)
     if name == COMPENSATED:
@@ -386,9 +386,8 @@ def moved_obstacles(obstacles: tuple, rng: np.random.Generator, *, turn_deg: flo
 
 def avoiding_controller(spec, shape_model, *, gain: float, avoid_gain: float, regime, servo_tau: float):
     """:data:`AVOIDING` as a :class:`JacobianPolicy` (the compensated law plus the null-space term)."""
-    pol = classical_controller(COMPENSATED, spec, shape_model, gain=gain, regime=regime, servo_tau=servo_tau)
-    pol.avoid, pol.avoid_gain = True, float(avoid_gain)
-    return pol
+    return classical_controller(COMPENSATED, spec, shape_model, gain=gain, regime=regime, servo_tau=servo_tau,
+                                avoid_gain=avoid_gain)
 
 
 def obstacle_score(cell: Cell) -> float:
