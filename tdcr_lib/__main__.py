@@ -1,4 +1,4 @@
-"""Command line: ``python -m tdcr_lib {reproduce,data,train,bench,results}``."""
+"""Command line: ``python -m tdcr_lib {reproduce,data,train,sweep,bench,results}``."""
 
 from __future__ import annotations
 
@@ -51,6 +51,21 @@ def main(argv: list[str] | None = None) -> int:
                        help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)")
     train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")
     train.add_argument("--out", type=Path, default=None, help="folder for models/ and eval/ (default data/)")
+
+    sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
+    sw.add_argument("--jobs", nargs="+", default=None, metavar="PATTERN",
+                    help="job names or shell patterns (default: the comparison study, notebook 06); "
+                         "'all' for every training of the study, 'shipped' for those of notebooks 02-04")
+    sw.add_argument("--list", action="store_true", help="list the jobs with their state and exit")
+    sw.add_argument("--budget", default="study", choices=["study", "paper"],
+                    help="the comparison's iteration budget (study: 2000 per shape model, 400 per policy; "
+                         "paper: 10k and 3000)")
+    sw.add_argument("--backend", default="auto", choices=["auto", "ray", "sequential"])
+    sw.add_argument("--address", default=None, help="join an existing Ray cluster (ray.init(address=...))")
+    sw.add_argument("--parallel", type=int, default=2, help="jobs at a time (Ray)")
+    sw.add_argument("--threads", type=int, default=1, help="torch threads per job (Ray)")
+    sw.add_argument("--force", action="store_true", help="retrain jobs that are done")
+    sw.add_argument("--models", type=Path, default=None, help="checkpoint folder (default data/models)")
 
     sub.add_parser("results", help="re-assemble results.md from the notebooks' sections")
 
@@ -149,6 +164,33 @@ def main(argv: list[str] | None = None) -> int:
         train_study_models(args.segments or [1, 2, 3, 4], variants=args.variants, n_train=args.n_train, config=config,
                            out=args.out)
         return 0
+    if args.command == "sweep":
+        from .report import fast_mode, repo_root
+        from .sweep import all_jobs, baseline_jobs, comparison_jobs, job_is_done, run_sweep, select_jobs, shipped_jobs
+
+        fast = fast_mode()
+        pats = args.jobs or []
+        if pats == ["all"]:
+            jobs = all_jobs() if args.budget == "study" else shipped_jobs() + comparison_jobs("paper") + baseline_jobs()
+        elif pats == ["shipped"]:
+            jobs = shipped_jobs()
+        else:
+            pool = shipped_jobs() + comparison_jobs(args.budget) + baseline_jobs()
+            jobs = select_jobs(pool, pats) if pats else comparison_jobs(args.budget)
+        models = args.models or repo_root() / "data" / "models"
+        if args.list:
+            for job in jobs:
+                print(f"{job.name:55s} {job.kind:17s} {job_is_done(job, models, fast)[1]}"
+                      + (f"  (needs {', '.join(job.needs)})" if job.needs else ""))
+            return 0
+        try:
+            report = run_sweep(jobs, models=models, backend=args.backend, parallel=args.parallel,
+                               threads=args.threads, address=args.address, fast=fast, force=args.force)
+        except (RuntimeError, ValueError) as exc:
+            print(f"sweep failed: {exc}", file=sys.stderr)
+            return 1
+        print(report.summary())
+        return 0 if report.ok else 1
     if args.command == "seal":
         from .checkpoint import CheckpointError, seal_checkpoint
 

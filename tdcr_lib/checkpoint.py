@@ -149,12 +149,15 @@ def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None =
     ``overrides`` change solver settings (e.g. ``solver="rk4"``), not the architecture."""
     kind = record["kind"]
     if kind == "shape_node":
-        from .shape_node import ShapeNODE, ShapeNODEConfig
+        from .shape_baselines import build_shape_model, shape_model_config
 
-        config = ShapeNODEConfig.from_dict({**record["model_config"], **overrides})
+        try:
+            config = shape_model_config({**record["model_config"], **overrides})
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: invalid shape model config ({exc})") from exc
         sd = record["state_dict"]
         dt = dtype or next(iter(sd.values())).dtype
-        model = ShapeNODE(record["spec_obj"], config, dtype=dt, device=device)
+        model = build_shape_model(record["spec_obj"], config, dtype=dt, device=device)
     elif kind == "control_node":
         from .control_node import ControlNODE, ControlNODEConfig
 
@@ -173,19 +176,23 @@ def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None =
     return model.eval()
 
 
-def pretrained_path(kind: str, n_segments: int, variant: str | None = None) -> Path:
-    """``data/models/<kind>[_<variant>]_<n>seg.pt``."""
+def pretrained_path(kind: str, n_segments: int, variant: str | None = None, *, study: bool = False) -> Path:
+    """``data/models/<kind>[_<variant>]_<n>seg.pt`` (``study``: under ``data/models/study/``,
+    the comparison study's models at its own budget)."""
     name = kind if not variant else f"{kind}_{variant}"
-    return repo_root() / "data" / "models" / f"{name}_{int(n_segments)}seg.pt"
+    return repo_root() / "data" / "models" / ("study" if study else "") / f"{name}_{int(n_segments)}seg.pt"
 
 
-def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None,
+def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None, study: bool = False,
                     dtype: torch.dtype | None = None, device: torch.device | str | None = None,
                     **overrides: Any) -> torch.nn.Module:
     """A model shipped in ``data/models`` (made by ``python -m tdcr_lib train``).
 
     ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
-    ``variant="plain"`` -> the plain neural-ODE ablation;
+    ``variant="plain"`` -> the plain neural-ODE ablation; ``"mlp"`` and ``"rnn"`` the
+    comparison study's end-to-end and recurrent models (:mod:`tdcr_lib.shape_baselines`) at the
+    Shape-NODE's budget; ``study=True`` the study's models at its own budget, every seed and
+    region (``variant="mlp_seed1"``, ``"inner_seed0"``, ...; :mod:`tdcr_lib.sweep`);
     ``load_pretrained("control_node", n_segments=3, variant="lab")`` -> the lab rig's policy
     (:mod:`tdcr_lib.control_lab`); ``variant="obstacle"`` the obstacle-aware one and
     ``"obstacle_paper"`` the same trained with the paper's binary term
@@ -193,7 +200,7 @@ def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None,
     dataset, git commit) is on ``model.checkpoint_metadata``."""
     if kind not in ("shape_node", "control_node"):
         raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")
-    path = pretrained_path(kind, n_segments, variant)
+    path = pretrained_path(kind, n_segments, variant, study=study)
     if not path.is_file():
         raise CheckpointError(f"{path}: no pretrained {kind} for {n_segments} segments"
                               + (f" ({variant})" if variant else "")

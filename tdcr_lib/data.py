@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -99,7 +100,7 @@ class ShapeDataset:
         meta = dict(self.metadata)
         meta.update(format=FORMAT, spec=self.spec.to_dict(), n=len(self), sha256=self.checksum(),
                     package_version=__version__)
-        tmp = path.with_name(path.name + ".tmp")
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # two processes may write the same file
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             for name in ARRAYS:
                 buf = io.BytesIO()

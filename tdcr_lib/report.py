@@ -50,7 +50,12 @@ def figures_dir() -> Path:
 
 
 def git_commit() -> str:
-    """Current commit hash (``-dirty`` if tracked files outside ``figures/`` changed), or ``unknown``."""
+    """Current commit hash (``-dirty`` if tracked files outside ``figures/`` changed), or ``unknown``.
+    ``TDCR_GIT_COMMIT`` overrides it: a sweep sets it on its workers (which may run on a machine
+    without the repository) to the commit the sweep's driver ran from."""
+    told = os.environ.get("TDCR_GIT_COMMIT", "").strip()
+    if told:
+        return told
     try:
         root = repo_root()
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,

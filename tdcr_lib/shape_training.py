@@ -27,11 +27,13 @@ from .checkpoint import pretrained_path, save_checkpoint
 from .data import ShapeDataset, load_dataset, make_dataset
 from .report import git_commit, repo_root
 from .shape import Shape
+from .shape_baselines import build_shape_model, shape_model_config
 from .shape_node import ShapeNODE, ShapeNODEConfig
 from .spec import RobotSpec
 
 __all__ = ["ShapeTrainConfig", "train_shape_node", "split_indices", "shape_errors", "predict",
-           "train_study_models", "study_dataset", "DATASET_SEED"]
+           "train_study_models", "study_dataset", "DATASET_SEED", "action_radius", "region_split",
+           "model_label"]
 
 log = logging.getLogger("tdcr_lib.shape_training")
 DATASET_SEED = 2026
@@ -70,9 +72,16 @@ class ShapeTrainConfig:
     """Gradient norm clip (the loss is in metres, so 1.0 only stops rare spikes)."""
     dtype: str = "float32"
     """Parameter dtype for training."""
-    model: ShapeNODEConfig = field(default_factory=lambda: ShapeNODEConfig(solver="lie_euler"))
-    """Architecture and solver. The study trains with ``lie_euler`` (one network
-    evaluation per step; see the note in notebook 02 and ``bench``)."""
+    model: Any = field(default_factory=lambda: ShapeNODEConfig(solver="lie_euler"))
+    """Architecture and solver: a :class:`ShapeNODEConfig` (the study trains with
+    ``lie_euler``, one network evaluation per step; see the note in notebook 02 and
+    ``bench``), or a baseline's :class:`~tdcr_lib.shape_baselines.ShapeMLPConfig` /
+    :class:`~tdcr_lib.shape_baselines.ShapeRNNConfig` (the comparison study)."""
+    train_region: float = 1.0
+    """Train (and validate) only on the samples whose normalised action radius
+    ``||q / q_max|| / sqrt(3n)`` is within this quantile of the training split's radii:
+    ``0.7`` is the inner 70 % of the action box of the comparison study's generalisation
+    test (:func:`region_split`). The test split is never filtered."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "batch_size", "n_test", "eval_every"):
@@ -84,6 +93,8 @@ class ShapeTrainConfig:
             raise ValueError(f"learning rates must be positive, got lr={self.lr}, lr_final={self.lr_final}")
         if self.loss not in ("l2", "mse"):
             raise ValueError(f"loss must be 'l2' or 'mse', got {self.loss!r}")
+        if not 0 < self.train_region <= 1:
+            raise ValueError(f"train_region must be a quantile in (0, 1], got {self.train_region}")
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
@@ -96,7 +107,7 @@ class ShapeTrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> "ShapeTrainConfig":
         data = dict(data)
         if "model" in data:
-            data["model"] = ShapeNODEConfig.from_dict(data["model"])
+            data["model"] = shape_model_config(data["model"])
         return cls(**data)
 
 
@@ -108,6 +119,27 @@ def split_indices(n: int, config: ShapeTrainConfig) -> dict[str, np.ndarray]:
     perm = np.random.default_rng(config.split_seed).permutation(n)
     t, v = config.n_test, config.n_test + config.n_val
     return {"test": np.sort(perm[:t]), "val": np.sort(perm[t:v]), "train": perm[v:]}
+
+
+def action_radius(actions: np.ndarray | torch.Tensor, spec: RobotSpec) -> np.ndarray:
+    """The normalised action radius ``||q / q_max|| / sqrt(3n)`` of ``actions (B, 3n)``:
+    0 at the box's centre (the straight rod), at most 1 (a corner); uniform samples
+    concentrate near 0.58."""
+    q = np.asarray(actions.detach().cpu() if isinstance(actions, torch.Tensor) else actions, dtype=np.float64)
+    return np.linalg.norm(q / spec.action_bounds, axis=-1) / np.sqrt(spec.n_actions)
+
+
+def region_split(dataset: ShapeDataset, split: dict[str, np.ndarray], quantile: float) -> dict[str, np.ndarray]:
+    """``split`` with its ``train`` and ``val`` indices cut to the inner region: the
+    samples whose :func:`action_radius` is at most the ``quantile`` of the training
+    split's radii; ``radius_limit`` holds that radius. The test split is kept whole."""
+    radius = action_radius(dataset.actions, dataset.spec)
+    limit = float(np.quantile(radius[split["train"]], quantile))
+    out = dict(split)
+    for name in ("train", "val"):
+        out[name] = split[name][radius[split[name]] <= limit]
+    out["radius_limit"] = np.array(limit)
+    return out
 
 
 def predict(model: Callable[[torch.Tensor], Shape], actions: torch.Tensor, chunk: int = 1024) -> Shape:
@@ -153,6 +185,14 @@ def cosine_schedule(opt: torch.optim.Optimizer, lr: float, lr_final: float,
         opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, iterations) / iterations)))
 
 
+def model_label(config) -> str:
+    """``Shape-NODE``, ``plain NODE``, ``MLP`` or ``RNN`` for a shape model config."""
+    arch = getattr(config, "architecture", "node")
+    if arch == "node":
+        return "Shape-NODE" if config.prior else "plain NODE"
+    return arch.upper()
+
+
 def _loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
     d2 = (pred - target).pow(2).sum(-1)
     return d2.mean() if kind == "mse" else torch.sqrt(d2 + 1e-18).mean()
@@ -179,11 +219,13 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     dtype = _DTYPES[config.dtype]
     device = torch.device(device) if device is not None else torch.device("cpu")
     split = split_indices(len(dataset), config)
+    if config.train_region < 1:
+        split = region_split(dataset, split, config.train_region)
     tensors = lambda idx: (dataset.actions_tensor(idx, dtype=dtype, device=device),  # noqa: E731
                            torch.as_tensor(dataset.points[idx], dtype=dtype, device=device))
     train_a, train_p = tensors(split["train"])
     val_a, val_p = tensors(split["val"])
-    model = ShapeNODE(spec, config.model, dtype=dtype, device=device, seed=config.seed)
+    model = build_shape_model(spec, config.model, dtype=dtype, device=device, seed=config.seed)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
     sched = cosine_schedule(opt, config.lr, config.lr_final, config.iterations)
     gen = torch.Generator(device="cpu").manual_seed(config.seed)
@@ -193,8 +235,8 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     best, best_state, window = math.inf, None, []
     commit = commit or git_commit()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
-    bar = tqdm(range(1, config.iterations + 1), desc=f"Shape-NODE {spec.n_segments} seg"
-               + ("" if config.model.prior else " (plain)"), disable=not progress, leave=False)
+    bar = tqdm(range(1, config.iterations + 1), desc=f"{model_label(config.model)} {spec.n_segments} seg",
+               disable=not progress, leave=False)
     model.train()
     for it in bar:
         idx = torch.randint(n_train, (config.batch_size,), generator=gen).to(device)
