@@ -7,6 +7,7 @@ compilation and first-call costs are reported separately, not hidden in the medi
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import statistics
@@ -297,10 +298,45 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
     return rows
 
 
+def bench_sweep(fast: bool) -> list[tuple]:
+    """The sweep's parallel speed-up on this machine: four Shape-NODE trainings (3 segments,
+    seeds 0-3, the study's dataset and batch) run one after another in one process (torch's
+    default threads), then through Ray two at a time with one thread each. Issue target:
+    Ray at most 0.8x the sequential wall time. Needs Ray and an otherwise idle machine."""
+    import tempfile
+
+    from .sweep import Job, ray_available, run_sweep
+
+    if not ray_available():
+        return [("sweep: Ray not installed (pip install -e \".[cluster]\")", float("nan"), "-", "-", "-")]
+    its = 40 if fast else 400
+    jobs = [Job(f"bench/shape_node_seed{s}_3seg", "shape",
+                {"segments": 3, "model": "node", "seed": s, "iterations": its, "region": "full",
+                 **({"n_train": 512} if fast else {})}) for s in range(4)]
+    quiet = lambda s: None  # noqa: E731
+    rows, walls = [], {}
+    for backend in ("sequential", "ray"):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            report = run_sweep(jobs, models=tmp, backend=backend, parallel=2, threads=1, fast=False,
+                               progress=False, log=quiet)
+            walls[backend] = time.perf_counter() - t0
+            if not report.ok:
+                raise RuntimeError(f"sweep benchmark failed: {report.summary()}")
+        rows.append((f"sweep: 4 Shape-NODE trainings x {its} iterations, {backend}"
+                     + (" (2 at a time, 1 thread each, Ray start included)" if backend == "ray"
+                        else f" (one after another, {torch.get_num_threads()} torch threads)"),
+                     walls[backend], "s", "-", "-"))
+    ratio = walls["ray"] / walls["sequential"]
+    rows.append(("sweep: Ray wall time / sequential wall time", ratio, "x", "<= 0.8", "yes" if ratio <= 0.8 else "NO"))
+    return rows
+
+
 BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior,
                                                        "shape_node": bench_shape_node,
                                                        "control_node": bench_control_node,
-                                                       "twin": bench_twin, "twin_lab": bench_twin_lab}
+                                                       "twin": bench_twin, "twin_lab": bench_twin_lab,
+                                                       "sweep": bench_sweep}
 
 
 def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None,
@@ -310,20 +346,32 @@ def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path 
     unknown = [n for n in names if n not in BENCHMARKS]
     if unknown:
         raise ValueError(f"unknown benchmark(s) {unknown}; known: {list(BENCHMARKS)}")
-    rows = []
+    path = Path(out) if out else figures_dir() / "benchmarks.md"
+    store = path.with_suffix(".json")
+    try:
+        runs = json.loads(store.read_text()) if store.is_file() else {}
+    except (OSError, ValueError):
+        runs = {}
+    info = machine_info()
     for name in names:
         log(f"bench {name} ...")
+        rows = []
         for row in BENCHMARKS[name](fast):
             log(f"  {row[0]}: {row[1]:.4g} {row[2]} (target {row[3]}, met: {row[4]})")
-            rows.append(row)
-    info = machine_info()
-    text = ["# Benchmarks\n",
-            "Written by `python -m tdcr_lib bench`" + (" --fast (fewer repeats)" if fast else "") + ".\n",
-            "Machine: " + "; ".join(f"{k} {v}" for k, v in info.items()) + ".\n",
-            markdown_table(["benchmark", "measured", "unit", "target", "met"],
-                           [[r[0], float(r[1]), r[2], r[3], r[4]] for r in rows])]
-    path = Path(out) if out else figures_dir() / "benchmarks.md"
+            rows.append([row[0], float(row[1]), row[2], row[3], row[4]])
+        runs[name] = {"machine": info, "fast": bool(fast), "rows": rows}
     path.parent.mkdir(parents=True, exist_ok=True)
+    store.write_text(json.dumps(runs, indent=1, sort_keys=True))
+    text = ["# Benchmarks\n",
+            "Written by `python -m tdcr_lib bench` (`--only NAME` re-runs one benchmark and keeps the others' "
+            "last results, kept in `benchmarks.json`). Each section names the machine and commit it ran on.\n"]
+    for name in BENCHMARKS:
+        if name not in runs:
+            continue
+        run = runs[name]
+        text.append(f"## {name}" + (" (--fast: fewer repeats)" if run.get("fast") else "") + "\n")
+        text.append("Machine: " + "; ".join(f"{k} {v}" for k, v in run["machine"].items()) + ".\n")
+        text.append(markdown_table(["benchmark", "measured", "unit", "target", "met"], run["rows"]))
     path.write_text("\n".join(text))
     log(f"wrote {path}")
     return path

@@ -278,7 +278,8 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
                         train_config=config.to_dict(),
                         dataset={"sha256": dataset.checksum(), "n": len(dataset),
                                  "seed": dataset.metadata.get("seed"), "n_train": int(n_train),
-                                 "test_indices": split["test"].tolist()},
+                                 "test_indices": split["test"].tolist(),
+                                 **({"radius_limit": float(split["radius_limit"])} if "radius_limit" in split else {})},
                         extra={"history": {k: history[k] for k in ("iteration", "train_loss_mm",
                                                                    "val_mean_dist_mm", "lr", "seconds")},
                                "machine": _machine(), "git_commit": commit})

@@ -250,7 +250,10 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
         record = load_checkpoint(path)
     except CheckpointError as exc:
         return False, f"invalid checkpoint ({exc})"
-    cfg = job_train_config(job, fast)
+    try:
+        cfg = job_train_config(job, fast)
+    except (KeyError, TypeError, ValueError) as exc:  # a bad job: run_sweep reports it when it fails
+        return False, f"bad job ({type(exc).__name__}: {exc})"
     if not _matches(_plain(cfg.to_dict()), _plain(record.get("train_config", {})), _default_dict(cfg)):
         return False, "trained with another config"
     return True, "done"

@@ -12,14 +12,18 @@ radius 50-85 mm anywhere between z = -0.07 and 0.14 m (notebook 03 shows the che
 * :func:`s_shape` -- ``x = a cos(2 pi t / T)``, ``y = b sin(4 pi t / T)``, ``a = 0.03``,
   ``b = 0.05``, ``T = 100 s`` (paper; a figure-eight-like curve);
 * :func:`ellipse` -- semi-axes 0.05 and 0.03 m (the paper gives none; ours);
-* :func:`helix` -- radius 0.03 m, rising 0.03 m over two turns (the payload tests).
+* :func:`helix` -- radius 0.03 m, rising 0.03 m over two turns (the payload tests);
+* :func:`triangle` and :func:`lissajous` -- the comparison study's unseen trajectories
+  (notebook 06): no policy was trained, tuned or evaluated on them before; in
+  :data:`UNSEEN`, not in :data:`TRAJECTORIES`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["circle", "square", "s_shape", "ellipse", "helix", "TRAJECTORIES", "DEFAULT_HEIGHT"]
+__all__ = ["circle", "square", "s_shape", "ellipse", "helix", "triangle", "lissajous", "TRAJECTORIES", "UNSEEN",
+           "DEFAULT_HEIGHT"]
 
 DEFAULT_HEIGHT = 0.12
 
@@ -71,5 +75,28 @@ def helix(n: int = 200, radius: float = 0.03, rise: float = 0.03, turns: float =
     return np.stack((radius * np.cos(ang), radius * np.sin(ang), height + rise * ph), 1)
 
 
+def triangle(n: int = 200, radius: float = 0.045, height: float = DEFAULT_HEIGHT) -> np.ndarray:
+    """An equilateral triangle inscribed in a circle of ``radius`` (sides 78 mm), at
+    constant speed from its first corner: sharper corners (60 degrees) than the square's."""
+    u = 3 * _phase(n)
+    ang = np.pi / 2 + 2 * np.pi * np.arange(4) / 3
+    corners = radius * np.stack((np.cos(ang), np.sin(ang)), 1)
+    k = np.floor(u).astype(int)
+    frac = (u - k)[:, None]
+    xy = corners[k] + frac * (corners[k + 1] - corners[k])
+    return np.concatenate((xy, np.full((n, 1), height)), 1)
+
+
+def lissajous(n: int = 200, a: float = 0.03, b: float = 0.025, height: float = DEFAULT_HEIGHT) -> np.ndarray:
+    """The 3:2 Lissajous curve ``x = a sin(3 phi + pi / 2)``, ``y = b sin(2 phi)``: six
+    crossings, curvature changing sign along it, and a tip speed that varies 3:1 (15-63 mm/s
+    over a 10 s period, the top of the lab tables' range)."""
+    ph = 2 * np.pi * _phase(n)
+    return np.stack((a * np.sin(3 * ph + np.pi / 2), b * np.sin(2 * ph), np.full(n, height)), 1)
+
+
 TRAJECTORIES = {"circle": circle, "square": square, "s_shape": s_shape, "ellipse": ellipse}
 """The four tracking trajectories of Tables II and III, by name."""
+
+UNSEEN = {"triangle": triangle, "lissajous": lissajous}
+"""The comparison study's trajectories that no policy met before (generalisation, notebook 06)."""

@@ -1,0 +1,84 @@
+"""The comparison study's scoring: point RMSE, the evaluation sets, seed summaries and tables."""
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import RobotSpec, load_dataset
+from tdcr_lib import comparison as cmp
+from tdcr_lib import trajectories as tr
+from tdcr_lib.data import DatasetError, make_dataset
+
+
+def test_point_rmse_by_hand():
+    truth = torch.zeros(2, 3, 3)
+    pred = truth.clone()
+    pred[0, 1:, 0] = 3e-3  # 3 mm on both non-base points of sample 0
+    pred[1, 2, 1] = 4e-3  # 4 mm on the tip of sample 1
+    pred[:, 0] = 1.0  # the base is never scored
+    assert cmp.point_rmse(pred, truth) == pytest.approx(np.sqrt((9 + 9 + 0 + 16) / 4))
+
+
+def test_evaluation_sets_are_seeded_and_repaired(tmp_path, monkeypatch):
+    monkeypatch.setattr(cmp, "region_radius_limit", lambda: 0.6)  # the study dataset is not needed here
+    sets = cmp.evaluation_sets(folder=tmp_path, n_region=20, n_payload=8, segments=(3,))
+    assert set(sets) == {"region_3seg", "payload_0g_3seg", "payload_10g_3seg", "payload_20g_3seg"}
+    assert sets["region_3seg"].metadata["radius_limit"] == 0.6
+    assert np.array_equal(sets["payload_0g_3seg"].actions, sets["payload_20g_3seg"].actions)  # same actions
+    sag = sets["payload_20g_3seg"].tip[:, 2] - sets["payload_0g_3seg"].tip[:, 2]
+    assert np.all(sag < 0)  # the payload pulls every tip down
+    path = tmp_path / "comparison_payload_10g_3seg.npz"
+    path.write_bytes(path.read_bytes()[:200])  # damaged: made again from its seed
+    again = cmp.evaluation_sets(folder=tmp_path, n_region=20, n_payload=8, segments=(3,))
+    assert np.array_equal(again["payload_10g_3seg"].points, sets["payload_10g_3seg"].points)
+    assert load_dataset(path).metadata["seed"] == cmp.PAYLOAD_SEED
+
+
+def test_radius_limit_must_agree():
+    ds = make_dataset(RobotSpec.paper(3), 4, seed=0, progress=False)
+    model = torch.nn.Linear(1, 1)
+    model.checkpoint_metadata = {"dataset": {"radius_limit": 0.5}}
+    ds.metadata["radius_limit"] = 0.5
+    assert cmp._radius_limit(model, ds) == 0.5
+    ds.metadata["radius_limit"] = 0.6
+    with pytest.raises(ValueError, match="trained to radius 0.5, the region set says 0.6"):
+        cmp._radius_limit(model, ds)
+    model.checkpoint_metadata = {}
+    del ds.metadata["radius_limit"]
+    with pytest.raises(DatasetError, match="radius limit"):
+        cmp._radius_limit(model, ds)
+
+
+def _rows():
+    rows = []
+    for seed, (a, b) in enumerate(((1.0, 2.0), (3.0, 2.0))):
+        rows += [{"model": "node", "segments": 3, "seed": seed, "setting": "test", "rmse_mm": a},
+                 {"model": "mlp", "segments": 3, "seed": seed, "setting": "test", "rmse_mm": b}]
+    return rows
+
+
+def test_summaries_and_tables():
+    s = cmp.summarise(_rows())
+    assert s[("node", 3, "test")] == (2.0, 1.0, 2) and s[("mlp", 3, "test")] == (2.0, 0.0, 2)
+    id_table, _ = cmp.shape_tables(_rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "inner",
+                                               "rmse_mm": 1.0},
+                                              {"model": "mlp", "segments": 3, "seed": 0, "setting": "outer",
+                                               "rmse_mm": 3.0}])
+    assert "| Shape-NODE | **2.000 ± 1.000** |" in id_table  # a tie goes to the first row
+    assert cmp._ratio(_rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 6.0}],
+                      "mlp", 3, "outer", "test") == (3.0, 0.0, 1)
+    track = [{"seed": s, "controller": c, "trajectory": "square", "rmse_mm": v, "max_error_mm": 2 * v}
+             for s, c, v in ((0, "a", 1.0), (1, "a", 2.0), (0, "b", 0.5), (-1, "ref", 0.7))]
+    table = cmp.seed_table(track, ["square"], paper={"a": (2.653, 1.737)})
+    assert "| a | 1.500 ± 0.500 | 4.00 | 2.653 ± 1.737 |" in table
+    assert "| b | **0.500** | 1.00 | — |" in table and "| ref | 0.700 |" in table
+    assert np.array_equal(cmp.seed_means(track, "a", ["square"]), [1.0, 2.0])
+
+
+def test_unseen_trajectories_are_new_and_reachable():
+    assert not set(tr.UNSEEN) & set(tr.TRAJECTORIES)
+    for f in tr.UNSEEN.values():
+        p = f(100)
+        assert p.shape == (100, 3) and np.all(np.abs(p[:, :2]) <= 0.05)
+        speed = np.linalg.norm(np.diff(np.vstack((p, p[:1])), axis=0), axis=1) / 0.1
+        assert speed.max() <= 0.07  # within the lab policy's training speeds at the 10 s period

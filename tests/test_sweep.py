@@ -1,0 +1,72 @@
+"""The study's trainings as jobs: the job lists, skipping valid checkpoints, failures by
+name, the sequential fallback and a two-job sweep on a local Ray instance."""
+
+from dataclasses import replace
+
+import pytest
+
+from tdcr_lib.checkpoint import load_checkpoint
+from tdcr_lib.report import repo_root
+from tdcr_lib.sweep import (Job, all_jobs, comparison_jobs, job_is_done, job_train_config, run_sweep, select_jobs,
+                            shipped_jobs)
+
+SHAPE = Job("study/shape_node_mlp_3seg", "shape",
+            {"segments": 3, "model": "mlp", "seed": 0, "iterations": 2000, "region": "full"})
+POLICY = Job("study/control_node_through_mlp_seed0_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 400},
+             (SHAPE.name,))
+
+
+def test_job_lists():
+    names = [j.name for j in all_jobs()]
+    assert len(names) == len(set(names))
+    jobs = comparison_jobs()
+    assert sum(j.kind == "shape" for j in jobs) == 4 * 3 * 3 and sum(j.kind == "policy" for j in jobs) == 4 * 3
+    by_name = {j.name: j for j in jobs}
+    for job in jobs:  # every need is a job of the list, listed before it
+        for need in job.needs:
+            assert need in by_name and names.index(need) < names.index(job.name)
+    assert SHAPE in jobs and POLICY in jobs
+    assert [j.name for j in select_jobs(jobs, ["study/control_node_through_*_seed2_3seg"])] == \
+        [f"study/control_node_through_{m}_seed2_3seg" for m in ("node", "plain", "mlp", "rnn")]
+    with pytest.raises(ValueError, match="no job matches"):
+        select_jobs(jobs, ["nothing*"])
+    assert job_train_config(by_name["study/shape_node_plain_inner_seed1_3seg"]).train_region == 0.7
+    assert job_train_config(by_name["study/shape_node_plain_inner_seed1_3seg"]).model.prior is False
+
+
+def test_shipped_checkpoints_are_the_shipped_jobs():
+    models = repo_root() / "data" / "models"
+    for job in shipped_jobs():
+        done, why = job_is_done(job, models)
+        assert done, f"{job.name}: {why}"
+    changed = replace(shipped_jobs()[0], params={**shipped_jobs()[0].params, "iterations": 123})
+    assert job_is_done(changed, models) == (False, "trained with another config")
+    assert job_is_done(Job("shape_node_9seg", "shape", SHAPE.params), models) == (False, "no checkpoint")
+
+
+def test_sequential_failure_is_named_and_blocks_only_its_dependents(tmp_path):
+    bad = Job("bad_shape", "shape", {**SHAPE.params, "model": "cnn"})
+    child = Job("child", "policy", POLICY.params, ("bad_shape",))
+    report = run_sweep([bad, child, SHAPE], models=tmp_path / "models", backend="sequential", fast=True,
+                       data_cache=tmp_path / "gen", progress=False, log=lambda s: None)
+    assert list(report.failed) == ["bad_shape"] and "unknown shape model 'cnn'" in report.failed["bad_shape"]
+    assert report.blocked == ["child"] and report.done == [SHAPE.name]
+    assert not report.ok and "FAILED bad_shape" in report.summary()
+    corrupt = tmp_path / "models" / f"{SHAPE.name}.pt"
+    corrupt.write_bytes(corrupt.read_bytes()[:-100])  # a damaged checkpoint is retrained
+    assert job_is_done(SHAPE, tmp_path / "models", fast=True)[1].startswith("invalid checkpoint")
+
+
+def test_two_jobs_on_a_local_ray_instance(tmp_path):
+    pytest.importorskip("ray")
+    models = tmp_path / "models"
+    report = run_sweep([SHAPE, POLICY], models=models, backend="ray", parallel=2, threads=1, fast=True,
+                       data_cache=tmp_path / "gen", progress=False, log=lambda s: None)
+    assert report.ok and report.done == [SHAPE.name, POLICY.name], report.summary()
+    shape_rec = load_checkpoint(models / f"{SHAPE.name}.pt", "shape_node")
+    policy_rec = load_checkpoint(models / f"{POLICY.name}.pt", "control_node")
+    assert shape_rec["model_config"]["architecture"] == "mlp"
+    assert policy_rec["git_commit"] == shape_rec["git_commit"]  # the driver's commit, told to the workers
+    assert policy_rec["train_config"]["seed"] == 0
+    again = run_sweep([SHAPE, POLICY], models=models, backend="ray", fast=True, progress=False, log=lambda s: None)
+    assert again.skipped == [SHAPE.name, POLICY.name] and not again.done
