@@ -109,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         from .shape_training import ShapeTrainConfig, train_study_models
 
         if args.kind == "control_node" and args.variant == "obstacle":
-            from .checkpoint import load_pretrained, pretrained_path
+            from .checkpoint import pretrained_path
+            from .pretrained import load_pretrained
             from .control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
             from .report import fast_mode
 
@@ -128,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{hist['best_val_tip_error_mm']:.3f}, {hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
             return 0
         if args.kind == "control_node" and args.variant == "lab":
-            from .checkpoint import load_pretrained, pretrained_path
+            from .checkpoint import pretrained_path
+            from .pretrained import load_pretrained
             from .control_lab import LabTrainConfig, ablation_config, train_lab_control_node
             from .report import fast_mode
 
@@ -145,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
             return 0
         if args.kind == "control_node":
-            from .checkpoint import load_pretrained, pretrained_path
+            from .checkpoint import pretrained_path
+            from .pretrained import load_pretrained
             from .control_node import ControlTrainConfig, train_control_node
 
             cfg = ControlTrainConfig()

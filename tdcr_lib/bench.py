@@ -8,8 +8,6 @@ compilation and first-call costs are reported separately, not hidden in the medi
 from __future__ import annotations
 
 import json
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -19,28 +17,11 @@ import numpy as np
 import torch
 
 from .prior import prior_closed_form
-from .report import figures_dir, git_commit, markdown_table
+from .report import figures_dir, machine_info, markdown_table
 from .spec import RobotSpec
 from .truth import truth_shape
 
 __all__ = ["machine_info", "run_benchmarks", "BENCHMARKS"]
-
-
-def machine_info() -> dict[str, str]:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numba
-
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "torch threads": str(torch.get_num_threads()),
-            "numba threads": str(numba.config.NUMBA_NUM_THREADS), "python": platform.python_version(),
-            "torch": torch.__version__, "numpy": np.__version__, "numba": numba.__version__,
-            "os": platform.platform(), "commit": git_commit()}
 
 
 def _median_time(fn: Callable[[], object], repeats: int, inner: int = 1) -> float:
@@ -211,7 +192,8 @@ def bench_twin(fast: bool) -> list[tuple]:
     """The camera-in-the-loop step on the digital twin: render a 640x480 frame, track the
     marker, decide (shipped Control-NODE with the Shape-NODE engine), apply (truth solve and
     scene update); and its parts."""
-    from .checkpoint import CheckpointError, load_pretrained
+    from .checkpoint import CheckpointError
+    from .pretrained import load_pretrained
     from .hardware import SafetyLayer
     from .sim import TwinRobot
     from .tracking import reference_window
@@ -256,7 +238,7 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
     calibrated camera): decide, apply, render, detect, for the slowest row of the tracking
     tables (the compensated Jacobian on the Shape-NODE) and the Control-NODE. Target: under
     the 100 ms control period, so the loop holds 10 Hz."""
-    from .checkpoint import load_pretrained
+    from .pretrained import load_pretrained
     from .controllers import identify_servo_lag
     from .hardware import SafetyLayer
     from .regime import Regime

@@ -13,8 +13,9 @@ shape and bytes: ``torch.load`` does not check the bytes it reads (a flipped bit
 tensor data loads silently), so :func:`load_checkpoint` recomputes it and refuses a file
 whose weights changed, or that has none (:func:`seal_checkpoint` adds it to a file made
 before it existed, without touching anything else). :func:`load_checkpoint` names what is
-wrong with a bad file. :func:`load_pretrained`
-loads the models that ``python -m tdcr_lib train`` ships in ``data/models/``.
+wrong with a bad file. Rebuilding the model a record describes, and loading the shipped
+models, is :mod:`tdcr_lib.pretrained` (this module imports no model, so every model's
+training can save through it).
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ import torch
 from .report import git_commit, repo_root
 from .spec import RobotSpec
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "load_pretrained", "pretrained_path",
-           "model_from_checkpoint", "weights_sha256", "seal_checkpoint"]
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "pretrained_path", "weights_sha256",
+           "seal_checkpoint"]
 
 FORMAT = "tdcr_lib.checkpoint/1"
 REQUIRED = ("format", "kind", "state_dict", "spec", "model_config", "metrics")
@@ -56,7 +57,7 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, kind: str, *, mode
                     train_config: dict[str, Any] | None = None, dataset: dict[str, Any] | None = None,
                     extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.state_dict()`` with its metadata to ``path`` (atomically)."""
-    from . import __version__
+    from ._version import __version__
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -142,70 +143,8 @@ def seal_checkpoint(path: str | Path) -> str:
     return record["weights_sha256"]
 
 
-def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None = None,
-                          device: torch.device | str | None = None, path: str | Path = "checkpoint",
-                          **overrides: Any) -> torch.nn.Module:
-    """Rebuild the model a checkpoint record describes and load its weights.
-    ``overrides`` change solver settings (e.g. ``solver="rk4"``), not the architecture."""
-    kind = record["kind"]
-    if kind == "shape_node":
-        from .shape_baselines import build_shape_model, shape_model_config
-
-        try:
-            config = shape_model_config({**record["model_config"], **overrides})
-        except (TypeError, ValueError) as exc:
-            raise CheckpointError(f"{path}: invalid shape model config ({exc})") from exc
-        sd = record["state_dict"]
-        dt = dtype or next(iter(sd.values())).dtype
-        model = build_shape_model(record["spec_obj"], config, dtype=dt, device=device)
-    elif kind == "control_node":
-        from .control_node import ControlNODE, ControlNODEConfig
-
-        config = ControlNODEConfig.from_dict({**record["model_config"], **overrides})
-        sd = record["state_dict"]
-        dt = dtype or next(iter(sd.values())).dtype
-        model = ControlNODE(record["spec_obj"], config, dtype=dt, device=device)
-        model.latency = int(record.get("latency", 1))  # the lab variant's camera latency (periods)
-    else:
-        raise CheckpointError(f"{path}: unknown model kind {kind!r}")
-    try:
-        model.load_state_dict({k: v.to(dt) for k, v in record["state_dict"].items()})
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: weights do not fit the {kind} architecture ({exc})") from exc
-    model.checkpoint_metadata = {k: v for k, v in record.items() if k not in ("state_dict", "spec_obj")}
-    return model.eval()
-
-
 def pretrained_path(kind: str, n_segments: int, variant: str | None = None, *, study: bool = False) -> Path:
     """``data/models/<kind>[_<variant>]_<n>seg.pt`` (``study``: under ``data/models/study/``,
     the comparison study's models at its own budget)."""
     name = kind if not variant else f"{kind}_{variant}"
     return repo_root() / "data" / "models" / ("study" if study else "") / f"{name}_{int(n_segments)}seg.pt"
-
-
-def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None, study: bool = False,
-                    dtype: torch.dtype | None = None, device: torch.device | str | None = None,
-                    **overrides: Any) -> torch.nn.Module:
-    """A model shipped in ``data/models`` (made by ``python -m tdcr_lib train``).
-
-    ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
-    ``variant="plain"`` -> the plain neural-ODE ablation; ``"mlp"`` and ``"rnn"`` the
-    comparison study's end-to-end and recurrent models (:mod:`tdcr_lib.shape_baselines`) at the
-    Shape-NODE's budget; ``study=True`` the study's models at its own budget, every seed and
-    region (``variant="mlp_seed1"``, ``"inner_seed0"``, ...; :mod:`tdcr_lib.sweep`);
-    ``load_pretrained("control_node", n_segments=3, variant="lab")`` -> the lab rig's policy
-    (:mod:`tdcr_lib.control_lab`); ``variant="obstacle"`` the obstacle-aware one and
-    ``"obstacle_paper"`` the same trained with the paper's binary term
-    (:mod:`tdcr_lib.control_obstacle`). Metadata (config, metrics,
-    dataset, git commit) is on ``model.checkpoint_metadata``."""
-    if kind not in ("shape_node", "control_node"):
-        raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")
-    path = pretrained_path(kind, n_segments, variant, study=study)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no pretrained {kind} for {n_segments} segments"
-                              + (f" ({variant})" if variant else "")
-                              + "; make it with `python -m tdcr_lib train`")
-    record = load_checkpoint(path, kind)
-    if record["spec_obj"].n_segments != int(n_segments):
-        raise CheckpointError(f"{path}: holds a {record['spec_obj'].n_segments}-segment model")
-    return model_from_checkpoint(record, dtype=dtype, device=device, path=path, **overrides)

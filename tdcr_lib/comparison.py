@@ -41,7 +41,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint
+from .pretrained import model_from_checkpoint
 from .data import DatasetError, ShapeDataset, load_dataset, make_dataset
 from .report import repo_root
 from .shape_training import action_radius, predict

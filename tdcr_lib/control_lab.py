@@ -53,11 +53,11 @@ from tqdm.auto import tqdm
 
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 from .report import git_commit
-from .shape_training import cosine_schedule
+from .optim import cosine_schedule
 from .spec import RobotSpec
 
 __all__ = ["LabTrainConfig", "train_lab_control_node", "target_curves", "lab_policy_config", "ABLATIONS",
-           "ablation_config"]
+           "ablation_config", "LabEpisodes", "validate_lab", "lab_loss_terms", "optimiser_step"]
 
 log = logging.getLogger("tdcr_lib.control_lab")
 
@@ -241,7 +241,7 @@ def target_curves(shape_model, n: int, steps: int, *, dt: float, speed_range=(0.
 
 
 # ---------------------------------------------------------------------------- the plant
-class _Episodes:
+class LabEpisodes:
     """``B`` episodes through the training plant; all state batch-first tensors."""
 
     def __init__(self, policy: ControlNODE, shape_model, cfg: LabTrainConfig, pool: torch.Tensor,
@@ -361,13 +361,13 @@ class _Episodes:
         self._reset(done)
 
 
-def _validate(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None,
-              on_step=None) -> float:
+def validate_lab(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None,
+                 on_step=None) -> float:
     """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are.
-    ``obstacles`` (the episodes' obstacle draw, see :class:`_Episodes`); ``on_step(episodes,
+    ``obstacles`` (the episodes' obstacle draw, see :class:`LabEpisodes`); ``on_step(episodes,
     scored)`` is called after every period (the obstacle training's clearance record)."""
     gen = torch.Generator().manual_seed(20_000 + cfg.seed)
-    ep = _Episodes(policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False,
+    ep = LabEpisodes(policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False,
                    obstacles=obstacles)
     ep.state["traj"] = torch.arange(val_pool.shape[0])
     if obstacles is not None:  # the draw made at construction was for random curves: redraw for these
@@ -390,7 +390,7 @@ def lab_loss_terms(cfg: LabTrainConfig, err: torch.Tensor, dc: torch.Tensor, dp:
     return cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1) + cfg.gamma * dp.pow(2).sum(-1)
 
 
-def optimiser_step(policy, opt, sched, loss: torch.Tensor, episodes: "_Episodes", cfg: LabTrainConfig, it: int,
+def optimiser_step(policy, opt, sched, loss: torch.Tensor, episodes: "LabEpisodes", cfg: LabTrainConfig, it: int,
                    name: str) -> float:
     """Back-propagate ``loss`` through the chunk, step (gradient clipped) and continue the
     episodes; returns the loss, refusing a non-finite one."""
@@ -428,7 +428,7 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
                              corner_fraction=cfg.corner_fraction, gen=torch.Generator().manual_seed(30_000 + cfg.seed))
     log.info("target pools: %d train, %d validation curves of %d periods (%.1f s)", cfg.n_pool, cfg.n_val, length,
              time.perf_counter() - t0)
-    episodes = _Episodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True)
+    episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True)
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
     best, best_state, window = math.inf, None, []
     bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (lab)", disable=not progress, leave=False)
@@ -438,7 +438,7 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
             loss = loss + lab_loss_terms(cfg, *episodes.step()).mean()
         window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "lab Control-NODE"))
         if it % cfg.eval_every == 0 or it == cfg.iterations:
-            val = _validate(policy, shape_model, cfg, val_pool)
+            val = validate_lab(policy, shape_model, cfg, val_pool)
             if record_evaluation(history, it, window, val, t0, bar) < best:
                 best, best_state = val, copy.deepcopy(policy.state_dict())
             window = []

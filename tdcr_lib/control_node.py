@@ -41,7 +41,8 @@ from tqdm.auto import tqdm
 from .report import git_commit
 from .robot import Observation
 from .shape_node import NetworkConfig
-from .shape_training import _machine, cosine_schedule
+from .optim import cosine_schedule
+from .report import checkpoint_machine
 from .spec import RobotSpec
 
 __all__ = ["ControlNODE", "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "shape_indices",
@@ -451,7 +452,7 @@ def finish_training(policy: ControlNODE, history: dict[str, Any], best: float, b
                     metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
                              "seconds_per_iteration": elapsed / cfg.iterations},
                     train_config=cfg.to_dict(),
-                    extra={"history": history_plain(history), "machine": _machine(),
+                    extra={"history": history_plain(history), "machine": checkpoint_machine(),
                            "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
                            "git_commit": commit, **(extra or {})})
 

@@ -56,12 +56,12 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from .control_lab import (LabTrainConfig, _Episodes, _validate, lab_loss_terms, lab_policy_config,
+from .control_lab import (LabTrainConfig, LabEpisodes, validate_lab, lab_loss_terms, lab_policy_config,
                           optimiser_step, target_curves)
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 from .obstacles import signed_distance
 from .report import git_commit
-from .shape_training import cosine_schedule
+from .optim import cosine_schedule
 
 __all__ = ["ObstacleTrainConfig", "train_obstacle_control_node", "obstacle_policy_config", "paper_obstacle_term",
            "clearance_loss", "widen_from", "CLEARANCE_TERMS"]
@@ -238,7 +238,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
     if cfg.init == "lab":
         if init_policy is None:
-            from .checkpoint import load_pretrained
+            from .pretrained import load_pretrained
 
             init_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
         widen_from(policy, init_policy)
@@ -254,7 +254,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     val_pool, val_acts = target_curves(shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed),
                                        **kw)
     draw, val_draw = ObstacleDraw(shape_model, cfg, pool, acts), ObstacleDraw(shape_model, cfg, val_pool, val_acts)
-    episodes = _Episodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True, obstacles=draw)
+    episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True, obstacles=draw)
     br = spec.body_radius
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": [],
                                "val_rmse_mm": [], "val_min_clearance_mm": [], "val_colliding_episodes": [],
@@ -280,7 +280,7 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
                 c = signed_distance(ep.last_points, ep.state["obstacles"]).amin((1, 2)) - br
                 least.copy_(torch.where(scored, torch.minimum(least, c), least))
 
-            rmse = _validate(policy, shape_model, cfg, val_pool, obstacles=val_draw, on_step=record)
+            rmse = validate_lab(policy, shape_model, cfg, val_pool, obstacles=val_draw, on_step=record)
             has = torch.isfinite(least) & (least < 1.0)  # episodes with an obstacle
             shortfall = float((0.005 - least[has]).clamp_min(0).mean()) * 1e3 if bool(has.any()) else 0.0
             val = rmse + shortfall

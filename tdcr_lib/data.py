@@ -93,7 +93,7 @@ class ShapeDataset:
 
     def save(self, path: str | Path) -> Path:
         """Write the dataset to ``path`` (``.npz``), reproducibly; returns the path."""
-        from . import __version__
+        from ._version import __version__
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

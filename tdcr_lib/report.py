@@ -16,7 +16,7 @@ import subprocess
 from pathlib import Path
 
 __all__ = ["fast_mode", "repo_root", "figures_dir", "write_section", "assemble_results",
-           "markdown_table", "git_commit"]
+           "markdown_table", "git_commit", "machine_info", "checkpoint_machine"]
 
 
 def fast_mode() -> bool:
@@ -67,6 +67,37 @@ def git_commit() -> str:
         return (rev or "unknown") + ("-dirty" if rev and dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def machine_info() -> dict[str, str]:
+    """The machine a number was measured on: CPU, cores, threads, versions, OS and commit."""
+    import platform
+
+    import numpy as np
+    import torch
+
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numba
+
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "torch threads": str(torch.get_num_threads()),
+            "numba threads": str(numba.config.NUMBA_NUM_THREADS), "python": platform.python_version(),
+            "torch": torch.__version__, "numpy": np.__version__, "numba": numba.__version__,
+            "os": platform.platform(), "commit": git_commit()}
+
+
+def checkpoint_machine() -> dict[str, str]:
+    """:func:`machine_info` as a checkpoint records it: plain strings (torch's version is a
+    str subclass that ``weights_only`` loading refuses), without the commit (recorded apart)."""
+    info = {k: str(v) for k, v in machine_info().items()}
+    info.pop("commit", None)
+    return info
 
 
 def markdown_table(header: list[str], rows: list[list], digits: int = 3) -> str:

@@ -25,7 +25,8 @@ from tqdm.auto import tqdm
 
 from .checkpoint import pretrained_path, save_checkpoint
 from .data import ShapeDataset, load_dataset, make_dataset
-from .report import git_commit, repo_root
+from .optim import cosine_schedule
+from .report import checkpoint_machine, git_commit, repo_root
 from .shape import Shape
 from .shape_baselines import build_shape_model, shape_model_config
 from .shape_node import ShapeNODE, ShapeNODEConfig
@@ -177,14 +178,6 @@ def shape_errors(pred: Shape, truth: Shape) -> dict[str, float]:
     return out
 
 
-def cosine_schedule(opt: torch.optim.Optimizer, lr: float, lr_final: float,
-                    iterations: int) -> torch.optim.lr_scheduler.LambdaLR:
-    """Cosine decay of ``opt``'s learning rate from ``lr`` to ``lr_final`` over ``iterations``."""
-    ratio = lr_final / lr
-    return torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, iterations) / iterations)))
-
-
 def model_label(config) -> str:
     """``Shape-NODE``, ``plain NODE``, ``MLP`` or ``RNN`` for a shape model config."""
     arch = getattr(config, "architecture", "node")
@@ -282,16 +275,8 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
                                  **({"radius_limit": float(split["radius_limit"])} if "radius_limit" in split else {})},
                         extra={"history": {k: history[k] for k in ("iteration", "train_loss_mm",
                                                                    "val_mean_dist_mm", "lr", "seconds")},
-                               "machine": _machine(), "git_commit": commit})
+                               "machine": checkpoint_machine(), "git_commit": commit})
     return model, history
-
-
-def _machine() -> dict[str, str]:
-    from .bench import machine_info
-
-    info = {k: str(v) for k, v in machine_info().items()}  # plain str: torch's version is a str subclass
-    info.pop("commit", None)
-    return info
 
 
 def study_dataset(n_segments: int, n: int, seed: int = DATASET_SEED, *, folder: str | Path | None = None,

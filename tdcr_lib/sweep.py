@@ -261,7 +261,8 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
 
 # ---------------------------------------------------------------------------- running one job
 def _load_bytes(blob: bytes, name: str):
-    from .checkpoint import load_checkpoint, model_from_checkpoint
+    from .checkpoint import load_checkpoint
+    from .pretrained import model_from_checkpoint
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "need.pt"

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from tdcr_lib import Regime, RobotSpec, ShapeNODE
-from tdcr_lib.checkpoint import load_checkpoint, model_from_checkpoint
-from tdcr_lib.control_lab import LabTrainConfig, _Episodes, lab_policy_config, target_curves, train_lab_control_node
+from tdcr_lib.checkpoint import load_checkpoint
+from tdcr_lib.pretrained import model_from_checkpoint
+from tdcr_lib.control_lab import LabTrainConfig, LabEpisodes, lab_policy_config, target_curves, train_lab_control_node
 from tdcr_lib.control_node import ControlNODE, ControlNODEConfig, prior_dls_steps
 from tdcr_lib.controllers import JacobianPolicy
 from tdcr_lib.prior import prior_closed_form
@@ -82,7 +83,7 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
     policy = ControlNODE(SPEC, cfg.model)
     gen = torch.Generator().manual_seed(0)
     pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
-    ep = _Episodes(policy, prior_model, cfg, pool, gen, 8, stagger=False)
+    ep = LabEpisodes(policy, prior_model, cfg, pool, gen, 8, stagger=False)
     for _ in range(3):
         q = ep.state["q"].clone()
         ep.step()
@@ -98,11 +99,11 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
     cfg = LabTrainConfig(iterations=40, batch_size=32, rollout=4, lr=3e-3, eval_every=20, n_pool=32, n_val=4,
                          episode_steps=30, hold_steps=(5, 10), model=lab_policy_config(hidden=(64, 64)))
-    from tdcr_lib.control_lab import _validate
+    from tdcr_lib.control_lab import validate_lab
 
     untrained = ControlNODE(SPEC, cfg.model, seed=cfg.seed)
     val_pool = target_curves(prior_model, 4, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000))
-    before = _validate(untrained, prior_model, cfg, val_pool)
+    before = validate_lab(untrained, prior_model, cfg, val_pool)
     policy, hist = train_lab_control_node(prior_model, cfg, progress=False, checkpoint=tmp_path / "lab.pt")
     assert hist["iteration"] == [20, 40]
     assert hist["best_val_tip_error_mm"] < 0.5 * before  # the untrained policy barely moves: tens of mm

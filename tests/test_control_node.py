@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec, ShapeNODE
-from tdcr_lib.checkpoint import load_checkpoint, model_from_checkpoint
+from tdcr_lib.checkpoint import load_checkpoint
+from tdcr_lib.pretrained import model_from_checkpoint
 from tdcr_lib.control_node import (ControlNODE, ControlNODEConfig, ControlTrainConfig, shape_indices,
                                    train_control_node)
 from tdcr_lib.robot import Observation, SimRobot

@@ -157,7 +157,8 @@ def test_null_space_avoidance_pushes_the_body_away_and_keeps_the_tip():
 
 def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     from tdcr_lib import load_pretrained
-    from tdcr_lib.checkpoint import load_checkpoint, model_from_checkpoint
+    from tdcr_lib.checkpoint import load_checkpoint
+    from tdcr_lib.pretrained import model_from_checkpoint
     from tdcr_lib.control_obstacle import ObstacleDraw, train_obstacle_control_node
 
     sn = load_pretrained("shape_node", n_segments=3)

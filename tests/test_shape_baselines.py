@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec, ShapeTrainConfig, load_checkpoint, make_dataset, train_shape_node
-from tdcr_lib.checkpoint import CheckpointError, model_from_checkpoint
+from tdcr_lib.checkpoint import CheckpointError
+from tdcr_lib.pretrained import model_from_checkpoint
 from tdcr_lib.shape_baselines import (ShapeMLP, ShapeMLPConfig, ShapeRNN, ShapeRNNConfig, build_shape_model,
                                       shape_model_config)
 from tdcr_lib.shape_node import ShapeNODEConfig

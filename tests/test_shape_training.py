@@ -9,7 +9,8 @@ import torch
 from tdcr_lib import (CheckpointError, RobotSpec, Shape, ShapeNODE, ShapeNODEConfig, ShapeTrainConfig,
                       load_checkpoint, load_dataset, load_pretrained, make_dataset, prior_shape, shape_errors,
                       train_shape_node)
-from tdcr_lib.checkpoint import model_from_checkpoint, pretrained_path, save_checkpoint, weights_sha256
+from tdcr_lib.checkpoint import pretrained_path, save_checkpoint, weights_sha256
+from tdcr_lib.pretrained import model_from_checkpoint
 from tdcr_lib.report import repo_root
 from tdcr_lib.shape_training import predict, split_indices
 
