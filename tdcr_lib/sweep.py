@@ -20,6 +20,10 @@ needs are done:
   commit as the provenance (``TDCR_GIT_COMMIT``);
 * without Ray, the same jobs one after another in this process.
 
+Shape models train on a GPU when the job has one (Ray gives each shape job an equal share
+of the cluster's GPUs); the policies' episode rollouts (small batches, many sequential
+steps) train on CPU.
+
 A job that fails is reported by name with its error; the jobs that need it are skipped,
 every other job still runs. Re-running the sweep retrains only what is missing or failed.
 """
@@ -294,8 +298,9 @@ def execute_job(job_dict: dict[str, Any], needs: dict[str, bytes], *, threads: i
             n_train = int(p.get("n_train", 512 if fast else 20_000))
             ds = study_dataset(k, n_train + cfg.n_val + cfg.n_test, DATASET_SEED, progress=False,
                                folder=data_cache)
+            device = "cuda" if torch.cuda.is_available() else "cpu"  # a GPU the job was given
             train_shape_node(RobotSpec.paper(k), ds, cfg, progress=False, checkpoint=out,
-                             commit=commit or None)
+                             commit=commit or None, device=device)
         else:
             shape = _load_bytes(needs[job.needs[0]], job.needs[0])
             if job.kind == "policy":
@@ -456,7 +461,10 @@ def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
             else:
                 ray.init(num_cpus=parallel, runtime_env=env, include_dashboard=False, log_to_driver=False)
-        task = ray.remote(num_cpus=1, max_retries=0)(execute_job)
+        gpus = float(ray.cluster_resources().get("GPU", 0.0))
+        share = min(1.0, gpus / parallel) if gpus else 0.0  # shape trainings share the cluster's GPUs
+        shape_task = ray.remote(num_cpus=1, num_gpus=share, max_retries=0)(execute_job)
+        task = ray.remote(num_cpus=1, max_retries=0)(execute_job)  # the policies' rollouts run on CPU
         try:
             refs: dict[Any, tuple[str, float]] = {}
             while pending or refs:
@@ -464,7 +472,7 @@ def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str
                     if len(refs) >= parallel:
                         break
                     pending.pop(job.name)
-                    ref = task.remote(job.to_dict(), {n: ready_blob(n) for n in job.needs}, threads=threads,
+                    ref = (shape_task if job.kind == "shape" else task).remote(job.to_dict(), {n: ready_blob(n) for n in job.needs}, threads=threads,
                                       fast=fast, commit=commit, data_cache=cache)
                     refs[ref] = (job.name, time.perf_counter())
                     running[job.name] = ref

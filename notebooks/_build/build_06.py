@@ -49,7 +49,7 @@ from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import comparison as cmp
 from tdcr_lib import trajectories as tr
 from tdcr_lib.controllers import identify_servo_lag
-from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
+from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
 from tdcr_lib.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
 
 FAST = fast_mode()
@@ -57,7 +57,7 @@ SEEDS = (0,) if FAST else (0, 1, 2)                # training seeds of the polic
 N_RUNS = 1 if FAST else 5                          # tracking runs per trajectory (random starts, noise seeds)
 N_TUNE_RUNS = 1 if FAST else 3                     # runs per gain when tuning the classical baseline
 GAINS = (1.0,) if FAST else study.GAINS            # its gain grid (notebook 03's)
-TRAJ = ("square", "circle") if FAST else tuple(tr.TRAJECTORIES)
+TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
 UNSEEN = ("triangle",) if FAST else tuple(tr.UNSEEN)
 PAPER_TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
 LAB_PERIOD = 10.0                                  # s, notebook 03's headline lab speed
@@ -188,6 +188,23 @@ for ax, (title, vals) in zip(axs, (
     ax.set_xticks(xs, [M[m] for m in MODELS], rotation=20, fontsize=8); ax.set_title(title, fontsize=9)
     ax.set_ylabel("error growth (x)"); ax.axhline(1.0, color="k", lw=0.8); ax.grid(alpha=0.3, axis="y")
 fig.tight_layout(); fig.savefig(FIG / "fig_comparison_ood.png", dpi=110); plt.show()
+""")
+
+md(r"""
+Why the payload ratios reward the worse models: the sag itself is the same for every model (it is in the
+truth, not in any model), and it is nearly orthogonal to each model's own error, so the two add in
+quadrature, $e_{20} pprox \sqrt{e_0^2 + e_{sag}^2}$, with $e_{sag}$ the point RMSE between the truth at
+20 g and at 0 g for the same actions. A model that is already 4 mm off at 0 g grows by a smaller factor.
+The check, per model (3 segments, seed means):
+""")
+
+code(r"""
+sag = cmp.point_rmse(torch.as_tensor(sets["payload_20g_3seg"].points), torch.as_tensor(sets["payload_0g_3seg"].points))
+quad_rows = [[M[m], s_sum[(m, 3, "payload_0g")][0], s_sum[(m, 3, "payload_20g")][0],
+              float(np.hypot(s_sum[(m, 3, "payload_0g")][0], sag))] for m in MODELS]
+quad_md = (f"The 20 g sag alone: point RMSE {sag:.2f} mm between the truth at 20 g and at 0 g.\n\n"
+           + markdown_table(["model", "0 g", "20 g (measured)", "sqrt(0 g^2 + sag^2)"], quad_rows, 2))
+display(Markdown(quad_md))
 """)
 
 md(r"""
@@ -353,6 +370,8 @@ Shape models trained by `python -m tdcr_lib sweep` on the same data, split, loss
 the full-box models trained at 0 g):
 
 {ood_table}
+{quad_md}
+
 **Tracking, lab regime** ({LAB_PERIOD:.0f} s period, truth robot, {N_RUNS} runs, {len(SEEDS)} policy seeds; mean RMSE over axes, mm;
 policies trained {STUDY_POLICY_ITERATIONS} iterations through each model):
 

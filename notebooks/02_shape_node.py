@@ -1,40 +1,40 @@
-"""Writes notebooks/02_shape_node.ipynb (cells in source form, outputs stripped).
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-Kept beside the notebooks so that the notebook's text can be reviewed as a diff:
-``python notebooks/_build/build_02.py`` then run it (``python -m tdcr_lib reproduce --only 02``).
-"""
+# %% [markdown]
+# # 02 — The Shape-NODE: learning the backbone shape on top of the Cosserat prior
+#
+# The prior of notebook 01 misses the truth robot's tip by ~5 mm on three segments (~8 mm on
+# four): it knows neither gravity nor the tendons' coupling of the segments. The
+# **Shape-NODE** (paper §II-B) keeps the prior's kinematics as the backbone of an ODE along
+# the arc length and learns only what the prior gets wrong, as an *augmented neural ODE*.
+#
+# This notebook
+#
+# 1. states the model and checks that, untrained, it **is** the prior (to rounding);
+# 2. explains the paper's batch **masking** and the change of variable we use instead;
+# 3. trains a Shape-NODE (a few hundred iterations under `TDCR_FAST=1`, the paper's 10k in
+#    a full run) beside a **plain neural ODE** with the same network and budget (the ablation);
+# 4. evaluates the **shipped** models (`data/models/`, made by `python -m tdcr_lib train shape_node`)
+#    on 50 held-out shapes per robot: **Table I**, with the prior alone and the plain NODE
+#    beside it, and the shape figure;
+# 5. measures what the choice of ODE solver costs and buys.
+#
+# Regenerate: `python -m tdcr_lib reproduce --only 02` (figures and tables to `figures/`).
 
-from pathlib import Path
-
-import nbformat as nbf
-
-cells = []
-md = lambda s: cells.append(nbf.v4.new_markdown_cell(s.strip()))  # noqa: E731
-code = lambda s: cells.append(nbf.v4.new_code_cell(s.strip()))  # noqa: E731
-
-md(r"""
-# 02 — The Shape-NODE: learning the backbone shape on top of the Cosserat prior
-
-The prior of notebook 01 misses the truth robot's tip by ~5 mm on three segments (~8 mm on
-four): it knows neither gravity nor the tendons' coupling of the segments. The
-**Shape-NODE** (paper §II-B) keeps the prior's kinematics as the backbone of an ODE along
-the arc length and learns only what the prior gets wrong, as an *augmented neural ODE*.
-
-This notebook
-
-1. states the model and checks that, untrained, it **is** the prior (to rounding);
-2. explains the paper's batch **masking** and the change of variable we use instead;
-3. trains a Shape-NODE (a few hundred iterations under `TDCR_FAST=1`, the paper's 10k in
-   a full run) beside a **plain neural ODE** with the same network and budget (the ablation);
-4. evaluates the **shipped** models (`data/models/`, made by `python -m tdcr_lib train shape_node`)
-   on 50 held-out shapes per robot: **Table I**, with the prior alone and the plain NODE
-   beside it, and the shape figure;
-5. measures what the choice of ODE solver costs and buys.
-
-Regenerate: `python -m tdcr_lib reproduce --only 02` (figures and tables to `figures/`).
-""")
-
-code(r"""
+# %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
 import time
 from dataclasses import replace
@@ -62,34 +62,32 @@ FIG = figures_dir()
 DATA = repo_root() / "data"
 torch.manual_seed(SEED)
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
-""")
 
-md(r"""
-## 1. The model
+# %% [markdown]
+# ## 1. The model
+#
+# The prior integrates the frame $\mathbf T = [\mathbf R\ \mathbf p;\ 0\ 1]$ along the arc
+# length, $\mathbf T' = \mathbf T[\xi]$ with the constant twist $\xi_j = (\mathbf u_j, \mathbf e_3)$ of segment $j$.
+# The Shape-NODE adds a learned correction to that twist and carries $a$ extra, *augmented*
+# state dimensions $\mathbf z$ that the network can use as memory along the backbone:
+#
+# $$\mathbf T' = \mathbf T\,[(\mathbf u_j + \delta\mathbf u,\ \mathbf e_3 + \delta\mathbf v)],\qquad
+# \mathbf z' = \delta\mathbf z,\qquad
+# (\delta\mathbf v, \delta\mathbf u, \delta\mathbf z) = \mathbf c\odot\tanh\big(f_\theta(\sigma, \mathbf R, \mathbf p, \mathbf z, j, \mathbf q)\big).$$
+#
+# * $f_\theta$ is the paper's MLP (two hidden layers of 256, LeakyReLU, Tanh output, Table IV);
+#   $\mathbf c$ bounds the corrections (5 % strain, 5 rad/m of curvature).
+# * $\delta\mathbf u, \delta\mathbf v$ are *body-frame* strain corrections, so $\mathbf R$ stays a rotation: the network
+#   learns physics-shaped quantities (gravity sags a segment by bending it; the tendons compress it),
+#   not free-form displacements.
+# * The input has every action $\mathbf q$ of the robot and the segment index $j$, not only the
+#   segment's own actions: the sag of segment 1 depends on the weight and tendons of segments 2-4,
+#   and the integration runs base to tip, so the state cannot know them.
+# * The **last layer starts at zero**: the untrained Shape-NODE is the prior, and training only has
+#   to learn the mismatch. The loss is the paper's eq. 9, the mean distance between predicted and
+#   measured backbone points (11 per segment).
 
-The prior integrates the frame $\mathbf T = [\mathbf R\ \mathbf p;\ 0\ 1]$ along the arc
-length, $\mathbf T' = \mathbf T[\xi]$ with the constant twist $\xi_j = (\mathbf u_j, \mathbf e_3)$ of segment $j$.
-The Shape-NODE adds a learned correction to that twist and carries $a$ extra, *augmented*
-state dimensions $\mathbf z$ that the network can use as memory along the backbone:
-
-$$\mathbf T' = \mathbf T\,[(\mathbf u_j + \delta\mathbf u,\ \mathbf e_3 + \delta\mathbf v)],\qquad
-\mathbf z' = \delta\mathbf z,\qquad
-(\delta\mathbf v, \delta\mathbf u, \delta\mathbf z) = \mathbf c\odot\tanh\big(f_\theta(\sigma, \mathbf R, \mathbf p, \mathbf z, j, \mathbf q)\big).$$
-
-* $f_\theta$ is the paper's MLP (two hidden layers of 256, LeakyReLU, Tanh output, Table IV);
-  $\mathbf c$ bounds the corrections (5 % strain, 5 rad/m of curvature).
-* $\delta\mathbf u, \delta\mathbf v$ are *body-frame* strain corrections, so $\mathbf R$ stays a rotation: the network
-  learns physics-shaped quantities (gravity sags a segment by bending it; the tendons compress it),
-  not free-form displacements.
-* The input has every action $\mathbf q$ of the robot and the segment index $j$, not only the
-  segment's own actions: the sag of segment 1 depends on the weight and tendons of segments 2-4,
-  and the integration runs base to tip, so the state cannot know them.
-* The **last layer starts at zero**: the untrained Shape-NODE is the prior, and training only has
-  to learn the mismatch. The loss is the paper's eq. 9, the mean distance between predicted and
-  measured backbone points (11 per segment).
-""")
-
-code(r"""
+# %%
 spec4 = RobotSpec.paper(4)
 a4 = torch.from_numpy(spec4.sample_actions(N_CHECK, np.random.default_rng(SEED)))
 closed = prior_shape(a4, spec4)
@@ -107,33 +105,31 @@ for solver in SOLVERS:
 init_table = markdown_table(["solver (10 steps/segment)", "network evaluations (4 seg)",
                              "max gap to closed form (µm)", "mean gap (µm)"], rows)
 display(Markdown(init_table))
-""")
 
-md(r"""
-The untrained model reproduces the prior's closed form to the accuracy of its solver.
-`lie_euler`, the solver we train with, takes the prior's **exact** SE(3) step
-$\mathbf E_j = \exp(hL_j[\xi_j])$ and composes it with the network's correction,
+# %% [markdown]
+# The untrained model reproduces the prior's closed form to the accuracy of its solver.
+# `lie_euler`, the solver we train with, takes the prior's **exact** SE(3) step
+# $\mathbf E_j = \exp(hL_j[\xi_j])$ and composes it with the network's correction,
+#
+# $$\mathbf T_{i+1} = \mathbf T_i\,\mathbf E_j\,\mathbf C_i,\qquad \mathbf C_i \approx \exp(hL_j[(\delta\mathbf u_i, \delta\mathbf v_i)]),$$
+#
+# so it equals the closed form to rounding and costs **one network evaluation per step**. The
+# paper's `fixed_adams` (Adams-Bashforth-Moulton, started by two RK4 steps and with one
+# corrector pass) is 2.4x the evaluations for a ~0.1 mm discretisation error on the prior; RK4 is
+# 4x. `tests/test_shape_node.py` also checks each generic solver against torchdiffeq integrating
+# the prior with the same method and step (to 1e-9 m).
+#
+# ## 2. Masking, and the change of variable that removes it
+#
+# Segments have different lengths in different samples ($\ell = \ell_0 + a_0$, 20-80 mm). The paper
+# integrates a whole batch in $s$ with the step $ds$ up to the **batch's longest** segment and holds
+# each sample's state once it is past its own length (masking). `tdcr_lib.prior_ode` implements
+# exactly that. The Shape-NODE instead integrates each segment in its normalised arc length
+# $\sigma = s/L_j\in[0,1]$: the same ODE, since $d/d\sigma = L_j\, d/ds$, but every sample takes the
+# same 10 steps, needs no mask, and its 11 sample points are grid points, so nothing is
+# interpolated and no sample wastes steps past its end.
 
-$$\mathbf T_{i+1} = \mathbf T_i\,\mathbf E_j\,\mathbf C_i,\qquad \mathbf C_i \approx \exp(hL_j[(\delta\mathbf u_i, \delta\mathbf v_i)]),$$
-
-so it equals the closed form to rounding and costs **one network evaluation per step**. The
-paper's `fixed_adams` (Adams-Bashforth-Moulton, started by two RK4 steps and with one
-corrector pass) is 2.4x the evaluations for a ~0.1 mm discretisation error on the prior; RK4 is
-4x. `tests/test_shape_node.py` also checks each generic solver against torchdiffeq integrating
-the prior with the same method and step (to 1e-9 m).
-
-## 2. Masking, and the change of variable that removes it
-
-Segments have different lengths in different samples ($\ell = \ell_0 + a_0$, 20-80 mm). The paper
-integrates a whole batch in $s$ with the step $ds$ up to the **batch's longest** segment and holds
-each sample's state once it is past its own length (masking). `tdcr_lib.prior_ode` implements
-exactly that. The Shape-NODE instead integrates each segment in its normalised arc length
-$\sigma = s/L_j\in[0,1]$: the same ODE, since $d/d\sigma = L_j\, d/ds$, but every sample takes the
-same 10 steps, needs no mask, and its 11 sample points are grid points, so nothing is
-interpolated and no sample wastes steps past its end.
-""")
-
-code(r"""
+# %%
 spec3 = RobotSpec.paper(3)
 a3 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 1)))
 ref = prior_shape(a3, spec3)
@@ -149,24 +145,22 @@ mask_table = markdown_table(
       f"{int(np.ceil(longest / spec3.ds))} uniform + {256 * 10} sample points", float((masked.points - ref.points).norm(dim=-1).max() * 1e6), t_mask * 1e3],
      ["normalised arc length sigma (Shape-NODE)", "10", float((norm.points - ref.points).norm(dim=-1).max() * 1e6), t_norm * 1e3]])
 display(Markdown(mask_table))
-""")
 
-md(r"""
-To sample every shape at its own points, the masked scheme has to put all 2,560 sample positions
-of the batch into its grid (or interpolate); the normalised scheme gets them for free. Both agree
-with the closed form to micrometres.
+# %% [markdown]
+# To sample every shape at its own points, the masked scheme has to put all 2,560 sample positions
+# of the batch into its grid (or interpolate); the normalised scheme gets them for free. Both agree
+# with the closed form to micrometres.
+#
+# ## 3. Training (demonstration) and the plain-NODE ablation
+#
+# The study's training set per robot: 21,050 truth shapes (uniform random actions, seed 2026),
+# split by seed into 20,000 train / 1,000 validation / 50 test. Adam at the paper's 1e-3 with a
+# cosine decay to 1e-5, batch 256, the weights with the best validation error are kept. Here we
+# retrain the three-segment robot with `DEMO_ITERATIONS` iterations, and beside it the **plain
+# neural ODE**: the same network and budget, but the network is the whole vector field (it
+# outputs the full twist itself, no prior curvature, no unit tangent, no segment lengths).
 
-## 3. Training (demonstration) and the plain-NODE ablation
-
-The study's training set per robot: 21,050 truth shapes (uniform random actions, seed 2026),
-split by seed into 20,000 train / 1,000 validation / 50 test. Adam at the paper's 1e-3 with a
-cosine decay to 1e-5, batch 256, the weights with the best validation error are kept. Here we
-retrain the three-segment robot with `DEMO_ITERATIONS` iterations, and beside it the **plain
-neural ODE**: the same network and budget, but the network is the whole vector field (it
-outputs the full twist itself, no prior curvature, no unit tangent, no segment lengths).
-""")
-
-code(r"""
+# %%
 demo_ds = study_dataset(DEMO_SEGMENTS, DEMO_TRAIN + 1050)
 spec_d = demo_ds.spec
 cfg = ShapeTrainConfig(iterations=DEMO_ITERATIONS, eval_every=EVAL_EVERY, seed=SEED)
@@ -193,9 +187,8 @@ ax.set_title(f"{DEMO_SEGMENTS}-segment robot, {len(split['train'])} training sha
 ax.legend(fontsize=7); fig.tight_layout()
 fig.savefig(FIG / "fig_shape_training.png", dpi=150)
 plt.show()
-""")
 
-code(r"""
+# %%
 shipped = load_pretrained("shape_node", n_segments=DEMO_SEGMENTS)
 meta = shipped.checkpoint_metadata
 print(f"shipped {DEMO_SEGMENTS}-segment model: {meta['train_config']['iterations']} iterations, commit "
@@ -203,21 +196,19 @@ print(f"shipped {DEMO_SEGMENTS}-segment model: {meta['train_config']['iterations
       f"({meta['machine']['torch threads']} threads) in {meta['metrics']['seconds_total'] / 60:.1f} min; "
       f"test mean point distance {meta['metrics']['test']['mean_dist']:.3f} mm")
 print(f"this run: {DEMO_ITERATIONS} iterations, {runs['prior'][1]['test_metrics']['mean_dist']:.3f} mm")
-""")
 
-md(r"""
-In a full run the demonstration repeats the shipped model's recipe (same data, seeds and
-iterations), so the two numbers above agree to the run-to-run noise of multithreaded float32
-training. Under `TDCR_FAST=1` it is a 300-iteration smoke run: it must already beat the prior.
+# %% [markdown]
+# In a full run the demonstration repeats the shipped model's recipe (same data, seeds and
+# iterations), so the two numbers above agree to the run-to-run noise of multithreaded float32
+# training. Under `TDCR_FAST=1` it is a 300-iteration smoke run: it must already beat the prior.
+#
+# ## 4. Table I: the shipped models on 50 held-out shapes per robot
+#
+# Errors are taken over every backbone point except the base (fixed for every model), per axis, in
+# mm: RMSE and the standard deviation (STD) of the signed error, as in the paper's Table I, plus the
+# tip error. The same 50 shapes go through the prior alone and the plain NODE.
 
-## 4. Table I: the shipped models on 50 held-out shapes per robot
-
-Errors are taken over every backbone point except the base (fixed for every model), per axis, in
-mm: RMSE and the standard deviation (STD) of the signed error, as in the paper's Table I, plus the
-tip error. The same 50 shapes go through the prior alone and the plain NODE.
-""")
-
-code(r"""
+# %%
 PAPER = {1: (0.539, 0.545, 0.290, 0.538, 0.547, 0.290), 2: (0.314, 0.349, 0.357, 0.314, 0.347, 0.357),
          3: (1.101, 1.169, 0.981, 1.093, 1.168, 0.972), 4: (1.917, 2.161, 2.094, 1.913, 2.160, 2.094)}
 results, tests, models = {}, {}, {}
@@ -255,17 +246,15 @@ for (k, name), r in results.items():
 (FIG / "table_shape_prediction.md").write_text(
     "# Table I: shape prediction, 50 held-out shapes per robot (mm)\n\n" + table1
     + "\n## Against the prior alone and the plain neural ODE\n\n" + compare)
-""")
 
-md(r"""
-## 5. The shape figure
+# %% [markdown]
+# ## 5. The shape figure
+#
+# Five test shapes per robot: the truth robot solid, the Shape-NODE's prediction wide and
+# transparent on top of it (paper Fig. 3). At this scale the two coincide; the prior (dotted) shows
+# what was learned.
 
-Five test shapes per robot: the truth robot solid, the Shape-NODE's prediction wide and
-transparent on top of it (paper Fig. 3). At this scale the two coincide; the prior (dotted) shows
-what was learned.
-""")
-
-code(r"""
+# %%
 fig = plt.figure(figsize=(13, 3.9))
 colors = plt.cm.viridis(np.linspace(0.05, 0.85, 5))
 for k in (1, 2, 3, 4):
@@ -294,19 +283,17 @@ fig.suptitle("Shape-NODE on held-out shapes: truth solid, prediction transparent
 fig.tight_layout()
 fig.savefig(FIG / "fig_shape.png", dpi=150)
 plt.show()
-""")
 
-md(r"""
-## 6. What the solver costs and buys
+# %% [markdown]
+# ## 6. What the solver costs and buys
+#
+# The shipped models were trained through `lie_euler`. Evaluating the same weights with another
+# solver integrates the *continuous* ODE those weights define; the difference to the trained map
+# shows how much the model relies on its discretisation, and the timings what each solver costs
+# (batch 256, three segments, this machine; float64 here so that dopri5's tolerances mean something,
+# the float32 timings are in `figures/benchmarks.md`).
 
-The shipped models were trained through `lie_euler`. Evaluating the same weights with another
-solver integrates the *continuous* ODE those weights define; the difference to the trained map
-shows how much the model relies on its discretisation, and the timings what each solver costs
-(batch 256, three segments, this machine; float64 here so that dopri5's tolerances mean something,
-the float32 timings are in `figures/benchmarks.md`).
-""")
-
-code(r"""
+# %%
 test3 = tests[3]
 a3t = test3.actions_tensor()  # float64 here: dopri5's tolerances are below float32 rounding
 a256 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 2)))
@@ -326,18 +313,16 @@ for solver, steps in (("lie_euler", 10), ("lie_euler", 40), ("fixed_adams", 10),
 solver_table = markdown_table(["solver", "network evaluations", "RMSE x̃", "ỹ", "z̃", "mean point dist.",
                                "forward, batch 256, float64 (ms)"], solver_rows, digits=4)
 display(Markdown(solver_table))
-""")
 
-md(r"""
-## 7. Results and the targets
+# %% [markdown]
+# ## 7. Results and the targets
+#
+# The tables go to `figures/results.md` beside the paper's. The assertions are the issue's targets,
+# checked on the **shipped** models, so CI checks the real result: every Table I cell at or below
+# the paper's, and the learned model at least 5x better than the prior alone on the three-segment
+# robot. The demonstration run must beat the prior too, in either mode.
 
-The tables go to `figures/results.md` beside the paper's. The assertions are the issue's targets,
-checked on the **shipped** models, so CI checks the real result: every Table I cell at or below
-the paper's, and the learned model at least 5x better than the prior alone on the three-segment
-robot. The demonstration run must beat the prior too, in either mode.
-""")
-
-code(r"""
+# %%
 speedup = {k: np.mean([results[(k, "prior only")][f"rmse_{ax}"] / results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes])
            for k in (1, 2, 3, 4)}
 worst = max(results[(k, "Shape-NODE")][f"rmse_{ax}"] for k in (1, 2, 3, 4) for ax in axes)
@@ -373,12 +358,3 @@ assert speedup[3] >= 5.0, f"3 segments: the Shape-NODE is only {speedup[3]:.1f}x
 assert all(results[(k, "Shape-NODE")]["mean_dist"] < results[(k, "plain NODE")]["mean_dist"] for k in (1, 2, 3, 4))
 assert runs["prior"][1]["test_metrics"]["mean_dist"] < prior_demo["mean_dist"], "the demonstration run did not beat the prior"
 print("targets met; largest RMSE", round(worst, 3), "mm")
-""")
-
-nb = nbf.v4.new_notebook()
-nb.cells = cells
-nb.metadata = {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
-               "language_info": {"name": "python"}}
-out = Path(__file__).resolve().parents[1] / "02_shape_node.ipynb"
-nbf.write(nb, out)
-print(f"wrote {out}")

@@ -1,45 +1,49 @@
-"""Writes notebooks/03_control_node.ipynb (cells in source form, outputs stripped)."""
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-from pathlib import Path
+# %% [markdown]
+# # 03 — The Control-NODE: a shape-aware policy trained MPC-style through the Shape-NODE
+#
+# With a Shape-NODE that predicts the robot's shape to a fraction of a millimetre (notebook 02),
+# the policy can be trained entirely *through the model*: no robot, no trajectories, only random
+# targets. This notebook
+#
+# 1. states the policy, an augmented neural ODE in time, and the paper's MPC-fashion loss (eq. 13);
+# 2. trains it on random targets only: the paper's 10k iterations in a full run (to `build/full/models/`,
+#    beside the shipped policy `data/models/control_node_3seg.pt`, which the same seed and code made
+#    with `python -m tdcr_lib train control_node`; `RETRAIN = True` overwrites the shipped file), 200
+#    iterations under `TDCR_FAST=1`; both training curves are plotted;
+# 3. runs the **shipped** policy in closed loop on the **truth robot** (`SimRobot`: the
+#    tendon-mechanics model, with measurement noise), not on the Shape-NODE, on the paper's four
+#    trajectories, none of which it has seen: **Table II** in the *paper regime* (the paper's
+#    quasi-static robot) and the tracking figure;
+# 4. puts the strongest classical controllers in the same loop: damped-least-squares Jacobian
+#    control on the prior and on the Shape-NODE, with and without reference feedforward, a
+#    variant that compensates the actuation, and the paper's open-loop baseline, each gain tuned
+#    on a trajectory that is not evaluated;
+# 5. repeats it all in the **lab regime**, the main benchmark: servos that lag and have a speed limit,
+#    tendon backlash, a camera frame one period old, lost frames, a calibrated camera; with a
+#    sweep over three speeds, an ablation that switches on one effect at a time, and marker dropout;
+# 6. trains a second policy for the lab rig, the **lab Control-NODE** (`variant="lab"`): it sees the coming
+#    targets, and it is trained MPC-style through the Shape-NODE *and* the rig's known actuation, with what a
+#    lab cannot know randomised; it runs in every lab table beside the classical rows, with an ablation of its
+#    recipe and an unknown payload of 0-20 g.
+#
+# Regenerate: `python -m tdcr_lib reproduce --only 03`.
 
-import nbformat as nbf
-
-cells = []
-md = lambda s: cells.append(nbf.v4.new_markdown_cell(s.strip()))  # noqa: E731
-code = lambda s: cells.append(nbf.v4.new_code_cell(s.strip()))  # noqa: E731
-
-md(r"""
-# 03 — The Control-NODE: a shape-aware policy trained MPC-style through the Shape-NODE
-
-With a Shape-NODE that predicts the robot's shape to a fraction of a millimetre (notebook 02),
-the policy can be trained entirely *through the model*: no robot, no trajectories, only random
-targets. This notebook
-
-1. states the policy, an augmented neural ODE in time, and the paper's MPC-fashion loss (eq. 13);
-2. trains it on random targets only: the paper's 10k iterations in a full run (to `build/full/models/`,
-   beside the shipped policy `data/models/control_node_3seg.pt`, which the same seed and code made
-   with `python -m tdcr_lib train control_node`; `RETRAIN = True` overwrites the shipped file), 200
-   iterations under `TDCR_FAST=1`; both training curves are plotted;
-3. runs the **shipped** policy in closed loop on the **truth robot** (`SimRobot`: the
-   tendon-mechanics model, with measurement noise), not on the Shape-NODE, on the paper's four
-   trajectories, none of which it has seen: **Table II** in the *paper regime* (the paper's
-   quasi-static robot) and the tracking figure;
-4. puts the strongest classical controllers in the same loop: damped-least-squares Jacobian
-   control on the prior and on the Shape-NODE, with and without reference feedforward, a
-   variant that compensates the actuation, and the paper's open-loop baseline, each gain tuned
-   on a trajectory that is not evaluated;
-5. repeats it all in the **lab regime**, the main benchmark: servos that lag and have a speed limit,
-   tendon backlash, a camera frame one period old, lost frames, a calibrated camera; with a
-   sweep over three speeds, an ablation that switches on one effect at a time, and marker dropout;
-6. trains a second policy for the lab rig, the **lab Control-NODE** (`variant="lab"`): it sees the coming
-   targets, and it is trained MPC-style through the Shape-NODE *and* the rig's known actuation, with what a
-   lab cannot know randomised; it runs in every lab table beside the classical rows, with an ablation of its
-   recipe and an unknown payload of 0-20 g.
-
-Regenerate: `python -m tdcr_lib reproduce --only 03`.
-""")
-
-code(r"""
+# %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
 import time
 
@@ -78,35 +82,33 @@ SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
-""")
 
-md(r"""
-## 1. The policy and its loss
+# %% [markdown]
+# ## 1. The policy and its loss
+#
+# The policy's state is the action $\mathbf q$ plus augmented dimensions $\mathbf z$; one control step
+# is one Euler step of an ODE in time,
+#
+# $$\mathbf q_{k} = \Pi_{\mathcal B}\big(\mathbf q_{k-1} + r\,\mathbf b\odot\tanh(\pi_\theta)_{q}\big),\qquad
+# \mathbf z_k = \tanh(\pi_\theta)_z,\qquad
+# \pi_\theta = \pi_\theta(\mathbf P_{k-1}, \mathbf x_{k-1}, \mathbf g_k, \mathbf g_k - \mathbf x_{k-1}, \mathbf q_{k-1}, \mathbf z_{k-1}),$$
+#
+# with $\mathbf P$ the backbone downsampled to 10 points (from the Shape-NODE), $\mathbf x$ the tip, $\mathbf g_k$
+# the next target, $\mathbf b$ the action bounds, $r = 0.15$ the largest change per step and $\Pi_{\mathcal B}$ the clip
+# to the bounds (the paper's Tanh outputs scaled to the action bounds). The augmented state is one
+# Euler step of the leaky ODE $\dot{\mathbf z} = \tanh(\pi_\theta)_z - \mathbf z$, which keeps it in $[-1, 1]$ over a run of
+# any length (a plain $\dot{\mathbf z} = \tanh(\pi_\theta)_z$ drifts out of the range the 3-step training rollouts
+# visit, and the tracking error then grows along the run). The network is the paper's
+# 256@256 MLP. Training rolls the policy out $M$ steps through the frozen Shape-NODE from random reset
+# actions toward targets made by perturbing the reached tip, with observation noise
+# $\mathcal N(0, 0.33\,\mathrm{mm}^2)$, and minimises eq. 13,
+#
+# $$\sum_{k=1}^{M}\Big(\alpha\|\hat{\mathbf x}_k - \mathbf g_k\|^2 + \beta\|\hat{\mathbf q}_k - \mathbf q_{k-1}\|^2 + \gamma\|\hat{\mathbf P}_k - \mathbf P_{k-1}\|^2\Big) + \lambda\|\hat{\mathbf x}_M - \mathbf g_M\|^2,\qquad (\alpha,\beta,\gamma,\lambda) = (5000, 100, 200, 1000).$$
+#
+# Because the output is an action *rate* driven by the tip error the policy sees, in closed loop it
+# acts on the **measured** tip: a model error appears as a tip error and is corrected on the next step.
 
-The policy's state is the action $\mathbf q$ plus augmented dimensions $\mathbf z$; one control step
-is one Euler step of an ODE in time,
-
-$$\mathbf q_{k} = \Pi_{\mathcal B}\big(\mathbf q_{k-1} + r\,\mathbf b\odot\tanh(\pi_\theta)_{q}\big),\qquad
-\mathbf z_k = \tanh(\pi_\theta)_z,\qquad
-\pi_\theta = \pi_\theta(\mathbf P_{k-1}, \mathbf x_{k-1}, \mathbf g_k, \mathbf g_k - \mathbf x_{k-1}, \mathbf q_{k-1}, \mathbf z_{k-1}),$$
-
-with $\mathbf P$ the backbone downsampled to 10 points (from the Shape-NODE), $\mathbf x$ the tip, $\mathbf g_k$
-the next target, $\mathbf b$ the action bounds, $r = 0.15$ the largest change per step and $\Pi_{\mathcal B}$ the clip
-to the bounds (the paper's Tanh outputs scaled to the action bounds). The augmented state is one
-Euler step of the leaky ODE $\dot{\mathbf z} = \tanh(\pi_\theta)_z - \mathbf z$, which keeps it in $[-1, 1]$ over a run of
-any length (a plain $\dot{\mathbf z} = \tanh(\pi_\theta)_z$ drifts out of the range the 3-step training rollouts
-visit, and the tracking error then grows along the run). The network is the paper's
-256@256 MLP. Training rolls the policy out $M$ steps through the frozen Shape-NODE from random reset
-actions toward targets made by perturbing the reached tip, with observation noise
-$\mathcal N(0, 0.33\,\mathrm{mm}^2)$, and minimises eq. 13,
-
-$$\sum_{k=1}^{M}\Big(\alpha\|\hat{\mathbf x}_k - \mathbf g_k\|^2 + \beta\|\hat{\mathbf q}_k - \mathbf q_{k-1}\|^2 + \gamma\|\hat{\mathbf P}_k - \mathbf P_{k-1}\|^2\Big) + \lambda\|\hat{\mathbf x}_M - \mathbf g_M\|^2,\qquad (\alpha,\beta,\gamma,\lambda) = (5000, 100, 200, 1000).$$
-
-Because the output is an action *rate* driven by the tip error the policy sees, in closed loop it
-acts on the **measured** tip: a model error appears as a tip error and is corrected on the next step.
-""")
-
-code(r"""
+# %%
 shape_node = load_pretrained("shape_node", n_segments=3)
 shipped = pretrained_path("control_node", 3)
 if ITERATIONS:
@@ -137,40 +139,38 @@ ax[0].set_xlabel("iteration"); ax[0].set_ylabel("eq. 13 loss (mean between evalu
 ax[1].set_xlabel("iteration"); ax[1].set_ylabel("validation tip error after M steps (mm)")
 fig.suptitle("Control-NODE training through the Shape-NODE (random targets only)", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_control_training.png", dpi=150); plt.show()
-""")
 
-md(r"""
-## 2. Closed loop on the truth robot: Table II (paper regime)
+# %% [markdown]
+# ## 2. Closed loop on the truth robot: Table II (paper regime)
+#
+# The **shipped** policy (in a full run, the one just trained) drives `SimRobot` in the paper regime
+# (`Regime.paper()`: each command is reached within the 0.5 s period, the tip is measured at once with
+# 0.33 mm noise): every step it receives the measured tip and its current actions, the Shape-NODE's
+# compiled engine estimates the current shape from the actions, and the policy's next action is
+# applied to the truth model. Each trajectory is run `N_RUNS` times with different noise seeds and
+# random start states (actions uniform within 30 % of the bounds); after 10 settling steps toward
+# the first point, every step is scored: per-axis RMSE and STD of the true tip against the reference.
+# The trajectories (circle r = 50 mm, square 60 mm sides, the paper's S-shape, an ellipse 50 x 30 mm)
+# lie in the plane z = 120 mm.
+#
+# **The classical rows, in the same loop** (same start states, same noise seeds). Resolved-rate
+# control on the tip Jacobian $J = \partial \mathbf x/\partial \mathbf q$ of a model, damped least squares
+# $J^+ = J^\top(JJ^\top + \lambda^2 I)^{-1}$ with $\lambda$ = 5 mm, acting on the measured tip $\mathbf x$ and the encoders $\mathbf q$:
+#
+# * feedback: $\mathbf c = \mathbf q + K J^+(\mathbf g_k - \mathbf x)$;
+# * with reference feedforward ("+ ff"): $\mathbf c = \mathbf q + J^+\big((\mathbf g_k - \mathbf g_{k-1}) + K(\mathbf g_{k-1} - \mathbf x)\big)$;
+# * compensated: the feedforward law on the tip predicted over the camera's latency from the encoders'
+#   motion, $\mathbf x_{now} = \mathbf x + J(\mathbf q - \mathbf q_{then})$, its step limited to the servos' speed and divided
+#   by $1 - e^{-\Delta t/\tau}$ to invert a nominal servo lag $\tau$ identified from a step response (section 5);
+# * open loop (the paper's section V baseline): $\mathbf c_k = \mathbf c_{k-1} + J^+(\mathbf g_k - f(\mathbf c_{k-1}))$ on the model's own
+#   tip $f$, never reading the camera.
+#
+# The model is the prior or the Shape-NODE; the gain $K$ of each feedback row is tuned on a helix
+# (radius 30 mm, two turns), which no table evaluates. In the paper regime the compensated law has
+# nothing to compensate (no lag, no latency, no speed limit: it equals "+ ff"), and with $K = 1$ the
+# feedforward law equals plain feedback.
 
-The **shipped** policy (in a full run, the one just trained) drives `SimRobot` in the paper regime
-(`Regime.paper()`: each command is reached within the 0.5 s period, the tip is measured at once with
-0.33 mm noise): every step it receives the measured tip and its current actions, the Shape-NODE's
-compiled engine estimates the current shape from the actions, and the policy's next action is
-applied to the truth model. Each trajectory is run `N_RUNS` times with different noise seeds and
-random start states (actions uniform within 30 % of the bounds); after 10 settling steps toward
-the first point, every step is scored: per-axis RMSE and STD of the true tip against the reference.
-The trajectories (circle r = 50 mm, square 60 mm sides, the paper's S-shape, an ellipse 50 x 30 mm)
-lie in the plane z = 120 mm.
-
-**The classical rows, in the same loop** (same start states, same noise seeds). Resolved-rate
-control on the tip Jacobian $J = \partial \mathbf x/\partial \mathbf q$ of a model, damped least squares
-$J^+ = J^\top(JJ^\top + \lambda^2 I)^{-1}$ with $\lambda$ = 5 mm, acting on the measured tip $\mathbf x$ and the encoders $\mathbf q$:
-
-* feedback: $\mathbf c = \mathbf q + K J^+(\mathbf g_k - \mathbf x)$;
-* with reference feedforward ("+ ff"): $\mathbf c = \mathbf q + J^+\big((\mathbf g_k - \mathbf g_{k-1}) + K(\mathbf g_{k-1} - \mathbf x)\big)$;
-* compensated: the feedforward law on the tip predicted over the camera's latency from the encoders'
-  motion, $\mathbf x_{now} = \mathbf x + J(\mathbf q - \mathbf q_{then})$, its step limited to the servos' speed and divided
-  by $1 - e^{-\Delta t/\tau}$ to invert a nominal servo lag $\tau$ identified from a step response (section 5);
-* open loop (the paper's section V baseline): $\mathbf c_k = \mathbf c_{k-1} + J^+(\mathbf g_k - f(\mathbf c_{k-1}))$ on the model's own
-  tip $f$, never reading the camera.
-
-The model is the prior or the Shape-NODE; the gain $K$ of each feedback row is tuned on a helix
-(radius 30 mm, two turns), which no table evaluates. In the paper regime the compensated law has
-nothing to compensate (no lag, no latency, no speed limit: it equals "+ ff"), and with $K = 1$ the
-feedforward law equals plain feedback.
-""")
-
-code(r"""
+# %%
 policy = load_pretrained("control_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()
 names = study.TRAJECTORY_NAMES
@@ -210,16 +210,14 @@ compare_paper = study.write_table(
     extra={"regime": "paper", "points": N_POINTS})
 display(Markdown("**Every controller, paper regime** (RMSE per axis mean ± std over runs; the best mean in bold)\n\n"
                  + compare_paper))
-""")
 
-md(r"""
-## 3. The tracking figure
+# %% [markdown]
+# ## 3. The tracking figure
+#
+# One run per trajectory: the reference as red dots, the robot's backbone every few steps coloured
+# by time, the tip's path in black (paper Fig. 4).
 
-One run per trajectory: the reference as red dots, the robot's backbone every few steps coloured
-by time, the tip's path in black (paper Fig. 4).
-""")
-
-code(r"""
+# %%
 fig = plt.figure(figsize=(13, 3.9))
 for i, n in enumerate(names):
     ax = fig.add_subplot(1, 4, i + 1, projection="3d")
@@ -239,32 +237,30 @@ for i, n in enumerate(names):
 fig.suptitle("Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
              fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_traj.png", dpi=150); plt.show()
-""")
 
-md(r"""
-## 4. The lab regime: what a real rig adds
+# %% [markdown]
+# ## 4. The lab regime: what a real rig adds
+#
+# In the paper regime every command is reached before the next measurement, and the measurement is
+# instantaneous: any feedback law then passes the 0.33 mm noise straight through, and the table above
+# cannot tell controllers apart. A lab's rig is different (`Regime.lab()`, per 0.1 s control period,
+# per actuator channel $i$):
+#
+# * **servos** that lag and have a speed limit: $q_{k+1} = q_k + \mathrm{clip}\big((1 - e^{-\Delta t/\tau})(c_k - q_k),\ \pm v_i\Delta t\big)$,
+#   $\tau$ = 0.15 s, $v$ = 10 mm/s per tendon and 20 mm/s per extension, $q$ what the encoders read;
+# * **backlash** on each tendon, a play operator of dead band $b$ = 0.2 mm between the encoder and the tendon:
+#   after a reversal the motor turns $b$ before the tendon moves;
+# * **latency**: the tip the controller receives was measured one period (100 ms) earlier;
+# * **lost frames**: 2 % of frames give no tip (the loop then holds its last command);
+# * **calibration**: the camera model comes from a chessboard and a rigid fit of jig poses, not from the
+#   renderer; on `SimRobot`, which has no camera, that is a fixed rigid error of the reported tip of the
+#   size notebook 05 measures on the twin.
+#
+# A controller may know $\Delta t$, the speed limits and the latency (a datasheet, one measurement); it never reads
+# $\tau$, $b$ or the payload. What a lab does to learn its lag is a step response on the encoders, below with
+# `identify_servo_lag`, the same code a lab runs on its robot.
 
-In the paper regime every command is reached before the next measurement, and the measurement is
-instantaneous: any feedback law then passes the 0.33 mm noise straight through, and the table above
-cannot tell controllers apart. A lab's rig is different (`Regime.lab()`, per 0.1 s control period,
-per actuator channel $i$):
-
-* **servos** that lag and have a speed limit: $q_{k+1} = q_k + \mathrm{clip}\big((1 - e^{-\Delta t/\tau})(c_k - q_k),\ \pm v_i\Delta t\big)$,
-  $\tau$ = 0.15 s, $v$ = 10 mm/s per tendon and 20 mm/s per extension, $q$ what the encoders read;
-* **backlash** on each tendon, a play operator of dead band $b$ = 0.2 mm between the encoder and the tendon:
-  after a reversal the motor turns $b$ before the tendon moves;
-* **latency**: the tip the controller receives was measured one period (100 ms) earlier;
-* **lost frames**: 2 % of frames give no tip (the loop then holds its last command);
-* **calibration**: the camera model comes from a chessboard and a rigid fit of jig poses, not from the
-  renderer; on `SimRobot`, which has no camera, that is a fixed rigid error of the reported tip of the
-  size notebook 05 measures on the twin.
-
-A controller may know $\Delta t$, the speed limits and the latency (a datasheet, one measurement); it never reads
-$\tau$, $b$ or the payload. What a lab does to learn its lag is a step response on the encoders, below with
-`identify_servo_lag`, the same code a lab runs on its robot.
-""")
-
-code(r"""
+# %%
 lab = Regime.lab()
 display(Markdown(markdown_table(["field", "paper", "lab"], [[k, str(v), str(lab.to_dict()[k])]
                                                             for k, v in paper.to_dict().items()])))
@@ -297,49 +293,47 @@ ax[1].set_xlabel("time (s)"); ax[1].set_ylabel("tendon displacement (mm)"); ax[1
 ax[1].set_title("(b) a tendon driven back and forth: lag and the 0.2 mm dead band at reversals", fontsize=8)
 fig.tight_layout(); fig.savefig(FIG / "fig_lab_actuation.png", dpi=140); plt.show()
 assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, the servo's is {lab.servo_tau} s"
-""")
 
-md(r"""
-## 5. A policy for the lab rig: the lab Control-NODE
+# %% [markdown]
+# ## 5. A policy for the lab rig: the lab Control-NODE
+#
+# The paper's policy sees one target and is trained through a plant that moves instantly. A learned policy's
+# real edge over a one-step Jacobian law is that it can *plan*: see the coming targets, know that its motors
+# lag and its camera is late, and act ahead of time. The lab Control-NODE (`ControlNODEConfig(variant="lab")`,
+# `tdcr_lib.control_lab`) is the same augmented neural ODE in time (the paper's 256@256 MLP, a leaky augmented
+# state $\mathbf z$), given what a lab rig has:
+#
+# $$\mathbf c_k = \Pi_{\mathcal B}\big(\mathbf q_k + r\,\mathbf b\odot\tanh(\pi_\theta)_q\big),\qquad
+# \pi_\theta = \pi_\theta\Big(\mathbf P(\mathbf q_k),\ f(\mathbf q_k),\ \mathbf e_k,\ s_k,\ \{\mathbf g_{k+j} - \hat{\mathbf x}_k\}_{j<M},\
+# \{J^+_{\text{prior}}(\mathbf q_k)(\mathbf g_{k+j} - \hat{\mathbf x}_k)\}_{j<M},\ \mathbf q_k,\ \mathbf c_{k-1} - \mathbf q_k,\ \mathbf z_k\Big)$$
+#
+# * $\mathbf P(\mathbf q_k)$, $f(\mathbf q_k)$: the Shape-NODE's backbone and tip at the **fresh encoders** (the camera is late, the encoders are not);
+# * $\mathbf e_k = \mathbf x^{\text{meas}} - f(\mathbf q_{k-L})$: the model's bias, the late frame paired with the encoders *of its own time*
+#   ($L$ = 1 period, the rig's known latency), held over lost frames; $s_k$ = 1 when this period's frame arrived;
+# * $\hat{\mathbf x}_k = f(\mathbf q_k) + \mathbf e_k$, the best estimate of the tip now, and the **preview**: the next $M$ = 5 targets relative to it;
+# * the damped-least-squares step of the kinematic prior toward each preview target (5 mm damping): the direction in action
+#   space, which the network would otherwise have to learn as an inverse of the whole workspace;
+# * the pending command $\mathbf c_{k-1} - \mathbf q_k$ (the servos still move toward it).
+#
+# **Training** (eq. 13 through the frozen Shape-NODE) runs *episodes*: 128 robots each follow a smooth reachable target curve
+# (the Shape-NODE's tips along random action curves, 5-70 mm/s, 30 % with corners) for 12 s after holding its first point, and
+# every iteration continues every episode by 8 periods (truncated back-propagation through time), so the policy trains on the
+# states its own long runs reach. Between command and tip sits the lab's **known** actuation (the servo law with the datasheet
+# speed limits and the identified lag, the one-period-old frame) and what a lab **cannot know**, drawn per episode and never an
+# input: the true lag (0.67-1.33 x the identified 0.15 s), tendon backlash (0-0.4 mm), a tip offset standing for payload,
+# calibration and model error (0-15 mm of sag, 2 mm sideways, drifting), 0.33 mm noise and 5 % lost frames. The loss per period:
+#
+# $$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$
+#
+# with $\mathbf x_k$ the *true* tip after the period and $w_k$ = 0.1 while an episode holds its first point (40-60 periods: the
+# approach from a random start, whose error of centimetres would otherwise drown the tracking), 1 from the first period of the
+# motion on, as the tables score it; $\gamma$ is a tenth of the paper's because at the lab's tip
+# speeds the paper's weight holds the robot back. Validation: 128 held-out episodes in closed loop through the same plant; the
+# best weights are kept. Shipped: `data/models/control_node_lab_3seg.pt`, made by
+# `python -m tdcr_lib train control_node --variant lab`; here it is trained again (`LAB_ITERATIONS`, to `build/` unless
+# `RETRAIN_LAB`).
 
-The paper's policy sees one target and is trained through a plant that moves instantly. A learned policy's
-real edge over a one-step Jacobian law is that it can *plan*: see the coming targets, know that its motors
-lag and its camera is late, and act ahead of time. The lab Control-NODE (`ControlNODEConfig(variant="lab")`,
-`tdcr_lib.control_lab`) is the same augmented neural ODE in time (the paper's 256@256 MLP, a leaky augmented
-state $\mathbf z$), given what a lab rig has:
-
-$$\mathbf c_k = \Pi_{\mathcal B}\big(\mathbf q_k + r\,\mathbf b\odot\tanh(\pi_\theta)_q\big),\qquad
-\pi_\theta = \pi_\theta\Big(\mathbf P(\mathbf q_k),\ f(\mathbf q_k),\ \mathbf e_k,\ s_k,\ \{\mathbf g_{k+j} - \hat{\mathbf x}_k\}_{j<M},\
-\{J^+_{\text{prior}}(\mathbf q_k)(\mathbf g_{k+j} - \hat{\mathbf x}_k)\}_{j<M},\ \mathbf q_k,\ \mathbf c_{k-1} - \mathbf q_k,\ \mathbf z_k\Big)$$
-
-* $\mathbf P(\mathbf q_k)$, $f(\mathbf q_k)$: the Shape-NODE's backbone and tip at the **fresh encoders** (the camera is late, the encoders are not);
-* $\mathbf e_k = \mathbf x^{\text{meas}} - f(\mathbf q_{k-L})$: the model's bias, the late frame paired with the encoders *of its own time*
-  ($L$ = 1 period, the rig's known latency), held over lost frames; $s_k$ = 1 when this period's frame arrived;
-* $\hat{\mathbf x}_k = f(\mathbf q_k) + \mathbf e_k$, the best estimate of the tip now, and the **preview**: the next $M$ = 5 targets relative to it;
-* the damped-least-squares step of the kinematic prior toward each preview target (5 mm damping): the direction in action
-  space, which the network would otherwise have to learn as an inverse of the whole workspace;
-* the pending command $\mathbf c_{k-1} - \mathbf q_k$ (the servos still move toward it).
-
-**Training** (eq. 13 through the frozen Shape-NODE) runs *episodes*: 128 robots each follow a smooth reachable target curve
-(the Shape-NODE's tips along random action curves, 5-70 mm/s, 30 % with corners) for 12 s after holding its first point, and
-every iteration continues every episode by 8 periods (truncated back-propagation through time), so the policy trains on the
-states its own long runs reach. Between command and tip sits the lab's **known** actuation (the servo law with the datasheet
-speed limits and the identified lag, the one-period-old frame) and what a lab **cannot know**, drawn per episode and never an
-input: the true lag (0.67-1.33 x the identified 0.15 s), tendon backlash (0-0.4 mm), a tip offset standing for payload,
-calibration and model error (0-15 mm of sag, 2 mm sideways, drifting), 0.33 mm noise and 5 % lost frames. The loss per period:
-
-$$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$
-
-with $\mathbf x_k$ the *true* tip after the period and $w_k$ = 0.1 while an episode holds its first point (40-60 periods: the
-approach from a random start, whose error of centimetres would otherwise drown the tracking), 1 from the first period of the
-motion on, as the tables score it; $\gamma$ is a tenth of the paper's because at the lab's tip
-speeds the paper's weight holds the robot back. Validation: 128 held-out episodes in closed loop through the same plant; the
-best weights are kept. Shipped: `data/models/control_node_lab_3seg.pt`, made by
-`python -m tdcr_lib train control_node --variant lab`; here it is trained again (`LAB_ITERATIONS`, to `build/` unless
-`RETRAIN_LAB`).
-""")
-
-code(r"""
+# %%
 shipped_lab = pretrained_path("control_node", 3, "lab")
 if LAB_ITERATIONS:
     lab_cfg = LabTrainConfig(iterations=LAB_ITERATIONS, seed=SEED, **(dict(eval_every=20, n_pool=256, n_val=16) if FAST else {}))
@@ -368,18 +362,16 @@ ax[1].set_ylim(0, 3.0)
 fig.suptitle("Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
              "(validation: held-out closed-loop episodes)", fontsize=8)
 fig.tight_layout(); fig.savefig(FIG / "fig_lab_policy_training.png", dpi=150); plt.show()
-""")
 
-md(r"""
-## 6. Table II in the lab regime (the headline: 10 s period)
+# %% [markdown]
+# ## 6. Table II in the lab regime (the headline: 10 s period)
+#
+# The same trajectories sampled at 10 Hz over a 10 s period (100 points; the circle's tip at 31 mm/s),
+# the same controllers, each gain tuned again on the helix at the same speed. The paper's Control-NODE is
+# the shipped policy as it is, trained through a plant that moves instantly; the lab Control-NODE is the
+# policy of section 5.
 
-The same trajectories sampled at 10 Hz over a 10 s period (100 points; the circle's tip at 31 mm/s),
-the same controllers, each gain tuned again on the helix at the same speed. The paper's Control-NODE is
-the shipped policy as it is, trained through a plant that moves instantly; the lab Control-NODE is the
-policy of section 5.
-""")
-
-code(r"""
+# %%
 lab_refs = study.trajectories_at(LAB_PERIOD, lab.dt)
 tune_ref = tr.helix(int(round(LAB_PERIOD / lab.dt)))
 gains_lab, tuning_lab = study.tune_classical(spec, shape_node, tune_ref, sim(lab), regime=lab, servo_tau=tau_nom,
@@ -396,18 +388,16 @@ table2_lab = study.write_table(ev_lab, FIG / "table_trajectory_tracking_lab",
                                paper=study.PAPER_TABLE2, extra={"regime": "lab", "period_s": LAB_PERIOD})
 display(Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; the best mean in bold; the paper's "
                  "row is its quasi-static simulator)\n\n" + table2_lab))
-""")
 
-md(r"""
-### Error over time
+# %% [markdown]
+# ### Error over time
+#
+# The circle at the 10 s period, run 0: the Euclidean tip error along the run of both Control-NODEs, the
+# best uncompensated law, the compensated law and open loop. The uncompensated law trails the reference
+# (the servo lag plus the old frame; its worst moment is the start, when the reference begins to move);
+# the compensated law removes part of that; open loop, blind to the lagging servos, trails furthest.
 
-The circle at the 10 s period, run 0: the Euclidean tip error along the run of both Control-NODEs, the
-best uncompensated law, the compensated law and open loop. The uncompensated law trails the reference
-(the servo lag plus the old frame; its worst moment is the start, when the reference begins to move);
-the compensated law removes part of that; open loop, blind to the lagging servos, trails furthest.
-""")
-
-code(r"""
+# %%
 fig, ax = plt.subplots(figsize=(9, 3.2))
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
 for c, col in zip(("Control-NODE", "Control-NODE (lab)", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
@@ -420,16 +410,14 @@ ax.set_xlabel("time (s)"); ax.set_ylabel("tip error (mm)"); ax.set_yscale("log")
 ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 ax.set_title(f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_lab_error.png", dpi=140); plt.show()
-""")
 
-md(r"""
-### The speed sweep
+# %% [markdown]
+# ### The speed sweep
+#
+# The same controllers (gains as tuned at 10 s) at periods of 20, 10 and 5 s (200, 100 and 50 samples;
+# the circle's tip at 16, 31 and 63 mm/s).
 
-The same controllers (gains as tuned at 10 s) at periods of 20, 10 and 5 s (200, 100 and 50 samples;
-the circle's tip at 16, 31 and 63 mm/s).
-""")
-
-code(r"""
+# %%
 sweep = {}
 for period in SWEEP_PERIODS:
     refs = {n: r for n, r in study.trajectories_at(period, lab.dt).items() if n in SWEEP_TRAJ}
@@ -458,20 +446,18 @@ for a, lab_y in zip(ax, ("mean RMSE over axes (mm)", "max tip error (mm)")):
 ax[0].legend(fontsize=6)
 fig.suptitle("Lab regime: error against speed (faster to the right)", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_speed_sweep.png", dpi=140); plt.show()
-""")
 
-md(r"""
-### What each effect costs: the ablation
+# %% [markdown]
+# ### What each effect costs: the ablation
+#
+# The best classical controller of the 10 s table and the best uncompensated one, with one lab effect
+# switched on at a time (the 10 Hz loop and the 0.33 mm noise always on), then all of them. The servo lag
+# is identified again on each variant of the rig (a lab identifies the rig it has: no lag, no lag to
+# invert); the gains stay as tuned on the full rig, and a gain tuned on one rig need not suit another:
+# on a one-period-old measurement the plain law $x_{k+1} = x_k + K(g - x_{k-1})$ has the characteristic roots of
+# $z^2 - z + K$, of modulus $\sqrt K$, so without the servo lag that damps it, it is stable only for $K < 1$.
 
-The best classical controller of the 10 s table and the best uncompensated one, with one lab effect
-switched on at a time (the 10 Hz loop and the 0.33 mm noise always on), then all of them. The servo lag
-is identified again on each variant of the rig (a lab identifies the rig it has: no lag, no lag to
-invert); the gains stay as tuned on the full rig, and a gain tuned on one rig need not suit another:
-on a one-period-old measurement the plain law $x_{k+1} = x_k + K(g - x_{k-1})$ has the characteristic roots of
-$z^2 - z + K$, of modulus $\sqrt K$, so without the servo lag that damps it, it is stable only for $K < 1$.
-""")
-
-code(r"""
+# %%
 classical_lab = [c for c in rows_lab if c in study.CLASSICAL]
 best_classical = min(classical_lab, key=ev_lab.mean_over_trajectories)
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
@@ -493,16 +479,14 @@ abl_md = markdown_table(["effect switched on"] + [f"{h}, {c}" for c in abl_cols 
 display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm)\n\n" + abl_md))
 (FIG / "table_lab_ablation.md").write_text(f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period "
                                            f"({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n" + abl_md)
-""")
 
-md(r"""
-### Marker dropout
+# %% [markdown]
+# ### Marker dropout
+#
+# The best controller of the 10 s table with 30 % of frames lost at random (the loop holds its last
+# command on a lost frame), against the same runs with the lab's 2 %.
 
-The best controller of the 10 s table with 30 % of frames lost at random (the loop holds its last
-command on a lost frame), against the same runs with the lab's 2 %.
-""")
-
-code(r"""
+# %%
 best_lab = min(rows_lab, key=ev_lab.mean_over_trajectories)
 drop = study.evaluate({best_lab: rows_lab[best_lab]}, lab_refs, sim(lab.replace(frame_loss=0.3)), spec=spec,
                       n_runs=N_RUNS, seed=SEED, progress=False)
@@ -510,20 +494,18 @@ drop_ratio = drop.mean_over_trajectories(best_lab) / ev_lab.mean_over_trajectori
 held = np.mean([r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(best_lab, t).results])
 print(f"{best_lab}: mean RMSE {ev_lab.mean_over_trajectories(best_lab):.3f} mm with 2 % lost frames, "
       f"{drop.mean_over_trajectories(best_lab):.3f} mm with 30 % ({held:.0%} of steps held): ratio {drop_ratio:.2f}")
-""")
 
-md(r"""
-## 7. The lab policy: what each ingredient is worth, and an unknown payload
+# %% [markdown]
+# ## 7. The lab policy: what each ingredient is worth, and an unknown payload
+#
+# **Ablation of the recipe.** Each row is a policy trained by the same code with one ingredient removed
+# (`python -m tdcr_lib train control_node --variant lab --ablation NAME`), at a reduced budget (the
+# iterations in the table), beside the full recipe at that same budget (`none`) and the shipped policy;
+# all in the lab regime at the 10 s period, on the runs of the sweep's trajectories. A policy trained on
+# the quasi-static plant is still run with the rig's latency known (it pairs each frame with the encoders
+# of its time), so the row isolates what training through the actuation adds.
 
-**Ablation of the recipe.** Each row is a policy trained by the same code with one ingredient removed
-(`python -m tdcr_lib train control_node --variant lab --ablation NAME`), at a reduced budget (the
-iterations in the table), beside the full recipe at that same budget (`none`) and the shipped policy;
-all in the lab regime at the 10 s period, on the runs of the sweep's trajectories. A policy trained on
-the quasi-static plant is still run with the rig's latency known (it pairs each frame with the encoders
-of its time), so the row isolates what training through the actuation adds.
-""")
-
-code(r"""
+# %%
 abl_policies = {}
 for name in ("none", *ABLATIONS):
     p = load_pretrained("control_node", n_segments=3, variant=f"lab_{name}")
@@ -545,15 +527,13 @@ display(Markdown(f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s p
 (FIG / "table_lab_policy_ablation.md").write_text(
     f"# Ablation of the lab Control-NODE's recipe ({LAB_PERIOD:.0f} s period; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n"
     + recipe_md + "\n" + "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items()) + "\n")
-""")
 
-md(r"""
-**An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g hung
-on the tip of the lab-regime robot. No controller is told: the Shape-NODE was trained without payload, and
-20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it.
-""")
+# %% [markdown]
+# **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g hung
+# on the tip of the lab-regime robot. No controller is told: the Shape-NODE was trained without payload, and
+# 20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it.
 
-code(r"""
+# %%
 helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
 payload_rows = {"Control-NODE (lab)": lab_policy, study.COMPENSATED: rows_lab[study.COMPENSATED],
                 best_uncomp: rows_lab[best_uncomp]}
@@ -579,19 +559,17 @@ ax.set_xlabel("payload on the tip (g), unknown to every controller"); ax.set_yla
 ax.set_ylim(bottom=0); ax.legend(fontsize=7)
 ax.set_title(f"Helix in the lab regime ({LAB_PERIOD:.0f} s period) with an unknown payload", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_lab_payload.png", dpi=140); plt.show()
-""")
 
-md(r"""
-## 8. Results and the targets
+# %% [markdown]
+# ## 8. Results and the targets
+#
+# Checked on the shipped policies: every Control-NODE cell of Table II (paper regime) at or below the
+# paper's; the lab regime separates the controllers (the best classical controller measurably worse than
+# in the paper regime, open loop clearly worst); 30 % marker dropout costs the best controller less than
+# a factor of 2; and the lab Control-NODE's targets, each printed as met or **not met** with its numbers.
+# The text below is written from the numbers.
 
-Checked on the shipped policies: every Control-NODE cell of Table II (paper regime) at or below the
-paper's; the lab regime separates the controllers (the best classical controller measurably worse than
-in the paper regime, open loop clearly worst); 30 % marker dropout costs the best controller less than
-a factor of 2; and the lab Control-NODE's targets, each printed as met or **not met** with its numbers.
-The text below is written from the numbers.
-""")
-
-code(r"""
+# %%
 meta = policy.checkpoint_metadata
 worst = max(results[n][f"rmse_{a}"] for n in names for a in axes)
 classical_paper = [c for c in rows_paper if c in study.CLASSICAL]
@@ -752,12 +730,3 @@ for row in recipe_rows[1:len(ABLATIONS) + 1]:
     assert row[1] > full_recipe, (row, full_recipe)
 print(f"targets met; paper-regime largest Control-NODE RMSE {worst:.3f} mm; best classical lab/paper "
       f"{cl_lab / cl_paper:.2f}x; open loop {open_lab:.3f} mm; dropout ratio {drop_ratio:.2f}")
-""")
-
-nb = nbf.v4.new_notebook()
-nb.cells = cells
-nb.metadata = {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
-               "language_info": {"name": "python"}}
-out = Path(__file__).resolve().parents[1] / "03_control_node.ipynb"
-nbf.write(nb, out)
-print(f"wrote {out}")

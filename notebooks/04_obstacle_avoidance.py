@@ -1,38 +1,42 @@
-"""Writes notebooks/04_obstacle_avoidance.ipynb (cells in source form, outputs stripped)."""
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-from pathlib import Path
+# %% [markdown]
+# # 04 — Obstacle avoidance: whole-body clearance a policy can learn, beside a classical whole-body baseline
+#
+# A tip-only controller cannot know that its middle segment is about to hit something; a shape-aware
+# one can. The paper shows this with a three-segment robot following a circle and a square near a
+# static obstacle (its figure "obs"), after adding a binary term to eq. 13 and training a new policy.
+# This notebook
+#
+# 1. puts obstacles into the robot's world (`tdcr_lib.obstacles`: spheres and vertical posts, the body's
+#    radius in `RobotSpec.body_radius`) and scores every run by the **true** body's clearance;
+# 2. shows that the paper's term, `100 * torch.lt(||o - p(S)||^2, 0.01)`, cannot teach anything: its
+#    gradient is exactly zero, and a policy trained with it keeps colliding;
+# 3. replaces it by a differentiable **clearance term** (a soft hinge on every backbone point's
+#    clearance) and trains the obstacle Control-NODE with it, MPC-style through the frozen Shape-NODE and
+#    the lab actuation, with the obstacle given as an input, so one policy serves every scenario;
+# 4. puts a classical whole-body baseline in the same loop: the compensated Jacobian with a null-space term
+#    that pushes the Shape-NODE's backbone away from the obstacles;
+# 5. runs the paper's four scenarios in the lab regime (the main benchmark) and in the paper regime, 5 runs
+#    each, then obstacle positions no policy was evaluated on, and a reference that runs through the
+#    obstacle.
+#
+# Regenerate: `python -m tdcr_lib reproduce --only 04`.
 
-import nbformat as nbf
-
-cells = []
-md = lambda s: cells.append(nbf.v4.new_markdown_cell(s.strip()))  # noqa: E731
-code = lambda s: cells.append(nbf.v4.new_code_cell(s.strip()))  # noqa: E731
-
-md(r"""
-# 04 — Obstacle avoidance: whole-body clearance a policy can learn, beside a classical whole-body baseline
-
-A tip-only controller cannot know that its middle segment is about to hit something; a shape-aware
-one can. The paper shows this with a three-segment robot following a circle and a square near a
-static obstacle (its figure "obs"), after adding a binary term to eq. 13 and training a new policy.
-This notebook
-
-1. puts obstacles into the robot's world (`tdcr_lib.obstacles`: spheres and vertical posts, the body's
-   radius in `RobotSpec.body_radius`) and scores every run by the **true** body's clearance;
-2. shows that the paper's term, `100 * torch.lt(||o - p(S)||^2, 0.01)`, cannot teach anything: its
-   gradient is exactly zero, and a policy trained with it keeps colliding;
-3. replaces it by a differentiable **clearance term** (a soft hinge on every backbone point's
-   clearance) and trains the obstacle Control-NODE with it, MPC-style through the frozen Shape-NODE and
-   the lab actuation, with the obstacle given as an input, so one policy serves every scenario;
-4. puts a classical whole-body baseline in the same loop: the compensated Jacobian with a null-space term
-   that pushes the Shape-NODE's backbone away from the obstacles;
-5. runs the paper's four scenarios in the lab regime (the main benchmark) and in the paper regime, 5 runs
-   each, then obstacle positions no policy was evaluated on, and a reference that runs through the
-   obstacle.
-
-Regenerate: `python -m tdcr_lib reproduce --only 04`.
-""")
-
-code(r"""
+# %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
 import time
 
@@ -62,32 +66,30 @@ SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
-""")
 
-md(r"""
-## 1. Obstacles, the body and its clearance
+# %% [markdown]
+# ## 1. Obstacles, the body and its clearance
+#
+# The robot's body is its backbone $\mathbf p(s)$ thickened by the spacer disks, radius
+# $r_b$ = `spec.body_radius` (9 mm; the tendons run at $d$ = 7.5 mm). For an obstacle with signed distance
+# function $\phi$ (negative inside) the **clearance** of backbone point $i$ is
+#
+# $$c_i = \phi(\mathbf p_i) - r_b, \qquad
+# \phi_{sphere}(\mathbf p) = \lVert \mathbf p - \mathbf o\rVert - r, \qquad
+# \phi_{post}(\mathbf p) = \big\lVert \max\big((d_r, d_z), 0\big)\big\rVert + \min\big(\max(d_r, d_z), 0\big),$$
+#
+# with $d_r = \lVert \mathbf p_{xy} - \mathbf o_{xy}\rVert - r$ and $d_z = \max(z_{min} - z, z - z_{max})$ for a vertical
+# post. $c_i < 0$ is a collision. The truth model does not collide (the body passes through, as a
+# simulator without contact does), so `track()` reports, from the **true** shape at every step, the least
+# clearance over all backbone points (`min_clearance`, mm) and the number of steps below zero
+# (`collisions`), and it flags a run that *starts* in collision instead of scoring it silently.
+#
+# The paper gives no obstacle positions. Our four scenarios follow its figure's captions, each obstacle
+# placed where the body of an obstacle-free controller passes (read from runs of the lab Control-NODE and
+# the compensated Jacobian at the lab regime's 10 s period), at least 25 mm from the reference, so the tip
+# can follow the reference while the body has to make room.
 
-The robot's body is its backbone $\mathbf p(s)$ thickened by the spacer disks, radius
-$r_b$ = `spec.body_radius` (9 mm; the tendons run at $d$ = 7.5 mm). For an obstacle with signed distance
-function $\phi$ (negative inside) the **clearance** of backbone point $i$ is
-
-$$c_i = \phi(\mathbf p_i) - r_b, \qquad
-\phi_{sphere}(\mathbf p) = \lVert \mathbf p - \mathbf o\rVert - r, \qquad
-\phi_{post}(\mathbf p) = \big\lVert \max\big((d_r, d_z), 0\big)\big\rVert + \min\big(\max(d_r, d_z), 0\big),$$
-
-with $d_r = \lVert \mathbf p_{xy} - \mathbf o_{xy}\rVert - r$ and $d_z = \max(z_{min} - z, z - z_{max})$ for a vertical
-post. $c_i < 0$ is a collision. The truth model does not collide (the body passes through, as a
-simulator without contact does), so `track()` reports, from the **true** shape at every step, the least
-clearance over all backbone points (`min_clearance`, mm) and the number of steps below zero
-(`collisions`), and it flags a run that *starts* in collision instead of scoring it silently.
-
-The paper gives no obstacle positions. Our four scenarios follow its figure's captions, each obstacle
-placed where the body of an obstacle-free controller passes (read from runs of the lab Control-NODE and
-the compensated Jacobian at the lab regime's 10 s period), at least 25 mm from the reference, so the tip
-can follow the reference while the body has to make room.
-""")
-
-code(r"""
+# %%
 shape_node = load_pretrained("shape_node", n_segments=3)
 engine = shape_node.inference_engine()
 lab, paper = Regime.lab(), Regime.paper()
@@ -101,20 +103,19 @@ for name, (traj, obst) in SCEN.items():
 
 def sim(regime, obstacles=()):
     return lambda batch, seed: SimRobot(spec, regime=regime, batch=batch, seed=seed, obstacles=obstacles)
-""")
 
-md(r"""
-## 2. The paper's term is inert
 
-The paper adds $100\cdot\mathbb 1\big[\lVert\mathbf o - \hat{\mathbf p}(S)\rVert^2 < 0.01\big]$ (`torch.lt`) to eq. 13. A comparison
-is a step function of the shape: its derivative is zero wherever it exists, and `torch.lt` returns a
-tensor cut off from the graph, so adding it to the loss changes **no gradient at all**; a policy trained
-with it learns only from the tracking terms. (As written it also fires within 10 cm of the obstacle's
-centre, $\lVert\cdot\rVert^2 < 0.01$ m$^2$, not the 1 cm the text says; the public code compares a distance with
-0.01.) Below: the policy's gradient from each term on one batch of bodies near an obstacle.
-""")
+# %% [markdown]
+# ## 2. The paper's term is inert
+#
+# The paper adds $100\cdot\mathbb 1\big[\lVert\mathbf o - \hat{\mathbf p}(S)\rVert^2 < 0.01\big]$ (`torch.lt`) to eq. 13. A comparison
+# is a step function of the shape: its derivative is zero wherever it exists, and `torch.lt` returns a
+# tensor cut off from the graph, so adding it to the loss changes **no gradient at all**; a policy trained
+# with it learns only from the tracking terms. (As written it also fires within 10 cm of the obstacle's
+# centre, $\lVert\cdot\rVert^2 < 0.01$ m$^2$, not the 1 cm the text says; the public code compares a distance with
+# 0.01.) Below: the policy's gradient from each term on one batch of bodies near an obstacle.
 
-code(r"""
+# %%
 probe = load_pretrained("control_node", n_segments=3, variant="obstacle")
 q = (torch.rand(64, 9, generator=torch.Generator().manual_seed(SEED), dtype=shape_node.dtype) * 2 - 1) * 0.3 \
     * probe.bounds
@@ -131,35 +132,33 @@ print(f"paper term {float(paper_term):.2f} (it fires), attached to the graph: {p
 g_hinge = torch.autograd.grad(hinge, params)
 print(f"gradient norm: paper term 0 (no graph), clearance term {float(torch.cat([g.flatten() for g in g_hinge]).norm()):.3g}")
 assert paper_term > 0 and paper_term.grad_fn is None
-""")
 
-md(r"""
-## 3. The clearance term and the obstacle Control-NODE
+# %% [markdown]
+# ## 3. The clearance term and the obstacle Control-NODE
+#
+# Ours is a soft hinge on every backbone point of the true body after each period,
+#
+# $$L_{clear} = w_{c}\sum_i s\,\mathrm{softplus}\!\Big(\frac{m - c_i}{s}\Big),\qquad w_c = 30,\ m = 10\text{ mm},\ s = 2\text{ mm},$$
+#
+# zero far away, a slope of $w_c$ per metre of intrusion into the margin $m$ (5 mm of target plus 5 mm for
+# what the model cannot see), added to the lab loss of notebook 03 (tip, command change and shape change).
+# The policy (`ControlNODEConfig(variant="obstacle")`) sees everything the lab policy sees and, for each of
+# its 10 body points, the clearance from the nearest obstacle and the unit direction away from it (the
+# points from the Shape-NODE at the encoders, moved by the measured tip bias along the body). The
+# obstacle enters as geometry relative to the body, so one policy serves spheres and posts anywhere in its
+# training region: each training episode (75 %) gets one obstacle placed on the body that generated its
+# target curve, at 25-85 % of its length, shifted sideways by up to its radius plus the body radius,
+# spheres of 6-14 mm and posts of 5-10 mm radius, never within 10 mm of the reference; and 15 % of the
+# obstacles sit *on* the reference instead, where no tip can both track and keep clear, so that the
+# policy learns that clearance comes first (a first version trained without them tracked straight through
+# such an obstacle, section 9). The weights start
+# from the shipped lab policy, widened by zero columns, so at iteration 0 it *is* the lab policy. The
+# paper-term policy is trained the same way with the paper's term in place of ours.
+#
+# `python -m tdcr_lib train control_node --variant obstacle [--term paper]` writes the shipped files; here a
+# training run of `OBST_ITERATIONS` goes to `build/` and the shipped policies are evaluated.
 
-Ours is a soft hinge on every backbone point of the true body after each period,
-
-$$L_{clear} = w_{c}\sum_i s\,\mathrm{softplus}\!\Big(\frac{m - c_i}{s}\Big),\qquad w_c = 30,\ m = 10\text{ mm},\ s = 2\text{ mm},$$
-
-zero far away, a slope of $w_c$ per metre of intrusion into the margin $m$ (5 mm of target plus 5 mm for
-what the model cannot see), added to the lab loss of notebook 03 (tip, command change and shape change).
-The policy (`ControlNODEConfig(variant="obstacle")`) sees everything the lab policy sees and, for each of
-its 10 body points, the clearance from the nearest obstacle and the unit direction away from it (the
-points from the Shape-NODE at the encoders, moved by the measured tip bias along the body). The
-obstacle enters as geometry relative to the body, so one policy serves spheres and posts anywhere in its
-training region: each training episode (75 %) gets one obstacle placed on the body that generated its
-target curve, at 25-85 % of its length, shifted sideways by up to its radius plus the body radius,
-spheres of 6-14 mm and posts of 5-10 mm radius, never within 10 mm of the reference; and 15 % of the
-obstacles sit *on* the reference instead, where no tip can both track and keep clear, so that the
-policy learns that clearance comes first (a first version trained without them tracked straight through
-such an obstacle, section 9). The weights start
-from the shipped lab policy, widened by zero columns, so at iteration 0 it *is* the lab policy. The
-paper-term policy is trained the same way with the paper's term in place of ours.
-
-`python -m tdcr_lib train control_node --variant obstacle [--term paper]` writes the shipped files; here a
-training run of `OBST_ITERATIONS` goes to `build/` and the shipped policies are evaluated.
-""")
-
-code(r"""
+# %%
 shipped = {t: load_pretrained("control_node", n_segments=3, variant=v)
            for t, v in (("hinge", "obstacle"), ("paper", "obstacle_paper"))}
 if OBST_ITERATIONS:
@@ -185,24 +184,22 @@ for t, p in shipped.items():
     m = p.checkpoint_metadata
     print(f"{t}: {m['train_config']['iterations']} iterations, {m['metrics']['seconds_total'] / 60:.1f} min, "
           f"commit {m['git_commit'][:12]}")
-""")
 
-md(r"""
-## 4. The classical whole-body baseline
+# %% [markdown]
+# ## 4. The classical whole-body baseline
+#
+# Redundancy resolution, the standard approach for continuum robots: the compensated Jacobian law of
+# notebook 03 for the tip, plus the gradient of a repulsive potential on the Shape-NODE's backbone
+# points projected into the tip Jacobian's null space, so it bends the body without moving the tip (to
+# first order):
+#
+# $$\mathbf c = \mathbf q + \Delta\mathbf q_{tip} + (I - J^+J)\big(-k_o \nabla_{\mathbf q} U\big),\qquad
+# U(\mathbf q) = \sum_i \tfrac12 \max(0, d_0 - c_i(\mathbf q))^2,\ d_0 = 15\text{ mm}.$$
+#
+# Its tip gain is tuned on the helix as in notebook 03, its null-space gain $k_o$ on a scenario no table
+# evaluates: the helix with a sphere put on the obstacle-free controller's body half-way along it.
 
-Redundancy resolution, the standard approach for continuum robots: the compensated Jacobian law of
-notebook 03 for the tip, plus the gradient of a repulsive potential on the Shape-NODE's backbone
-points projected into the tip Jacobian's null space, so it bends the body without moving the tip (to
-first order):
-
-$$\mathbf c = \mathbf q + \Delta\mathbf q_{tip} + (I - J^+J)\big(-k_o \nabla_{\mathbf q} U\big),\qquad
-U(\mathbf q) = \sum_i \tfrac12 \max(0, d_0 - c_i(\mathbf q))^2,\ d_0 = 15\text{ mm}.$$
-
-Its tip gain is tuned on the helix as in notebook 03, its null-space gain $k_o$ on a scenario no table
-evaluates: the helix with a sphere put on the obstacle-free controller's body half-way along it.
-""")
-
-code(r"""
+# %%
 tau_lab = identify_servo_lag(SimRobot(spec, regime=lab))["tau"]
 helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
 GAINS = (0.85, 1.0) if FAST else study.GAINS
@@ -220,19 +217,18 @@ display(Markdown(f"tip gain K = {tip_gain:g} (helix); tuning obstacle {tune_obst
                  "| k_o | mean RMSE | min clearance | collision steps |\n|---|---|---|---|\n"
                  + "\n".join(f"| {'**%g**' % g if g == k_o else '%g' % g} | {c.mean_rmse:.3f} | {c.min_clearance:.1f} | "
                              f"{c.collisions} |" for g, c in tune_cells.items())))
-""")
 
-md(r"""
-## 5. The four scenarios, lab regime
 
-Rows: (a) the lab Control-NODE of notebook 03, which knows nothing of obstacles; (b) the policy trained
-with the paper's term; (c) the obstacle Control-NODE (ours); (d) the compensated Jacobian with null-space
-avoidance; and the compensated Jacobian without it. Truth robot, the lab regime (10 Hz, lagging servos,
-backlash, a one-period-old frame, lost frames, the calibrated camera), 5 runs from random starts, the
-reference at the 10 s period; scored after 5 s of settling.
-""")
+# %% [markdown]
+# ## 5. The four scenarios, lab regime
+#
+# Rows: (a) the lab Control-NODE of notebook 03, which knows nothing of obstacles; (b) the policy trained
+# with the paper's term; (c) the obstacle Control-NODE (ours); (d) the compensated Jacobian with null-space
+# avoidance; and the compensated Jacobian without it. Truth robot, the lab regime (10 Hz, lagging servos,
+# backlash, a one-period-old frame, lost frames, the calibrated camera), 5 runs from random starts, the
+# reference at the 10 s period; scored after 5 s of settling.
 
-code(r"""
+# %%
 def policy(variant, regime):
     p = load_pretrained("control_node", n_segments=3, variant=variant)
     p.shape_model, p.latency = engine, regime.latency
@@ -263,13 +259,12 @@ study.obstacle_csv(ev_lab, FIG / "table_obstacles_lab.csv", regime="lab", runs=N
 display(Markdown(table_lab))
 for ev in ev_lab.values():
     assert all(ev.cell(c, ev.trajectories[0]).start_collisions == 0 for c in ev.controllers)  # no run starts inside
-""")
 
-md(r"""
-## 6. The figure: backbone over time (the paper's layout), and clearance over time
-""")
 
-code(r"""
+# %% [markdown]
+# ## 6. The figure: backbone over time (the paper's layout), and clearance over time
+
+# %%
 def draw_obstacle(ax, o, color="tab:green"):
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
     if isinstance(o, Sphere):
@@ -312,15 +307,13 @@ ax[0].set_ylabel("least body clearance (mm)")
 fig.legend(*ax[0].get_legend_handles_labels(), loc="center right", fontsize=8)
 fig.suptitle("Clearance over time, run 1 of each scenario (below 0: collision; dashed: the 5 mm target)", fontsize=10)
 fig.tight_layout(rect=(0, 0, 0.96, 1)); fig.savefig(FIG / "fig_obstacle_clearance.png", dpi=110); plt.show()
-""")
 
-md(r"""
-The digital twin draws the obstacles in its camera image (notebook 05's scene): below, scenario (a)'s
-sphere seen by the camera above the robot, with the clearance policy's body half-way round the circle
-and the marker the tracker detects on the tip.
-""")
+# %% [markdown]
+# The digital twin draws the obstacles in its camera image (notebook 05's scene): below, scenario (a)'s
+# sphere seen by the camera above the robot, with the clearance policy's body half-way round the circle
+# and the marker the tracker detects on the tip.
 
-code(r"""
+# %%
 from tdcr_lib.sim import TwinRobot
 
 traj_a, obst_a = SCEN["circle_above"]
@@ -332,18 +325,16 @@ fig, ax = plt.subplots(figsize=(5.5, 4.2))
 ax.imshow(frame[..., ::-1]); ax.set_axis_off()  # the camera's BGR frame, shown as RGB
 ax.set_title(f"twin camera, scenario (a): tip {'detected' if seen.tip is not None else 'not detected'}", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_camera.png", dpi=100); plt.show()
-""")
 
-md(r"""
-## 7. The paper regime
+# %% [markdown]
+# ## 7. The paper regime
+#
+# The same scenarios and rows on the paper's quasi-static robot (no lag, no latency; 200 samples per
+# period); the lab-trained policies are told its latency (none). Notebook 03 shows that the lab policy does
+# not transfer well to this regime (it expects servos that lag); the numbers below say how that carries
+# over to the obstacle policies.
 
-The same scenarios and rows on the paper's quasi-static robot (no lag, no latency; 200 samples per
-period); the lab-trained policies are told its latency (none). Notebook 03 shows that the lab policy does
-not transfer well to this regime (it expects servos that lag); the numbers below say how that carries
-over to the obstacle policies.
-""")
-
-code(r"""
+# %%
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
 paper_gain, _ = study.tune_gain(lambda g: study.classical_controller(study.COMPENSATED, spec, shape_node, gain=g,
                                                                        regime=paper, servo_tau=tau_paper),
@@ -361,17 +352,15 @@ table_paper = study.obstacle_table(ev_paper)
 (FIG / "table_obstacles_paper.md").write_text(f"# Obstacle avoidance, paper regime ({N_RUNS} runs; mm)\n\n" + table_paper)
 study.obstacle_csv(ev_paper, FIG / "table_obstacles_paper.csv", regime="paper", runs=N_RUNS)
 display(Markdown(table_paper))
-""")
 
-md(r"""
-## 8. Obstacle positions no table used
+# %% [markdown]
+# ## 8. Obstacle positions no table used
+#
+# Each scenario's obstacle turned about the robot's axis by up to ±25° and lifted by up to ±8 mm (seeded
+# draws; inside the training region: on the body's path, off the reference), lab regime, the clearance
+# policy beside the null-space Jacobian and the obstacle-free lab policy.
 
-Each scenario's obstacle turned about the robot's axis by up to ±25° and lifted by up to ±8 mm (seeded
-draws; inside the training region: on the body's path, off the reference), lab regime, the clearance
-policy beside the null-space Jacobian and the obstacle-free lab policy.
-""")
-
-code(r"""
+# %%
 rng = np.random.default_rng(SEED + 4)
 ev_moved = {}
 for name, (traj, obst) in SCEN.items():
@@ -387,18 +376,16 @@ table_moved = study.obstacle_table(ev_moved, names=names_moved)
 (FIG / "table_obstacles_moved.md").write_text(f"# Obstacle avoidance at unseen positions, lab regime ({N_RUNS} runs; mm)\n\n"
                                               + table_moved)
 display(Markdown(table_moved))
-""")
 
-md(r"""
-## 9. A reference that runs through the obstacle
+# %% [markdown]
+# ## 9. A reference that runs through the obstacle
+#
+# The circle with a sphere (8 mm) sitting on it: no controller can both track and keep clear. A tip
+# controller follows the reference into the obstacle; the clearance policy, trained with 15 % of its
+# obstacles on the reference, should give up tracking for clearance; the null-space term acts only in the
+# tip's null space and cannot. The printed numbers say what each did.
 
-The circle with a sphere (8 mm) sitting on it: no controller can both track and keep clear. A tip
-controller follows the reference into the obstacle; the clearance policy, trained with 15 % of its
-obstacles on the reference, should give up tracking for clearance; the null-space term acts only in the
-tip's null space and cannot. The printed numbers say what each did.
-""")
-
-code(r"""
+# %%
 on_path = (Sphere((0.05 * np.cos(np.pi / 3), 0.05 * np.sin(np.pi / 3), tr.DEFAULT_HEIGHT), 0.008),)
 thru = {}
 r = rows(lab, tau_lab, tip_gain)
@@ -418,13 +405,12 @@ for a in ax:
     a.set_xlabel("time (s)"); a.grid(alpha=0.3); a.legend(fontsize=8)
 fig.suptitle("Circle through an 8 mm sphere on the reference, lab regime, one run", fontsize=10)
 fig.tight_layout(); fig.savefig(FIG / "fig_obstacle_through.png", dpi=110); plt.show()
-""")
 
-md(r"""
-## 10. Targets
-""")
 
-code(r"""
+# %% [markdown]
+# ## 10. Targets
+
+# %%
 def cells(evs, c):
     return [(n, ev.cell(c, ev.trajectories[0])) for n, ev in evs.items()]
 
@@ -485,15 +471,13 @@ lines.append(f"* paper regime: the null-space Jacobian wins every scenario on tr
 wins_md = "**Which approach wins where** (lab regime unless said; clearance policy vs null-space Jacobian)\n\n" \
     + "\n".join(lines)
 display(Markdown(wins_md))
-""")
 
-md(r"""
-What the tables say, in numbers, is written into `figures/results.md` by the next cell (and summarised
-in the README); where the clearance policy loses to the null-space Jacobian, or misses a target, the
-targets table above says so.
-""")
+# %% [markdown]
+# What the tables say, in numbers, is written into `figures/results.md` by the next cell (and summarised
+# in the README); where the clearance policy loses to the null-space Jacobian, or misses a target, the
+# targets table above says so.
 
-code(r"""
+# %%
 section = f'''## Obstacle avoidance (notebook 04)
 
 **Lab regime** ({LAB_PERIOD:.0f} s period, truth robot, {N_RUNS} runs per scenario; the obstacle-free lab policy
@@ -523,12 +507,3 @@ assert sum(cl.collisions for _, cl in cells(ev_lab, C)) < sum(cl.collisions for 
     "the clearance policy collides no less than the obstacle-free one"
 assert sum(v > 0 for v in free_coll.values()) >= 3, "the scenarios must make the obstacle-free policy collide"
 print("assertions passed")
-""")
-
-nb = nbf.v4.new_notebook()
-nb.cells = cells
-nb.metadata = {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
-               "language_info": {"name": "python"}}
-out = Path(__file__).resolve().parents[1] / "04_obstacle_avoidance.ipynb"
-nbf.write(nb, out)
-print(f"wrote {out}")

@@ -1,49 +1,53 @@
-"""Writes notebooks/05_real_robot.ipynb (cells in source form, outputs stripped)."""
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-from pathlib import Path
+# %% [markdown]
+# # 05 — The real robot: camera, ArUco tip tracking, motors, safety, and the twin
+#
+# The paper's real-robot experiments (§IV) close the loop through a camera: an ArUco marker on the
+# tip, a Logitech webcam at the base, tendon motors. This notebook runs the same experiments with the
+# **same code path** a lab uses on its robot,
+#
+#     motors <- SafetyLayer <- policy <- tip <- ArucoTracker <- camera frame
+#
+# on one of two back-ends, chosen by `BACKEND`:
+#
+# * `"twin"` (default): `tdcr_lib.sim.TwinRobot`, a headless PyBullet scene whose body is the truth
+#   model (with the unknown payload) and whose measurement is the **rendered** 640x480 camera frame;
+#   the vision pipeline runs for real on every step;
+# * `"hardware"`: `tdcr_lib.hardware.connect(CONFIG)`, the lab robot named in a JSON config
+#   (serial port, camera, calibration files; see the README's "Run it on your robot").
+#
+# It shows
+#
+# 1. the camera model and the tracker (pinhole projection, `solvePnP` with `SOLVEPNP_IPPE_SQUARE`, the
+#    marker-to-tip offset, the camera-to-base transform), a frame with the detected marker, and the
+#    tracker's accuracy across the workspace;
+# 2. the safety layer at work (clamps, rate limit, a lost marker held and then stopped);
+# 3. the camera **calibrated as a lab calibrates it** (chessboard intrinsics, a rigid fit on jig poses) and
+#    the tip error the calibration leaves;
+# 4. **Table III** in both regimes: the shipped Control-NODE and every classical controller of notebook 03
+#    tracking the trajectories with the camera in the loop, in the paper regime (the paper's quasi-static
+#    robot, exact camera) and the lab regime (lagging servos, backlash, an old frame, lost frames, the
+#    calibrated camera), where the lab Control-NODE of notebook 03 runs beside them;
+# 5. the **payload helix**: 0-20 g on the tip, not told to the controller;
+# 6. the loop rate (render, detect, policy, apply).
+#
+# Regenerate: `python -m tdcr_lib reproduce --only 05`.
 
-import nbformat as nbf
-
-cells = []
-md = lambda s: cells.append(nbf.v4.new_markdown_cell(s.strip()))  # noqa: E731
-code = lambda s: cells.append(nbf.v4.new_code_cell(s.strip()))  # noqa: E731
-
-md(r"""
-# 05 — The real robot: camera, ArUco tip tracking, motors, safety, and the twin
-
-The paper's real-robot experiments (§IV) close the loop through a camera: an ArUco marker on the
-tip, a Logitech webcam at the base, tendon motors. This notebook runs the same experiments with the
-**same code path** a lab uses on its robot,
-
-    motors <- SafetyLayer <- policy <- tip <- ArucoTracker <- camera frame
-
-on one of two back-ends, chosen by `BACKEND`:
-
-* `"twin"` (default): `tdcr_lib.sim.TwinRobot`, a headless PyBullet scene whose body is the truth
-  model (with the unknown payload) and whose measurement is the **rendered** 640x480 camera frame;
-  the vision pipeline runs for real on every step;
-* `"hardware"`: `tdcr_lib.hardware.connect(CONFIG)`, the lab robot named in a JSON config
-  (serial port, camera, calibration files; see the README's "Run it on your robot").
-
-It shows
-
-1. the camera model and the tracker (pinhole projection, `solvePnP` with `SOLVEPNP_IPPE_SQUARE`, the
-   marker-to-tip offset, the camera-to-base transform), a frame with the detected marker, and the
-   tracker's accuracy across the workspace;
-2. the safety layer at work (clamps, rate limit, a lost marker held and then stopped);
-3. the camera **calibrated as a lab calibrates it** (chessboard intrinsics, a rigid fit on jig poses) and
-   the tip error the calibration leaves;
-4. **Table III** in both regimes: the shipped Control-NODE and every classical controller of notebook 03
-   tracking the trajectories with the camera in the loop, in the paper regime (the paper's quasi-static
-   robot, exact camera) and the lab regime (lagging servos, backlash, an old frame, lost frames, the
-   calibrated camera), where the lab Control-NODE of notebook 03 runs beside them;
-5. the **payload helix**: 0-20 g on the tip, not told to the controller;
-6. the loop rate (render, detect, policy, apply).
-
-Regenerate: `python -m tdcr_lib reproduce --only 05`.
-""")
-
-code(r"""
+# %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
 import time
 
@@ -92,44 +96,43 @@ def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
     if BACKEND == "twin":
         return SafetyLayer(TwinRobot(spec, payload=payload, seed=seed, regime=regime, calibration=calibration))
     return ROBOT
-""")
 
-md(r"""
-## 1. From pixels to the tip
 
-The camera is a pinhole with intrinsics $K$ (focal lengths $f_x, f_y$, principal point $c_x, c_y$) and
-distortion $d$ (`CameraIntrinsics`, from `calibrate_chessboard` on a real camera). A marker corner
-$\mathbf X_i$ in the marker frame lands at pixel
+# %% [markdown]
+# ## 1. From pixels to the tip
+#
+# The camera is a pinhole with intrinsics $K$ (focal lengths $f_x, f_y$, principal point $c_x, c_y$) and
+# distortion $d$ (`CameraIntrinsics`, from `calibrate_chessboard` on a real camera). A marker corner
+# $\mathbf X_i$ in the marker frame lands at pixel
+#
+# $$\lambda_i\,(u_i, v_i, 1)^\top = K\,(R_{cm}\mathbf X_i + \mathbf t_{cm}),\qquad
+# \mathbf X_i \in \{(\mp\tfrac{s}{2}, \pm\tfrac{s}{2}, 0)\},$$
+#
+# and `cv2.solvePnP(..., SOLVEPNP_IPPE_SQUARE)` inverts that for the marker pose $(R_{cm}, \mathbf t_{cm})$ from
+# the four detected corners. Each marker has a fixed pose $(R_{tm}, \mathbf t_{tm})$ on the tip, so the tip lies at
+# $\mathbf o = -R_{tm}^\top \mathbf t_{tm}$ in the marker frame, and the camera's pose in the base frame $(R_{bc}, \mathbf t_{bc})$
+# maps it into the robot's frame: $\mathbf p_{tip} = R_{bc}(R_{cm}\mathbf o + \mathbf t_{cm}) + \mathbf t_{bc}$.
+#
+# One flat marker is not enough for this robot: the policy tilts the tip far enough that the marker is seen
+# more than 55 degrees off its normal, where the pose of a 20 mm marker becomes unreliable (2-9 mm errors), and
+# then turns it away altogether. The tip therefore carries a closed **cube of six markers** (20 mm markers on a
+# 28 mm cube centred on the tip, `cube_markers`): from any direction one face is within 54.7 degrees of the line
+# of sight. A lone face is trusted up to 55 degrees; where two or three faces are in view, one `solvePnP` over
+# all their corners (8-12 points, not coplanar) gives the pose without the single-marker tilt ambiguity.
+#
+# Depth comes from the marker's apparent size, so the corners must be right to a small fraction of a
+# pixel: 0.2 px on a 50 px marker at 0.25 m is a 1 mm depth error. `ArucoTracker` therefore refines each
+# side of the marker as a line through many sub-pixel edge points (the mid-level crossing of the intensity
+# profile across the edge) and intersects the lines; OpenCV's `cornerSubPix`, built for chessboard
+# saddles, pulls these L-shaped corners about 0.2 px inward.
+#
+# In the twin the camera (640x480, f = 600 px, a Logitech C920-class webcam) sits on a mast of the base frame
+# 0.36 m above the base, looking down the robot's axis (the paper's camera is "at the base"; any pose works, the
+# tracker is given the transform). Frames are rendered by PyBullet's CPU renderer, blurred by a 0.7 px Gaussian
+# lens and given 2 grey levels of sensor noise; the principal point is where the renderer puts it
+# (`TwinScene.render_intrinsics`: a pixel-convention detail worth a millimetre of depth).
 
-$$\lambda_i\,(u_i, v_i, 1)^\top = K\,(R_{cm}\mathbf X_i + \mathbf t_{cm}),\qquad
-\mathbf X_i \in \{(\mp\tfrac{s}{2}, \pm\tfrac{s}{2}, 0)\},$$
-
-and `cv2.solvePnP(..., SOLVEPNP_IPPE_SQUARE)` inverts that for the marker pose $(R_{cm}, \mathbf t_{cm})$ from
-the four detected corners. Each marker has a fixed pose $(R_{tm}, \mathbf t_{tm})$ on the tip, so the tip lies at
-$\mathbf o = -R_{tm}^\top \mathbf t_{tm}$ in the marker frame, and the camera's pose in the base frame $(R_{bc}, \mathbf t_{bc})$
-maps it into the robot's frame: $\mathbf p_{tip} = R_{bc}(R_{cm}\mathbf o + \mathbf t_{cm}) + \mathbf t_{bc}$.
-
-One flat marker is not enough for this robot: the policy tilts the tip far enough that the marker is seen
-more than 55 degrees off its normal, where the pose of a 20 mm marker becomes unreliable (2-9 mm errors), and
-then turns it away altogether. The tip therefore carries a closed **cube of six markers** (20 mm markers on a
-28 mm cube centred on the tip, `cube_markers`): from any direction one face is within 54.7 degrees of the line
-of sight. A lone face is trusted up to 55 degrees; where two or three faces are in view, one `solvePnP` over
-all their corners (8-12 points, not coplanar) gives the pose without the single-marker tilt ambiguity.
-
-Depth comes from the marker's apparent size, so the corners must be right to a small fraction of a
-pixel: 0.2 px on a 50 px marker at 0.25 m is a 1 mm depth error. `ArucoTracker` therefore refines each
-side of the marker as a line through many sub-pixel edge points (the mid-level crossing of the intensity
-profile across the edge) and intersects the lines; OpenCV's `cornerSubPix`, built for chessboard
-saddles, pulls these L-shaped corners about 0.2 px inward.
-
-In the twin the camera (640x480, f = 600 px, a Logitech C920-class webcam) sits on a mast of the base frame
-0.36 m above the base, looking down the robot's axis (the paper's camera is "at the base"; any pose works, the
-tracker is given the transform). Frames are rendered by PyBullet's CPU renderer, blurred by a 0.7 px Gaussian
-lens and given 2 grey levels of sensor noise; the principal point is where the renderer puts it
-(`TwinScene.render_intrinsics`: a pixel-convention detail worth a millimetre of depth).
-""")
-
-code(r"""
+# %%
 if BACKEND == "twin":
     twin = TwinRobot(spec, seed=SEED)
     bounds = np.asarray(spec.action_bounds)
@@ -166,19 +169,17 @@ if BACKEND == "twin":
     ax[1].scatter(tilts, dist, s=6); ax[1].set_xlabel("tip tilt from vertical (deg)"); ax[1].set_ylabel("error (mm)")
     fig.suptitle("ArucoTracker on rendered frames against the true tip", fontsize=9)
     fig.tight_layout(); fig.savefig(FIG / "fig_tracker_accuracy.png", dpi=130); plt.show()
-""")
 
-md(r"""
-## 2. The safety layer
+# %% [markdown]
+# ## 2. The safety layer
+#
+# Every robot here is a `SafetyLayer(robot)`: actions outside the bounds are clamped and reported, no
+# action moves more than 20 % of its bound in one step, NaN or wrongly shaped actions are refused (the
+# robot stopped first), and while the marker is not seen the layer holds the last actions whatever the
+# policy asks; after `lost_timeout` (1 s) it stops the robot and raises `MarkerLostError`. Below: a
+# command far out of bounds, then a card in front of the camera.
 
-Every robot here is a `SafetyLayer(robot)`: actions outside the bounds are clamped and reported, no
-action moves more than 20 % of its bound in one step, NaN or wrongly shaped actions are refused (the
-robot stopped first), and while the marker is not seen the layer holds the last actions whatever the
-policy asks; after `lost_timeout` (1 s) it stops the robot and raises `MarkerLostError`. Below: a
-command far out of bounds, then a card in front of the camera.
-""")
-
-code(r"""
+# %%
 if BACKEND == "twin":
     safe = make_robot(seed=SEED)
     safe.reset()
@@ -194,22 +195,20 @@ if BACKEND == "twin":
     safe.robot.scene.occlude(False)
     safe.close()
     display(Markdown(markdown_table(["t (s)", "event", "detail"], [[e.time, e.kind, e.detail] for e in safe.events])))
-""")
 
-md(r"""
-## 3. Calibrating the camera as a lab does
+# %% [markdown]
+# ## 3. Calibrating the camera as a lab does
+#
+# So far the tracker was handed the renderer's exact camera. A lab has no such thing: it calibrates.
+# In the lab regime the twin does what the README's "Calibration" section asks of a lab
+# (`calibrate_twin`): 15 views of a printed chessboard (9 x 6 inner corners, 15 mm squares) held in front
+# of the camera give the intrinsics and distortion (`calibrate_chessboard`, OpenCV's `calibrateCamera`);
+# the tip pinned at 12 known positions (a jig), tracked in the camera frame with those intrinsics, gives
+# the camera-to-base transform (`fit_rigid_transform`, Kabsch). What the calibration leaves is measured
+# on 20 further poses, tracked once with the calibrated and once with the exact camera model. The size of
+# that error, a rigid map of the tip, is what `SimRobot` applies in `Regime.lab()` (it has no camera).
 
-So far the tracker was handed the renderer's exact camera. A lab has no such thing: it calibrates.
-In the lab regime the twin does what the README's "Calibration" section asks of a lab
-(`calibrate_twin`): 15 views of a printed chessboard (9 x 6 inner corners, 15 mm squares) held in front
-of the camera give the intrinsics and distortion (`calibrate_chessboard`, OpenCV's `calibrateCamera`);
-the tip pinned at 12 known positions (a jig), tracked in the camera frame with those intrinsics, gives
-the camera-to-base transform (`fit_rigid_transform`, Kabsch). What the calibration leaves is measured
-on 20 further poses, tracked once with the calibrated and once with the exact camera model. The size of
-that error, a rigid map of the tip, is what `SimRobot` applies in `Regime.lab()` (it has no camera).
-""")
-
-code(r"""
+# %%
 CALIB = None
 if BACKEND == "twin":
     t0 = time.perf_counter()
@@ -245,24 +244,22 @@ if BACKEND == "twin":
     fig.tight_layout(); fig.savefig(FIG / "fig_calibration.png", dpi=110); plt.show()
 else:
     print("hardware: the tracker uses the lab's calibration files named in", CONFIG)
-""")
 
-md(r"""
-## 4. Table III: trajectory tracking with the camera in the loop, in both regimes
+# %% [markdown]
+# ## 4. Table III: trajectory tracking with the camera in the loop, in both regimes
+#
+# Every controller of notebook 03's tables drives the twin, which measures the tip only from the
+# rendered frame through `ArucoTracker` and the safety layer. The classical gains are tuned as in notebook
+# 03 (on the simulated robot of each regime, on a helix no table evaluates); the compensated controller's
+# servo lag is identified from a step response on the robot itself. Each trajectory runs `N_RUNS` times
+# (camera-noise seeds and random start states, shared by every row); the error is the **true** tip against
+# the reference (on hardware: the tracked tip).
+#
+# * **paper regime**: each command reached within the period, the exact camera, 200 points per period;
+# * **lab regime**: 10 Hz, lagging and speed-limited servos, backlash, the frame one period old, 2 % lost
+#   frames, the **calibrated** camera of section 3; the 10 s period (100 points).
 
-Every controller of notebook 03's tables drives the twin, which measures the tip only from the
-rendered frame through `ArucoTracker` and the safety layer. The classical gains are tuned as in notebook
-03 (on the simulated robot of each regime, on a helix no table evaluates); the compensated controller's
-servo lag is identified from a step response on the robot itself. Each trajectory runs `N_RUNS` times
-(camera-noise seeds and random start states, shared by every row); the error is the **true** tip against
-the reference (on hardware: the tracked tip).
-
-* **paper regime**: each command reached within the period, the exact camera, 200 points per period;
-* **lab regime**: 10 Hz, lagging and speed-limited servos, backlash, the frame one period old, 2 % lost
-  frames, the **calibrated** camera of section 3; the 10 s period (100 points).
-""")
-
-code(r"""
+# %%
 import logging
 
 logging.getLogger("tdcr_lib.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
@@ -328,18 +325,16 @@ for i, n in enumerate(results):
 fig.suptitle(f"Control-NODE with the camera in the loop ({BACKEND}, {first} regime): reference red, backbone by time, "
              "tip black", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_real_traj.png", dpi=150); plt.show()
-""")
 
-md(r"""
-## 5. The payload helix
+# %% [markdown]
+# ## 5. The payload helix
+#
+# The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g hung on
+# the tip, in the paper regime. The controller is not told: the Shape-NODE it uses was trained without
+# payload, and only the tracked tip shows the sag, which the closed loop corrects. (On hardware, attach each
+# weight when asked.)
 
-The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g hung on
-the tip, in the paper regime. The controller is not told: the Shape-NODE it uses was trained without
-payload, and only the tracked tip shows the sag, which the closed loop corrects. (On hardware, attach each
-weight when asked.)
-""")
-
-code(r"""
+# %%
 helix = tr.helix(HELIX_POINTS)
 payload_runs = {}
 for g in PAYLOADS_G:
@@ -364,17 +359,15 @@ ax2.bar([str(g) for g in PAYLOADS_G], [rmse[g] for g in PAYLOADS_G], color="tab:
 ax2.set_xlabel("payload on the tip (g)"); ax2.set_ylabel("tip RMSE (mm, Euclidean)")
 fig.suptitle(f"Helix with an unknown payload ({BACKEND}, camera in the loop)", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_real_payload.png", dpi=150); plt.show()
-""")
 
-md(r"""
-## 6. Loop rate, results and the targets
+# %% [markdown]
+# ## 6. Loop rate, results and the targets
+#
+# The loop rate is the whole step (decide, apply, render or grab, detect) over each run's wall time. The
+# lab loop must hold its 10 Hz: under 100 ms a step for every controller (the bench measures the same,
+# `python -m tdcr_lib bench --only twin`).
 
-The loop rate is the whole step (decide, apply, render or grab, detect) over each run's wall time. The
-lab loop must hold its 10 Hz: under 100 ms a step for every controller (the bench measures the same,
-`python -m tdcr_lib bench --only twin`).
-""")
-
-code(r"""
+# %%
 ev_dt = {k: r.dt for k, r in regimes.items()}
 steps = {}
 for k, ev in ev3.items():
@@ -441,12 +434,3 @@ if BACKEND == "twin":
     for t in lab_ev.trajectories:
         assert lab_ev.cell(study.OPEN_LOOP, t).mean_rmse > 1.5 * lab_ev.cell(best_lab, t).mean_rmse, t
 print("targets met")
-""")
-
-nb = nbf.v4.new_notebook()
-nb.cells = cells
-nb.metadata = {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
-               "language_info": {"name": "python"}}
-out = Path(__file__).resolve().parents[1] / "05_real_robot.ipynb"
-nbf.write(nb, out)
-print(f"wrote {out}")
