@@ -454,6 +454,8 @@ def finish_training(policy: ControlNODE, history: dict[str, Any], best: float, b
                     train_config=cfg.to_dict(),
                     extra={"history": history_plain(history), "machine": checkpoint_machine(),
                            "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
+                           "shape_model_sha256": getattr(shape_model, "checkpoint_metadata", {}).get("weights_sha256",
+                                                                                                    "untracked"),
                            "git_commit": commit, **(extra or {})})
 
 

@@ -50,9 +50,9 @@ class ShapeMLPConfig(NetworkConfig):
     """Architecture of :class:`ShapeMLP` (saved in every checkpoint)."""
 
     architecture = "mlp"
-    hidden: tuple[int, ...] = (256, 256, 256)
-    """Hidden widths (LeakyReLU). Three layers of 256: more weights than the Shape-NODE's
-    network (256@256), so that the end-to-end model is not short of capacity."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths (LeakyReLU): the Shape-NODE's 256@256, which here holds more weights
+    (91k against 76k: its output is every point at once)."""
     points_per_segment: int = 11
     """Backbone samples per segment, both ends included (the datasets' layout)."""
     negative_slope: float = 0.01

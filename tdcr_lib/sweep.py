@@ -260,6 +260,18 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
         return False, f"bad job ({type(exc).__name__}: {exc})"
     if not _matches(_plain(cfg.to_dict()), _plain(record.get("train_config", {})), _default_dict(cfg)):
         return False, "trained with another config"
+    if job.needs:  # a policy is stale when the shape model it was trained through has changed since
+        need = Path(models) / f"{job.needs[0]}.pt"
+        try:
+            used = load_checkpoint(need)
+        except CheckpointError:
+            return False, f"the model it trains through ({job.needs[0]}) is missing or invalid"
+        if "shape_model_sha256" in record:
+            same = record["shape_model_sha256"] == used.get("weights_sha256")
+        else:  # recorded before the digest was: the shape model's creation time
+            same = record.get("shape_node") == used.get("created")
+        if not same:
+            return False, f"trained through another version of {job.needs[0]}"
     return True, "done"
 
 
@@ -405,6 +417,15 @@ def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str
         else:
             pending[job.name] = job
             log(f"to train: {job.name} ({why})")
+    grew = True
+    while grew:  # a job whose need is retrained is retrained after it
+        grew = False
+        for job in jobs:
+            if job.name not in pending and any(n in pending for n in job.needs):
+                pending[job.name] = job
+                report.skipped.remove(job.name)
+                log(f"to train: {job.name} (a job it needs is retrained)")
+                grew = True
     ready_blob = lambda name: (models / f"{name}.pt").read_bytes()  # noqa: E731
     t0 = time.perf_counter()
     bar = tqdm(total=len(pending), desc=f"sweep ({backend})", disable=not progress)

@@ -56,7 +56,7 @@ def test_seeded_and_batch_independent(name):
 
 
 def test_mlp_starts_near_the_straight_rod():
-    model = ShapeMLP(SPEC, ShapeMLPConfig(hidden=(32,)), seed=0)
+    model = ShapeMLP(SPEC, ShapeMLPConfig(hidden=(32,)), seed=0)  # one hidden layer
     with torch.no_grad():
         model.layers[-1].weight.zero_()
         model.layers[-1].bias.zero_()

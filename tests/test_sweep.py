@@ -70,3 +70,17 @@ def test_two_jobs_on_a_local_ray_instance(tmp_path):
     assert policy_rec["train_config"]["seed"] == 0
     again = run_sweep([SHAPE, POLICY], models=models, backend="ray", fast=True, progress=False, log=lambda s: None)
     assert again.skipped == [SHAPE.name, POLICY.name] and not again.done
+
+
+def test_a_policy_is_retrained_after_its_shape_model(tmp_path):
+    kw = dict(models=tmp_path / "models", backend="sequential", fast=True, data_cache=tmp_path / "gen",
+              progress=False, log=lambda s: None)
+    first = run_sweep([SHAPE, POLICY], **kw)
+    assert first.done == [SHAPE.name, POLICY.name]
+    changed = Job(SHAPE.name, "shape", {**SHAPE.params, "seed": 1})
+    assert job_is_done(changed, tmp_path / "models", fast=True) == (False, "trained with another config")
+    again = run_sweep([changed, POLICY], **kw)
+    assert again.done == [SHAPE.name, POLICY.name] and not again.skipped
+    assert job_is_done(POLICY, tmp_path / "models", fast=True) == (True, "done")
+    rec = load_checkpoint(tmp_path / "models" / f"{POLICY.name}.pt")
+    assert rec["shape_model_sha256"] == load_checkpoint(tmp_path / "models" / f"{SHAPE.name}.pt")["weights_sha256"]
