@@ -1,4 +1,4 @@
-"""Command line: ``python -m tdcr_lib {reproduce,data,train,sweep,bench,results}``."""
+"""Command line: ``python -m tdcr_lib {reproduce,data,train,sweep,bench,demo,results}``."""
 
 from __future__ import annotations
 
@@ -66,6 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     sw.add_argument("--threads", type=int, default=1, help="torch threads per job (Ray)")
     sw.add_argument("--force", action="store_true", help="retrain jobs that are done")
     sw.add_argument("--models", type=Path, default=None, help="checkpoint folder (default data/models)")
+
+    demo = sub.add_parser("demo", help="make the README's animation (figures/demo.gif) from a twin run")
+    demo.add_argument("--out", type=Path, default=None, help="GIF path (default figures/demo.gif)")
 
     sub.add_parser("results", help="re-assemble results.md from the notebooks' sections")
 
@@ -194,6 +197,13 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(report.summary())
         return 0 if report.ok else 1
+    if args.command == "demo":
+        from .animation import demo_animation
+        from .report import figures_dir
+
+        path = demo_animation(args.out or figures_dir() / "demo.gif")
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+        return 0
     if args.command == "seal":
         from .checkpoint import CheckpointError, seal_checkpoint
 

@@ -88,5 +88,9 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
         run_notebook(path, log=log)
         log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
     results = assemble_results(mode)
+    if not only:  # the README's animation, from a twin run (about 20 s)
+        from .animation import demo_animation
+
+        log(f"demo animation -> {demo_animation(figures_dir() / 'demo.gif')}")
     log(f"all notebooks ran in {time.perf_counter() - start:.1f} s; results: {results}")
     return results

@@ -51,3 +51,14 @@ def test_sections_assemble_in_order(tmp_path, monkeypatch):
 def test_cli_help():
     out = subprocess.run([sys.executable, "-m", "tdcr_lib", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "reproduce" in out.stdout and "bench" in out.stdout
+
+
+def test_demo_animation_is_one_twin_run(tmp_path):
+    from PIL import Image
+
+    from tdcr_lib.animation import demo_animation
+
+    path = demo_animation(tmp_path / "demo.gif", steps=6, every=2)
+    with Image.open(path) as im:
+        assert im.n_frames == 3 and im.size[0] > 2 * im.size[1]
+    assert path.stat().st_size < 2e6

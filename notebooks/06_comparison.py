@@ -1,40 +1,44 @@
-"""Writes notebooks/06_comparison.ipynb (cells in source form, outputs stripped)."""
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-from pathlib import Path
+# %% [markdown]
+# # 06 — The comparison study: end-to-end, recurrent and plain neural ODE models against the Shape-NODE, in and out of distribution, over seeds
+#
+# Section V of the paper compares its closed loop with four alternatives on the square and reports
+# (single runs, mm): closed loop 2.653 ± 1.737, plain neural ODE 3.052 ± 1.078, RNN 4.653 ± 1.836,
+# end-to-end 6.595 ± 2.058, open-loop Jacobian 9.265 ± 1.063. It claims the framework generalises better
+# to unseen data, and gives no protocol and no code for any baseline. This notebook states a protocol,
+# trains every model by the project's own code (`python -m tdcr_lib sweep`), and scores them:
+#
+# 1. **shape models** on the same data, split, loss and budget: the Shape-NODE, the plain neural ODE (no
+#    prior), an end-to-end MLP and a recurrent model (a GRU stepping along the arc length), 3 seeds each,
+#    on the 3- and 4-segment robots;
+# 2. **out of distribution**: (a) every model retrained on the inner 70 % of the action box and scored on
+#    the outer ring; (b) tip payloads of 10 and 20 g (every model trained at 0 g);
+# 3. **policies**: a lab Control-NODE trained MPC-style through each shape model, and the paper's open-loop
+#    `J+ dx_ref` on each, on the truth robot in the lab regime (the main benchmark) and the paper regime,
+#    on the four trajectories and (c) two trajectories no controller met before, beside the strongest
+#    classical baseline (the compensated Jacobian) and the shipped lab policy;
+# 4. where the paper's ordering (closed loop < neural ODE < RNN < end-to-end < open loop) holds here, and
+#    where it does not.
+#
+# Every model is loaded from `data/models/study/` (made by `python -m tdcr_lib sweep`, which runs the
+# trainings through Ray when it is installed); this notebook only scores them. Regenerate the tables:
+# `python -m tdcr_lib reproduce --only 06`; retrain the models: `python -m tdcr_lib sweep`.
 
-import nbformat as nbf
-
-cells = []
-md = lambda s: cells.append(nbf.v4.new_markdown_cell(s.strip()))  # noqa: E731
-code = lambda s: cells.append(nbf.v4.new_code_cell(s.strip()))  # noqa: E731
-
-md(r"""
-# 06 — The comparison study: end-to-end, recurrent and plain neural ODE models against the Shape-NODE, in and out of distribution, over seeds
-
-Section V of the paper compares its closed loop with four alternatives on the square and reports
-(single runs, mm): closed loop 2.653 ± 1.737, plain neural ODE 3.052 ± 1.078, RNN 4.653 ± 1.836,
-end-to-end 6.595 ± 2.058, open-loop Jacobian 9.265 ± 1.063. It claims the framework generalises better
-to unseen data, and gives no protocol and no code for any baseline. This notebook states a protocol,
-trains every model by the project's own code (`python -m tdcr_lib sweep`), and scores them:
-
-1. **shape models** on the same data, split, loss and budget: the Shape-NODE, the plain neural ODE (no
-   prior), an end-to-end MLP and a recurrent model (a GRU stepping along the arc length), 3 seeds each,
-   on the 3- and 4-segment robots;
-2. **out of distribution**: (a) every model retrained on the inner 70 % of the action box and scored on
-   the outer ring; (b) tip payloads of 10 and 20 g (every model trained at 0 g);
-3. **policies**: a lab Control-NODE trained MPC-style through each shape model, and the paper's open-loop
-   `J+ dx_ref` on each, on the truth robot in the lab regime (the main benchmark) and the paper regime,
-   on the four trajectories and (c) two trajectories no controller met before, beside the strongest
-   classical baseline (the compensated Jacobian) and the shipped lab policy;
-4. where the paper's ordering (closed loop < neural ODE < RNN < end-to-end < open loop) holds here, and
-   where it does not.
-
-Every model is loaded from `data/models/study/` (made by `python -m tdcr_lib sweep`, which runs the
-trainings through Ray when it is installed); this notebook only scores them. Regenerate the tables:
-`python -m tdcr_lib reproduce --only 06`; retrain the models: `python -m tdcr_lib sweep`.
-""")
-
-code(r"""
+# %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks the tracking runs, never logic.
 import json
 import time
@@ -68,31 +72,29 @@ spec = RobotSpec.paper(3)
 M = cmp.MODEL_NAMES
 MODELS = list(M)
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
-""")
 
-md(r"""
-## 1. The four shape models
+# %% [markdown]
+# ## 1. The four shape models
+#
+# Each maps the actions $\mathbf q$ (extension and two tendon displacements per segment, normalised by
+# their bounds) to the backbone points $\mathbf p_i$ at the datasets' layout (11 per segment):
+#
+# | model | map | knows |
+# |---|---|---|
+# | **Shape-NODE** (paper eq. 7-9) | $\frac{d}{ds}T = T\,[\xi_{prior}(\mathbf q) + \delta\xi_\theta(s, T, z, \mathbf q)]$, $z' = f_\theta$ | the rod's kinematics and the Cosserat prior; learns a bounded correction |
+# | **plain neural ODE** | $\frac{d}{ds}T = T\,[\xi_\theta(s, T, z, \mathbf q)]$ | the rod's kinematics (a frame moving along $s$), no prior |
+# | **RNN (GRU)** | $h_i = \mathrm{GRU}(h_{i-1}, [\mathbf q, e_j, \sigma_i])$, $\mathbf p_{i+1} = \mathbf p_i + \ell\, W h_i$ | that the backbone is a curve from the base |
+# | **end-to-end MLP** | $[\mathbf p_1 \dots \mathbf p_N] = \mathbf p_{rest} + R\,\mathrm{MLP}_\theta(\mathbf q)$ | nothing |
+#
+# Same data (20,000 truth shapes of the 3- or 4-segment robot, seed 2026), the same split (the same 50 test
+# shapes for every model), loss (mean point distance, eq. 9), optimiser (Adam, cosine decay from 1e-3),
+# batch (256) and iteration budget; seeds 0, 1, 2 change the initial weights and the batch order. The
+# budget of the study is a fifth of the shipped Shape-NODE's 10,000 iterations, for time (48 trainings;
+# section 6); the shipped 10k models of seed 0 are a column of the first table. Every row below is
+# scored by the **point RMSE** (mm): the root mean square Euclidean error over every backbone point but the
+# fixed base.
 
-Each maps the actions $\mathbf q$ (extension and two tendon displacements per segment, normalised by
-their bounds) to the backbone points $\mathbf p_i$ at the datasets' layout (11 per segment):
-
-| model | map | knows |
-|---|---|---|
-| **Shape-NODE** (paper eq. 7-9) | $\frac{d}{ds}T = T\,[\xi_{prior}(\mathbf q) + \delta\xi_\theta(s, T, z, \mathbf q)]$, $z' = f_\theta$ | the rod's kinematics and the Cosserat prior; learns a bounded correction |
-| **plain neural ODE** | $\frac{d}{ds}T = T\,[\xi_\theta(s, T, z, \mathbf q)]$ | the rod's kinematics (a frame moving along $s$), no prior |
-| **RNN (GRU)** | $h_i = \mathrm{GRU}(h_{i-1}, [\mathbf q, e_j, \sigma_i])$, $\mathbf p_{i+1} = \mathbf p_i + \ell\, W h_i$ | that the backbone is a curve from the base |
-| **end-to-end MLP** | $[\mathbf p_1 \dots \mathbf p_N] = \mathbf p_{rest} + R\,\mathrm{MLP}_\theta(\mathbf q)$ | nothing |
-
-Same data (20,000 truth shapes of the 3- or 4-segment robot, seed 2026), the same split (the same 50 test
-shapes for every model), loss (mean point distance, eq. 9), optimiser (Adam, cosine decay from 1e-3),
-batch (256) and iteration budget; seeds 0, 1, 2 change the initial weights and the batch order. The
-budget of the study is a fifth of the shipped Shape-NODE's 10,000 iterations, for time (48 trainings;
-section 6); the shipped 10k models of seed 0 are a column of the first table. Every row below is
-scored by the **point RMSE** (mm): the root mean square Euclidean error over every backbone point but the
-fixed base.
-""")
-
-code(r"""
+# %%
 jobs = comparison_jobs()
 state = {j.name: job_is_done(j, repo_root() / "data" / "models")[1] for j in jobs}
 missing = [n for n, s in state.items() if s != "done"]
@@ -112,18 +114,16 @@ ax.set_xlabel("iteration"); ax.set_ylabel("validation mean point distance (mm)")
 ax.set_title("Shape models, 3 segments: validation error while training (3 seeds each)", fontsize=9)
 ax.legend(fontsize=8); ax.grid(alpha=0.3, which="both")
 fig.tight_layout(); fig.savefig(FIG / "fig_comparison_training.png", dpi=110); plt.show()
-""")
 
-md(r"""
-## 2. Shape prediction in distribution
+# %% [markdown]
+# ## 2. Shape prediction in distribution
+#
+# The held-out test shapes of each robot (`data/eval/shape_test_<n>seg.npz`, the 50 shapes every model's
+# split held out), mean ± std over the three seeds. The last columns are the seed-0 models trained at the
+# shipped budget (10,000 iterations): the shipped Shape-NODE and plain neural ODE, and the MLP and RNN
+# trained the same way (`load_pretrained("shape_node", n_segments=k, variant="mlp" | "rnn")`).
 
-The held-out test shapes of each robot (`data/eval/shape_test_<n>seg.npz`, the 50 shapes every model's
-split held out), mean ± std over the three seeds. The last columns are the seed-0 models trained at the
-shipped budget (10,000 iterations): the shipped Shape-NODE and plain neural ODE, and the MLP and RNN
-trained the same way (`load_pretrained("shape_node", n_segments=k, variant="mlp" | "rnn")`).
-""")
-
-code(r"""
+# %%
 t0 = time.perf_counter()
 sets = cmp.evaluation_sets()
 shape_rows = cmp.shape_study(sets=sets)
@@ -143,9 +143,8 @@ cmp.rows_csv(shape_rows, FIG / "table_comparison_shapes.csv")
 print(f"{len(shape_rows)} scores in {time.perf_counter() - t0:.1f} s")
 display(Markdown("**Point RMSE (mm), in distribution**\n\n" + id_table))
 s_sum = cmp.summarise(shape_rows)
-""")
 
-code(r"""
+# %%
 test3 = tdcr_lib.load_dataset(repo_root() / "data" / "eval" / "shape_test_3seg.npz", spec)
 i = int(np.argmax(np.linalg.norm(test3.tip[:, :2], axis=1)))  # the most bent test shape
 fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.8))
@@ -161,22 +160,20 @@ for ax, (a, b) in zip(axs, ((0, 2), (1, 2))):
 axs[0].legend(fontsize=7)
 fig.suptitle("The most bent 3-segment test shape and each model's prediction (seed 0, study budget)", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_comparison_shapes.png", dpi=110); plt.show()
-""")
 
-md(r"""
-## 3. Out of distribution: the outer ring of the action box, and payloads
+# %% [markdown]
+# ## 3. Out of distribution: the outer ring of the action box, and payloads
+#
+# **(a)** Every model trained again (same budget, seeds) on the samples whose normalised action radius
+# $\lVert \mathbf q / \mathbf q_{max}\rVert / \sqrt{3n}$ is within the 70th percentile of the training split,
+# and scored on a fresh set of 400 shapes (`data/eval/comparison_region_3seg.npz`) split at that radius into
+# its inner part and the **outer ring** (the 27 % beyond it); the growth is outer / inner, per seed. The
+# full-box model on the same outer ring shows what the missing data costs. **(b)** The full-box models,
+# trained at 0 g, on 100 shapes with a 10 and a 20 g tip payload and the same actions at 0 g; growth =
+# 20 g / 0 g. Neither the prior nor any network is told the payload, so its sag (up to about 25 mm) is
+# error that no model can learn from 0 g data: the absolute errors at 20 g say more than the ratios there.
 
-**(a)** Every model trained again (same budget, seeds) on the samples whose normalised action radius
-$\lVert \mathbf q / \mathbf q_{max}\rVert / \sqrt{3n}$ is within the 70th percentile of the training split,
-and scored on a fresh set of 400 shapes (`data/eval/comparison_region_3seg.npz`) split at that radius into
-its inner part and the **outer ring** (the 27 % beyond it); the growth is outer / inner, per seed. The
-full-box model on the same outer ring shows what the missing data costs. **(b)** The full-box models,
-trained at 0 g, on 100 shapes with a 10 and a 20 g tip payload and the same actions at 0 g; growth =
-20 g / 0 g. Neither the prior nor any network is told the payload, so its sag (up to about 25 mm) is
-error that no model can learn from 0 g data: the absolute errors at 20 g say more than the ratios there.
-""")
-
-code(r"""
+# %%
 display(Markdown("**Point RMSE (mm) out of distribution** (mean ± std over seeds; growth per seed)\n\n" + ood_table))
 ratio = lambda m, k, num, den: cmp._ratio(shape_rows, m, k, num, den)  # noqa: E731
 fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.2))
@@ -188,39 +185,36 @@ for ax, (title, vals) in zip(axs, (
     ax.set_xticks(xs, [M[m] for m in MODELS], rotation=20, fontsize=8); ax.set_title(title, fontsize=9)
     ax.set_ylabel("error growth (x)"); ax.axhline(1.0, color="k", lw=0.8); ax.grid(alpha=0.3, axis="y")
 fig.tight_layout(); fig.savefig(FIG / "fig_comparison_ood.png", dpi=110); plt.show()
-""")
 
-md(r"""
-Why the payload ratios reward the worse models: the sag itself is the same for every model (it is in the
-truth, not in any model), and it is nearly orthogonal to each model's own error, so the two add in
-quadrature, $e_{20} pprox \sqrt{e_0^2 + e_{sag}^2}$, with $e_{sag}$ the point RMSE between the truth at
-20 g and at 0 g for the same actions. A model that is already 4 mm off at 0 g grows by a smaller factor.
-The check, per model (3 segments, seed means):
-""")
+# %% [markdown]
+# Why the payload ratios reward the worse models: the sag itself is the same for every model (it is in the
+# truth, not in any model), and it is nearly orthogonal to each model's own error, so the two add in
+# quadrature, $e_{20} pprox \sqrt{e_0^2 + e_{sag}^2}$, with $e_{sag}$ the point RMSE between the truth at
+# 20 g and at 0 g for the same actions. A model that is already 4 mm off at 0 g grows by a smaller factor.
+# The check, per model (3 segments, seed means):
 
-code(r"""
+# %%
 sag = cmp.point_rmse(torch.as_tensor(sets["payload_20g_3seg"].points), torch.as_tensor(sets["payload_0g_3seg"].points))
 quad_rows = [[M[m], s_sum[(m, 3, "payload_0g")][0], s_sum[(m, 3, "payload_20g")][0],
               float(np.hypot(s_sum[(m, 3, "payload_0g")][0], sag))] for m in MODELS]
 quad_md = (f"The 20 g sag alone: point RMSE {sag:.2f} mm between the truth at 20 g and at 0 g.\n\n"
            + markdown_table(["model", "0 g", "20 g (measured)", "sqrt(0 g^2 + sag^2)"], quad_rows, 2))
 display(Markdown(quad_md))
-""")
 
-md(r"""
-## 4. Policies through each model, on the truth robot
 
-For every shape model and seed, a lab Control-NODE trained MPC-style (eq. 13) through it: the lab recipe
-of notebook 03 (preview of 5 targets, the actuation model, randomised lag, backlash and payload offsets)
-at the budget of that notebook's ablation rows (400 iterations), the policy's seed that of its model. The
-paper's open-loop baseline `J+ dx_ref` (it integrates its own commands and never reads the camera) runs on
-each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (notebook 03's
-strongest classical baseline, gain tuned here on the helix) and the **shipped lab policy** (3000
-iterations). Every controller meets the same start states and noise seeds; the tables give the mean RMSE
-over axes (mm), mean ± std over the policies' seeds.
-""")
+# %% [markdown]
+# ## 4. Policies through each model, on the truth robot
+#
+# For every shape model and seed, a lab Control-NODE trained MPC-style (eq. 13) through it: the lab recipe
+# of notebook 03 (preview of 5 targets, the actuation model, randomised lag, backlash and payload offsets)
+# at the budget of that notebook's ablation rows (400 iterations), the policy's seed that of its model. The
+# paper's open-loop baseline `J+ dx_ref` (it integrates its own commands and never reads the camera) runs on
+# each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (notebook 03's
+# strongest classical baseline, gain tuned here on the helix) and the **shipped lab policy** (3000
+# iterations). Every controller meets the same start states and noise seeds; the tables give the mean RMSE
+# over axes (mm), mean ± std over the policies' seeds.
 
-code(r"""
+# %%
 def sim(regime):
     return cmp.make_sim(spec, regime)
 
@@ -255,9 +249,8 @@ lab_table = cmp.seed_table(track_rows["lab"], TRAJ + UNSEEN, paper=paper_map, na
 paper_table = cmp.seed_table(track_rows["paper"], PAPER_TRAJ, paper=paper_map, names=names)
 display(Markdown(f"**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz, truth robot, {N_RUNS} runs; mean RMSE over axes, mm)\n\n"
                  + lab_table + f"\n**Paper regime** ({N_POINTS} points per period)\n\n" + paper_table))
-""")
 
-code(r"""
+# %%
 sq = [r for r in track_rows["lab"] if r["trajectory"] == "square"]
 ours = [CL[m] for m in ("node", "plain", "rnn", "mlp")] + [OL["node"]]
 ours_v = [cmp.seed_means(sq, c, ["square"]) for c in ours]
@@ -275,13 +268,12 @@ ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in cmp.PAPER_ORDER], rotation=12, font
 ax.set_ylabel("square, mean RMSE (mm)"); ax.legend(fontsize=7); ax.grid(alpha=0.3, axis="y")
 ax.set_title("The paper's comparison on the square: its numbers beside ours", fontsize=9)
 fig.tight_layout(); fig.savefig(FIG / "fig_comparison_bars.png", dpi=110); plt.show()
-""")
 
-md(r"""
-## 5. Where the paper's ordering holds, and the targets
-""")
 
-code(r"""
+# %% [markdown]
+# ## 5. Where the paper's ordering holds, and the targets
+
+# %%
 def lab_mean(c, traj=TRAJ):
     return cmp.seed_means(track_rows["lab"], c, traj)
 
@@ -334,21 +326,19 @@ seconds = {j.name: tdcr_lib.load_checkpoint(repo_root() / "data" / "models" / f"
            for j in jobs}
 targets_md = "| target | measured | |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in target_rows)
 display(Markdown(targets_md))
-""")
 
-md(r"""
-## 6. The sweep: what retraining the study costs
+# %% [markdown]
+# ## 6. The sweep: what retraining the study costs
+#
+# `python -m tdcr_lib sweep` runs the study's 48 trainings (4 shape models x 3 seeds x 3 settings, and a
+# policy through each 3-segment model x seed) as independent jobs: through Ray when it is installed
+# (`pip install -e ".[cluster]"`; `ray.init()` here, `--address` to join a cluster), else one after another.
+# A job's checkpoint is written with the driver's commit; a re-run skips every job whose checkpoint is there,
+# valid and trained with the job's config; a failed job is reported by name and only the jobs that need it
+# are skipped. `--jobs all` adds the trainings of notebooks 02-04 (16 more), `--budget paper` trains the
+# study at the shipped budget (10k and 3000 iterations).
 
-`python -m tdcr_lib sweep` runs the study's 48 trainings (4 shape models x 3 seeds x 3 settings, and a
-policy through each 3-segment model x seed) as independent jobs: through Ray when it is installed
-(`pip install -e ".[cluster]"`; `ray.init()` here, `--address` to join a cluster), else one after another.
-A job's checkpoint is written with the driver's commit; a re-run skips every job whose checkpoint is there,
-valid and trained with the job's config; a failed job is reported by name and only the jobs that need it
-are skipped. `--jobs all` adds the trainings of notebooks 02-04 (16 more), `--budget paper` trains the
-study at the shipped budget (10k and 3000 iterations).
-""")
-
-code(r"""
+# %%
 kinds = {"shape": [s for n, s in seconds.items() if "shape_node" in n], "policy": [s for n, s in seconds.items() if "control" in n]}
 total = sum(seconds.values())
 sweep_md = (f"{len(seconds)} jobs: {len(kinds['shape'])} shape models ({sum(kinds['shape']) / 60:.0f} min of training in all, "
@@ -357,9 +347,8 @@ sweep_md = (f"{len(seconds)} jobs: {len(kinds['shape'])} shape models ({sum(kind
             f"(run two at a time on this 2-core machine, one thread each). On a cluster with N free cores the wall time "
             f"approaches the longest job, {max(seconds.values()) / 60:.1f} min.")
 display(Markdown(sweep_md))
-""")
 
-code(r"""
+# %%
 section = f'''## Comparison study (notebook 06)
 
 Shape models trained by `python -m tdcr_lib sweep` on the same data, split, loss and budget ({STUDY_SHAPE_ITERATIONS} iterations;
@@ -392,12 +381,3 @@ Regenerate with `python -m tdcr_lib reproduce --only 06` (retrain: `python -m td
 '''
 write_section("06_comparison", section)
 print("wrote the results section")
-""")
-
-nb = nbf.v4.new_notebook()
-nb.cells = cells
-nb.metadata = {"kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
-               "language_info": {"name": "python"}}
-out = Path(__file__).resolve().parents[1] / "06_comparison.ipynb"
-nbf.write(nb, out)
-print(f"wrote {out}")
