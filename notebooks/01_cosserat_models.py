@@ -34,17 +34,17 @@
 
 # %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
-import matplotlib.pyplot as plt
 
 import tdcr_lib
-from tdcr_lib import RobotSpec, prior_shape, truth_shape, tendon_tensions
+from tdcr_lib import RobotSpec, prior_shape, tendon_tensions, truth_shape
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, write_section
 
 FAST = fast_mode()
-N_CALIBRATION = 200 if FAST else 2000   # random actions per payload for the calibration
-N_PER_ROBOT = 100 if FAST else 1000     # random actions per robot for the 1-4 segment table
+N_CALIBRATION = 200 if FAST else 2000  # random actions per payload for the calibration
+N_PER_ROBOT = 100 if FAST else 1000  # random actions per robot for the 1-4 segment table
 PAYLOADS_G = [0, 5, 10, 15, 20]
 SEED = 0
 FIG = figures_dir()
@@ -122,20 +122,25 @@ for step in (5e-3, 1e-3, 2.5e-4):
 # compliance matrix). Here, the calibrated robot:
 
 # %%
-rows = [[name, value] for name, value in [
-    ("segments x rest length", f"{spec3.n_segments} x {spec3.l0 * 1e3:g} mm"),
-    ("tendon offset d", f"{spec3.d * 1e3:g} mm"),
-    ("backbone", f"nitinol, E = {spec3.youngs_modulus / 1e9:g} GPa, radius {spec3.backbone_radius * 1e3:g} mm"),
-    ("line density (backbone + disks)", f"{spec3.line_density * 1e3:.1f} g/m"),
-    ("tendon pattern twist per segment", f"{np.degrees(spec3.tendon_twist):g} deg"),
-    ("pretension", f"{spec3.pretension:g} N"),
-    ("coupling compensation beta", f"{spec3.coupling:g}"),
-    ("upright buckling load at rest length", f"{spec3.buckling_load() / 9.81 * 1e3:.0f} g"),
-    ("upright buckling load fully extended (240 mm)", f"{spec3.buckling_load(0.24) / 9.81 * 1e3:.0f} g"),
-]]
+rows = [
+    [name, value]
+    for name, value in [
+        ("segments x rest length", f"{spec3.n_segments} x {spec3.l0 * 1e3:g} mm"),
+        ("tendon offset d", f"{spec3.d * 1e3:g} mm"),
+        ("backbone", f"nitinol, E = {spec3.youngs_modulus / 1e9:g} GPa, radius {spec3.backbone_radius * 1e3:g} mm"),
+        ("line density (backbone + disks)", f"{spec3.line_density * 1e3:.1f} g/m"),
+        ("tendon pattern twist per segment", f"{np.degrees(spec3.tendon_twist):g} deg"),
+        ("pretension", f"{spec3.pretension:g} N"),
+        ("coupling compensation beta", f"{spec3.coupling:g}"),
+        ("upright buckling load at rest length", f"{spec3.buckling_load() / 9.81 * 1e3:.0f} g"),
+        ("upright buckling load fully extended (240 mm)", f"{spec3.buckling_load(0.24) / 9.81 * 1e3:.0f} g"),
+    ]
+]
 print(markdown_table(["property", "value"], rows))
 tau = tendon_tensions(spec3.sample_actions(2000, np.random.default_rng(SEED)), spec3)
-print(f"tendon tensions over random actions: median {np.median(tau):.1f} N, 99th percentile {np.percentile(tau, 99):.0f} N")
+print(
+    f"tendon tensions over random actions: median {np.median(tau):.1f} N, 99th percentile {np.percentile(tau, 99):.0f} N"
+)
 
 # %% [markdown]
 # ## 3. Prior and truth side by side, 1–4 segments
@@ -157,11 +162,15 @@ for n in range(1, 5):
         ax.plot(t[:, 0], t[:, 1], t[:, 2], "-", color=color, lw=2)
         ax.plot(p[:, 0], p[:, 1], p[:, 2], "--", color=color, lw=1.2)
     ax.set_title(f"{n} segment{'s' if n > 1 else ''}")
-    ax.set_xlabel("x (mm)"); ax.set_ylabel("y (mm)"); ax.set_zlabel("z (mm)")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
     both = np.concatenate([truth.points.reshape(-1, 3).numpy(), prior.points.reshape(-1, 3).numpy()]) * 1e3
     mid, half = (both.max(0) + both.min(0)) / 2, (both.max(0) - both.min(0)).max() / 2 * 1.05
-    ax.set_xlim(mid[0] - half, mid[0] + half); ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half); ax.set_box_aspect((1, 1, 1))  # equal axes
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))  # equal axes
 fig.suptitle("Truth (solid) and kinematic prior (dashed) for the same actions")
 fig.tight_layout()
 fig.savefig(FIG / "fig_models_1to4.png", dpi=120)
@@ -184,8 +193,10 @@ for grams in PAYLOADS_G:
     sh = truth_shape(cal_actions, spec3, payload=grams * 1e-3)
     converged[grams] = sh.converged.float().mean().item()
     gaps[grams] = ((sh.tip - cal_prior.tip).norm(dim=-1) * 1e3).numpy()  # mm
-cal_rows = [[f"{g} g", float(gaps[g].mean()), float(np.median(gaps[g])), float(gaps[g].max()),
-             f"{converged[g] * 100:.1f} %"] for g in PAYLOADS_G]
+cal_rows = [
+    [f"{g} g", float(gaps[g].mean()), float(np.median(gaps[g])), float(gaps[g].max()), f"{converged[g] * 100:.1f} %"]
+    for g in PAYLOADS_G
+]
 cal_table = markdown_table(["payload", "mean tip gap (mm)", "median (mm)", "max (mm)", "converged"], cal_rows)
 print(cal_table)
 
@@ -196,19 +207,25 @@ ax.boxplot([gaps[g] for g in PAYLOADS_G], positions=PAYLOADS_G, widths=2.5, show
 ax.plot(PAYLOADS_G, [gaps[g].mean() for g in PAYLOADS_G], "o-", color="C3", label="mean")
 ax.plot(PAYLOADS_G, [gaps[g].max() for g in PAYLOADS_G], "s--", color="C1", label="max")
 ax.axhspan(3, 10, color="C2", alpha=0.12, label="calibration target for 0 g (3-10 mm)")
-ax.set_xlabel("tip payload (g)"); ax.set_ylabel("|tip truth - tip prior| (mm)")
+ax.set_xlabel("tip payload (g)")
+ax.set_ylabel("|tip truth - tip prior| (mm)")
 ax.set_title(f"Prior vs truth tip gap, 3 segments, {N_CALIBRATION} random actions")
-ax.legend(); ax.set_xticks(PAYLOADS_G); ax.set_xticklabels([str(g) for g in PAYLOADS_G])
+ax.legend()
+ax.set_xticks(PAYLOADS_G)
+ax.set_xticklabels([str(g) for g in PAYLOADS_G])
 ax = axes[1]
 i = int(np.argsort(gaps[0])[len(gaps[0]) // 2])  # a median case
 for grams in PAYLOADS_G:
-    sh = truth_shape(cal_actions[i:i + 1], spec3, payload=grams * 1e-3)
+    sh = truth_shape(cal_actions[i : i + 1], spec3, payload=grams * 1e-3)
     pts = sh.points[0].numpy() * 1e3
     ax.plot(pts[:, 0], pts[:, 2], "-", color=plt.cm.viridis(grams / 20), lw=2, label=f"truth, {grams} g")
 pts = cal_prior.points[i].numpy() * 1e3
 ax.plot(pts[:, 0], pts[:, 2], "k--", lw=1.5, label="prior")
-ax.set_aspect("equal"); ax.set_xlabel("x (mm)"); ax.set_ylabel("z (mm)")
-ax.set_title("One median case under growing payload (x-z view)"); ax.legend(fontsize=8)
+ax.set_aspect("equal")
+ax.set_xlabel("x (mm)")
+ax.set_ylabel("z (mm)")
+ax.set_title("One median case under growing payload (x-z view)")
+ax.legend(fontsize=8)
 fig.tight_layout()
 fig.savefig(FIG / "fig_payload_mismatch.png", dpi=120)
 plt.show()
@@ -227,10 +244,18 @@ for n in range(1, 5):
     truth, prior = truth_shape(a, spec), prior_shape(a, spec)
     tip = (truth.tip - prior.tip).norm(dim=-1) * 1e3
     pts = ((truth.points - prior.points) ** 2).sum(-1).mean(-1).sqrt() * 1e3
-    robot_rows.append([f"{n}", float(tip.mean()), float(tip.max()), float(pts.mean()),
-                       f"{truth.converged.float().mean().item() * 100:.1f} %"])
-robot_table = markdown_table(["segments", "mean tip gap (mm)", "max tip gap (mm)",
-                              "mean backbone RMS gap (mm)", "converged"], robot_rows)
+    robot_rows.append(
+        [
+            f"{n}",
+            float(tip.mean()),
+            float(tip.max()),
+            float(pts.mean()),
+            f"{truth.converged.float().mean().item() * 100:.1f} %",
+        ]
+    )
+robot_table = markdown_table(
+    ["segments", "mean tip gap (mm)", "max tip gap (mm)", "mean backbone RMS gap (mm)", "converged"], robot_rows
+)
 print(robot_table)
 
 # %% [markdown]
@@ -241,7 +266,7 @@ print(robot_table)
 # The assertions below are the calibration targets; CI runs them (on fewer samples).
 
 # %%
-section = f'''## Rod models and calibration (notebook 01)
+section = f"""## Rod models and calibration (notebook 01)
 
 Prior (kinematic Cosserat, constant curvature) against the truth robot (Cosserat rod with tendons,
 gravity, payload), three-segment robot, {N_CALIBRATION} actions uniform within bounds, seed {SEED}.
@@ -254,7 +279,7 @@ All four robots, unloaded, {N_PER_ROBOT} actions each:
 Upright buckling load of the 3-segment robot: {spec3.buckling_load() / 9.81 * 1e3:.0f} g at rest length,
 {spec3.buckling_load(0.24) / 9.81 * 1e3:.0f} g fully extended; 20 g is below half of either.
 Figures: `fig_models_1to4.png`, `fig_payload_mismatch.png`. Regenerate: `python -m tdcr_lib reproduce --only 01`.
-'''
+"""
 write_section("01_cosserat_models", section)
 
 assert 3.0 <= gaps[0].mean() <= 10.0, f"unloaded mean tip gap {gaps[0].mean():.2f} mm is outside 3-10 mm"

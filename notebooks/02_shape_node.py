@@ -39,24 +39,32 @@
 import time
 from dataclasses import replace
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
-import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import (RobotSpec, ShapeNODE, ShapeTrainConfig, load_dataset, load_pretrained,
-                      prior_shape, shape_errors, train_shape_node)
+from tdcr_lib import (
+    RobotSpec,
+    ShapeNODE,
+    ShapeTrainConfig,
+    load_dataset,
+    load_pretrained,
+    prior_shape,
+    shape_errors,
+    train_shape_node,
+)
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
 from tdcr_lib.shape_node import SOLVERS
 from tdcr_lib.shape_training import predict, study_dataset
 
 FAST = fast_mode()
-DEMO_SEGMENTS = 3                               # robot of the training demonstration
-DEMO_ITERATIONS = 300 if FAST else 10_000       # paper: 10k
-DEMO_TRAIN = 3_000 if FAST else 20_000          # training samples (plus 1,000 val, 50 test)
+DEMO_SEGMENTS = 3  # robot of the training demonstration
+DEMO_ITERATIONS = 300 if FAST else 10_000  # paper: 10k
+DEMO_TRAIN = 3_000 if FAST else 20_000  # training samples (plus 1,000 val, 50 test)
 EVAL_EVERY = 50 if FAST else 250
-N_CHECK = 64 if FAST else 256                   # random actions for the initialisation checks
+N_CHECK = 64 if FAST else 256  # random actions for the initialisation checks
 SEED = 0
 FIG = figures_dir()
 DATA = repo_root() / "data"
@@ -95,15 +103,19 @@ rows = []
 for solver in SOLVERS:
     model = ShapeNODE(spec4, solver=solver, dtype=torch.float64)
     with torch.no_grad():
-        t0 = time.perf_counter(); pts = model(a4).points; dt = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pts = model(a4).points
+        dt = time.perf_counter() - t0
     gap = (pts - closed.points).norm(dim=-1)
     n_eval = model.evaluations_per_forward()
-    rows.append([solver, "adaptive" if n_eval is None else str(n_eval),
-                 float(gap.max() * 1e6), float(gap.mean() * 1e6)])
+    rows.append(
+        [solver, "adaptive" if n_eval is None else str(n_eval), float(gap.max() * 1e6), float(gap.mean() * 1e6)]
+    )
     if solver == "lie_euler":
         assert gap.max() < 1e-12, gap.max()
-init_table = markdown_table(["solver (10 steps/segment)", "network evaluations (4 seg)",
-                             "max gap to closed form (µm)", "mean gap (µm)"], rows)
+init_table = markdown_table(
+    ["solver (10 steps/segment)", "network evaluations (4 seg)", "max gap to closed form (µm)", "mean gap (µm)"], rows
+)
 display(Markdown(init_table))
 
 # %% [markdown]
@@ -134,16 +146,32 @@ spec3 = RobotSpec.paper(3)
 a3 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 1)))
 ref = prior_shape(a3, spec3)
 masked = prior_shape(a3, spec3, method="ode", step=spec3.ds)  # the paper's scheme, RK4
-t0 = time.perf_counter(); prior_shape(a3, spec3, method="ode", step=spec3.ds); t_mask = time.perf_counter() - t0
+t0 = time.perf_counter()
+prior_shape(a3, spec3, method="ode", step=spec3.ds)
+t_mask = time.perf_counter() - t0
 rk4 = ShapeNODE(spec3, solver="rk4", dtype=torch.float64)
 with torch.no_grad():
-    t0 = time.perf_counter(); norm = rk4(a3); t_norm = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    norm = rk4(a3)
+    t_norm = time.perf_counter() - t0
 longest = float(a3.reshape(256, 3, 3)[..., 0].max() + spec3.l0)
 mask_table = markdown_table(
     ["scheme (RK4, batch 256, 3 segments)", "steps per segment", "max gap to closed form (µm)", "time (ms)"],
-    [["masked in s, step 5 mm, grid holds every sample's points (paper)",
-      f"{int(np.ceil(longest / spec3.ds))} uniform + {256 * 10} sample points", float((masked.points - ref.points).norm(dim=-1).max() * 1e6), t_mask * 1e3],
-     ["normalised arc length sigma (Shape-NODE)", "10", float((norm.points - ref.points).norm(dim=-1).max() * 1e6), t_norm * 1e3]])
+    [
+        [
+            "masked in s, step 5 mm, grid holds every sample's points (paper)",
+            f"{int(np.ceil(longest / spec3.ds))} uniform + {256 * 10} sample points",
+            float((masked.points - ref.points).norm(dim=-1).max() * 1e6),
+            t_mask * 1e3,
+        ],
+        [
+            "normalised arc length sigma (Shape-NODE)",
+            "10",
+            float((norm.points - ref.points).norm(dim=-1).max() * 1e6),
+            t_norm * 1e3,
+        ],
+    ],
+)
 display(Markdown(mask_table))
 
 # %% [markdown]
@@ -169,8 +197,10 @@ for variant in ("prior", "plain"):
     c = cfg if variant == "prior" else replace(cfg, model=replace(cfg.model, prior=False))
     model, hist = train_shape_node(spec_d, demo_ds, c)
     runs[variant] = (model, hist)
-    print(f"{variant:5s}: {hist['seconds_per_iteration'] * 1e3:.1f} ms/iteration, "
-          f"test mean point distance {hist['test_metrics']['mean_dist']:.3f} mm")
+    print(
+        f"{variant:5s}: {hist['seconds_per_iteration'] * 1e3:.1f} ms/iteration, "
+        f"test mean point distance {hist['test_metrics']['mean_dist']:.3f} mm"
+    )
 split = runs["prior"][1]["split"]
 prior_demo = shape_errors(prior_shape(demo_ds.actions_tensor(split["test"]), spec_d), demo_ds.shape(split["test"]))
 print(f"prior alone: test mean point distance {prior_demo['mean_dist']:.3f} mm")
@@ -182,19 +212,23 @@ for variant, style in (("prior", "-"), ("plain", "--")):
     ax.semilogy(h["iteration"], h["train_loss_mm"], style, color="C0", label=f"{name}: train")
     ax.semilogy(h["iteration"], h["val_mean_dist_mm"], style, color="C1", label=f"{name}: validation")
 ax.axhline(prior_demo["mean_dist"], color="gray", lw=1, label="prior alone (test)")
-ax.set_xlabel("iteration"); ax.set_ylabel("mean point distance (mm)")
+ax.set_xlabel("iteration")
+ax.set_ylabel("mean point distance (mm)")
 ax.set_title(f"{DEMO_SEGMENTS}-segment robot, {len(split['train'])} training shapes")
-ax.legend(fontsize=7); fig.tight_layout()
+ax.legend(fontsize=7)
+fig.tight_layout()
 fig.savefig(FIG / "fig_shape_training.png", dpi=150)
 plt.show()
 
 # %%
 shipped = load_pretrained("shape_node", n_segments=DEMO_SEGMENTS)
 meta = shipped.checkpoint_metadata
-print(f"shipped {DEMO_SEGMENTS}-segment model: {meta['train_config']['iterations']} iterations, commit "
-      f"{meta['git_commit'][:12]}, trained {meta['created']} on {meta['machine']['cpu']} "
-      f"({meta['machine']['torch threads']} threads) in {meta['metrics']['seconds_total'] / 60:.1f} min; "
-      f"test mean point distance {meta['metrics']['test']['mean_dist']:.3f} mm")
+print(
+    f"shipped {DEMO_SEGMENTS}-segment model: {meta['train_config']['iterations']} iterations, commit "
+    f"{meta['git_commit'][:12]}, trained {meta['created']} on {meta['machine']['cpu']} "
+    f"({meta['machine']['torch threads']} threads) in {meta['metrics']['seconds_total'] / 60:.1f} min; "
+    f"test mean point distance {meta['metrics']['test']['mean_dist']:.3f} mm"
+)
 print(f"this run: {DEMO_ITERATIONS} iterations, {runs['prior'][1]['test_metrics']['mean_dist']:.3f} mm")
 
 # %% [markdown]
@@ -209,8 +243,12 @@ print(f"this run: {DEMO_ITERATIONS} iterations, {runs['prior'][1]['test_metrics'
 # tip error. The same 50 shapes go through the prior alone and the plain NODE.
 
 # %%
-PAPER = {1: (0.539, 0.545, 0.290, 0.538, 0.547, 0.290), 2: (0.314, 0.349, 0.357, 0.314, 0.347, 0.357),
-         3: (1.101, 1.169, 0.981, 1.093, 1.168, 0.972), 4: (1.917, 2.161, 2.094, 1.913, 2.160, 2.094)}
+PAPER = {
+    1: (0.539, 0.545, 0.290, 0.538, 0.547, 0.290),
+    2: (0.314, 0.349, 0.357, 0.314, 0.347, 0.357),
+    3: (1.101, 1.169, 0.981, 1.093, 1.168, 0.972),
+    4: (1.917, 2.161, 2.094, 1.913, 2.160, 2.094),
+}
 results, tests, models = {}, {}, {}
 for k in (1, 2, 3, 4):
     test = load_dataset(DATA / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
@@ -219,33 +257,62 @@ for k in (1, 2, 3, 4):
     a = test.actions_tensor(dtype=torch.float32)
     models[k] = load_pretrained("shape_node", n_segments=k)
     results[(k, "Shape-NODE")] = shape_errors(predict(models[k], a), truth)
-    results[(k, "plain NODE")] = shape_errors(predict(load_pretrained("shape_node", n_segments=k, variant="plain"), a), truth)
+    results[(k, "plain NODE")] = shape_errors(
+        predict(load_pretrained("shape_node", n_segments=k, variant="plain"), a), truth
+    )
     results[(k, "prior only")] = shape_errors(prior_shape(test.actions_tensor(), test.spec), truth)
 
 axes = ("x", "y", "z")
 table1 = markdown_table(
     ["robot", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [[f"{k} segment" + ("s" if k > 1 else "")]
-     + [results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes] + [results[(k, "Shape-NODE")][f"std_{ax}"] for ax in axes]
-     + list(PAPER[k]) for k in (1, 2, 3, 4)], digits=4)
+    [
+        [f"{k} segment" + ("s" if k > 1 else "")]
+        + [results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes]
+        + [results[(k, "Shape-NODE")][f"std_{ax}"] for ax in axes]
+        + list(PAPER[k])
+        for k in (1, 2, 3, 4)
+    ],
+    digits=4,
+)
 compare = markdown_table(
     ["robot", "model", "RMSE x̃", "ỹ", "z̃", "tip RMSE x̃", "ỹ", "z̃", "mean point dist.", "max point dist."],
-    [[f"{k}", name] + [results[(k, name)][f"rmse_{ax}"] for ax in axes]
-     + [results[(k, name)][f"tip_rmse_{ax}"] for ax in axes]
-     + [results[(k, name)]["mean_dist"], results[(k, name)]["max_dist"]]
-     for k in (1, 2, 3, 4) for name in ("Shape-NODE", "prior only", "plain NODE")], digits=4)
+    [
+        [f"{k}", name]
+        + [results[(k, name)][f"rmse_{ax}"] for ax in axes]
+        + [results[(k, name)][f"tip_rmse_{ax}"] for ax in axes]
+        + [results[(k, name)]["mean_dist"], results[(k, name)]["max_dist"]]
+        for k in (1, 2, 3, 4)
+        for name in ("Shape-NODE", "prior only", "plain NODE")
+    ],
+    digits=4,
+)
 display(Markdown("**Table I** (mm; ours on the gravity-loaded truth robot, the paper's on its simulator)\n\n" + table1))
 display(Markdown("**Shape-NODE against the prior alone and the plain neural ODE** (mm, same 50 shapes)\n\n" + compare))
 
-keys = ["rmse_x", "rmse_y", "rmse_z", "std_x", "std_y", "std_z", "tip_rmse_x", "tip_rmse_y", "tip_rmse_z",
-        "mean_dist", "max_dist", "tip_dist"]
+keys = [
+    "rmse_x",
+    "rmse_y",
+    "rmse_z",
+    "std_x",
+    "std_y",
+    "std_z",
+    "tip_rmse_x",
+    "tip_rmse_y",
+    "tip_rmse_z",
+    "mean_dist",
+    "max_dist",
+    "tip_dist",
+]
 lines = ["segments,model," + ",".join(f"{key}_mm" for key in keys) + ",n_shapes"]
 for (k, name), r in results.items():
     lines.append(f"{k},{name}," + ",".join(f"{r[key]:.6f}" for key in keys) + f",{r['n_shapes']}")
 (FIG / "table_shape_prediction.csv").write_text("\n".join(lines) + "\n")
 (FIG / "table_shape_prediction.md").write_text(
-    "# Table I: shape prediction, 50 held-out shapes per robot (mm)\n\n" + table1
-    + "\n## Against the prior alone and the plain neural ODE\n\n" + compare)
+    "# Table I: shape prediction, 50 held-out shapes per robot (mm)\n\n"
+    + table1
+    + "\n## Against the prior alone and the plain neural ODE\n\n"
+    + compare
+)
 
 # %% [markdown]
 # ## 5. The shape figure
@@ -272,13 +339,20 @@ for k in (1, 2, 3, 4):
     allp = np.concatenate([truth.reshape(-1, 3), pri.reshape(-1, 3)])
     lo, hi = allp.min(0), allp.max(0)
     mid, half = (lo + hi) / 2, (hi - lo).max() / 2 + 2
-    ax.set_xlim(mid[0] - half, mid[0] + half); ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half); ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (mm)", fontsize=7); ax.set_ylabel("y (mm)", fontsize=7); ax.set_zlabel("z (mm)", fontsize=7)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x (mm)", fontsize=7)
+    ax.set_ylabel("y (mm)", fontsize=7)
+    ax.set_zlabel("z (mm)", fontsize=7)
     ax.tick_params(labelsize=6)
     r = results[(k, "Shape-NODE")]
-    ax.set_title(f"({'abcd'[k - 1]}) {k} segment{'s' if k > 1 else ''}: RMSE "
-                 f"{r['rmse_x']:.3f}/{r['rmse_y']:.3f}/{r['rmse_z']:.3f} mm", fontsize=8)
+    ax.set_title(
+        f"({'abcd'[k - 1]}) {k} segment{'s' if k > 1 else ''}: RMSE "
+        f"{r['rmse_x']:.3f}/{r['rmse_y']:.3f}/{r['rmse_z']:.3f} mm",
+        fontsize=8,
+    )
 fig.suptitle("Shape-NODE on held-out shapes: truth solid, prediction transparent, prior dotted", fontsize=9)
 fig.tight_layout()
 fig.savefig(FIG / "fig_shape.png", dpi=150)
@@ -305,13 +379,26 @@ for solver, steps in (("lie_euler", 10), ("lie_euler", 40), ("fixed_adams", 10),
         m(a256)
         times = []
         for _ in range(3 if FAST else 7):
-            t0 = time.perf_counter(); m(a256); times.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            m(a256)
+            times.append(time.perf_counter() - t0)
     n = m.evaluations_per_forward()
-    solver_rows.append([f"{solver}, {steps} steps/segment" + (" (trained)" if (solver, steps) == ("lie_euler", 10) else ""),
-                        "adaptive" if n is None else str(n), r["rmse_x"], r["rmse_y"], r["rmse_z"], r["mean_dist"],
-                        float(np.median(times) * 1e3)])
-solver_table = markdown_table(["solver", "network evaluations", "RMSE x̃", "ỹ", "z̃", "mean point dist.",
-                               "forward, batch 256, float64 (ms)"], solver_rows, digits=4)
+    solver_rows.append(
+        [
+            f"{solver}, {steps} steps/segment" + (" (trained)" if (solver, steps) == ("lie_euler", 10) else ""),
+            "adaptive" if n is None else str(n),
+            r["rmse_x"],
+            r["rmse_y"],
+            r["rmse_z"],
+            r["mean_dist"],
+            float(np.median(times) * 1e3),
+        ]
+    )
+solver_table = markdown_table(
+    ["solver", "network evaluations", "RMSE x̃", "ỹ", "z̃", "mean point dist.", "forward, batch 256, float64 (ms)"],
+    solver_rows,
+    digits=4,
+)
 display(Markdown(solver_table))
 
 # %% [markdown]
@@ -323,10 +410,12 @@ display(Markdown(solver_table))
 # robot. The demonstration run must beat the prior too, in either mode.
 
 # %%
-speedup = {k: np.mean([results[(k, "prior only")][f"rmse_{ax}"] / results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes])
-           for k in (1, 2, 3, 4)}
+speedup = {
+    k: np.mean([results[(k, "prior only")][f"rmse_{ax}"] / results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes])
+    for k in (1, 2, 3, 4)
+}
 worst = max(results[(k, "Shape-NODE")][f"rmse_{ax}"] for k in (1, 2, 3, 4) for ax in axes)
-section = f'''## Shape prediction, Table I (notebook 02)
+section = f"""## Shape prediction, Table I (notebook 02)
 
 Shipped Shape-NODEs (`data/models/`, `python -m tdcr_lib train shape_node`: 10k iterations, 20,000 training
 shapes per robot, `lie_euler`, float32) on 50 held-out truth shapes per robot (`data/eval/`). Errors over every
@@ -345,7 +434,7 @@ The 3-segment model evaluated with other solvers (the weights were trained throu
 {solver_table}
 Figures: `fig_shape.png`, `fig_shape_training.png`; tables `table_shape_prediction.{{csv,md}}`.
 Regenerate: `python -m tdcr_lib reproduce --only 02` (the models: `python -m tdcr_lib train shape_node`).
-'''
+"""
 write_section("02_shape_node", section)
 
 for k in (1, 2, 3, 4):
@@ -356,5 +445,7 @@ for k in (1, 2, 3, 4):
         assert ours <= paper, f"{k} segments, STD {ax}: {ours:.3f} mm above the paper's {paper} mm"
 assert speedup[3] >= 5.0, f"3 segments: the Shape-NODE is only {speedup[3]:.1f}x better than the prior"
 assert all(results[(k, "Shape-NODE")]["mean_dist"] < results[(k, "plain NODE")]["mean_dist"] for k in (1, 2, 3, 4))
-assert runs["prior"][1]["test_metrics"]["mean_dist"] < prior_demo["mean_dist"], "the demonstration run did not beat the prior"
+assert runs["prior"][1]["test_metrics"]["mean_dist"] < prior_demo["mean_dist"], (
+    "the demonstration run did not beat the prior"
+)
 print("targets met; largest RMSE", round(worst, 3), "mm")

@@ -47,36 +47,35 @@
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
 import time
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
-import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import RobotSpec, load_pretrained, prior_shape
+from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import trajectories as tr
 from tdcr_lib.checkpoint import pretrained_path
-from tdcr_lib.control_node import ControlTrainConfig, train_control_node
 from tdcr_lib.control_lab import ABLATIONS, LabTrainConfig, train_lab_control_node
-from tdcr_lib import Regime, study
+from tdcr_lib.control_node import ControlTrainConfig, train_control_node
 from tdcr_lib.controllers import identify_servo_lag
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
 from tdcr_lib.robot import SimRobot
 
 FAST = fast_mode()
-ITERATIONS = 200 if FAST else 10_000        # policy training here (paper: 10k; about 25 min on 2 CPU cores)
-RETRAIN = False                             # True: the run overwrites the shipped policy; False: it goes to build/
-LAB_ITERATIONS = 60 if FAST else 3000       # lab policy training here (about 25 min on 2 CPU cores)
-RETRAIN_LAB = False                         # True: overwrite the shipped lab policy
-PAYLOADS_G = (0, 5, 10, 15, 20)             # g, the unknown payload of the lab helix
-N_PAYLOAD_RUNS = 1 if FAST else 3           # runs per payload
-N_POINTS = 200                              # samples per trajectory period (the task itself: not reduced)
-N_RUNS = 2 if FAST else 5                   # runs per trajectory (paper: 5), noise seeds and start states
-NOISE = 0.00033                             # m, measurement noise of the tip (the paper's training noise)
-N_TUNE_RUNS = 2 if FAST else 3              # runs per gain when tuning the classical controllers
-GAINS = (0.7, 0.85, 1.0) if FAST else study.GAINS   # the tuning grid of the classical gains
-LAB_PERIOD = 10.0                           # s, the headline lab speed (100 samples at 10 Hz)
-SWEEP_PERIODS = (20.0, 10.0, 5.0)           # s, the lab speed sweep
+ITERATIONS = 200 if FAST else 10_000  # policy training here (paper: 10k; about 25 min on 2 CPU cores)
+RETRAIN = False  # True: the run overwrites the shipped policy; False: it goes to build/
+LAB_ITERATIONS = 60 if FAST else 3000  # lab policy training here (about 25 min on 2 CPU cores)
+RETRAIN_LAB = False  # True: overwrite the shipped lab policy
+PAYLOADS_G = (0, 5, 10, 15, 20)  # g, the unknown payload of the lab helix
+N_PAYLOAD_RUNS = 1 if FAST else 3  # runs per payload
+N_POINTS = 200  # samples per trajectory period (the task itself: not reduced)
+N_RUNS = 2 if FAST else 5  # runs per trajectory (paper: 5), noise seeds and start states
+NOISE = 0.00033  # m, measurement noise of the tip (the paper's training noise)
+N_TUNE_RUNS = 2 if FAST else 3  # runs per gain when tuning the classical controllers
+GAINS = (0.7, 0.85, 1.0) if FAST else study.GAINS  # the tuning grid of the classical gains
+LAB_PERIOD = 10.0  # s, the headline lab speed (100 samples at 10 Hz)
+SWEEP_PERIODS = (20.0, 10.0, 5.0)  # s, the lab speed sweep
 SWEEP_TRAJ = ("circle", "square") if FAST else tuple(study.TRAJECTORY_NAMES)  # trajectories of sweep and ablation
 SEED = 0
 FIG = figures_dir()
@@ -113,12 +112,18 @@ shape_node = load_pretrained("shape_node", n_segments=3)
 shipped = pretrained_path("control_node", 3)
 if ITERATIONS:
     cfg = ControlTrainConfig(iterations=ITERATIONS, eval_every=50 if FAST else 500, seed=SEED)
-    out = shipped if RETRAIN and not FAST else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped.name
+    out = (
+        shipped
+        if RETRAIN and not FAST
+        else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped.name
+    )
     t0 = time.perf_counter()
     _, run = train_control_node(shape_node, cfg, checkpoint=out)
-    print(f"trained {ITERATIONS} iterations, horizon M = {cfg.model.horizon}: {run['seconds_per_iteration'] * 1e3:.0f} "
-          f"ms/iteration, {(time.perf_counter() - t0) / 60:.1f} min; validation terminal tip error "
-          f"{run['best_val_tip_error_mm']:.3f} mm -> {out}")
+    print(
+        f"trained {ITERATIONS} iterations, horizon M = {cfg.model.horizon}: {run['seconds_per_iteration'] * 1e3:.0f} "
+        f"ms/iteration, {(time.perf_counter() - t0) / 60:.1f} min; validation terminal tip error "
+        f"{run['best_val_tip_error_mm']:.3f} mm -> {out}"
+    )
 shipped_policy = load_pretrained("control_node", n_segments=3)
 meta = shipped_policy.checkpoint_metadata
 if ITERATIONS and not RETRAIN and not FAST:  # the same seed, code and budget: the same weights?
@@ -126,19 +131,26 @@ if ITERATIONS and not RETRAIN and not FAST:  # the same seed, code and budget: t
     diff = max((ours[k] - v).abs().max().item() for k, v in shipped_policy.state_dict().items())
     print(f"largest weight difference between this run and the shipped policy: {diff:.3g}")
 hist = meta["history"]
-print(f"shipped policy {shipped.name}: {meta['train_config']['iterations']} iterations, M = {meta['model_config']['horizon']}, "
-      f"{meta['metrics']['seconds_total'] / 60:.1f} min ({meta['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) "
-      f"on {meta['machine']['cpu']} ({meta['machine']['cores']} cores), "
-      f"commit {meta['git_commit']}; best validation terminal tip error {meta['metrics']['best_val_tip_error_mm']:.3f} mm")
+print(
+    f"shipped policy {shipped.name}: {meta['train_config']['iterations']} iterations, M = {meta['model_config']['horizon']}, "
+    f"{meta['metrics']['seconds_total'] / 60:.1f} min ({meta['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) "
+    f"on {meta['machine']['cpu']} ({meta['machine']['cores']} cores), "
+    f"commit {meta['git_commit']}; best validation terminal tip error {meta['metrics']['best_val_tip_error_mm']:.3f} mm"
+)
 fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
 runs = [("shipped policy", hist)] + ([(f"this run ({ITERATIONS} it.)", run)] if ITERATIONS and not RETRAIN else [])
 for (label, h), style in zip(runs, (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"))):
     ax[0].semilogy(h["iteration"], h["loss"], label=label, **style)
     ax[1].semilogy(h["iteration"], h["val_tip_error_mm"], label=label, **style)
-ax[0].set_xlabel("iteration"); ax[0].set_ylabel("eq. 13 loss (mean between evaluations)"); ax[0].legend(fontsize=7)
-ax[1].set_xlabel("iteration"); ax[1].set_ylabel("validation tip error after M steps (mm)")
+ax[0].set_xlabel("iteration")
+ax[0].set_ylabel("eq. 13 loss (mean between evaluations)")
+ax[0].legend(fontsize=7)
+ax[1].set_xlabel("iteration")
+ax[1].set_ylabel("validation tip error after M steps (mm)")
 fig.suptitle("Control-NODE training through the Shape-NODE (random targets only)", fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_control_training.png", dpi=150); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_control_training.png", dpi=150)
+plt.show()
 
 # %% [markdown]
 # ## 2. Closed loop on the truth robot: Table II (paper regime)
@@ -184,32 +196,70 @@ def sim(regime):
 paper = Regime.paper()
 assert paper.tip_noise == NOISE
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
-gains_paper, tuning_paper = study.tune_classical(spec, shape_node, tr.helix(N_POINTS), sim(paper), regime=paper,
-                                                 servo_tau=tau_paper, gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED + 100)
-display(Markdown(f"**Gain tuning, paper regime** (mean RMSE over axes, mm, on the helix; identified servo lag "
-                 f"{tau_paper:.3f} s)\n\n" + study.tuning_table(tuning_paper, gains_paper)))
+gains_paper, tuning_paper = study.tune_classical(
+    spec,
+    shape_node,
+    tr.helix(N_POINTS),
+    sim(paper),
+    regime=paper,
+    servo_tau=tau_paper,
+    gains=GAINS,
+    n_runs=N_TUNE_RUNS,
+    seed=SEED + 100,
+)
+display(
+    Markdown(
+        f"**Gain tuning, paper regime** (mean RMSE over axes, mm, on the helix; identified servo lag "
+        f"{tau_paper:.3f} s)\n\n" + study.tuning_table(tuning_paper, gains_paper)
+    )
+)
 lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
 lab_policy_paper.shape_model, lab_policy_paper.latency = shape_node.inference_engine(), paper.latency
-rows_paper = {"Control-NODE": policy, "Control-NODE (lab)": lab_policy_paper,
-              **study.classical_controllers(spec, shape_node, gains_paper, regime=paper, servo_tau=tau_paper)}
+rows_paper = {
+    "Control-NODE": policy,
+    "Control-NODE (lab)": lab_policy_paper,
+    **study.classical_controllers(spec, shape_node, gains_paper, regime=paper, servo_tau=tau_paper),
+}
 t0 = time.perf_counter()
-ev_paper = study.evaluate(rows_paper, {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}, sim(paper), spec=spec,
-                          n_runs=N_RUNS, seed=SEED)
-print(f"paper regime: {len(rows_paper)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
+ev_paper = study.evaluate(
+    rows_paper, {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}, sim(paper), spec=spec, n_runs=N_RUNS, seed=SEED
+)
+print(
+    f"paper regime: {len(rows_paper)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s"
+)
 results = {n: ev_paper.cell("Control-NODE", n).pooled for n in names}
 table2 = markdown_table(
     ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [[names[n]] + [results[n][f"rmse_{a}"] for a in axes] + [results[n][f"std_{a}"] for a in axes]
-     + list(study.PAPER_TABLE2[n]) for n in names])
-display(Markdown("**Table II** (Control-NODE, mm, pooled over runs; closed loop on the truth robot; the paper's on its "
-                 "simulator)\n\n" + table2))
+    [
+        [names[n]]
+        + [results[n][f"rmse_{a}"] for a in axes]
+        + [results[n][f"std_{a}"] for a in axes]
+        + list(study.PAPER_TABLE2[n])
+        for n in names
+    ],
+)
+display(
+    Markdown(
+        "**Table II** (Control-NODE, mm, pooled over runs; closed loop on the truth robot; the paper's on its "
+        "simulator)\n\n" + table2
+    )
+)
 compare_paper = study.write_table(
-    ev_paper, FIG / "table_trajectory_tracking", title="Table II: trajectory tracking on the truth robot, paper regime (mm)",
-    paper=study.PAPER_TABLE2, note="Control-NODE, pooled over runs, beside the paper's:\n\n" + table2
+    ev_paper,
+    FIG / "table_trajectory_tracking",
+    title="Table II: trajectory tracking on the truth robot, paper regime (mm)",
+    paper=study.PAPER_TABLE2,
+    note="Control-NODE, pooled over runs, beside the paper's:\n\n"
+    + table2
     + "\nEvery controller in the same loop: RMSE per axis, mean ± std over runs:\n",
-    extra={"regime": "paper", "points": N_POINTS})
-display(Markdown("**Every controller, paper regime** (RMSE per axis mean ± std over runs; the best mean in bold)\n\n"
-                 + compare_paper))
+    extra={"regime": "paper", "points": N_POINTS},
+)
+display(
+    Markdown(
+        "**Every controller, paper regime** (RMSE per axis mean ± std over runs; the best mean in bold)\n\n"
+        + compare_paper
+    )
+)
 
 # %% [markdown]
 # ## 3. The tracking figure
@@ -229,14 +279,23 @@ for i, n in enumerate(names):
     for t in range(0, r.shapes.shape[1], every):
         ax.plot(*(r.shapes[0, t] * 1e3).T, color=cols[t], lw=1.0, alpha=0.8)
     ax.plot(*(r.tips[0] * 1e3).T, color="black", lw=0.8, label="tip")
-    ax.set_xlim(-70, 70); ax.set_ylim(-70, 70); ax.set_zlim(0, 140); ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (mm)", fontsize=7); ax.set_ylabel("y (mm)", fontsize=7); ax.set_zlabel("z (mm)", fontsize=7)
+    ax.set_xlim(-70, 70)
+    ax.set_ylim(-70, 70)
+    ax.set_zlim(0, 140)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x (mm)", fontsize=7)
+    ax.set_ylabel("y (mm)", fontsize=7)
+    ax.set_zlabel("z (mm)", fontsize=7)
     ax.tick_params(labelsize=6)
     m = results[n]
     ax.set_title(f"({'abcd'[i]}) {names[n]}: RMSE {m['rmse_x']:.2f}/{m['rmse_y']:.2f}/{m['rmse_z']:.2f} mm", fontsize=8)
-fig.suptitle("Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
-             fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_traj.png", dpi=150); plt.show()
+fig.suptitle(
+    "Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
+    fontsize=9,
+)
+fig.tight_layout()
+fig.savefig(FIG / "fig_traj.png", dpi=150)
+plt.show()
 
 # %% [markdown]
 # ## 4. The lab regime: what a real rig adds
@@ -262,36 +321,52 @@ fig.tight_layout(); fig.savefig(FIG / "fig_traj.png", dpi=150); plt.show()
 
 # %%
 lab = Regime.lab()
-display(Markdown(markdown_table(["field", "paper", "lab"], [[k, str(v), str(lab.to_dict()[k])]
-                                                            for k, v in paper.to_dict().items()])))
+display(
+    Markdown(
+        markdown_table(
+            ["field", "paper", "lab"], [[k, str(v), str(lab.to_dict()[k])] for k, v in paper.to_dict().items()]
+        )
+    )
+)
 ident = identify_servo_lag(SimRobot(spec, regime=lab))
 tau_nom = ident["tau"]
-print(f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um) from a "
-      f"{ident['step'] * 1e3:.1f} mm step on channels {ident['channels']}")
+print(
+    f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um) from a "
+    f"{ident['step'] * 1e3:.1f} mm step on channels {ident['channels']}"
+)
 # what backlash does: a tendon driven back and forth; the encoder follows the servo, the tendon lags at reversals
 probe = SimRobot(spec, regime=lab, noise=0.0)
 probe.reset()
 tri = np.concatenate([np.linspace(0, 1.5e-3, 15), np.linspace(1.5e-3, -1.5e-3, 30), np.linspace(-1.5e-3, 0, 15)])
 cmd_log, enc_log, rod_log = [], [], []
 for v in tri:
-    a = torch.zeros(1, 9, dtype=torch.float64); a[0, 1] = v
+    a = torch.zeros(1, 9, dtype=torch.float64)
+    a[0, 1] = v
     probe.apply(a)
-    cmd_log.append(v); enc_log.append(probe.actions[0, 1].item()); rod_log.append(probe.rod_actions[0, 1].item())
+    cmd_log.append(v)
+    enc_log.append(probe.actions[0, 1].item())
+    rod_log.append(probe.rod_actions[0, 1].item())
 fig, ax = plt.subplots(1, 2, figsize=(10, 3.2))
 k = np.arange(1, len(ident["response"]) + 1) * lab.dt
 ax[0].step(np.r_[0, k], np.r_[0, np.full(len(k), ident["step"])] * 1e3, where="post", color="gray", label="command")
 ax[0].plot(np.r_[0, k], np.r_[0, np.asarray(ident["response"]).mean(1)] * 1e3, "o", label="encoders (mean of channels)")
 kk = np.linspace(0, k[-1], 100)
 ax[0].plot(kk, ident["step"] * (1 - np.exp(-kk / tau_nom)) * 1e3, "-", label=f"fit, tau = {tau_nom:.3f} s")
-ax[0].set_xlabel("time (s)"); ax[0].set_ylabel("tendon displacement (mm)"); ax[0].legend(fontsize=7)
+ax[0].set_xlabel("time (s)")
+ax[0].set_ylabel("tendon displacement (mm)")
+ax[0].legend(fontsize=7)
 ax[0].set_title("(a) step response: the nominal servo lag", fontsize=8)
 tt = np.arange(1, len(tri) + 1) * lab.dt
 ax[1].plot(tt, np.array(cmd_log) * 1e3, color="gray", label="command")
 ax[1].plot(tt, np.array(enc_log) * 1e3, label="encoder")
 ax[1].plot(tt, np.array(rod_log) * 1e3, label="tendon (after backlash)")
-ax[1].set_xlabel("time (s)"); ax[1].set_ylabel("tendon displacement (mm)"); ax[1].legend(fontsize=7)
+ax[1].set_xlabel("time (s)")
+ax[1].set_ylabel("tendon displacement (mm)")
+ax[1].legend(fontsize=7)
 ax[1].set_title("(b) a tendon driven back and forth: lag and the 0.2 mm dead band at reversals", fontsize=8)
-fig.tight_layout(); fig.savefig(FIG / "fig_lab_actuation.png", dpi=140); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_lab_actuation.png", dpi=140)
+plt.show()
 assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, the servo's is {lab.servo_tau} s"
 
 # %% [markdown]
@@ -336,32 +411,52 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # %%
 shipped_lab = pretrained_path("control_node", 3, "lab")
 if LAB_ITERATIONS:
-    lab_cfg = LabTrainConfig(iterations=LAB_ITERATIONS, seed=SEED, **(dict(eval_every=20, n_pool=256, n_val=16) if FAST else {}))
-    out_lab = shipped_lab if RETRAIN_LAB and not FAST else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped_lab.name
+    lab_cfg = LabTrainConfig(
+        iterations=LAB_ITERATIONS, seed=SEED, **(dict(eval_every=20, n_pool=256, n_val=16) if FAST else {})
+    )
+    out_lab = (
+        shipped_lab
+        if RETRAIN_LAB and not FAST
+        else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped_lab.name
+    )
     _, run_lab = train_lab_control_node(shape_node, lab_cfg, checkpoint=out_lab)
-    print(f"trained {LAB_ITERATIONS} iterations: {run_lab['seconds_per_iteration'] * 1e3:.0f} ms/iteration, "
-          f"{run_lab['seconds_total'] / 60:.1f} min; validation RMSE {run_lab['best_val_tip_error_mm']:.3f} mm -> {out_lab}")
+    print(
+        f"trained {LAB_ITERATIONS} iterations: {run_lab['seconds_per_iteration'] * 1e3:.0f} ms/iteration, "
+        f"{run_lab['seconds_total'] / 60:.1f} min; validation RMSE {run_lab['best_val_tip_error_mm']:.3f} mm -> {out_lab}"
+    )
 lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
 lab_policy.shape_model = shape_node.inference_engine()
 assert lab_policy.latency == lab.latency, "the lab policy pairs frames with the rig's latency"
 meta_lab = lab_policy.checkpoint_metadata
 hist_lab = meta_lab["history"]
-print(f"shipped lab policy {shipped_lab.name}: {meta_lab['train_config']['iterations']} iterations, preview M = "
-      f"{meta_lab['model_config']['horizon']}, {meta_lab['metrics']['seconds_total'] / 60:.1f} min "
-      f"({meta_lab['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) on {meta_lab['machine']['cpu']} "
-      f"({meta_lab['machine']['cores']} cores), commit {meta_lab['git_commit']}; best validation RMSE "
-      f"{meta_lab['metrics']['best_val_tip_error_mm']:.3f} mm")
+print(
+    f"shipped lab policy {shipped_lab.name}: {meta_lab['train_config']['iterations']} iterations, preview M = "
+    f"{meta_lab['model_config']['horizon']}, {meta_lab['metrics']['seconds_total'] / 60:.1f} min "
+    f"({meta_lab['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) on {meta_lab['machine']['cpu']} "
+    f"({meta_lab['machine']['cores']} cores), commit {meta_lab['git_commit']}; best validation RMSE "
+    f"{meta_lab['metrics']['best_val_tip_error_mm']:.3f} mm"
+)
 fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-runs = [("shipped lab policy", hist_lab)] + ([(f"this run ({LAB_ITERATIONS} it.)", run_lab)] if LAB_ITERATIONS and not RETRAIN_LAB else [])
+runs = [("shipped lab policy", hist_lab)] + (
+    [(f"this run ({LAB_ITERATIONS} it.)", run_lab)] if LAB_ITERATIONS and not RETRAIN_LAB else []
+)
 for (label, h), style in zip(runs, (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"))):
     ax[0].semilogy(h["iteration"], h["loss"], label=label, **style)
     ax[1].plot(h["iteration"], h["val_tip_error_mm"], label=label, **style)
-ax[0].set_xlabel("iteration"); ax[0].set_ylabel("loss (mean between evaluations)"); ax[0].legend(fontsize=7)
-ax[1].set_xlabel("iteration"); ax[1].set_ylabel("validation tip RMSE (mm)")
+ax[0].set_xlabel("iteration")
+ax[0].set_ylabel("loss (mean between evaluations)")
+ax[0].legend(fontsize=7)
+ax[1].set_xlabel("iteration")
+ax[1].set_ylabel("validation tip RMSE (mm)")
 ax[1].set_ylim(0, 3.0)
-fig.suptitle("Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
-             "(validation: held-out closed-loop episodes)", fontsize=8)
-fig.tight_layout(); fig.savefig(FIG / "fig_lab_policy_training.png", dpi=150); plt.show()
+fig.suptitle(
+    "Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
+    "(validation: held-out closed-loop episodes)",
+    fontsize=8,
+)
+fig.tight_layout()
+fig.savefig(FIG / "fig_lab_policy_training.png", dpi=150)
+plt.show()
 
 # %% [markdown]
 # ## 6. Table II in the lab regime (the headline: 10 s period)
@@ -374,20 +469,44 @@ fig.tight_layout(); fig.savefig(FIG / "fig_lab_policy_training.png", dpi=150); p
 # %%
 lab_refs = study.trajectories_at(LAB_PERIOD, lab.dt)
 tune_ref = tr.helix(int(round(LAB_PERIOD / lab.dt)))
-gains_lab, tuning_lab = study.tune_classical(spec, shape_node, tune_ref, sim(lab), regime=lab, servo_tau=tau_nom,
-                                             gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED + 100)
-display(Markdown(f"**Gain tuning, lab regime** (mean RMSE over axes, mm, on the helix over {LAB_PERIOD:.0f} s)\n\n"
-                 + study.tuning_table(tuning_lab, gains_lab)))
-rows_lab = {"Control-NODE": policy, "Control-NODE (lab)": lab_policy,
-            **study.classical_controllers(spec, shape_node, gains_lab, regime=lab, servo_tau=tau_nom)}
+gains_lab, tuning_lab = study.tune_classical(
+    spec,
+    shape_node,
+    tune_ref,
+    sim(lab),
+    regime=lab,
+    servo_tau=tau_nom,
+    gains=GAINS,
+    n_runs=N_TUNE_RUNS,
+    seed=SEED + 100,
+)
+display(
+    Markdown(
+        f"**Gain tuning, lab regime** (mean RMSE over axes, mm, on the helix over {LAB_PERIOD:.0f} s)\n\n"
+        + study.tuning_table(tuning_lab, gains_lab)
+    )
+)
+rows_lab = {
+    "Control-NODE": policy,
+    "Control-NODE (lab)": lab_policy,
+    **study.classical_controllers(spec, shape_node, gains_lab, regime=lab, servo_tau=tau_nom),
+}
 t0 = time.perf_counter()
 ev_lab = study.evaluate(rows_lab, lab_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED)
 print(f"lab regime: {len(rows_lab)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
-table2_lab = study.write_table(ev_lab, FIG / "table_trajectory_tracking_lab",
-                               title=f"Table II, lab regime: {LAB_PERIOD:.0f} s period at 10 Hz, truth robot (mm)",
-                               paper=study.PAPER_TABLE2, extra={"regime": "lab", "period_s": LAB_PERIOD})
-display(Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; the best mean in bold; the paper's "
-                 "row is its quasi-static simulator)\n\n" + table2_lab))
+table2_lab = study.write_table(
+    ev_lab,
+    FIG / "table_trajectory_tracking_lab",
+    title=f"Table II, lab regime: {LAB_PERIOD:.0f} s period at 10 Hz, truth robot (mm)",
+    paper=study.PAPER_TABLE2,
+    extra={"regime": "lab", "period_s": LAB_PERIOD},
+)
+display(
+    Markdown(
+        "**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; the best mean in bold; the paper's "
+        "row is its quasi-static simulator)\n\n" + table2_lab
+    )
+)
 
 # %% [markdown]
 # ### Error over time
@@ -400,16 +519,27 @@ display(Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs,
 # %%
 fig, ax = plt.subplots(figsize=(9, 3.2))
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
-for c, col in zip(("Control-NODE", "Control-NODE (lab)", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
-                  ("tab:blue", "tab:purple", "tab:green", "tab:red", "tab:gray")):
+for c, col in zip(
+    ("Control-NODE", "Control-NODE (lab)", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
+    ("tab:blue", "tab:purple", "tab:green", "tab:red", "tab:gray"),
+):
     r = ev_lab.cell(c, "circle").results[0]
     err = np.linalg.norm(r.tips[0] - r.targets, axis=1) * 1e3
-    ax.plot(np.arange(len(err)) * lab.dt, err, lw=1.0, color=col,
-            label=f"{c} (mean RMSE {ev_lab.cell(c, 'circle').mean_rmse:.2f} mm)")
-ax.set_xlabel("time (s)"); ax.set_ylabel("tip error (mm)"); ax.set_yscale("log")
+    ax.plot(
+        np.arange(len(err)) * lab.dt,
+        err,
+        lw=1.0,
+        color=col,
+        label=f"{c} (mean RMSE {ev_lab.cell(c, 'circle').mean_rmse:.2f} mm)",
+    )
+ax.set_xlabel("time (s)")
+ax.set_ylabel("tip error (mm)")
+ax.set_yscale("log")
 ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 ax.set_title(f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0", fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_lab_error.png", dpi=140); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_lab_error.png", dpi=140)
+plt.show()
 
 # %% [markdown]
 # ### The speed sweep
@@ -427,25 +557,50 @@ for period in SWEEP_PERIODS:
         sweep[period] = study.evaluate(rows_lab, refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED + int(period))
 rows = []
 for c in rows_lab:
-    rows.append([c] + [sweep[p].mean_over_trajectories(c) for p in SWEEP_PERIODS]
-                + [max(sweep[p].cell(c, t).max_error for t in sweep[p].trajectories) for p in SWEEP_PERIODS])
-sweep_md = markdown_table(["controller"] + [f"mean RMSE, {p:.0f} s" for p in SWEEP_PERIODS]
-                          + [f"max error, {p:.0f} s" for p in SWEEP_PERIODS], rows)
-display(Markdown(f"**Speed sweep, lab regime** (mm; mean over {', '.join(names[t] for t in SWEEP_TRAJ)} and runs)\n\n" + sweep_md))
-(FIG / "table_speed_sweep.md").write_text(f"# Lab regime speed sweep (mm; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs)\n\n" + sweep_md)
+    rows.append(
+        [c]
+        + [sweep[p].mean_over_trajectories(c) for p in SWEEP_PERIODS]
+        + [max(sweep[p].cell(c, t).max_error for t in sweep[p].trajectories) for p in SWEEP_PERIODS]
+    )
+sweep_md = markdown_table(
+    ["controller"]
+    + [f"mean RMSE, {p:.0f} s" for p in SWEEP_PERIODS]
+    + [f"max error, {p:.0f} s" for p in SWEEP_PERIODS],
+    rows,
+)
+display(
+    Markdown(
+        f"**Speed sweep, lab regime** (mm; mean over {', '.join(names[t] for t in SWEEP_TRAJ)} and runs)\n\n" + sweep_md
+    )
+)
+(FIG / "table_speed_sweep.md").write_text(
+    f"# Lab regime speed sweep (mm; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs)\n\n" + sweep_md
+)
 (FIG / "table_speed_sweep.csv").write_text(
-    "controller," + ",".join(f"mean_rmse_{p:.0f}s_mm" for p in SWEEP_PERIODS) + ","
-    + ",".join(f"max_error_{p:.0f}s_mm" for p in SWEEP_PERIODS) + "\n"
-    + "\n".join(",".join([r[0]] + [f"{v:.6f}" for v in r[1:]]) for r in rows) + "\n")
+    "controller,"
+    + ",".join(f"mean_rmse_{p:.0f}s_mm" for p in SWEEP_PERIODS)
+    + ","
+    + ",".join(f"max_error_{p:.0f}s_mm" for p in SWEEP_PERIODS)
+    + "\n"
+    + "\n".join(",".join([r[0]] + [f"{v:.6f}" for v in r[1:]]) for r in rows)
+    + "\n"
+)
 fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
 for r in rows:
-    ax[0].plot(SWEEP_PERIODS, r[1:4], "o-", label=r[0]); ax[1].plot(SWEEP_PERIODS, r[4:7], "o-", label=r[0])
+    ax[0].plot(SWEEP_PERIODS, r[1:4], "o-", label=r[0])
+    ax[1].plot(SWEEP_PERIODS, r[4:7], "o-", label=r[0])
 for a, lab_y in zip(ax, ("mean RMSE over axes (mm)", "max tip error (mm)")):
-    a.set_xlabel("trajectory period (s)"); a.set_ylabel(lab_y); a.set_yscale("log"); a.invert_xaxis()
-    a.set_xticks(SWEEP_PERIODS); a.set_xticklabels([f"{p:.0f}" for p in SWEEP_PERIODS])
+    a.set_xlabel("trajectory period (s)")
+    a.set_ylabel(lab_y)
+    a.set_yscale("log")
+    a.invert_xaxis()
+    a.set_xticks(SWEEP_PERIODS)
+    a.set_xticklabels([f"{p:.0f}" for p in SWEEP_PERIODS])
 ax[0].legend(fontsize=6)
 fig.suptitle("Lab regime: error against speed (faster to the right)", fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_speed_sweep.png", dpi=140); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_speed_sweep.png", dpi=140)
+plt.show()
 
 # %% [markdown]
 # ### What each effect costs: the ablation
@@ -467,18 +622,29 @@ for effects in [(), ("lag",), ("latency",), ("backlash",), ("calibration",), ("f
     regime = lab if effects is None else lab.only(*effects)
     label = "all (lab)" if effects is None else (" + ".join(effects) if effects else "none (10 Hz, noise only)")
     tau_r = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    ctrl = {c: study.classical_controller(c, spec, shape_node, gain=gains_lab[c], regime=regime, servo_tau=tau_r)
-            for c in dict.fromkeys((best_classical, best_uncomp))}
+    ctrl = {
+        c: study.classical_controller(c, spec, shape_node, gain=gains_lab[c], regime=regime, servo_tau=tau_r)
+        for c in dict.fromkeys((best_classical, best_uncomp))
+    }
     ablation[label] = study.evaluate(ctrl, abl_refs, sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
 abl_cols = list(dict.fromkeys((best_classical, best_uncomp)))
-abl_rows = [[label] + [v for c in abl_cols for v in (ev.mean_over_trajectories(c),
-                                                     max(ev.cell(c, t).max_error for t in ev.trajectories))]
-            for label, ev in ablation.items()]
-abl_md = markdown_table(["effect switched on"] + [f"{h}, {c}" for c in abl_cols for h in ("mean RMSE", "max error")],
-                        abl_rows)
+abl_rows = [
+    [label]
+    + [
+        v
+        for c in abl_cols
+        for v in (ev.mean_over_trajectories(c), max(ev.cell(c, t).max_error for t in ev.trajectories))
+    ]
+    for label, ev in ablation.items()
+]
+abl_md = markdown_table(
+    ["effect switched on"] + [f"{h}, {c}" for c in abl_cols for h in ("mean RMSE", "max error")], abl_rows
+)
 display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm)\n\n" + abl_md))
-(FIG / "table_lab_ablation.md").write_text(f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period "
-                                           f"({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n" + abl_md)
+(FIG / "table_lab_ablation.md").write_text(
+    f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period "
+    f"({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n" + abl_md
+)
 
 # %% [markdown]
 # ### Marker dropout
@@ -488,12 +654,23 @@ display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm
 
 # %%
 best_lab = min(rows_lab, key=ev_lab.mean_over_trajectories)
-drop = study.evaluate({best_lab: rows_lab[best_lab]}, lab_refs, sim(lab.replace(frame_loss=0.3)), spec=spec,
-                      n_runs=N_RUNS, seed=SEED, progress=False)
+drop = study.evaluate(
+    {best_lab: rows_lab[best_lab]},
+    lab_refs,
+    sim(lab.replace(frame_loss=0.3)),
+    spec=spec,
+    n_runs=N_RUNS,
+    seed=SEED,
+    progress=False,
+)
 drop_ratio = drop.mean_over_trajectories(best_lab) / ev_lab.mean_over_trajectories(best_lab)
-held = np.mean([r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(best_lab, t).results])
-print(f"{best_lab}: mean RMSE {ev_lab.mean_over_trajectories(best_lab):.3f} mm with 2 % lost frames, "
-      f"{drop.mean_over_trajectories(best_lab):.3f} mm with 30 % ({held:.0%} of steps held): ratio {drop_ratio:.2f}")
+held = np.mean(
+    [r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(best_lab, t).results]
+)
+print(
+    f"{best_lab}: mean RMSE {ev_lab.mean_over_trajectories(best_lab):.3f} mm with 2 % lost frames, "
+    f"{drop.mean_over_trajectories(best_lab):.3f} mm with 30 % ({held:.0%} of steps held): ratio {drop_ratio:.2f}"
+)
 
 # %% [markdown]
 # ## 7. The lab policy: what each ingredient is worth, and an unknown payload
@@ -511,22 +688,41 @@ for name in ("none", *ABLATIONS):
     p = load_pretrained("control_node", n_segments=3, variant=f"lab_{name}")
     p.shape_model, p.latency = shape_node.inference_engine(), lab.latency
     abl_policies[name] = p
-abl_rows_lab = {f"lab Control-NODE, {'full recipe' if k == 'none' else k.replace('_', ' ')} "
-                f"({p.checkpoint_metadata['train_config']['iterations']} it.)": p for k, p in abl_policies.items()}
+abl_rows_lab = {
+    f"lab Control-NODE, {'full recipe' if k == 'none' else k.replace('_', ' ')} "
+    f"({p.checkpoint_metadata['train_config']['iterations']} it.)": p
+    for k, p in abl_policies.items()
+}
 ev_recipe = study.evaluate(abl_rows_lab, abl_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
-recipe_rows = [[c, ev_recipe.mean_over_trajectories(c), max(ev_recipe.cell(c, t).max_error for t in ev_recipe.trajectories)]
-               for c in abl_rows_lab]
-recipe_rows.append([f"shipped lab Control-NODE ({meta_lab['train_config']['iterations']} it.)",
-                    np.mean([ev_lab.cell("Control-NODE (lab)", t).mean_rmse for t in abl_refs]),
-                    max(ev_lab.cell("Control-NODE (lab)", t).max_error for t in abl_refs)])
+recipe_rows = [
+    [c, ev_recipe.mean_over_trajectories(c), max(ev_recipe.cell(c, t).max_error for t in ev_recipe.trajectories)]
+    for c in abl_rows_lab
+]
+recipe_rows.append(
+    [
+        f"shipped lab Control-NODE ({meta_lab['train_config']['iterations']} it.)",
+        np.mean([ev_lab.cell("Control-NODE (lab)", t).mean_rmse for t in abl_refs]),
+        max(ev_lab.cell("Control-NODE (lab)", t).max_error for t in abl_refs),
+    ]
+)
 recipe_md = markdown_table(["policy", "mean RMSE (mm)", "max error (mm)"], recipe_rows)
 removed = {k: v for k, v in zip(("none", *ABLATIONS), recipe_rows)}
-display(Markdown(f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s period, {', '.join(names[t] for t in SWEEP_TRAJ)}, "
-                 f"{N_RUNS} runs; what each removal means: " + "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
-                 + ")\n\n" + recipe_md))
+display(
+    Markdown(
+        f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s period, {', '.join(names[t] for t in SWEEP_TRAJ)}, "
+        f"{N_RUNS} runs; what each removal means: "
+        + "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
+        + ")\n\n"
+        + recipe_md
+    )
+)
 (FIG / "table_lab_policy_ablation.md").write_text(
     f"# Ablation of the lab Control-NODE's recipe ({LAB_PERIOD:.0f} s period; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n"
-    + recipe_md + "\n" + "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items()) + "\n")
+    + recipe_md
+    + "\n"
+    + "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items())
+    + "\n"
+)
 
 # %% [markdown]
 # **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g hung
@@ -535,30 +731,57 @@ display(Markdown(f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s p
 
 # %%
 helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
-payload_rows = {"Control-NODE (lab)": lab_policy, study.COMPENSATED: rows_lab[study.COMPENSATED],
-                best_uncomp: rows_lab[best_uncomp]}
+payload_rows = {
+    "Control-NODE (lab)": lab_policy,
+    study.COMPENSATED: rows_lab[study.COMPENSATED],
+    best_uncomp: rows_lab[best_uncomp],
+}
 payload_ev = {}
 for g in PAYLOADS_G:
-    payload_ev[g] = study.evaluate(payload_rows, {"helix": helix_lab},
-                                   lambda batch, seed, g=g: SimRobot(spec, payload=g * 1e-3, regime=lab, batch=batch, seed=seed),
-                                   spec=spec, n_runs=N_PAYLOAD_RUNS, seed=SEED + 200, progress=False)
-pay_table = [[g] + [f"{payload_ev[g].cell(c, 'helix').mean_rmse:.3f} ± "
-                    f"{np.std([np.mean([m[f'rmse_{a}'] for a in axes]) for m in payload_ev[g].cell(c, 'helix').runs]):.3f}"
-                    for c in payload_rows] for g in PAYLOADS_G]
-pay_ratio = {c: payload_ev[PAYLOADS_G[-1]].cell(c, "helix").mean_rmse / payload_ev[0].cell(c, "helix").mean_rmse
-             for c in payload_rows}
+    payload_ev[g] = study.evaluate(
+        payload_rows,
+        {"helix": helix_lab},
+        lambda batch, seed, g=g: SimRobot(spec, payload=g * 1e-3, regime=lab, batch=batch, seed=seed),
+        spec=spec,
+        n_runs=N_PAYLOAD_RUNS,
+        seed=SEED + 200,
+        progress=False,
+    )
+pay_table = [
+    [g]
+    + [
+        f"{payload_ev[g].cell(c, 'helix').mean_rmse:.3f} ± "
+        f"{np.std([np.mean([m[f'rmse_{a}'] for a in axes]) for m in payload_ev[g].cell(c, 'helix').runs]):.3f}"
+        for c in payload_rows
+    ]
+    for g in PAYLOADS_G
+]
+pay_ratio = {
+    c: payload_ev[PAYLOADS_G[-1]].cell(c, "helix").mean_rmse / payload_ev[0].cell(c, "helix").mean_rmse
+    for c in payload_rows
+}
 pay_md = markdown_table(["payload (g)"] + [f"{c}: mean RMSE ± std over runs" for c in payload_rows], pay_table)
 pay_md += "\n20 g / 0 g: " + ", ".join(f"{c} {v:.2f}" for c, v in pay_ratio.items()) + "\n"
-display(Markdown(f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s period, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md))
-(FIG / "table_lab_payload.md").write_text(f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md)
+display(
+    Markdown(
+        f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s period, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md
+    )
+)
+(FIG / "table_lab_payload.md").write_text(
+    f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md
+)
 fig, ax = plt.subplots(figsize=(6, 3.2))
 for c in payload_rows:
     m = [payload_ev[g].cell(c, "helix").mean_rmse for g in PAYLOADS_G]
     ax.plot(PAYLOADS_G, m, "o-", label=c)
-ax.set_xlabel("payload on the tip (g), unknown to every controller"); ax.set_ylabel("mean RMSE over axes (mm)")
-ax.set_ylim(bottom=0); ax.legend(fontsize=7)
+ax.set_xlabel("payload on the tip (g), unknown to every controller")
+ax.set_ylabel("mean RMSE over axes (mm)")
+ax.set_ylim(bottom=0)
+ax.legend(fontsize=7)
 ax.set_title(f"Helix in the lab regime ({LAB_PERIOD:.0f} s period) with an unknown payload", fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_lab_payload.png", dpi=140); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_lab_payload.png", dpi=140)
+plt.show()
 
 # %% [markdown]
 # ## 8. Results and the targets
@@ -584,25 +807,32 @@ wins_lab = {n: ev_lab.best(n) for n in names}
 
 def verdict(ev, best_cl, cn, cl, label):
     who = "the Control-NODE" if cn < cl else best_cl
-    return (f"In the {label} the lowest mean RMSE over the four trajectories is {who}'s: Control-NODE {cn:.3f} mm, "
-            f"best classical ({best_cl}) {cl:.3f} mm, ratio {cn / cl:.2f}. Per trajectory the best row is "
-            + ", ".join(f"{names[n]}: {ev.best(n)}" for n in names) + ".")
+    return (
+        f"In the {label} the lowest mean RMSE over the four trajectories is {who}'s: Control-NODE {cn:.3f} mm, "
+        f"best classical ({best_cl}) {cl:.3f} mm, ratio {cn / cl:.2f}. Per trajectory the best row is "
+        + ", ".join(f"{names[n]}: {ev.best(n)}" for n in names)
+        + "."
+    )
 
 
 text_paper = verdict(ev_paper, best_paper, cn_paper, cl_paper, "paper regime")
 text_lab = verdict(ev_lab, best_classical, cn_lab, cl_lab, "lab regime at the 10 s period")
 open_paper = ev_paper.mean_over_trajectories(study.OPEN_LOOP)
 fb_paper = min(ev_paper.mean_over_trajectories(c) for c in rows_paper if c != study.OPEN_LOOP)
-why = (f"Why: in the paper regime any feedback law reaches its target within one period, so the feedback rows sit near "
-       f"the {NOISE * 1e3:.2f} mm measurement noise (best {fb_paper:.3f} mm: the tuned feedforward laws filter some of it), and "
-       f"open loop, which never reads the noisy tip, gets {open_paper:.3f} mm: on the unloaded truth robot the Shape-NODE's own "
-       f"tip error is far below the camera noise, so in that regime the model beats the measurement. In the lab regime a law that ignores the servo lag and "
-       f"the old frame trails the reference (best uncompensated, {unc_lab}: {ev_lab.mean_over_trajectories(unc_lab):.3f} mm), "
-       f"the compensated law predicts the tip over the latency and inverts the identified lag "
-       f"({ev_lab.mean_over_trajectories(study.COMPENSATED):.3f} mm), and the shipped Control-NODE, trained through a plant "
-       f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop, blind, now keeps every actuation error (its commands "
-       f"run ahead of the lagging, speed-limited servos, and the backlash is never seen): {open_lab:.3f} mm, the worst row.")
-print(text_paper); print(text_lab); print(why)
+why = (
+    f"Why: in the paper regime any feedback law reaches its target within one period, so the feedback rows sit near "
+    f"the {NOISE * 1e3:.2f} mm measurement noise (best {fb_paper:.3f} mm: the tuned feedforward laws filter some of it), and "
+    f"open loop, which never reads the noisy tip, gets {open_paper:.3f} mm: on the unloaded truth robot the Shape-NODE's own "
+    f"tip error is far below the camera noise, so in that regime the model beats the measurement. In the lab regime a law that ignores the servo lag and "
+    f"the old frame trails the reference (best uncompensated, {unc_lab}: {ev_lab.mean_over_trajectories(unc_lab):.3f} mm), "
+    f"the compensated law predicts the tip over the latency and inverts the identified lag "
+    f"({ev_lab.mean_over_trajectories(study.COMPENSATED):.3f} mm), and the shipped Control-NODE, trained through a plant "
+    f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop, blind, now keeps every actuation error (its commands "
+    f"run ahead of the lagging, speed-limited servos, and the backlash is never seen): {open_lab:.3f} mm, the worst row."
+)
+print(text_paper)
+print(text_lab)
+print(why)
 # ---- the lab Control-NODE's targets (issue: the lab policy)
 LAB = "Control-NODE (lab)"
 tgt = []
@@ -616,39 +846,64 @@ def target(name, value, limit, unit=""):
 
 for n in names:
     unc = min(study.UNCOMPENSATED, key=lambda c: ev_lab.cell(c, n).mean_rmse)
-    target(f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
-           ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(unc, n).mean_rmse, 0.7)
-    target(f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
-           ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse, 1.0)
+    target(
+        f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
+        ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(unc, n).mean_rmse,
+        0.7,
+    )
+    target(
+        f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
+        ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse,
+        1.0,
+    )
     target(f"lab 10 s, {names[n]}: max error", ev_lab.cell(LAB, n).max_error, 3.0, " mm")
 fast_p = min(SWEEP_PERIODS)
-target(f"lab {fast_p:.0f} s: max error ({', '.join(SWEEP_TRAJ)})", max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories), 5.0, " mm")
+target(
+    f"lab {fast_p:.0f} s: max error ({', '.join(SWEEP_TRAJ)})",
+    max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories),
+    5.0,
+    " mm",
+)
 better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
-best_fb = min((c for c in rows_paper if c in study.CLASSICAL and c != study.OPEN_LOOP), key=ev_paper.mean_over_trajectories)
-target(f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
-       ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(best_fb), 1.1)
-target(f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
-       ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(study.OPEN_LOOP), 1.1)
+best_fb = min(
+    (c for c in rows_paper if c in study.CLASSICAL and c != study.OPEN_LOOP), key=ev_paper.mean_over_trajectories
+)
+target(
+    f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
+    ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(best_fb),
+    1.1,
+)
+target(
+    f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
+    ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
+    1.1,
+)
 target(f"paper regime: {better} max error", max(ev_paper.cell(better, n).max_error for n in names), 2.0, " mm")
 target("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
 target("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
 targets_md = markdown_table(["target (lab Control-NODE)", "measured", "target", ""], tgt)
-display(Markdown("**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n" + targets_md))
+display(
+    Markdown(
+        "**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n" + targets_md
+    )
+)
 lab_mean, comp_mean = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(study.COMPENSATED)
-text_labpol = (f"The lab Control-NODE, trained through the rig's known actuation with what a lab cannot know randomised, "
-               f"tracks at {lab_mean:.3f} mm mean RMSE over the four trajectories in the lab regime (10 s period), against "
-               f"{comp_mean:.3f} mm for the compensated Jacobian (ratio {lab_mean / comp_mean:.2f}), "
-               f"{ev_lab.mean_over_trajectories(unc_lab):.3f} mm for the best uncompensated law ({unc_lab}) and {cn_lab:.3f} mm "
-               f"for the paper's policy. In the paper regime it is {ev_paper.mean_over_trajectories(LAB):.3f} mm (trained for a "
-               f"lagging 10 Hz rig, it over-drives a robot that reaches every command), the paper's policy "
-               f"{cn_paper:.3f} mm, the best feedback law {ev_paper.mean_over_trajectories(best_fb):.3f} mm and open loop "
-               f"{open_paper:.3f} mm.")
+text_labpol = (
+    f"The lab Control-NODE, trained through the rig's known actuation with what a lab cannot know randomised, "
+    f"tracks at {lab_mean:.3f} mm mean RMSE over the four trajectories in the lab regime (10 s period), against "
+    f"{comp_mean:.3f} mm for the compensated Jacobian (ratio {lab_mean / comp_mean:.2f}), "
+    f"{ev_lab.mean_over_trajectories(unc_lab):.3f} mm for the best uncompensated law ({unc_lab}) and {cn_lab:.3f} mm "
+    f"for the paper's policy. In the paper regime it is {ev_paper.mean_over_trajectories(LAB):.3f} mm (trained for a "
+    f"lagging 10 Hz rig, it over-drives a robot that reaches every command), the paper's policy "
+    f"{cn_paper:.3f} mm, the best feedback law {ev_paper.mean_over_trajectories(best_fb):.3f} mm and open loop "
+    f"{open_paper:.3f} mm."
+)
 print(text_labpol)
-section = f'''## Trajectory tracking, Table II (notebook 03)
+section = f"""## Trajectory tracking, Table II (notebook 03)
 
-Shipped Control-NODE (`data/models/control_node_3seg.pt`: {meta['train_config']['iterations']} iterations, horizon
-M = {meta['model_config']['horizon']}, trained on random targets through the shipped 3-segment Shape-NODE in
-{meta['metrics']['seconds_total'] / 60:.1f} min, {meta['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) in closed
+Shipped Control-NODE (`data/models/control_node_3seg.pt`: {meta["train_config"]["iterations"]} iterations, horizon
+M = {meta["model_config"]["horizon"]}, trained on random targets through the shipped 3-segment Shape-NODE in
+{meta["metrics"]["seconds_total"] / 60:.1f} min, {meta["metrics"]["seconds_per_iteration"] * 1e3:.0f} ms/iteration) in closed
 loop on the truth robot; {N_RUNS} runs per trajectory (noise seeds and random start states), z = 120 mm. mm.
 
 **Paper regime** (`Regime.paper()`: quasi-static, {NOISE * 1e3:.2f} mm tip noise, {N_POINTS} points per period), the
@@ -656,14 +911,14 @@ Control-NODE pooled over runs beside the paper's:
 
 {table2}
 Every controller in the same loop (RMSE per axis, mean ± std over runs; gains tuned on a helix, not evaluated:
-{', '.join(f'{k} K = {v:g}' for k, v in gains_paper.items())}):
+{", ".join(f"{k} K = {v:g}" for k, v in gains_paper.items())}):
 
 {compare_paper}
 {text_paper}
 
 **Lab regime** (`Regime.lab()`: 10 Hz, servo lag 0.15 s and speed limits 10/20 mm/s, 0.2 mm tendon backlash, the
 frame one period old, 2 % lost frames, calibrated camera; {LAB_PERIOD:.0f} s period, 100 points; gains tuned again:
-{', '.join(f'{k} K = {v:g}' for k, v in gains_lab.items())}; identified servo lag {tau_nom:.3f} s):
+{", ".join(f"{k} K = {v:g}" for k, v in gains_lab.items())}; identified servo lag {tau_nom:.3f} s):
 
 {table2_lab}
 {text_lab}
@@ -672,8 +927,8 @@ frame one period old, 2 % lost frames, calibrated camera; {LAB_PERIOD:.0f} s per
 
 {text_labpol}
 
-The lab Control-NODE's targets (`data/models/control_node_lab_3seg.pt`: {meta_lab['train_config']['iterations']} iterations,
-{meta_lab['metrics']['seconds_total'] / 60:.1f} min on {meta_lab['machine']['cpu']}, {meta_lab['machine']['cores']} cores):
+The lab Control-NODE's targets (`data/models/control_node_lab_3seg.pt`: {meta_lab["train_config"]["iterations"]} iterations,
+{meta_lab["metrics"]["seconds_total"] / 60:.1f} min on {meta_lab["machine"]["cpu"]}, {meta_lab["machine"]["cores"]} cores):
 
 {targets_md}
 Ablation of its recipe ({LAB_PERIOD:.0f} s period; mm):
@@ -683,7 +938,7 @@ Payload helix, lab regime ({N_PAYLOAD_RUNS} runs per mass; mm):
 
 {pay_md}
 
-Speed sweep ({', '.join(names[t] for t in SWEEP_TRAJ)}):
+Speed sweep ({", ".join(names[t] for t in SWEEP_TRAJ)}):
 
 {sweep_md}
 Ablation (one effect at a time; mm):
@@ -696,13 +951,17 @@ Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
 Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_policy_training.png`, `fig_lab_error.png`,
 `fig_speed_sweep.png`, `fig_lab_payload.png`.
 Regenerate: `python -m tdcr_lib reproduce --only 03`.
-'''
+"""
 write_section("03_control_node", section)
 # the paper's targets, on the shipped policy
 for n in names:
     for i, a in enumerate(axes):
-        assert results[n][f"rmse_{a}"] <= study.PAPER_TABLE2[n][i], f"{n} RMSE {a}: {results[n][f'rmse_{a}']:.3f} > paper"
-        assert results[n][f"std_{a}"] <= study.PAPER_TABLE2[n][3 + i], f"{n} STD {a}: {results[n][f'std_{a}']:.3f} > paper"
+        assert results[n][f"rmse_{a}"] <= study.PAPER_TABLE2[n][i], (
+            f"{n} RMSE {a}: {results[n][f'rmse_{a}']:.3f} > paper"
+        )
+        assert results[n][f"std_{a}"] <= study.PAPER_TABLE2[n][3 + i], (
+            f"{n} STD {a}: {results[n][f'std_{a}']:.3f} > paper"
+        )
 # the lab regime separates controllers: the best classical is measurably worse than in the paper regime ...
 assert cl_lab > 1.2 * cl_paper, f"best classical: lab {cl_lab:.3f} mm vs paper {cl_paper:.3f} mm"
 # ... open loop is clearly the worst row on every trajectory ...
@@ -726,7 +985,9 @@ for n in ("circle", "square", "ellipse"):
     assert ev_lab.cell(LAB, n).max_error <= 3.0, (n, ev_lab.cell(LAB, n).max_error)
 # ... and each ingredient of its recipe earns its place: removing any one is worse at the same budget
 full_recipe = recipe_rows[0][1]
-for row in recipe_rows[1:len(ABLATIONS) + 1]:
+for row in recipe_rows[1 : len(ABLATIONS) + 1]:
     assert row[1] > full_recipe, (row, full_recipe)
-print(f"targets met; paper-regime largest Control-NODE RMSE {worst:.3f} mm; best classical lab/paper "
-      f"{cl_lab / cl_paper:.2f}x; open loop {open_lab:.3f} mm; dropout ratio {drop_ratio:.2f}")
+print(
+    f"targets met; paper-regime largest Control-NODE RMSE {worst:.3f} mm; best classical lab/paper "
+    f"{cl_lab / cl_paper:.2f}x; open loop {open_lab:.3f} mm; dropout ratio {drop_ratio:.2f}"
+)

@@ -43,9 +43,9 @@
 import json
 import time
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
-import matplotlib.pyplot as plt
 from IPython.display import Markdown, display
 
 import tdcr_lib
@@ -57,15 +57,15 @@ from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, w
 from tdcr_lib.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
 
 FAST = fast_mode()
-SEEDS = (0,) if FAST else (0, 1, 2)                # training seeds of the policies run here (shape tables: all 3)
-N_RUNS = 1 if FAST else 5                          # tracking runs per trajectory (random starts, noise seeds)
-N_TUNE_RUNS = 1 if FAST else 3                     # runs per gain when tuning the classical baseline
-GAINS = (1.0,) if FAST else study.GAINS            # its gain grid (notebook 03's)
+SEEDS = (0,) if FAST else (0, 1, 2)  # training seeds of the policies run here (shape tables: all 3)
+N_RUNS = 1 if FAST else 5  # tracking runs per trajectory (random starts, noise seeds)
+N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the classical baseline
+GAINS = (1.0,) if FAST else study.GAINS  # its gain grid (notebook 03's)
 TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
 UNSEEN = ("triangle",) if FAST else tuple(tr.UNSEEN)
 PAPER_TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
-LAB_PERIOD = 10.0                                  # s, notebook 03's headline lab speed
-N_POINTS = 200                                     # paper regime: samples per period, as notebook 03
+LAB_PERIOD = 10.0  # s, notebook 03's headline lab speed
+N_POINTS = 200  # paper regime: samples per period, as notebook 03
 SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
@@ -101,19 +101,29 @@ missing = [n for n, s in state.items() if s != "done"]
 assert not missing, f"study checkpoints missing or stale (run `python -m tdcr_lib sweep`): {missing}"
 nets = {m: cmp.load_study_model(m, 3, 0) for m in MODELS}
 hist = {(m, s): cmp.load_study_model(m, 3, s).checkpoint_metadata["history"] for m in MODELS for s in (0, 1, 2)}
-display(Markdown("| model | weights | training (3 seg, seed 0) |\n|---|---|---|\n" + "\n".join(
-    f"| {M[m]} | {sum(p.numel() for p in nets[m].parameters()):,} | "
-    f"{nets[m].checkpoint_metadata['metrics']['seconds_total'] / 60:.1f} min, {STUDY_SHAPE_ITERATIONS} iterations |"
-    for m in MODELS)))
+display(
+    Markdown(
+        "| model | weights | training (3 seg, seed 0) |\n|---|---|---|\n"
+        + "\n".join(
+            f"| {M[m]} | {sum(p.numel() for p in nets[m].parameters()):,} | "
+            f"{nets[m].checkpoint_metadata['metrics']['seconds_total'] / 60:.1f} min, {STUDY_SHAPE_ITERATIONS} iterations |"
+            for m in MODELS
+        )
+    )
+)
 fig, ax = plt.subplots(figsize=(6.4, 3.4))
 for i, m in enumerate(MODELS):
     for s in (0, 1, 2):
         h = hist[(m, s)]
         ax.semilogy(h["iteration"], h["val_mean_dist_mm"], color=f"C{i}", alpha=0.85, label=M[m] if s == 0 else None)
-ax.set_xlabel("iteration"); ax.set_ylabel("validation mean point distance (mm)")
+ax.set_xlabel("iteration")
+ax.set_ylabel("validation mean point distance (mm)")
 ax.set_title("Shape models, 3 segments: validation error while training (3 seeds each)", fontsize=9)
-ax.legend(fontsize=8); ax.grid(alpha=0.3, which="both")
-fig.tight_layout(); fig.savefig(FIG / "fig_comparison_training.png", dpi=110); plt.show()
+ax.legend(fontsize=8)
+ax.grid(alpha=0.3, which="both")
+fig.tight_layout()
+fig.savefig(FIG / "fig_comparison_training.png", dpi=110)
+plt.show()
 
 # %% [markdown]
 # ## 2. Shape prediction in distribution
@@ -156,10 +166,15 @@ for ax, (a, b) in zip(axs, ((0, 2), (1, 2))):
             p = nets[m](test3.actions_tensor([i], dtype=torch.float32)).points[0].numpy() * 1e3
         err = np.sqrt(np.mean(np.sum((p - truth) ** 2, -1)[1:]))
         ax.plot(p[:, a], p[:, b], color=f"C{j}", lw=1.2, marker=".", ms=3, label=f"{M[m]} ({err:.2f} mm)")
-    ax.set_xlabel("xyz"[a] + " (mm)"); ax.set_ylabel("xyz"[b] + " (mm)"); ax.set_aspect("equal"); ax.grid(alpha=0.3)
+    ax.set_xlabel("xyz"[a] + " (mm)")
+    ax.set_ylabel("xyz"[b] + " (mm)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
 axs[0].legend(fontsize=7)
 fig.suptitle("The most bent 3-segment test shape and each model's prediction (seed 0, study budget)", fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_comparison_shapes.png", dpi=110); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_comparison_shapes.png", dpi=110)
+plt.show()
 
 # %% [markdown]
 # ## 3. Out of distribution: the outer ring of the action box, and payloads
@@ -178,13 +193,22 @@ display(Markdown("**Point RMSE (mm) out of distribution** (mean ± std over seed
 ratio = lambda m, k, num, den: cmp._ratio(shape_rows, m, k, num, den)  # noqa: E731
 fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.2))
 xs = np.arange(len(MODELS))
-for ax, (title, vals) in zip(axs, (
+for ax, (title, vals) in zip(
+    axs,
+    (
         ("(a) outer ring / inner region, 3 seg", [ratio(m, 3, "outer", "inner") for m in MODELS]),
-        ("(b) 20 g / 0 g payload, 3 seg", [ratio(m, 3, "payload_20g", "payload_0g") for m in MODELS]))):
+        ("(b) 20 g / 0 g payload, 3 seg", [ratio(m, 3, "payload_20g", "payload_0g") for m in MODELS]),
+    ),
+):
     ax.bar(xs, [v[0] for v in vals], yerr=[v[1] for v in vals], color=[f"C{i}" for i in xs], capsize=4)
-    ax.set_xticks(xs, [M[m] for m in MODELS], rotation=20, fontsize=8); ax.set_title(title, fontsize=9)
-    ax.set_ylabel("error growth (x)"); ax.axhline(1.0, color="k", lw=0.8); ax.grid(alpha=0.3, axis="y")
-fig.tight_layout(); fig.savefig(FIG / "fig_comparison_ood.png", dpi=110); plt.show()
+    ax.set_xticks(xs, [M[m] for m in MODELS], rotation=20, fontsize=8)
+    ax.set_title(title, fontsize=9)
+    ax.set_ylabel("error growth (x)")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.grid(alpha=0.3, axis="y")
+fig.tight_layout()
+fig.savefig(FIG / "fig_comparison_ood.png", dpi=110)
+plt.show()
 
 # %% [markdown]
 # Why the payload ratios reward the worse models: the sag itself is the same for every model (it is in the
@@ -195,10 +219,18 @@ fig.tight_layout(); fig.savefig(FIG / "fig_comparison_ood.png", dpi=110); plt.sh
 
 # %%
 sag = cmp.point_rmse(torch.as_tensor(sets["payload_20g_3seg"].points), torch.as_tensor(sets["payload_0g_3seg"].points))
-quad_rows = [[M[m], s_sum[(m, 3, "payload_0g")][0], s_sum[(m, 3, "payload_20g")][0],
-              float(np.hypot(s_sum[(m, 3, "payload_0g")][0], sag))] for m in MODELS]
-quad_md = (f"The 20 g sag alone: point RMSE {sag:.2f} mm between the truth at 20 g and at 0 g.\n\n"
-           + markdown_table(["model", "0 g", "20 g (measured)", "sqrt(0 g^2 + sag^2)"], quad_rows, 2))
+quad_rows = [
+    [
+        M[m],
+        s_sum[(m, 3, "payload_0g")][0],
+        s_sum[(m, 3, "payload_20g")][0],
+        float(np.hypot(s_sum[(m, 3, "payload_0g")][0], sag)),
+    ]
+    for m in MODELS
+]
+quad_md = f"The 20 g sag alone: point RMSE {sag:.2f} mm between the truth at 20 g and at 0 g.\n\n" + markdown_table(
+    ["model", "0 g", "20 g (measured)", "sqrt(0 g^2 + sag^2)"], quad_rows, 2
+)
 display(Markdown(quad_md))
 
 
@@ -214,6 +246,7 @@ display(Markdown(quad_md))
 # iterations). Every controller meets the same start states and noise seeds; the tables give the mean RMSE
 # over axes (mm), mean ± std over the policies' seeds.
 
+
 # %%
 def sim(regime):
     return cmp.make_sim(spec, regime)
@@ -221,34 +254,70 @@ def sim(regime):
 
 shape_node = load_pretrained("shape_node", n_segments=3)
 t0 = time.perf_counter()
-regimes = {"lab": (Regime.lab(), {**study.trajectories_at(LAB_PERIOD, 0.1, TRAJ),
-                                  **{n: tr.UNSEEN[n](int(round(LAB_PERIOD / 0.1))) for n in UNSEEN}},
-                   tr.helix(int(round(LAB_PERIOD / 0.1)))),
-           "paper": (Regime.paper(), {n: tr.TRAJECTORIES[n](N_POINTS) for n in PAPER_TRAJ}, tr.helix(N_POINTS))}
+regimes = {
+    "lab": (
+        Regime.lab(),
+        {
+            **study.trajectories_at(LAB_PERIOD, 0.1, TRAJ),
+            **{n: tr.UNSEEN[n](int(round(LAB_PERIOD / 0.1))) for n in UNSEEN},
+        },
+        tr.helix(int(round(LAB_PERIOD / 0.1))),
+    ),
+    "paper": (Regime.paper(), {n: tr.TRAJECTORIES[n](N_POINTS) for n in PAPER_TRAJ}, tr.helix(N_POINTS)),
+}
 track_rows, gains = {}, {}
 for name, (regime, refs, tune_ref) in regimes.items():
     tau = identify_servo_lag(cmp.make_sim(spec, regime)(1, 0))["tau"]
-    make = lambda g, regime=regime, tau=tau: study.classical_controller(study.COMPENSATED, spec, shape_node, gain=g,  # noqa: E731
-                                                                        regime=regime, servo_tau=tau)
+
+    def make(g, regime=regime, tau=tau):
+        return study.classical_controller(study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau)
+
     gains[name], _ = study.tune_gain(make, tune_ref, sim(regime), GAINS, spec=spec, n_runs=N_TUNE_RUNS, seed=SEED + 100)
     lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
     lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
-    refs_ev = study.evaluate({study.COMPENSATED: make(gains[name]), "Control-NODE (lab), shipped": lab_policy}, refs,
-                             sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
-    evs = {s: study.evaluate(cmp.policy_controllers(s, regime=regime), refs, sim(regime), spec=spec, n_runs=N_RUNS,
-                             seed=SEED, progress=False) for s in SEEDS}
+    refs_ev = study.evaluate(
+        {study.COMPENSATED: make(gains[name]), "Control-NODE (lab), shipped": lab_policy},
+        refs,
+        sim(regime),
+        spec=spec,
+        n_runs=N_RUNS,
+        seed=SEED,
+        progress=False,
+    )
+    evs = {
+        s: study.evaluate(
+            cmp.policy_controllers(s, regime=regime),
+            refs,
+            sim(regime),
+            spec=spec,
+            n_runs=N_RUNS,
+            seed=SEED,
+            progress=False,
+        )
+        for s in SEEDS
+    }
     track_rows[name] = cmp.tracking_rows(evs, refs_ev)
-    print(f"{name} regime: {len(SEEDS)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x {N_RUNS} runs, "
-          f"compensated gain {gains[name]:g}, {time.perf_counter() - t0:.0f} s")
-cmp.rows_csv([{**r, "regime": n} for n, rows in track_rows.items() for r in rows], FIG / "table_comparison_tracking.csv")
+    print(
+        f"{name} regime: {len(SEEDS)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x {N_RUNS} runs, "
+        f"compensated gain {gains[name]:g}, {time.perf_counter() - t0:.0f} s"
+    )
+cmp.rows_csv(
+    [{**r, "regime": n} for n, rows in track_rows.items() for r in rows], FIG / "table_comparison_tracking.csv"
+)
 CL = {m: f"Control-NODE via {M[m]}" for m in MODELS}
 OL = {m: f"open-loop J+ ({M[m]})" for m in MODELS}
 paper_map = {CL[m]: cmp.PAPER_SQUARE[m] for m in MODELS} | {OL["node"]: cmp.PAPER_SQUARE["open_loop"]}
 names = {**study.TRAJECTORY_NAMES, "triangle": "Triangle (unseen)", "lissajous": "Lissajous (unseen)"}
 lab_table = cmp.seed_table(track_rows["lab"], TRAJ + UNSEEN, paper=paper_map, names=names)
 paper_table = cmp.seed_table(track_rows["paper"], PAPER_TRAJ, paper=paper_map, names=names)
-display(Markdown(f"**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz, truth robot, {N_RUNS} runs; mean RMSE over axes, mm)\n\n"
-                 + lab_table + f"\n**Paper regime** ({N_POINTS} points per period)\n\n" + paper_table))
+display(
+    Markdown(
+        f"**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz, truth robot, {N_RUNS} runs; mean RMSE over axes, mm)\n\n"
+        + lab_table
+        + f"\n**Paper regime** ({N_POINTS} points per period)\n\n"
+        + paper_table
+    )
+)
 
 # %%
 sq = [r for r in track_rows["lab"] if r["trajectory"] == "square"]
@@ -257,21 +326,41 @@ ours_v = [cmp.seed_means(sq, c, ["square"]) for c in ours]
 paper_v = [cmp.PAPER_SQUARE[k] for k in cmp.PAPER_ORDER]
 fig, ax = plt.subplots(figsize=(7.6, 3.4))
 xs = np.arange(len(ours))
-ax.bar(xs - 0.2, [v.mean() for v in ours_v], 0.4, yerr=[v.std() for v in ours_v], capsize=4, color="C0",
-       label=f"ours, lab regime (mean ± std over {len(SEEDS)} seeds)")
-ax.bar(xs + 0.2, [p[0] for p in paper_v], 0.4, yerr=[p[1] for p in paper_v], capsize=4, color="0.7", hatch="//",
-       label="paper §V (its robot; ± its std over one run)")
+ax.bar(
+    xs - 0.2,
+    [v.mean() for v in ours_v],
+    0.4,
+    yerr=[v.std() for v in ours_v],
+    capsize=4,
+    color="C0",
+    label=f"ours, lab regime (mean ± std over {len(SEEDS)} seeds)",
+)
+ax.bar(
+    xs + 0.2,
+    [p[0] for p in paper_v],
+    0.4,
+    yerr=[p[1] for p in paper_v],
+    capsize=4,
+    color="0.7",
+    hatch="//",
+    label="paper §V (its robot; ± its std over one run)",
+)
 for c in (study.COMPENSATED, "Control-NODE (lab), shipped"):
     v = cmp.seed_means(sq, c, ["square"])[0]
     ax.axhline(v, ls="--", lw=1, color="C3" if c == study.COMPENSATED else "C2", label=f"{c}: {v:.2f} mm")
 ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in cmp.PAPER_ORDER], rotation=12, fontsize=8)
-ax.set_ylabel("square, mean RMSE (mm)"); ax.legend(fontsize=7); ax.grid(alpha=0.3, axis="y")
+ax.set_ylabel("square, mean RMSE (mm)")
+ax.legend(fontsize=7)
+ax.grid(alpha=0.3, axis="y")
 ax.set_title("The paper's comparison on the square: its numbers beside ours", fontsize=9)
-fig.tight_layout(); fig.savefig(FIG / "fig_comparison_bars.png", dpi=110); plt.show()
+fig.tight_layout()
+fig.savefig(FIG / "fig_comparison_bars.png", dpi=110)
+plt.show()
 
 
 # %% [markdown]
 # ## 5. Where the paper's ordering holds, and the targets
+
 
 # %%
 def lab_mean(c, traj=TRAJ):
@@ -281,49 +370,81 @@ def lab_mean(c, traj=TRAJ):
 order = sorted(cmp.PAPER_ORDER, key=lambda k: lab_mean(CL[k] if k in CL else OL["node"], ["square"]).mean())
 pairs = list(zip(cmp.PAPER_ORDER[:-1], cmp.PAPER_ORDER[1:]))
 val = lambda k: lab_mean(CL[k] if k in CL else OL["node"], ["square"]).mean()  # noqa: E731
-lines = [f"* {cmp.PAPER_ROW[a]} < {cmp.PAPER_ROW[b]}: **{'holds' if val(a) < val(b) else 'does not hold'}** here "
-         f"({val(a):.3f} vs {val(b):.3f} mm on the square, lab regime)" for a, b in pairs]
-order_md = ("**The paper's ordering on the square** (closed loop < neural ODE < RNN < end-to-end < open loop); ours: "
-            + " < ".join(cmp.PAPER_ROW[k] for k in order) + "\n\n" + "\n".join(lines))
+lines = [
+    f"* {cmp.PAPER_ROW[a]} < {cmp.PAPER_ROW[b]}: **{'holds' if val(a) < val(b) else 'does not hold'}** here "
+    f"({val(a):.3f} vs {val(b):.3f} mm on the square, lab regime)"
+    for a, b in pairs
+]
+order_md = (
+    "**The paper's ordering on the square** (closed loop < neural ODE < RNN < end-to-end < open loop); ours: "
+    + " < ".join(cmp.PAPER_ROW[k] for k in order)
+    + "\n\n"
+    + "\n".join(lines)
+)
 display(Markdown(order_md))
 
 target_rows = []
+
+
 def target(name, value, ok):
     target_rows.append((name, value, "met" if ok else "**not met**"))
 
 
 for k in (3, 4):
     best = min(MODELS, key=lambda m: s_sum[(m, k, "test")][0])
-    target(f"in distribution, {k} segments: the Shape-NODE is the most accurate shape model (mean over seeds)",
-           ", ".join(f"{M[m]} {s_sum[(m, k, 'test')][0]:.3f}" for m in MODELS) + " mm", best == "node")
+    target(
+        f"in distribution, {k} segments: the Shape-NODE is the most accurate shape model (mean over seeds)",
+        ", ".join(f"{M[m]} {s_sum[(m, k, 'test')][0]:.3f}" for m in MODELS) + " mm",
+        best == "node",
+    )
 for label, num, den in (("(a) outer ring", "outer", "inner"), ("(b) 20 g payload", "payload_20g", "payload_0g")):
     g = {m: ratio(m, 3, num, den)[0] for m in MODELS}
     least = min(g, key=g.get)
-    target(f"out of distribution {label}: the Shape-NODE's error grows the least (3 seg, ratio)",
-           ", ".join(f"{M[m]} {v:.2f}x" for m, v in g.items())
-           + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less"), least == "node")
+    target(
+        f"out of distribution {label}: the Shape-NODE's error grows the least (3 seg, ratio)",
+        ", ".join(f"{M[m]} {v:.2f}x" for m, v in g.items())
+        + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less"),
+        least == "node",
+    )
 cl = {m: lab_mean(CL[m]).mean() for m in MODELS}
-target("closed loop through the Shape-NODE is the best model variant, lab regime (mean over the 4 trajectories and seeds)",
-       ", ".join(f"{M[m]} {v:.3f}" for m, v in cl.items()) + " mm", min(cl, key=cl.get) == "node")
+target(
+    "closed loop through the Shape-NODE is the best model variant, lab regime (mean over the 4 trajectories and seeds)",
+    ", ".join(f"{M[m]} {v:.3f}" for m, v in cl.items()) + " mm",
+    min(cl, key=cl.get) == "node",
+)
 best_ol = min(lab_mean(OL[m]).mean() for m in MODELS)
-target("every closed-loop variant beats open-loop J+ (its best model), lab regime",
-       f"worst closed loop {max(cl.values()):.3f} vs best open loop {best_ol:.3f} mm", max(cl.values()) < best_ol)
+target(
+    "every closed-loop variant beats open-loop J+ (its best model), lab regime",
+    f"worst closed loop {max(cl.values()):.3f} vs best open loop {best_ol:.3f} mm",
+    max(cl.values()) < best_ol,
+)
 unseen = {m: lab_mean(CL[m], UNSEEN).mean() for m in MODELS}
-target("(c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
-       ", ".join(f"{M[m]} {v:.3f}" for m, v in unseen.items()) + " mm", min(unseen, key=unseen.get) == "node")
+target(
+    "(c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
+    ", ".join(f"{M[m]} {v:.3f}" for m, v in unseen.items()) + " mm",
+    min(unseen, key=unseen.get) == "node",
+)
 comp = lab_mean(study.COMPENSATED).mean()
-target("the policy through the Shape-NODE (study budget) against the compensated Jacobian, lab regime",
-       f"{cl['node']:.3f} vs {comp:.3f} mm", cl["node"] <= comp)
+target(
+    "the policy through the Shape-NODE (study budget) against the compensated Jacobian, lab regime",
+    f"{cl['node']:.3f} vs {comp:.3f} mm",
+    cl["node"] <= comp,
+)
 bench = repo_root() / "figures" / "benchmarks.json"
 runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
 if runs:
     r = [row for row in runs["rows"] if row[2] == "x"][0]
-    target("sweep: Ray, 2 jobs at a time with 1 thread each, at most 0.8x the sequential wall time (bench)",
-           f"{r[1]:.2f}x on {runs['machine']['cores']} cores", r[1] <= 0.8)
+    target(
+        "sweep: Ray, 2 jobs at a time with 1 thread each, at most 0.8x the sequential wall time (bench)",
+        f"{r[1]:.2f}x on {runs['machine']['cores']} cores",
+        r[1] <= 0.8,
+    )
 else:
     target("sweep speed-up (python -m tdcr_lib bench --only sweep)", "not measured", False)
-seconds = {j.name: tdcr_lib.load_checkpoint(repo_root() / "data" / "models" / f"{j.name}.pt")["metrics"]["seconds_total"]
-           for j in jobs}
+seconds = {
+    j.name: tdcr_lib.load_checkpoint(repo_root() / "data" / "models" / f"{j.name}.pt")["metrics"]["seconds_total"]
+    for j in jobs
+}
 targets_md = "| target | measured | |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in target_rows)
 display(Markdown(targets_md))
 
@@ -339,17 +460,22 @@ display(Markdown(targets_md))
 # study at the shipped budget (10k and 3000 iterations).
 
 # %%
-kinds = {"shape": [s for n, s in seconds.items() if "shape_node" in n], "policy": [s for n, s in seconds.items() if "control" in n]}
+kinds = {
+    "shape": [s for n, s in seconds.items() if "shape_node" in n],
+    "policy": [s for n, s in seconds.items() if "control" in n],
+}
 total = sum(seconds.values())
-sweep_md = (f"{len(seconds)} jobs: {len(kinds['shape'])} shape models ({sum(kinds['shape']) / 60:.0f} min of training in all, "
-            f"{STUDY_SHAPE_ITERATIONS} iterations each) and {len(kinds['policy'])} policies ({sum(kinds['policy']) / 60:.0f} min, "
-            f"{STUDY_POLICY_ITERATIONS} iterations each): {total / 3600:.2f} h of job time as recorded in the checkpoints "
-            f"(run two at a time on this 2-core machine, one thread each). On a cluster with N free cores the wall time "
-            f"approaches the longest job, {max(seconds.values()) / 60:.1f} min.")
+sweep_md = (
+    f"{len(seconds)} jobs: {len(kinds['shape'])} shape models ({sum(kinds['shape']) / 60:.0f} min of training in all, "
+    f"{STUDY_SHAPE_ITERATIONS} iterations each) and {len(kinds['policy'])} policies ({sum(kinds['policy']) / 60:.0f} min, "
+    f"{STUDY_POLICY_ITERATIONS} iterations each): {total / 3600:.2f} h of job time as recorded in the checkpoints "
+    f"(run two at a time on this 2-core machine, one thread each). On a cluster with N free cores the wall time "
+    f"approaches the longest job, {max(seconds.values()) / 60:.1f} min."
+)
 display(Markdown(sweep_md))
 
 # %%
-section = f'''## Comparison study (notebook 06)
+section = f"""## Comparison study (notebook 06)
 
 Shape models trained by `python -m tdcr_lib sweep` on the same data, split, loss and budget ({STUDY_SHAPE_ITERATIONS} iterations;
 3 seeds); point RMSE (mm) over the backbone, mean ± std over seeds.
@@ -378,6 +504,6 @@ policies trained {STUDY_POLICY_ITERATIONS} iterations through each model):
 
 Figures: `fig_comparison_training.png`, `fig_comparison_shapes.png`, `fig_comparison_ood.png`, `fig_comparison_bars.png`.
 Regenerate with `python -m tdcr_lib reproduce --only 06` (retrain: `python -m tdcr_lib sweep`).
-'''
+"""
 write_section("06_comparison", section)
 print("wrote the results section")

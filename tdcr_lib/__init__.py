@@ -10,15 +10,14 @@ the training sweep (:mod:`tdcr_lib.sweep`, ``python -m tdcr_lib sweep``). The ha
 :mod:`tdcr_lib.hardware`, the PyBullet twin :mod:`tdcr_lib.sim`.
 """
 
-from ._version import __version__
-
 from . import comparison, obstacles, study, sweep, trajectories
+from ._version import __version__
 from .checkpoint import CheckpointError, load_checkpoint
-from .pretrained import load_pretrained
 from .control_node import ControlNODE, ControlNODEConfig, ControlTrainConfig, train_control_node
 from .data import DatasetError, ShapeDataset, load_dataset, make_dataset
-from .prior import prior_shape
 from .obstacles import Cylinder, Sphere
+from .pretrained import load_pretrained
+from .prior import prior_shape
 from .regime import Regime
 from .report import fast_mode
 from .robot import Observation, Robot, RobotError, SimRobot
@@ -30,10 +29,48 @@ from .spec import RobotSpec, check_actions
 from .tracking import TrackingResult, track
 from .truth import solve_rod, tendon_tensions, truth_shape
 
-__all__ = ["RobotSpec", "Shape", "prior_shape", "truth_shape", "solve_rod", "tendon_tensions",
-           "make_dataset", "load_dataset", "ShapeDataset", "DatasetError", "check_actions",
-           "fast_mode", "ShapeNODE", "ShapeNODEConfig", "ShapeTrainConfig", "train_shape_node",
-           "shape_errors", "load_pretrained", "load_checkpoint", "CheckpointError", "ControlNODE",
-           "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "Observation", "Robot", "RobotError",
-           "SimRobot", "track", "TrackingResult", "trajectories", "Regime", "study", "obstacles", "Sphere", "Cylinder",
-           "ShapeMLP", "ShapeMLPConfig", "ShapeRNN", "ShapeRNNConfig", "comparison", "sweep", "__version__"]
+__all__ = [
+    "RobotSpec",
+    "Shape",
+    "prior_shape",
+    "truth_shape",
+    "solve_rod",
+    "tendon_tensions",
+    "make_dataset",
+    "load_dataset",
+    "ShapeDataset",
+    "DatasetError",
+    "check_actions",
+    "fast_mode",
+    "ShapeNODE",
+    "ShapeNODEConfig",
+    "ShapeTrainConfig",
+    "train_shape_node",
+    "shape_errors",
+    "load_pretrained",
+    "load_checkpoint",
+    "CheckpointError",
+    "ControlNODE",
+    "ControlNODEConfig",
+    "ControlTrainConfig",
+    "train_control_node",
+    "Observation",
+    "Robot",
+    "RobotError",
+    "SimRobot",
+    "track",
+    "TrackingResult",
+    "trajectories",
+    "Regime",
+    "study",
+    "obstacles",
+    "Sphere",
+    "Cylinder",
+    "ShapeMLP",
+    "ShapeMLPConfig",
+    "ShapeRNN",
+    "ShapeRNNConfig",
+    "comparison",
+    "sweep",
+    "__version__",
+]

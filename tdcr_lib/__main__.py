@@ -14,7 +14,9 @@ def main(argv: list[str] | None = None) -> int:
 
     rep = sub.add_parser("reproduce", help="run every notebook in order and write figures/ and results.md")
     mode = rep.add_mutually_exclusive_group()
-    mode.add_argument("--fast", action="store_true", help="reduced sizes (sets TDCR_FAST=1; output in build/fast/figures)")
+    mode.add_argument(
+        "--fast", action="store_true", help="reduced sizes (sets TDCR_FAST=1; output in build/fast/figures)"
+    )
     mode.add_argument("--full", action="store_true", help="paper-scale run (the default)")
     rep.add_argument("--only", nargs="+", metavar="NN", help="run only these notebook numbers")
 
@@ -33,33 +35,67 @@ def main(argv: list[str] | None = None) -> int:
 
     train = sub.add_parser("train", help="train the study's models and write data/models/ (the shipped files)")
     train.add_argument("kind", choices=["shape_node", "control_node"])
-    train.add_argument("--segments", type=int, nargs="+", default=None,
-                       help="robots (default: 1-4 for shape_node, 3 for control_node, as in the paper)")
-    train.add_argument("--variants", nargs="+", default=["prior", "plain"], choices=["prior", "plain"],
-                       help="prior: the Shape-NODE; plain: the neural-ODE ablation")
-    train.add_argument("--variant", default="paper", choices=["paper", "lab", "obstacle"],
-                       help="control_node: the paper's policy, the lab rig's (preview, trained through the actuation), "
-                            "or the obstacle-aware lab policy (clearance inputs and term)")
-    train.add_argument("--term", default="hinge", choices=["hinge", "paper", "none"],
-                       help="control_node --variant obstacle: the clearance term (hinge: ours, written as "
-                            "control_node_obstacle_<n>seg.pt; paper: the paper's binary term, "
-                            "control_node_obstacle_paper_<n>seg.pt; none: no term)")
-    train.add_argument("--ablation", default=None, choices=["none", "no_preview", "no_actuation", "no_prior_steps"],
-                       help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
-                            "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)")
-    train.add_argument("--iterations", type=int, default=None,
-                       help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)")
+    train.add_argument(
+        "--segments",
+        type=int,
+        nargs="+",
+        default=None,
+        help="robots (default: 1-4 for shape_node, 3 for control_node, as in the paper)",
+    )
+    train.add_argument(
+        "--variants",
+        nargs="+",
+        default=["prior", "plain"],
+        choices=["prior", "plain"],
+        help="prior: the Shape-NODE; plain: the neural-ODE ablation",
+    )
+    train.add_argument(
+        "--variant",
+        default="paper",
+        choices=["paper", "lab", "obstacle"],
+        help="control_node: the paper's policy, the lab rig's (preview, trained through the actuation), "
+        "or the obstacle-aware lab policy (clearance inputs and term)",
+    )
+    train.add_argument(
+        "--term",
+        default="hinge",
+        choices=["hinge", "paper", "none"],
+        help="control_node --variant obstacle: the clearance term (hinge: ours, written as "
+        "control_node_obstacle_<n>seg.pt; paper: the paper's binary term, "
+        "control_node_obstacle_paper_<n>seg.pt; none: no term)",
+    )
+    train.add_argument(
+        "--ablation",
+        default=None,
+        choices=["none", "no_preview", "no_actuation", "no_prior_steps"],
+        help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
+        "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)",
+    )
+    train.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)",
+    )
     train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")
     train.add_argument("--out", type=Path, default=None, help="folder for models/ and eval/ (default data/)")
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
-    sw.add_argument("--jobs", nargs="+", default=None, metavar="PATTERN",
-                    help="job names or shell patterns (default: the comparison study, notebook 06); "
-                         "'all' for every training of the study, 'shipped' for those of notebooks 02-04")
+    sw.add_argument(
+        "--jobs",
+        nargs="+",
+        default=None,
+        metavar="PATTERN",
+        help="job names or shell patterns (default: the comparison study, notebook 06); "
+        "'all' for every training of the study, 'shipped' for those of notebooks 02-04",
+    )
     sw.add_argument("--list", action="store_true", help="list the jobs with their state and exit")
-    sw.add_argument("--budget", default="study", choices=["study", "paper"],
-                    help="the comparison's iteration budget (study: 2000 per shape model, 400 per policy; "
-                         "paper: 10k and 3000)")
+    sw.add_argument(
+        "--budget",
+        default="study",
+        choices=["study", "paper"],
+        help="the comparison's iteration budget (study: 2000 per shape model, 400 per policy; paper: 10k and 3000)",
+    )
     sw.add_argument("--backend", default="auto", choices=["auto", "ray", "sequential"])
     sw.add_argument("--address", default=None, help="join an existing Ray cluster (ray.init(address=...))")
     sw.add_argument("--parallel", type=int, default=2, help="jobs at a time (Ray)")
@@ -94,8 +130,9 @@ def main(argv: list[str] | None = None) -> int:
         for k in args.segments:
             spec = RobotSpec.paper(k)
             for payload in args.payload:
-                ds = make_dataset(spec, args.n, seed=args.seed, payload=payload,
-                                  points_per_segment=args.points_per_segment)
+                ds = make_dataset(
+                    spec, args.n, seed=args.seed, payload=payload, points_per_segment=args.points_per_segment
+                )
                 path = ds.save(out / f"shapes_{k}seg_{payload * 1e3:g}g_seed{args.seed}_n{args.n}.npz")
                 print(f"wrote {path} ({len(ds)} samples, {ds.metadata['redrawn']} redrawn)")
         return 0
@@ -113,8 +150,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.kind == "control_node" and args.variant == "obstacle":
             from .checkpoint import pretrained_path
-            from .pretrained import load_pretrained
             from .control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
+            from .pretrained import load_pretrained
             from .report import fast_mode
 
             cfg = ObstacleTrainConfig(clearance_term=args.term)
@@ -127,14 +164,17 @@ def main(argv: list[str] | None = None) -> int:
                 name = pretrained_path("control_node", k, variant).name
                 path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
                 _, hist = train_obstacle_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
-                print(f"{k} seg Control-NODE (obstacle, {args.term}): validation RMSE {hist['val_rmse_mm'][-1]:.3f} mm, "
-                      f"least clearance {hist['val_min_clearance_mm'][-1]:.1f} mm (last evaluation), best score "
-                      f"{hist['best_val_tip_error_mm']:.3f}, {hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
+                print(
+                    f"{k} seg Control-NODE (obstacle, {args.term}): validation RMSE {hist['val_rmse_mm'][-1]:.3f} mm, "
+                    f"least clearance {hist['val_min_clearance_mm'][-1]:.1f} mm (last evaluation), best score "
+                    f"{hist['best_val_tip_error_mm']:.3f}, {hist['seconds_total'] / 60:.1f} min, wrote {path}",
+                    flush=True,
+                )
             return 0
         if args.kind == "control_node" and args.variant == "lab":
             from .checkpoint import pretrained_path
-            from .pretrained import load_pretrained
             from .control_lab import LabTrainConfig, ablation_config, train_lab_control_node
+            from .pretrained import load_pretrained
             from .report import fast_mode
 
             cfg = LabTrainConfig() if args.ablation is None else ablation_config(args.ablation)
@@ -146,29 +186,37 @@ def main(argv: list[str] | None = None) -> int:
                 name = pretrained_path("control_node", k, "lab" + (f"_{args.ablation}" if args.ablation else "")).name
                 path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
                 _, hist = train_lab_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
-                print(f"{k} seg Control-NODE (lab): validation tip RMSE {hist['best_val_tip_error_mm']:.3f} mm, "
-                      f"{hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
+                print(
+                    f"{k} seg Control-NODE (lab): validation tip RMSE {hist['best_val_tip_error_mm']:.3f} mm, "
+                    f"{hist['seconds_total'] / 60:.1f} min, wrote {path}",
+                    flush=True,
+                )
             return 0
         if args.kind == "control_node":
             from .checkpoint import pretrained_path
-            from .pretrained import load_pretrained
             from .control_node import ControlTrainConfig, train_control_node
+            from .pretrained import load_pretrained
 
             cfg = ControlTrainConfig()
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
             for k in args.segments or [3]:
-                path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / \
-                    pretrained_path("control_node", k).name
+                path = (
+                    args.out / "models" if args.out else pretrained_path("control_node", k).parent
+                ) / pretrained_path("control_node", k).name
                 _, hist = train_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
-                print(f"{k} seg Control-NODE: validation tip error {hist['best_val_tip_error_mm']:.3f} mm, "
-                      f"{hist['seconds_total'] / 60:.1f} min, wrote {path}", flush=True)
+                print(
+                    f"{k} seg Control-NODE: validation tip error {hist['best_val_tip_error_mm']:.3f} mm, "
+                    f"{hist['seconds_total'] / 60:.1f} min, wrote {path}",
+                    flush=True,
+                )
             return 0
         config = ShapeTrainConfig()
         if args.iterations is not None:
             config = replace(config, iterations=args.iterations)
-        train_study_models(args.segments or [1, 2, 3, 4], variants=args.variants, n_train=args.n_train, config=config,
-                           out=args.out)
+        train_study_models(
+            args.segments or [1, 2, 3, 4], variants=args.variants, n_train=args.n_train, config=config, out=args.out
+        )
         return 0
     if args.command == "sweep":
         from .report import fast_mode, repo_root
@@ -186,12 +234,22 @@ def main(argv: list[str] | None = None) -> int:
         models = args.models or repo_root() / "data" / "models"
         if args.list:
             for job in jobs:
-                print(f"{job.name:55s} {job.kind:17s} {job_is_done(job, models, fast)[1]}"
-                      + (f"  (needs {', '.join(job.needs)})" if job.needs else ""))
+                print(
+                    f"{job.name:55s} {job.kind:17s} {job_is_done(job, models, fast)[1]}"
+                    + (f"  (needs {', '.join(job.needs)})" if job.needs else "")
+                )
             return 0
         try:
-            report = run_sweep(jobs, models=models, backend=args.backend, parallel=args.parallel,
-                               threads=args.threads, address=args.address, fast=fast, force=args.force)
+            report = run_sweep(
+                jobs,
+                models=models,
+                backend=args.backend,
+                parallel=args.parallel,
+                threads=args.threads,
+                address=args.address,
+                fast=fast,
+                force=args.force,
+            )
         except (RuntimeError, ValueError) as exc:
             print(f"sweep failed: {exc}", file=sys.stderr)
             return 1

@@ -52,8 +52,25 @@ def _se3_exp(w0, w1, w2, v0, v1, v2, out):
 
 
 @njit(cache=True)
-def forward(length, u, qn, mount, w_in, w_static, w_sigma, b0, hidden_w, hidden_b, w_last, b_last,
-            out_scale, prior, n_steps, stride, slope):
+def forward(
+    length,
+    u,
+    qn,
+    mount,
+    w_in,
+    w_static,
+    w_sigma,
+    b0,
+    hidden_w,
+    hidden_b,
+    w_last,
+    b_last,
+    out_scale,
+    prior,
+    n_steps,
+    stride,
+    slope,
+):
     """Shape-NODE forward (lie_euler).
 
     ``length (B, n)``, ``u (B, n, 3)`` the prior's segment lengths and curvatures,

@@ -252,8 +252,7 @@ def _disk_jump(y, r, tau, j_end, n_tendons, kse, kbt, mat, ab, work, tpre):
     floor = 0.0
     for i in range(first_end, n_tendons):
         floor += tau[i]
-    floor = 1e-14 * (floor + abs(nm0) + abs(nm1) + abs(nm2)
-                     + MOMENT_SCALE * (abs(mm0) + abs(mm1) + abs(mm2)) + 1.0)
+    floor = 1e-14 * (floor + abs(nm0) + abs(nm1) + abs(nm2) + MOMENT_SCALE * (abs(mm0) + abs(mm1) + abs(mm2)) + 1.0)
     gprev = np.inf
     # initial guess: no kink
     y[12] = nm0 - fe0
@@ -308,8 +307,30 @@ def _disk_jump(y, r, tau, j_end, n_tendons, kse, kbt, mat, ab, work, tpre):
 
 
 @njit(cache=True)
-def _integrate(x, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount, steps,
-               record_every, points, p_int, rtip, buf, mat, ab, z, tpre, res):
+def _integrate(
+    x,
+    seg_len,
+    r,
+    tau,
+    n_seg,
+    kse,
+    kbt,
+    fw,
+    f_tip,
+    m_tip,
+    rmount,
+    steps,
+    record_every,
+    points,
+    p_int,
+    rtip,
+    buf,
+    mat,
+    ab,
+    z,
+    tpre,
+    res,
+):
     """Integrate from the base wrench ``x`` (6, scaled) to the tip; write the 6 scaled tip
     residuals into ``res``. With ``record_every > 0``, also store backbone points every
     ``record_every`` steps into ``points`` (N, 3), the tip rotation into ``rtip`` and
@@ -465,14 +486,62 @@ def _dense_solve(a, b, out):
 
 
 @njit(cache=True)
-def _newton(x, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount, steps, tol,
-            max_iter, ws, mat, ab, z, tpre, jac, res, res_new, x_new, dx, dummy_pts,
-            dummy3, dummy33):
+def _newton(
+    x,
+    seg_len,
+    r,
+    tau,
+    n_seg,
+    kse,
+    kbt,
+    fw,
+    f_tip,
+    m_tip,
+    rmount,
+    steps,
+    tol,
+    max_iter,
+    ws,
+    mat,
+    ab,
+    z,
+    tpre,
+    jac,
+    res,
+    res_new,
+    x_new,
+    dx,
+    dummy_pts,
+    dummy3,
+    dummy33,
+):
     """Shooting by Newton's method from ``x`` (updated in place). Returns
     ``(converged, residual_inf_norm, n_integrations)``."""
     nint = 1
-    ok = _integrate(x, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount, steps,
-                    0, dummy_pts, dummy3, dummy33, ws, mat, ab, z, tpre, res)
+    ok = _integrate(
+        x,
+        seg_len,
+        r,
+        tau,
+        n_seg,
+        kse,
+        kbt,
+        fw,
+        f_tip,
+        m_tip,
+        rmount,
+        steps,
+        0,
+        dummy_pts,
+        dummy3,
+        dummy33,
+        ws,
+        mat,
+        ab,
+        z,
+        tpre,
+        res,
+    )
     rn = _norm_inf(res) if ok else np.inf
     if not rn < np.inf:
         return False, rn, nint
@@ -486,8 +555,30 @@ def _newton(x, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount, steps
                     x_new[i] = x[i]
                 hstep = 1e-7 * max(1.0, abs(x[c]))
                 x_new[c] = x[c] + hstep
-                _integrate(x_new, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount,
-                           steps, 0, dummy_pts, dummy3, dummy33, ws, mat, ab, z, tpre, res_new)
+                _integrate(
+                    x_new,
+                    seg_len,
+                    r,
+                    tau,
+                    n_seg,
+                    kse,
+                    kbt,
+                    fw,
+                    f_tip,
+                    m_tip,
+                    rmount,
+                    steps,
+                    0,
+                    dummy_pts,
+                    dummy3,
+                    dummy33,
+                    ws,
+                    mat,
+                    ab,
+                    z,
+                    tpre,
+                    res_new,
+                )
                 nint += 1
                 for i in range(6):
                     jac[i, c] = (res_new[i] - res[i]) / hstep
@@ -498,11 +589,33 @@ def _newton(x, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount, steps
             return False, rn, nint
         lam = 1.0
         accepted = False
-        for ls in range(10):
+        for _ls in range(10):
             for i in range(6):
                 x_new[i] = x[i] + lam * dx[i]
-            ok = _integrate(x_new, seg_len, r, tau, n_seg, kse, kbt, fw, f_tip, m_tip, rmount,
-                            steps, 0, dummy_pts, dummy3, dummy33, ws, mat, ab, z, tpre, res_new)
+            ok = _integrate(
+                x_new,
+                seg_len,
+                r,
+                tau,
+                n_seg,
+                kse,
+                kbt,
+                fw,
+                f_tip,
+                m_tip,
+                rmount,
+                steps,
+                0,
+                dummy_pts,
+                dummy3,
+                dummy33,
+                ws,
+                mat,
+                ab,
+                z,
+                tpre,
+                res_new,
+            )
             nint += 1
             rn_new = _norm_inf(res_new) if ok else np.inf
             if rn_new < (1.0 - 1e-4 * lam) * rn:
@@ -566,9 +679,29 @@ def _initial_guess(x, seg_len, tau, r, n_seg, f_tip, m_tip, fw, rmount):
 
 
 @njit(cache=True, parallel=True)
-def solve_batch(seg_len, tau, r, kse, kbt, f_line, f_tip, m_tip, rmount, steps,
-                record_every, tol, max_iter, continuation, x_out, points, p_int, rtip,
-                residual, converged, n_integrations):
+def solve_batch(
+    seg_len,
+    tau,
+    r,
+    kse,
+    kbt,
+    f_line,
+    f_tip,
+    m_tip,
+    rmount,
+    steps,
+    record_every,
+    tol,
+    max_iter,
+    continuation,
+    x_out,
+    points,
+    p_int,
+    rtip,
+    residual,
+    converged,
+    n_integrations,
+):
     """Solve every sample of the batch (parallel over samples).
 
     seg_len (B, n), tau (B, 4n), r (4n, 2), f_line (3) distributed load (N/m, world),
@@ -599,9 +732,35 @@ def solve_batch(seg_len, tau, r, kse, kbt, f_line, f_tip, m_tip, rmount, steps,
             ft[i] = f_tip[b, i]
             mt[i] = m_tip[b, i]
         _initial_guess(x, seg_len[b], tau[b], r, n_seg, ft, mt, fw, rmount)
-        ok, rn, nint = _newton(x, seg_len[b], r, tau[b], n_seg, kse, kbt, fw, ft, mt, rmount,
-                               steps, tol, max_iter, ws, mat, ab, z, tpre, jac, res, res_new,
-                               x_new, dx, dpts, d3, d33)
+        ok, rn, nint = _newton(
+            x,
+            seg_len[b],
+            r,
+            tau[b],
+            n_seg,
+            kse,
+            kbt,
+            fw,
+            ft,
+            mt,
+            rmount,
+            steps,
+            tol,
+            max_iter,
+            ws,
+            mat,
+            ab,
+            z,
+            tpre,
+            jac,
+            res,
+            res_new,
+            x_new,
+            dx,
+            dpts,
+            d3,
+            d33,
+        )
         total = nint
         # continuation in the external loads (gravity, payload, tip force) if needed
         n_stages = 4
@@ -617,9 +776,35 @@ def solve_batch(seg_len, tau, r, kse, kbt, f_line, f_tip, m_tip, rmount, steps,
                     fw[i] = lam * f_line[i]
                     ft[i] = lam * f_tip[b, i]
                     mt[i] = lam * m_tip[b, i]
-                ok, rn, nint = _newton(x, seg_len[b], r, tau[b], n_seg, kse, kbt, fw, ft, mt,
-                                       rmount, steps, tol, max_iter, ws, mat, ab, z, tpre, jac,
-                                       res, res_new, x_new, dx, dpts, d3, d33)
+                ok, rn, nint = _newton(
+                    x,
+                    seg_len[b],
+                    r,
+                    tau[b],
+                    n_seg,
+                    kse,
+                    kbt,
+                    fw,
+                    ft,
+                    mt,
+                    rmount,
+                    steps,
+                    tol,
+                    max_iter,
+                    ws,
+                    mat,
+                    ab,
+                    z,
+                    tpre,
+                    jac,
+                    res,
+                    res_new,
+                    x_new,
+                    dx,
+                    dpts,
+                    d3,
+                    d33,
+                )
                 total += nint
                 if not ok:
                     break
@@ -628,9 +813,30 @@ def solve_batch(seg_len, tau, r, kse, kbt, f_line, f_tip, m_tip, rmount, steps,
             fw[i] = f_line[i]
             ft[i] = f_tip[b, i]
             mt[i] = m_tip[b, i]
-        _integrate(x, seg_len[b], r, tau[b], n_seg, kse, kbt, fw, ft, mt, rmount,
-                   steps, record_every, points[b], p_int[b], rtip[b],
-                   ws, mat, ab, z, tpre, res)
+        _integrate(
+            x,
+            seg_len[b],
+            r,
+            tau[b],
+            n_seg,
+            kse,
+            kbt,
+            fw,
+            ft,
+            mt,
+            rmount,
+            steps,
+            record_every,
+            points[b],
+            p_int[b],
+            rtip[b],
+            ws,
+            mat,
+            ab,
+            z,
+            tpre,
+            res,
+        )
         rn = _norm_inf(res)
         for i in range(6):
             x_out[b, i] = x[i]

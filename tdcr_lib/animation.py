@@ -30,8 +30,9 @@ class FrameRecorder:
 
     def measure(self):
         obs = self._robot.measure()
-        self.frames.append((self._robot.last_frame.copy(), self._robot.last_detection,
-                            self._robot.shape.points[0].numpy().copy()))
+        self.frames.append(
+            (self._robot.last_frame.copy(), self._robot.last_detection, self._robot.shape.points[0].numpy().copy())
+        )
         return obs
 
 
@@ -52,8 +53,16 @@ def _draw(frame: np.ndarray, det, crop: tuple[int, int, int, int], size: int) ->
     return img
 
 
-def demo_animation(path: str | Path, *, steps: int = 100, every: int = 2, fps: int = 10, seed: int = 0,
-                   crop: tuple[int, int, int, int] = (60, 20, 580, 460), size: int = 260) -> Path:
+def demo_animation(
+    path: str | Path,
+    *,
+    steps: int = 100,
+    every: int = 2,
+    fps: int = 10,
+    seed: int = 0,
+    crop: tuple[int, int, int, int] = (60, 20, 580, 460),
+    size: int = 260,
+) -> Path:
     """Run the demo and write it as a GIF to ``path``: ``steps`` scored periods of the
     circle (10 s at 10 Hz), every ``every``-th period a frame, ``fps`` frames a second, the
     camera image cropped to ``crop`` around the robot and shown ``size`` px across. Returns
@@ -89,7 +98,7 @@ def demo_animation(path: str | Path, *, steps: int = 100, every: int = 2, fps: i
     frames = rec.frames[settle:]
     sphere = obstacles[0]
     images = []
-    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+    u, v = np.mgrid[0 : 2 * np.pi : 24j, 0 : np.pi : 12j]
     sx = sphere.center[0] + sphere.radius * np.cos(u) * np.sin(v)
     sy = sphere.center[1] + sphere.radius * np.sin(u) * np.sin(v)
     sz = sphere.center[2] + sphere.radius * np.cos(v)
@@ -105,12 +114,16 @@ def demo_animation(path: str | Path, *, steps: int = 100, every: int = 2, fps: i
         ax = fig.add_axes([0.5, 0.0, 0.5, 0.9], projection="3d")
         ax.plot_surface(sx * 1e3, sy * 1e3, sz * 1e3, color="tab:green", alpha=0.5, linewidth=0)
         ax.plot(*(ref.T * 1e3), color="0.6", lw=1, ls="--")
-        ax.plot(*(tips[:k + 1].T * 1e3), color="tab:red", lw=1.2)
+        ax.plot(*(tips[: k + 1].T * 1e3), color="tab:red", lw=1.2)
         ax.plot(*(body.T * 1e3), color="tab:blue", lw=3)
-        ax.set_xlim(-70, 70); ax.set_ylim(-70, 70); ax.set_zlim(0, 150)  # noqa: E702
+        ax.set_xlim(-70, 70)
+        ax.set_ylim(-70, 70)
+        ax.set_zlim(0, 150)  # noqa: E702
         ax.set_box_aspect((1, 1, 1.07))
         ax.view_init(elev=18, azim=-60 + 0.6 * k)
-        ax.set_xticks([]); ax.set_yticks([]); ax.set_zticks([])  # noqa: E702
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_zticks([])  # noqa: E702
         ax.set_title(f"obstacle Control-NODE: true body, tip path, t = {k / 10:.1f} s", fontsize=8)
         fig.canvas.draw()
         images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
@@ -119,6 +132,5 @@ def demo_animation(path: str | Path, *, steps: int = 100, every: int = 2, fps: i
     path.parent.mkdir(parents=True, exist_ok=True)
     palette = images[len(images) // 2].quantize(colors=96, method=Image.Quantize.MEDIANCUT)
     frames_p = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
-    frames_p[0].save(path, save_all=True, append_images=frames_p[1:], duration=int(1000 / fps), loop=0,
-                     optimize=True)
+    frames_p[0].save(path, save_all=True, append_images=frames_p[1:], duration=int(1000 / fps), loop=0, optimize=True)
     return path

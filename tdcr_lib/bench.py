@@ -10,8 +10,8 @@ from __future__ import annotations
 import json
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -46,8 +46,15 @@ def bench_truth(fast: bool) -> list[tuple]:
     for payload in (0.0, 0.02):
         dt = _median_time(lambda: truth_shape(actions, spec, payload=payload), 2 if fast else 5)
         rate = batch / dt
-        rows.append((f"truth: 3-segment solves/s, batch {batch}, payload {payload * 1e3:g} g",
-                     rate, "1/s", ">= 1000", "yes" if rate >= 1000 else "NO"))
+        rows.append(
+            (
+                f"truth: 3-segment solves/s, batch {batch}, payload {payload * 1e3:g} g",
+                rate,
+                "1/s",
+                ">= 1000",
+                "yes" if rate >= 1000 else "NO",
+            )
+        )
     return rows
 
 
@@ -60,8 +67,9 @@ def bench_prior(fast: bool) -> list[tuple]:
             actions = torch.from_numpy(spec.sample_actions(batch, rng)).to(dtype)
             with torch.no_grad():
                 prior_closed_form(actions, spec)
-                dt = _median_time(lambda: prior_closed_form(actions, spec), 5 if fast else 21,
-                                  inner=20 if fast else 100)
+                dt = _median_time(
+                    lambda: prior_closed_form(actions, spec), 5 if fast else 21, inner=20 if fast else 100
+                )
             name = f"prior closed form: 3 segments, batch {batch}, {str(dtype).replace('torch.', '')}"
             rows.append((name, dt * 1e3, "ms", f"< {target}", "yes" if dt * 1e3 < target else "NO"))
     return rows
@@ -103,10 +111,18 @@ def bench_shape_node(fast: bool) -> list[tuple]:
         step()
         it = _median_time(step, reps)
         n = model.evaluations_per_forward()
-        rows.append(_row(f"Shape-NODE forward, batch 256, {solver} ({n} network evaluations)", fwd * 1e3,
-                         15.0 if solver == "lie_euler" else None))
-        rows.append(_row(f"Shape-NODE training iteration, batch 256, {solver}", it * 1e3,
-                         60.0 if solver == "lie_euler" else None))
+        rows.append(
+            _row(
+                f"Shape-NODE forward, batch 256, {solver} ({n} network evaluations)",
+                fwd * 1e3,
+                15.0 if solver == "lie_euler" else None,
+            )
+        )
+        rows.append(
+            _row(
+                f"Shape-NODE training iteration, batch 256, {solver}", it * 1e3, 60.0 if solver == "lie_euler" else None
+            )
+        )
     model = ShapeNODE(spec, solver="lie_euler", seed=0)
     a1 = a256[:1]
     with torch.inference_mode():
@@ -130,9 +146,16 @@ def bench_shape_node(fast: bool) -> list[tuple]:
         found.append(k)
     if found:
         minutes = total / 60.0
-        rows.append((f"Shape-NODE full training, {rec['train_config']['iterations']} iterations, robots {found} "
-                     f"(recorded in data/models by `python -m tdcr_lib train`)", minutes, "min", "< 45",
-                     "yes" if minutes < 45 and len(found) == 4 else "NO"))
+        rows.append(
+            (
+                f"Shape-NODE full training, {rec['train_config']['iterations']} iterations, robots {found} "
+                f"(recorded in data/models by `python -m tdcr_lib train`)",
+                minutes,
+                "min",
+                "< 45",
+                "yes" if minutes < 45 and len(found) == 4 else "NO",
+            )
+        )
     return rows
 
 
@@ -156,12 +179,26 @@ def bench_control_node(fast: bool) -> list[tuple]:
     try:
         rec = load_checkpoint(pretrained_path("control_node", 3), "control_node")
         m = rec["metrics"]
-        rows.append((f"Control-NODE training iteration, batch {rec['train_config']['batch_size']}, horizon "
-                     f"M = {rec['model_config']['horizon']} (recorded in data/models)", m["seconds_per_iteration"] * 1e3,
-                     "ms", "-", "-"))
+        rows.append(
+            (
+                f"Control-NODE training iteration, batch {rec['train_config']['batch_size']}, horizon "
+                f"M = {rec['model_config']['horizon']} (recorded in data/models)",
+                m["seconds_per_iteration"] * 1e3,
+                "ms",
+                "-",
+                "-",
+            )
+        )
         minutes = m["seconds_total"] / 60
-        rows.append((f"Control-NODE full training, {rec['train_config']['iterations']} iterations (recorded)", minutes,
-                     "min", "< 30", "yes" if minutes < 30 else "NO"))
+        rows.append(
+            (
+                f"Control-NODE full training, {rec['train_config']['iterations']} iterations (recorded)",
+                minutes,
+                "min",
+                "< 30",
+                "yes" if minutes < 30 else "NO",
+            )
+        )
     except CheckpointError:
         pass
     # the lab variant: the Shape-NODE engine, the prior's DLS steps for the preview, the policy
@@ -172,17 +209,37 @@ def bench_control_node(fast: bool) -> list[tuple]:
     window = goal.expand(1, lab.config.horizon, 3).contiguous()
     lab.act(obs, window)
     step = _median_time(lambda: lab.act(obs, window), 51 if fast else 501)
-    rows.append(_row(f"Control-NODE (lab) control step, batch 1 (Shape-NODE engine, prior DLS steps for "
-                     f"{lab.config.horizon} preview targets, policy)", step * 1e3, 1.0))
+    rows.append(
+        _row(
+            f"Control-NODE (lab) control step, batch 1 (Shape-NODE engine, prior DLS steps for "
+            f"{lab.config.horizon} preview targets, policy)",
+            step * 1e3,
+            1.0,
+        )
+    )
     try:
         rec = load_checkpoint(pretrained_path("control_node", 3, "lab"), "control_node")
         m = rec["metrics"]
-        rows.append((f"Control-NODE (lab) training iteration, {rec['train_config']['batch_size']} episodes x "
-                     f"{rec['train_config']['rollout']} periods (recorded in data/models)", m["seconds_per_iteration"] * 1e3,
-                     "ms", "-", "-"))
+        rows.append(
+            (
+                f"Control-NODE (lab) training iteration, {rec['train_config']['batch_size']} episodes x "
+                f"{rec['train_config']['rollout']} periods (recorded in data/models)",
+                m["seconds_per_iteration"] * 1e3,
+                "ms",
+                "-",
+                "-",
+            )
+        )
         minutes = m["seconds_total"] / 60
-        rows.append((f"Control-NODE (lab) full training, {rec['train_config']['iterations']} iterations (recorded)",
-                     minutes, "min", "< 45", "yes" if minutes < 45 else "NO"))
+        rows.append(
+            (
+                f"Control-NODE (lab) full training, {rec['train_config']['iterations']} iterations (recorded)",
+                minutes,
+                "min",
+                "< 45",
+                "yes" if minutes < 45 else "NO",
+            )
+        )
     except CheckpointError:
         pass
     return rows
@@ -193,8 +250,8 @@ def bench_twin(fast: bool) -> list[tuple]:
     marker, decide (shipped Control-NODE with the Shape-NODE engine), apply (truth solve and
     scene update); and its parts."""
     from .checkpoint import CheckpointError
-    from .pretrained import load_pretrained
     from .hardware import SafetyLayer
+    from .pretrained import load_pretrained
     from .sim import TwinRobot
     from .tracking import reference_window
     from .trajectories import circle
@@ -227,10 +284,17 @@ def bench_twin(fast: bool) -> list[tuple]:
         times.append(time.perf_counter() - t0)
     robot.close()
     step = float(np.median(times))
-    return [_row("twin: render one 640x480 frame (tiny renderer, blur, noise)", render * 1e3, None),
-            _row("twin: ArucoTracker.detect on that frame", detect * 1e3, None),
-            ("twin: whole loop step (decide, apply, render, detect), circle", 1.0 / step, "Hz", "> 30",
-             "yes" if 1.0 / step > 30 else "NO")]
+    return [
+        _row("twin: render one 640x480 frame (tiny renderer, blur, noise)", render * 1e3, None),
+        _row("twin: ArucoTracker.detect on that frame", detect * 1e3, None),
+        (
+            "twin: whole loop step (decide, apply, render, detect), circle",
+            1.0 / step,
+            "Hz",
+            "> 30",
+            "yes" if 1.0 / step > 30 else "NO",
+        ),
+    ]
 
 
 def bench_twin_lab(fast: bool) -> list[tuple]:
@@ -238,9 +302,9 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
     calibrated camera): decide, apply, render, detect, for the slowest row of the tracking
     tables (the compensated Jacobian on the Shape-NODE) and the Control-NODE. Target: under
     the 100 ms control period, so the loop holds 10 Hz."""
-    from .pretrained import load_pretrained
     from .controllers import identify_servo_lag
     from .hardware import SafetyLayer
+    from .pretrained import load_pretrained
     from .regime import Regime
     from .sim import TwinRobot, TwinScene, calibrate_twin
     from .study import COMPENSATED, classical_controller
@@ -258,9 +322,13 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
     finally:
         probe.close()
     rows = []
-    for label, policy in (("compensated Jacobian (Shape-NODE)",
-                           classical_controller(COMPENSATED, spec, shape_node, gain=0.85, regime=lab, servo_tau=tau)),
-                          ("Control-NODE", cnode)):
+    for label, policy in (
+        (
+            "compensated Jacobian (Shape-NODE)",
+            classical_controller(COMPENSATED, spec, shape_node, gain=0.85, regime=lab, servo_tau=tau),
+        ),
+        ("Control-NODE", cnode),
+    ):
         safe = SafetyLayer(TwinRobot(spec, regime=lab, seed=0, calibration=calib))
         obs = safe.reset()
         policy.reset(obs)
@@ -275,8 +343,15 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
             times.append(time.perf_counter() - t0)
         safe.close()
         step = float(np.median(times)) * 1e3
-        rows.append((f"twin, lab regime: whole loop step (decide, apply, render, detect), {label}", step, "ms",
-                     "< 100 (10 Hz)", "yes" if step < 100 else "NO"))
+        rows.append(
+            (
+                f"twin, lab regime: whole loop step (decide, apply, render, detect), {label}",
+                step,
+                "ms",
+                "< 100 (10 Hz)",
+                "yes" if step < 100 else "NO",
+            )
+        )
     return rows
 
 
@@ -290,39 +365,65 @@ def bench_sweep(fast: bool) -> list[tuple]:
     from .sweep import Job, ray_available, run_sweep
 
     if not ray_available():
-        return [("sweep: Ray not installed (pip install -e \".[cluster]\")", float("nan"), "-", "-", "-")]
+        return [('sweep: Ray not installed (pip install -e ".[cluster]")', float("nan"), "-", "-", "-")]
     its = 40 if fast else 400
-    jobs = [Job(f"bench/shape_node_seed{s}_3seg", "shape",
-                {"segments": 3, "model": "node", "seed": s, "iterations": its, "region": "full",
-                 **({"n_train": 512} if fast else {})}) for s in range(4)]
+    jobs = [
+        Job(
+            f"bench/shape_node_seed{s}_3seg",
+            "shape",
+            {
+                "segments": 3,
+                "model": "node",
+                "seed": s,
+                "iterations": its,
+                "region": "full",
+                **({"n_train": 512} if fast else {}),
+            },
+        )
+        for s in range(4)
+    ]
     quiet = lambda s: None  # noqa: E731
     rows, walls = [], {}
     for backend in ("sequential", "ray"):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            report = run_sweep(jobs, models=tmp, backend=backend, parallel=2, threads=1, fast=False,
-                               progress=False, log=quiet)
+            report = run_sweep(
+                jobs, models=tmp, backend=backend, parallel=2, threads=1, fast=False, progress=False, log=quiet
+            )
             walls[backend] = time.perf_counter() - t0
             if not report.ok:
                 raise RuntimeError(f"sweep benchmark failed: {report.summary()}")
-        rows.append((f"sweep: 4 Shape-NODE trainings x {its} iterations, {backend}"
-                     + (" (2 at a time, 1 thread each, Ray start included)" if backend == "ray"
-                        else f" (one after another, {torch.get_num_threads()} torch threads)"),
-                     walls[backend], "s", "-", "-"))
+        rows.append(
+            (
+                f"sweep: 4 Shape-NODE trainings x {its} iterations, {backend}"
+                + (
+                    " (2 at a time, 1 thread each, Ray start included)"
+                    if backend == "ray"
+                    else f" (one after another, {torch.get_num_threads()} torch threads)"
+                ),
+                walls[backend],
+                "s",
+                "-",
+                "-",
+            )
+        )
     ratio = walls["ray"] / walls["sequential"]
     rows.append(("sweep: Ray wall time / sequential wall time", ratio, "x", "<= 0.8", "yes" if ratio <= 0.8 else "NO"))
     return rows
 
 
-BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {"truth": bench_truth, "prior": bench_prior,
-                                                       "shape_node": bench_shape_node,
-                                                       "control_node": bench_control_node,
-                                                       "twin": bench_twin, "twin_lab": bench_twin_lab,
-                                                       "sweep": bench_sweep}
+BENCHMARKS: dict[str, Callable[[bool], list[tuple]]] = {
+    "truth": bench_truth,
+    "prior": bench_prior,
+    "shape_node": bench_shape_node,
+    "control_node": bench_control_node,
+    "twin": bench_twin,
+    "twin_lab": bench_twin_lab,
+    "sweep": bench_sweep,
+}
 
 
-def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None,
-                   log=print) -> Path:
+def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path | None = None, log=print) -> Path:
     """Run the benchmarks (all, or those named in ``only``) and write the Markdown file."""
     names = only or list(BENCHMARKS)
     unknown = [n for n in names if n not in BENCHMARKS]
@@ -344,9 +445,11 @@ def run_benchmarks(fast: bool = False, only: list[str] | None = None, out: Path 
         runs[name] = {"machine": info, "fast": bool(fast), "rows": rows}
     path.parent.mkdir(parents=True, exist_ok=True)
     store.write_text(json.dumps(runs, indent=1, sort_keys=True))
-    text = ["# Benchmarks\n",
-            "Written by `python -m tdcr_lib bench` (`--only NAME` re-runs one benchmark and keeps the others' "
-            "last results, kept in `benchmarks.json`). Each section names the machine and commit it ran on.\n"]
+    text = [
+        "# Benchmarks\n",
+        "Written by `python -m tdcr_lib bench` (`--only NAME` re-runs one benchmark and keeps the others' "
+        "last results, kept in `benchmarks.json`). Each section names the machine and commit it ran on.\n",
+    ]
     for name in BENCHMARKS:
         if name not in runs:
             continue

@@ -30,8 +30,14 @@ import torch
 from .report import git_commit, repo_root
 from .spec import RobotSpec
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "pretrained_path", "weights_sha256",
-           "seal_checkpoint"]
+__all__ = [
+    "CheckpointError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "pretrained_path",
+    "weights_sha256",
+    "seal_checkpoint",
+]
 
 FORMAT = "tdcr_lib.checkpoint/1"
 REQUIRED = ("format", "kind", "state_dict", "spec", "model_config", "metrics")
@@ -52,22 +58,35 @@ def weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
-def save_checkpoint(path: str | Path, model: torch.nn.Module, kind: str, *, model_config: dict[str, Any],
-                    spec: RobotSpec, metrics: dict[str, Any] | None = None,
-                    train_config: dict[str, Any] | None = None, dataset: dict[str, Any] | None = None,
-                    extra: dict[str, Any] | None = None) -> Path:
+def save_checkpoint(
+    path: str | Path,
+    model: torch.nn.Module,
+    kind: str,
+    *,
+    model_config: dict[str, Any],
+    spec: RobotSpec,
+    metrics: dict[str, Any] | None = None,
+    train_config: dict[str, Any] | None = None,
+    dataset: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
     """Write ``model.state_dict()`` with its metadata to ``path`` (atomically)."""
     from ._version import __version__
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     record = {
-        "format": FORMAT, "kind": str(kind),
+        "format": FORMAT,
+        "kind": str(kind),
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
         "weights_sha256": weights_sha256(model.state_dict()),
-        "spec": spec.to_dict(), "model_config": dict(model_config), "metrics": dict(metrics or {}),
-        "train_config": dict(train_config or {}), "dataset": dict(dataset or {}),
-        "git_commit": git_commit(), "package_version": __version__,
+        "spec": spec.to_dict(),
+        "model_config": dict(model_config),
+        "metrics": dict(metrics or {}),
+        "train_config": dict(train_config or {}),
+        "dataset": dict(dataset or {}),
+        "git_commit": git_commit(),
+        "package_version": __version__,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     record.update(extra or {})
@@ -77,8 +96,10 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, kind: str, *, mode
         torch.load(tmp, map_location="cpu", weights_only=True)
     except Exception as exc:
         tmp.unlink(missing_ok=True)
-        raise CheckpointError(f"{path}: the record holds objects that weights_only loading refuses ({exc}); "
-                              f"metadata must be plain str/int/float/bool/list/dict and tensors") from exc
+        raise CheckpointError(
+            f"{path}: the record holds objects that weights_only loading refuses ({exc}); "
+            f"metadata must be plain str/int/float/bool/list/dict and tensors"
+        ) from exc
     tmp.replace(path)
     return path
 
@@ -105,12 +126,16 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
     if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
         raise CheckpointError(f"{path}: state_dict is not a mapping of tensors")
     if "weights_sha256" not in record:
-        raise CheckpointError(f"{path}: no weights_sha256, so its weights cannot be verified; if you trust the file, "
-                              f"`python -m tdcr_lib seal {path}` adds it")
+        raise CheckpointError(
+            f"{path}: no weights_sha256, so its weights cannot be verified; if you trust the file, "
+            f"`python -m tdcr_lib seal {path}` adds it"
+        )
     digest = weights_sha256(sd)
     if digest != record["weights_sha256"]:
-        raise CheckpointError(f"{path}: the weights do not match their recorded sha256 ({digest[:12]}... != "
-                              f"{str(record['weights_sha256'])[:12]}...): the file is corrupt or was altered")
+        raise CheckpointError(
+            f"{path}: the weights do not match their recorded sha256 ({digest[:12]}... != "
+            f"{str(record['weights_sha256'])[:12]}...): the file is corrupt or was altered"
+        )
     bad = [k for k, v in sd.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
     if bad:
         raise CheckpointError(f"{path}: non-finite values in {bad}")

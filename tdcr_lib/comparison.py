@@ -34,34 +34,59 @@ open-loop Jacobian (9.265 +- 1.063) and gives no protocol. Ours
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from .checkpoint import CheckpointError, load_checkpoint
-from .pretrained import model_from_checkpoint
 from .data import DatasetError, ShapeDataset, load_dataset, make_dataset
+from .pretrained import model_from_checkpoint
 from .report import repo_root
 from .shape_training import action_radius, predict
 from .spec import RobotSpec
 from .sweep import STUDY_MODELS, STUDY_SEEDS, policy_job_name, shape_job_name
 
-__all__ = ["PAPER_SQUARE", "MODEL_NAMES", "PAPER_ROW", "point_rmse", "evaluation_sets", "load_study_model",
-           "load_study_policy", "shape_study", "summarise", "shape_tables", "rows_csv", "policy_controllers",
-           "seed_table", "tracking_rows", "PAPER_ORDER"]
+__all__ = [
+    "PAPER_SQUARE",
+    "MODEL_NAMES",
+    "PAPER_ROW",
+    "point_rmse",
+    "evaluation_sets",
+    "load_study_model",
+    "load_study_policy",
+    "shape_study",
+    "summarise",
+    "shape_tables",
+    "rows_csv",
+    "policy_controllers",
+    "seed_table",
+    "tracking_rows",
+    "PAPER_ORDER",
+]
 
-PAPER_SQUARE = {"node": (2.653, 1.737), "plain": (3.052, 1.078), "rnn": (4.653, 1.836), "mlp": (6.595, 2.058),
-                "open_loop": (9.265, 1.063)}
+PAPER_SQUARE = {
+    "node": (2.653, 1.737),
+    "plain": (3.052, 1.078),
+    "rnn": (4.653, 1.836),
+    "mlp": (6.595, 2.058),
+    "open_loop": (9.265, 1.063),
+}
 """The paper's §V on the square (mm, mean +- std; single runs, no protocol given): its closed
 loop, the neural ODE, the RNN, the end-to-end model and the open-loop Jacobian."""
 PAPER_ORDER = ("node", "plain", "rnn", "mlp", "open_loop")
 """The paper's ordering, best first: closed loop < neural ODE < RNN < end-to-end < open loop."""
 MODEL_NAMES = {"node": "Shape-NODE", "plain": "plain NODE", "mlp": "end-to-end MLP", "rnn": "RNN (GRU)"}
-PAPER_ROW = {"node": "closed loop (Shape-NODE)", "plain": "neural ODE", "rnn": "RNN", "mlp": "end-to-end",
-             "open_loop": "open-loop Jacobian"}
+PAPER_ROW = {
+    "node": "closed loop (Shape-NODE)",
+    "plain": "neural ODE",
+    "rnn": "RNN",
+    "mlp": "end-to-end",
+    "open_loop": "open-loop Jacobian",
+}
 
 REGION_SEED, PAYLOAD_SEED = 2027, 2028
 
@@ -87,8 +112,14 @@ def _set(path: Path, spec: RobotSpec, n: int, seed: int, payload: float, progres
     return ds
 
 
-def evaluation_sets(*, folder: str | Path | None = None, n_region: int = 400, n_payload: int = 100,
-                    segments: Iterable[int] = (3, 4), progress: bool = False) -> dict[str, ShapeDataset]:
+def evaluation_sets(
+    *,
+    folder: str | Path | None = None,
+    n_region: int = 400,
+    n_payload: int = 100,
+    segments: Iterable[int] = (3, 4),
+    progress: bool = False,
+) -> dict[str, ShapeDataset]:
     """The study's out-of-distribution sets, made from their seeds when missing or damaged
     and kept in ``data/eval``: ``region_3seg`` (uniform in the box, split at the inner
     region's radius when scored) and ``payload_<g>g_<n>seg`` for 0, 10, 20 g (the same
@@ -101,8 +132,14 @@ def evaluation_sets(*, folder: str | Path | None = None, n_region: int = 400, n_
     out = {"region_3seg": region}
     for k in segments:
         for g in (0, 10, 20):
-            out[f"payload_{g}g_{k}seg"] = _set(folder / f"comparison_payload_{g}g_{k}seg.npz", RobotSpec.paper(k),
-                                               n_payload, PAYLOAD_SEED, g * 1e-3, progress)
+            out[f"payload_{g}g_{k}seg"] = _set(
+                folder / f"comparison_payload_{g}g_{k}seg.npz",
+                RobotSpec.paper(k),
+                n_payload,
+                PAYLOAD_SEED,
+                g * 1e-3,
+                progress,
+            )
     return out
 
 
@@ -110,8 +147,15 @@ def _models_dir(models: str | Path | None) -> Path:
     return Path(models) if models is not None else repo_root() / "data" / "models"
 
 
-def load_study_model(model: str, segments: int, seed: int = 0, region: str = "full", *, budget: str = "study",
-                     models: str | Path | None = None):
+def load_study_model(
+    model: str,
+    segments: int,
+    seed: int = 0,
+    region: str = "full",
+    *,
+    budget: str = "study",
+    models: str | Path | None = None,
+):
     """A shape model of the study (:func:`~tdcr_lib.sweep.shape_job_name`); the shipped
     file at ``budget="paper"`` (seed 0, full box)."""
     path = _models_dir(models) / f"{shape_job_name(model, segments, seed, region, budget)}.pt"
@@ -120,16 +164,18 @@ def load_study_model(model: str, segments: int, seed: int = 0, region: str = "fu
     return model_from_checkpoint(load_checkpoint(path, "shape_node"), path=path)
 
 
-def load_study_policy(model: str, seed: int = 0, *, budget: str = "study", models: str | Path | None = None,
-                      shape_model=None):
+def load_study_policy(
+    model: str, seed: int = 0, *, budget: str = "study", models: str | Path | None = None, shape_model=None
+):
     """The lab policy trained through ``model`` (seed ``seed``), with ``shape_model``
     (default: the model it was trained through) set for acting."""
     path = _models_dir(models) / f"{policy_job_name(model, seed, 3, budget)}.pt"
     if not path.is_file():
         raise CheckpointError(f"{path}: missing; make it with `python -m tdcr_lib sweep`")
     policy = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-    policy.shape_model = shape_model if shape_model is not None else load_study_model(model, 3, seed, budget=budget,
-                                                                                      models=models)
+    policy.shape_model = (
+        shape_model if shape_model is not None else load_study_model(model, 3, seed, budget=budget, models=models)
+    )
     return policy
 
 
@@ -139,9 +185,16 @@ def _score(model, ds: ShapeDataset, index=slice(None)) -> float:
     return point_rmse(pred.points, torch.as_tensor(ds.points[index]))
 
 
-def shape_study(*, models: Iterable[str] = STUDY_MODELS, seeds: Iterable[int] = STUDY_SEEDS,
-                segments: Iterable[int] = (3, 4), budget: str = "study", sets: Mapping[str, ShapeDataset] | None = None,
-                model_dir: str | Path | None = None, progress: bool = True) -> list[dict[str, Any]]:
+def shape_study(
+    *,
+    models: Iterable[str] = STUDY_MODELS,
+    seeds: Iterable[int] = STUDY_SEEDS,
+    segments: Iterable[int] = (3, 4),
+    budget: str = "study",
+    sets: Mapping[str, ShapeDataset] | None = None,
+    model_dir: str | Path | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
     """Every shape model's point RMSE (mm) in every setting: a row per (model, robot, seed,
     setting) with ``rmse_mm``. Settings: ``test`` (in distribution), ``payload_0g`` /
     ``payload_10g`` / ``payload_20g`` (full-box models), and on 3 segments ``inner`` /
@@ -149,8 +202,9 @@ def shape_study(*, models: Iterable[str] = STUDY_MODELS, seeds: Iterable[int] = 
     outer ring, for reference)."""
     sets = dict(sets) if sets is not None else evaluation_sets(segments=segments)
     models, seeds, segments = list(models), list(seeds), list(segments)
-    tests = {k: load_dataset(repo_root() / "data" / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
-             for k in segments}
+    tests = {
+        k: load_dataset(repo_root() / "data" / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k)) for k in segments
+    }
     rows: list[dict[str, Any]] = []
     total = len(models) * len(seeds) * (len(segments) + (3 in segments))
     bar = tqdm(total=total, desc="shape models", disable=not progress, leave=False)
@@ -158,8 +212,10 @@ def shape_study(*, models: Iterable[str] = STUDY_MODELS, seeds: Iterable[int] = 
         for seed in seeds:
             for k in segments:
                 net = load_study_model(model, k, seed, budget=budget, models=model_dir)
-                row = lambda setting, v: rows.append(  # noqa: E731
-                    {"model": model, "segments": k, "seed": seed, "setting": setting, "rmse_mm": v})
+
+                def row(setting, v, model=model, k=k, seed=seed):
+                    rows.append({"model": model, "segments": k, "seed": seed, "setting": setting, "rmse_mm": v})
+
                 row("test", _score(net, tests[k]))
                 for g in (0, 10, 20):
                     row(f"payload_{g}g", _score(net, sets[f"payload_{g}g_{k}seg"]))
@@ -204,7 +260,9 @@ def _radius_limit(model, region: ShapeDataset) -> float:
     return float(rec if rec is not None else meta)
 
 
-def summarise(rows: list[dict[str, Any]], key=("model", "segments", "setting")) -> dict[tuple, tuple[float, float, int]]:
+def summarise(
+    rows: list[dict[str, Any]], key=("model", "segments", "setting")
+) -> dict[tuple, tuple[float, float, int]]:
     """``(mean, std, n)`` of ``rmse_mm`` over seeds per ``key``."""
     groups: dict[tuple, list[float]] = {}
     for r in rows:
@@ -247,11 +305,18 @@ def shape_tables(rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], f
         head += [f"{k} seg 0 g", f"{k} seg 20 g", f"{k} seg growth 20 g / 0 g"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for m in models:
-        cells = [_pm(s.get((m, 3, "inner"))), _pm(s.get((m, 3, "outer"))), _pm(_ratio(rows, m, 3, "outer", "inner"), 2),
-                 _pm(s.get((m, 3, "outer_full")))]
+        cells = [
+            _pm(s.get((m, 3, "inner"))),
+            _pm(s.get((m, 3, "outer"))),
+            _pm(_ratio(rows, m, 3, "outer", "inner"), 2),
+            _pm(s.get((m, 3, "outer_full"))),
+        ]
         for k in segs:
-            cells += [_pm(s.get((m, k, "payload_0g"))), _pm(s.get((m, k, "payload_20g"))),
-                      _pm(_ratio(rows, m, k, "payload_20g", "payload_0g"), 2)]
+            cells += [
+                _pm(s.get((m, k, "payload_0g"))),
+                _pm(s.get((m, k, "payload_20g"))),
+                _pm(_ratio(rows, m, k, "payload_20g", "payload_0g"), 2),
+            ]
         lines.append(f"| {MODEL_NAMES[m]} | " + " | ".join(cells) + " |")
     return id_table, "\n".join(lines) + "\n"
 
@@ -260,15 +325,26 @@ def rows_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
     """Every row of :func:`shape_study` or :func:`tracking_rows` as CSV (one line per row)."""
     path = Path(path)
     cols = list(dict.fromkeys(k for r in rows for k in r))
-    text = ",".join(cols) + "\n" + "\n".join(
-        ",".join(f"{r[c]:.6f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols) for r in rows)
+    text = (
+        ",".join(cols)
+        + "\n"
+        + "\n".join(
+            ",".join(f"{r[c]:.6f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols) for r in rows
+        )
+    )
     path.write_text(text + "\n")
     return path
 
 
 # ---------------------------------------------------------------------------- policies
-def policy_controllers(seed: int, *, regime, models: Iterable[str] = STUDY_MODELS, budget: str = "study",
-                       model_dir: str | Path | None = None) -> dict[str, object]:
+def policy_controllers(
+    seed: int,
+    *,
+    regime,
+    models: Iterable[str] = STUDY_MODELS,
+    budget: str = "study",
+    model_dir: str | Path | None = None,
+) -> dict[str, object]:
     """For one seed: the policy through each shape model (``Control-NODE via <model>``) and
     the paper's open-loop ``J+ dx_ref`` on each (``open-loop J+ (<model>)``); the policies'
     camera latency set to ``regime``'s."""
@@ -282,7 +358,8 @@ def policy_controllers(seed: int, *, regime, models: Iterable[str] = STUDY_MODEL
         out[f"Control-NODE via {MODEL_NAMES[m]}"] = policy
     for m in models:
         out[f"open-loop J+ ({MODEL_NAMES[m]})"] = JacobianPolicy(
-            RobotSpec.paper(3), load_study_model(m, 3, seed, budget=budget, models=model_dir), feedback=False)
+            RobotSpec.paper(3), load_study_model(m, 3, seed, budget=budget, models=model_dir), feedback=False
+        )
     return out
 
 
@@ -292,13 +369,26 @@ def tracking_rows(evaluations: Mapping[int, Any], references: Any = None) -> lis
     rows = []
     for seed, ev in [*evaluations.items(), *([(-1, references)] if references is not None else [])]:
         for (c, t), cell in ev.cells.items():
-            rows.append({"seed": seed, "controller": c, "trajectory": t, "rmse_mm": cell.mean_rmse,
-                         "max_error_mm": cell.max_error})
+            rows.append(
+                {
+                    "seed": seed,
+                    "controller": c,
+                    "trajectory": t,
+                    "rmse_mm": cell.mean_rmse,
+                    "max_error_mm": cell.max_error,
+                }
+            )
     return rows
 
 
-def seed_table(rows: list[dict[str, Any]], trajectories: Iterable[str], *, paper: Mapping[str, tuple] | None = None,
-               paper_traj: str = "square", names: Mapping[str, str] | None = None) -> str:
+def seed_table(
+    rows: list[dict[str, Any]],
+    trajectories: Iterable[str],
+    *,
+    paper: Mapping[str, tuple] | None = None,
+    paper_traj: str = "square",
+    names: Mapping[str, str] | None = None,
+) -> str:
     """Markdown: a row per controller, a column per trajectory: mean RMSE over axes (mm),
     mean +- std over seeds (a single value for the seedless reference rows), the worst max
     error over seeds and trajectories, and the paper's number on ``paper_traj`` (``paper``
@@ -335,8 +425,18 @@ def seed_means(rows: list[dict[str, Any]], controller: str, trajectories: Iterab
     """Per seed, the mean over ``trajectories`` of ``controller``'s mean RMSE ``(n_seeds,)``."""
     trajectories = set(trajectories)
     seeds = sorted({r["seed"] for r in rows if r["controller"] == controller})
-    return np.array([np.mean([r["rmse_mm"] for r in rows if r["controller"] == controller and r["seed"] == s
-                              and r["trajectory"] in trajectories]) for s in seeds])
+    return np.array(
+        [
+            np.mean(
+                [
+                    r["rmse_mm"]
+                    for r in rows
+                    if r["controller"] == controller and r["seed"] == s and r["trajectory"] in trajectories
+                ]
+            )
+            for s in seeds
+        ]
+    )
 
 
 def make_sim(spec: RobotSpec, regime, **kw) -> Callable[[int, int], Any]:

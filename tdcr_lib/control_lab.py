@@ -52,12 +52,22 @@ import torch
 from tqdm.auto import tqdm
 
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
-from .report import git_commit
 from .optim import cosine_schedule
+from .report import git_commit
 from .spec import RobotSpec
 
-__all__ = ["LabTrainConfig", "train_lab_control_node", "target_curves", "lab_policy_config", "ABLATIONS",
-           "ablation_config", "LabEpisodes", "validate_lab", "lab_loss_terms", "optimiser_step"]
+__all__ = [
+    "LabTrainConfig",
+    "train_lab_control_node",
+    "target_curves",
+    "lab_policy_config",
+    "ABLATIONS",
+    "ablation_config",
+    "LabEpisodes",
+    "validate_lab",
+    "lab_loss_terms",
+    "optimiser_step",
+]
 
 log = logging.getLogger("tdcr_lib.control_lab")
 
@@ -144,8 +154,9 @@ class LabTrainConfig:
 
     def __post_init__(self) -> None:
         if self.rollout < 1 or self.episode_steps < self.rollout or self.batch_size < 1:
-            raise ValueError(f"bad lab training sizes: rollout {self.rollout}, episode {self.episode_steps}, "
-                             f"batch {self.batch_size}")
+            raise ValueError(
+                f"bad lab training sizes: rollout {self.rollout}, episode {self.episode_steps}, batch {self.batch_size}"
+            )
         if self.model.variant not in ("lab", "obstacle"):
             raise ValueError(f"the lab training needs a lab-variant policy, got variant={self.model.variant!r}")
         lo, hi = self.tau_range
@@ -158,7 +169,6 @@ class LabTrainConfig:
         out = asdict(self)
         out["model"] = self.model.to_dict()
         return out
-
 
 
 ABLATIONS = {
@@ -186,12 +196,22 @@ def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainCo
 
 
 # ---------------------------------------------------------------------------- targets
-def target_curves(shape_model, n: int, steps: int, *, dt: float, speed_range=(0.005, 0.07),
-                  corner_fraction: float = 0.3, gen: torch.Generator, chunk: int = 4096,
-                  return_actions: bool = False):
+def target_curves(
+    shape_model,
+    n: int,
+    steps: int,
+    *,
+    dt: float,
+    speed_range=(0.005, 0.07),
+    corner_fraction: float = 0.3,
+    gen: torch.Generator,
+    chunk: int = 4096,
+    return_actions: bool = False,
+):
     """``(n, steps, 3)`` reachable tip curves: the Shape-NODE's tips along random smooth
     action curves (three sinusoids per channel around a random centre within 30 % of the
-    bounds, amplitudes up to 20 % each), a ``corner_fraction`` of them piecewise linear between random waypoints (within 50 %),
+    bounds, amplitudes up to 20 % each), a ``corner_fraction`` of them piecewise linear
+    between random waypoints (within 50 %),
     each re-timed to a mean tip speed drawn log-uniformly in ``speed_range`` (m/s). With
     ``return_actions`` also the action curves re-timed alike ``(n, steps, 3n)``: one body
     that reaches each target (the obstacle training places its obstacles on it)."""
@@ -216,7 +236,9 @@ def target_curves(shape_model, n: int, steps: int, *, dt: float, speed_range=(0.
     acts = torch.maximum(torch.minimum(acts, 0.85 * b), -0.85 * b)
     flat = acts.reshape(-1, spec.n_actions)
     with torch.no_grad():
-        tips = torch.cat([shape_model(flat[i:i + chunk]).tip for i in range(0, flat.shape[0], chunk)]).reshape(n, fine, 3)
+        tips = torch.cat([shape_model(flat[i : i + chunk]).tip for i in range(0, flat.shape[0], chunk)]).reshape(
+            n, fine, 3
+        )
     # re-time: equal arc-length steps at the drawn speed (the curve repeats back if it is short)
     seg = (tips[:, 1:] - tips[:, :-1]).norm(dim=-1)
     arc = torch.cat((torch.zeros(n, 1, dtype=dtype), torch.cumsum(seg, 1)), 1)
@@ -244,8 +266,17 @@ def target_curves(shape_model, n: int, steps: int, *, dt: float, speed_range=(0.
 class LabEpisodes:
     """``B`` episodes through the training plant; all state batch-first tensors."""
 
-    def __init__(self, policy: ControlNODE, shape_model, cfg: LabTrainConfig, pool: torch.Tensor,
-                 gen: torch.Generator, batch: int, stagger: bool, obstacles=None) -> None:
+    def __init__(
+        self,
+        policy: ControlNODE,
+        shape_model,
+        cfg: LabTrainConfig,
+        pool: torch.Tensor,
+        gen: torch.Generator,
+        batch: int,
+        stagger: bool,
+        obstacles=None,
+    ) -> None:
         """``obstacles(traj (n,), gen) -> (n, K, 6)``, when given, draws each new episode's
         packed obstacles (the obstacle training), given to the policy every period."""
         self.policy, self.model, self.cfg, self.pool, self.gen = policy, shape_model, cfg, pool, gen
@@ -277,16 +308,31 @@ class LabEpisodes:
         lo, hi = cfg.tau_range
         tau = cfg.tau_nominal * (lo + (hi - lo) * self._rand(n, 1))
         play = cfg.backlash_range[0] + (cfg.backlash_range[1] - cfg.backlash_range[0]) * self._rand(n, 1)
-        offset = torch.cat((cfg.offset_xy * torch.randn(n, 2, generator=self.gen, dtype=self.dtype),
-                            -cfg.offset_sag * self._rand(n, 1)), 1)
+        offset = torch.cat(
+            (
+                cfg.offset_xy * torch.randn(n, 2, generator=self.gen, dtype=self.dtype),
+                -cfg.offset_sag * self._rand(n, 1),
+            ),
+            1,
+        )
         with torch.no_grad():
             shape = self.model(q0)
-        new = {"q": q0, "rod": q0.clone(), "command": q0.clone(), "z": q0.new_zeros(n, self.policy.config.n_aug),
-               "tau": tau, "play": play, "offset": offset, "traj": traj, "hold": hold,
-               "t": torch.zeros(n, dtype=torch.long), "bias": offset.clone(),
-               "tips": shape.tip.unsqueeze(0).repeat(self.latency + 1, 1, 1),       # model tip at the encoders, oldest first
-               "true": (shape.tip + offset).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
-               "points": self.policy.points_input(shape.points)}
+        new = {
+            "q": q0,
+            "rod": q0.clone(),
+            "command": q0.clone(),
+            "z": q0.new_zeros(n, self.policy.config.n_aug),
+            "tau": tau,
+            "play": play,
+            "offset": offset,
+            "traj": traj,
+            "hold": hold,
+            "t": torch.zeros(n, dtype=torch.long),
+            "bias": offset.clone(),
+            "tips": shape.tip.unsqueeze(0).repeat(self.latency + 1, 1, 1),  # model tip at the encoders, oldest first
+            "true": (shape.tip + offset).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
+            "points": self.policy.points_input(shape.points),
+        }
         if self.draw_obstacles is not None:
             new["obstacles"] = self.draw_obstacles(traj, self.gen)
         if not self.state:
@@ -328,8 +374,17 @@ class LabEpisodes:
             tips = torch.cat((st["tips"][1:], tip_model.unsqueeze(0)), 0)
             bias = torch.where(seen > 0, frame - tips[0], st["bias"])
         preview = self.targets(policy.config.horizon)
-        c, z = policy.step_lab(policy.points_input(obs_shape.points), tip_model, bias, seen, preview, q,
-                               st["command"], st["z"], st.get("obstacles"))
+        c, z = policy.step_lab(
+            policy.points_input(obs_shape.points),
+            tip_model,
+            bias,
+            seen,
+            preview,
+            q,
+            st["command"],
+            st["z"],
+            st.get("obstacles"),
+        )
         if cfg.actuation:
             alpha = 1.0 - torch.exp(-cfg.dt / st["tau"])
             q_new = q + torch.maximum(torch.minimum(alpha * (c - q), self.vmax), -self.vmax)
@@ -349,8 +404,18 @@ class LabEpisodes:
         dp = points - st["points"]
         w, _ = self.weights()
         true_hist = torch.cat((st["true"][1:], true_tip.unsqueeze(0)), 0)
-        st.update(q=q_new, rod=rod, command=c, z=z, bias=bias, tips=tips, true=true_hist, points=points,
-                  offset=offset, t=st["t"] + 1)
+        st.update(
+            q=q_new,
+            rod=rod,
+            command=c,
+            z=z,
+            bias=bias,
+            tips=tips,
+            true=true_hist,
+            points=points,
+            offset=offset,
+            t=st["t"] + 1,
+        )
         return err, dc, dp, w
 
     def detach(self) -> None:
@@ -361,14 +426,23 @@ class LabEpisodes:
         self._reset(done)
 
 
-def validate_lab(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None,
-                 on_step=None) -> float:
+def validate_lab(
+    policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None, on_step=None
+) -> float:
     """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are.
     ``obstacles`` (the episodes' obstacle draw, see :class:`LabEpisodes`); ``on_step(episodes,
     scored)`` is called after every period (the obstacle training's clearance record)."""
     gen = torch.Generator().manual_seed(20_000 + cfg.seed)
-    ep = LabEpisodes(policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False,
-                   obstacles=obstacles)
+    ep = LabEpisodes(
+        policy,
+        shape_model,
+        replace(cfg, hold_steps=(50, 50)),
+        val_pool,
+        gen,
+        val_pool.shape[0],
+        False,
+        obstacles=obstacles,
+    )
     ep.state["traj"] = torch.arange(val_pool.shape[0])
     if obstacles is not None:  # the draw made at construction was for random curves: redraw for these
         ep.state["obstacles"] = obstacles(ep.state["traj"], gen)
@@ -384,14 +458,16 @@ def validate_lab(policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tenso
     return float(torch.sqrt(sq / max(count, 1)).mean()) * 1e3
 
 
-def lab_loss_terms(cfg: LabTrainConfig, err: torch.Tensor, dc: torch.Tensor, dp: torch.Tensor,
-                   w: torch.Tensor) -> torch.Tensor:
+def lab_loss_terms(
+    cfg: LabTrainConfig, err: torch.Tensor, dc: torch.Tensor, dp: torch.Tensor, w: torch.Tensor
+) -> torch.Tensor:
     """The lab loss of one period per episode ``(B,)`` (module doc)."""
     return cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1) + cfg.gamma * dp.pow(2).sum(-1)
 
 
-def optimiser_step(policy, opt, sched, loss: torch.Tensor, episodes: "LabEpisodes", cfg: LabTrainConfig, it: int,
-                   name: str) -> float:
+def optimiser_step(
+    policy, opt, sched, loss: torch.Tensor, episodes: LabEpisodes, cfg: LabTrainConfig, it: int, name: str
+) -> float:
     """Back-propagate ``loss`` through the chunk, step (gradient clipped) and continue the
     episodes; returns the loss, refusing a non-finite one."""
     opt.zero_grad(set_to_none=True)
@@ -406,8 +482,9 @@ def optimiser_step(policy, opt, sched, loss: torch.Tensor, episodes: "LabEpisode
     return value
 
 
-def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *, progress: bool = True,
-                           checkpoint=None) -> tuple[ControlNODE, dict[str, Any]]:
+def train_lab_control_node(
+    shape_model, config: LabTrainConfig | None = None, *, progress: bool = True, checkpoint=None
+) -> tuple[ControlNODE, dict[str, Any]]:
     """Train the lab Control-NODE through the frozen ``shape_model`` (module doc); returns
     ``(policy, history)``; the weights with the best validation RMSE are kept."""
     cfg = config or LabTrainConfig()
@@ -422,12 +499,31 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
     commit = git_commit()
     t0 = time.perf_counter()
     length = cfg.episode_steps + cfg.model.horizon + 1
-    pool = target_curves(shape_model, cfg.n_pool, length, dt=cfg.dt, speed_range=cfg.speed_range,
-                         corner_fraction=cfg.corner_fraction, gen=gen)
-    val_pool = target_curves(shape_model, cfg.n_val, length, dt=cfg.dt, speed_range=cfg.speed_range,
-                             corner_fraction=cfg.corner_fraction, gen=torch.Generator().manual_seed(30_000 + cfg.seed))
-    log.info("target pools: %d train, %d validation curves of %d periods (%.1f s)", cfg.n_pool, cfg.n_val, length,
-             time.perf_counter() - t0)
+    pool = target_curves(
+        shape_model,
+        cfg.n_pool,
+        length,
+        dt=cfg.dt,
+        speed_range=cfg.speed_range,
+        corner_fraction=cfg.corner_fraction,
+        gen=gen,
+    )
+    val_pool = target_curves(
+        shape_model,
+        cfg.n_val,
+        length,
+        dt=cfg.dt,
+        speed_range=cfg.speed_range,
+        corner_fraction=cfg.corner_fraction,
+        gen=torch.Generator().manual_seed(30_000 + cfg.seed),
+    )
+    log.info(
+        "target pools: %d train, %d validation curves of %d periods (%.1f s)",
+        cfg.n_pool,
+        cfg.n_val,
+        length,
+        time.perf_counter() - t0,
+    )
     episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True)
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
     best, best_state, window = math.inf, None, []
@@ -444,7 +540,19 @@ def train_lab_control_node(shape_model, config: LabTrainConfig | None = None, *,
             window = []
             log.info("it %d: loss %.5f, validation RMSE %.3f mm", it, history["loss"][-1], val)
     bar.close()
-    finish_training(policy, history, best, best_state, t0, cfg, shape_model, checkpoint, commit,
-                    extra={"latency": policy.latency,
-                           "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant"})
+    finish_training(
+        policy,
+        history,
+        best,
+        best_state,
+        t0,
+        cfg,
+        shape_model,
+        checkpoint,
+        commit,
+        extra={
+            "latency": policy.latency,
+            "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
+        },
+    )
     return policy, history

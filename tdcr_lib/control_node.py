@@ -38,21 +38,27 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from .report import git_commit
+from .optim import cosine_schedule
+from .report import checkpoint_machine, git_commit
 from .robot import Observation
 from .shape_node import NetworkConfig
-from .optim import cosine_schedule
-from .report import checkpoint_machine
 from .spec import RobotSpec
 
-__all__ = ["ControlNODE", "ControlNODEConfig", "ControlTrainConfig", "train_control_node", "shape_indices",
-           "prior_dls_steps"]
+__all__ = [
+    "ControlNODE",
+    "ControlNODEConfig",
+    "ControlTrainConfig",
+    "train_control_node",
+    "shape_indices",
+    "prior_dls_steps",
+]
 
 log = logging.getLogger("tdcr_lib.control_node")
 
 
-def prior_dls_steps(q: torch.Tensor, errors: torch.Tensor, spec: RobotSpec, damping: float = 0.005,
-                    fd_step: float = 1e-6) -> torch.Tensor:
+def prior_dls_steps(
+    q: torch.Tensor, errors: torch.Tensor, spec: RobotSpec, damping: float = 0.005, fd_step: float = 1e-6
+) -> torch.Tensor:
     """``J+ e`` for each of ``errors (B, M, 3)`` (m) with ``J`` the kinematic prior's tip
     Jacobian at ``q (B, 3n)`` (central differences of the closed form, float64) and
     ``J+ = J^T (J J^T + damping^2 I)^-1``; returns ``(B, M, 3n)`` in ``q``'s dtype. No
@@ -67,7 +73,7 @@ def prior_dls_steps(q: torch.Tensor, errors: torch.Tensor, spec: RobotSpec, damp
         x = torch.cat((a.unsqueeze(1) + eye, a.unsqueeze(1) - eye), 1).reshape(-1, n)
         tips = prior_closed_form(x, spec, points_per_segment=2).tip.reshape(b, 2 * n, 3)
         jac = (tips[:, :n] - tips[:, n:]).transpose(1, 2) / (2 * fd_step)  # (B, 3, n)
-        jjt = jac @ jac.transpose(1, 2) + damping ** 2 * torch.eye(3, dtype=torch.float64, device=q.device)
+        jjt = jac @ jac.transpose(1, 2) + damping**2 * torch.eye(3, dtype=torch.float64, device=q.device)
         sol = torch.linalg.solve(jjt, errors.to(torch.float64).transpose(1, 2))  # (B, 3, M)
         return (jac.transpose(1, 2) @ sol).transpose(1, 2).to(q.dtype)
 
@@ -139,9 +145,16 @@ class ControlNODE(nn.Module):
     :meth:`act` is the closed-loop interface of :func:`tdcr_lib.track` (it estimates the
     current shape with ``shape_model`` and carries ``z`` between calls)."""
 
-    def __init__(self, spec: RobotSpec, config: ControlNODEConfig | None = None, *,
-                 dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
-                 seed: int = 0, **overrides: Any) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        config: ControlNODEConfig | None = None,
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+        seed: int = 0,
+        **overrides: Any,
+    ) -> None:
         super().__init__()
         config = config or ControlNODEConfig()
         if overrides:
@@ -157,8 +170,9 @@ class ControlNODE(nn.Module):
         dims = [n_in, *config.hidden, n_q + config.n_aug]
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seed))
-            self.layers = nn.ModuleList(nn.Linear(i, o, dtype=dtype, device=device)
-                                        for i, o in zip(dims[:-1], dims[1:]))
+            self.layers = nn.ModuleList(
+                nn.Linear(i, o, dtype=dtype, device=device) for i, o in zip(dims[:-1], dims[1:])
+            )
         like = dict(dtype=dtype, device=device)
         self.register_buffer("bounds", torch.as_tensor(spec.action_bounds, **like), persistent=False)
         self.reach = spec.n_segments * (spec.l0 + spec.extension_bound)
@@ -179,13 +193,23 @@ class ControlNODE(nn.Module):
         idx = shape_indices(points.shape[1], self.config.n_shape_points)
         return points[:, idx].reshape(points.shape[0], -1)
 
-    def step(self, shape_in: torch.Tensor, tip: torch.Tensor, q: torch.Tensor, goal: torch.Tensor,
-             z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(
+        self, shape_in: torch.Tensor, tip: torch.Tensor, q: torch.Tensor, goal: torch.Tensor, z: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """One control step. ``shape_in (B, 3k)``, ``tip (B, 3)``, ``q (B, 3n)``,
         ``goal (B, 3)`` (m), ``z (B, a)`` -> next ``(q, z)``."""
         cfg = self.config
-        x = torch.cat((shape_in / self.reach, tip / self.reach, goal / self.reach,
-                       (goal - tip) / cfg.error_scale, q / self.bounds, z), 1)
+        x = torch.cat(
+            (
+                shape_in / self.reach,
+                tip / self.reach,
+                goal / self.reach,
+                (goal - tip) / cfg.error_scale,
+                q / self.bounds,
+                z,
+            ),
+            1,
+        )
         return self._head(x, q, z)
 
     def _head(self, x: torch.Tensor, q: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -202,9 +226,18 @@ class ControlNODE(nn.Module):
         z_next = z + out[:, n_q:] if leak == 0 else (1 - leak) * z + leak * out[:, n_q:]
         return q_next, z_next
 
-    def step_lab(self, shape_in: torch.Tensor, tip_model: torch.Tensor, bias: torch.Tensor, seen: torch.Tensor,
-                 preview: torch.Tensor, q: torch.Tensor, command: torch.Tensor,
-                 z: torch.Tensor, obstacles: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def step_lab(
+        self,
+        shape_in: torch.Tensor,
+        tip_model: torch.Tensor,
+        bias: torch.Tensor,
+        seen: torch.Tensor,
+        preview: torch.Tensor,
+        q: torch.Tensor,
+        command: torch.Tensor,
+        z: torch.Tensor,
+        obstacles: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """One step of the lab variant. ``shape_in (B, 3k)`` and ``tip_model (B, 3)``: the
         Shape-NODE at the encoders ``q (B, 3n)``; ``bias (B, 3)``: the measured tip minus the
         model's tip at the encoders the frame belongs to (held over lost frames);
@@ -218,8 +251,16 @@ class ControlNODE(nn.Module):
             raise ValueError(f"the lab policy takes {cfg.horizon} preview targets, got {preview.shape[1]}")
         est = (tip_model + bias).unsqueeze(1)  # the best estimate of the tip now
         rel = (preview - est) / cfg.error_scale
-        feats = [shape_in / self.reach, tip_model / self.reach, bias / cfg.bias_scale, seen,
-                 rel.reshape(q.shape[0], -1), q / self.bounds, (command - q) / (cfg.rate * self.bounds), z]
+        feats = [
+            shape_in / self.reach,
+            tip_model / self.reach,
+            bias / cfg.bias_scale,
+            seen,
+            rel.reshape(q.shape[0], -1),
+            q / self.bounds,
+            (command - q) / (cfg.rate * self.bounds),
+            z,
+        ]
         if cfg.prior_steps:
             steps = prior_dls_steps(q.detach(), (preview - est).detach(), self.spec)
             feats.append((steps / (cfg.rate * self.bounds)).reshape(q.shape[0], -1))
@@ -263,12 +304,16 @@ class ControlNODE(nn.Module):
         q = obs.actions.to(self.dtype)
         st = self._lab_state
         if st is None or st["z"].shape[0] != q.shape[0]:
-            st = self._lab_state = {"z": q.new_zeros(q.shape[0], self.config.n_aug), "command": q.clone(),
-                                    "tips": [], "bias": q.new_zeros(q.shape[0], 3)}
+            st = self._lab_state = {
+                "z": q.new_zeros(q.shape[0], self.config.n_aug),
+                "command": q.clone(),
+                "tips": [],
+                "bias": q.new_zeros(q.shape[0], 3),
+            }
         with torch.no_grad():
             shape = self.shape_model(q.double() if not isinstance(self.shape_model, nn.Module) else q)
             tip_model = shape.tip.to(self.dtype)
-            st["tips"] = (st["tips"] + [tip_model])[-(self.latency + 1):]
+            st["tips"] = (st["tips"] + [tip_model])[-(self.latency + 1) :]
             if seen:  # the frame shows the robot ``latency`` periods ago: pair it with the model's tip then
                 st["bias"] = obs.tip.to(self.dtype) - st["tips"][0]
             flag = q.new_full((q.shape[0], 1), 1.0 if seen else 0.0)
@@ -277,8 +322,17 @@ class ControlNODE(nn.Module):
                 from .obstacles import pack
 
                 obst = pack(obs.obstacles, q.shape[0], dtype=self.dtype, device=q.device)
-            c, st["z"] = self.step_lab(self.points_input(shape.points.to(self.dtype)), tip_model, st["bias"], flag,
-                                       targets.to(self.dtype), q, st["command"], st["z"], obst)
+            c, st["z"] = self.step_lab(
+                self.points_input(shape.points.to(self.dtype)),
+                tip_model,
+                st["bias"],
+                flag,
+                targets.to(self.dtype),
+                q,
+                st["command"],
+                st["z"],
+                obst,
+            )
             st["command"] = c
         return c.double()
 
@@ -299,8 +353,13 @@ class ControlNODE(nn.Module):
             shape = self.shape_model(q.double() if not isinstance(self.shape_model, nn.Module) else q)
             if self._z is None or self._z.shape[0] != q.shape[0]:
                 self._z = q.new_zeros(q.shape[0], self.config.n_aug)
-            q_next, self._z = self.step(self.points_input(shape.points.to(self.dtype)), obs.tip.to(self.dtype), q,
-                                        targets[:, 0].to(self.dtype), self._z)
+            q_next, self._z = self.step(
+                self.points_input(shape.points.to(self.dtype)),
+                obs.tip.to(self.dtype),
+                q,
+                targets[:, 0].to(self.dtype),
+                self._z,
+            )
         return q_next.double()
 
 
@@ -340,8 +399,15 @@ class ControlTrainConfig:
         return out
 
 
-def _rollout(policy: ControlNODE, shape_model, q0: torch.Tensor, start, targets: torch.Tensor,
-             cfg: ControlTrainConfig, gen: torch.Generator | None):
+def _rollout(
+    policy: ControlNODE,
+    shape_model,
+    q0: torch.Tensor,
+    start,
+    targets: torch.Tensor,
+    cfg: ControlTrainConfig,
+    gen: torch.Generator | None,
+):
     """Eq. 13 over one horizon from actions ``q0`` with Shape-NODE shape ``start``;
     returns (loss, final tip error (B,), final actions (B, 3n) detached)."""
     pts, tip, q = start.points, start.tip, q0
@@ -353,16 +419,28 @@ def _rollout(policy: ControlNODE, shape_model, q0: torch.Tensor, start, targets:
         q_next, z = policy.step(noise(prev_in), noise(tip), q, targets[:, k], z)
         shape = shape_model(q_next)
         shape_in = policy.points_input(shape.points)
-        loss = loss + (cfg.alpha * (shape.tip - targets[:, k]).pow(2).sum(-1)
-                       + cfg.beta * (q_next - q).pow(2).sum(-1)
-                       + cfg.gamma * (shape_in - prev_in).pow(2).sum(-1)).mean()
+        loss = (
+            loss
+            + (
+                cfg.alpha * (shape.tip - targets[:, k]).pow(2).sum(-1)
+                + cfg.beta * (q_next - q).pow(2).sum(-1)
+                + cfg.gamma * (shape_in - prev_in).pow(2).sum(-1)
+            ).mean()
+        )
         q, tip, prev_in = q_next, shape.tip, shape_in
     loss = loss + cfg.lam * (tip - targets[:, -1]).pow(2).sum(-1).mean()
     return loss, (tip - targets[:, -1]).norm(dim=-1), q.detach()
 
 
-def _sample(spec: RobotSpec, shape_model, cfg: ControlTrainConfig, batch: int, gen: torch.Generator,
-            dtype: torch.dtype, horizon: int):
+def _sample(
+    spec: RobotSpec,
+    shape_model,
+    cfg: ControlTrainConfig,
+    batch: int,
+    gen: torch.Generator,
+    dtype: torch.dtype,
+    horizon: int,
+):
     """Random reset actions, their Shape-NODE shapes, and targets: the reached tip plus an
     offset, a constant per-rollout velocity and random steps."""
     bounds = torch.as_tensor(spec.action_bounds, dtype=dtype)
@@ -375,8 +453,9 @@ def _sample(spec: RobotSpec, shape_model, cfg: ControlTrainConfig, batch: int, g
     return q0, start, start.tip.unsqueeze(1) + torch.cumsum(steps, 1)
 
 
-def train_control_node(shape_model, config: ControlTrainConfig | None = None, *, progress: bool = True,
-                       checkpoint=None) -> tuple[ControlNODE, dict[str, Any]]:
+def train_control_node(
+    shape_model, config: ControlTrainConfig | None = None, *, progress: bool = True, checkpoint=None
+) -> tuple[ControlNODE, dict[str, Any]]:
     """Train a Control-NODE through the frozen ``shape_model`` (a trained Shape-NODE);
     returns ``(policy, history)``. The policy with the lowest validation terminal tip
     error (a fixed, seeded set of 1,024 rollouts) is kept."""
@@ -435,8 +514,18 @@ def record_evaluation(history: dict[str, Any], it: int, window: list[float], val
     return val
 
 
-def finish_training(policy: ControlNODE, history: dict[str, Any], best: float, best_state, t0: float, cfg,
-                    shape_model, checkpoint, commit: str, extra: dict[str, Any] | None = None) -> None:
+def finish_training(
+    policy: ControlNODE,
+    history: dict[str, Any],
+    best: float,
+    best_state,
+    t0: float,
+    cfg,
+    shape_model,
+    checkpoint,
+    commit: str,
+    extra: dict[str, Any] | None = None,
+) -> None:
     """Keep the best weights, time the run into ``history`` and, if ``checkpoint`` is a path,
     save the policy with its provenance (``cfg`` is the training config: ``.model``,
     ``.iterations``, ``.to_dict()``)."""
@@ -448,15 +537,27 @@ def finish_training(policy: ControlNODE, history: dict[str, Any], best: float, b
         return
     from .checkpoint import save_checkpoint
 
-    save_checkpoint(checkpoint, policy, "control_node", model_config=cfg.model.to_dict(), spec=policy.spec,
-                    metrics={"best_val_tip_error_mm": best, "seconds_total": elapsed,
-                             "seconds_per_iteration": elapsed / cfg.iterations},
-                    train_config=cfg.to_dict(),
-                    extra={"history": history_plain(history), "machine": checkpoint_machine(),
-                           "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
-                           "shape_model_sha256": getattr(shape_model, "checkpoint_metadata", {}).get("weights_sha256",
-                                                                                                    "untracked"),
-                           "git_commit": commit, **(extra or {})})
+    save_checkpoint(
+        checkpoint,
+        policy,
+        "control_node",
+        model_config=cfg.model.to_dict(),
+        spec=policy.spec,
+        metrics={
+            "best_val_tip_error_mm": best,
+            "seconds_total": elapsed,
+            "seconds_per_iteration": elapsed / cfg.iterations,
+        },
+        train_config=cfg.to_dict(),
+        extra={
+            "history": history_plain(history),
+            "machine": checkpoint_machine(),
+            "shape_node": getattr(shape_model, "checkpoint_metadata", {}).get("created", "untracked"),
+            "shape_model_sha256": getattr(shape_model, "checkpoint_metadata", {}).get("weights_sha256", "untracked"),
+            "git_commit": commit,
+            **(extra or {}),
+        },
+    )
 
 
 def history_plain(history: dict[str, Any]) -> dict[str, list]:

@@ -56,21 +56,37 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from .control_lab import (LabTrainConfig, LabEpisodes, validate_lab, lab_loss_terms, lab_policy_config,
-                          optimiser_step, target_curves)
+from .control_lab import (
+    LabEpisodes,
+    LabTrainConfig,
+    lab_loss_terms,
+    lab_policy_config,
+    optimiser_step,
+    target_curves,
+    validate_lab,
+)
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 from .obstacles import signed_distance
-from .report import git_commit
 from .optim import cosine_schedule
+from .report import git_commit
 
-__all__ = ["ObstacleTrainConfig", "train_obstacle_control_node", "obstacle_policy_config", "paper_obstacle_term",
-           "clearance_loss", "widen_from", "CLEARANCE_TERMS"]
+__all__ = [
+    "ObstacleTrainConfig",
+    "train_obstacle_control_node",
+    "obstacle_policy_config",
+    "paper_obstacle_term",
+    "clearance_loss",
+    "widen_from",
+    "CLEARANCE_TERMS",
+]
 
 log = logging.getLogger("tdcr_lib.control_obstacle")
 
-CLEARANCE_TERMS = {"hinge": "the differentiable soft hinge on every backbone point's clearance (ours)",
-                   "paper": "the paper's binary 100 * lt(||o - p||^2, 0.01) (zero gradient)",
-                   "none": "no obstacle term (the same episodes, tracking loss only)"}
+CLEARANCE_TERMS = {
+    "hinge": "the differentiable soft hinge on every backbone point's clearance (ours)",
+    "paper": "the paper's binary 100 * lt(||o - p||^2, 0.01) (zero gradient)",
+    "none": "no obstacle term (the same episodes, tracking loss only)",
+}
 
 
 def obstacle_policy_config(**overrides: Any) -> ControlNODEConfig:
@@ -86,8 +102,9 @@ def paper_obstacle_term(points: torch.Tensor, centres: torch.Tensor) -> torch.Te
     return (100.0 * torch.lt(d2, 0.01).to(points.dtype)).mean(-1)
 
 
-def clearance_loss(points: torch.Tensor, obstacles: torch.Tensor, body_radius: float, *, margin: float,
-                   softness: float) -> torch.Tensor:
+def clearance_loss(
+    points: torch.Tensor, obstacles: torch.Tensor, body_radius: float, *, margin: float, softness: float
+) -> torch.Tensor:
     """``sum_i s softplus((m - c_i) / s)`` over the backbone points ``(B, N, 3)`` for packed
     ``obstacles (B, K, 6)``: ``(B,)`` (m)."""
     c = signed_distance(points, obstacles).amin(-1) - body_radius
@@ -149,8 +166,10 @@ class ObstacleTrainConfig(LabTrainConfig):
         if self.init not in ("lab", "scratch"):
             raise ValueError(f"init must be 'lab' or 'scratch', got {self.init!r}")
         if not (self.margin > 0 and self.softness > 0 and 0 <= self.obstacle_fraction <= 1):
-            raise ValueError(f"bad obstacle terms: margin {self.margin}, softness {self.softness}, "
-                             f"obstacle_fraction {self.obstacle_fraction}")
+            raise ValueError(
+                f"bad obstacle terms: margin {self.margin}, softness {self.softness}, "
+                f"obstacle_fraction {self.obstacle_fraction}"
+            )
 
 
 def widen_from(policy: ControlNODE, lab_policy: ControlNODE) -> None:
@@ -160,8 +179,10 @@ def widen_from(policy: ControlNODE, lab_policy: ControlNODE) -> None:
     w = dst["layers.0.weight"]
     n_lab = src["layers.0.weight"].shape[1]
     if src.keys() != dst.keys() or w.shape[1] <= n_lab or w.shape[0] != src["layers.0.weight"].shape[0]:
-        raise ValueError(f"cannot widen a policy with first layer {tuple(src['layers.0.weight'].shape)} "
-                         f"into one with {tuple(w.shape)}")
+        raise ValueError(
+            f"cannot widen a policy with first layer {tuple(src['layers.0.weight'].shape)} "
+            f"into one with {tuple(w.shape)}"
+        )
     new = {k: v.clone().to(w.dtype) for k, v in src.items()}
     first = torch.zeros_like(w)
     first[:, :n_lab] = src["layers.0.weight"]
@@ -206,8 +227,17 @@ class ObstacleDraw:
             r = torch.where(cyl, r_c, r_s)
             c = p + (rand(n) * (r + self.br)).unsqueeze(-1) * v
             top = c[:, 2] + (-0.01 + 0.03 * rand(n))
-            cand = torch.stack((c[:, 0], c[:, 1], torch.where(cyl, torch.zeros_like(top), c[:, 2]),
-                                torch.where(cyl, top, c[:, 2]), r, cyl.to(dt)), 1)
+            cand = torch.stack(
+                (
+                    c[:, 0],
+                    c[:, 1],
+                    torch.where(cyl, torch.zeros_like(top), c[:, 2]),
+                    torch.where(cyl, top, c[:, 2]),
+                    r,
+                    cyl.to(dt),
+                ),
+                1,
+            )
             ref_clear = signed_distance(self.pool[traj], cand.unsqueeze(1)).amin((1, 2)) - self.br
             ok = (~done) & (ref_clear >= cfg.reference_clearance) & (cyl.logical_not() | (top > 0.02))
             rows[ok] = cand[ok]
@@ -223,9 +253,14 @@ class ObstacleDraw:
         return rows.unsqueeze(1)
 
 
-def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None = None, *,
-                                init_policy: ControlNODE | None = None, progress: bool = True,
-                                checkpoint=None) -> tuple[ControlNODE, dict[str, Any]]:
+def train_obstacle_control_node(
+    shape_model,
+    config: ObstacleTrainConfig | None = None,
+    *,
+    init_policy: ControlNODE | None = None,
+    progress: bool = True,
+    checkpoint=None,
+) -> tuple[ControlNODE, dict[str, Any]]:
     """Train the obstacle Control-NODE through the frozen ``shape_model`` (module doc);
     ``init_policy`` is the lab policy to start from (``config.init == "lab"``; default the
     shipped one). Returns ``(policy, history)``; the weights with the best validation score
@@ -251,14 +286,22 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
     length = cfg.episode_steps + cfg.model.horizon + 1
     kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=cfg.corner_fraction, return_actions=True)
     pool, acts = target_curves(shape_model, cfg.n_pool, length, gen=gen, **kw)
-    val_pool, val_acts = target_curves(shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed),
-                                       **kw)
+    val_pool, val_acts = target_curves(
+        shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed), **kw
+    )
     draw, val_draw = ObstacleDraw(shape_model, cfg, pool, acts), ObstacleDraw(shape_model, cfg, val_pool, val_acts)
     episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True, obstacles=draw)
     br = spec.body_radius
-    history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": [],
-                               "val_rmse_mm": [], "val_min_clearance_mm": [], "val_colliding_episodes": [],
-                               "val_shortfall_mm": []}
+    history: dict[str, Any] = {
+        "iteration": [],
+        "loss": [],
+        "val_tip_error_mm": [],
+        "seconds": [],
+        "val_rmse_mm": [],
+        "val_min_clearance_mm": [],
+        "val_colliding_episodes": [],
+        "val_shortfall_mm": [],
+    }
     best, best_state, window = math.inf, None, []
     bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (obstacle)", disable=not progress, leave=False)
     for it in bar:
@@ -267,8 +310,9 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
             terms = lab_loss_terms(cfg, *episodes.step())
             obst = episodes.state["obstacles"]
             if cfg.clearance_term == "hinge":
-                terms = terms + cfg.clear_weight * clearance_loss(episodes.last_points, obst, br, margin=cfg.margin,
-                                                                  softness=cfg.softness)
+                terms = terms + cfg.clear_weight * clearance_loss(
+                    episodes.last_points, obst, br, margin=cfg.margin, softness=cfg.softness
+                )
             elif cfg.clearance_term == "paper":
                 terms = terms + cfg.paper_weight * paper_obstacle_term(episodes.last_points, obst[:, 0, :3])
             loss = loss + terms.mean()
@@ -291,16 +335,34 @@ def train_obstacle_control_node(shape_model, config: ObstacleTrainConfig | None 
             if record_evaluation(history, it, window, val, t0, bar) < best:
                 best, best_state = val, copy.deepcopy(policy.state_dict())
             window = []
-            log.info("it %d: loss %.5f, validation RMSE %.3f mm, least clearance %.1f mm, %d of %d colliding", it,
-                     history["loss"][-1], rmse, history["val_min_clearance_mm"][-1],
-                     history["val_colliding_episodes"][-1], int(has.sum()))
+            log.info(
+                "it %d: loss %.5f, validation RMSE %.3f mm, least clearance %.1f mm, %d of %d colliding",
+                it,
+                history["loss"][-1],
+                rmse,
+                history["val_min_clearance_mm"][-1],
+                history["val_colliding_episodes"][-1],
+                int(has.sum()),
+            )
     bar.close()
-    finish_training(policy, history, best, best_state, t0, cfg, shape_model, checkpoint, commit,
-                    extra={"latency": policy.latency,
-                           "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
-                                         "(mm), held-out obstacle episodes through the training plant",
-                           "obstacle_history": {k: list(history[k]) for k in
-                                                ("val_rmse_mm", "val_min_clearance_mm", "val_colliding_episodes",
-                                                 "val_shortfall_mm")}})
+    finish_training(
+        policy,
+        history,
+        best,
+        best_state,
+        t0,
+        cfg,
+        shape_model,
+        checkpoint,
+        commit,
+        extra={
+            "latency": policy.latency,
+            "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
+            "(mm), held-out obstacle episodes through the training plant",
+            "obstacle_history": {
+                k: list(history[k])
+                for k in ("val_rmse_mm", "val_min_clearance_mm", "val_colliding_episodes", "val_shortfall_mm")
+            },
+        },
+    )
     return policy, history
-

@@ -52,7 +52,7 @@ and acts on that.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -76,12 +76,27 @@ class JacobianPolicy:
 
     horizon = 1
 
-    def __init__(self, spec: RobotSpec, model: Callable | None = None, *, gain: float = 1.0,
-                 damping: float = 0.005, margin: float = 0.02, feedforward: bool = False,
-                 feedback: bool = True, compensate: bool = False, dt: float | None = None,
-                 servo_tau: float | None = None, speed_limits: Sequence[float | None] | None = None,
-                 latency: int = 1, jacobian: str = "autograd", fd_step: float = 1e-6, avoid: bool = False,
-                 avoid_gain: float = 0.004, avoid_distance: float = 0.015) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        model: Callable | None = None,
+        *,
+        gain: float = 1.0,
+        damping: float = 0.005,
+        margin: float = 0.02,
+        feedforward: bool = False,
+        feedback: bool = True,
+        compensate: bool = False,
+        dt: float | None = None,
+        servo_tau: float | None = None,
+        speed_limits: Sequence[float | None] | None = None,
+        latency: int = 1,
+        jacobian: str = "autograd",
+        fd_step: float = 1e-6,
+        avoid: bool = False,
+        avoid_gain: float = 0.004,
+        avoid_distance: float = 0.015,
+    ) -> None:
         if not (math.isfinite(gain) and gain > 0):
             raise ValueError(f"gain must be positive, got {gain}")
         if jacobian not in ("autograd", "central"):
@@ -107,7 +122,11 @@ class JacobianPolicy:
         self.spec = spec
         self.model = model if model is not None else (lambda a: prior_shape(a, spec))
         self.gain, self.damping = float(gain), float(damping)
-        self.feedforward, self.feedback, self.compensate = bool(feedforward or compensate), bool(feedback), bool(compensate)
+        self.feedforward, self.feedback, self.compensate = (
+            bool(feedforward or compensate),
+            bool(feedback),
+            bool(compensate),
+        )
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
         self.jacobian, self.fd_step = jacobian, float(fd_step)
         self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
@@ -115,8 +134,11 @@ class JacobianPolicy:
         n = spec.n_actions
         if speed_limits is not None and len(speed_limits) != n:
             raise ValueError(f"speed_limits must have {n} entries (one per action), got {len(speed_limits)}")
-        self.speed_limits = None if speed_limits is None else torch.tensor(
-            [np.inf if v is None else float(v) for v in speed_limits], dtype=torch.float64)
+        self.speed_limits = (
+            None
+            if speed_limits is None
+            else torch.tensor([np.inf if v is None else float(v) for v in speed_limits], dtype=torch.float64)
+        )
         self.bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64) * (1.0 - margin)
         params = next(iter(getattr(self.model, "parameters", lambda: iter(()))()), None)
         self._dtype = params.dtype if params is not None else torch.float64
@@ -143,7 +165,7 @@ class JacobianPolicy:
         return self._law(q, x_now, jac, targets)
 
     def _remember(self, q: torch.Tensor) -> None:
-        self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1):]
+        self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1) :]
 
     def _potential(self, points: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
         """``U`` of the module doc for backbones ``points (B', N, 3)`` and packed ``obstacles (B', K, 6)``."""
@@ -162,11 +184,11 @@ class JacobianPolicy:
             x = torch.cat([a.unsqueeze(1), a.unsqueeze(1) + eye, a.unsqueeze(1) - eye], 1).reshape(-1, n)
             shape = self.model(x.to(self._dtype))
             tips = shape.tip.to(torch.float64).reshape(b, 2 * n + 1, 3)
-            jac = (tips[:, 1:n + 1] - tips[:, n + 1:]).transpose(1, 2) / (2 * self.fd_step)
+            jac = (tips[:, 1 : n + 1] - tips[:, n + 1 :]).transpose(1, 2) / (2 * self.fd_step)
             if obst is not None:
                 pts = shape.points.to(torch.float64)
                 u = self._potential(pts, obst.repeat_interleave(2 * n + 1, 0)).reshape(b, 2 * n + 1)
-                self._grad_u = (u[:, 1:n + 1] - u[:, n + 1:]) / (2 * self.fd_step)
+                self._grad_u = (u[:, 1 : n + 1] - u[:, n + 1 :]) / (2 * self.fd_step)
             return tips[:, 0], jac
         a = a.detach().requires_grad_(True)
         with torch.enable_grad():
@@ -185,7 +207,7 @@ class JacobianPolicy:
         self._grad_u = None
 
     def _solve(self, jac: torch.Tensor, err: torch.Tensor) -> torch.Tensor:
-        jjt = jac @ jac.transpose(1, 2) + self.damping ** 2 * torch.eye(3, dtype=torch.float64)
+        jjt = jac @ jac.transpose(1, 2) + self.damping**2 * torch.eye(3, dtype=torch.float64)
         return (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err.unsqueeze(-1))).squeeze(-1)
 
     def _clip(self, a: torch.Tensor) -> torch.Tensor:
@@ -238,8 +260,9 @@ class ServoIdentification(dict):
     ``channels``, ``step`` (m), ``dt`` (s), and the recorded ``response`` (steps x channels)."""
 
 
-def identify_servo_lag(robot: Robot, *, channels: Sequence[int] | None = None, step: float = 0.0005,
-                       n_steps: int = 12) -> ServoIdentification:
+def identify_servo_lag(
+    robot: Robot, *, channels: Sequence[int] | None = None, step: float = 0.0005, n_steps: int = 12
+) -> ServoIdentification:
     """A nominal first-order servo lag from a step response, the way a lab identifies it once:
     from rest at zero, command a step of ``step`` (m, small enough that no speed limit is
     reached) on each of ``channels`` (default: every tendon channel), read the encoders

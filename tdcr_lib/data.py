@@ -61,20 +61,27 @@ class ShapeDataset:
     def points_per_segment(self) -> int:
         return (self.points.shape[1] - 1) // self.spec.n_segments + 1
 
-    def shape(self, index=slice(None), dtype: torch.dtype = torch.float64,
-              device: torch.device | str | None = None) -> Shape:
+    def shape(
+        self, index=slice(None), dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
+    ) -> Shape:
         """Samples ``index`` as a :class:`Shape` of tensors."""
         t = lambda a: torch.as_tensor(a[index], dtype=dtype, device=device)  # noqa: E731
-        return Shape(points=t(self.points), s=t(self.s), tip=t(self.tip),
-                     tip_rotation=t(self.tip_rotation), points_per_segment=self.points_per_segment,
-                     converged=torch.as_tensor(self.converged[index], device=device),
-                     residual=t(self.residual))
+        return Shape(
+            points=t(self.points),
+            s=t(self.s),
+            tip=t(self.tip),
+            tip_rotation=t(self.tip_rotation),
+            points_per_segment=self.points_per_segment,
+            converged=torch.as_tensor(self.converged[index], device=device),
+            residual=t(self.residual),
+        )
 
-    def actions_tensor(self, index=slice(None), dtype: torch.dtype = torch.float64,
-                       device: torch.device | str | None = None) -> torch.Tensor:
+    def actions_tensor(
+        self, index=slice(None), dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
+    ) -> torch.Tensor:
         return torch.as_tensor(self.actions[index], dtype=dtype, device=device)
 
-    def subset(self, index) -> "ShapeDataset":
+    def subset(self, index) -> ShapeDataset:
         """The samples ``index`` (array of indices or a mask) as a new dataset; the
         metadata is copied (``subset_of`` records the parent's checksum)."""
         pick = {name: np.ascontiguousarray(getattr(self, name)[index]) for name in ARRAYS}
@@ -98,8 +105,9 @@ class ShapeDataset:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = dict(self.metadata)
-        meta.update(format=FORMAT, spec=self.spec.to_dict(), n=len(self), sha256=self.checksum(),
-                    package_version=__version__)
+        meta.update(
+            format=FORMAT, spec=self.spec.to_dict(), n=len(self), sha256=self.checksum(), package_version=__version__
+        )
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # two processes may write the same file
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             for name in ARRAYS:
@@ -114,9 +122,17 @@ class ShapeDataset:
         return path
 
 
-def make_dataset(spec: RobotSpec, n: int, seed: int, payload: float = 0.0, *,
-                 points_per_segment: int = 11, steps_per_segment: int = 10,
-                 chunk: int = 1000, progress: bool = True) -> ShapeDataset:
+def make_dataset(
+    spec: RobotSpec,
+    n: int,
+    seed: int,
+    payload: float = 0.0,
+    *,
+    points_per_segment: int = 11,
+    steps_per_segment: int = 10,
+    chunk: int = 1000,
+    progress: bool = True,
+) -> ShapeDataset:
     """``n`` samples: actions uniform within the spec's bounds from ``seed``, and the
     truth shapes with tip ``payload`` (kg). Samples that do not converge are redrawn
     (from the same seeded stream), so every returned sample is a converged solve."""
@@ -127,13 +143,22 @@ def make_dataset(spec: RobotSpec, n: int, seed: int, payload: float = 0.0, *,
     rng = np.random.default_rng(int(seed))
     parts: list[tuple[np.ndarray, Shape]] = []
     have, redrawn = 0, 0
-    bar = tqdm(total=int(n), desc=f"truth shapes ({spec.n_segments} seg, {payload * 1e3:g} g)",
-               disable=not progress, leave=False)
+    bar = tqdm(
+        total=int(n),
+        desc=f"truth shapes ({spec.n_segments} seg, {payload * 1e3:g} g)",
+        disable=not progress,
+        leave=False,
+    )
     while have < n:
         m = min(chunk, int(n) - have)
         actions = spec.sample_actions(m, rng)
-        shape = truth_shape(torch.from_numpy(actions), spec, payload=payload,
-                            points_per_segment=points_per_segment, steps_per_segment=steps_per_segment)
+        shape = truth_shape(
+            torch.from_numpy(actions),
+            spec,
+            payload=payload,
+            points_per_segment=points_per_segment,
+            steps_per_segment=steps_per_segment,
+        )
         ok = shape.converged.numpy()
         redrawn += int((~ok).sum())
         parts.append((actions[ok], shape[torch.from_numpy(ok)]))
@@ -143,13 +168,24 @@ def make_dataset(spec: RobotSpec, n: int, seed: int, payload: float = 0.0, *,
     cat = lambda xs: np.concatenate(xs, axis=0)[: int(n)]  # noqa: E731
     shapes = [p[1] for p in parts]
     return ShapeDataset(
-        spec=spec, actions=cat([p[0] for p in parts]),
-        points=cat([s.points.numpy() for s in shapes]), s=cat([s.s.numpy() for s in shapes]),
-        tip=cat([s.tip.numpy() for s in shapes]), tip_rotation=cat([s.tip_rotation.numpy() for s in shapes]),
-        payload=np.full(int(n), float(payload)), converged=cat([s.converged.numpy() for s in shapes]),
+        spec=spec,
+        actions=cat([p[0] for p in parts]),
+        points=cat([s.points.numpy() for s in shapes]),
+        s=cat([s.s.numpy() for s in shapes]),
+        tip=cat([s.tip.numpy() for s in shapes]),
+        tip_rotation=cat([s.tip_rotation.numpy() for s in shapes]),
+        payload=np.full(int(n), float(payload)),
+        converged=cat([s.converged.numpy() for s in shapes]),
         residual=cat([s.residual.numpy() for s in shapes]),
-        metadata=dict(seed=int(seed), payload=float(payload), points_per_segment=int(points_per_segment),
-                      steps_per_segment=int(steps_per_segment), redrawn=redrawn, model="truth_shape"))
+        metadata=dict(
+            seed=int(seed),
+            payload=float(payload),
+            points_per_segment=int(points_per_segment),
+            steps_per_segment=int(steps_per_segment),
+            redrawn=redrawn,
+            model="truth_shape",
+        ),
+    )
 
 
 def load_dataset(path: str | Path, spec: RobotSpec | None = None) -> ShapeDataset:
@@ -184,13 +220,22 @@ def load_dataset(path: str | Path, spec: RobotSpec | None = None) -> ShapeDatase
     ds = ShapeDataset(spec=file_spec, metadata=meta, **arrays)
     digest = ds.checksum()
     if digest != meta.get("sha256"):
-        raise DatasetError(f"{path}: checksum mismatch (metadata sha256 {meta.get('sha256')}, "
-                           f"arrays hash to {digest}): the file is corrupt or was modified")
+        raise DatasetError(
+            f"{path}: checksum mismatch (metadata sha256 {meta.get('sha256')}, "
+            f"arrays hash to {digest}): the file is corrupt or was modified"
+        )
     n = len(ds)
     if meta.get("n") != n:
         raise DatasetError(f"{path}: metadata says n={meta.get('n')}, arrays hold {n}")
-    expected = {"points": (n, None, 3), "s": (n, ds.points.shape[1]), "tip": (n, 3),
-                "tip_rotation": (n, 3, 3), "payload": (n,), "converged": (n,), "residual": (n,)}
+    expected = {
+        "points": (n, None, 3),
+        "s": (n, ds.points.shape[1]),
+        "tip": (n, 3),
+        "tip_rotation": (n, 3, 3),
+        "payload": (n,),
+        "converged": (n,),
+        "residual": (n,),
+    }
     for name, want in expected.items():
         got = getattr(ds, name).shape
         if len(got) != len(want) or any(w is not None and g != w for g, w in zip(got, want)):
@@ -205,6 +250,7 @@ def load_dataset(path: str | Path, spec: RobotSpec | None = None) -> ShapeDatase
     if spec is not None and spec != file_spec:
         in_file = file_spec.to_dict()
         diff = {k: (v, in_file[k]) for k, v in spec.to_dict().items() if in_file[k] != v}
-        raise DatasetError(f"{path}: dataset was made for a different robot; differing fields "
-                           f"(expected, in file): {diff}")
+        raise DatasetError(
+            f"{path}: dataset was made for a different robot; differing fields (expected, in file): {diff}"
+        )
     return ds

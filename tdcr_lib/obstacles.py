@@ -27,14 +27,24 @@ batch-first, with no loop over the batch.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 import torch
 
-__all__ = ["Sphere", "Cylinder", "Obstacle", "from_dict", "pack", "signed_distance", "nearest", "clearance",
-           "check_obstacles", "ROW"]
+__all__ = [
+    "Sphere",
+    "Cylinder",
+    "Obstacle",
+    "from_dict",
+    "pack",
+    "signed_distance",
+    "nearest",
+    "clearance",
+    "check_obstacles",
+    "ROW",
+]
 
 ROW = ("x", "y", "z_lo", "z_hi", "radius", "kind")
 """The columns of a packed obstacle row."""
@@ -117,14 +127,19 @@ class Cylinder:
         return _sdf_np(points, self.row())
 
     def to_dict(self) -> dict:
-        return {"kind": "cylinder", "center_xy": list(self.center_xy), "radius": self.radius,
-                "z_min": self.z_min, "z_max": self.z_max}
+        return {
+            "kind": "cylinder",
+            "center_xy": list(self.center_xy),
+            "radius": self.radius,
+            "z_min": self.z_min,
+            "z_max": self.z_max,
+        }
 
 
 Obstacle = Sphere | Cylinder
 
 
-def from_dict(data: dict) -> "Sphere | Cylinder":
+def from_dict(data: dict) -> Sphere | Cylinder:
     """The inverse of ``to_dict``: ``{"kind": "sphere", "center", "radius"}`` or
     ``{"kind": "cylinder", "center_xy", "radius", "z_max"[, "z_min"]}``."""
     if not isinstance(data, dict):
@@ -150,8 +165,9 @@ def check_obstacles(obstacles: Iterable | None) -> tuple:
     return out
 
 
-def pack(obstacles: Sequence, batch: int = 1, *, dtype: torch.dtype = torch.float64,
-         device: torch.device | str | None = None) -> torch.Tensor:
+def pack(
+    obstacles: Sequence, batch: int = 1, *, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
+) -> torch.Tensor:
     """The obstacles (the same for every robot of the batch) as a ``(batch, K, 6)`` tensor of
     :data:`ROW` rows; ``K = 0`` for none."""
     rows = [o.row() for o in check_obstacles(obstacles)]
@@ -163,15 +179,15 @@ def _parts(points: torch.Tensor, obs: torch.Tensor):
     """Per point and obstacle: the vector from the obstacle's axis point nearest to the point
     (radial part, axial part) and the sdf. ``points (B, N, 3)``, ``obs (B, K, 6)``."""
     p = points.unsqueeze(2)  # (B, N, 1, 3)
-    o = obs.unsqueeze(1)     # (B, 1, K, 6)
+    o = obs.unsqueeze(1)  # (B, 1, K, 6)
     lo, hi, r, kind = o[..., 2], o[..., 3], o[..., 4], o[..., 5]
-    dxy = p[..., :2] - o[..., :2]                       # (B, N, K, 2)
-    z = p[..., 2].expand(-1, -1, obs.shape[1])          # (B, N, K)
-    rad = torch.sqrt((dxy ** 2).sum(-1) + 1e-18)
+    dxy = p[..., :2] - o[..., :2]  # (B, N, K, 2)
+    z = p[..., 2].expand(-1, -1, obs.shape[1])  # (B, N, K)
+    rad = torch.sqrt((dxy**2).sum(-1) + 1e-18)
     # sphere (kind 0; a vertical capsule in general): distance to the axis segment minus r
     zc = torch.minimum(torch.maximum(z, lo), hi)
     dz_seg = z - zc
-    d_sphere = torch.sqrt(rad ** 2 + dz_seg ** 2 + 1e-18) - r
+    d_sphere = torch.sqrt(rad**2 + dz_seg**2 + 1e-18) - r
     # capped cylinder (kind 1)
     d_r = rad - r
     d_z = torch.maximum(lo - z, z - hi)
@@ -202,8 +218,9 @@ def nearest(points: torch.Tensor, obs: torch.Tensor, *, far: float = 1.0) -> tup
         return points.new_full((b, n), far), points.new_zeros(b, n, 3)
     dxy, rad, z, dz_seg, d_r, d_z, kind, sdf = _parts(points, obs.to(points.dtype))
     on_axis = (rad < 1e-8).unsqueeze(-1)  # any horizontal direction leaves the axis: take x
-    unit_xy = torch.where(on_axis, torch.tensor([1.0, 0.0], dtype=points.dtype, device=points.device),
-                          dxy / rad.unsqueeze(-1))
+    unit_xy = torch.where(
+        on_axis, torch.tensor([1.0, 0.0], dtype=points.dtype, device=points.device), dxy / rad.unsqueeze(-1)
+    )
     # sphere: along (dxy, dz_seg)
     v_s = torch.cat((dxy, dz_seg.unsqueeze(-1)), -1)
     v_s = v_s / v_s.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -211,8 +228,11 @@ def nearest(points: torch.Tensor, obs: torch.Tensor, *, far: float = 1.0) -> tup
     zsign = torch.where(z > 0.5 * (obs[..., 2] + obs[..., 3]).unsqueeze(1), 1.0, -1.0).to(points.dtype)
     qr, qz = d_r.clamp_min(0), d_z.clamp_min(0)
     out_v = torch.cat((qr.unsqueeze(-1) * unit_xy, (qz * zsign).unsqueeze(-1)), -1)
-    in_v = torch.where((d_r >= d_z).unsqueeze(-1), torch.cat((unit_xy, torch.zeros_like(z).unsqueeze(-1)), -1),
-                       torch.cat((torch.zeros_like(dxy), zsign.unsqueeze(-1)), -1))
+    in_v = torch.where(
+        (d_r >= d_z).unsqueeze(-1),
+        torch.cat((unit_xy, torch.zeros_like(z).unsqueeze(-1)), -1),
+        torch.cat((torch.zeros_like(dxy), zsign.unsqueeze(-1)), -1),
+    )
     v_c = torch.where(((d_r > 0) | (d_z > 0)).unsqueeze(-1), out_v, in_v)
     v_c = v_c / v_c.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     v = torch.where((kind > 0.5).unsqueeze(-1), v_c, v_s)

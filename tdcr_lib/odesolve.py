@@ -22,8 +22,8 @@ The field is called as ``field(t, y)`` with ``t`` a Python float.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from fractions import Fraction
-from typing import Callable
 
 import torch
 
@@ -55,7 +55,7 @@ def _lagrange_integrals(nodes: list[int]) -> list[float]:
     return weights
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def adams_coefficients(order: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Adams-Bashforth weights for ``order`` history values (newest first, nodes
     ``0, -1, ..``) and Adams-Moulton weights for ``order + 1`` values (``f(t1)`` first,
@@ -76,9 +76,19 @@ def _rk4_step(field: Field, t0: float, h: float, y0: torch.Tensor, k1: torch.Ten
     return (k1 + 3.0 * (k2 + k3) + k4) * (h * 0.125)
 
 
-def integrate(field: Field, y0: torch.Tensor, n_steps: int, method: str = "fixed_adams",
-              t0: float = 0.0, t1: float = 1.0, *, corrector_iters: int = 1, max_order: int = 4,
-              rtol: float = 1e-7, atol: float = 1e-9) -> list[torch.Tensor]:
+def integrate(
+    field: Field,
+    y0: torch.Tensor,
+    n_steps: int,
+    method: str = "fixed_adams",
+    t0: float = 0.0,
+    t1: float = 1.0,
+    *,
+    corrector_iters: int = 1,
+    max_order: int = 4,
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
+) -> list[torch.Tensor]:
     """Solve ``y' = field(t, y)`` from ``y(t0) = y0`` on ``n_steps`` uniform steps to ``t1``.
 
     ``y0 (B, D)`` -> list of ``n_steps + 1`` states ``(B, D)``, the first being ``y0``.
@@ -126,7 +136,7 @@ def integrate(field: Field, y0: torch.Tensor, n_steps: int, method: str = "fixed
     for i in range(n_steps):
         f0 = field(ts[i], y)
         history.insert(0, f0)
-        del history[max_order - 1:]
+        del history[max_order - 1 :]
         order = len(history)
         if order < 3:
             y = y + _rk4_step(field, ts[i], h, y, f0)

@@ -9,9 +9,11 @@ import torch
 __all__ = ["cosine_schedule"]
 
 
-def cosine_schedule(opt: torch.optim.Optimizer, lr: float, lr_final: float,
-                    iterations: int) -> torch.optim.lr_scheduler.LambdaLR:
+def cosine_schedule(
+    opt: torch.optim.Optimizer, lr: float, lr_final: float, iterations: int
+) -> torch.optim.lr_scheduler.LambdaLR:
     """Cosine decay of ``opt``'s learning rate from ``lr`` to ``lr_final`` over ``iterations``."""
     ratio = lr_final / lr
     return torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, iterations) / iterations)))
+        opt, lambda i: ratio + (1 - ratio) * 0.5 * (1 + math.cos(math.pi * min(i, iterations) / iterations))
+    )

@@ -17,9 +17,14 @@ from .checkpoint import CheckpointError, load_checkpoint, pretrained_path
 __all__ = ["model_from_checkpoint", "load_pretrained"]
 
 
-def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None = None,
-                          device: torch.device | str | None = None, path: str | Path = "checkpoint",
-                          **overrides: Any) -> torch.nn.Module:
+def model_from_checkpoint(
+    record: dict[str, Any],
+    *,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+    path: str | Path = "checkpoint",
+    **overrides: Any,
+) -> torch.nn.Module:
     """Rebuild the model a checkpoint record describes and load its weights.
     ``overrides`` change solver settings (e.g. ``solver="rk4"``), not the architecture."""
     kind = record["kind"]
@@ -51,9 +56,16 @@ def model_from_checkpoint(record: dict[str, Any], *, dtype: torch.dtype | None =
     return model.eval()
 
 
-def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None, study: bool = False,
-                    dtype: torch.dtype | None = None, device: torch.device | str | None = None,
-                    **overrides: Any) -> torch.nn.Module:
+def load_pretrained(
+    kind: str,
+    n_segments: int,
+    *,
+    variant: str | None = None,
+    study: bool = False,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+    **overrides: Any,
+) -> torch.nn.Module:
     """A model shipped in ``data/models`` (made by ``python -m tdcr_lib train``).
 
     ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
@@ -70,9 +82,11 @@ def load_pretrained(kind: str, n_segments: int, *, variant: str | None = None, s
         raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")
     path = pretrained_path(kind, n_segments, variant, study=study)
     if not path.is_file():
-        raise CheckpointError(f"{path}: no pretrained {kind} for {n_segments} segments"
-                              + (f" ({variant})" if variant else "")
-                              + "; make it with `python -m tdcr_lib train`")
+        raise CheckpointError(
+            f"{path}: no pretrained {kind} for {n_segments} segments"
+            + (f" ({variant})" if variant else "")
+            + "; make it with `python -m tdcr_lib train`"
+        )
     record = load_checkpoint(path, kind)
     if record["spec_obj"].n_segments != int(n_segments):
         raise CheckpointError(f"{path}: holds a {record['spec_obj'].n_segments}-segment model")

@@ -26,6 +26,7 @@ from .spec import RobotSpec, check_actions
 
 __all__ = ["prior_shape", "prior_closed_form", "prior_ode", "segment_curvatures", "sample_arc_lengths"]
 
+
 def _length_and_bend(actions: torch.Tensor, spec: RobotSpec) -> tuple[torch.Tensor, torch.Tensor]:
     """The action convention, once: segment lengths ``l = l0 + a0`` ``(B, n)`` (m) and
     ``w = (a1, a2) / (l d) = (uy, -ux)`` ``(B, n, 2)`` (1/m), i.e. ``u^ e3``."""
@@ -44,9 +45,9 @@ def segment_curvatures(actions: torch.Tensor, spec: RobotSpec) -> tuple[torch.Te
 def _hat(u: torch.Tensor) -> torch.Tensor:
     """Skew matrix of ``u (..., 3)`` -> ``(..., 3, 3)``."""
     z = torch.zeros_like(u[..., 0])
-    return torch.stack((z, -u[..., 2], u[..., 1],
-                        u[..., 2], z, -u[..., 0],
-                        -u[..., 1], u[..., 0], z), dim=-1).reshape(*u.shape, 3)
+    return torch.stack((z, -u[..., 2], u[..., 1], u[..., 2], z, -u[..., 0], -u[..., 1], u[..., 0], z), dim=-1).reshape(
+        *u.shape, 3
+    )
 
 
 def sample_arc_lengths(length: torch.Tensor, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -64,8 +65,12 @@ def sample_arc_lengths(length: torch.Tensor, sigma: torch.Tensor) -> tuple[torch
 def _constants(spec: RobotSpec, k: int, dtype: torch.dtype, device: torch.device):
     """Per-call constants of the closed form, cached (at batch 1 every tensor op counts)."""
     like = dict(dtype=dtype, device=device)
-    return (torch.linspace(0.0, 1.0, k, **like), torch.tensor([1.0 / torch.pi, 0.5 / torch.pi], **like),
-            torch.eye(2, **like), torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3))
+    return (
+        torch.linspace(0.0, 1.0, k, **like),
+        torch.tensor([1.0 / torch.pi, 0.5 / torch.pi], **like),
+        torch.eye(2, **like),
+        torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3),
+    )
 
 
 def _check(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int) -> None:
@@ -100,8 +105,7 @@ def prior_closed_form(actions: torch.Tensor, spec: RobotSpec, points_per_segment
     p = torch.cat((b.unsqueeze(-1) * w.unsqueeze(-2), a.unsqueeze(-1)), -1)  # (B, n, K, 3)
     ae, be = a[..., -1:], b[..., -1:]  # segment ends, (B, n, 1)
     aw = ae * w
-    top = torch.cat((eye2 - be.unsqueeze(-1) * (w.unsqueeze(-1) * w.unsqueeze(-2)),
-                     aw.unsqueeze(-1)), -1)
+    top = torch.cat((eye2 - be.unsqueeze(-1) * (w.unsqueeze(-1) * w.unsqueeze(-2)), aw.unsqueeze(-1)), -1)
     r_end = torch.cat((top, torch.cat((-aw, 1.0 - be * kappa2.unsqueeze(-1)), -1).unsqueeze(-2)), -2)
     # Chain: T_world(j+1 start) = T_world(j start) T_j(l_j). The 3x3 products are broadcast
     # multiply-and-sum: for tiny matrices several times cheaper than batched matmul.
@@ -119,8 +123,9 @@ def prior_closed_form(actions: torch.Tensor, spec: RobotSpec, points_per_segment
     return Shape(points=points, s=s, tip=pos, tip_rotation=rot, points_per_segment=k)
 
 
-def prior_ode(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 11,
-              step: float | None = None, method: str = "rk4") -> Shape:
+def prior_ode(
+    actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 11, step: float | None = None, method: str = "rk4"
+) -> Shape:
     """Integrate ``T' = T [xi]`` with torchdiffeq, batch-wide and masked.
 
     ``actions (B, 3n)`` (m) -> :class:`Shape`. ``step`` (m, default ``spec.ds``) bounds
@@ -137,8 +142,10 @@ def prior_ode(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 
     sigma, _, _, mount = _constants(spec, k, actions.dtype, actions.device)
     local, s = sample_arc_lengths(length, sigma)
     hats = _hat(u)  # (B, n, 3, 3)
-    state = torch.cat((torch.zeros(bsz, 3, dtype=actions.dtype, device=actions.device),
-                       mount.expand(bsz, 3, 3).reshape(bsz, 9)), dim=1)
+    state = torch.cat(
+        (torch.zeros(bsz, 3, dtype=actions.dtype, device=actions.device), mount.expand(bsz, 3, 3).reshape(bsz, 9)),
+        dim=1,
+    )
     pieces = []
     for j in range(spec.n_segments):  # each segment's end state starts the next
         seg_len, hat = length[:, j], hats[:, j]
@@ -163,12 +170,14 @@ def prior_ode(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 
         pieces.append(picked[:, :, :3] if j == 0 else picked[:, 1:, :3])
         state = sol[-1]
     points = torch.cat(pieces, dim=1)
-    return Shape(points=points, s=s, tip=state[:, :3], tip_rotation=state[:, 3:].reshape(bsz, 3, 3),
-                 points_per_segment=k)
+    return Shape(
+        points=points, s=s, tip=state[:, :3], tip_rotation=state[:, 3:].reshape(bsz, 3, 3), points_per_segment=k
+    )
 
 
-def prior_shape(actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 11,
-                method: str = "closed_form", **ode_options) -> Shape:
+def prior_shape(
+    actions: torch.Tensor, spec: RobotSpec, points_per_segment: int = 11, method: str = "closed_form", **ode_options
+) -> Shape:
     """The kinematic prior's shape for ``actions (B, 3n)`` (m).
 
     ``method="closed_form"`` (default, exact) or ``"ode"`` (torchdiffeq, batch-wide

@@ -110,22 +110,33 @@ class Regime:
 
     # ------------------------------------------------------------------ profiles
     @classmethod
-    def paper(cls, **overrides) -> "Regime":
+    def paper(cls, **overrides) -> Regime:
         """The paper's quasi-static robot: each command is reached within the period, the
         measurement is instantaneous, 0.33 mm tip noise. Tables II and III as shipped."""
         return replace(cls(), **overrides)
 
     @classmethod
-    def lab(cls, **overrides) -> "Regime":
+    def lab(cls, **overrides) -> Regime:
         """A lab rig at 10 Hz: lagging, speed-limited servos, tendon backlash, a one-period-old
         camera frame, 2 % lost frames and a calibrated (not exact) camera. The values and
         where they come from are in the field docs."""
-        base = cls(name="lab", dt=0.1, servo_tau=0.15, tendon_speed=0.010, extension_speed=0.020,
-                   backlash=0.0002, latency=1, tip_noise=0.00033, frame_loss=0.02, calibration="lab",
-                   calib_rotation=LAB_CALIB_ROTATION, calib_offset=LAB_CALIB_OFFSET)
+        base = cls(
+            name="lab",
+            dt=0.1,
+            servo_tau=0.15,
+            tendon_speed=0.010,
+            extension_speed=0.020,
+            backlash=0.0002,
+            latency=1,
+            tip_noise=0.00033,
+            frame_loss=0.02,
+            calibration="lab",
+            calib_rotation=LAB_CALIB_ROTATION,
+            calib_offset=LAB_CALIB_OFFSET,
+        )
         return replace(base, **overrides)
 
-    def only(self, *effects: str) -> "Regime":
+    def only(self, *effects: str) -> Regime:
         """This regime's control period and noise with only the named :data:`EFFECTS` on
         (``only()``: none of them), for the ablation of the lab regime."""
         unknown = [e for e in effects if e not in EFFECTS]
@@ -145,15 +156,20 @@ class Regime:
             out = replace(out, frame_loss=0.0)
         return out
 
-    def replace(self, **changes) -> "Regime":
+    def replace(self, **changes) -> Regime:
         """A copy with ``changes`` (validated)."""
         return replace(self, **changes)
 
     @property
     def quasi_static(self) -> bool:
         """True when commands are reached within the period and measured at once."""
-        return (self.servo_tau == 0 and self.tendon_speed is None and self.extension_speed is None
-                and self.backlash == 0 and self.latency == 0)
+        return (
+            self.servo_tau == 0
+            and self.tendon_speed is None
+            and self.extension_speed is None
+            and self.backlash == 0
+            and self.latency == 0
+        )
 
     def speed_limits(self, n_segments: int) -> list[float | None]:
         """Per action channel ``(3n,)``: the extension's then the two tendons' limits (m/s)."""

@@ -15,8 +15,17 @@ import os
 import subprocess
 from pathlib import Path
 
-__all__ = ["fast_mode", "repo_root", "figures_dir", "write_section", "assemble_results",
-           "markdown_table", "git_commit", "machine_info", "checkpoint_machine"]
+__all__ = [
+    "fast_mode",
+    "repo_root",
+    "figures_dir",
+    "write_section",
+    "assemble_results",
+    "markdown_table",
+    "git_commit",
+    "machine_info",
+    "checkpoint_machine",
+]
 
 
 def fast_mode() -> bool:
@@ -58,12 +67,17 @@ def git_commit() -> str:
         return told
     try:
         root = repo_root()
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                             timeout=10).stdout.strip()
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10
+        ).stdout.strip()
         # outputs under figures/ do not make the code dirty (results.md always differs mid-run)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
-                                ":(exclude)figures"], cwd=root,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)figures"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         return (rev or "unknown") + ("-dirty" if rev and dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -86,10 +100,18 @@ def machine_info() -> dict[str, str]:
         pass
     import numba
 
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "torch threads": str(torch.get_num_threads()),
-            "numba threads": str(numba.config.NUMBA_NUM_THREADS), "python": platform.python_version(),
-            "torch": torch.__version__, "numpy": np.__version__, "numba": numba.__version__,
-            "os": platform.platform(), "commit": git_commit()}
+    return {
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "torch threads": str(torch.get_num_threads()),
+        "numba threads": str(numba.config.NUMBA_NUM_THREADS),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "os": platform.platform(),
+        "commit": git_commit(),
+    }
 
 
 def checkpoint_machine() -> dict[str, str]:
@@ -121,10 +143,12 @@ def assemble_results(mode: str | None = None) -> Path:
     """Concatenate every section, in notebook order, into ``results.md``."""
     out = figures_dir()
     mode = mode or ("fast (TDCR_FAST=1)" if fast_mode() else "full")
-    parts = ["# tdcr_lib results\n",
-             "Every number below is produced by the notebooks in `notebooks/`; regenerate all of "
-             "them with `python -m tdcr_lib reproduce` (this file is rewritten at the end).\n",
-             f"Mode: {mode}. Commit: `{git_commit()}`.\n"]
+    parts = [
+        "# tdcr_lib results\n",
+        "Every number below is produced by the notebooks in `notebooks/`; regenerate all of "
+        "them with `python -m tdcr_lib reproduce` (this file is rewritten at the end).\n",
+        f"Mode: {mode}. Commit: `{git_commit()}`.\n",
+    ]
     for section in sorted((out / "sections").glob("*.md")):
         parts.append(section.read_text())
     path = out / "results.md"

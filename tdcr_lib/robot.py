@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .regime import CALIB_CENTRE, Regime
 from .obstacles import check_obstacles
+from .regime import CALIB_CENTRE, Regime
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 from .truth import truth_shape
@@ -107,7 +107,7 @@ class Robot(abc.ABC):
         finally:
             self.release()
 
-    def __enter__(self) -> "Robot":
+    def __enter__(self) -> Robot:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -143,10 +143,21 @@ class SimRobot(Robot):
     robot would have hit one.
     """
 
-    def __init__(self, spec: RobotSpec, payload: float = 0.0, noise: float | None = None, *,
-                 regime: Regime | None = None, batch: int = 1, seed: int = 0, dt: float | None = None,
-                 sense_points: bool = True, points_noise: float | None = None,
-                 points_per_segment: int = 11, obstacles=()) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        payload: float = 0.0,
+        noise: float | None = None,
+        *,
+        regime: Regime | None = None,
+        batch: int = 1,
+        seed: int = 0,
+        dt: float | None = None,
+        sense_points: bool = True,
+        points_noise: float | None = None,
+        points_per_segment: int = 11,
+        obstacles=(),
+    ) -> None:
         if not isinstance(spec, RobotSpec):
             raise TypeError(f"spec must be a RobotSpec, got {type(spec).__name__}")
         regime = Regime.paper() if regime is None else regime
@@ -246,12 +257,13 @@ class SimRobot(Robot):
     def _solve(self, actions: torch.Tensor) -> Shape:
         with warnings.catch_warnings():  # an unconverged solve raises below, naming the sample
             warnings.simplefilter("ignore")
-            shape = truth_shape(actions, self.spec, payload=self.payload,
-                                points_per_segment=self.points_per_segment)
+            shape = truth_shape(actions, self.spec, payload=self.payload, points_per_segment=self.points_per_segment)
         if not bool(shape.converged.all()):
             bad = int(torch.nonzero(~shape.converged)[0, 0])
-            raise RobotError(f"the truth model did not converge for robot {bad} at actions "
-                             f"{actions[bad].tolist()}; the robot keeps its previous state")
+            raise RobotError(
+                f"the truth model did not converge for robot {bad} at actions "
+                f"{actions[bad].tolist()}; the robot keeps its previous state"
+            )
         return shape
 
     def _servo(self, command: torch.Tensor) -> torch.Tensor:
@@ -300,8 +312,9 @@ class SimRobot(Robot):
         tip = seen.tip + self.noise * torch.randn(seen.tip.shape, generator=self._rng, dtype=torch.float64)
         points = None
         if self.sense_points:
-            points = seen.points + self.points_noise * torch.randn(seen.points.shape, generator=self._rng,
-                                                                   dtype=torch.float64)
+            points = seen.points + self.points_noise * torch.randn(
+                seen.points.shape, generator=self._rng, dtype=torch.float64
+            )
         if self._calib is not None:  # p -> R (p - c) + c + t
             (R, t), c = self._calib, self._calib_centre
             tip = (R @ (tip - c).unsqueeze(-1)).squeeze(-1) + c + t
@@ -309,5 +322,4 @@ class SimRobot(Robot):
                 points = (points - c) @ R.transpose(1, 2) + c + t.unsqueeze(1)
         if self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss:
             tip = points = None
-        return Observation(tip=tip, points=points, actions=self._q.clone(), time=self.time,
-                           obstacles=self.obstacles)
+        return Observation(tip=tip, points=points, actions=self._q.clone(), time=self.time, obstacles=self.obstacles)

@@ -40,12 +40,12 @@ def study_notebooks(folder: Path | None = None) -> list[Path]:
     return found
 
 
-def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None,
-                 log=print) -> Path:
+def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None, log=print) -> Path:
     """Execute one notebook top to bottom in its own folder; returns the executed copy."""
     nb = nbformat.read(path, as_version=4)
-    client = NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                            resources={"metadata": {"path": str(path.parent)}})
+    client = NotebookClient(
+        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    )
     code_cells = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
     with client.setup_kernel():
         for n, index in enumerate(code_cells, start=1):
@@ -57,8 +57,10 @@ def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None
                 first_line = cell.source.strip().splitlines()[0][:80] if cell.source.strip() else ""
                 detail = getattr(exc, "ename", type(exc).__name__)
                 value = getattr(exc, "evalue", str(exc).strip().splitlines()[-1] if str(exc).strip() else "")
-                raise ReproduceError(f"{path.name}: cell {index} (code cell {n} of {len(code_cells)}, "
-                                     f"'{first_line}') failed: {detail}: {value}") from None
+                raise ReproduceError(
+                    f"{path.name}: cell {index} (code cell {n} of {len(code_cells)}, "
+                    f"'{first_line}') failed: {detail}: {value}"
+                ) from None
             dt = time.perf_counter() - t0
             if dt > 5:
                 log(f"    cell {index} ({n}/{len(code_cells)}) {dt:.1f} s")

@@ -53,9 +53,9 @@ class Shape:
     def segment_points(self, j: int) -> torch.Tensor:
         """Points of segment ``j`` (both ends), ``(B, K, 3)``."""
         k = self.points_per_segment - 1
-        return self.points[:, j * k: (j + 1) * k + 1]
+        return self.points[:, j * k : (j + 1) * k + 1]
 
-    def to(self, *args, **kwargs) -> "Shape":
+    def to(self, *args, **kwargs) -> Shape:
         """Move every tensor, as ``torch.Tensor.to`` (floating tensors change dtype)."""
         changes = {}
         for f in fields(self):
@@ -68,13 +68,25 @@ class Shape:
                     changes[f.name] = v.to(device) if device is not None else v
         return replace(self, **changes)
 
-    def detach(self) -> "Shape":
-        return replace(self, **{f.name: getattr(self, f.name).detach() for f in fields(self)
-                                if isinstance(getattr(self, f.name), torch.Tensor)})
+    def detach(self) -> Shape:
+        return replace(
+            self,
+            **{
+                f.name: getattr(self, f.name).detach()
+                for f in fields(self)
+                if isinstance(getattr(self, f.name), torch.Tensor)
+            },
+        )
 
-    def __getitem__(self, index) -> "Shape":
+    def __getitem__(self, index) -> Shape:
         """Select samples of the batch (an int keeps the batch dimension)."""
         if isinstance(index, int):
             index = slice(index, index + 1 if index != -1 else None)
-        return replace(self, **{f.name: getattr(self, f.name)[index] for f in fields(self)
-                                if isinstance(getattr(self, f.name), torch.Tensor)})
+        return replace(
+            self,
+            **{
+                f.name: getattr(self, f.name)[index]
+                for f in fields(self)
+                if isinstance(getattr(self, f.name), torch.Tensor)
+            },
+        )

@@ -41,8 +41,15 @@ from .shape import Shape
 from .shape_node import NetworkConfig
 from .spec import RobotSpec, check_actions
 
-__all__ = ["ShapeMLP", "ShapeMLPConfig", "ShapeRNN", "ShapeRNNConfig", "ARCHITECTURES",
-           "shape_model_config", "build_shape_model"]
+__all__ = [
+    "ShapeMLP",
+    "ShapeMLPConfig",
+    "ShapeRNN",
+    "ShapeRNNConfig",
+    "ARCHITECTURES",
+    "shape_model_config",
+    "build_shape_model",
+]
 
 
 @dataclass(frozen=True)
@@ -113,8 +120,16 @@ class _Baseline(nn.Module):
 
     config_class = ShapeMLPConfig
 
-    def __init__(self, spec: RobotSpec, config=None, *, dtype: torch.dtype = torch.float32,
-                 device: torch.device | str | None = None, seed: int = 0, **overrides: Any) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        config=None,
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+        seed: int = 0,
+        **overrides: Any,
+    ) -> None:
         super().__init__()
         if not isinstance(spec, RobotSpec):
             raise TypeError(f"spec must be a RobotSpec, got {type(spec).__name__}")
@@ -146,8 +161,9 @@ class _Baseline(nn.Module):
 
     def _shape(self, points: torch.Tensor, s: torch.Tensor) -> Shape:
         rot = _chord_frame(points, self.mount.unsqueeze(0))
-        return Shape(points=points, s=s, tip=points[:, -1], tip_rotation=rot,
-                     points_per_segment=self.config.points_per_segment)
+        return Shape(
+            points=points, s=s, tip=points[:, -1], tip_rotation=rot, points_per_segment=self.config.points_per_segment
+        )
 
 
 class ShapeMLP(_Baseline):
@@ -163,8 +179,9 @@ class ShapeMLP(_Baseline):
         rest_s = torch.linspace(0.0, spec.n_segments * spec.l0, n_points, **like)
         rest = torch.zeros(n_points, 3, **like)
         rest[:, 2] = rest_s  # the straight rod along the base z axis, before the mount
-        self.register_buffer("rest", rest @ torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3).T,
-                             persistent=False)
+        self.register_buffer(
+            "rest", rest @ torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3).T, persistent=False
+        )
 
     def forward(self, actions: torch.Tensor) -> Shape:
         q = _prepare(actions, self.spec, self.layers[0].weight)
@@ -185,22 +202,29 @@ class ShapeRNN(_Baseline):
         n, k = spec.n_segments, config.points_per_segment
         if len(set(config.hidden)) != 1:
             raise ValueError(f"ShapeRNN stacks GRU layers of one width, got hidden={config.hidden}")
-        self.gru = nn.GRU(spec.n_actions + n + 1, config.hidden[0], num_layers=len(config.hidden),
-                          batch_first=True, **like)
+        self.gru = nn.GRU(
+            spec.n_actions + n + 1, config.hidden[0], num_layers=len(config.hidden), batch_first=True, **like
+        )
         self.head = nn.Linear(config.hidden[0], 3, **like)
         # per step: the segment one-hot and sigma of the point the step starts from
         steps = torch.arange(n * (k - 1))
         seg = steps // (k - 1)
         sig = (steps % (k - 1)).to(like["dtype"]) / (k - 1)
-        self.register_buffer("step_code", torch.cat((torch.eye(n, **like)[seg], sig.unsqueeze(-1).to(**like)), 1),
-                             persistent=False)
+        self.register_buffer(
+            "step_code", torch.cat((torch.eye(n, **like)[seg], sig.unsqueeze(-1).to(**like)), 1), persistent=False
+        )
         self.step_len = float((spec.l0 + spec.extension_bound) / (k - 1))
 
     def forward(self, actions: torch.Tensor) -> Shape:
         q = _prepare(actions, self.spec, self.head.weight)
         bsz, steps = q.shape[0], self.step_code.shape[0]
-        x = torch.cat(((q * self.action_scale).unsqueeze(1).expand(bsz, steps, -1),
-                       self.step_code.unsqueeze(0).expand(bsz, steps, -1)), 2)
+        x = torch.cat(
+            (
+                (q * self.action_scale).unsqueeze(1).expand(bsz, steps, -1),
+                self.step_code.unsqueeze(0).expand(bsz, steps, -1),
+            ),
+            2,
+        )
         h, _ = self.gru(x)
         delta = self.head(h) * self.step_len  # (B, steps, 3)
         points = torch.cat((q.new_zeros(bsz, 1, 3), torch.cumsum(delta, 1)), 1)
@@ -223,8 +247,14 @@ def shape_model_config(data: dict[str, Any]):
     return ShapeNODEConfig.from_dict(data) if arch == "node" else ARCHITECTURES[arch][1].from_dict(data)
 
 
-def build_shape_model(spec: RobotSpec, config, *, dtype: torch.dtype = torch.float32,
-                      device: torch.device | str | None = None, seed: int = 0) -> nn.Module:
+def build_shape_model(
+    spec: RobotSpec,
+    config,
+    *,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+    seed: int = 0,
+) -> nn.Module:
     """A fresh shape model for ``config`` (a ShapeNODEConfig, ShapeMLPConfig or ShapeRNNConfig)."""
     from .shape_node import ShapeNODE, ShapeNODEConfig
 

@@ -48,9 +48,9 @@ SOLVERS = ("lie_euler",) + odesolve.METHODS
 solvers of :mod:`tdcr_lib.odesolve`."""
 
 # hat(w) = (w @ _GENERATORS).view(3, 3): the skew matrix as one matmul
-_GENERATORS = torch.tensor([[0, 0, 0, 0, 0, -1, 0, 1, 0],
-                            [0, 0, 1, 0, 0, 0, -1, 0, 0],
-                            [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=torch.float64)
+_GENERATORS = torch.tensor(
+    [[0, 0, 0, 0, 0, -1, 0, 1, 0], [0, 0, 1, 0, 0, 0, -1, 0, 0], [0, -1, 0, 1, 0, 0, 0, 0, 0]], dtype=torch.float64
+)
 
 
 class NetworkConfig:
@@ -113,15 +113,16 @@ class ShapeNODEConfig(NetworkConfig):
         if self.points_per_segment < 2:
             raise ValueError(f"points_per_segment must be at least 2, got {self.points_per_segment}")
         if self.steps_per_segment < 1 or self.steps_per_segment % (self.points_per_segment - 1):
-            raise ValueError(f"steps_per_segment ({self.steps_per_segment}) must be a positive multiple of "
-                             f"points_per_segment - 1 ({self.points_per_segment - 1}) so that every "
-                             f"sample point is a grid point")
+            raise ValueError(
+                f"steps_per_segment ({self.steps_per_segment}) must be a positive multiple of "
+                f"points_per_segment - 1 ({self.points_per_segment - 1}) so that every "
+                f"sample point is a grid point"
+            )
         if self.n_aug < 0 or not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"bad architecture: hidden={self.hidden}, n_aug={self.n_aug}")
         for name in ("strain_scale", "curvature_scale", "aug_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-
 
 
 class ShapeNODE(nn.Module):
@@ -132,9 +133,16 @@ class ShapeNODE(nn.Module):
     a CPU; float64 reproduces the prior to 1e-12). Actions are cast to the model's dtype
     and must already be on its device. ``seed`` makes the initial weights."""
 
-    def __init__(self, spec: RobotSpec, config: ShapeNODEConfig | None = None, *,
-                 dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
-                 seed: int = 0, **overrides: Any) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        config: ShapeNODEConfig | None = None,
+        *,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+        seed: int = 0,
+        **overrides: Any,
+    ) -> None:
         super().__init__()
         if not isinstance(spec, RobotSpec):
             raise TypeError(f"spec must be a RobotSpec, got {type(spec).__name__}")
@@ -150,8 +158,9 @@ class ShapeNODE(nn.Module):
         dims = [self.state_dim + self.in_static + 1, *config.hidden, out_dim]
         with torch.random.fork_rng(devices=[]):  # explicit seed, global RNG untouched
             torch.manual_seed(int(seed))
-            self.layers = nn.ModuleList(nn.Linear(i, o, dtype=dtype, device=device)
-                                        for i, o in zip(dims[:-1], dims[1:]))
+            self.layers = nn.ModuleList(
+                nn.Linear(i, o, dtype=dtype, device=device) for i, o in zip(dims[:-1], dims[1:])
+            )
         nn.init.zeros_(self.layers[-1].weight)  # the untrained model is the prior
         nn.init.zeros_(self.layers[-1].bias)
         like = dict(dtype=dtype, device=device)
@@ -174,8 +183,7 @@ class ShapeNODE(nn.Module):
         self.register_buffer("e3", torch.tensor([0.0, 0.0, 1.0], **like), persistent=False)
         order = [0, 1, 2, 4, 5, 6, 8, 9, 10, 3, 7, 11] + list(range(12, self.state_dim))
         self.register_buffer("_lie_order", torch.tensor(order), persistent=False)
-        self.register_buffer("mount", torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3),
-                             persistent=False)
+        self.register_buffer("mount", torch.as_tensor(spec.mount_rotation, **like).reshape(3, 3), persistent=False)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -188,8 +196,10 @@ class ShapeNODE(nn.Module):
 
     def extra_repr(self) -> str:
         c = self.config
-        return (f"segments={self.spec.n_segments}, prior={c.prior}, n_aug={c.n_aug}, solver={c.solver}, "
-                f"steps_per_segment={c.steps_per_segment}")
+        return (
+            f"segments={self.spec.n_segments}, prior={c.prior}, n_aug={c.n_aug}, solver={c.solver}, "
+            f"steps_per_segment={c.steps_per_segment}"
+        )
 
     def _prepare(self, actions: torch.Tensor) -> torch.Tensor:
         if not isinstance(actions, torch.Tensor):
@@ -210,8 +220,8 @@ class ShapeNODE(nn.Module):
         bsz, n, k = q.shape[0], spec.n_segments, cfg.points_per_segment
         length, u = segment_curvatures(q, spec)  # (B, n), (B, n, 3)
         first = self.layers[0]
-        w_state = first.weight[:, :self.state_dim] * self.state_scale  # (H, D)
-        w_static = first.weight[:, self.state_dim:self.state_dim + self.in_static]
+        w_state = first.weight[:, : self.state_dim] * self.state_scale  # (H, D)
+        w_static = first.weight[:, self.state_dim : self.state_dim + self.in_static]
         w_sigma = first.weight[:, -1]
         w_state_t = w_state.t()
         qn = q * self.action_scale
@@ -229,7 +239,7 @@ class ShapeNODE(nn.Module):
         for j in range(n):
             static = torch.cat((eye_n[j].expand(bsz, n), qn), 1)
             c_j = torch.addmm(first.bias, static, w_static.t())  # (B, H), constant on the segment
-            seg_len = length[:, j:j + 1]
+            seg_len = length[:, j : j + 1]
             if cfg.solver == "lie_euler":
                 rot, pos, z, positions = self._lie_euler(rot, pos, z, c_j, w_sigma, w_lie, u[:, j], seg_len)
             else:
@@ -246,19 +256,27 @@ class ShapeNODE(nn.Module):
                     return torch.cat((d_top, o[:, 6:]), 1) * seg_len
 
                 y0 = torch.cat((torch.cat((rot, pos.unsqueeze(-1)), 2).reshape(bsz, 12), z), 1)
-                states = odesolve.integrate(field, y0, cfg.steps_per_segment, cfg.solver,
-                                            corrector_iters=cfg.corrector_iters, max_order=cfg.max_order,
-                                            rtol=cfg.rtol, atol=cfg.atol)
+                states = odesolve.integrate(
+                    field,
+                    y0,
+                    cfg.steps_per_segment,
+                    cfg.solver,
+                    corrector_iters=cfg.corrector_iters,
+                    max_order=cfg.max_order,
+                    rtol=cfg.rtol,
+                    atol=cfg.atol,
+                )
                 positions = [st[:, [3, 7, 11]] for st in states]
                 top = states[-1][:, :12].view(bsz, 3, 4)
                 rot, pos, z = top[:, :, :3], top[:, :, 3], states[-1][:, 12:]
-            pieces.append(torch.stack(positions[(0 if j == 0 else stride)::stride], 1))  # (B, K or K-1, 3)
+            pieces.append(torch.stack(positions[(0 if j == 0 else stride) :: stride], 1))  # (B, K or K-1, 3)
         sigma = torch.linspace(0.0, 1.0, k, dtype=q.dtype, device=q.device)
         _, s = sample_arc_lengths(length, sigma)
         return Shape(points=torch.cat(pieces, 1), s=s, tip=pos, tip_rotation=rot, points_per_segment=k)
 
-    def _network(self, t: float, y: torch.Tensor, c_j: torch.Tensor, w_sigma: torch.Tensor,
-                 w_state_t: torch.Tensor) -> torch.Tensor:
+    def _network(
+        self, t: float, y: torch.Tensor, c_j: torch.Tensor, w_sigma: torch.Tensor, w_state_t: torch.Tensor
+    ) -> torch.Tensor:
         """``c * tanh(MLP(sigma, y, static))`` with the first layer split: ``c_j`` holds
         the segment-constant part (segment one-hot, actions, bias)."""
         slope = self.config.negative_slope
@@ -268,8 +286,17 @@ class ShapeNODE(nn.Module):
             h = nn.functional.leaky_relu(layer(h), slope)
         return torch.tanh(self.layers[-1](h)) * self.out_scale
 
-    def _lie_euler(self, rot: torch.Tensor, pos: torch.Tensor, z: torch.Tensor, c_j: torch.Tensor,
-                   w_sigma: torch.Tensor, w_in: torch.Tensor, u_j: torch.Tensor, seg_len: torch.Tensor):
+    def _lie_euler(
+        self,
+        rot: torch.Tensor,
+        pos: torch.Tensor,
+        z: torch.Tensor,
+        c_j: torch.Tensor,
+        w_sigma: torch.Tensor,
+        w_in: torch.Tensor,
+        u_j: torch.Tensor,
+        seg_len: torch.Tensor,
+    ):
         """One segment by a Lie-group splitting step: one network evaluation per step, the
         prior's exact SE(3) step, then the learned correction's::
 
@@ -328,11 +355,12 @@ class ShapeNODE(nn.Module):
         """Network evaluations in one forward pass (``None`` for dopri5)."""
         if self.config.solver == "lie_euler":
             return self.config.steps_per_segment * self.spec.n_segments
-        per = odesolve.evaluations_per_run(self.config.solver, self.config.steps_per_segment,
-                                           self.config.corrector_iters)
+        per = odesolve.evaluations_per_run(
+            self.config.solver, self.config.steps_per_segment, self.config.corrector_iters
+        )
         return None if per is None else per * self.spec.n_segments
 
-    def inference_engine(self) -> "ShapeNODEEngine":
+    def inference_engine(self) -> ShapeNODEEngine:
         """A compiled (numba, float64, CPU) forward pass of the current weights, for
         small batches without gradients, e.g. the control loop: ``engine(actions) ->
         Shape`` (float64). Only the ``lie_euler`` solver. The weights are copied: later
@@ -354,8 +382,7 @@ def _se3_exp(w: torch.Tensor, v: torch.Tensor, generators: torch.Tensor) -> torc
     b = 0.5 * torch.sinc(th / (2 * torch.pi)) ** 2
     small = th < 1e-2
     th_safe = torch.where(small, torch.ones_like(th), th)
-    c = torch.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0,
-                    (th_safe - torch.sin(th_safe)) / th_safe ** 3)
+    c = torch.where(small, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0, (th_safe - torch.sin(th_safe)) / th_safe**3)
     hat = (w @ generators).view(-1, 3, 3)
     hat2 = torch.bmm(hat, hat)
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
@@ -381,12 +408,15 @@ class ShapeNODEEngine:
         w_state_t = (first.weight[:, :d] * model.state_scale).t()
         self._w = dict(
             w_in=f64(w_state_t.index_select(0, model._lie_order)),
-            w_static=f64(first.weight[:, d:d + model.in_static].t()), w_sigma=f64(first.weight[:, -1]),
+            w_static=f64(first.weight[:, d : d + model.in_static].t()),
+            w_sigma=f64(first.weight[:, -1]),
             b0=f64(first.bias),
             hidden_w=_node_kernel.as_typed_list([f64(l.weight.t()) for l in model.layers[1:-1]]),
             hidden_b=_node_kernel.as_typed_list([f64(l.bias) for l in model.layers[1:-1]]),
-            w_last=f64(model.layers[-1].weight.t()), b_last=f64(model.layers[-1].bias),
-            out_scale=f64(model.out_scale))
+            w_last=f64(model.layers[-1].weight.t()),
+            b_last=f64(model.layers[-1].bias),
+            out_scale=f64(model.out_scale),
+        )
         self._mount = np.ascontiguousarray(np.asarray(model.spec.mount_rotation, dtype=np.float64).reshape(3, 3))
         self._scale = np.ascontiguousarray(1.0 / np.asarray(model.spec.action_bounds, dtype=np.float64))
         self._kernel = _node_kernel.forward
@@ -399,10 +429,22 @@ class ShapeNODEEngine:
         length, u = segment_curvatures(a, self.spec)
         qn = a.numpy() * self._scale
         k = cfg.points_per_segment
-        points, tip, rot = self._kernel(length.numpy(), np.ascontiguousarray(u.numpy()), qn, self._mount,
-                                        prior=cfg.prior, n_steps=cfg.steps_per_segment,
-                                        stride=cfg.steps_per_segment // (k - 1), slope=cfg.negative_slope,
-                                        **self._w)
+        points, tip, rot = self._kernel(
+            length.numpy(),
+            np.ascontiguousarray(u.numpy()),
+            qn,
+            self._mount,
+            prior=cfg.prior,
+            n_steps=cfg.steps_per_segment,
+            stride=cfg.steps_per_segment // (k - 1),
+            slope=cfg.negative_slope,
+            **self._w,
+        )
         _, s = sample_arc_lengths(length, torch.linspace(0.0, 1.0, k, dtype=torch.float64))
-        return Shape(points=torch.from_numpy(points), s=s, tip=torch.from_numpy(tip),
-                     tip_rotation=torch.from_numpy(rot), points_per_segment=k)
+        return Shape(
+            points=torch.from_numpy(points),
+            s=s,
+            tip=torch.from_numpy(tip),
+            tip_rotation=torch.from_numpy(rot),
+            points_per_segment=k,
+        )

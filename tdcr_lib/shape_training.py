@@ -15,9 +15,10 @@ import copy
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,9 +33,19 @@ from .shape_baselines import build_shape_model, shape_model_config
 from .shape_node import ShapeNODE, ShapeNODEConfig
 from .spec import RobotSpec
 
-__all__ = ["ShapeTrainConfig", "train_shape_node", "split_indices", "shape_errors", "predict",
-           "train_study_models", "study_dataset", "DATASET_SEED", "action_radius", "region_split",
-           "model_label"]
+__all__ = [
+    "ShapeTrainConfig",
+    "train_shape_node",
+    "split_indices",
+    "shape_errors",
+    "predict",
+    "train_study_models",
+    "study_dataset",
+    "DATASET_SEED",
+    "action_radius",
+    "region_split",
+    "model_label",
+]
 
 log = logging.getLogger("tdcr_lib.shape_training")
 DATASET_SEED = 2026
@@ -105,7 +116,7 @@ class ShapeTrainConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ShapeTrainConfig":
+    def from_dict(cls, data: dict[str, Any]) -> ShapeTrainConfig:
         data = dict(data)
         if "model" in data:
             data["model"] = shape_model_config(data["model"])
@@ -148,10 +159,15 @@ def predict(model: Callable[[torch.Tensor], Shape], actions: torch.Tensor, chunk
     parts = []
     with torch.no_grad():
         for i in range(0, actions.shape[0], chunk):
-            parts.append(model(actions[i:i + chunk]))
+            parts.append(model(actions[i : i + chunk]))
     cat = lambda name: torch.cat([getattr(p, name) for p in parts])  # noqa: E731
-    return Shape(points=cat("points"), s=cat("s"), tip=cat("tip"), tip_rotation=cat("tip_rotation"),
-                 points_per_segment=parts[0].points_per_segment)
+    return Shape(
+        points=cat("points"),
+        s=cat("s"),
+        tip=cat("tip"),
+        tip_rotation=cat("tip_rotation"),
+        points_per_segment=parts[0].points_per_segment,
+    )
 
 
 def shape_errors(pred: Shape, truth: Shape) -> dict[str, float]:
@@ -160,8 +176,10 @@ def shape_errors(pred: Shape, truth: Shape) -> dict[str, float]:
     deviation of the signed error), tip-only ``tip_rmse_x/y/z``, and the mean and max
     point distance ``mean_dist``/``max_dist`` and mean tip distance ``tip_dist``."""
     if pred.points.shape != truth.points.shape:
-        raise ValueError(f"prediction {tuple(pred.points.shape)} and truth {tuple(truth.points.shape)} "
-                         f"shapes differ (same robot and points_per_segment?)")
+        raise ValueError(
+            f"prediction {tuple(pred.points.shape)} and truth {tuple(truth.points.shape)} "
+            f"shapes differ (same robot and points_per_segment?)"
+        )
     err = (pred.points.detach().double().cpu() - truth.points.detach().double().cpu())[:, 1:] * 1e3
     flat = err.reshape(-1, 3)
     tip = err[:, -1]
@@ -191,10 +209,16 @@ def _loss(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
     return d2.mean() if kind == "mse" else torch.sqrt(d2 + 1e-18).mean()
 
 
-def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainConfig | None = None, *,
-                     device: torch.device | str | None = None, progress: bool = True,
-                     checkpoint: str | Path | None = None,
-                     commit: str | None = None) -> tuple[ShapeNODE, dict[str, Any]]:
+def train_shape_node(
+    spec: RobotSpec,
+    dataset: ShapeDataset,
+    config: ShapeTrainConfig | None = None,
+    *,
+    device: torch.device | str | None = None,
+    progress: bool = True,
+    checkpoint: str | Path | None = None,
+    commit: str | None = None,
+) -> tuple[ShapeNODE, dict[str, Any]]:
     """Train a Shape-NODE for ``spec`` on ``dataset``; returns ``(model, history)``.
 
     The model returned holds the weights with the lowest validation mean point distance.
@@ -207,15 +231,22 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     if dataset.spec != spec:
         raise ValueError("dataset was made for a different robot spec than the one to train")
     if dataset.points_per_segment != config.model.points_per_segment:
-        raise ValueError(f"dataset has {dataset.points_per_segment} points per segment, the model "
-                         f"config {config.model.points_per_segment}")
+        raise ValueError(
+            f"dataset has {dataset.points_per_segment} points per segment, the model "
+            f"config {config.model.points_per_segment}"
+        )
     dtype = _DTYPES[config.dtype]
     device = torch.device(device) if device is not None else torch.device("cpu")
     split = split_indices(len(dataset), config)
     if config.train_region < 1:
         split = region_split(dataset, split, config.train_region)
-    tensors = lambda idx: (dataset.actions_tensor(idx, dtype=dtype, device=device),  # noqa: E731
-                           torch.as_tensor(dataset.points[idx], dtype=dtype, device=device))
+
+    def tensors(idx):
+        return (
+            dataset.actions_tensor(idx, dtype=dtype, device=device),
+            torch.as_tensor(dataset.points[idx], dtype=dtype, device=device),
+        )
+
     train_a, train_p = tensors(split["train"])
     val_a, val_p = tensors(split["val"])
     model = build_shape_model(spec, config.model, dtype=dtype, device=device, seed=config.seed)
@@ -223,13 +254,16 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
     sched = cosine_schedule(opt, config.lr, config.lr_final, config.iterations)
     gen = torch.Generator(device="cpu").manual_seed(config.seed)
     n_train = train_a.shape[0]
-    history: dict[str, Any] = {"iteration": [], "train_loss_mm": [], "val_mean_dist_mm": [], "lr": [],
-                               "seconds": []}
+    history: dict[str, Any] = {"iteration": [], "train_loss_mm": [], "val_mean_dist_mm": [], "lr": [], "seconds": []}
     best, best_state, window = math.inf, None, []
     commit = commit or git_commit()  # the code that trains, recorded before anything can change it
     t0 = time.perf_counter()
-    bar = tqdm(range(1, config.iterations + 1), desc=f"{model_label(config.model)} {spec.n_segments} seg",
-               disable=not progress, leave=False)
+    bar = tqdm(
+        range(1, config.iterations + 1),
+        desc=f"{model_label(config.model)} {spec.n_segments} seg",
+        disable=not progress,
+        leave=False,
+    )
     model.train()
     for it in bar:
         idx = torch.randint(n_train, (config.batch_size,), generator=gen).to(device)
@@ -254,33 +288,60 @@ def train_shape_node(spec: RobotSpec, dataset: ShapeDataset, config: ShapeTrainC
             if val < best:
                 best, best_state = val, copy.deepcopy(model.state_dict())
             bar.set_postfix(loss=f"{history['train_loss_mm'][-1]:.3f}", val_mm=f"{val:.3f}")
-            log.info("%d seg it %d: train %.4f, val mean distance %.4f mm", spec.n_segments, it,
-                     history["train_loss_mm"][-1], val)
+            log.info(
+                "%d seg it %d: train %.4f, val mean distance %.4f mm",
+                spec.n_segments,
+                it,
+                history["train_loss_mm"][-1],
+                val,
+            )
     bar.close()
     elapsed = time.perf_counter() - t0
     model.load_state_dict(best_state)
     model.eval()
     test_a = dataset.actions_tensor(split["test"], dtype=dtype, device=device)
     test_metrics = shape_errors(predict(model, test_a), dataset.shape(split["test"]))
-    history.update(split=split, test_metrics=test_metrics, best_val_mean_dist_mm=best,
-                   seconds_total=elapsed, seconds_per_iteration=elapsed / config.iterations)
+    history.update(
+        split=split,
+        test_metrics=test_metrics,
+        best_val_mean_dist_mm=best,
+        seconds_total=elapsed,
+        seconds_per_iteration=elapsed / config.iterations,
+    )
     if checkpoint is not None:
-        save_checkpoint(checkpoint, model, "shape_node", model_config=config.model.to_dict(), spec=spec,
-                        metrics={"test": test_metrics, "best_val_mean_dist_mm": best,
-                                 "seconds_total": elapsed, "seconds_per_iteration": elapsed / config.iterations},
-                        train_config=config.to_dict(),
-                        dataset={"sha256": dataset.checksum(), "n": len(dataset),
-                                 "seed": dataset.metadata.get("seed"), "n_train": int(n_train),
-                                 "test_indices": split["test"].tolist(),
-                                 **({"radius_limit": float(split["radius_limit"])} if "radius_limit" in split else {})},
-                        extra={"history": {k: history[k] for k in ("iteration", "train_loss_mm",
-                                                                   "val_mean_dist_mm", "lr", "seconds")},
-                               "machine": checkpoint_machine(), "git_commit": commit})
+        save_checkpoint(
+            checkpoint,
+            model,
+            "shape_node",
+            model_config=config.model.to_dict(),
+            spec=spec,
+            metrics={
+                "test": test_metrics,
+                "best_val_mean_dist_mm": best,
+                "seconds_total": elapsed,
+                "seconds_per_iteration": elapsed / config.iterations,
+            },
+            train_config=config.to_dict(),
+            dataset={
+                "sha256": dataset.checksum(),
+                "n": len(dataset),
+                "seed": dataset.metadata.get("seed"),
+                "n_train": int(n_train),
+                "test_indices": split["test"].tolist(),
+                **({"radius_limit": float(split["radius_limit"])} if "radius_limit" in split else {}),
+            },
+            extra={
+                "history": {k: history[k] for k in ("iteration", "train_loss_mm", "val_mean_dist_mm", "lr", "seconds")},
+                "machine": checkpoint_machine(),
+                "git_commit": commit,
+            },
+        )
     return model, history
 
 
-def study_dataset(n_segments: int, n: int, seed: int = DATASET_SEED, *, folder: str | Path | None = None,
-                  progress: bool = True) -> ShapeDataset:
+def study_dataset(
+    n_segments: int, n: int, seed: int = DATASET_SEED, *, folder: str | Path | None = None, progress: bool = True
+) -> ShapeDataset:
     """The study's training dataset for ``n_segments``: loaded from
     ``data/generated`` when there (and valid), else made with the truth model and saved."""
     spec = RobotSpec.paper(n_segments)
@@ -296,9 +357,15 @@ def study_dataset(n_segments: int, n: int, seed: int = DATASET_SEED, *, folder: 
     return ds
 
 
-def train_study_models(segments=(1, 2, 3, 4), *, variants=("prior", "plain"), n_train: int = 20_000,
-                       config: ShapeTrainConfig | None = None, out: str | Path | None = None,
-                       progress: bool = True) -> dict[tuple[int, str], dict[str, Any]]:
+def train_study_models(
+    segments=(1, 2, 3, 4),
+    *,
+    variants=("prior", "plain"),
+    n_train: int = 20_000,
+    config: ShapeTrainConfig | None = None,
+    out: str | Path | None = None,
+    progress: bool = True,
+) -> dict[tuple[int, str], dict[str, Any]]:
     """Make the study's pretrained Shape-NODEs: for every robot and variant (``prior``:
     the Shape-NODE; ``plain``: the neural ODE without the prior, same network and budget),
     train on ``n_train`` samples and save ``data/models/shape_node[_plain]_<n>seg.pt``; the
@@ -315,18 +382,29 @@ def train_study_models(segments=(1, 2, 3, 4), *, variants=("prior", "plain"), n_
                 ds = study_dataset(k, n_train + config.n_val + config.n_test, progress=progress)
                 split = split_indices(len(ds), config)
                 test = ds.subset(split["test"])
-                test.metadata.update(source=f"held-out test split (split_seed={config.split_seed}) of "
-                                            f"the seed={ds.metadata.get('seed')} dataset, n={len(ds)}")
+                test.metadata.update(
+                    source=f"held-out test split (split_seed={config.split_seed}) of "
+                    f"the seed={ds.metadata.get('seed')} dataset, n={len(ds)}"
+                )
                 test.save(root / "eval" / f"shape_test_{k}seg.npz")
                 datasets[k] = ds
             cfg = config if variant == "prior" else replace(config, model=replace(config.model, prior=False))
             path = root / "models" / pretrained_path("shape_node", k, None if variant == "prior" else "plain").name
-            _, hist = train_shape_node(RobotSpec.paper(k), datasets[k], cfg, progress=progress, checkpoint=path,
-                                       commit=commit)
+            _, hist = train_shape_node(
+                RobotSpec.paper(k), datasets[k], cfg, progress=progress, checkpoint=path, commit=commit
+            )
             results[(k, variant)] = hist["test_metrics"]
-            log.info("%d seg %s: test %s, %.1f ms/iteration", k, variant, hist["test_metrics"],
-                     1e3 * hist["seconds_per_iteration"])
-            print(f"{k} seg {variant}: test mean distance {hist['test_metrics']['mean_dist']:.3f} mm, "
-                  f"{hist['seconds_total'] / 60:.1f} min, {1e3 * hist['seconds_per_iteration']:.1f} ms/iteration, "
-                  f"wrote {path}", flush=True)
+            log.info(
+                "%d seg %s: test %s, %.1f ms/iteration",
+                k,
+                variant,
+                hist["test_metrics"],
+                1e3 * hist["seconds_per_iteration"],
+            )
+            print(
+                f"{k} seg {variant}: test mean distance {hist['test_metrics']['mean_dist']:.3f} mm, "
+                f"{hist['seconds_total'] / 60:.1f} min, {1e3 * hist['seconds_per_iteration']:.1f} ms/iteration, "
+                f"wrote {path}",
+                flush=True,
+            )
     return results

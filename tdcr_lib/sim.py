@@ -32,8 +32,15 @@ from .robot import Observation, Robot, SimRobot
 from .shape import Shape
 from .spec import RobotSpec
 
-__all__ = ["TwinScene", "TwinCamera", "TwinRobot", "TwinCalibration", "calibrate_twin", "chessboard_pose",
-           "camera_looking_at"]
+__all__ = [
+    "TwinScene",
+    "TwinCamera",
+    "TwinRobot",
+    "TwinCalibration",
+    "calibrate_twin",
+    "chessboard_pose",
+    "camera_looking_at",
+]
 
 _AWAY = np.array([50.0, 50.0, 50.0])
 """Where hidden bodies go: outside the camera's view frustum (they cost no render time)."""
@@ -72,11 +79,22 @@ class TwinScene:
     point where the renderer puts it, see :meth:`render_intrinsics`) at ``camera_to_base``
     (default: 0.36 m above the base, looking down)."""
 
-    def __init__(self, spec: RobotSpec, *, image_size: tuple[int, int] = (640, 480), focal_px: float = 600.0,
-                 camera_to_base: RigidTransform | None = None, marker_length: float = 0.02,
-                 marker_id: int = 0, dictionary: str = "DICT_4X4_50", points_per_segment: int = 21,
-                 pixel_noise: float = 2.0, blur_px: float = 0.7, supersample: int = 1,
-                 seed: int = 0) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        *,
+        image_size: tuple[int, int] = (640, 480),
+        focal_px: float = 600.0,
+        camera_to_base: RigidTransform | None = None,
+        marker_length: float = 0.02,
+        marker_id: int = 0,
+        dictionary: str = "DICT_4X4_50",
+        points_per_segment: int = 21,
+        pixel_noise: float = 2.0,
+        blur_px: float = 0.7,
+        supersample: int = 1,
+        seed: int = 0,
+    ) -> None:
         import pybullet
         from pybullet_utils.bullet_client import BulletClient
 
@@ -94,15 +112,17 @@ class TwinScene:
         p = self._p
         # the base mount (small: the tiny renderer's cost grows with the pixels an object
         # covers, and a 160 mm base plate doubled the render time)
-        mount = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=spec.d + 0.004, length=0.008,
-                                    rgbaColor=[0.55, 0.55, 0.6, 1])
+        mount = p.createVisualShape(
+            pybullet.GEOM_CYLINDER, radius=spec.d + 0.004, length=0.008, rgbaColor=[0.55, 0.55, 0.6, 1]
+        )
         p.createMultiBody(0, -1, mount, basePosition=[0, 0, -0.004])
         # backbone spheres and spacer disks
         n_pts = spec.n_segments * (self.points_per_segment - 1) + 1
         ball = p.createVisualShape(pybullet.GEOM_SPHERE, radius=0.0022, rgbaColor=[0.2, 0.35, 0.8, 1])
         self._balls = [p.createMultiBody(0, -1, ball) for _ in range(n_pts)]
-        disk = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=spec.body_radius, length=0.002,
-                                   rgbaColor=[0.85, 0.85, 0.85, 1])
+        disk = p.createVisualShape(
+            pybullet.GEOM_CYLINDER, radius=spec.body_radius, length=0.002, rgbaColor=[0.85, 0.85, 0.85, 1]
+        )
         self._disks = [p.createMultiBody(0, -1, disk, basePosition=_AWAY.tolist()) for _ in range(spec.n_segments)]
         # the marker cube on the tip: six textured quads, each a marker in
         # a white quiet zone
@@ -111,8 +131,9 @@ class TwinScene:
         self.marker_length = float(marker_length)
         self.cube_side = CUBE_MARGIN * self.marker_length
         self.markers = cube_markers(self.cube_side, first_id=marker_id)
-        tracker = ArucoTracker(logitech_like(), marker_length=marker_length, dictionary=dictionary,
-                               markers=self.markers)
+        tracker = ArucoTracker(
+            logitech_like(), marker_length=marker_length, dictionary=dictionary, markers=self.markers
+        )
         px = 280
         margin = int(round(px * (1 - 1 / CUBE_MARGIN) / 2))
         half = self.cube_side / 2
@@ -121,7 +142,7 @@ class TwinScene:
         self._faces = {}
         for mid in self.markers:
             tex = np.full((px, px), 255, np.uint8)
-            tex[margin:px - margin, margin:px - margin] = tracker.marker_image(px - 2 * margin, marker_id=mid)
+            tex[margin : px - margin, margin : px - margin] = tracker.marker_image(px - 2 * margin, marker_id=mid)
             tex_path = Path(self._tmp.name) / f"marker_{mid}.png"
             cv2.imwrite(str(tex_path), cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR))
             quad = p.createVisualShape(pybullet.GEOM_MESH, fileName=str(obj_path), meshScale=[1, 1, 1])
@@ -158,8 +179,12 @@ class TwinScene:
 
     def tracker(self, **overrides) -> ArucoTracker:
         """An :class:`ArucoTracker` for this scene's camera and marker cube."""
-        kw = dict(marker_length=self.marker_length, dictionary=self.dictionary,
-                  markers=self.markers, camera_to_base=self.camera_to_base)
+        kw = dict(
+            marker_length=self.marker_length,
+            dictionary=self.dictionary,
+            markers=self.markers,
+            camera_to_base=self.camera_to_base,
+        )
         kw.update(overrides)
         return ArucoTracker(self.intrinsics, **kw)
 
@@ -170,9 +195,18 @@ class TwinScene:
         import cv2
 
         (w, h), s = self.intrinsics.image_size, self.supersample
-        img = self._p.getCameraImage(w * s, h * s, self._view, self._proj, renderer=self._pb.ER_TINY_RENDERER,
-                                     shadow=0, lightDirection=[0.3, 0.4, 1.0], lightAmbientCoeff=0.7,
-                                     lightDiffuseCoeff=0.4, lightSpecularCoeff=0.0)[2]
+        img = self._p.getCameraImage(
+            w * s,
+            h * s,
+            self._view,
+            self._proj,
+            renderer=self._pb.ER_TINY_RENDERER,
+            shadow=0,
+            lightDirection=[0.3, 0.4, 1.0],
+            lightAmbientCoeff=0.7,
+            lightDiffuseCoeff=0.4,
+            lightSpecularCoeff=0.0,
+        )[2]
         rgb = np.asarray(img, np.uint8).reshape(h * s, w * s, 4)[:, :, 2::-1]
         if s > 1:  # average s x s samples per pixel, as a lens and sensor integrate (no aliased edges)
             rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
@@ -188,8 +222,10 @@ class TwinScene:
         """Draw sample ``index`` of ``shape`` (the truth shape, ``points_per_segment`` per segment)."""
         pts = shape.points[index].detach().cpu().numpy().astype(float)
         if pts.shape[0] != len(self._balls):
-            raise ValueError(f"the scene draws {len(self._balls)} backbone points, the shape has {pts.shape[0]} "
-                             f"(use points_per_segment={self.points_per_segment})")
+            raise ValueError(
+                f"the scene draws {len(self._balls)} backbone points, the shape has {pts.shape[0]} "
+                f"(use points_per_segment={self.points_per_segment})"
+            )
         p = self._p
         inside = np.linalg.norm(pts - pts[-1], axis=1) < 0.9 * self.cube_side  # the end of the backbone, in the cap
         for b, x, hide in zip(self._balls, pts, inside):
@@ -210,8 +246,12 @@ class TwinScene:
         for b in [*self._balls, *self._disks, *self._faces.values()]:
             self._p.resetBasePositionAndOrientation(b, _AWAY.tolist(), [0, 0, 0, 1])
 
-    def show_chessboard(self, pose: RigidTransform | None, pattern: tuple[int, int] = CHESSBOARD_PATTERN,
-                        square: float = CHESSBOARD_SQUARE) -> None:
+    def show_chessboard(
+        self,
+        pose: RigidTransform | None,
+        pattern: tuple[int, int] = CHESSBOARD_PATTERN,
+        square: float = CHESSBOARD_SQUARE,
+    ) -> None:
         """Put a printed chessboard (``pattern`` inner corners, ``square`` m squares, one white
         square of margin) at ``pose`` (board-to-base; the board in its x-y plane, facing +z),
         or take it away with ``None``."""
@@ -225,7 +265,7 @@ class TwinScene:
             for r in range(rows):
                 for c in range(cols):
                     if (r + c) % 2 == 0:
-                        tex[(r + 1) * px:(r + 2) * px, (c + 1) * px:(c + 2) * px] = 0
+                        tex[(r + 1) * px : (r + 2) * px, (c + 1) * px : (c + 2) * px] = 0
             tex_path = Path(self._tmp.name) / "chessboard.png"
             cv2.imwrite(str(tex_path), cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR))
             obj_path = Path(self._tmp.name) / "board.obj"
@@ -255,8 +295,12 @@ class TwinScene:
         if isinstance(obstacle, Sphere):
             vis = self._p.createVisualShape(self._pb.GEOM_SPHERE, radius=obstacle.radius, rgbaColor=list(rgba))
         else:
-            vis = self._p.createVisualShape(self._pb.GEOM_CYLINDER, radius=obstacle.radius,
-                                            length=obstacle.z_max - obstacle.z_min, rgbaColor=list(rgba))
+            vis = self._p.createVisualShape(
+                self._pb.GEOM_CYLINDER,
+                radius=obstacle.radius,
+                length=obstacle.z_max - obstacle.z_min,
+                rgbaColor=list(rgba),
+            )
         body = self._p.createMultiBody(0, -1, vis, basePosition=list(map(float, obstacle.center)))
         self._obstacles.append(body)
         return body
@@ -270,11 +314,13 @@ class TwinScene:
     def occlude(self, on: bool = True) -> None:
         """Put (or take away) a card between the camera and the workspace: the marker is not seen."""
         if on and self._occluder is None:
-            vis = self._p.createVisualShape(self._pb.GEOM_BOX, halfExtents=[0.15, 0.15, 0.001],
-                                            rgbaColor=[0.3, 0.25, 0.2, 1])
+            vis = self._p.createVisualShape(
+                self._pb.GEOM_BOX, halfExtents=[0.15, 0.15, 0.001], rgbaColor=[0.3, 0.25, 0.2, 1]
+            )
             mid = self.camera_to_base.t + 0.05 * self.camera_to_base.R[:, 2]
-            self._occluder = self._p.createMultiBody(0, -1, vis, basePosition=mid.tolist(),
-                                                     baseOrientation=_quat_from_matrix(self.camera_to_base.R))
+            self._occluder = self._p.createMultiBody(
+                0, -1, vis, basePosition=mid.tolist(), baseOrientation=_quat_from_matrix(self.camera_to_base.R)
+            )
         elif not on and self._occluder is not None:
             self._p.removeBody(self._occluder)
             self._occluder = None
@@ -362,11 +408,18 @@ class TwinCalibration:
 
     def summary(self) -> dict[str, float]:
         c = self.check
-        return {"reprojection_rms_px": self.reprojection_rms, "rigid_residual_mm": self.rigid_residual * 1e3,
-                "views": self.views, "jig_poses": self.jig_poses, "tip_bias_mm": c["bias_norm"],
-                "tip_rmse_mm": c["rmse"], "tip_rmse_exact_mm": c["rmse_exact"],
-                "rotation_deg": c["rotation_deg"], "offset_mm": c["offset_mm"],
-                "difference_rms_mm": c["difference_rms_mm"]}
+        return {
+            "reprojection_rms_px": self.reprojection_rms,
+            "rigid_residual_mm": self.rigid_residual * 1e3,
+            "views": self.views,
+            "jig_poses": self.jig_poses,
+            "tip_bias_mm": c["bias_norm"],
+            "tip_rmse_mm": c["rmse"],
+            "tip_rmse_exact_mm": c["rmse_exact"],
+            "rotation_deg": c["rotation_deg"],
+            "offset_mm": c["offset_mm"],
+            "difference_rms_mm": c["difference_rms_mm"],
+        }
 
 
 def chessboard_pose(scene: TwinScene, rng: np.random.Generator) -> RigidTransform:
@@ -384,8 +437,15 @@ def chessboard_pose(scene: TwinScene, rng: np.random.Generator) -> RigidTransfor
     return RigidTransform(facing @ (tilt * spin).as_matrix(), centre)
 
 
-def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, check_poses: int = 20,
-                   payload: float = 0.0, seed: int = 0) -> TwinCalibration:
+def calibrate_twin(
+    scene: TwinScene,
+    *,
+    views: int = 15,
+    jig_poses: int = 12,
+    check_poses: int = 20,
+    payload: float = 0.0,
+    seed: int = 0,
+) -> TwinCalibration:
     """Calibrate the twin's camera as a lab calibrates its own (README, "Calibration"):
 
     1. ``views`` renders of a printed chessboard (9 x 6 inner corners, 15 mm squares) held at
@@ -424,14 +484,20 @@ def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, ch
         return np.asarray(cam), np.asarray(true)
 
     in_camera = scene.tracker(camera_to_base=RigidTransform(np.eye(3), np.zeros(3)))
-    in_camera = ArucoTracker(intr, marker_length=in_camera.marker_length, dictionary=scene.dictionary,
-                             markers=scene.markers)
+    in_camera = ArucoTracker(
+        intr, marker_length=in_camera.marker_length, dictionary=scene.dictionary, markers=scene.markers
+    )
     cam, base = tracked(in_camera, int(jig_poses))
     if len(cam) < 4:
         raise RuntimeError(f"the marker was found in {len(cam)} of {jig_poses} jig poses; need 4")
     cam_to_base, resid = fit_rigid_transform(cam, base)
-    calibrated = ArucoTracker(intr, marker_length=in_camera.marker_length, dictionary=scene.dictionary,
-                              markers=scene.markers, camera_to_base=cam_to_base)
+    calibrated = ArucoTracker(
+        intr,
+        marker_length=in_camera.marker_length,
+        dictionary=scene.dictionary,
+        markers=scene.markers,
+        camera_to_base=cam_to_base,
+    )
     exact = scene.tracker()
     check: dict = {}
     errs = {"": [], "_exact": []}
@@ -452,7 +518,7 @@ def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, ch
         e = np.asarray(e)
         check["bias" + suffix] = e.mean(0).tolist()
         check["bias_norm" + suffix] = float(np.linalg.norm(e.mean(0)))
-        check["rmse" + suffix] = float(np.sqrt(np.mean(np.sum(e ** 2, 1))))
+        check["rmse" + suffix] = float(np.sqrt(np.mean(np.sum(e**2, 1))))
         check["median" + suffix] = float(np.median(np.linalg.norm(e, axis=1)))
     # the calibration's own error, without the tracker noise both models share: the rigid map
     # from the exact-model tips to the calibrated-model tips, about the poses' centroid
@@ -463,8 +529,16 @@ def calibrate_twin(scene: TwinScene, *, views: int = 15, jig_poses: int = 12, ch
     check["offset_mm"] = float(np.linalg.norm(err_map.apply(centre) - centre) * 1e3)
     check["difference_rms_mm"] = float(np.sqrt(np.mean(np.sum((cal_pts - exact_pts) ** 2, 1))) * 1e3)
     check["poses"] = len(exact_pts)
-    return TwinCalibration(intr, cam_to_base, float(intr.rms_px), resid, views=intr.views, views_shown=len(images),
-                           jig_poses=len(cam), check=check)
+    return TwinCalibration(
+        intr,
+        cam_to_base,
+        float(intr.rms_px),
+        resid,
+        views=intr.views,
+        views_shown=len(images),
+        jig_poses=len(cam),
+        check=check,
+    )
 
 
 class TwinRobot(Robot):
@@ -483,9 +557,19 @@ class TwinRobot(Robot):
     the last rendered image and :attr:`last_detection` its detection. ``close()`` releases
     the scene if the twin made it (pass ``scene=`` to share one)."""
 
-    def __init__(self, spec: RobotSpec, payload: float = 0.0, *, regime: Regime | None = None,
-                 dt: float | None = None, seed: int = 0, scene: TwinScene | None = None,
-                 calibration: TwinCalibration | None = None, obstacles=(), **scene_kwargs) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        payload: float = 0.0,
+        *,
+        regime: Regime | None = None,
+        dt: float | None = None,
+        seed: int = 0,
+        scene: TwinScene | None = None,
+        calibration: TwinCalibration | None = None,
+        obstacles=(),
+        **scene_kwargs,
+    ) -> None:
         regime = Regime.paper() if regime is None else regime
         if not isinstance(regime, Regime):
             raise TypeError(f"regime must be a Regime, got {type(regime).__name__}")
@@ -494,18 +578,29 @@ class TwinRobot(Robot):
         self.spec, self.regime, self.dt, self.payload = spec, regime, regime.dt, float(payload)
         self._owns_scene = scene is None
         self.scene = scene or TwinScene(spec, seed=seed, **scene_kwargs)
-        body = regime.replace(tip_noise=0.0, frame_loss=0.0, calibration="exact", calib_rotation=0.0,
-                              calib_offset=0.0)
+        body = regime.replace(tip_noise=0.0, frame_loss=0.0, calibration="exact", calib_rotation=0.0, calib_offset=0.0)
         self.obstacles = check_obstacles(obstacles)
-        self._sim = SimRobot(spec, payload, regime=body, batch=1, seed=seed, sense_points=False,
-                             points_per_segment=self.scene.points_per_segment, obstacles=self.obstacles)
+        self._sim = SimRobot(
+            spec,
+            payload,
+            regime=body,
+            batch=1,
+            seed=seed,
+            sense_points=False,
+            points_per_segment=self.scene.points_per_segment,
+            obstacles=self.obstacles,
+        )
         self.calibration = None
         if regime.calibration == "lab":
             self.calibration = calibration or calibrate_twin(self.scene, payload=payload, seed=seed)
             c = self.calibration
-            self.tracker = ArucoTracker(c.intrinsics, marker_length=self.scene.marker_length,
-                                        dictionary=self.scene.dictionary, markers=self.scene.markers,
-                                        camera_to_base=c.camera_to_base)
+            self.tracker = ArucoTracker(
+                c.intrinsics,
+                marker_length=self.scene.marker_length,
+                dictionary=self.scene.dictionary,
+                markers=self.scene.markers,
+                camera_to_base=c.camera_to_base,
+            )
         else:
             self.tracker = self.scene.tracker()
         self.camera = TwinCamera(self.scene, clock=lambda: self._sim.time)

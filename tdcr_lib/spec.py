@@ -90,8 +90,18 @@ class RobotSpec:
         if not 1 <= int(self.n_segments) <= 4:
             raise ValueError(f"RobotSpec.n_segments must be 1-4, got {self.n_segments}")
         object.__setattr__(self, "n_segments", int(self.n_segments))
-        positive = ["l0", "d", "ds", "extension_bound", "tendon_bound", "backbone_radius",
-                    "youngs_modulus", "backbone_density", "disk_spacing", "body_radius"]
+        positive = [
+            "l0",
+            "d",
+            "ds",
+            "extension_bound",
+            "tendon_bound",
+            "backbone_radius",
+            "youngs_modulus",
+            "backbone_density",
+            "disk_spacing",
+            "body_radius",
+        ]
         non_negative = ["disk_mass", "pretension", "coupling"]
         for name in positive + non_negative + ["poisson_ratio", "tendon_twist"]:
             value = getattr(self, name)
@@ -113,16 +123,22 @@ class RobotSpec:
         if self.extension_bound >= self.l0:
             raise ValueError(
                 f"RobotSpec.extension_bound ({self.extension_bound}) must be below l0 ({self.l0}) "
-                "so that every segment keeps a positive length")
+                "so that every segment keeps a positive length"
+            )
         if self.ds > self.l0 - self.extension_bound:
-            raise ValueError(f"RobotSpec.ds ({self.ds}) must not exceed the shortest segment "
-                             f"length l0 - extension_bound ({self.l0 - self.extension_bound})")
+            raise ValueError(
+                f"RobotSpec.ds ({self.ds}) must not exceed the shortest segment "
+                f"length l0 - extension_bound ({self.l0 - self.extension_bound})"
+            )
         if self.backbone_radius >= self.d:
-            raise ValueError(f"RobotSpec.backbone_radius ({self.backbone_radius}) must be below "
-                             f"the tendon offset d ({self.d})")
+            raise ValueError(
+                f"RobotSpec.backbone_radius ({self.backbone_radius}) must be below the tendon offset d ({self.d})"
+            )
         if self.body_radius <= self.d:
-            raise ValueError(f"RobotSpec.body_radius ({self.body_radius}) must exceed the tendon offset d "
-                             f"({self.d}): the spacer disks carry the tendons")
+            raise ValueError(
+                f"RobotSpec.body_radius ({self.body_radius}) must exceed the tendon offset d "
+                f"({self.d}): the spacer disks carry the tendons"
+            )
         if self.coupling > 1.0:
             raise ValueError(f"RobotSpec.coupling must lie in [0, 1], got {self.coupling}")
         mount = _vector(self, "mount_rotation", 9)
@@ -134,11 +150,11 @@ class RobotSpec:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def paper(cls, n_segments: int = 3, **overrides: Any) -> "RobotSpec":
+    def paper(cls, n_segments: int = 3, **overrides: Any) -> RobotSpec:
         """The study's robot with ``n_segments`` segments (1-4); fields may be overridden."""
         return cls(n_segments=n_segments, **overrides)
 
-    def replace(self, **changes: Any) -> "RobotSpec":
+    def replace(self, **changes: Any) -> RobotSpec:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
@@ -150,7 +166,7 @@ class RobotSpec:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "RobotSpec":
+    def from_dict(cls, data: dict[str, Any]) -> RobotSpec:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
@@ -174,20 +190,21 @@ class RobotSpec:
         per_segment = [self.extension_bound, self.tendon_bound, self.tendon_bound]
         return np.asarray(per_segment * self.n_segments, dtype=np.float64)
 
-    def action_bounds_tensor(self, dtype: torch.dtype = torch.float64,
-                             device: torch.device | str | None = None) -> torch.Tensor:
+    def action_bounds_tensor(
+        self, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None
+    ) -> torch.Tensor:
         """:attr:`action_bounds` as a tensor, shape ``(3n,)``."""
         return torch.as_tensor(self.action_bounds, dtype=dtype, device=device)
 
     @property
     def area(self) -> float:
         """Cross-section area of the backbone (m^2)."""
-        return math.pi * self.backbone_radius ** 2
+        return math.pi * self.backbone_radius**2
 
     @property
     def second_moment(self) -> float:
         """Second moment of area I of the backbone (m^4)."""
-        return math.pi * self.backbone_radius ** 4 / 4.0
+        return math.pi * self.backbone_radius**4 / 4.0
 
     @property
     def shear_modulus(self) -> float:
@@ -212,7 +229,7 @@ class RobotSpec:
     def buckling_load(self, length: float | None = None) -> float:
         """Euler buckling load of the upright clamped-free rod, ``pi^2 EI / (4 L^2)`` (N)."""
         length = self.rest_length if length is None else float(length)
-        return math.pi ** 2 * self.bending_stiffness / (4.0 * length ** 2)
+        return math.pi**2 * self.bending_stiffness / (4.0 * length**2)
 
     def tendon_angles(self) -> np.ndarray:
         """Angle of every tendon, shape ``(n, 4)`` (rad)."""
@@ -244,8 +261,9 @@ def check_actions(actions: Any, spec: RobotSpec, *, atol: float = 1e-9) -> None:
     array within the spec's bounds (a tolerance ``atol`` in metres is allowed)."""
     shape = tuple(actions.shape)
     if len(shape) != 2 or shape[1] != spec.n_actions:
-        raise ValueError(f"actions must have shape (B, {spec.n_actions}) for a "
-                         f"{spec.n_segments}-segment robot, got {shape}")
+        raise ValueError(
+            f"actions must have shape (B, {spec.n_actions}) for a {spec.n_segments}-segment robot, got {shape}"
+        )
     if shape[0] == 0:
         raise ValueError("actions is an empty batch (B = 0)")
     if isinstance(actions, torch.Tensor):  # fast path: one fused check, details only on failure
@@ -263,4 +281,5 @@ def check_actions(actions: Any, spec: RobotSpec, *, atol: float = 1e-9) -> None:
         kind = "extension" if i % 3 == 0 else "tendon displacement"
         raise ValueError(
             f"actions[{b}, {i}] = {a[b, i]:.6g} m is outside the {kind} bound "
-            f"+-{spec.action_bounds[i]:.6g} m (segment {i // 3}, component {i % 3})")
+            f"+-{spec.action_bounds[i]:.6g} m (segment {i // 3}, component {i % 3})"
+        )

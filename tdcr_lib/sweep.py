@@ -36,15 +36,33 @@ import os
 import tempfile
 import time
 import traceback
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 from tqdm.auto import tqdm
 
-__all__ = ["Job", "SweepReport", "shipped_jobs", "comparison_jobs", "all_jobs", "select_jobs", "run_sweep",
-           "job_is_done", "job_train_config", "baseline_jobs", "shape_job_name", "policy_job_name", "execute_job", "STUDY_SHAPE_ITERATIONS", "STUDY_POLICY_ITERATIONS",
-           "STUDY_SEEDS", "STUDY_MODELS", "ray_available"]
+__all__ = [
+    "Job",
+    "SweepReport",
+    "shipped_jobs",
+    "comparison_jobs",
+    "all_jobs",
+    "select_jobs",
+    "run_sweep",
+    "job_is_done",
+    "job_train_config",
+    "baseline_jobs",
+    "shape_job_name",
+    "policy_job_name",
+    "execute_job",
+    "STUDY_SHAPE_ITERATIONS",
+    "STUDY_POLICY_ITERATIONS",
+    "STUDY_SEEDS",
+    "STUDY_MODELS",
+    "ray_available",
+]
 
 STUDY_SHAPE_ITERATIONS = 2000
 """The comparison study's iteration budget for every shape model (a fifth of the shipped
@@ -102,22 +120,36 @@ def shipped_jobs() -> list[Job]:
     jobs = []
     for k in (1, 2, 3, 4):
         for model in ("node", "plain"):
-            jobs.append(Job(shape_job_name(model, k, budget="paper"), "shape",
-                            {"segments": k, "model": model, "seed": 0, "iterations": 10_000, "region": "full"}))
+            jobs.append(
+                Job(
+                    shape_job_name(model, k, budget="paper"),
+                    "shape",
+                    {"segments": k, "model": model, "seed": 0, "iterations": 10_000, "region": "full"},
+                )
+            )
     jobs.append(Job("control_node_3seg", "control_paper", {"segments": 3}, ("shape_node_3seg",)))
-    jobs.append(Job("control_node_lab_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 3000},
-                    ("shape_node_3seg",)))
+    jobs.append(
+        Job("control_node_lab_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 3000}, ("shape_node_3seg",))
+    )
     for abl in ("none", "no_preview", "no_actuation", "no_prior_steps"):
-        jobs.append(Job(f"control_node_lab_{abl}_3seg", "policy",
-                        {"segments": 3, "seed": 0, "iterations": 400, "ablation": abl}, ("shape_node_3seg",)))
+        jobs.append(
+            Job(
+                f"control_node_lab_{abl}_3seg",
+                "policy",
+                {"segments": 3, "seed": 0, "iterations": 400, "ablation": abl},
+                ("shape_node_3seg",),
+            )
+        )
     for term, stem in (("hinge", "control_node_obstacle_3seg"), ("paper", "control_node_obstacle_paper_3seg")):
-        jobs.append(Job(stem, "control_obstacle", {"segments": 3, "term": term},
-                        ("shape_node_3seg", "control_node_lab_3seg")))
+        jobs.append(
+            Job(stem, "control_obstacle", {"segments": 3, "term": term}, ("shape_node_3seg", "control_node_lab_3seg"))
+        )
     return jobs
 
 
-def comparison_jobs(budget: str = "study", seeds: Iterable[int] = STUDY_SEEDS,
-                    models: Iterable[str] = STUDY_MODELS) -> list[Job]:
+def comparison_jobs(
+    budget: str = "study", seeds: Iterable[int] = STUDY_SEEDS, models: Iterable[str] = STUDY_MODELS
+) -> list[Job]:
     """The comparison study (notebook 06): every shape model x seed on the 3- and 4-segment
     robots' full action box and on the inner 70 % of the 3-segment robot's, and a lab
     policy through each 3-segment model x seed (policy seed = its shape model's seed)."""
@@ -129,26 +161,47 @@ def comparison_jobs(budget: str = "study", seeds: Iterable[int] = STUDY_SEEDS,
     seeds, models = list(seeds), list(models)
     for seed in seeds:  # seed-major, each policy right after its shape model: a partial sweep holds whole seeds
         for model in models:
-            jobs.append(Job(shape_job_name(model, 3, seed, "full", budget), "shape",
-                            {"segments": 3, "model": model, "seed": seed, "iterations": shape_its, "region": "full"}))
+            jobs.append(
+                Job(
+                    shape_job_name(model, 3, seed, "full", budget),
+                    "shape",
+                    {"segments": 3, "model": model, "seed": seed, "iterations": shape_its, "region": "full"},
+                )
+            )
         for model in models:
             shape = shape_job_name(model, 3, seed, "full", budget)
-            jobs.append(Job(policy_job_name(model, seed, 3, budget), "policy",
-                            {"segments": 3, "seed": seed, "iterations": policy_its}, (shape,)))
+            jobs.append(
+                Job(
+                    policy_job_name(model, seed, 3, budget),
+                    "policy",
+                    {"segments": 3, "seed": seed, "iterations": policy_its},
+                    (shape,),
+                )
+            )
         for k, region in ((4, "full"), (3, "inner")):
             for model in models:
-                jobs.append(Job(shape_job_name(model, k, seed, region, budget), "shape",
-                                {"segments": k, "model": model, "seed": seed, "iterations": shape_its,
-                                 "region": region}))
+                jobs.append(
+                    Job(
+                        shape_job_name(model, k, seed, region, budget),
+                        "shape",
+                        {"segments": k, "model": model, "seed": seed, "iterations": shape_its, "region": region},
+                    )
+                )
     return jobs
 
 
 def baseline_jobs() -> list[Job]:
     """The end-to-end and recurrent models at the shipped Shape-NODE's budget (10k, seed 0),
     3 and 4 segments: ``load_pretrained("shape_node", n_segments=k, variant="mlp" | "rnn")``."""
-    return [Job(shape_job_name(model, k, budget="paper"), "shape",
-                {"segments": k, "model": model, "seed": 0, "iterations": 10_000, "region": "full"})
-            for k in (3, 4) for model in ("mlp", "rnn")]
+    return [
+        Job(
+            shape_job_name(model, k, budget="paper"),
+            "shape",
+            {"segments": k, "model": model, "seed": 0, "iterations": 10_000, "region": "full"},
+        )
+        for k in (3, 4)
+        for model in ("mlp", "rnn")
+    ]
 
 
 def all_jobs() -> list[Job]:
@@ -180,8 +233,9 @@ def job_train_config(job: Job, fast: bool = False):
         from .shape_baselines import ShapeMLPConfig, ShapeRNNConfig
         from .shape_training import ShapeTrainConfig
 
-        cfg = ShapeTrainConfig(iterations=int(p["iterations"]), seed=int(p["seed"]),
-                               train_region=REGIONS[p.get("region", "full")])
+        cfg = ShapeTrainConfig(
+            iterations=int(p["iterations"]), seed=int(p["seed"]), train_region=REGIONS[p.get("region", "full")]
+        )
         model = p["model"]
         if model == "plain":
             cfg = replace(cfg, model=replace(cfg.model, prior=False))
@@ -286,8 +340,15 @@ def _load_bytes(blob: bytes, name: str):
         return model_from_checkpoint(load_checkpoint(path), path=path)
 
 
-def execute_job(job_dict: dict[str, Any], needs: dict[str, bytes], *, threads: int | None = None,
-                fast: bool = False, commit: str | None = None, data_cache: str | None = None) -> bytes:
+def execute_job(
+    job_dict: dict[str, Any],
+    needs: dict[str, bytes],
+    *,
+    threads: int | None = None,
+    fast: bool = False,
+    commit: str | None = None,
+    data_cache: str | None = None,
+) -> bytes:
     """Train one job (a :meth:`Job.to_dict`) and return its checkpoint file's bytes.
     ``needs`` holds the checkpoints of the jobs it needs, by name. Runs anywhere: in this
     process or as a Ray task on another machine."""
@@ -308,11 +369,11 @@ def execute_job(job_dict: dict[str, Any], needs: dict[str, bytes], *, threads: i
 
             k = int(p["segments"])
             n_train = int(p.get("n_train", 512 if fast else 20_000))
-            ds = study_dataset(k, n_train + cfg.n_val + cfg.n_test, DATASET_SEED, progress=False,
-                               folder=data_cache)
+            ds = study_dataset(k, n_train + cfg.n_val + cfg.n_test, DATASET_SEED, progress=False, folder=data_cache)
             device = "cuda" if torch.cuda.is_available() else "cpu"  # a GPU the job was given
-            train_shape_node(RobotSpec.paper(k), ds, cfg, progress=False, checkpoint=out,
-                             commit=commit or None, device=device)
+            train_shape_node(
+                RobotSpec.paper(k), ds, cfg, progress=False, checkpoint=out, commit=commit or None, device=device
+            )
         else:
             shape = _load_bytes(needs[job.needs[0]], job.needs[0])
             if job.kind == "policy":
@@ -349,11 +410,15 @@ class SweepReport:
         return not self.failed and not self.blocked
 
     def summary(self) -> str:
-        lines = [f"sweep ({self.backend}): {len(self.done)} trained, {len(self.skipped)} already done, "
-                 f"{len(self.failed)} failed, {len(self.blocked)} not run (a job they need failed), "
-                 f"{self.wall_s / 60:.1f} min"]
-        lines += [f"  FAILED {name}: {err.strip().splitlines()[-1] if err.strip() else err}"
-                  for name, err in self.failed.items()]
+        lines = [
+            f"sweep ({self.backend}): {len(self.done)} trained, {len(self.skipped)} already done, "
+            f"{len(self.failed)} failed, {len(self.blocked)} not run (a job they need failed), "
+            f"{self.wall_s / 60:.1f} min"
+        ]
+        lines += [
+            f"  FAILED {name}: {err.strip().splitlines()[-1] if err.strip() else err}"
+            for name, err in self.failed.items()
+        ]
         lines += [f"  not run {name}" for name in self.blocked]
         return "\n".join(lines)
 
@@ -382,10 +447,20 @@ def _write(models: Path, name: str, blob: bytes) -> Path:
     return path
 
 
-def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str = "auto", parallel: int = 2,
-              threads: int = 1, address: str | None = None, fast: bool = False, force: bool = False,
-              progress: bool = True, data_cache: str | Path | None = None,
-              log: Callable[[str], None] = print) -> SweepReport:
+def run_sweep(
+    jobs: list[Job],
+    *,
+    models: str | Path | None = None,
+    backend: str = "auto",
+    parallel: int = 2,
+    threads: int = 1,
+    address: str | None = None,
+    fast: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    data_cache: str | Path | None = None,
+    log: Callable[[str], None] = print,
+) -> SweepReport:
     """Run ``jobs`` (module doc). ``backend``: ``ray``, ``sequential`` or ``auto`` (Ray when
     it is installed). ``models``: where checkpoints are read and written (default
     ``data/models``). A job that needs a checkpoint not among ``jobs`` reads it from
@@ -466,8 +541,14 @@ def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str
             pending.pop(job.name)
             started = time.perf_counter()
             try:
-                blob = execute_job(job.to_dict(), {n: ready_blob(n) for n in job.needs}, threads=None,
-                                   fast=fast, commit=commit, data_cache=cache)
+                blob = execute_job(
+                    job.to_dict(),
+                    {n: ready_blob(n) for n in job.needs},
+                    threads=None,
+                    fast=fast,
+                    commit=commit,
+                    data_cache=cache,
+                )
                 finish(job.name, started, blob, None)
             except Exception:
                 finish(job.name, started, None, traceback.format_exc())
@@ -476,8 +557,14 @@ def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str
 
         started_here = not ray.is_initialized()
         if started_here:
-            env = {"env_vars": {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
-                                "NUMBA_NUM_THREADS": str(threads), "TDCR_FAST": "1" if fast else "0"}}
+            env = {
+                "env_vars": {
+                    "OMP_NUM_THREADS": str(threads),
+                    "MKL_NUM_THREADS": str(threads),
+                    "NUMBA_NUM_THREADS": str(threads),
+                    "TDCR_FAST": "1" if fast else "0",
+                }
+            }
             if address:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
             else:
@@ -493,8 +580,14 @@ def run_sweep(jobs: list[Job], *, models: str | Path | None = None, backend: str
                     if len(refs) >= parallel:
                         break
                     pending.pop(job.name)
-                    ref = (shape_task if job.kind == "shape" else task).remote(job.to_dict(), {n: ready_blob(n) for n in job.needs}, threads=threads,
-                                      fast=fast, commit=commit, data_cache=cache)
+                    ref = (shape_task if job.kind == "shape" else task).remote(
+                        job.to_dict(),
+                        {n: ready_blob(n) for n in job.needs},
+                        threads=threads,
+                        fast=fast,
+                        commit=commit,
+                        data_cache=cache,
+                    )
                     refs[ref] = (job.name, time.perf_counter())
                     running[job.name] = ref
                 if not refs:

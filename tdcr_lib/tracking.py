@@ -70,8 +70,11 @@ def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
     flat = err.reshape(-1, 3)
     flat = flat[np.isfinite(flat).all(1)]  # steps without a measurement (hardware, lost marker)
     if flat.shape[0] == 0:
-        return {**{f"{k}_{ax}": float("nan") for k in ("rmse", "std") for ax in "xyz"},
-                "mean_dist": float("nan"), "max_dist": float("nan")}
+        return {
+            **{f"{k}_{ax}": float("nan") for k in ("rmse", "std") for ax in "xyz"},
+            "mean_dist": float("nan"),
+            "max_dist": float("nan"),
+        }
     out = {}
     for i, ax in enumerate("xyz"):
         out[f"rmse_{ax}"] = float(np.sqrt(np.mean(flat[:, i] ** 2)))
@@ -84,8 +87,11 @@ def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
 def clearance_metrics(clearance: np.ndarray, start_clearance: np.ndarray) -> dict[str, float]:
     """``min_clearance`` (mm, over robots and steps), ``collisions`` (steps with a clearance
     below zero, summed over robots) and ``start_collisions`` (robots that started in one)."""
-    return {"min_clearance": float(np.min(clearance)) * 1e3, "collisions": float(np.sum(clearance < 0)),
-            "start_collisions": float(np.sum(np.asarray(start_clearance) < 0))}
+    return {
+        "min_clearance": float(np.min(clearance)) * 1e3,
+        "collisions": float(np.sum(clearance < 0)),
+        "start_collisions": float(np.sum(np.asarray(start_clearance) < 0)),
+    }
 
 
 def reference_window(targets: torch.Tensor, t: int, horizon: int) -> torch.Tensor:
@@ -94,8 +100,9 @@ def reference_window(targets: torch.Tensor, t: int, horizon: int) -> torch.Tenso
     return targets[idx]
 
 
-def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10,
-          progress: bool = False) -> TrackingResult:
+def track(
+    policy, robot: Robot, targets, *, start_actions=None, settle: int = 10, progress: bool = False
+) -> TrackingResult:
     """Track ``targets (T, 3)`` (m) in closed loop.
 
     The robot is reset to ``start_actions`` (default straight), then ``settle`` steps
@@ -103,10 +110,10 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     window at each step is the reference as the robot meets it: ``targets[0]`` held over the
     settling steps, so a preview shows the motion only in the last steps before it starts. A step
     whose measurement has no tip (a lost marker or frame) holds the last command without
-    asking the policy to act (a policy's ``skip`` may give a dead-reckoned one); wrap the robot in :class:`~tdcr_lib.hardware.SafetyLayer` for a
-    timeout. The robot is stopped on the way out, also on an error or Ctrl-C; it is not
-    closed (one connection serves many runs: close it, or leave its ``with`` block, when
-    done).
+    asking the policy to act (a policy's ``skip`` may give a dead-reckoned one); wrap the robot
+    in :class:`~tdcr_lib.hardware.SafetyLayer` for a timeout. The robot is stopped on the way
+    out, also on an error or Ctrl-C; it is not closed (one connection serves many runs: close
+    it, or leave its ``with`` block, when done).
 
     A robot with ``obstacles`` that exposes its true shape (the simulated robot, the twin) adds
     :func:`clearance_metrics` to the metrics: the body's clearance at every backbone point and
@@ -127,8 +134,12 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
         radius = robot.spec.body_radius
         start_clear = body_clearance(robot.shape.points.numpy(), obstacles, radius).min(-1) if watch else None
         if watch and (start_clear < 0).any():
-            log.warning("%d of %d runs start in collision (clearance %.1f mm at the start state)",
-                        int((start_clear < 0).sum()), batch, float(start_clear.min()) * 1e3)
+            log.warning(
+                "%d of %d runs start in collision (clearance %.1f mm at the start state)",
+                int((start_clear < 0).sum()),
+                batch,
+                float(start_clear.min()) * 1e3,
+            )
         clear = []
         if hasattr(policy, "reset"):
             policy.reset(obs)
@@ -141,7 +152,7 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
             window = ref[torch.clamp(torch.arange(step, step + horizon) - settle, 0, ref.shape[0] - 1)]
             window = window.unsqueeze(0).expand(batch, -1, -1)
             if obs.tip is None:  # the sensor lost the tip: hold the last command, unless the
-                held += 1        # policy's skip() dead-reckons one (it is never asked to act)
+                held += 1  # policy's skip() dead-reckons one (it is never asked to act)
                 blind = policy.skip(obs, window) if hasattr(policy, "skip") else None
                 if blind is not None:
                     command = blind
@@ -174,8 +185,16 @@ def track(policy, robot: Robot, targets, *, start_actions=None, settle: int = 10
     clear_a = np.stack(clear, 1) if watch else None
     if watch:
         metrics.update(clearance_metrics(clear_a, start_clear))
-    return TrackingResult(targets=ref.numpy(), tips=tips_a, measured=np.stack(measured, 1),
-                          actions=np.stack(acts, 1), shapes=np.stack(shapes, 1) if shapes else None,
-                          metrics=metrics, seconds_per_step=spent / max(decided, 1),
-                          held_steps=held, seconds_total=time.perf_counter() - started, clearance=clear_a,
-                          start_clearance=start_clear)
+    return TrackingResult(
+        targets=ref.numpy(),
+        tips=tips_a,
+        measured=np.stack(measured, 1),
+        actions=np.stack(acts, 1),
+        shapes=np.stack(shapes, 1) if shapes else None,
+        metrics=metrics,
+        seconds_per_step=spent / max(decided, 1),
+        held_steps=held,
+        seconds_total=time.perf_counter() - started,
+        clearance=clear_a,
+        start_clearance=start_clear,
+    )

@@ -22,8 +22,18 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["circle", "square", "s_shape", "ellipse", "helix", "triangle", "lissajous", "TRAJECTORIES", "UNSEEN",
-           "DEFAULT_HEIGHT"]
+__all__ = [
+    "circle",
+    "square",
+    "s_shape",
+    "ellipse",
+    "helix",
+    "triangle",
+    "lissajous",
+    "TRAJECTORIES",
+    "UNSEEN",
+    "DEFAULT_HEIGHT",
+]
 
 DEFAULT_HEIGHT = 0.12
 
@@ -48,12 +58,12 @@ def ellipse(n: int = 200, a: float = 0.05, b: float = 0.03, height: float = DEFA
     return np.stack((a * np.cos(ph), b * np.sin(ph), np.full(n, height)), 1)
 
 
-def s_shape(n: int = 200, a: float = 0.03, b: float = 0.05, period: float = 100.0,
-            height: float = DEFAULT_HEIGHT) -> np.ndarray:
+def s_shape(
+    n: int = 200, a: float = 0.03, b: float = 0.05, period: float = 100.0, height: float = DEFAULT_HEIGHT
+) -> np.ndarray:
     """Paper: ``x = a cos(2 pi t / T)``, ``y = b sin(4 pi t / T)``, ``t`` in ``[0, T)``."""
     t = period * _phase(n)
-    return np.stack((a * np.cos(2 * np.pi * t / period), b * np.sin(4 * np.pi * t / period),
-                     np.full(n, height)), 1)
+    return np.stack((a * np.cos(2 * np.pi * t / period), b * np.sin(4 * np.pi * t / period), np.full(n, height)), 1)
 
 
 def square(n: int = 200, side: float = 0.06, height: float = DEFAULT_HEIGHT) -> np.ndarray:
@@ -67,8 +77,9 @@ def square(n: int = 200, side: float = 0.06, height: float = DEFAULT_HEIGHT) -> 
     return np.concatenate((xy, np.full((n, 1), height)), 1)
 
 
-def helix(n: int = 200, radius: float = 0.03, rise: float = 0.03, turns: float = 2.0,
-          height: float = 0.10) -> np.ndarray:
+def helix(
+    n: int = 200, radius: float = 0.03, rise: float = 0.03, turns: float = 2.0, height: float = 0.10
+) -> np.ndarray:
     """From ``height`` up by ``rise`` over ``turns`` turns."""
     ph = np.linspace(0.0, 1.0, _check(n))
     ang = 2 * np.pi * turns * ph

@@ -82,10 +82,20 @@ def _as_batch(value, bsz: int, name: str, width: int | None) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def solve_rod(seg_lengths: np.ndarray, tensions: np.ndarray, spec: RobotSpec, *,
-              payload=0.0, tip_force=None, tip_moment=None, points_per_segment: int = 11,
-              steps_per_segment: int = 10, tol: float = 1e-9, max_iter: int = 30,
-              continuation: bool = True) -> RodSolution:
+def solve_rod(
+    seg_lengths: np.ndarray,
+    tensions: np.ndarray,
+    spec: RobotSpec,
+    *,
+    payload=0.0,
+    tip_force=None,
+    tip_moment=None,
+    points_per_segment: int = 11,
+    steps_per_segment: int = 10,
+    tol: float = 1e-9,
+    max_iter: int = 30,
+    continuation: bool = True,
+) -> RodSolution:
     """Solve the tendon rod for given segment rest lengths ``(B, n)`` (m) and tendon
     tensions ``(B, n, 4)`` (N), with gravity from the spec, a tip payload (kg, scalar or
     ``(B,)``) and optional world-frame tip force ``(B, 3)`` (N) and moment ``(B, 3)`` (N m).
@@ -122,30 +132,69 @@ def solve_rod(seg_lengths: np.ndarray, tensions: np.ndarray, spec: RobotSpec, *,
     r = np.ascontiguousarray(spec.d * np.stack((np.cos(theta), np.sin(theta)), axis=1))
     ga = spec.shear_modulus * spec.area
     kse = np.array([ga, ga, spec.youngs_modulus * spec.area])
-    kbt = np.array([spec.bending_stiffness, spec.bending_stiffness,
-                    2.0 * spec.shear_modulus * spec.second_moment])
+    kbt = np.array([spec.bending_stiffness, spec.bending_stiffness, 2.0 * spec.shear_modulus * spec.second_moment])
     f_line = spec.line_density * g
     rmount = np.asarray(spec.mount_rotation).reshape(3, 3)
     n_points = spec.n_segments * (k - 1) + 1
-    out = dict(x=np.zeros((bsz, 6)), points=np.zeros((bsz, n_points, 3)), p_int=np.zeros((bsz, 3)),
-               rtip=np.zeros((bsz, 3, 3)), residual=np.zeros(bsz), converged=np.zeros(bsz, dtype=np.bool_),
-               nint=np.zeros(bsz, dtype=np.int64))
-    kernel.solve_batch(np.ascontiguousarray(seg_lengths), np.ascontiguousarray(tensions.reshape(bsz, -1)),
-                       r, kse, kbt, f_line, np.ascontiguousarray(f_tip), m_tip, rmount, steps, every,
-                       float(tol), int(max_iter), bool(continuation), out["x"], out["points"],
-                       out["p_int"], out["rtip"], out["residual"], out["converged"], out["nint"])
+    out = dict(
+        x=np.zeros((bsz, 6)),
+        points=np.zeros((bsz, n_points, 3)),
+        p_int=np.zeros((bsz, 3)),
+        rtip=np.zeros((bsz, 3, 3)),
+        residual=np.zeros(bsz),
+        converged=np.zeros(bsz, dtype=np.bool_),
+        nint=np.zeros(bsz, dtype=np.int64),
+    )
+    kernel.solve_batch(
+        np.ascontiguousarray(seg_lengths),
+        np.ascontiguousarray(tensions.reshape(bsz, -1)),
+        r,
+        kse,
+        kbt,
+        f_line,
+        np.ascontiguousarray(f_tip),
+        m_tip,
+        rmount,
+        steps,
+        every,
+        float(tol),
+        int(max_iter),
+        bool(continuation),
+        out["x"],
+        out["points"],
+        out["p_int"],
+        out["rtip"],
+        out["residual"],
+        out["converged"],
+        out["nint"],
+    )
     x = out["x"].copy()
     x[:, 3:] /= kernel.MOMENT_SCALE
     _, s = sample_arc_lengths(torch.from_numpy(seg_lengths), torch.linspace(0.0, 1.0, k, dtype=torch.float64))
     s = s.numpy()
-    return RodSolution(points=out["points"], s=s, tip_rotation=out["rtip"], base_wrench=x,
-                       p_integral=out["p_int"], residual=out["residual"], converged=out["converged"],
-                       n_integrations=out["nint"])
+    return RodSolution(
+        points=out["points"],
+        s=s,
+        tip_rotation=out["rtip"],
+        base_wrench=x,
+        p_integral=out["p_int"],
+        residual=out["residual"],
+        converged=out["converged"],
+        n_integrations=out["nint"],
+    )
 
 
-def truth_shape(actions: torch.Tensor, spec: RobotSpec, payload=0.0, tip_force=None, *,
-                points_per_segment: int = 11, steps_per_segment: int = 10, tol: float = 1e-9,
-                max_iter: int = 30) -> Shape:
+def truth_shape(
+    actions: torch.Tensor,
+    spec: RobotSpec,
+    payload=0.0,
+    tip_force=None,
+    *,
+    points_per_segment: int = 11,
+    steps_per_segment: int = 10,
+    tol: float = 1e-9,
+    max_iter: int = 30,
+) -> Shape:
     """The truth robot's static shape under ``actions (B, 3n)`` (m).
 
     ``payload``: tip mass (kg), scalar or ``(B,)``; ``tip_force``: optional world-frame
@@ -163,19 +212,34 @@ def truth_shape(actions: torch.Tensor, spec: RobotSpec, payload=0.0, tip_force=N
         payload = payload.detach().cpu().numpy()
     if isinstance(tip_force, torch.Tensor):
         tip_force = tip_force.detach().cpu().numpy()
-    sol = solve_rod(length.numpy(), tendon_tensions(a, spec), spec, payload=payload,
-                    tip_force=tip_force, points_per_segment=points_per_segment,
-                    steps_per_segment=steps_per_segment, tol=tol, max_iter=max_iter)
+    sol = solve_rod(
+        length.numpy(),
+        tendon_tensions(a, spec),
+        spec,
+        payload=payload,
+        tip_force=tip_force,
+        points_per_segment=points_per_segment,
+        steps_per_segment=steps_per_segment,
+        tol=tol,
+        max_iter=max_iter,
+    )
     bad = ~sol.converged
     if bad.any():
         idx = np.flatnonzero(bad)
-        warnings.warn(f"truth_shape: {bad.sum()} of {len(bad)} samples did not converge "
-                      f"(indices {idx[:10].tolist()}, residual up to {sol.residual[bad].max():.3g}); "
-                      "they are flagged in Shape.converged", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"truth_shape: {bad.sum()} of {len(bad)} samples did not converge "
+            f"(indices {idx[:10].tolist()}, residual up to {sol.residual[bad].max():.3g}); "
+            "they are flagged in Shape.converged",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     like = dict(dtype=actions.dtype, device=actions.device)
-    return Shape(points=torch.as_tensor(sol.points, **like), s=torch.as_tensor(sol.s, **like),
-                 tip=torch.as_tensor(sol.points[:, -1], **like),
-                 tip_rotation=torch.as_tensor(sol.tip_rotation, **like),
-                 points_per_segment=int(points_per_segment),
-                 converged=torch.as_tensor(sol.converged, device=actions.device),
-                 residual=torch.as_tensor(sol.residual, **like))
+    return Shape(
+        points=torch.as_tensor(sol.points, **like),
+        s=torch.as_tensor(sol.s, **like),
+        tip=torch.as_tensor(sol.points[:, -1], **like),
+        tip_rotation=torch.as_tensor(sol.tip_rotation, **like),
+        points_per_segment=int(points_per_segment),
+        converged=torch.as_tensor(sol.converged, device=actions.device),
+        residual=torch.as_tensor(sol.residual, **like),
+    )

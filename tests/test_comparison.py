@@ -52,23 +52,35 @@ def test_radius_limit_must_agree():
 def _rows():
     rows = []
     for seed, (a, b) in enumerate(((1.0, 2.0), (3.0, 2.0))):
-        rows += [{"model": "node", "segments": 3, "seed": seed, "setting": "test", "rmse_mm": a},
-                 {"model": "mlp", "segments": 3, "seed": seed, "setting": "test", "rmse_mm": b}]
+        rows += [
+            {"model": "node", "segments": 3, "seed": seed, "setting": "test", "rmse_mm": a},
+            {"model": "mlp", "segments": 3, "seed": seed, "setting": "test", "rmse_mm": b},
+        ]
     return rows
 
 
 def test_summaries_and_tables():
     s = cmp.summarise(_rows())
     assert s[("node", 3, "test")] == (2.0, 1.0, 2) and s[("mlp", 3, "test")] == (2.0, 0.0, 2)
-    id_table, _ = cmp.shape_tables(_rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "inner",
-                                               "rmse_mm": 1.0},
-                                              {"model": "mlp", "segments": 3, "seed": 0, "setting": "outer",
-                                               "rmse_mm": 3.0}])
+    id_table, _ = cmp.shape_tables(
+        _rows()
+        + [
+            {"model": "mlp", "segments": 3, "seed": 0, "setting": "inner", "rmse_mm": 1.0},
+            {"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 3.0},
+        ]
+    )
     assert "| Shape-NODE | **2.000 ± 1.000** |" in id_table  # a tie goes to the first row
-    assert cmp._ratio(_rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 6.0}],
-                      "mlp", 3, "outer", "test") == (3.0, 0.0, 1)
-    track = [{"seed": s, "controller": c, "trajectory": "square", "rmse_mm": v, "max_error_mm": 2 * v}
-             for s, c, v in ((0, "a", 1.0), (1, "a", 2.0), (0, "b", 0.5), (-1, "ref", 0.7))]
+    assert cmp._ratio(
+        _rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 6.0}],
+        "mlp",
+        3,
+        "outer",
+        "test",
+    ) == (3.0, 0.0, 1)
+    track = [
+        {"seed": s, "controller": c, "trajectory": "square", "rmse_mm": v, "max_error_mm": 2 * v}
+        for s, c, v in ((0, "a", 1.0), (1, "a", 2.0), (0, "b", 0.5), (-1, "ref", 0.7))
+    ]
     table = cmp.seed_table(track, ["square"], paper={"a": (2.653, 1.737)})
     assert "| a | 1.500 ± 0.500 | 4.00 | 2.653 ± 1.737 |" in table
     assert "| b | **0.500** | 1.00 | — |" in table and "| ref | 0.700 |" in table

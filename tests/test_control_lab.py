@@ -6,15 +6,15 @@ import pytest
 import torch
 
 from tdcr_lib import Regime, RobotSpec, ShapeNODE
+from tdcr_lib import trajectories as tr
 from tdcr_lib.checkpoint import load_checkpoint
-from tdcr_lib.pretrained import model_from_checkpoint
-from tdcr_lib.control_lab import LabTrainConfig, LabEpisodes, lab_policy_config, target_curves, train_lab_control_node
+from tdcr_lib.control_lab import LabEpisodes, LabTrainConfig, lab_policy_config, target_curves, train_lab_control_node
 from tdcr_lib.control_node import ControlNODE, ControlNODEConfig, prior_dls_steps
 from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.pretrained import model_from_checkpoint
 from tdcr_lib.prior import prior_closed_form
 from tdcr_lib.robot import Observation, SimRobot
 from tdcr_lib.tracking import track
-from tdcr_lib import trajectories as tr
 
 SPEC = RobotSpec.paper(3)
 B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
@@ -57,9 +57,15 @@ def test_lab_step_keeps_commands_in_bounds_and_checks_the_preview():
             p.mul_(20.0)  # saturate the outputs
     n = 4
     q = (B * 0.99).expand(n, -1)
-    args = dict(shape_in=torch.zeros(n, 30, dtype=torch.float64), tip_model=torch.zeros(n, 3, dtype=torch.float64),
-                bias=torch.zeros(n, 3, dtype=torch.float64), seen=torch.ones(n, 1, dtype=torch.float64), q=q,
-                command=q.clone(), z=torch.zeros(n, cfg.n_aug, dtype=torch.float64))
+    args = dict(
+        shape_in=torch.zeros(n, 30, dtype=torch.float64),
+        tip_model=torch.zeros(n, 3, dtype=torch.float64),
+        bias=torch.zeros(n, 3, dtype=torch.float64),
+        seen=torch.ones(n, 1, dtype=torch.float64),
+        q=q,
+        command=q.clone(),
+        z=torch.zeros(n, cfg.n_aug, dtype=torch.float64),
+    )
     c, z = policy.step_lab(preview=0.01 * torch.randn(n, cfg.horizon, 3, dtype=torch.float64), **args)
     assert (c.abs() <= B + 1e-15).all() and ((c - q).abs() <= cfg.rate * B + 1e-12).all()
     assert z.shape == (n, cfg.n_aug) and (z.abs() <= 1).all()
@@ -75,11 +81,15 @@ def test_target_curves_are_reachable_and_at_the_drawn_speeds(prior_model):
     # arc-length re-timing: every step moves at the drawn speed (chords a little shorter on bends)
     assert 0.008 < float(speed.median()) < 0.021 and float(speed.max()) < 0.0205
     # reachable: every point is the model's tip at some action within the bounds, so it lies in its workspace
-    assert float(curves[..., 2].min()) > -0.05 and float(curves.norm(dim=-1).max()) < SPEC.n_segments * (SPEC.l0 + SPEC.extension_bound)
+    assert float(curves[..., 2].min()) > -0.05 and float(curves.norm(dim=-1).max()) < SPEC.n_segments * (
+        SPEC.l0 + SPEC.extension_bound
+    )
 
 
 def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_model):
-    cfg = LabTrainConfig(batch_size=8, episode_steps=12, hold_steps=(2, 2), n_pool=8, model=lab_policy_config(hidden=(16, 16)))
+    cfg = LabTrainConfig(
+        batch_size=8, episode_steps=12, hold_steps=(2, 2), n_pool=8, model=lab_policy_config(hidden=(16, 16))
+    )
     policy = ControlNODE(SPEC, cfg.model)
     gen = torch.Generator().manual_seed(0)
     pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
@@ -97,12 +107,24 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
 
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
-    cfg = LabTrainConfig(iterations=40, batch_size=32, rollout=4, lr=3e-3, eval_every=20, n_pool=32, n_val=4,
-                         episode_steps=30, hold_steps=(5, 10), model=lab_policy_config(hidden=(64, 64)))
+    cfg = LabTrainConfig(
+        iterations=40,
+        batch_size=32,
+        rollout=4,
+        lr=3e-3,
+        eval_every=20,
+        n_pool=32,
+        n_val=4,
+        episode_steps=30,
+        hold_steps=(5, 10),
+        model=lab_policy_config(hidden=(64, 64)),
+    )
     from tdcr_lib.control_lab import validate_lab
 
     untrained = ControlNODE(SPEC, cfg.model, seed=cfg.seed)
-    val_pool = target_curves(prior_model, 4, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000))
+    val_pool = target_curves(
+        prior_model, 4, cfg.episode_steps + cfg.model.horizon + 1, dt=cfg.dt, gen=torch.Generator().manual_seed(30_000)
+    )
     before = validate_lab(untrained, prior_model, cfg, val_pool)
     policy, hist = train_lab_control_node(prior_model, cfg, progress=False, checkpoint=tmp_path / "lab.pt")
     assert hist["iteration"] == [20, 40]

@@ -5,13 +5,12 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec, ShapeNODE
+from tdcr_lib import trajectories as tr
 from tdcr_lib.checkpoint import load_checkpoint
+from tdcr_lib.control_node import ControlNODE, ControlNODEConfig, ControlTrainConfig, shape_indices, train_control_node
 from tdcr_lib.pretrained import model_from_checkpoint
-from tdcr_lib.control_node import (ControlNODE, ControlNODEConfig, ControlTrainConfig, shape_indices,
-                                   train_control_node)
 from tdcr_lib.robot import Observation, SimRobot
 from tdcr_lib.tracking import track
-from tdcr_lib import trajectories as tr
 
 SPEC = RobotSpec.paper(3)
 
@@ -31,8 +30,9 @@ def test_step_keeps_actions_in_bounds_and_rate_limited():
     q = b * 0.99
     shape = torch.zeros(4, 30, dtype=torch.float64)
     goal = torch.randn(4, 3, dtype=torch.float64)
-    q_next, z = policy.step(shape, torch.zeros(4, 3, dtype=torch.float64), q.expand(4, -1), goal,
-                            torch.zeros(4, 4, dtype=torch.float64))
+    q_next, z = policy.step(
+        shape, torch.zeros(4, 3, dtype=torch.float64), q.expand(4, -1), goal, torch.zeros(4, 4, dtype=torch.float64)
+    )
     assert (q_next.abs() <= b + 1e-15).all()
     assert ((q_next - q).abs() <= policy.config.rate * b + 1e-12).all()
     assert z.shape == (4, 4)
@@ -40,8 +40,9 @@ def test_step_keeps_actions_in_bounds_and_rate_limited():
 
 def test_training_reduces_the_tip_error_and_checkpoints(tmp_path):
     shape_model = ShapeNODE(SPEC, solver="lie_euler")  # untrained = the prior: enough to learn to steer
-    cfg = ControlTrainConfig(iterations=60, batch_size=64, eval_every=30,
-                             model=ControlNODEConfig(horizon=2, hidden=(64, 64)))
+    cfg = ControlTrainConfig(
+        iterations=60, batch_size=64, eval_every=30, model=ControlNODEConfig(horizon=2, hidden=(64, 64))
+    )
     policy, hist = train_control_node(shape_model, cfg, progress=False, checkpoint=tmp_path / "p.pt")
     assert hist["iteration"] == [30, 60]
     first_loss = hist["loss"][0]

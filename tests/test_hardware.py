@@ -12,10 +12,26 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec
-from tdcr_lib.hardware import (CalibrationError, CameraIntrinsics, CameraSource, HardwareConfig, HardwareRobot,
-                               MarkerLostError, MotorError, MotorMap, MotorProtocolError, MotorTimeoutError,
-                               RigidTransform, SafetyError, SafetyLayer, TendonMotorDriver, calibrate_chessboard,
-                               connect, fit_rigid_transform, logitech_like)
+from tdcr_lib.hardware import (
+    CalibrationError,
+    CameraIntrinsics,
+    CameraSource,
+    HardwareConfig,
+    HardwareRobot,
+    MarkerLostError,
+    MotorError,
+    MotorMap,
+    MotorProtocolError,
+    MotorTimeoutError,
+    RigidTransform,
+    SafetyError,
+    SafetyLayer,
+    TendonMotorDriver,
+    calibrate_chessboard,
+    connect,
+    fit_rigid_transform,
+    logitech_like,
+)
 from tdcr_lib.hardware.fake_firmware import FakeFirmware
 from tdcr_lib.hardware.protocol import ProtocolError, crc16, decode, encode
 from tdcr_lib.robot import Observation, SimRobot
@@ -55,14 +71,17 @@ def test_driver_moves_reads_and_stops_on_close():
         assert fw.log[-1] == "STOP" and not fw.moving and drv.stopped
 
 
-@pytest.mark.parametrize("fault,error,message", [
-    ("bad_checksum", MotorProtocolError, "bad checksum"),
-    ("malformed", MotorProtocolError, "checksum"),
-    ("truncated", MotorTimeoutError, "incomplete reply"),
-    ("wrong_seq", MotorProtocolError, "does not answer MOVE"),
-    ("refuse", MotorError, "error 5 \\(motor fault\\)"),
-    ("silent", MotorTimeoutError, "no reply from .* to MOVE"),
-])
+@pytest.mark.parametrize(
+    "fault,error,message",
+    [
+        ("bad_checksum", MotorProtocolError, "bad checksum"),
+        ("malformed", MotorProtocolError, "checksum"),
+        ("truncated", MotorTimeoutError, "incomplete reply"),
+        ("wrong_seq", MotorProtocolError, "does not answer MOVE"),
+        ("refuse", MotorError, "error 5 \\(motor fault\\)"),
+        ("silent", MotorTimeoutError, "no reply from .* to MOVE"),
+    ],
+)
 def test_every_line_fault_is_a_clear_error_and_leaves_the_motors_commanded_to_stop(fault, error, message):
     with FakeFirmware(9, fault=fault, fault_on=("MOVE",), fault_after=1) as fw:
         drv = TendonMotorDriver(fw.port, 9, timeout=0.1)
@@ -150,8 +169,10 @@ def test_safety_clamps_and_rate_limits_with_reports():
     assert robot.stops == 1  # the context manager stopped it
 
 
-@pytest.mark.parametrize("bad,match", [(torch.full((1, 9), float("nan")), "non-finite action nan"),
-                                       (torch.zeros(1, 7), "actions must have shape")])
+@pytest.mark.parametrize(
+    "bad,match",
+    [(torch.full((1, 9), float("nan")), "non-finite action nan"), (torch.zeros(1, 7), "actions must have shape")],
+)
 def test_safety_refuses_nan_and_wrong_shapes_and_stops(bad, match):
     robot = CountingSim(SPEC)
     safe = SafetyLayer(robot)
@@ -198,8 +219,9 @@ def test_implausible_tip_counts_as_lost():
     class Far(CountingSim):
         def measure(self):
             obs = super().measure()
-            return Observation(tip=torch.full((1, 3), 5.0, dtype=torch.float64), points=None,
-                               actions=obs.actions, time=obs.time)
+            return Observation(
+                tip=torch.full((1, 3), 5.0, dtype=torch.float64), points=None, actions=obs.actions, time=obs.time
+            )
 
     safe = SafetyLayer(Far(SPEC))
     assert safe.reset().tip is None and safe.summary()["implausible_tip"] == 1
@@ -232,8 +254,15 @@ class FixedTracker:
 def _files(tmp_path, port):
     logitech_like().save(tmp_path / "cam.json")
     RigidTransform(np.eye(3), np.zeros(3)).save(tmp_path / "base.json")
-    cfg = {"port": port, "intrinsics": "cam.json", "camera_to_base": "base.json", "dt": 0.01, "settle_s": 0.0,
-           "lost_timeout": 0.05, "timeout": 0.1}
+    cfg = {
+        "port": port,
+        "intrinsics": "cam.json",
+        "camera_to_base": "base.json",
+        "dt": 0.01,
+        "settle_s": 0.0,
+        "lost_timeout": 0.05,
+        "timeout": 0.1,
+    }
     (tmp_path / "robot.json").write_text(json.dumps(cfg))
     return tmp_path / "robot.json"
 
@@ -251,8 +280,7 @@ def test_connect_runs_the_rig_and_ctrl_c_stops_the_motors(tmp_path):
         assert fw.log[-1] == "STOP" and not fw.moving
 
     with FakeFirmware(9) as fw:
-        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01,
-                              settle_s=0.0)
+        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01, settle_s=0.0)
         with pytest.raises(KeyboardInterrupt):
             track(Interrupting(), SafetyLayer(robot), np.array([[0.0, 0.0, 0.15]] * 5), settle=0)
         assert fw.log[-3:] == ["MOVE", "READ", "STOP"] and not fw.moving  # reset moved and read, Ctrl-C stopped
@@ -266,7 +294,7 @@ def test_one_connection_serves_many_runs_and_closing_stops_and_releases(tmp_path
     with FakeFirmware(9) as fw:
         path = _files(tmp_path, fw.port)
         cameras = []
-        for attempt in range(2):  # a second connect() after the first one closed
+        for _attempt in range(2):  # a second connect() after the first one closed
             cameras.append(StillCamera())
             with connect(path, SPEC, camera=cameras[-1]) as robot:
                 robot.robot.tracker = FixedTracker()
@@ -283,8 +311,7 @@ def test_one_connection_serves_many_runs_and_closing_stops_and_releases(tmp_path
 
 def test_observation_actions_are_the_encoders_read_from_the_motors():
     with FakeFirmware(9) as fw:
-        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01,
-                              settle_s=0.0)
+        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(), dt=0.01, settle_s=0.0)
         robot.reset()
         a = torch.zeros(1, 9, dtype=torch.float64)
         a[0, 1] = 0.0025
@@ -371,7 +398,7 @@ def _chessboard_views(K, pattern=(9, 6), square=0.02, n=10, seed=0):
     for r in range(rows):
         for c in range(cols):
             if (r + c) % 2 == 0:
-                board[(r + 1) * px:(r + 2) * px, (c + 1) * px:(c + 2) * px] = 0
+                board[(r + 1) * px : (r + 2) * px, (c + 1) * px : (c + 2) * px] = 0
     # board pixel (u, v) -> board metres, the first inner corner at the origin
     S = np.array([[square / px, 0, -2 * square], [0, square / px, -2 * square], [0, 0, 1]])
     rng = np.random.default_rng(seed)
@@ -409,8 +436,15 @@ def test_camera_sources_name_what_is_missing(tmp_path):
 
 def test_a_target_outside_the_travel_stops_the_motors():
     with FakeFirmware(9) as fw:
-        robot = HardwareRobot(SPEC, TendonMotorDriver(fw.port, 9), StillCamera(), FixedTracker(),
-                              motor_map=MotorMap.identity(9, limit_um=5_000), dt=0.001, settle_s=0.0)
+        robot = HardwareRobot(
+            SPEC,
+            TendonMotorDriver(fw.port, 9),
+            StillCamera(),
+            FixedTracker(),
+            motor_map=MotorMap.identity(9, limit_um=5_000),
+            dt=0.001,
+            settle_s=0.0,
+        )
         assert robot.reset().tip is not None
         robot.apply(B * 0.1)  # 3 mm extension: within the 5 mm travel
         assert fw.moving
@@ -424,8 +458,10 @@ def test_config_obstacles_reach_every_observation(tmp_path):
 
     path = _files(tmp_path, "unused")
     cfg = json.loads(path.read_text())
-    cfg["obstacles"] = [{"kind": "sphere", "center": [0.03, 0.0, 0.08], "radius": 0.01},
-                        {"kind": "cylinder", "center_xy": [-0.03, 0.0], "radius": 0.006, "z_max": 0.06}]
+    cfg["obstacles"] = [
+        {"kind": "sphere", "center": [0.03, 0.0, 0.08], "radius": 0.01},
+        {"kind": "cylinder", "center_xy": [-0.03, 0.0], "radius": 0.006, "z_max": 0.06},
+    ]
     path.write_text(json.dumps(cfg))
     loaded = HardwareConfig.load(path)
     assert loaded.obstacles == (Sphere((0.03, 0.0, 0.08), 0.01), Cylinder((-0.03, 0.0), 0.006, z_max=0.06))

@@ -22,9 +22,19 @@ LAB = Regime.lab()
 
 
 # ---------------------------------------------------------------- Regime
-@pytest.mark.parametrize("field,value", [("servo_tau", -0.1), ("backlash", float("nan")), ("dt", float("inf")),
-                                         ("tip_noise", -1e-3), ("frame_loss", float("inf")), ("latency", -1),
-                                         ("tendon_speed", float("inf")), ("calib_offset", -1.0)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("servo_tau", -0.1),
+        ("backlash", float("nan")),
+        ("dt", float("inf")),
+        ("tip_noise", -1e-3),
+        ("frame_loss", float("inf")),
+        ("latency", -1),
+        ("tendon_speed", float("inf")),
+        ("calib_offset", -1.0),
+    ],
+)
 def test_a_negative_or_non_finite_field_is_an_error_naming_it(field, value):
     with pytest.raises(ValueError, match=f"Regime.{field}"):
         Regime.lab(**{field: value})
@@ -221,8 +231,9 @@ def _flip_a_weight_byte(path):
     with zipfile.ZipFile(path) as z:
         info = max((i for i in z.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
     raw = bytearray(path.read_bytes())
-    name_len, extra_len = (int.from_bytes(raw[info.header_offset + k:info.header_offset + k + 2], "little")
-                           for k in (26, 28))
+    name_len, extra_len = (
+        int.from_bytes(raw[info.header_offset + k : info.header_offset + k + 2], "little") for k in (26, 28)
+    )
     at = info.header_offset + 30 + name_len + extra_len + info.file_size // 2
     raw[at] ^= 0x10
     path.write_bytes(bytes(raw))

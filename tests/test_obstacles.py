@@ -8,10 +8,15 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec, SimRobot, track
-from tdcr_lib.control_node import ControlNODE
-from tdcr_lib.control_obstacle import (ObstacleTrainConfig, clearance_loss, obstacle_policy_config,
-                                       paper_obstacle_term, widen_from)
 from tdcr_lib.control_lab import lab_policy_config
+from tdcr_lib.control_node import ControlNODE
+from tdcr_lib.control_obstacle import (
+    ObstacleTrainConfig,
+    clearance_loss,
+    obstacle_policy_config,
+    paper_obstacle_term,
+    widen_from,
+)
 from tdcr_lib.controllers import JacobianPolicy
 from tdcr_lib.obstacles import Cylinder, Sphere, clearance, from_dict, nearest, pack, signed_distance
 from tdcr_lib.prior import prior_shape
@@ -27,8 +32,11 @@ def test_sphere_and_cylinder_distances_are_exact():
     assert np.allclose(s.distance(pts[:1]), 0.01)
     assert np.allclose(c.distance(pts[1:]), [0.01, 0.005, math.hypot(0.005, 0.02), -0.005])
     d, n = nearest(torch.tensor(pts).unsqueeze(0), pack([s, c]))
-    assert torch.allclose(d[0], torch.tensor([0.01, 0.01, 0.005, min(math.hypot(0.005, 0.02), 0.0324), -0.005],
-                                             dtype=torch.float64), atol=2e-4)
+    assert torch.allclose(
+        d[0],
+        torch.tensor([0.01, 0.01, 0.005, min(math.hypot(0.005, 0.02), 0.0324), -0.005], dtype=torch.float64),
+        atol=2e-4,
+    )
     assert torch.allclose(n[0, 2], torch.tensor([1.0, 0, 0], dtype=torch.float64))  # beside the post: radial
     assert torch.allclose(n[0].norm(dim=-1), torch.ones(5, dtype=torch.float64))
     assert np.allclose(clearance(pts, [s, c], 0.009), np.minimum(s.distance(pts), c.distance(pts)) - 0.009)
@@ -43,16 +51,19 @@ def test_signed_distance_gradient_is_the_outward_normal():
     assert torch.allclose(p.grad[0, 0], n[0, 0])
 
 
-@pytest.mark.parametrize("bad, match", [
-    (lambda: Sphere((0.0, float("nan"), 0.1), 0.01), "finite"),
-    (lambda: Sphere((0.0, 0.0, 0.1), 0.0), "positive"),
-    (lambda: Sphere((0.0, 0.0, 0.1), -0.01), "positive"),
-    (lambda: Sphere((0.0, 0.0), 0.01), "3 numbers"),
-    (lambda: Cylinder((0.0, float("inf")), 0.01, z_max=0.1), "finite"),
-    (lambda: Cylinder((0.0, 0.0), 0.0, z_max=0.1), "positive"),
-    (lambda: Cylinder((0.0, 0.0), 0.01, z_max=0.0), "above"),
-    (lambda: from_dict({"kind": "cube", "center": [0, 0, 0]}), "kind"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (lambda: Sphere((0.0, float("nan"), 0.1), 0.01), "finite"),
+        (lambda: Sphere((0.0, 0.0, 0.1), 0.0), "positive"),
+        (lambda: Sphere((0.0, 0.0, 0.1), -0.01), "positive"),
+        (lambda: Sphere((0.0, 0.0), 0.01), "3 numbers"),
+        (lambda: Cylinder((0.0, float("inf")), 0.01, z_max=0.1), "finite"),
+        (lambda: Cylinder((0.0, 0.0), 0.0, z_max=0.1), "positive"),
+        (lambda: Cylinder((0.0, 0.0), 0.01, z_max=0.0), "above"),
+        (lambda: from_dict({"kind": "cube", "center": [0, 0, 0]}), "kind"),
+    ],
+)
 def test_bad_obstacles_are_value_errors_naming_the_value(bad, match):
     with pytest.raises(ValueError, match=match):
         bad()
@@ -75,7 +86,7 @@ class _Hold:
 
 def test_track_scores_clearance_and_reports_a_start_in_collision(caplog):
     straight = prior_shape(torch.zeros(1, 9, dtype=torch.float64), SPEC).points[0].numpy()
-    inside = Sphere(tuple(straight[15]), 0.005)            # on the straight body: a start in collision
+    inside = Sphere(tuple(straight[15]), 0.005)  # on the straight body: a start in collision
     beside = Sphere(tuple(straight[15] + [0.024, 0, 0]), 0.01)  # 24 mm from the axis: 5 mm clear
     ref = np.tile(straight[-1], (5, 1))
     r = track(_Hold(), SimRobot(SPEC, obstacles=[inside]), ref, settle=0)
@@ -95,13 +106,21 @@ def test_the_papers_term_has_zero_gradient_wrt_the_policy():
     shape = prior_shape(q, SPEC, points_per_segment=11)
     obst = pack([Sphere((0.01, 0.0, 0.08), 0.01)], 4)
     k = policy.config.n_shape_points
-    c, _ = policy.step_lab(policy.points_input(shape.points), shape.tip, torch.zeros(4, 3, dtype=torch.float64),
-                           torch.ones(4, 1, dtype=torch.float64), shape.tip.unsqueeze(1).repeat(1, 5, 1), q, q,
-                           torch.zeros(4, 8, dtype=torch.float64), obst)
+    c, _ = policy.step_lab(
+        policy.points_input(shape.points),
+        shape.tip,
+        torch.zeros(4, 3, dtype=torch.float64),
+        torch.ones(4, 1, dtype=torch.float64),
+        shape.tip.unsqueeze(1).repeat(1, 5, 1),
+        q,
+        q,
+        torch.zeros(4, 8, dtype=torch.float64),
+        obst,
+    )
     body = prior_shape(c, SPEC).points
     term = paper_obstacle_term(body, obst[:, 0, :3])
     assert float(term.mean()) > 0  # it fires: the body is within 10 cm of the centre
-    assert term.grad_fn is None    # ... and is cut off from the graph: lt() has no derivative
+    assert term.grad_fn is None  # ... and is cut off from the graph: lt() has no derivative
     tip_loss = 5000 * (prior_shape(c, SPEC).tip - 0.001).pow(2).sum(-1).mean()
     params = list(policy.parameters())
     g_tip = torch.autograd.grad(tip_loss, params, retain_graph=True)
@@ -119,9 +138,16 @@ def test_widened_policy_acts_as_the_lab_policy_until_trained():
     widen_from(obst, lab)
     q = 0.002 * torch.randn(3, 9, dtype=torch.float64)
     shape = prior_shape(q, SPEC, points_per_segment=11)
-    args = (lab.points_input(shape.points), shape.tip, torch.zeros(3, 3, dtype=torch.float64),
-            torch.ones(3, 1, dtype=torch.float64), shape.tip.unsqueeze(1).repeat(1, 5, 1) + 0.003, q, q,
-            torch.zeros(3, 8, dtype=torch.float64))
+    args = (
+        lab.points_input(shape.points),
+        shape.tip,
+        torch.zeros(3, 3, dtype=torch.float64),
+        torch.ones(3, 1, dtype=torch.float64),
+        shape.tip.unsqueeze(1).repeat(1, 5, 1) + 0.003,
+        q,
+        q,
+        torch.zeros(3, 8, dtype=torch.float64),
+    )
     a, _ = lab.step_lab(*args)
     b, _ = obst.step_lab(*args, pack([Sphere((0.01, 0.0, 0.08), 0.01)], 3))
     assert torch.allclose(a, b)
@@ -150,7 +176,9 @@ def test_null_space_avoidance_pushes_the_body_away_and_keeps_the_tip():
     before = clearance(prior_shape(q, SPEC).points.numpy(), obst, SPEC.body_radius).min()
     after = clearance(moved.points.numpy(), obst, SPEC.body_radius).min()
     assert after > before + 1e-4  # the body moved away ...
-    assert float((moved.tip - tip).norm()) < 0.2 * float((moved.points - prior_shape(q, SPEC).points).norm(dim=-1).max())
+    assert float((moved.tip - tip).norm()) < 0.2 * float(
+        (moved.points - prior_shape(q, SPEC).points).norm(dim=-1).max()
+    )
     with pytest.raises(ValueError, match="feedback"):
         JacobianPolicy(SPEC, avoid=True, feedback=False)
 
@@ -158,8 +186,8 @@ def test_null_space_avoidance_pushes_the_body_away_and_keeps_the_tip():
 def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     from tdcr_lib import load_pretrained
     from tdcr_lib.checkpoint import load_checkpoint
-    from tdcr_lib.pretrained import model_from_checkpoint
     from tdcr_lib.control_obstacle import ObstacleDraw, train_obstacle_control_node
+    from tdcr_lib.pretrained import model_from_checkpoint
 
     sn = load_pretrained("shape_node", n_segments=3)
     cfg = ObstacleTrainConfig(iterations=2, batch_size=8, n_pool=32, n_val=8, eval_every=1, rollout=2)
@@ -179,8 +207,9 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     ref_clear = signed_distance(pool, rows.to(pool.dtype)).amin((1, 2)) - SPEC.body_radius
     assert bool((ref_clear[real] >= cfg.reference_clearance - 1e-9).all())
     # the share on the reference: the target passes through the obstacle
-    rows = ObstacleDraw(sn, replace_cfg(cfg, through_fraction=1.0), pool, acts)(torch.arange(16),
-                                                                               torch.Generator().manual_seed(2))
+    rows = ObstacleDraw(sn, replace_cfg(cfg, through_fraction=1.0), pool, acts)(
+        torch.arange(16), torch.Generator().manual_seed(2)
+    )
     assert bool((signed_distance(pool, rows.to(pool.dtype)).amin((1, 2)) < 0).all())
 
 
@@ -212,11 +241,30 @@ def test_evaluate_draws_starts_clear_of_the_obstacles():
     ref = np.tile(straight[-1], (3, 1))
     near = (Sphere(tuple(straight[15] + [0.02, 0, 0]), 0.008),)  # 3 mm from the straight body: some starts hit it
     make = lambda b, s: SimRobot(SPEC, batch=b, seed=s, obstacles=near)  # noqa: E731
-    ev = study.evaluate({"hold": _Hold()}, {"here": ref}, make, spec=SPEC, n_runs=4, seed=0, settle_s=0.0,
-                        progress=False, obstacles=near)
+    ev = study.evaluate(
+        {"hold": _Hold()},
+        {"here": ref},
+        make,
+        spec=SPEC,
+        n_runs=4,
+        seed=0,
+        settle_s=0.0,
+        progress=False,
+        obstacles=near,
+    )
     start = ev.cell("hold", "here").results[0].start_clearance
     assert (start >= 0.005).all() and ev.cell("hold", "here").start_collisions == 0
     on_axis = (Sphere(tuple(straight[15]), 0.01),)
     with pytest.raises(RuntimeError, match="no start state"):
-        study.evaluate({"hold": _Hold()}, {"here": ref}, make, spec=SPEC, n_runs=2, seed=0, settle_s=0.0,
-                       progress=False, obstacles=on_axis, start_fraction=0.01)
+        study.evaluate(
+            {"hold": _Hold()},
+            {"here": ref},
+            make,
+            spec=SPEC,
+            n_runs=2,
+            seed=0,
+            settle_s=0.0,
+            progress=False,
+            obstacles=on_axis,
+            start_fraction=0.01,
+        )

@@ -18,13 +18,18 @@ def _field(t, y):
 Y0 = torch.tensor([[0.3, -0.2, 0.1], [1.0, 0.5, -0.4]], dtype=torch.float64)
 
 
-@pytest.mark.parametrize("method, options, tol", [
-    ("euler", {}, {}), ("midpoint", {}, {}), ("rk4", {}, {}),
-    ("explicit_adams", {"max_order": 4}, {}),
-    # torchdiffeq iterates the corrector to a tolerance; a huge tolerance makes it stop
-    # after exactly one correction, which is our corrector_iters=1
-    ("fixed_adams", {"max_order": 4}, {"rtol": 1e9, "atol": 1e9}),
-])
+@pytest.mark.parametrize(
+    "method, options, tol",
+    [
+        ("euler", {}, {}),
+        ("midpoint", {}, {}),
+        ("rk4", {}, {}),
+        ("explicit_adams", {"max_order": 4}, {}),
+        # torchdiffeq iterates the corrector to a tolerance; a huge tolerance makes it stop
+        # after exactly one correction, which is our corrector_iters=1
+        ("fixed_adams", {"max_order": 4}, {"rtol": 1e9, "atol": 1e9}),
+    ],
+)
 def test_matches_torchdiffeq(method, options, tol):
     grid = torch.linspace(0.0, 2.0, 21, dtype=torch.float64)
     ref = odeint(_field, Y0, grid, method=method, options=options, **tol)
@@ -41,8 +46,9 @@ def test_adams_coefficients_match_torchdiffeq_tables():
         np.testing.assert_allclose(moul, fa._MOULTON_DIVISOR[order + 1].numpy(), rtol=1e-12)
 
 
-@pytest.mark.parametrize("method, order", [("euler", 1), ("midpoint", 2), ("rk4", 4),
-                                           ("fixed_adams", 4), ("explicit_adams", 3)])
+@pytest.mark.parametrize(
+    "method, order", [("euler", 1), ("midpoint", 2), ("rk4", 4), ("fixed_adams", 4), ("explicit_adams", 3)]
+)
 def test_convergence_order(method, order):
     """y' = A y, rotation: exact solution known; the observed order is fitted."""
     a = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=torch.float64)
@@ -58,8 +64,15 @@ def test_convergence_order(method, order):
 
 def test_dopri5_delegates_and_is_accurate():
     a = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=torch.float64)
-    ys = odesolve.integrate(lambda t, y: y @ a.T, torch.tensor([[1.0, 0.0]], dtype=torch.float64), 4, "dopri5", t1=math.pi,
-                            rtol=1e-10, atol=1e-12)
+    ys = odesolve.integrate(
+        lambda t, y: y @ a.T,
+        torch.tensor([[1.0, 0.0]], dtype=torch.float64),
+        4,
+        "dopri5",
+        t1=math.pi,
+        rtol=1e-10,
+        atol=1e-12,
+    )
     assert len(ys) == 5
     assert torch.allclose(ys[-1], torch.tensor([[-1.0, 0.0]], dtype=torch.float64), atol=1e-8)
 
@@ -68,7 +81,7 @@ def test_evaluation_counts_are_what_the_solver_does():
     for method in odesolve.FIXED_METHODS:
         calls = []
 
-        def f(t, y):
+        def f(t, y, calls=calls):
             calls.append(t)
             return -y
 

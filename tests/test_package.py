@@ -19,14 +19,16 @@ def _imports():
         found = []
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.level > 0:
-                base = pkg[:len(pkg) - (node.level - 1)]
+                base = pkg[: len(pkg) - (node.level - 1)]
                 if node.module:
                     found.append((".".join(base + [node.module]), [a.name for a in node.names]))
                 else:  # from . import trajectories: submodules, or a name of the package itself
                     for a in node.names:
-                        found.append((".".join(base + [a.name]), []) if (ROOT.joinpath(*base, a.name + ".py").is_file()
-                                                                        or ROOT.joinpath(*base, a.name).is_dir())
-                                     else (".".join(base), [a.name]))
+                        found.append(
+                            (".".join(base + [a.name]), [])
+                            if (ROOT.joinpath(*base, a.name + ".py").is_file() or ROOT.joinpath(*base, a.name).is_dir())
+                            else (".".join(base), [a.name])
+                        )
         mods[name] = found
     return mods
 
@@ -41,7 +43,7 @@ def test_no_import_circle():
         stack.append(v)
         for w in sorted(graph.get(v, ())):
             if state.get(w) == 1:
-                cycles.append(stack[stack.index(w):] + [w])
+                cycles.append(stack[stack.index(w) :] + [w])
             elif w not in state:
                 visit(w, stack)
         stack.pop()
@@ -55,7 +57,11 @@ def test_no_import_circle():
 
 
 def test_no_private_names_across_modules():
-    offenders = [(m, t, n) for m, deps in _imports().items() for t, names in deps for n in names
-                 if n.startswith("_") and not n.startswith("__") and t != m
-                 and not t.split(".")[-1].startswith("_")]  # a private module (_rod_kernel) is its owner's
+    offenders = [
+        (m, t, n)
+        for m, deps in _imports().items()
+        for t, names in deps
+        for n in names
+        if n.startswith("_") and not n.startswith("__") and t != m and not t.split(".")[-1].startswith("_")
+    ]  # a private module (_rod_kernel) is its owner's
     assert not offenders, f"modules importing another's private names: {offenders}"

@@ -8,8 +8,7 @@ from tdcr_lib import RobotSpec, prior_shape
 
 def random_actions(spec, n, seed=0, dtype=torch.float64):
     g = torch.Generator().manual_seed(seed)
-    return ((torch.rand(n, spec.n_actions, generator=g, dtype=dtype) * 2 - 1)
-            * spec.action_bounds_tensor(dtype))
+    return (torch.rand(n, spec.n_actions, generator=g, dtype=dtype) * 2 - 1) * spec.action_bounds_tensor(dtype)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
@@ -31,8 +30,10 @@ def test_ode_converges_at_fourth_order():
     spec = RobotSpec.paper(3)
     a = random_actions(spec, 1)  # one sample, segment ends only: the grid is uniform but for the end
     ref = prior_shape(a, spec, points_per_segment=2)
-    errs = [(prior_shape(a, spec, points_per_segment=2, method="ode", step=h).points - ref.points)
-            .abs().max().item() for h in (4e-3, 2e-3, 1e-3)]
+    errs = [
+        (prior_shape(a, spec, points_per_segment=2, method="ode", step=h).points - ref.points).abs().max().item()
+        for h in (4e-3, 2e-3, 1e-3)
+    ]
     orders = [math.log2(errs[i] / errs[i + 1]) for i in range(2)]
     assert all(3.5 < o < 4.5 for o in orders), (errs, orders)
 
@@ -60,8 +61,9 @@ def test_known_shapes():
     a = torch.tensor([[0.0, 0.015, 0.0]], dtype=torch.float64)
     sh = prior_shape(a, spec)
     r = 0.05 / 2.0
-    torch.testing.assert_close(sh.tip[0], torch.tensor([r * (1 - math.cos(2)), 0, r * math.sin(2)],
-                                                       dtype=torch.float64))
+    torch.testing.assert_close(
+        sh.tip[0], torch.tensor([r * (1 - math.cos(2)), 0, r * math.sin(2)], dtype=torch.float64)
+    )
     rot = sh.tip_rotation[0]
     torch.testing.assert_close(rot @ rot.T, torch.eye(3, dtype=torch.float64))
 

@@ -59,8 +59,8 @@ def test_trajectories_are_the_papers_and_reachable(name):
     r = np.hypot(ref[:, 0], ref[:, 1])
     assert r.max() <= 0.06 + 1e-12
     # every point is inside the workspace: damped least squares on the prior reaches it
-    from tdcr_lib.robot import Observation
     from tdcr_lib import prior_shape
+    from tdcr_lib.robot import Observation
 
     goal = torch.from_numpy(ref[::10])
     policy = JacobianPolicy(SPEC)
@@ -77,7 +77,9 @@ def test_trajectory_definitions():
     assert np.allclose(np.hypot(c[:, 0], c[:, 1]), 0.05)
     s = tr.s_shape(100)
     t = np.arange(100)
-    assert np.allclose(s[:, 0], 0.03 * np.cos(2 * np.pi * t / 100)) and np.allclose(s[:, 1], 0.05 * np.sin(4 * np.pi * t / 100))
+    assert np.allclose(s[:, 0], 0.03 * np.cos(2 * np.pi * t / 100)) and np.allclose(
+        s[:, 1], 0.05 * np.sin(4 * np.pi * t / 100)
+    )
     q = tr.square(100)
     assert np.allclose(np.abs(q[:, :2]).max(1), 0.03)  # on the perimeter of the 60 mm square
     h = tr.helix(50)
@@ -143,7 +145,7 @@ def test_track_previews_the_reference_as_the_robot_meets_it():
     assert w.shape == (10, 3, 3)
     # window k holds the targets of steps k, k+1, k+2; the first scored step (k = 4) aims at ref[0]
     np.testing.assert_allclose(w[:3], np.broadcast_to(ref[0], (3, 3, 3)))  # held: no motion in view
-    np.testing.assert_allclose(w[3], [ref[0], ref[0], ref[1]])            # the motion comes into view
-    np.testing.assert_allclose(w[4], ref[:3])                             # the first scored step
+    np.testing.assert_allclose(w[3], [ref[0], ref[0], ref[1]])  # the motion comes into view
+    np.testing.assert_allclose(w[4], ref[:3])  # the first scored step
     np.testing.assert_allclose(w[5], ref[1:4])
-    np.testing.assert_allclose(w[-1], [ref[5], ref[5], ref[5]])           # the last point repeated
+    np.testing.assert_allclose(w[-1], [ref[5], ref[5], ref[5]])  # the last point repeated

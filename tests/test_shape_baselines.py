@@ -10,8 +10,14 @@ import torch
 from tdcr_lib import RobotSpec, ShapeTrainConfig, load_checkpoint, make_dataset, train_shape_node
 from tdcr_lib.checkpoint import CheckpointError
 from tdcr_lib.pretrained import model_from_checkpoint
-from tdcr_lib.shape_baselines import (ShapeMLP, ShapeMLPConfig, ShapeRNN, ShapeRNNConfig, build_shape_model,
-                                      shape_model_config)
+from tdcr_lib.shape_baselines import (
+    ShapeMLP,
+    ShapeMLPConfig,
+    ShapeRNN,
+    ShapeRNNConfig,
+    build_shape_model,
+    shape_model_config,
+)
 from tdcr_lib.shape_node import ShapeNODEConfig
 from tdcr_lib.shape_training import action_radius, model_label, predict, region_split, split_indices
 
@@ -51,7 +57,7 @@ def test_seeded_and_batch_independent(name):
     m1, m2 = cls(SPEC, cfg, seed=3, dtype=torch.float64), cls(SPEC, cfg, seed=3, dtype=torch.float64)
     assert torch.equal(m1(a).points, m2(a).points)
     assert not torch.equal(m1(a).points, cls(SPEC, cfg, seed=4, dtype=torch.float64)(a).points)
-    one = torch.cat([m1(a[i:i + 1]).points for i in range(5)])
+    one = torch.cat([m1(a[i : i + 1]).points for i in range(5)])
     assert torch.allclose(one, m1(a).points, atol=1e-12)  # no sample sees another
 
 
@@ -124,6 +130,10 @@ def test_inner_region_split(ds3):
     assert action_radius(SPEC.action_bounds[None], SPEC)[0] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="train_region"):
         ShapeTrainConfig(train_region=0.0)
-    model, hist = train_shape_node(SPEC, ds3, replace(cfg, iterations=4, eval_every=2, train_region=0.7,
-                                                      model=ShapeMLPConfig(hidden=(16,))), progress=False)
+    model, hist = train_shape_node(
+        SPEC,
+        ds3,
+        replace(cfg, iterations=4, eval_every=2, train_region=0.7, model=ShapeMLPConfig(hidden=(16,))),
+        progress=False,
+    )
     assert len(hist["split"]["train"]) == len(inner["train"])

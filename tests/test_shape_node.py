@@ -25,7 +25,9 @@ def _reference_prior(actions, spec, method, steps, k=11, **tol):
     out = []
     stride = steps // (k - 1)
     for b in range(actions.shape[0]):
-        top = torch.cat((torch.as_tensor(spec.mount_rotation, dtype=F64).reshape(3, 3), torch.zeros(3, 1, dtype=F64)), 1)
+        top = torch.cat(
+            (torch.as_tensor(spec.mount_rotation, dtype=F64).reshape(3, 3), torch.zeros(3, 1, dtype=F64)), 1
+        )
         y = top.reshape(1, 12)
         pts = [y[0, [3, 7, 11]]]
         for j in range(spec.n_segments):
@@ -42,8 +44,9 @@ def _reference_prior(actions, spec, method, steps, k=11, **tol):
     return torch.stack(out)
 
 
-@pytest.mark.parametrize("solver, tol", [("rk4", {}), ("explicit_adams", {}),
-                                         ("fixed_adams", {"rtol": 1e9, "atol": 1e9})])
+@pytest.mark.parametrize(
+    "solver, tol", [("rk4", {}), ("explicit_adams", {}), ("fixed_adams", {"rtol": 1e9, "atol": 1e9})]
+)
 def test_init_equals_prior_integrated_by_the_same_solver(solver, tol):
     spec = RobotSpec.paper(3)
     a = _actions(spec, 6)
@@ -54,9 +57,16 @@ def test_init_equals_prior_integrated_by_the_same_solver(solver, tol):
     assert (pts - ref).norm(dim=-1).max() < 1e-9
 
 
-@pytest.mark.parametrize("solver, steps, tol_m", [("lie_euler", 10, 1e-12), ("rk4", 10, 2e-5),
-                                                  ("fixed_adams", 10, 2e-4), ("fixed_adams", 40, 2e-6),
-                                                  ("dopri5", 10, 1e-7)])
+@pytest.mark.parametrize(
+    "solver, steps, tol_m",
+    [
+        ("lie_euler", 10, 1e-12),
+        ("rk4", 10, 2e-5),
+        ("fixed_adams", 10, 2e-4),
+        ("fixed_adams", 40, 2e-6),
+        ("dopri5", 10, 1e-7),
+    ],
+)
 def test_init_equals_closed_form_to_solver_accuracy(solver, steps, tol_m):
     spec = RobotSpec.paper(4)
     a = _actions(spec, 32, seed=1)
@@ -86,7 +96,7 @@ def test_batch_rows_are_independent(prior):
     model = _random_weights(ShapeNODE(spec, dtype=F64, prior=prior, solver="lie_euler"))
     with torch.no_grad():
         full = model(a).points
-        alone = torch.cat([model(a[i:i + 1]).points for i in range(5)])
+        alone = torch.cat([model(a[i : i + 1]).points for i in range(5)])
     assert torch.allclose(full, alone, atol=1e-13)
 
 

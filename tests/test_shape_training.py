@@ -6,16 +6,34 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr_lib import (CheckpointError, RobotSpec, Shape, ShapeNODE, ShapeNODEConfig, ShapeTrainConfig,
-                      load_checkpoint, load_dataset, load_pretrained, make_dataset, prior_shape, shape_errors,
-                      train_shape_node)
+from tdcr_lib import (
+    CheckpointError,
+    RobotSpec,
+    Shape,
+    ShapeNODE,
+    ShapeNODEConfig,
+    ShapeTrainConfig,
+    load_checkpoint,
+    load_dataset,
+    load_pretrained,
+    make_dataset,
+    prior_shape,
+    shape_errors,
+    train_shape_node,
+)
 from tdcr_lib.checkpoint import pretrained_path, save_checkpoint, weights_sha256
 from tdcr_lib.pretrained import model_from_checkpoint
 from tdcr_lib.report import repo_root
 from tdcr_lib.shape_training import predict, split_indices
 
-SMALL = ShapeTrainConfig(iterations=40, batch_size=32, n_val=40, n_test=20, eval_every=20,
-                         model=ShapeNODEConfig(solver="lie_euler", hidden=(64, 64)))
+SMALL = ShapeTrainConfig(
+    iterations=40,
+    batch_size=32,
+    n_val=40,
+    n_test=20,
+    eval_every=20,
+    model=ShapeNODEConfig(solver="lie_euler", hidden=(64, 64)),
+)
 
 
 @pytest.fixture(scope="module")
@@ -37,22 +55,32 @@ def test_split_is_seeded_disjoint_and_complete():
 
 def test_shape_errors_by_hand():
     pts = torch.zeros(2, 3, 3, dtype=torch.float64)
-    truth = Shape(points=pts, s=torch.zeros(2, 3), tip=pts[:, -1], tip_rotation=torch.eye(3).expand(2, 3, 3),
-                  points_per_segment=3)
+    truth = Shape(
+        points=pts, s=torch.zeros(2, 3), tip=pts[:, -1], tip_rotation=torch.eye(3).expand(2, 3, 3), points_per_segment=3
+    )
     moved = pts.clone()
     moved[0, 1:, 0] = 1e-3  # +1 mm in x on both non-base points of sample 0
     moved[1, 1:, 0] = -1e-3
     moved[:, 2, 2] = 2e-3  # tips +2 mm in z
-    pred = Shape(points=moved, s=torch.zeros(2, 3), tip=moved[:, -1], tip_rotation=truth.tip_rotation,
-                 points_per_segment=3)
+    pred = Shape(
+        points=moved, s=torch.zeros(2, 3), tip=moved[:, -1], tip_rotation=truth.tip_rotation, points_per_segment=3
+    )
     e = shape_errors(pred, truth)
     assert e["rmse_x"] == pytest.approx(1.0) and e["std_x"] == pytest.approx(1.0)
     assert e["rmse_y"] == 0.0
     assert e["rmse_z"] == pytest.approx(np.sqrt(2.0)) and e["std_z"] == pytest.approx(1.0)
     assert e["tip_rmse_z"] == pytest.approx(2.0) and e["tip_dist"] == pytest.approx(np.sqrt(5.0))
     with pytest.raises(ValueError, match="shapes differ"):
-        shape_errors(pred, Shape(points=pts[:, :2], s=torch.zeros(2, 2), tip=pts[:, 1],
-                                 tip_rotation=truth.tip_rotation, points_per_segment=2))
+        shape_errors(
+            pred,
+            Shape(
+                points=pts[:, :2],
+                s=torch.zeros(2, 2),
+                tip=pts[:, 1],
+                tip_rotation=truth.tip_rotation,
+                points_per_segment=2,
+            ),
+        )
 
 
 def test_training_beats_the_prior_and_is_deterministic(ds2, tmp_path):
@@ -121,8 +149,14 @@ def test_checkpoints_with_unsafe_metadata_are_refused_at_save(tmp_path):
     spec = RobotSpec.paper(1)
     m = ShapeNODE(spec)
     with pytest.raises(CheckpointError, match="weights_only loading refuses"):
-        save_checkpoint(tmp_path / "bad.pt", m, "shape_node", model_config=m.config.to_dict(), spec=spec,
-                        metrics={"torch": torch.__version__})  # a TorchVersion, not a plain str
+        save_checkpoint(
+            tmp_path / "bad.pt",
+            m,
+            "shape_node",
+            model_config=m.config.to_dict(),
+            spec=spec,
+            metrics={"torch": torch.__version__},
+        )  # a TorchVersion, not a plain str
     assert not (tmp_path / "bad.pt").exists() and not (tmp_path / "bad.pt.tmp").exists()
 
 

@@ -21,10 +21,21 @@ def test_bad_segment_count_names_field(n):
         RobotSpec.paper(n)
 
 
-@pytest.mark.parametrize("field,value", [("l0", -0.05), ("l0", float("nan")), ("d", 0.0),
-                                          ("backbone_radius", -1e-3), ("youngs_modulus", float("inf")),
-                                          ("pretension", -0.1), ("coupling", 1.5), ("disk_mass", "x"),
-                                          ("extension_bound", 0.06), ("poisson_ratio", 0.7)])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("l0", -0.05),
+        ("l0", float("nan")),
+        ("d", 0.0),
+        ("backbone_radius", -1e-3),
+        ("youngs_modulus", float("inf")),
+        ("pretension", -0.1),
+        ("coupling", 1.5),
+        ("disk_mass", "x"),
+        ("extension_bound", 0.06),
+        ("poisson_ratio", 0.7),
+    ],
+)
 def test_bad_field_named(field, value):
     with pytest.raises(ValueError, match=field):
         RobotSpec.paper(3, **{field: value})
@@ -48,8 +59,8 @@ def test_dict_round_trip_and_unknown_keys():
 
 def test_derived_quantities():
     spec = RobotSpec.paper(3)
-    assert spec.bending_stiffness == pytest.approx(60e9 * math.pi * 0.0007 ** 4 / 4)
-    assert spec.buckling_load() == pytest.approx(math.pi ** 2 * spec.bending_stiffness / (4 * 0.15 ** 2))
+    assert spec.bending_stiffness == pytest.approx(60e9 * math.pi * 0.0007**4 / 4)
+    assert spec.buckling_load() == pytest.approx(math.pi**2 * spec.bending_stiffness / (4 * 0.15**2))
     # the calibrated robot keeps 20 g below half its upright buckling load, even fully extended
     assert 0.02 * 9.81 < 0.5 * spec.buckling_load(3 * (spec.l0 + spec.extension_bound))
 

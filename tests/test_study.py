@@ -38,11 +38,19 @@ def test_rows_share_starts_and_seeds_and_the_same_seed_gives_the_same_table(tmp_
 
 
 def test_tuning_picks_the_lowest_error_gain_and_every_classical_row_builds():
-    best, cells = study.tune_gain(lambda g: JacobianPolicy(SPEC, gain=g), tr.helix(20), _make(Regime.lab()),
-                                  (0.3, 1.0), spec=SPEC, n_runs=1, seed=0)
+    best, cells = study.tune_gain(
+        lambda g: JacobianPolicy(SPEC, gain=g),
+        tr.helix(20),
+        _make(Regime.lab()),
+        (0.3, 1.0),
+        spec=SPEC,
+        n_runs=1,
+        seed=0,
+    )
     assert best == min(cells, key=lambda g: cells[g].mean_rmse) and set(cells) == {0.3, 1.0}
-    rows = study.classical_controllers(SPEC, None, {n: 0.9 for n in study.CLASSICAL}, regime=Regime.lab(),
-                                       servo_tau=0.15)
+    rows = study.classical_controllers(
+        SPEC, None, {n: 0.9 for n in study.CLASSICAL}, regime=Regime.lab(), servo_tau=0.15
+    )
     assert list(rows) == list(study.CLASSICAL)
     assert rows[study.COMPENSATED].compensate and not rows[study.OPEN_LOOP].feedback
     assert rows["Jacobian (prior) + ff"].feedforward and rows["Jacobian (prior)"].gain == 0.9

@@ -7,13 +7,25 @@ import pytest
 
 from tdcr_lib.checkpoint import load_checkpoint
 from tdcr_lib.report import repo_root
-from tdcr_lib.sweep import (Job, all_jobs, comparison_jobs, job_is_done, job_train_config, run_sweep, select_jobs,
-                            shipped_jobs)
+from tdcr_lib.sweep import (
+    Job,
+    all_jobs,
+    comparison_jobs,
+    job_is_done,
+    job_train_config,
+    run_sweep,
+    select_jobs,
+    shipped_jobs,
+)
 
-SHAPE = Job("study/shape_node_mlp_3seg", "shape",
-            {"segments": 3, "model": "mlp", "seed": 0, "iterations": 2000, "region": "full"})
-POLICY = Job("study/control_node_through_mlp_seed0_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 400},
-             (SHAPE.name,))
+SHAPE = Job(
+    "study/shape_node_mlp_3seg",
+    "shape",
+    {"segments": 3, "model": "mlp", "seed": 0, "iterations": 2000, "region": "full"},
+)
+POLICY = Job(
+    "study/control_node_through_mlp_seed0_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 400}, (SHAPE.name,)
+)
 
 
 def test_job_lists():
@@ -26,8 +38,9 @@ def test_job_lists():
         for need in job.needs:
             assert need in by_name and names.index(need) < names.index(job.name)
     assert SHAPE in jobs and POLICY in jobs
-    assert [j.name for j in select_jobs(jobs, ["study/control_node_through_*_seed2_3seg"])] == \
-        [f"study/control_node_through_{m}_seed2_3seg" for m in ("node", "plain", "mlp", "rnn")]
+    assert [j.name for j in select_jobs(jobs, ["study/control_node_through_*_seed2_3seg"])] == [
+        f"study/control_node_through_{m}_seed2_3seg" for m in ("node", "plain", "mlp", "rnn")
+    ]
     with pytest.raises(ValueError, match="no job matches"):
         select_jobs(jobs, ["nothing*"])
     assert job_train_config(by_name["study/shape_node_plain_inner_seed1_3seg"]).train_region == 0.7
@@ -47,8 +60,15 @@ def test_shipped_checkpoints_are_the_shipped_jobs():
 def test_sequential_failure_is_named_and_blocks_only_its_dependents(tmp_path):
     bad = Job("bad_shape", "shape", {**SHAPE.params, "model": "cnn"})
     child = Job("child", "policy", POLICY.params, ("bad_shape",))
-    report = run_sweep([bad, child, SHAPE], models=tmp_path / "models", backend="sequential", fast=True,
-                       data_cache=tmp_path / "gen", progress=False, log=lambda s: None)
+    report = run_sweep(
+        [bad, child, SHAPE],
+        models=tmp_path / "models",
+        backend="sequential",
+        fast=True,
+        data_cache=tmp_path / "gen",
+        progress=False,
+        log=lambda s: None,
+    )
     assert list(report.failed) == ["bad_shape"] and "unknown shape model 'cnn'" in report.failed["bad_shape"]
     assert report.blocked == ["child"] and report.done == [SHAPE.name]
     assert not report.ok and "FAILED bad_shape" in report.summary()
@@ -60,8 +80,17 @@ def test_sequential_failure_is_named_and_blocks_only_its_dependents(tmp_path):
 def test_two_jobs_on_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray")
     models = tmp_path / "models"
-    report = run_sweep([SHAPE, POLICY], models=models, backend="ray", parallel=2, threads=1, fast=True,
-                       data_cache=tmp_path / "gen", progress=False, log=lambda s: None)
+    report = run_sweep(
+        [SHAPE, POLICY],
+        models=models,
+        backend="ray",
+        parallel=2,
+        threads=1,
+        fast=True,
+        data_cache=tmp_path / "gen",
+        progress=False,
+        log=lambda s: None,
+    )
     assert report.ok and report.done == [SHAPE.name, POLICY.name], report.summary()
     shape_rec = load_checkpoint(models / f"{SHAPE.name}.pt", "shape_node")
     policy_rec = load_checkpoint(models / f"{POLICY.name}.pt", "control_node")
@@ -73,8 +102,14 @@ def test_two_jobs_on_a_local_ray_instance(tmp_path):
 
 
 def test_a_policy_is_retrained_after_its_shape_model(tmp_path):
-    kw = dict(models=tmp_path / "models", backend="sequential", fast=True, data_cache=tmp_path / "gen",
-              progress=False, log=lambda s: None)
+    kw = dict(
+        models=tmp_path / "models",
+        backend="sequential",
+        fast=True,
+        data_cache=tmp_path / "gen",
+        progress=False,
+        log=lambda s: None,
+    )
     first = run_sweep([SHAPE, POLICY], **kw)
     assert first.done == [SHAPE.name, POLICY.name]
     changed = Job(SHAPE.name, "shape", {**SHAPE.params, "seed": 1})

@@ -1,6 +1,5 @@
 """The checks of ../shared/physics-notes.md §4 on the tendon-mechanics truth model."""
 
-
 import numpy as np
 import pytest
 import torch
@@ -57,16 +56,16 @@ def test_3_small_tip_load_beam_theory():
     spec = RobotSpec.paper(3, **NO_GRAVITY, pretension=0.0)
     length = 0.15
     ei, ga = spec.bending_stiffness, spec.shear_modulus * spec.area
-    p = 1e-4 * 3 * ei / length ** 2  # deflection of 1e-4 L: linear regime
+    p = 1e-4 * 3 * ei / length**2  # deflection of 1e-4 L: linear regime
     sol = solve_rod(lengths(spec), zeros_tau(spec), spec, tip_force=[[p, 0.0, 0.0]], steps_per_segment=20)
-    delta = p * length ** 3 / (3 * ei) + p * length / ga
+    delta = p * length**3 / (3 * ei) + p * length / ga
     assert sol.points[0, -1, 0] == pytest.approx(delta, rel=1e-4)
 
 
 def test_4_large_deflection_elastica():
     spec = RobotSpec.paper(3, **NO_GRAVITY, pretension=0.0)
     length = 0.15
-    p = spec.bending_stiffness / length ** 2  # P L^2 / EI = 1
+    p = spec.bending_stiffness / length**2  # P L^2 / EI = 1
     sol = solve_rod(lengths(spec), zeros_tau(spec), spec, tip_force=[[p, 0.0, 0.0]], steps_per_segment=30)
     tip = sol.points[0, -1]
     assert tip[0] / length == pytest.approx(0.3017, abs=3e-4)
@@ -80,7 +79,7 @@ def test_5_uniform_load():
     w = spec.line_density * g
     sol = solve_rod(lengths(spec), zeros_tau(spec), spec, steps_per_segment=20)
     ei, ga = spec.bending_stiffness, spec.shear_modulus * spec.area
-    delta = w * length ** 4 / (8 * ei) + w * length ** 2 / (2 * ga)
+    delta = w * length**4 / (8 * ei) + w * length**2 / (2 * ga)
     assert sol.points[0, -1, 0] == pytest.approx(length, rel=1e-4)
     assert -sol.points[0, -1, 2] == pytest.approx(delta, rel=1e-3)
 
@@ -90,8 +89,7 @@ def _base_tangents(spec, sol):
     n, m = sol.base_wrench[:, :3], sol.base_wrench[:, 3:]
     ga, ea = spec.shear_modulus * spec.area, spec.youngs_modulus * spec.area
     v = n / np.array([ga, ga, ea]) + np.array([0, 0, 1.0])
-    u = m / np.array([spec.bending_stiffness, spec.bending_stiffness,
-                      2 * spec.shear_modulus * spec.second_moment])
+    u = m / np.array([spec.bending_stiffness, spec.bending_stiffness, 2 * spec.shear_modulus * spec.second_moment])
     theta = spec.tendon_angles().reshape(-1)
     r = spec.d * np.stack([np.cos(theta), np.sin(theta), 0 * theta], 1)
     pb = np.cross(u[:, None], r[None]) + v[:, None]
@@ -114,10 +112,12 @@ def test_6_global_equilibrium(payload):
     t0, r0 = _base_tangents(spec, sol)
     taus = tau.reshape(16, -1)
     tip_load = payload * g + f_ext
-    force = (spec.line_density * seg.sum(1)[:, None] * g + tip_load
-             - (taus[..., None] * t0).sum(1))
-    moment = (np.cross(sol.p_integral, spec.line_density * g) + np.cross(sol.points[:, -1], tip_load)
-              - (taus[..., None] * np.cross(r0, t0)).sum(1))
+    force = spec.line_density * seg.sum(1)[:, None] * g + tip_load - (taus[..., None] * t0).sum(1)
+    moment = (
+        np.cross(sol.p_integral, spec.line_density * g)
+        + np.cross(sol.points[:, -1], tip_load)
+        - (taus[..., None] * np.cross(r0, t0)).sum(1)
+    )
     np.testing.assert_allclose(sol.base_wrench[:, :3] @ rmount.T, force, atol=1e-9)
     np.testing.assert_allclose(sol.base_wrench[:, 3:] @ rmount.T, moment, atol=1e-9)
 

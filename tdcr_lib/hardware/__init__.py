@@ -13,16 +13,45 @@
 """
 
 from .aruco import ArucoTracker, TipDetection, refine_corners
-from .calibration import (CalibrationError, CameraIntrinsics, RigidTransform, calibrate_chessboard,
-                          fit_rigid_transform, logitech_like)
+from .calibration import (
+    CalibrationError,
+    CameraIntrinsics,
+    RigidTransform,
+    calibrate_chessboard,
+    fit_rigid_transform,
+    logitech_like,
+)
 from .camera import CameraError, CameraSource, OpenCVCamera, VideoFileCamera
 from .motors import MotorError, MotorMap, MotorProtocolError, MotorTimeoutError, TendonMotorDriver
 from .protocol import ProtocolError
 from .robot import HardwareConfig, HardwareRobot, connect
 from .safety import MarkerLostError, SafetyError, SafetyEvent, SafetyLayer
 
-__all__ = ["ArucoTracker", "TipDetection", "refine_corners", "CalibrationError", "CameraIntrinsics",
-           "RigidTransform", "calibrate_chessboard", "fit_rigid_transform", "logitech_like", "CameraError",
-           "CameraSource", "OpenCVCamera", "VideoFileCamera", "MotorError", "MotorMap", "MotorProtocolError",
-           "MotorTimeoutError", "TendonMotorDriver", "ProtocolError", "MarkerLostError", "SafetyError",
-           "SafetyEvent", "SafetyLayer", "HardwareRobot", "HardwareConfig", "connect"]
+__all__ = [
+    "ArucoTracker",
+    "TipDetection",
+    "refine_corners",
+    "CalibrationError",
+    "CameraIntrinsics",
+    "RigidTransform",
+    "calibrate_chessboard",
+    "fit_rigid_transform",
+    "logitech_like",
+    "CameraError",
+    "CameraSource",
+    "OpenCVCamera",
+    "VideoFileCamera",
+    "MotorError",
+    "MotorMap",
+    "MotorProtocolError",
+    "MotorTimeoutError",
+    "TendonMotorDriver",
+    "ProtocolError",
+    "MarkerLostError",
+    "SafetyError",
+    "SafetyEvent",
+    "SafetyLayer",
+    "HardwareRobot",
+    "HardwareConfig",
+    "connect",
+]

@@ -42,15 +42,20 @@ def cube_markers(side: float, first_id: int = 0) -> dict[int, RigidTransform]:
     a = float(side)
     e1, e2, e3 = np.eye(3)
     h = a / 2
-    faces = [(np.eye(3), (0, 0, h)),
-             (np.column_stack([e2, e3, e1]), (h, 0, 0)), (np.column_stack([-e2, e3, -e1]), (-h, 0, 0)),
-             (np.column_stack([-e1, e3, e2]), (0, h, 0)), (np.column_stack([e1, e3, -e2]), (0, -h, 0)),
-             (np.column_stack([e2, e1, -e3]), (0, 0, -h))]
+    faces = [
+        (np.eye(3), (0, 0, h)),
+        (np.column_stack([e2, e3, e1]), (h, 0, 0)),
+        (np.column_stack([-e2, e3, -e1]), (-h, 0, 0)),
+        (np.column_stack([-e1, e3, e2]), (0, h, 0)),
+        (np.column_stack([e1, e3, -e2]), (0, -h, 0)),
+        (np.column_stack([e2, e1, -e3]), (0, 0, -h)),
+    ]
     return {first_id + k: RigidTransform(R, np.asarray(c, float)) for k, (R, c) in enumerate(faces)}
 
 
-def refine_corners(gray: np.ndarray, corners: np.ndarray, K: np.ndarray, dist: np.ndarray,
-                   reach: float = 3.0, step: float = 0.25) -> np.ndarray | None:
+def refine_corners(
+    gray: np.ndarray, corners: np.ndarray, K: np.ndarray, dist: np.ndarray, reach: float = 3.0, step: float = 0.25
+) -> np.ndarray | None:
     """Sub-pixel corners of a dark square on a light surround by edge-line fitting.
 
     ``corners (4, 2)`` the detector's corners in pixels; returns the refined corners in
@@ -77,8 +82,13 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, K: np.ndarray, dist: n
         if np.dot(centre - a, n) > 0:
             n = -n  # outward: from the black border to the white surround
         samples = pts[:, None, :] + offs[None, :, None] * n  # (P, O, 2)
-        prof = cv2.remap(img, samples[..., 0].astype(np.float32), samples[..., 1].astype(np.float32),
-                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+        prof = cv2.remap(
+            img,
+            samples[..., 0].astype(np.float32),
+            samples[..., 1].astype(np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).astype(np.float64)
         lo, hi = prof[:, :3].mean(1), prof[:, -3:].mean(1)
         good = hi - lo > 20.0
         mid = (lo + hi) / 2
@@ -142,11 +152,21 @@ class ArucoTracker:
     from under 0.8 mm below 50 degrees to 2 mm at 60 and up to 9 mm beyond), are rejected
     (``None``)."""
 
-    def __init__(self, intrinsics: CameraIntrinsics, *, marker_length: float = 0.02,
-                 dictionary: str = "DICT_4X4_50", marker_id: int = 0, tip_offset=(0.0, 0.0, 0.0),
-                 camera_to_base: RigidTransform | None = None, max_reprojection_px: float = 3.0,
-                 refine: str = "edges", max_view_angle: float = 55.0, max_joint_view_angle: float = 70.0,
-                 markers: dict[int, RigidTransform] | None = None) -> None:
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics,
+        *,
+        marker_length: float = 0.02,
+        dictionary: str = "DICT_4X4_50",
+        marker_id: int = 0,
+        tip_offset=(0.0, 0.0, 0.0),
+        camera_to_base: RigidTransform | None = None,
+        max_reprojection_px: float = 3.0,
+        refine: str = "edges",
+        max_view_angle: float = 55.0,
+        max_joint_view_angle: float = 70.0,
+        markers: dict[int, RigidTransform] | None = None,
+    ) -> None:
         import cv2
 
         if refine not in ("edges", "opencv"):
@@ -215,8 +235,7 @@ class ArucoTracker:
         pose; falls back to that marker if the joint fit is worse than the threshold."""
         import cv2
 
-        obj = np.concatenate([self._object @ self.markers[d.marker_id].R.T + self.markers[d.marker_id].t
-                              for d in seen])
+        obj = np.concatenate([self._object @ self.markers[d.marker_id].R.T + self.markers[d.marker_id].t for d in seen])
         img = np.concatenate([d.corners for d in seen])
         m = self.markers[best.marker_id]
         R_cm, _ = cv2.Rodrigues(best.rvec)
@@ -224,16 +243,31 @@ class ArucoTracker:
         t_ct = best.tvec - R_ct @ m.t
         rvec0, _ = cv2.Rodrigues(R_ct)
         K = self.intrinsics.K
-        ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, rvec0.copy(), t_ct.reshape(3, 1).copy(),
-                                      useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        ok, rvec, tvec = cv2.solvePnP(
+            obj,
+            img,
+            K,
+            None,
+            rvec0.copy(),
+            t_ct.reshape(3, 1).copy(),
+            useExtrinsicGuess=True,
+            flags=cv2.SOLVEPNP_ITERATIVE,
+        )
         if not ok:
             return best
         proj, _ = cv2.projectPoints(obj, rvec, tvec, K, None)
         err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
         if err > self.max_reprojection_px:
             return best
-        return TipDetection(self.camera_to_base.apply(tvec.reshape(3)), rvec.reshape(3), tvec.reshape(3),
-                            best.corners, err, best.marker_id, best.view_angle)
+        return TipDetection(
+            self.camera_to_base.apply(tvec.reshape(3)),
+            rvec.reshape(3),
+            tvec.reshape(3),
+            best.corners,
+            err,
+            best.marker_id,
+            best.view_angle,
+        )
 
     def _pose(self, gray: np.ndarray, img: np.ndarray, mid: int) -> TipDetection | None:
         import cv2
@@ -268,10 +302,17 @@ class ArucoTracker:
         if detection is None:
             cv2.putText(out, "marker not found", (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 255), 2)
             return out
-        cv2.aruco.drawDetectedMarkers(out, [detection.corners.reshape(1, 4, 2).astype(np.float32)],
-                                      np.array([[detection.marker_id]]))
-        cv2.drawFrameAxes(out, self.intrinsics.K, self.intrinsics.dist, detection.rvec, detection.tvec,
-                          axis_length or self.marker_length)
+        cv2.aruco.drawDetectedMarkers(
+            out, [detection.corners.reshape(1, 4, 2).astype(np.float32)], np.array([[detection.marker_id]])
+        )
+        cv2.drawFrameAxes(
+            out,
+            self.intrinsics.K,
+            self.intrinsics.dist,
+            detection.rvec,
+            detection.tvec,
+            axis_length or self.marker_length,
+        )
         x, y, z = detection.tip * 1e3
         cv2.putText(out, f"tip {x:.1f} {y:.1f} {z:.1f} mm", (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 2)
         return out

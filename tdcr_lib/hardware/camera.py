@@ -36,7 +36,7 @@ class CameraSource(abc.ABC):
     def close(self) -> None:
         """Release the device."""
 
-    def __enter__(self) -> "CameraSource":
+    def __enter__(self) -> CameraSource:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -59,15 +59,17 @@ class OpenCVCamera(CameraSource):
     device actually delivers is checked against them (a calibration is only valid at
     the size it was made at)."""
 
-    def __init__(self, device: int | str = 0, *, width: int = 640, height: int = 480, fps: float = 30.0,
-                 clock=time.monotonic) -> None:
+    def __init__(
+        self, device: int | str = 0, *, width: int = 640, height: int = 480, fps: float = 30.0, clock=time.monotonic
+    ) -> None:
         import cv2
 
         self.device, self._clock = device, clock
         self._cap = cv2.VideoCapture(device)
         if not self._cap.isOpened():
-            raise CameraError(f"cannot open camera {device!r} (cv2.VideoCapture failed; check the index/URL "
-                              f"and permissions)")
+            raise CameraError(
+                f"cannot open camera {device!r} (cv2.VideoCapture failed; check the index/URL and permissions)"
+            )
         self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
         self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         self._cap.set(cv2.CAP_PROP_FPS, fps)

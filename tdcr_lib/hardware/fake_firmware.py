@@ -35,9 +35,16 @@ class FakeFirmware:
 
     version = "fake-1.0"
 
-    def __init__(self, n_channels: int, *, limit_um: int = 100_000, fault: str | None = None,
-                 fault_on: tuple[str, ...] = ("MOVE", "READ"), fault_after: int = 0,
-                 watchdog_s: float | None = None) -> None:
+    def __init__(
+        self,
+        n_channels: int,
+        *,
+        limit_um: int = 100_000,
+        fault: str | None = None,
+        fault_on: tuple[str, ...] = ("MOVE", "READ"),
+        fault_after: int = 0,
+        watchdog_s: float | None = None,
+    ) -> None:
         if fault not in FAULTS:
             raise ValueError(f"fault must be one of {FAULTS}, got {fault!r}")
         self.n_channels, self.limit_um = int(n_channels), int(limit_um)
@@ -147,9 +154,8 @@ class FakeFirmware:
             except OSError:
                 pass
 
-    def __enter__(self) -> "FakeFirmware":
+    def __enter__(self) -> FakeFirmware:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -53,13 +54,15 @@ class MotorMap:
     def __post_init__(self) -> None:
         m = np.asarray(self.matrix, dtype=float)
         if m.ndim != 2 or len(self.offset_um) != m.shape[0] or len(self.limits_um) != m.shape[0]:
-            raise ValueError(f"MotorMap: matrix {m.shape}, offset {len(self.offset_um)} and limits "
-                             f"{len(self.limits_um)} must agree on the channel count")
+            raise ValueError(
+                f"MotorMap: matrix {m.shape}, offset {len(self.offset_um)} and limits "
+                f"{len(self.limits_um)} must agree on the channel count"
+            )
         if not np.isfinite(m).all() or not all(np.isfinite(self.offset_um)) or not all(v > 0 for v in self.limits_um):
             raise ValueError("MotorMap: matrix and offsets must be finite and limits positive")
 
     @classmethod
-    def identity(cls, n_actions: int, limit_um: float = 1e5) -> "MotorMap":
+    def identity(cls, n_actions: int, limit_um: float = 1e5) -> MotorMap:
         eye = tuple(tuple(float(i == j) for j in range(n_actions)) for i in range(n_actions))
         return cls(eye, (0.0,) * n_actions, (float(limit_um),) * n_actions)
 
@@ -86,12 +89,13 @@ class MotorMap:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        path.write_text(json.dumps({"matrix": self.matrix, "offset_um": self.offset_um, "limits_um": self.limits_um},
-                                   indent=1))
+        path.write_text(
+            json.dumps({"matrix": self.matrix, "offset_um": self.offset_um, "limits_um": self.limits_um}, indent=1)
+        )
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "MotorMap":
+    def load(cls, path: str | Path) -> MotorMap:
         try:
             data = json.loads(Path(path).read_text())
             return cls(tuple(map(tuple, data["matrix"])), tuple(data["offset_um"]), tuple(data["limits_um"]))
@@ -110,8 +114,7 @@ class TendonMotorDriver:
 
         if isinstance(port, (str, Path)):
             try:
-                self._ser = serial.serial_for_url(str(port), baudrate=baudrate, timeout=timeout,
-                                                  write_timeout=timeout)
+                self._ser = serial.serial_for_url(str(port), baudrate=baudrate, timeout=timeout, write_timeout=timeout)
             except (serial.SerialException, ValueError) as exc:
                 raise MotorError(f"cannot open serial port {port!r}: {exc}") from exc
             self.port = str(port)
@@ -146,18 +149,24 @@ class TendonMotorDriver:
                 raise
             raise MotorError(f"serial line {self.port} failed during {what}: {exc}") from exc
         if not line:
-            raise MotorTimeoutError(f"no reply from {self.port} to {what} within {self.timeout} s "
-                                    f"(firmware not running, wrong port or baud rate {self.baudrate}?)")
+            raise MotorTimeoutError(
+                f"no reply from {self.port} to {what} within {self.timeout} s "
+                f"(firmware not running, wrong port or baud rate {self.baudrate}?)"
+            )
         if not line.endswith(b"\n"):
-            raise MotorTimeoutError(f"incomplete reply {line[:80]!r} from {self.port} to {what} within {self.timeout} s")
+            raise MotorTimeoutError(
+                f"incomplete reply {line[:80]!r} from {self.port} to {what} within {self.timeout} s"
+            )
         try:
             rword, rseq, rargs = decode(line)
         except ProtocolError as exc:
             raise MotorProtocolError(f"{self.port}, reply to {what}: {exc}") from None
         if rword == "ERR":
             code = int(rargs[0]) if rargs and rargs[0].isdigit() else -1
-            raise MotorError(f"firmware on {self.port} refused {what}: error {code} "
-                             f"({ERROR_CODES.get(code, 'unknown')}) {' '.join(rargs[1:])}".rstrip())
+            raise MotorError(
+                f"firmware on {self.port} refused {what}: error {code} "
+                f"({ERROR_CODES.get(code, 'unknown')}) {' '.join(rargs[1:])}".rstrip()
+            )
         if rseq != seq:
             raise MotorProtocolError(f"{self.port}: reply {rword} {rseq} does not answer {what}")
         if rword != expect:
@@ -234,7 +243,7 @@ class TendonMotorDriver:
         finally:
             self._ser.close()
 
-    def __enter__(self) -> "TendonMotorDriver":
+    def __enter__(self) -> TendonMotorDriver:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -44,8 +44,7 @@ __all__ = ["ProtocolError", "crc16", "encode", "decode", "MAX_LINE", "ERROR_CODE
 MAX_LINE = 256
 COMMANDS = ("PING", "MOVE", "READ", "STOP")
 REPLIES = ("PONG", "ACK", "POS", "ERR")
-ERROR_CODES = {1: "bad checksum", 2: "unknown command", 3: "bad arguments", 4: "target out of range",
-               5: "motor fault"}
+ERROR_CODES = {1: "bad checksum", 2: "unknown command", 3: "bad arguments", 4: "target out of range", 5: "motor fault"}
 
 
 class ProtocolError(RuntimeError):

@@ -44,9 +44,20 @@ log = logging.getLogger("tdcr_lib.hardware.robot")
 class HardwareRobot(Robot):
     """``HardwareRobot(spec, driver, camera, tracker, motor_map=None, dt=0.1)``; batch 1."""
 
-    def __init__(self, spec: RobotSpec, driver: TendonMotorDriver, camera: CameraSource, tracker: ArucoTracker,
-                 *, motor_map: MotorMap | None = None, dt: float = 0.1, settle_s: float = 1.0,
-                 clock=time.monotonic, sleep=time.sleep, obstacles=()) -> None:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        driver: TendonMotorDriver,
+        camera: CameraSource,
+        tracker: ArucoTracker,
+        *,
+        motor_map: MotorMap | None = None,
+        dt: float = 0.1,
+        settle_s: float = 1.0,
+        clock=time.monotonic,
+        sleep=time.sleep,
+        obstacles=(),
+    ) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         self.spec, self.driver, self.camera, self.tracker = spec, driver, camera, tracker
@@ -98,9 +109,13 @@ class HardwareRobot(Robot):
         det = self.tracker.detect(frame)
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
-        return Observation(tip=tip, points=None, actions=self.readback(),
-                           time=self._clock() - (self._t0 if self._t0 is not None else self._clock()),
-                           obstacles=self.obstacles)
+        return Observation(
+            tip=tip,
+            points=None,
+            actions=self.readback(),
+            time=self._clock() - (self._t0 if self._t0 is not None else self._clock()),
+            obstacles=self.obstacles,
+        )
 
     def readback(self) -> torch.Tensor:
         """The actions the motors report having reached (through the motor map's inverse)."""
@@ -170,7 +185,7 @@ class HardwareConfig:
     "center_xy": [x, y], "radius": r, "z_max": h}`` (m, base frame)."""
 
     @classmethod
-    def load(cls, path: str | Path) -> "HardwareConfig":
+    def load(cls, path: str | Path) -> HardwareConfig:
         path = Path(path)
         try:
             data = json.loads(path.read_text())
@@ -196,8 +211,13 @@ class HardwareConfig:
         return cls(**data)
 
 
-def connect(config: str | Path | HardwareConfig, spec: RobotSpec | None = None, *,
-            camera: CameraSource | None = None, driver: TendonMotorDriver | None = None) -> SafetyLayer:
+def connect(
+    config: str | Path | HardwareConfig,
+    spec: RobotSpec | None = None,
+    *,
+    camera: CameraSource | None = None,
+    driver: TendonMotorDriver | None = None,
+) -> SafetyLayer:
     """The lab robot from its config, wrapped in the safety layer. ``camera``/``driver``
     replace the configured ones (a recorded video, a fake firmware)."""
     cfg = config if isinstance(config, HardwareConfig) else HardwareConfig.load(config)
@@ -206,9 +226,15 @@ def connect(config: str | Path | HardwareConfig, spec: RobotSpec | None = None, 
     if cfg.marker_layout not in ("single", "cube"):
         raise ValueError(f"marker_layout must be 'single' or 'cube', got {cfg.marker_layout!r}")
     markers = cube_markers(cfg.cube_side, cfg.marker_id) if cfg.marker_layout == "cube" else None
-    tracker = ArucoTracker(intrinsics, marker_length=cfg.marker_length, marker_id=cfg.marker_id,
-                           dictionary=cfg.dictionary, tip_offset=cfg.tip_offset, markers=markers,
-                           camera_to_base=RigidTransform.load(cfg.camera_to_base))
+    tracker = ArucoTracker(
+        intrinsics,
+        marker_length=cfg.marker_length,
+        marker_id=cfg.marker_id,
+        dictionary=cfg.dictionary,
+        tip_offset=cfg.tip_offset,
+        markers=markers,
+        camera_to_base=RigidTransform.load(cfg.camera_to_base),
+    )
     motor_map = MotorMap.load(cfg.motor_map) if cfg.motor_map else MotorMap.identity(spec.n_actions)
     drv = driver or TendonMotorDriver(cfg.port, motor_map.n_channels, baudrate=cfg.baudrate, timeout=cfg.timeout)
     try:
@@ -216,6 +242,7 @@ def connect(config: str | Path | HardwareConfig, spec: RobotSpec | None = None, 
     except Exception:
         drv.close()
         raise
-    robot = HardwareRobot(spec, drv, cam, tracker, motor_map=motor_map, dt=cfg.dt, settle_s=cfg.settle_s,
-                          obstacles=cfg.obstacles)
+    robot = HardwareRobot(
+        spec, drv, cam, tracker, motor_map=motor_map, dt=cfg.dt, settle_s=cfg.settle_s, obstacles=cfg.obstacles
+    )
     return SafetyLayer(robot, max_step=cfg.max_step, lost_timeout=cfg.lost_timeout)

@@ -51,8 +51,9 @@ class SafetyEvent:
 class SafetyLayer(Robot):
     """``SafetyLayer(robot, max_step=0.2, lost_timeout=1.0)``; see the module doc."""
 
-    def __init__(self, robot: Robot, *, max_step: float = 0.2, lost_timeout: float = 1.0,
-                 reach_margin: float = 1.1) -> None:
+    def __init__(
+        self, robot: Robot, *, max_step: float = 0.2, lost_timeout: float = 1.0, reach_margin: float = 1.1
+    ) -> None:
         if not isinstance(robot, Robot):
             raise TypeError(f"SafetyLayer wraps a Robot, got {type(robot).__name__}")
         if not (0 < max_step <= 2):
@@ -105,8 +106,11 @@ class SafetyLayer(Robot):
         over = a.abs() > self.bounds
         if over.any():
             r, c = (int(v) for v in torch.nonzero(over)[0])
-            self._event("clamp", f"{int(over.sum())} action(s) outside the bounds, e.g. action {c} = "
-                                 f"{a[r, c].item():.6g} m clamped to +-{self.bounds[c].item():.6g} m")
+            self._event(
+                "clamp",
+                f"{int(over.sum())} action(s) outside the bounds, e.g. action {c} = "
+                f"{a[r, c].item():.6g} m clamped to +-{self.bounds[c].item():.6g} m",
+            )
             a = torch.maximum(torch.minimum(a, self.bounds), -self.bounds)
         return a
 
@@ -129,8 +133,11 @@ class SafetyLayer(Robot):
         delta = a - self._last
         if (delta.abs() > step + 1e-15).any():
             c = int(torch.nonzero(delta.abs() > step + 1e-15)[0, 1])
-            self._event("rate_limit", f"action {c} asked to move {delta[:, c].abs().max().item():.6g} m in one "
-                                      f"step, limited to {step[c].item():.6g} m")
+            self._event(
+                "rate_limit",
+                f"action {c} asked to move {delta[:, c].abs().max().item():.6g} m in one "
+                f"step, limited to {step[c].item():.6g} m",
+            )
             a = self._last + torch.maximum(torch.minimum(delta, step), -step)
         self.robot.apply(a)
         self._last = a.clone()
@@ -151,8 +158,10 @@ class SafetyLayer(Robot):
                 self._event("marker_lost", "no tip measurement")
             elif obs.time - self._lost_since > self.lost_timeout:
                 self.stop()
-                raise MarkerLostError(f"tip not measured for {obs.time - self._lost_since:.2f} s (timeout "
-                                      f"{self.lost_timeout:.2f} s); robot stopped")
+                raise MarkerLostError(
+                    f"tip not measured for {obs.time - self._lost_since:.2f} s (timeout "
+                    f"{self.lost_timeout:.2f} s); robot stopped"
+                )
         elif self._lost_since is not None:
             self._event("marker_found", f"tip measured again after {obs.time - self._lost_since:.2f} s")
             self._lost_since = None
