@@ -3,7 +3,10 @@
 Notebooks register themselves by file name: every ``notebooks/NN_*.ipynb`` runs, in the
 order of ``NN``. Each is executed headless with nbclient; a failing cell stops the run
 with a message naming the notebook, the cell and the error. Executed copies (with their
-outputs) are written to ``build/executed/``.
+outputs) are written to ``build/executed/``; a full run (not ``--fast``) also writes them back
+over ``notebooks/NN_*.ipynb`` (:func:`publish_outputs`), so that the committed notebooks show
+the last full run's figures and tables on the web, without the cells' timing metadata or the
+machine's absolute paths.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernel
 
 from .report import assemble_results, figures_dir, repo_root
 
-__all__ = ["ReproduceError", "study_notebooks", "run_notebook", "reproduce"]
+__all__ = ["ReproduceError", "study_notebooks", "run_notebook", "reproduce", "publish_outputs"]
 
 _PATTERN = re.compile(r"^(\d\d)_.+\.ipynb$")
 
@@ -71,6 +74,29 @@ def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None
     return out
 
 
+def publish_outputs(executed: Path, target: Path) -> Path:
+    """Write the executed notebook ``executed`` over ``target`` (its source), keeping
+    ``target``'s metadata (the jupytext pairing) and dropping what churns between runs:
+    each cell's execution timestamps, and the repository's absolute path in text outputs
+    (written relative). Returns ``target``."""
+    nb = nbformat.read(executed, as_version=4)
+    src = nbformat.read(target, as_version=4)
+    if [c.source for c in nb.cells] != [c.source for c in src.cells]:
+        raise ReproduceError(f"{target.name} changed while it ran; not overwriting it with the executed copy")
+    root = str(repo_root())
+    for cell in nb.cells:
+        cell.metadata.pop("execution", None)
+        for out in cell.get("outputs", []):
+            if "text" in out:
+                out["text"] = out["text"].replace(root + os.sep, "").replace(root, ".")
+            for key in ("text/plain", "text/markdown", "text/html"):
+                if key in out.get("data", {}):
+                    out["data"][key] = out["data"][key].replace(root + os.sep, "").replace(root, ".")
+    nb.metadata = src.metadata
+    nbformat.write(nb, target)
+    return target
+
+
 def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> Path:
     """Run every study notebook (or those whose number is in ``only``), then write
     ``results.md``. ``fast`` sets ``TDCR_FAST=1`` for the notebooks' kernels."""
@@ -87,7 +113,9 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
         t0 = time.perf_counter()
         log(f"[{i}/{len(notebooks)}] {path.name} ...")
         sys.stdout.flush()
-        run_notebook(path, log=log)
+        executed = run_notebook(path, log=log)
+        if not fast:  # the committed notebook shows the last full run
+            publish_outputs(executed, path)
         log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
     results = assemble_results(mode)
     if not only:  # the README's animation, from a twin run (about 20 s)

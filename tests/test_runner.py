@@ -62,3 +62,24 @@ def test_demo_animation_is_one_twin_run(tmp_path):
     with Image.open(path) as im:
         assert im.n_frames == 3 and im.size[0] > 2 * im.size[1]
     assert path.stat().st_size < 2e6
+
+
+def test_publish_outputs_keeps_what_a_reader_needs(tmp_path):
+    from tdcr_lib.report import repo_root
+
+    path = tmp_path / "01_pub.ipynb"
+    _notebook(path, ["from tdcr_lib.report import repo_root\nprint(repo_root() / 'figures' / 'x.png')", "6 * 7"])
+    src = nbformat.read(path, as_version=4)
+    src.metadata["jupytext"] = {"formats": "ipynb,py:percent"}
+    nbformat.write(src, path)
+    executed = runner.run_notebook(path, out_dir=tmp_path / "out", log=lambda *a: None)
+    runner.publish_outputs(executed, path)
+    nb = nbformat.read(path, as_version=4)
+    assert nb.metadata["jupytext"] == {"formats": "ipynb,py:percent"}
+    assert nb.cells[0].outputs[0]["text"].strip() == "figures/x.png"
+    assert str(repo_root()) not in path.read_text()
+    assert nb.cells[1].outputs[0]["data"]["text/plain"] == "42"
+    assert all("execution" not in c.metadata for c in nb.cells)
+    _notebook(path, ["1"])  # the source changed under the run: refused
+    with pytest.raises(runner.ReproduceError, match="changed while it ran"):
+        runner.publish_outputs(executed, path)
