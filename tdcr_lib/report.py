@@ -139,15 +139,16 @@ def write_section(name: str, markdown: str) -> Path:
     return path
 
 
-def assemble_results(mode: str | None = None) -> Path:
-    """Concatenate every section, in notebook order, into ``results.md``."""
+def assemble_results(mode: str | None = None, commit: str | None = None) -> Path:
+    """Concatenate every section, in notebook order, into ``results.md``; ``commit`` is the
+    code that made them (default: read now)."""
     out = figures_dir()
     mode = mode or ("fast (TDCR_FAST=1)" if fast_mode() else "full")
     parts = [
         "# tdcr_lib results\n",
         "Every number below is produced by the notebooks in `notebooks/`; regenerate all of "
         "them with `python -m tdcr_lib reproduce` (this file is rewritten at the end).\n",
-        f"Mode: {mode}. Commit: `{git_commit()}`.\n",
+        f"Mode: {mode}. Commit: `{commit or git_commit()}`.\n",
     ]
     for section in sorted((out / "sections").glob("*.md")):
         parts.append(section.read_text())

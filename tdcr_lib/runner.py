@@ -21,7 +21,7 @@ import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 
-from .report import assemble_results, figures_dir, repo_root
+from .report import assemble_results, figures_dir, git_commit, repo_root
 
 __all__ = ["ReproduceError", "study_notebooks", "run_notebook", "reproduce", "publish_outputs"]
 
@@ -109,6 +109,7 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
     mode = "fast (TDCR_FAST=1)" if fast else "full"
     log(f"tdcr_lib reproduce: {len(notebooks)} notebook(s), {mode} mode, figures -> {figures_dir()}")
     start = time.perf_counter()
+    commit = git_commit()  # the code that runs (publishing the notebooks' outputs changes the tree)
     for i, path in enumerate(notebooks, start=1):
         t0 = time.perf_counter()
         log(f"[{i}/{len(notebooks)}] {path.name} ...")
@@ -117,7 +118,7 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
         if not fast:  # the committed notebook shows the last full run
             publish_outputs(executed, path)
         log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
-    results = assemble_results(mode)
+    results = assemble_results(mode, commit)
     if not only:  # the README's animation, from a twin run (about 20 s)
         from .animation import demo_animation
 
