@@ -131,24 +131,27 @@ def markdown_table(header: list[str], rows: list[list], digits: int = 3) -> str:
 
 
 def write_section(name: str, markdown: str) -> Path:
-    """Store one notebook's part of ``results.md`` as ``sections/<name>.md``."""
+    """Store one notebook's part of ``results.md`` as ``sections/<name>.md``, ending with
+    the commit and mode that made it (a section is rewritten only when its notebook runs)."""
     folder = figures_dir() / "sections"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.md"
-    path.write_text(markdown.rstrip() + "\n")
+    mode = "fast (TDCR_FAST=1)" if fast_mode() else "full"
+    path.write_text(markdown.rstrip() + f"\n\n_Made at commit `{git_commit()}`, {mode} mode._\n")
     return path
 
 
 def assemble_results(mode: str | None = None, commit: str | None = None) -> Path:
     """Concatenate every section, in notebook order, into ``results.md``; ``commit`` is the
-    code that made them (default: read now)."""
+    commit it is assembled at (default: read now); each section names the commit that made it."""
     out = figures_dir()
     mode = mode or ("fast (TDCR_FAST=1)" if fast_mode() else "full")
     parts = [
         "# tdcr_lib results\n",
         "Every number below is produced by the notebooks in `notebooks/`; regenerate all of "
         "them with `python -m tdcr_lib reproduce` (this file is rewritten at the end).\n",
-        f"Mode: {mode}. Commit: `{commit or git_commit()}`.\n",
+        f"Mode: {mode}. Assembled at commit `{commit or git_commit()}`; each section names the commit that "
+        "made it (sections made before sections recorded it name none).\n",
     ]
     for section in sorted((out / "sections").glob("*.md")):
         parts.append(section.read_text())

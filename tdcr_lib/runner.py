@@ -110,14 +110,22 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
     log(f"tdcr_lib reproduce: {len(notebooks)} notebook(s), {mode} mode, figures -> {figures_dir()}")
     start = time.perf_counter()
     commit = git_commit()  # the code that runs (publishing the notebooks' outputs changes the tree)
-    for i, path in enumerate(notebooks, start=1):
-        t0 = time.perf_counter()
-        log(f"[{i}/{len(notebooks)}] {path.name} ...")
-        sys.stdout.flush()
-        executed = run_notebook(path, log=log)
-        if not fast:  # the committed notebook shows the last full run
-            publish_outputs(executed, path)
-        log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
+    told = os.environ.get("TDCR_GIT_COMMIT")
+    os.environ["TDCR_GIT_COMMIT"] = commit  # the kernels record it in their sections and checkpoints
+    try:
+        for i, path in enumerate(notebooks, start=1):
+            t0 = time.perf_counter()
+            log(f"[{i}/{len(notebooks)}] {path.name} ...")
+            sys.stdout.flush()
+            executed = run_notebook(path, log=log)
+            if not fast:  # the committed notebook shows the last full run
+                publish_outputs(executed, path)
+            log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
+    finally:
+        if told is None:
+            os.environ.pop("TDCR_GIT_COMMIT", None)
+        else:
+            os.environ["TDCR_GIT_COMMIT"] = told
     results = assemble_results(mode, commit)
     if not only:  # the README's animation, from a twin run (about 20 s)
         from .animation import demo_animation
