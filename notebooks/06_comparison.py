@@ -65,6 +65,8 @@ TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
 UNSEEN = ("triangle",) if FAST else tuple(tr.UNSEEN)
 PAPER_TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
 LAB_PERIOD = 10.0  # s, notebook 03's headline lab speed
+HARD_PERIOD = 5.0  # s, the hard lab setting: the fastest period of notebook 03's speed sweep ...
+HARD_LOSS = 0.3  # ... with 30 % of the camera frames lost (notebook 03's dropout test)
 N_POINTS = 200  # paper regime: samples per period, as notebook 03
 SEED = 0
 FIG = figures_dir()
@@ -245,6 +247,14 @@ display(Markdown(quad_md))
 # strongest classical baseline, gain tuned here on the helix) and the **shipped lab policy** (3000
 # iterations). Every controller meets the same start states and noise seeds; the tables give the mean RMSE
 # over axes (mm), mean ± std over the policies' seeds.
+#
+# Two lab settings. At notebook 03's headline **10 s period** the camera's feedback corrects most of any
+# model's error (each policy estimates the measured tip's offset from its model's prediction), so policies
+# trained through very different models track within a few hundredths of a millimetre of each other:
+# that setting says little about the models. The **hard setting** gives the feedback less to work with:
+# the **5 s period** (tip speeds up to 63 mm/s, the fastest of notebook 03's sweep) and **30 % of the
+# camera frames lost**, so that the policy must predict with its model between measurements. It is the
+# setting this notebook compares the models on.
 
 
 # %%
@@ -262,6 +272,14 @@ regimes = {
             **{n: tr.UNSEEN[n](int(round(LAB_PERIOD / 0.1))) for n in UNSEEN},
         },
         tr.helix(int(round(LAB_PERIOD / 0.1))),
+    ),
+    "lab_hard": (
+        Regime.lab(frame_loss=HARD_LOSS),
+        {
+            **study.trajectories_at(HARD_PERIOD, 0.1, TRAJ),
+            **{n: tr.UNSEEN[n](int(round(HARD_PERIOD / 0.1))) for n in UNSEEN},
+        },
+        tr.helix(int(round(HARD_PERIOD / 0.1))),
     ),
     "paper": (Regime.paper(), {n: tr.TRAJECTORIES[n](N_POINTS) for n in PAPER_TRAJ}, tr.helix(N_POINTS)),
 }
@@ -309,45 +327,55 @@ OL = {m: f"open-loop J+ ({M[m]})" for m in MODELS}
 paper_map = {CL[m]: cmp.PAPER_SQUARE[m] for m in MODELS} | {OL["node"]: cmp.PAPER_SQUARE["open_loop"]}
 names = {**study.TRAJECTORY_NAMES, "triangle": "Triangle (unseen)", "lissajous": "Lissajous (unseen)"}
 lab_table = cmp.seed_table(track_rows["lab"], TRAJ + UNSEEN, paper=paper_map, names=names)
+hard_table = cmp.seed_table(track_rows["lab_hard"], TRAJ + UNSEEN, paper=paper_map, names=names)
 paper_table = cmp.seed_table(track_rows["paper"], PAPER_TRAJ, paper=paper_map, names=names)
 display(
     Markdown(
         f"**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz, truth robot, {N_RUNS} runs; mean RMSE over axes, mm)\n\n"
         + lab_table
+        + f"\n**Lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost)\n\n"
+        + hard_table
         + f"\n**Paper regime** ({N_POINTS} points per period)\n\n"
         + paper_table
     )
 )
 
 # %%
-sq = [r for r in track_rows["lab"] if r["trajectory"] == "square"]
 ours = [CL[m] for m in ("node", "plain", "rnn", "mlp")] + [OL["node"]]
-ours_v = [cmp.seed_means(sq, c, ["square"]) for c in ours]
 paper_v = [cmp.PAPER_SQUARE[k] for k in cmp.PAPER_ORDER]
-fig, ax = plt.subplots(figsize=(7.6, 3.4))
+fig, ax = plt.subplots(figsize=(8.4, 3.6))
 xs = np.arange(len(ours))
+for j, (setting, label) in enumerate(
+    (
+        ("lab", f"ours, lab regime, {LAB_PERIOD:.0f} s"),
+        ("lab_hard", f"ours, lab, {HARD_PERIOD:.0f} s, {HARD_LOSS:.0%} lost"),
+    )
+):
+    sq = [r for r in track_rows[setting] if r["trajectory"] == "square"]
+    v = [cmp.seed_means(sq, c, ["square"]) for c in ours]
+    ax.bar(
+        xs - 0.27 + 0.27 * j,
+        [x.mean() for x in v],
+        0.27,
+        yerr=[x.std() for x in v],
+        capsize=3,
+        color=f"C{j}",
+        label=f"{label} (mean ± std over {len(SEEDS)} seeds)",
+    )
 ax.bar(
-    xs - 0.2,
-    [v.mean() for v in ours_v],
-    0.4,
-    yerr=[v.std() for v in ours_v],
-    capsize=4,
-    color="C0",
-    label=f"ours, lab regime (mean ± std over {len(SEEDS)} seeds)",
-)
-ax.bar(
-    xs + 0.2,
+    xs + 0.27,
     [p[0] for p in paper_v],
-    0.4,
+    0.27,
     yerr=[p[1] for p in paper_v],
-    capsize=4,
+    capsize=3,
     color="0.7",
     hatch="//",
     label="paper §V (its robot; ± its std over one run)",
 )
-for c in (study.COMPENSATED, "Control-NODE (lab), shipped"):
+sq = [r for r in track_rows["lab_hard"] if r["trajectory"] == "square"]
+for c, col in ((study.COMPENSATED, "C3"), ("Control-NODE (lab), shipped", "C2")):
     v = cmp.seed_means(sq, c, ["square"])[0]
-    ax.axhline(v, ls="--", lw=1, color="C3" if c == study.COMPENSATED else "C2", label=f"{c}: {v:.2f} mm")
+    ax.axhline(v, ls="--", lw=1, color=col, label=f"{c} (hard setting): {v:.2f} mm")
 ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in cmp.PAPER_ORDER], rotation=12, fontsize=8)
 ax.set_ylabel("square, mean RMSE (mm)")
 ax.legend(fontsize=7)
@@ -363,23 +391,28 @@ plt.show()
 
 
 # %%
-def lab_mean(c, traj=TRAJ):
-    return cmp.seed_means(track_rows["lab"], c, traj)
+SETTINGS = {"lab_hard": f"lab, {HARD_PERIOD:.0f} s, {HARD_LOSS:.0%} frames lost", "lab": f"lab, {LAB_PERIOD:.0f} s"}
 
 
-order = sorted(cmp.PAPER_ORDER, key=lambda k: lab_mean(CL[k] if k in CL else OL["node"], ["square"]).mean())
-pairs = list(zip(cmp.PAPER_ORDER[:-1], cmp.PAPER_ORDER[1:]))
-val = lambda k: lab_mean(CL[k] if k in CL else OL["node"], ["square"]).mean()  # noqa: E731
-lines = [
-    f"* {cmp.PAPER_ROW[a]} < {cmp.PAPER_ROW[b]}: **{'holds' if val(a) < val(b) else 'does not hold'}** here "
-    f"({val(a):.3f} vs {val(b):.3f} mm on the square, lab regime)"
-    for a, b in pairs
-]
+def mean_rmse(setting, c, traj=TRAJ):
+    """Per seed, ``c``'s mean RMSE over ``traj`` in ``setting``."""
+    return cmp.seed_means(track_rows[setting], c, traj)
+
+
+def ordering(setting):
+    val = {k: mean_rmse(setting, CL[k] if k in CL else OL["node"], ["square"]).mean() for k in cmp.PAPER_ORDER}
+    lines = [
+        f"* {cmp.PAPER_ROW[a]} < {cmp.PAPER_ROW[b]}: **{'holds' if val[a] < val[b] else 'does not hold'}** "
+        f"({val[a]:.3f} vs {val[b]:.3f} mm)"
+        for a, b in zip(cmp.PAPER_ORDER[:-1], cmp.PAPER_ORDER[1:])
+    ]
+    ours = " < ".join(cmp.PAPER_ROW[k] for k in sorted(val, key=val.get))
+    return f"**{SETTINGS[setting]}, the square**: ours {ours}\n\n" + "\n".join(lines)
+
+
 order_md = (
-    "**The paper's ordering on the square** (closed loop < neural ODE < RNN < end-to-end < open loop); ours: "
-    + " < ".join(cmp.PAPER_ROW[k] for k in order)
-    + "\n\n"
-    + "\n".join(lines)
+    "**The paper's ordering** (closed loop < neural ODE < RNN < end-to-end < open loop; the closed loops are the "
+    "policies through each model, the open loop J+ on the Shape-NODE)\n\n" + "\n\n".join(ordering(s) for s in SETTINGS)
 )
 display(Markdown(order_md))
 
@@ -391,7 +424,7 @@ def target(name, value, ok):
 
 
 for k in (3, 4):
-    best = min(MODELS, key=lambda m: s_sum[(m, k, "test")][0])
+    best = min(MODELS, key=lambda m, k=k: s_sum[(m, k, "test")][0])
     target(
         f"in distribution, {k} segments: the Shape-NODE is the most accurate shape model (mean over seeds)",
         ", ".join(f"{M[m]} {s_sum[(m, k, 'test')][0]:.3f}" for m in MODELS) + " mm",
@@ -406,30 +439,33 @@ for label, num, den in (("(a) outer ring", "outer", "inner"), ("(b) 20 g payload
         + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less"),
         least == "node",
     )
-cl = {m: lab_mean(CL[m]).mean() for m in MODELS}
-target(
-    "closed loop through the Shape-NODE is the best model variant, lab regime (mean over the 4 trajectories and seeds)",
-    ", ".join(f"{M[m]} {v:.3f}" for m, v in cl.items()) + " mm",
-    min(cl, key=cl.get) == "node",
-)
-best_ol = min(lab_mean(OL[m]).mean() for m in MODELS)
-target(
-    "every closed-loop variant beats open-loop J+ (its best model), lab regime",
-    f"worst closed loop {max(cl.values()):.3f} vs best open loop {best_ol:.3f} mm",
-    max(cl.values()) < best_ol,
-)
-unseen = {m: lab_mean(CL[m], UNSEEN).mean() for m in MODELS}
-target(
-    "(c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
-    ", ".join(f"{M[m]} {v:.3f}" for m, v in unseen.items()) + " mm",
-    min(unseen, key=unseen.get) == "node",
-)
-comp = lab_mean(study.COMPENSATED).mean()
-target(
-    "the policy through the Shape-NODE (study budget) against the compensated Jacobian, lab regime",
-    f"{cl['node']:.3f} vs {comp:.3f} mm",
-    cl["node"] <= comp,
-)
+cl, best_ol = {}, {}
+for setting, label in SETTINGS.items():
+    cl[setting] = {m: mean_rmse(setting, CL[m]).mean() for m in MODELS}
+    c = cl[setting]
+    target(
+        f"{label}: the policy through the Shape-NODE is the best model variant (mean over the trajectories and seeds)",
+        ", ".join(f"{M[m]} {v:.3f}" for m, v in c.items()) + " mm",
+        min(c, key=c.get) == "node",
+    )
+    best_ol[setting] = min(mean_rmse(setting, OL[m]).mean() for m in MODELS)
+    target(
+        f"{label}: every closed-loop variant beats open-loop J+ (on its best model)",
+        f"worst closed loop {max(c.values()):.3f} vs best open loop {best_ol[setting]:.3f} mm",
+        max(c.values()) < best_ol[setting],
+    )
+    unseen = {m: mean_rmse(setting, CL[m], UNSEEN).mean() for m in MODELS}
+    target(
+        f"{label}, (c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
+        ", ".join(f"{M[m]} {v:.3f}" for m, v in unseen.items()) + " mm",
+        min(unseen, key=unseen.get) == "node",
+    )
+    comp = mean_rmse(setting, study.COMPENSATED).mean()
+    target(
+        f"{label}: the policy through the Shape-NODE (study budget) beats the compensated Jacobian",
+        f"{c['node']:.3f} vs {comp:.3f} mm",
+        c["node"] < comp,
+    )
 bench = repo_root() / "figures" / "benchmarks.json"
 runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
 if runs:
@@ -491,6 +527,10 @@ the full-box models trained at 0 g):
 policies trained {STUDY_POLICY_ITERATIONS} iterations through each model):
 
 {lab_table}
+**Tracking, lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the camera frames lost; the setting that tells the
+models apart):
+
+{hard_table}
 **Tracking, paper regime** ({N_POINTS} points per period):
 
 {paper_table}
