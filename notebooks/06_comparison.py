@@ -192,7 +192,7 @@ plt.show()
 
 # %%
 display(Markdown("**Point RMSE (mm) out of distribution** (mean ± std over seeds; growth per seed)\n\n" + ood_table))
-ratio = lambda m, k, num, den: cmp._ratio(shape_rows, m, k, num, den)  # noqa: E731
+ratio = lambda m, k, num, den: cmp.growth(shape_rows, m, k, num, den)  # noqa: E731
 fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.2))
 xs = np.arange(len(MODELS))
 for ax, (title, vals) in zip(
@@ -432,11 +432,14 @@ for k in (3, 4):
     )
 for label, num, den in (("(a) outer ring", "outer", "inner"), ("(b) 20 g payload", "payload_20g", "payload_0g")):
     g = {m: ratio(m, 3, num, den)[0] for m in MODELS}
+    d = {m: cmp.growth(shape_rows, m, 3, num, den, diff=True)[0] for m in MODELS}
     least = min(g, key=g.get)
     target(
         f"out of distribution {label}: the Shape-NODE's error grows the least (3 seg, ratio)",
         ", ".join(f"{M[m]} {v:.2f}x" for m, v in g.items())
-        + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less"),
+        + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less")
+        + "; in mm: "
+        + ", ".join(f"{M[m]} +{v:.2f}" for m, v in d.items()),
         least == "node",
     )
 cl, best_ol = {}, {}
@@ -546,4 +549,17 @@ Figures: `fig_comparison_training.png`, `fig_comparison_shapes.png`, `fig_compar
 Regenerate with `python -m tdcr_lib reproduce --only 06` (retrain: `python -m tdcr_lib sweep`).
 """
 write_section("06_comparison", section)
+# the tables the README copies (python -m tdcr_lib readme)
+(FIG / "table_comparison_shapes.md").write_text(
+    f"# Comparison study: shape models (notebook 06)\n\nPoint RMSE (mm), mean ± std over 3 seeds, "
+    f"{STUDY_SHAPE_ITERATIONS} iterations each; the last columns are seed 0 at 10k iterations.\n\n{id_table}\n"
+    f"Out of distribution:\n\n{ood_table}"
+)
+(FIG / "table_comparison_tracking.md").write_text(
+    f"# Comparison study: policies through each model (notebook 06)\n\nMean RMSE over axes (mm), mean ± std over "
+    f"{len(SEEDS)} policy seeds, {N_RUNS} runs each, truth robot; worst max error over seeds and trajectories.\n\n"
+    f"**Lab regime, hard: {HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost**\n\n{hard_table}\n"
+    f"**Lab regime, {LAB_PERIOD:.0f} s period**\n\n{lab_table}\n**Paper regime, {N_POINTS} points per period**\n\n"
+    f"{paper_table}"
+)
 print("wrote the results section")

@@ -1,4 +1,4 @@
-"""Command line: ``python -m tdcr_lib {reproduce,data,train,sweep,bench,demo,results}``."""
+"""Command line: ``python -m tdcr_lib {reproduce,data,train,sweep,bench,demo,readme,results}``."""
 
 from __future__ import annotations
 
@@ -105,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
 
     demo = sub.add_parser("demo", help="make the README's animation (figures/demo.gif) from a twin run")
     demo.add_argument("--out", type=Path, default=None, help="GIF path (default figures/demo.gif)")
+
+    rd = sub.add_parser("readme", help="rewrite the README's tables generated from figures/")
+    rd.add_argument("--check", action="store_true", help="only report the blocks that differ (exit 1 if any)")
 
     sub.add_parser("results", help="re-assemble results.md from the notebooks' sections")
 
@@ -255,6 +258,12 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(report.summary())
         return 0 if report.ok else 1
+    if args.command == "readme":
+        from .readme import sync_readme
+
+        stale = sync_readme(check=args.check)
+        print(("differ from their files: " if args.check else "rewrote: ") + (", ".join(stale) or "none"))
+        return 1 if (args.check and stale) else 0
     if args.command == "demo":
         from .animation import demo_animation
         from .report import figures_dir

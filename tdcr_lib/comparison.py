@@ -274,11 +274,15 @@ def _pm(v: tuple[float, float, int] | None, digits: int = 3) -> str:
     return "—" if v is None else f"{v[0]:.{digits}f} ± {v[1]:.{digits}f}"
 
 
-def _ratio(rows, model, k, num, den) -> tuple[float, float, int] | None:
-    """Mean +- std over seeds of the per-seed ratio ``num / den``."""
+def _ratio(rows, model, k, num, den, *, diff: bool = False) -> tuple[float, float, int] | None:
+    """Mean +- std over seeds of the per-seed ratio ``num / den`` (``diff``: the difference, mm)."""
     by = {(r["seed"], r["setting"]): r["rmse_mm"] for r in rows if r["model"] == model and r["segments"] == k}
-    vals = [by[(s, num)] / by[(s, den)] for s in {s for s, _ in by} if (s, num) in by and (s, den) in by]
+    seeds = sorted({s for s, _ in by if (s, num) in by and (s, den) in by})
+    vals = [by[(s, num)] - by[(s, den)] if diff else by[(s, num)] / by[(s, den)] for s in seeds]
     return (float(np.mean(vals)), float(np.std(vals)), len(vals)) if vals else None
+
+
+growth = _ratio
 
 
 def shape_tables(rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], float] | None = None) -> tuple[str, str]:
@@ -300,7 +304,14 @@ def shape_tables(rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], f
             cells += [f"{shipped[(m, k)]:.3f}" if (m, k) in shipped else "—" for k in segs]
         lines.append(f"| {MODEL_NAMES[m]} | " + " | ".join(cells) + " |")
     id_table = "\n".join(lines) + "\n"
-    head = ["shape model", "inner (trained region)", "outer ring", "growth outer / inner", "full-box model, outer ring"]
+    head = [
+        "shape model",
+        "inner (trained region)",
+        "outer ring",
+        "growth outer / inner",
+        "growth outer − inner",
+        "full-box model, outer ring",
+    ]
     for k in segs:
         head += [f"{k} seg 0 g", f"{k} seg 20 g", f"{k} seg growth 20 g / 0 g"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -309,6 +320,7 @@ def shape_tables(rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], f
             _pm(s.get((m, 3, "inner"))),
             _pm(s.get((m, 3, "outer"))),
             _pm(_ratio(rows, m, 3, "outer", "inner"), 2),
+            _pm(_ratio(rows, m, 3, "outer", "inner", diff=True)),
             _pm(s.get((m, 3, "outer_full"))),
         ]
         for k in segs:

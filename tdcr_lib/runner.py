@@ -127,6 +127,10 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
         else:
             os.environ["TDCR_GIT_COMMIT"] = told
     results = assemble_results(mode, commit)
+    if not fast:  # the README's tables that are copies of figures/
+        from .readme import sync_readme
+
+        log(f"README blocks rewritten: {', '.join(sync_readme()) or 'none (up to date)'}")
     if not only:  # the README's animation, from a twin run (about 20 s)
         from .animation import demo_animation
 

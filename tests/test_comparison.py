@@ -70,13 +70,15 @@ def test_summaries_and_tables():
         ]
     )
     assert "| Shape-NODE | **2.000 ± 1.000** |" in id_table  # a tie goes to the first row
-    assert cmp._ratio(
+    assert cmp.growth(
         _rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 6.0}],
         "mlp",
         3,
         "outer",
         "test",
     ) == (3.0, 0.0, 1)
+    extra = [{"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 6.0}]
+    assert cmp.growth(_rows() + extra, "mlp", 3, "outer", "test", diff=True) == (4.0, 0.0, 1)
     track = [
         {"seed": s, "controller": c, "trajectory": "square", "rmse_mm": v, "max_error_mm": 2 * v}
         for s, c, v in ((0, "a", 1.0), (1, "a", 2.0), (0, "b", 0.5), (-1, "ref", 0.7))
