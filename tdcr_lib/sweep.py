@@ -501,6 +501,7 @@ def run_sweep(
                 report.skipped.remove(job.name)
                 log(f"to train: {job.name} (a job it needs is retrained)")
                 grew = True
+    pending = {j.name: pending[j.name] for j in jobs if j.name in pending}  # in the jobs' order
     ready_blob = lambda name: (models / f"{name}.pt").read_bytes()  # noqa: E731
     t0 = time.perf_counter()
     bar = tqdm(total=len(pending), desc=f"sweep ({backend})", disable=not progress)

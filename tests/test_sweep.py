@@ -114,8 +114,9 @@ def test_a_policy_is_retrained_after_its_shape_model(tmp_path):
     assert first.done == [SHAPE.name, POLICY.name]
     changed = Job(SHAPE.name, "shape", {**SHAPE.params, "seed": 1})
     assert job_is_done(changed, tmp_path / "models", fast=True) == (False, "trained with another config")
-    again = run_sweep([changed, POLICY], **kw)
-    assert again.done == [SHAPE.name, POLICY.name] and not again.skipped
+    other = Job("study/shape_node_mlp_4seg", "shape", {**SHAPE.params, "segments": 4})
+    again = run_sweep([changed, POLICY, other], **kw)
+    assert again.done == [SHAPE.name, POLICY.name, other.name] and not again.skipped  # the policy in its place
     assert job_is_done(POLICY, tmp_path / "models", fast=True) == (True, "done")
     rec = load_checkpoint(tmp_path / "models" / f"{POLICY.name}.pt")
     assert rec["shape_model_sha256"] == load_checkpoint(tmp_path / "models" / f"{SHAPE.name}.pt")["weights_sha256"]
