@@ -57,6 +57,7 @@ from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, w
 from tdcr_lib.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
 
 FAST = fast_mode()
+torch.set_num_threads(1)  # batch-1 control loops gain nothing from threads, and lose a lot on a busy machine
 SEEDS = (0,) if FAST else (0, 1, 2)  # training seeds of the policies run here (shape tables: all 3)
 N_RUNS = 1 if FAST else 5  # tracking runs per trajectory (random starts, noise seeds)
 N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the classical baseline

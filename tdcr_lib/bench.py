@@ -356,18 +356,21 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
 
 
 def bench_sweep(fast: bool) -> list[tuple]:
-    """The sweep's parallel speed-up on this machine: four Shape-NODE trainings (3 segments,
-    seeds 0-3, the study's dataset and batch) run one after another in one process (torch's
-    default threads), then through Ray two at a time with one thread each. Issue target:
-    Ray at most 0.8x the sequential wall time. Needs Ray and an otherwise idle machine."""
+    """The sweep's parallel speed-up on this machine, on the study's two kinds of job: four
+    Shape-NODE trainings (3 segments, seeds 0-3, the study's dataset and batch) and four lab
+    policy trainings through the shipped Shape-NODE (seeds 0-3), run one after another in one
+    process (torch's default threads), then through Ray two at a time with one thread each.
+    Issue target: Ray at most 0.8x the sequential wall time. Needs Ray and an idle machine."""
+    import shutil
     import tempfile
 
+    from .report import repo_root
     from .sweep import Job, ray_available, run_sweep
 
     if not ray_available():
         return [('sweep: Ray not installed (pip install -e ".[cluster]")', float("nan"), "-", "-", "-")]
-    its = 40 if fast else 400
-    jobs = [
+    its, pits = (40, 4) if fast else (400, 40)
+    shape = [
         Job(
             f"bench/shape_node_seed{s}_3seg",
             "shape",
@@ -382,25 +385,44 @@ def bench_sweep(fast: bool) -> list[tuple]:
         )
         for s in range(4)
     ]
+    policy = [
+        Job(
+            f"bench/control_node_lab_seed{s}_3seg",
+            "policy",
+            {"segments": 3, "seed": s, "iterations": pits},
+            ("shape_node_3seg",),
+        )
+        for s in range(4)
+    ]
     quiet = lambda s: None  # noqa: E731
     rows, walls = [], {}
     for backend in ("sequential", "ray"):
         with tempfile.TemporaryDirectory() as tmp:
+            shutil.copy(repo_root() / "data" / "models" / "shape_node_3seg.pt", tmp)  # the policies' model
             t0 = time.perf_counter()
             report = run_sweep(
-                jobs, models=tmp, backend=backend, parallel=2, threads=1, fast=False, progress=False, log=quiet
+                shape + policy,
+                models=tmp,
+                backend=backend,
+                parallel=2,
+                threads=1,
+                fast=False,
+                progress=False,
+                log=quiet,
             )
             walls[backend] = time.perf_counter() - t0
             if not report.ok:
                 raise RuntimeError(f"sweep benchmark failed: {report.summary()}")
+            job_s = {k: sum(v for n, v in report.seconds.items() if k in n) for k in ("shape_node", "control")}
+        how = (
+            "2 at a time, 1 thread each, Ray start included"
+            if backend == "ray"
+            else f"one after another, {torch.get_num_threads()} torch threads"
+        )
         rows.append(
             (
-                f"sweep: 4 Shape-NODE trainings x {its} iterations, {backend}"
-                + (
-                    " (2 at a time, 1 thread each, Ray start included)"
-                    if backend == "ray"
-                    else f" (one after another, {torch.get_num_threads()} torch threads)"
-                ),
+                f"sweep: 4 Shape-NODE trainings x {its} iterations + 4 lab policies x {pits}, {backend} ({how}); "
+                f"job time {job_s['shape_node']:.0f} s shape, {job_s['control']:.0f} s policy",
                 walls[backend],
                 "s",
                 "-",
