@@ -550,6 +550,11 @@ Figures: `fig_comparison_training.png`, `fig_comparison_shapes.png`, `fig_compar
 Regenerate with `python -m tdcr_lib reproduce --only 06` (retrain: `python -m tdcr_lib sweep`).
 """
 write_section("06_comparison", section)
+# assertions on what holds for the shipped models (the targets table reports every target, met or not)
+for k in (3, 4):
+    assert min(MODELS, key=lambda m, k=k: s_sum[(m, k, "test")][0]) == "node", f"{k} seg: the Shape-NODE is not best"
+for setting in SETTINGS:
+    assert max(cl[setting].values()) < best_ol[setting], f"{setting}: a closed loop lost to open-loop J+"
 # the tables the README copies (python -m tdcr_lib readme)
 (FIG / "table_comparison_shapes.md").write_text(
     f"# Comparison study: shape models (notebook 06)\n\nPoint RMSE (mm), mean ± std over 3 seeds, "
