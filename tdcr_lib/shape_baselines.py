@@ -38,8 +38,8 @@ from torch import nn
 
 from .prior import sample_arc_lengths, segment_curvatures
 from .shape import Shape
-from .shape_node import NetworkConfig
-from .spec import RobotSpec, check_actions
+from .shape_node import NetworkConfig, prepare_actions
+from .spec import RobotSpec
 
 __all__ = [
     "ShapeMLP",
@@ -91,17 +91,6 @@ class ShapeRNNConfig(ShapeMLPConfig):
     hidden: tuple[int, ...] = (192,)
     """GRU width per layer (one entry per stacked layer). One layer of 192 holds about
     120k weights, more than the Shape-NODE's network (75k)."""
-
-
-def _prepare(actions: torch.Tensor, spec: RobotSpec, param: torch.Tensor) -> torch.Tensor:
-    if not isinstance(actions, torch.Tensor):
-        raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
-    if not actions.is_floating_point():
-        raise TypeError(f"actions must be floating point, got {actions.dtype}")
-    if actions.device != param.device:
-        raise ValueError(f"actions are on {actions.device} but the model is on {param.device}")
-    check_actions(actions, spec)
-    return actions.to(param.dtype)
 
 
 def _chord_frame(points: torch.Tensor, mount: torch.Tensor) -> torch.Tensor:
@@ -184,7 +173,7 @@ class ShapeMLP(_Baseline):
         )
 
     def forward(self, actions: torch.Tensor) -> Shape:
-        q = _prepare(actions, self.spec, self.layers[0].weight)
+        q = prepare_actions(actions, self.spec, self.dtype, self.device)
         x = q * self.action_scale
         for layer in self.layers[:-1]:
             x = nn.functional.leaky_relu(layer(x), self.config.negative_slope)
@@ -216,7 +205,7 @@ class ShapeRNN(_Baseline):
         self.step_len = float((spec.l0 + spec.extension_bound) / (k - 1))
 
     def forward(self, actions: torch.Tensor) -> Shape:
-        q = _prepare(actions, self.spec, self.head.weight)
+        q = prepare_actions(actions, self.spec, self.dtype, self.device)
         bsz, steps = q.shape[0], self.step_code.shape[0]
         x = torch.cat(
             (

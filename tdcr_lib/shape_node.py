@@ -125,6 +125,20 @@ class ShapeNODEConfig(NetworkConfig):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
 
+def prepare_actions(actions: torch.Tensor, spec: RobotSpec, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``actions`` checked for a shape model of ``spec`` on ``device`` (a floating-point tensor
+    there, of shape ``(B, 3n)``, finite and within bounds) and cast to ``dtype``; every shape
+    model's input check."""
+    if not isinstance(actions, torch.Tensor):
+        raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+    if not actions.is_floating_point():
+        raise TypeError(f"actions must be floating point, got {actions.dtype}")
+    if actions.device != device:
+        raise ValueError(f"actions are on {actions.device} but the model is on {device}")
+    check_actions(actions, spec)
+    return actions.to(dtype)
+
+
 class ShapeNODE(nn.Module):
     """Shape-NODE for the robot ``spec``: ``model(actions (B, 3n)) -> Shape`` (m).
 
@@ -202,14 +216,7 @@ class ShapeNODE(nn.Module):
         )
 
     def _prepare(self, actions: torch.Tensor) -> torch.Tensor:
-        if not isinstance(actions, torch.Tensor):
-            raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
-        if not actions.is_floating_point():
-            raise TypeError(f"actions must be floating point, got {actions.dtype}")
-        if actions.device != self.device:
-            raise ValueError(f"actions are on {actions.device} but the model is on {self.device}")
-        check_actions(actions, self.spec)
-        return actions.to(self.dtype)
+        return prepare_actions(actions, self.spec, self.dtype, self.device)
 
     # ------------------------------------------------------------------ forward
     def forward(self, actions: torch.Tensor) -> Shape:
