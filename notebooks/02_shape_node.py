@@ -55,9 +55,9 @@ from tdcr_lib import (
     shape_errors,
     train_shape_node,
 )
+from tdcr_lib.learning.shape_node import SOLVERS
+from tdcr_lib.learning.shape_training import predict, study_dataset
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
-from tdcr_lib.shape_node import SOLVERS
-from tdcr_lib.shape_training import predict, study_dataset
 
 FAST = fast_mode()
 DEMO_SEGMENTS = 3  # robot of the training demonstration

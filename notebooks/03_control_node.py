@@ -55,12 +55,12 @@ from IPython.display import Markdown, display
 import tdcr_lib
 from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import trajectories as tr
-from tdcr_lib.checkpoint import pretrained_path
-from tdcr_lib.control_lab import ABLATIONS, LabTrainConfig, train_lab_control_node
-from tdcr_lib.control_node import ControlTrainConfig, train_control_node
-from tdcr_lib.controllers import identify_servo_lag
+from tdcr_lib.control.control_lab import ABLATIONS, LabTrainConfig, train_lab_control_node
+from tdcr_lib.control.control_node import ControlTrainConfig, train_control_node
+from tdcr_lib.control.controllers import identify_servo_lag
+from tdcr_lib.learning.checkpoint import pretrained_path
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
-from tdcr_lib.robot import SimRobot
+from tdcr_lib.robots.robot import SimRobot
 
 FAST = fast_mode()
 ITERATIONS = 200 if FAST else 10_000  # policy training here (paper: 10k; about 25 min on 2 CPU cores)
@@ -375,7 +375,7 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # The paper's policy sees one target and is trained through a plant that moves instantly. A learned policy's
 # real edge over a one-step Jacobian law is that it can *plan*: see the coming targets, know that its motors
 # lag and its camera is late, and act ahead of time. The lab Control-NODE (`ControlNODEConfig(variant="lab")`,
-# `tdcr_lib.control_lab`) is the same augmented neural ODE in time (the paper's 256@256 MLP, a leaky augmented
+# `tdcr_lib.control.control_lab`) is the same augmented neural ODE in time (the paper's 256@256 MLP, a leaky augmented
 # state $\mathbf z$), given what a lab rig has:
 #
 # $$\mathbf c_k = \Pi_{\mathcal B}\big(\mathbf q_k + r\,\mathbf b\odot\tanh(\pi_\theta)_q\big),\qquad

@@ -21,7 +21,7 @@
 # static obstacle (its figure "obs"), after adding a binary term to eq. 13 and training a new policy.
 # This notebook
 #
-# 1. puts obstacles into the robot's world (`tdcr_lib.obstacles`: spheres and vertical posts, the body's
+# 1. puts obstacles into the robot's world (`tdcr_lib.robots.obstacles`: spheres and vertical posts, the body's
 #    radius in `RobotSpec.body_radius`) and scores every run by the **true** body's clearance;
 # 2. shows that the paper's term, `100 * torch.lt(||o - p(S)||^2, 0.01)`, cannot teach anything: its
 #    gradient is exactly zero, and a policy trained with it keeps colliding;
@@ -48,15 +48,15 @@ from IPython.display import Markdown, display
 import tdcr_lib
 from tdcr_lib import Regime, RobotSpec, SimRobot, load_pretrained, study, track
 from tdcr_lib import trajectories as tr
-from tdcr_lib.control_obstacle import (
+from tdcr_lib.control.control_obstacle import (
     ObstacleTrainConfig,
     clearance_loss,
     paper_obstacle_term,
     train_obstacle_control_node,
 )
-from tdcr_lib.controllers import identify_servo_lag
-from tdcr_lib.obstacles import Sphere, pack
+from tdcr_lib.control.controllers import identify_servo_lag
 from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
+from tdcr_lib.robots.obstacles import Sphere, pack
 
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
@@ -403,7 +403,7 @@ plt.show()
 # and the marker the tracker detects on the tip.
 
 # %%
-from tdcr_lib.sim import TwinRobot
+from tdcr_lib.robots.sim import TwinRobot
 
 traj_a, obst_a = SCEN["circle_above"]
 res_a = ev_lab["circle_above"].cell(C, traj_a).results[0]

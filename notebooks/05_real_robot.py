@@ -24,10 +24,10 @@
 #
 # on one of two back-ends, chosen by `BACKEND`:
 #
-# * `"twin"` (default): `tdcr_lib.sim.TwinRobot`, a headless PyBullet scene whose body is the truth
+# * `"twin"` (default): `tdcr_lib.robots.sim.TwinRobot`, a headless PyBullet scene whose body is the truth
 #   model (with the unknown payload) and whose measurement is the **rendered** 640x480 camera frame;
 #   the vision pipeline runs for real on every step;
-# * `"hardware"`: `tdcr_lib.hardware.connect(CONFIG)`, the lab robot named in a JSON config
+# * `"hardware"`: `tdcr_lib.robots.hardware.connect(CONFIG)`, the lab robot named in a JSON config
 #   (serial port, camera, calibration files; see the README's "Run it on your robot").
 #
 # It shows
@@ -60,11 +60,11 @@ from IPython.display import Markdown, display
 import tdcr_lib
 from tdcr_lib import Regime, RobotSpec, SimRobot, load_pretrained, study
 from tdcr_lib import trajectories as tr
-from tdcr_lib.controllers import identify_servo_lag
-from tdcr_lib.hardware import MarkerLostError, SafetyLayer, connect
+from tdcr_lib.control.controllers import identify_servo_lag
+from tdcr_lib.control.tracking import track
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, write_section
-from tdcr_lib.sim import CHESSBOARD_PATTERN, TwinRobot, TwinScene, calibrate_twin, chessboard_pose
-from tdcr_lib.tracking import track
+from tdcr_lib.robots.hardware import MarkerLostError, SafetyLayer, connect
+from tdcr_lib.robots.sim import CHESSBOARD_PATTERN, TwinRobot, TwinScene, calibrate_twin, chessboard_pose
 
 BACKEND = "twin"  # "twin" or "hardware"
 CONFIG = "robot.json"  # hardware only: serial port, camera, calibration files
@@ -321,7 +321,7 @@ else:
 # %%
 import logging
 
-logging.getLogger("tdcr_lib.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
+logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
 policy = load_pretrained("control_node", n_segments=3)
 shape_node = load_pretrained("shape_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()

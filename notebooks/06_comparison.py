@@ -52,9 +52,9 @@ import tdcr_lib
 from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import comparison as cmp
 from tdcr_lib import trajectories as tr
-from tdcr_lib.controllers import identify_servo_lag
+from tdcr_lib.control.controllers import identify_servo_lag
+from tdcr_lib.experiments.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
-from tdcr_lib.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
 
 FAST = fast_mode()
 torch.set_num_threads(1)  # batch-1 control loops gain nothing from threads, and lose a lot on a busy machine

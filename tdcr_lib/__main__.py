@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = parser.parse_args(argv)
     if args.command == "reproduce":
-        from .runner import ReproduceError, reproduce
+        from .experiments.runner import ReproduceError, reproduce
 
         try:
             reproduce(fast=args.fast, only=args.only)
@@ -125,9 +125,9 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         return 0
     if args.command == "data":
-        from .data import make_dataset
+        from .learning.data import make_dataset
         from .report import repo_root
-        from .spec import RobotSpec
+        from .rods.spec import RobotSpec
 
         out = args.out or repo_root() / "data" / "generated"
         for k in args.segments:
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"wrote {path} ({len(ds)} samples, {ds.metadata['redrawn']} redrawn)")
         return 0
     if args.command == "bench":
-        from .bench import run_benchmarks
+        from .experiments.bench import run_benchmarks
 
         if args.fast:
             os.environ.setdefault("TDCR_FAST", "1")
@@ -149,11 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "train":
         from dataclasses import replace
 
-        from .shape_training import ShapeTrainConfig, train_study_models
+        from .learning.shape_training import ShapeTrainConfig, train_study_models
 
         if args.kind == "control_node" and args.variant == "obstacle":
-            from .checkpoint import pretrained_path
-            from .control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
+            from .control.control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
+            from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
             from .report import fast_mode
 
@@ -175,8 +175,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
             return 0
         if args.kind == "control_node" and args.variant == "lab":
-            from .checkpoint import pretrained_path
-            from .control_lab import LabTrainConfig, ablation_config, train_lab_control_node
+            from .control.control_lab import LabTrainConfig, ablation_config, train_lab_control_node
+            from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
             from .report import fast_mode
 
@@ -196,8 +196,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
             return 0
         if args.kind == "control_node":
-            from .checkpoint import pretrained_path
-            from .control_node import ControlTrainConfig, train_control_node
+            from .control.control_node import ControlTrainConfig, train_control_node
+            from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
 
             cfg = ControlTrainConfig()
@@ -222,8 +222,16 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 0
     if args.command == "sweep":
+        from .experiments.sweep import (
+            all_jobs,
+            baseline_jobs,
+            comparison_jobs,
+            job_is_done,
+            run_sweep,
+            select_jobs,
+            shipped_jobs,
+        )
         from .report import fast_mode, repo_root
-        from .sweep import all_jobs, baseline_jobs, comparison_jobs, job_is_done, run_sweep, select_jobs, shipped_jobs
 
         fast = fast_mode()
         pats = args.jobs or []
@@ -259,20 +267,20 @@ def main(argv: list[str] | None = None) -> int:
         print(report.summary())
         return 0 if report.ok else 1
     if args.command == "readme":
-        from .readme import sync_readme
+        from .experiments.readme import sync_readme
 
         stale = sync_readme(check=args.check)
         print(("differ from their files: " if args.check else "rewrote: ") + (", ".join(stale) or "none"))
         return 1 if (args.check and stale) else 0
     if args.command == "demo":
-        from .animation import demo_animation
+        from .experiments.animation import demo_animation
         from .report import figures_dir
 
         path = demo_animation(args.out or figures_dir() / "demo.gif")
         print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
         return 0
     if args.command == "seal":
-        from .checkpoint import CheckpointError, seal_checkpoint
+        from .learning.checkpoint import CheckpointError, seal_checkpoint
 
         try:
             for path in args.paths:

@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from .checkpoint import CheckpointError, load_checkpoint, pretrained_path
+from .learning.checkpoint import CheckpointError, load_checkpoint, pretrained_path
 
 __all__ = ["model_from_checkpoint", "load_pretrained"]
 
@@ -29,7 +29,7 @@ def model_from_checkpoint(
     ``overrides`` change solver settings (e.g. ``solver="rk4"``), not the architecture."""
     kind = record["kind"]
     if kind == "shape_node":
-        from .shape_baselines import build_shape_model, shape_model_config
+        from .learning.shape_baselines import build_shape_model, shape_model_config
 
         try:
             config = shape_model_config({**record["model_config"], **overrides})
@@ -39,7 +39,7 @@ def model_from_checkpoint(
         dt = dtype or next(iter(sd.values())).dtype
         model = build_shape_model(record["spec_obj"], config, dtype=dt, device=device)
     elif kind == "control_node":
-        from .control_node import ControlNODE, ControlNODEConfig
+        from .control.control_node import ControlNODE, ControlNODEConfig
 
         config = ControlNODEConfig.from_dict({**record["model_config"], **overrides})
         sd = record["state_dict"]
@@ -70,13 +70,13 @@ def load_pretrained(
 
     ``load_pretrained("shape_node", n_segments=3)`` -> the 3-segment Shape-NODE;
     ``variant="plain"`` -> the plain neural-ODE ablation; ``"mlp"`` and ``"rnn"`` the
-    comparison study's end-to-end and recurrent models (:mod:`tdcr_lib.shape_baselines`) at the
+    comparison study's end-to-end and recurrent models (:mod:`tdcr_lib.learning.shape_baselines`) at the
     Shape-NODE's budget; ``study=True`` the study's models at its own budget, every seed and
-    region (``variant="mlp_seed1"``, ``"inner_seed0"``, ...; :mod:`tdcr_lib.sweep`);
+    region (``variant="mlp_seed1"``, ``"inner_seed0"``, ...; :mod:`tdcr_lib.experiments.sweep`);
     ``load_pretrained("control_node", n_segments=3, variant="lab")`` -> the lab rig's policy
-    (:mod:`tdcr_lib.control_lab`); ``variant="obstacle"`` the obstacle-aware one and
+    (:mod:`tdcr_lib.control.control_lab`); ``variant="obstacle"`` the obstacle-aware one and
     ``"obstacle_paper"`` the same trained with the paper's binary term
-    (:mod:`tdcr_lib.control_obstacle`). Metadata (config, metrics,
+    (:mod:`tdcr_lib.control.control_obstacle`). Metadata (config, metrics,
     dataset, git commit) is on ``model.checkpoint_metadata``."""
     if kind not in ("shape_node", "control_node"):
         raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")

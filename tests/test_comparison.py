@@ -7,7 +7,7 @@ import torch
 from tdcr_lib import RobotSpec, load_dataset
 from tdcr_lib import comparison as cmp
 from tdcr_lib import trajectories as tr
-from tdcr_lib.data import DatasetError, make_dataset
+from tdcr_lib.learning.data import DatasetError, make_dataset
 
 
 def test_point_rmse_by_hand():

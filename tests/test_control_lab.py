@@ -7,14 +7,20 @@ import torch
 
 from tdcr_lib import Regime, RobotSpec, ShapeNODE
 from tdcr_lib import trajectories as tr
-from tdcr_lib.checkpoint import load_checkpoint
-from tdcr_lib.control_lab import LabEpisodes, LabTrainConfig, lab_policy_config, target_curves, train_lab_control_node
-from tdcr_lib.control_node import ControlNODE, ControlNODEConfig, prior_dls_steps
-from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.control.control_lab import (
+    LabEpisodes,
+    LabTrainConfig,
+    lab_policy_config,
+    target_curves,
+    train_lab_control_node,
+)
+from tdcr_lib.control.control_node import ControlNODE, ControlNODEConfig, prior_dls_steps
+from tdcr_lib.control.controllers import JacobianPolicy
+from tdcr_lib.control.tracking import track
+from tdcr_lib.learning.checkpoint import load_checkpoint
 from tdcr_lib.pretrained import model_from_checkpoint
-from tdcr_lib.prior import prior_closed_form
-from tdcr_lib.robot import Observation, SimRobot
-from tdcr_lib.tracking import track
+from tdcr_lib.robots.robot import Observation, SimRobot
+from tdcr_lib.rods.prior import prior_closed_form
 
 SPEC = RobotSpec.paper(3)
 B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
@@ -119,7 +125,7 @@ def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
         hold_steps=(5, 10),
         model=lab_policy_config(hidden=(64, 64)),
     )
-    from tdcr_lib.control_lab import validate_lab
+    from tdcr_lib.control.control_lab import validate_lab
 
     untrained = ControlNODE(SPEC, cfg.model, seed=cfg.seed)
     val_pool = target_curves(

@@ -6,11 +6,17 @@ import torch
 
 from tdcr_lib import RobotSpec, ShapeNODE
 from tdcr_lib import trajectories as tr
-from tdcr_lib.checkpoint import load_checkpoint
-from tdcr_lib.control_node import ControlNODE, ControlNODEConfig, ControlTrainConfig, shape_indices, train_control_node
+from tdcr_lib.control.control_node import (
+    ControlNODE,
+    ControlNODEConfig,
+    ControlTrainConfig,
+    shape_indices,
+    train_control_node,
+)
+from tdcr_lib.control.tracking import track
+from tdcr_lib.learning.checkpoint import load_checkpoint
 from tdcr_lib.pretrained import model_from_checkpoint
-from tdcr_lib.robot import Observation, SimRobot
-from tdcr_lib.tracking import track
+from tdcr_lib.robots.robot import Observation, SimRobot
 
 SPEC = RobotSpec.paper(3)
 

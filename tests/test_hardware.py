@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec
-from tdcr_lib.hardware import (
+from tdcr_lib.control.tracking import track
+from tdcr_lib.robots.hardware import (
     CalibrationError,
     CameraIntrinsics,
     CameraSource,
@@ -32,10 +33,9 @@ from tdcr_lib.hardware import (
     fit_rigid_transform,
     logitech_like,
 )
-from tdcr_lib.hardware.fake_firmware import FakeFirmware
-from tdcr_lib.hardware.protocol import ProtocolError, crc16, decode, encode
-from tdcr_lib.robot import Observation, SimRobot
-from tdcr_lib.tracking import track
+from tdcr_lib.robots.hardware.fake_firmware import FakeFirmware
+from tdcr_lib.robots.hardware.protocol import ProtocolError, crc16, decode, encode
+from tdcr_lib.robots.robot import Observation, SimRobot
 
 SPEC = RobotSpec.paper(3)
 B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
@@ -423,7 +423,7 @@ def test_chessboard_calibration_recovers_the_intrinsics():
 
 
 def test_camera_sources_name_what_is_missing(tmp_path):
-    from tdcr_lib.hardware import CameraError, OpenCVCamera, VideoFileCamera
+    from tdcr_lib.robots.hardware import CameraError, OpenCVCamera, VideoFileCamera
 
     with pytest.raises(CameraError, match="does not exist"):
         VideoFileCamera(tmp_path / "none.avi")
@@ -454,7 +454,7 @@ def test_a_target_outside_the_travel_stops_the_motors():
 
 
 def test_config_obstacles_reach_every_observation(tmp_path):
-    from tdcr_lib.obstacles import Cylinder, Sphere
+    from tdcr_lib.robots.obstacles import Cylinder, Sphere
 
     path = _files(tmp_path, "unused")
     cfg = json.loads(path.read_text())

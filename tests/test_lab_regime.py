@@ -12,10 +12,10 @@ import torch
 
 from tdcr_lib import Regime, RobotSpec, SimRobot, study, track
 from tdcr_lib import trajectories as tr
-from tdcr_lib.checkpoint import CheckpointError, load_checkpoint, pretrained_path, seal_checkpoint
-from tdcr_lib.controllers import JacobianPolicy, identify_servo_lag
-from tdcr_lib.regime import CALIB_CENTRE, EFFECTS
-from tdcr_lib.robot import Observation
+from tdcr_lib.control.controllers import JacobianPolicy, identify_servo_lag
+from tdcr_lib.learning.checkpoint import CheckpointError, load_checkpoint, pretrained_path, seal_checkpoint
+from tdcr_lib.robots.regime import CALIB_CENTRE, EFFECTS
+from tdcr_lib.robots.robot import Observation
 
 SPEC = RobotSpec.paper(3)
 LAB = Regime.lab()

@@ -7,7 +7,7 @@ import jupytext
 import nbformat
 import pytest
 
-from tdcr_lib.runner import study_notebooks
+from tdcr_lib.experiments.runner import study_notebooks
 
 NOTEBOOKS = study_notebooks()
 

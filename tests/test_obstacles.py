@@ -8,19 +8,19 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec, SimRobot, track
-from tdcr_lib.control_lab import lab_policy_config
-from tdcr_lib.control_node import ControlNODE
-from tdcr_lib.control_obstacle import (
+from tdcr_lib.control.control_lab import lab_policy_config
+from tdcr_lib.control.control_node import ControlNODE
+from tdcr_lib.control.control_obstacle import (
     ObstacleTrainConfig,
     clearance_loss,
     obstacle_policy_config,
     paper_obstacle_term,
     widen_from,
 )
-from tdcr_lib.controllers import JacobianPolicy
-from tdcr_lib.obstacles import Cylinder, Sphere, clearance, from_dict, nearest, pack, signed_distance
-from tdcr_lib.prior import prior_shape
-from tdcr_lib.robot import Observation
+from tdcr_lib.control.controllers import JacobianPolicy
+from tdcr_lib.robots.obstacles import Cylinder, Sphere, clearance, from_dict, nearest, pack, signed_distance
+from tdcr_lib.robots.robot import Observation
+from tdcr_lib.rods.prior import prior_shape
 
 SPEC = RobotSpec.paper(3)
 
@@ -185,8 +185,8 @@ def test_null_space_avoidance_pushes_the_body_away_and_keeps_the_tip():
 
 def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     from tdcr_lib import load_pretrained
-    from tdcr_lib.checkpoint import load_checkpoint
-    from tdcr_lib.control_obstacle import ObstacleDraw, train_obstacle_control_node
+    from tdcr_lib.control.control_obstacle import ObstacleDraw, train_obstacle_control_node
+    from tdcr_lib.learning.checkpoint import load_checkpoint
     from tdcr_lib.pretrained import model_from_checkpoint
 
     sn = load_pretrained("shape_node", n_segments=3)
@@ -198,7 +198,7 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     assert back.config.variant == "obstacle" and back.latency == 1
     assert back.checkpoint_metadata["obstacle_history"]["val_colliding_episodes"] == hist["val_colliding_episodes"]
     # the draws: obstacles on the body, off the reference by the configured clearance
-    from tdcr_lib.control_lab import target_curves
+    from tdcr_lib.control.control_lab import target_curves
 
     pool, acts = target_curves(sn, 16, 40, dt=0.1, gen=torch.Generator().manual_seed(1), return_actions=True)
     rows = ObstacleDraw(sn, replace_cfg(cfg), pool, acts)(torch.arange(16), torch.Generator().manual_seed(2))
@@ -221,7 +221,7 @@ def replace_cfg(cfg, **kw):
 
 def test_twin_draws_its_obstacles_and_takes_them_out_of_a_shared_scene():
     pytest.importorskip("pybullet")
-    from tdcr_lib.sim import TwinRobot, TwinScene
+    from tdcr_lib.robots.sim import TwinRobot, TwinScene
 
     scene = TwinScene(SPEC)
     try:

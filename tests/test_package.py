@@ -65,3 +65,59 @@ def test_no_private_names_across_modules():
         if n.startswith("_") and not n.startswith("__") and t != m and not t.split(".")[-1].startswith("_")
     ]  # a private module (_rod_kernel) is its owner's
     assert not offenders, f"modules importing another's private names: {offenders}"
+
+
+LAYERS = ["rods", "learning", "robots", "control", "experiments"]
+# what each layer may import (besides itself and the base modules report and _version);
+# learning and robots are siblings: neither needs the other
+MAY_IMPORT = {
+    "rods": set(),
+    "learning": {"rods"},
+    "robots": {"rods"},
+    "control": {"rods", "learning", "robots", "pretrained"},  # the obstacle policy starts from the lab one
+    "experiments": {"rods", "learning", "robots", "control", "pretrained"},
+    "pretrained": {"rods", "learning", "control"},
+}
+
+
+def _layer(module: str) -> str:
+    """``learning.shape_node`` -> ``learning``; a top-level module is its own layer."""
+    return module.split(".")[0]
+
+
+def test_layers_import_only_from_below():
+    bad = []
+    for m, deps in _imports().items():
+        layer = _layer(m)
+        if layer not in MAY_IMPORT:
+            continue
+        for t, _ in deps:
+            other = _layer(t)
+            if other in (layer, "report", "_version") or other in MAY_IMPORT[layer]:
+                continue
+            bad.append(f"{m} -> {t}")
+    assert not bad, f"imports against the layering: {bad}"
+    assert {_layer(m) for m in _imports()} >= set(LAYERS)  # the test sees every layer's modules
+
+
+def test_every_layer_is_a_package_and_flat_modules_are_few():
+    for layer in LAYERS:
+        assert (ROOT / layer / "__init__.py").is_file()
+        assert (ROOT / layer / "__init__.py").read_text().startswith('"""')  # says what the layer holds
+    flat = sorted(p.name for p in ROOT.glob("*.py"))
+    assert flat == ["__init__.py", "__main__.py", "_version.py", "pretrained.py", "report.py"], flat
+
+
+def test_version_01_module_paths_name_the_same_modules():
+    import importlib
+
+    import tdcr_lib.learning.shape_node
+    import tdcr_lib.robots.hardware.fake_firmware
+    import tdcr_lib.robots.sim
+
+    assert importlib.import_module("tdcr_lib.shape_node") is tdcr_lib.learning.shape_node
+    assert importlib.import_module("tdcr_lib.sim") is tdcr_lib.robots.sim
+    assert importlib.import_module("tdcr_lib.hardware.fake_firmware") is tdcr_lib.robots.hardware.fake_firmware
+    from tdcr_lib.hardware import connect  # the lab's entry point, as the README wrote it before
+
+    assert connect is tdcr_lib.robots.hardware.connect

@@ -2,7 +2,7 @@
 
 import pytest
 
-from tdcr_lib.readme import sync_readme
+from tdcr_lib.experiments.readme import sync_readme
 from tdcr_lib.report import repo_root
 
 

@@ -6,9 +6,9 @@ import torch
 
 from tdcr_lib import RobotSpec, truth_shape
 from tdcr_lib import trajectories as tr
-from tdcr_lib.controllers import JacobianPolicy
-from tdcr_lib.robot import RobotError, SimRobot
-from tdcr_lib.tracking import track, tracking_errors
+from tdcr_lib.control.controllers import JacobianPolicy
+from tdcr_lib.control.tracking import track, tracking_errors
+from tdcr_lib.robots.robot import RobotError, SimRobot
 
 SPEC = RobotSpec.paper(3)
 
@@ -60,7 +60,7 @@ def test_trajectories_are_the_papers_and_reachable(name):
     assert r.max() <= 0.06 + 1e-12
     # every point is inside the workspace: damped least squares on the prior reaches it
     from tdcr_lib import prior_shape
-    from tdcr_lib.robot import Observation
+    from tdcr_lib.robots.robot import Observation
 
     goal = torch.from_numpy(ref[::10])
     policy = JacobianPolicy(SPEC)

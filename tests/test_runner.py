@@ -56,7 +56,7 @@ def test_cli_help():
 def test_demo_animation_is_one_twin_run(tmp_path):
     from PIL import Image
 
-    from tdcr_lib.animation import demo_animation
+    from tdcr_lib.experiments.animation import demo_animation
 
     path = demo_animation(tmp_path / "demo.gif", steps=6, every=2)
     with Image.open(path) as im:

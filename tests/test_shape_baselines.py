@@ -8,9 +8,8 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec, ShapeTrainConfig, load_checkpoint, make_dataset, train_shape_node
-from tdcr_lib.checkpoint import CheckpointError
-from tdcr_lib.pretrained import model_from_checkpoint
-from tdcr_lib.shape_baselines import (
+from tdcr_lib.learning.checkpoint import CheckpointError
+from tdcr_lib.learning.shape_baselines import (
     ShapeMLP,
     ShapeMLPConfig,
     ShapeRNN,
@@ -18,8 +17,9 @@ from tdcr_lib.shape_baselines import (
     build_shape_model,
     shape_model_config,
 )
-from tdcr_lib.shape_node import ShapeNODEConfig
-from tdcr_lib.shape_training import action_radius, model_label, predict, region_split, split_indices
+from tdcr_lib.learning.shape_node import ShapeNODEConfig
+from tdcr_lib.learning.shape_training import action_radius, model_label, predict, region_split, split_indices
+from tdcr_lib.pretrained import model_from_checkpoint
 
 SPEC = RobotSpec.paper(3)
 MODELS = {"mlp": (ShapeMLP, ShapeMLPConfig(hidden=(32, 32))), "rnn": (ShapeRNN, ShapeRNNConfig(hidden=(24,)))}

@@ -7,8 +7,8 @@ import torch
 from torchdiffeq import odeint
 
 from tdcr_lib import RobotSpec, ShapeNODE, prior_shape
-from tdcr_lib.prior import segment_curvatures
-from tdcr_lib.shape_node import SOLVERS, ShapeNODEConfig
+from tdcr_lib.learning.shape_node import SOLVERS, ShapeNODEConfig
+from tdcr_lib.rods.prior import segment_curvatures
 
 F64 = torch.float64
 

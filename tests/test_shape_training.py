@@ -21,10 +21,10 @@ from tdcr_lib import (
     shape_errors,
     train_shape_node,
 )
-from tdcr_lib.checkpoint import pretrained_path, save_checkpoint, weights_sha256
+from tdcr_lib.learning.checkpoint import pretrained_path, save_checkpoint, weights_sha256
+from tdcr_lib.learning.shape_training import predict, split_indices
 from tdcr_lib.pretrained import model_from_checkpoint
 from tdcr_lib.report import repo_root
-from tdcr_lib.shape_training import predict, split_indices
 
 SMALL = ShapeTrainConfig(
     iterations=40,

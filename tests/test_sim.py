@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from tdcr_lib import RobotSpec
-from tdcr_lib.controllers import JacobianPolicy
-from tdcr_lib.hardware import MarkerLostError, SafetyLayer
-from tdcr_lib.sim import TwinRobot, TwinScene, camera_looking_at
-from tdcr_lib.tracking import track
+from tdcr_lib.control.controllers import JacobianPolicy
+from tdcr_lib.control.tracking import track
+from tdcr_lib.robots.hardware import MarkerLostError, SafetyLayer
+from tdcr_lib.robots.sim import TwinRobot, TwinScene, camera_looking_at
 
 SPEC = RobotSpec.paper(3)
 BOUNDS = np.asarray(SPEC.action_bounds)
@@ -75,7 +75,7 @@ def test_recorded_frames_replay_through_the_video_camera(twin, tmp_path):
     the replay path a lab uses to re-run the tracker offline."""
     import cv2
 
-    from tdcr_lib.hardware import CameraError, VideoFileCamera
+    from tdcr_lib.robots.hardware import CameraError, VideoFileCamera
 
     path = tmp_path / "run.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
@@ -113,7 +113,7 @@ def test_the_twin_calibrated_as_a_lab_does_and_driven_in_the_lab_regime():
     the lab twin renders the one-period-old shape, reads fresh encoders, and is tracked with
     the calibrated camera."""
     from tdcr_lib import Regime
-    from tdcr_lib.sim import calibrate_twin
+    from tdcr_lib.robots.sim import calibrate_twin
 
     scene = TwinScene(SPEC, seed=1)
     calib = calibrate_twin(scene, views=12, jig_poses=8, check_poses=8, seed=1)

@@ -6,7 +6,7 @@ import pytest
 
 from tdcr_lib import Regime, RobotSpec, SimRobot, study
 from tdcr_lib import trajectories as tr
-from tdcr_lib.controllers import JacobianPolicy
+from tdcr_lib.control.controllers import JacobianPolicy
 
 SPEC = RobotSpec.paper(3)
 

@@ -5,9 +5,7 @@ from dataclasses import replace
 
 import pytest
 
-from tdcr_lib.checkpoint import load_checkpoint
-from tdcr_lib.report import repo_root
-from tdcr_lib.sweep import (
+from tdcr_lib.experiments.sweep import (
     Job,
     all_jobs,
     comparison_jobs,
@@ -17,6 +15,8 @@ from tdcr_lib.sweep import (
     select_jobs,
     shipped_jobs,
 )
+from tdcr_lib.learning.checkpoint import load_checkpoint
+from tdcr_lib.report import repo_root
 
 SHAPE = Job(
     "study/shape_node_mlp_3seg",

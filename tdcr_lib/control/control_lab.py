@@ -1,0 +1,558 @@
+"""The Control-NODE for the lab rig (``ControlNODEConfig(variant="lab")``): trained MPC-style
+(eq. 13) through the frozen Shape-NODE *and* the known part of the lab actuation.
+
+What the policy is trained on, per control period ``dt`` (the notes of
+:mod:`tdcr_lib.robots.regime` give the models):
+
+* **known to the lab, built into the training plant**: the servo law
+  ``q' = q + clip((1 - exp(-dt / tau)) (c - q), -v dt, v dt)`` with the datasheet speed
+  limits ``v`` and a lag ``tau`` around the value identified from one step response
+  (:func:`~tdcr_lib.control.controllers.identify_servo_lag`), and a camera frame ``latency``
+  periods old;
+* **unknown, randomised per episode and never given to the policy**: the true lag
+  (``tau_nominal`` times a factor in ``tau_range``), the tendon backlash (a play operator
+  of width in ``backlash_range``), a tip offset standing in for the payload, the model
+  error and the calibration (a constant draw, plus a slow random walk as the robot
+  moves), the measurement noise and lost frames.
+
+The rollouts are *episodes*, not isolated ``M``-step snippets: each of the ``batch_size``
+episodes follows a smooth reachable target curve (the Shape-NODE's tips along random
+smooth action curves, at the tip speeds of the lab's trajectories; a share of them
+piecewise linear, with corners) for ``episode_steps`` periods after a hold at its first
+point, and every iteration continues every episode by ``rollout`` periods
+(truncated back-propagation through time), so the policy trains on the states its own
+long closed-loop runs reach, including the transient from a random start. Finished
+episodes restart with a fresh draw.
+
+The loss of one iteration, summed over its ``rollout`` periods and averaged over the
+batch, is eq. 13 without the terminal term (an episode does not end with the chunk)::
+
+    alpha w_k |x_k - g_k|^2 + beta |c_k - c_(k-1)|^2 + gamma |P_k - P_(k-1)|^2
+
+with ``x_k`` the true tip after the period (the backlash, offset and servo state
+included), ``c`` the command, ``P`` the backbone input points, and ``w_k`` =
+``hold_weight`` during an episode's hold at its first point (the approach from a random
+start, which the tables do not score either), 1 from the first period of the motion on.
+
+Validation: ``n_val`` held-out episodes run closed-loop through the same plant, scored
+after the hold and settling as the tracking tables are; the weights with the lowest mean
+tip RMSE are kept.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from ..learning.optim import cosine_schedule
+from ..report import git_commit
+from ..rods.spec import RobotSpec
+from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
+
+__all__ = [
+    "LabTrainConfig",
+    "train_lab_control_node",
+    "target_curves",
+    "lab_policy_config",
+    "ABLATIONS",
+    "ablation_config",
+    "LabEpisodes",
+    "validate_lab",
+    "lab_loss_terms",
+    "optimiser_step",
+]
+
+log = logging.getLogger("tdcr_lib.control.control_lab")
+
+
+def lab_policy_config(**overrides: Any) -> ControlNODEConfig:
+    """The lab variant's architecture (the paper's 256@256 MLP)."""
+    base = dict(variant="lab", horizon=5, n_aug=8, rate=0.2, hidden=(256, 256))
+    return ControlNODEConfig(**{**base, **overrides})
+
+
+@dataclass(frozen=True)
+class LabTrainConfig:
+    """Training of the lab Control-NODE; every field is a named knob with its reason."""
+
+    iterations: int = 3000
+    batch_size: int = 128
+    """Episodes run in parallel."""
+    rollout: int = 8
+    """Periods per iteration (the back-propagation window, 0.8 s at 10 Hz: longer than the
+    servo lag plus the latency, so a command's whole effect is inside it)."""
+    lr: float = 5e-4
+    """Half the paper's 1e-3: at 1e-3 the episode rollouts destabilised within 200 iterations."""
+    lr_final: float = 1e-5
+    alpha: float = 5000.0
+    """Tip error weight (the paper's)."""
+    beta: float = 100.0
+    """Command change weight (the paper's, on the command the servos chase)."""
+    gamma: float = 20.0
+    """Shape change weight: a tenth of the paper's 200, which at the lab's tip speeds
+    (2-6 mm per period) costs as much as a millimetre of tracking error and holds the
+    robot back; at the paper's quasi-static 0.5 s steps it was a smoothness term."""
+    hold_weight: float = 0.1
+    """Weight of the tip error while an episode holds its first point (the approach from a
+    random start; its errors of centimetres would otherwise dominate the gradient)."""
+    settle_steps: int = 0
+    """Periods after the hold still weighted ``hold_weight``. 0: the motion is scored from its
+    first period, as the tables score it; 20 (a first version) left the start of the motion
+    nearly unweighted, and the shipped policy of that version trailed by 2.5 mm there."""
+    episode_steps: int = 120
+    """Periods of each target curve (12 s at 10 Hz)."""
+    hold_steps: tuple[int, int] = (40, 60)
+    """Range of the periods an episode first holds its first point (the tables settle 50);
+    long enough to reach it from a random start, since the motion after it is fully scored."""
+    # ---- the plant: what the lab knows
+    actuation: bool = True
+    """False: train on the quasi-static plant (no lag, no speed limit, no latency, no
+    backlash), the ablation row "without the actuator model"."""
+    dt: float = 0.1
+    tau_nominal: float = 0.15
+    """s, the lag the lab identified (notebook 03 identifies it on the robot)."""
+    tendon_speed: float = 0.010
+    extension_speed: float = 0.020
+    """m/s, the datasheet speed limits."""
+    latency: int = 1
+    # ---- the plant: what the lab cannot know (randomised, never an input)
+    tau_range: tuple[float, float] = (0.67, 1.33)
+    """The true lag is ``tau_nominal`` times a factor drawn in this range per episode."""
+    backlash_range: tuple[float, float] = (0.0, 0.0004)
+    """m, width of the tendon play operator, drawn per episode."""
+    offset_xy: float = 0.002
+    """m, std of the constant horizontal tip offset of an episode (calibration, model error)."""
+    offset_sag: float = 0.015
+    """m, the vertical offset of an episode is uniform in [-offset_sag, 0] (a 0-20 g payload
+    sags the tip 3-25 mm, 10 mm on average, on this robot)."""
+    offset_drift: float = 0.0001
+    """m per period, std of the offset's random walk (the payload's sag changes as the robot
+    moves)."""
+    obs_noise: float = 0.00033
+    frame_loss: float = 0.05
+    """Probability that a period's frame is lost (the lab loses 2 %; trained at 5 %)."""
+    # ---- targets
+    corner_fraction: float = 0.3
+    """Share of piecewise-linear target curves (corners, as on the square)."""
+    speed_range: tuple[float, float] = (0.005, 0.07)
+    """m/s, the range of mean tip speeds of the target curves (the lab's tables run 16-63 mm/s)."""
+    start_fraction: float = 0.3
+    """Start actions uniform within this fraction of the bounds (as the tables' starts)."""
+    n_pool: int = 2048
+    n_val: int = 128
+    eval_every: int = 250
+    grad_clip: float = 1.0
+    seed: int = 0
+    model: ControlNODEConfig = field(default_factory=lab_policy_config)
+
+    def __post_init__(self) -> None:
+        if self.rollout < 1 or self.episode_steps < self.rollout or self.batch_size < 1:
+            raise ValueError(
+                f"bad lab training sizes: rollout {self.rollout}, episode {self.episode_steps}, batch {self.batch_size}"
+            )
+        if self.model.variant not in ("lab", "obstacle"):
+            raise ValueError(f"the lab training needs a lab-variant policy, got variant={self.model.variant!r}")
+        lo, hi = self.tau_range
+        if not (0 < lo <= hi):
+            raise ValueError(f"tau_range must be 0 < lo <= hi, got {self.tau_range}")
+        if self.latency < 0 or not (0 <= self.frame_loss < 1):
+            raise ValueError(f"bad latency {self.latency} or frame_loss {self.frame_loss}")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["model"] = self.model.to_dict()
+        return out
+
+
+ABLATIONS = {
+    "no_preview": "the policy sees only the next target (horizon 1), as the paper's",
+    "no_actuation": "trained on the quasi-static plant: no lag, speed limit, latency or backlash",
+    "no_prior_steps": "without the prior's damped-least-squares step inputs",
+}
+"""The ablation rows of the lab recipe (``python -m tdcr_lib train control_node --variant lab
+--ablation NAME``): one ingredient removed each."""
+
+
+def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainConfig:
+    """``base`` (default :class:`LabTrainConfig`) with the ingredient ``name`` of
+    :data:`ABLATIONS` removed (``"none"``: ``base`` itself, the reference row)."""
+    base = base or LabTrainConfig()
+    if name == "none":  # the reference row: the full recipe, trained at the ablations' budget
+        return base
+    if name == "no_preview":
+        return replace(base, model=replace(base.model, horizon=1))
+    if name == "no_actuation":
+        return replace(base, actuation=False)
+    if name == "no_prior_steps":
+        return replace(base, model=replace(base.model, prior_steps=False))
+    raise ValueError(f"unknown ablation {name!r}; known: {sorted(ABLATIONS)}")
+
+
+# ---------------------------------------------------------------------------- targets
+def target_curves(
+    shape_model,
+    n: int,
+    steps: int,
+    *,
+    dt: float,
+    speed_range=(0.005, 0.07),
+    corner_fraction: float = 0.3,
+    gen: torch.Generator,
+    chunk: int = 4096,
+    return_actions: bool = False,
+):
+    """``(n, steps, 3)`` reachable tip curves: the Shape-NODE's tips along random smooth
+    action curves (three sinusoids per channel around a random centre within 30 % of the
+    bounds, amplitudes up to 20 % each), a ``corner_fraction`` of them piecewise linear
+    between random waypoints (within 50 %),
+    each re-timed to a mean tip speed drawn log-uniformly in ``speed_range`` (m/s). With
+    ``return_actions`` also the action curves re-timed alike ``(n, steps, 3n)``: one body
+    that reaches each target (the obstacle training places its obstacles on it)."""
+    spec = shape_model.spec
+    dtype = shape_model.dtype
+    b = torch.as_tensor(spec.action_bounds, dtype=dtype)
+    fine = 2 * steps  # sample the curve finely, then re-time it by arc length
+    s = torch.linspace(0, 1, fine, dtype=dtype)
+    centre = (torch.rand(n, 1, spec.n_actions, generator=gen, dtype=dtype) * 2 - 1) * 0.3 * b
+    amp = torch.rand(n, 3, 1, spec.n_actions, generator=gen, dtype=dtype) * 0.2 * b
+    freq = 0.5 + 2.5 * torch.rand(n, 3, 1, spec.n_actions, generator=gen, dtype=dtype)
+    phase = 2 * math.pi * torch.rand(n, 3, 1, spec.n_actions, generator=gen, dtype=dtype)
+    smooth = centre + (amp * torch.sin(2 * math.pi * freq * s[None, None, :, None] + phase)).sum(1)
+    n_way = 5
+    way = (torch.rand(n, n_way, spec.n_actions, generator=gen, dtype=dtype) * 2 - 1) * 0.5 * b
+    pos = s * (n_way - 1)
+    i0 = pos.floor().clamp(max=n_way - 2).long()
+    frac = (pos - i0)[None, :, None]
+    corners = way[:, i0] * (1 - frac) + way[:, i0 + 1] * frac
+    is_corner = torch.rand(n, generator=gen) < corner_fraction
+    acts = torch.where(is_corner[:, None, None], corners, smooth)
+    acts = torch.maximum(torch.minimum(acts, 0.85 * b), -0.85 * b)
+    flat = acts.reshape(-1, spec.n_actions)
+    with torch.no_grad():
+        tips = torch.cat([shape_model(flat[i : i + chunk]).tip for i in range(0, flat.shape[0], chunk)]).reshape(
+            n, fine, 3
+        )
+    # re-time: equal arc-length steps at the drawn speed (the curve repeats back if it is short)
+    seg = (tips[:, 1:] - tips[:, :-1]).norm(dim=-1)
+    arc = torch.cat((torch.zeros(n, 1, dtype=dtype), torch.cumsum(seg, 1)), 1)
+    lo, hi = speed_range
+    speed = torch.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * torch.rand(n, 1, generator=gen, dtype=dtype))
+    want = speed * dt * torch.arange(steps, dtype=dtype)[None]  # arc length at each period
+    total = arc[:, -1:].clamp_min(1e-9)
+    want = torch.remainder(want, 2 * total)
+    want = torch.where(want > total, 2 * total - want, want)  # back and forth along the curve
+    idx = torch.searchsorted(arc.contiguous(), want.contiguous()).clamp(1, fine - 1)
+    a0, a1 = arc.gather(1, idx - 1), arc.gather(1, idx)
+    w = ((want - a0) / (a1 - a0).clamp_min(1e-12)).unsqueeze(-1)
+    p0 = tips.gather(1, (idx - 1).unsqueeze(-1).expand(-1, -1, 3))
+    p1 = tips.gather(1, idx.unsqueeze(-1).expand(-1, -1, 3))
+    curves = p0 + w * (p1 - p0)
+    if not return_actions:
+        return curves
+    n_a = spec.n_actions
+    a0 = acts.gather(1, (idx - 1).unsqueeze(-1).expand(-1, -1, n_a))
+    a1 = acts.gather(1, idx.unsqueeze(-1).expand(-1, -1, n_a))
+    return curves, a0 + w * (a1 - a0)
+
+
+# ---------------------------------------------------------------------------- the plant
+class LabEpisodes:
+    """``B`` episodes through the training plant; all state batch-first tensors."""
+
+    def __init__(
+        self,
+        policy: ControlNODE,
+        shape_model,
+        cfg: LabTrainConfig,
+        pool: torch.Tensor,
+        gen: torch.Generator,
+        batch: int,
+        stagger: bool,
+        obstacles=None,
+    ) -> None:
+        """``obstacles(traj (n,), gen) -> (n, K, 6)``, when given, draws each new episode's
+        packed obstacles (the obstacle training), given to the policy every period."""
+        self.policy, self.model, self.cfg, self.pool, self.gen = policy, shape_model, cfg, pool, gen
+        self.draw_obstacles = obstacles
+        self.last_points: torch.Tensor | None = None
+        spec = shape_model.spec
+        self.dtype = dtype = shape_model.dtype
+        self.bounds = torch.as_tensor(spec.action_bounds, dtype=dtype)
+        self.tendon = torch.tensor([j % 3 != 0 for j in range(spec.n_actions)])
+        limits = [cfg.extension_speed, cfg.tendon_speed, cfg.tendon_speed] * spec.n_segments
+        self.vmax = torch.tensor(limits, dtype=dtype) * cfg.dt
+        self.batch = batch
+        self.latency = cfg.latency if cfg.actuation else 0
+        self.state: dict[str, torch.Tensor] = {}
+        self._reset(torch.ones(batch, dtype=torch.bool))
+        if stagger:  # spread the episodes over their length so that resets do not come together
+            self.state["t"] = torch.randint(0, cfg.episode_steps, (batch,), generator=gen)
+
+    def _rand(self, *shape) -> torch.Tensor:
+        return torch.rand(*shape, generator=self.gen, dtype=self.dtype)
+
+    def _reset(self, mask: torch.Tensor) -> None:
+        cfg, n = self.cfg, int(mask.sum())
+        if n == 0:
+            return
+        q0 = (self._rand(n, self.bounds.shape[0]) * 2 - 1) * self.bounds * cfg.start_fraction
+        traj = torch.randint(0, self.pool.shape[0], (n,), generator=self.gen)
+        hold = torch.randint(cfg.hold_steps[0], cfg.hold_steps[1] + 1, (n,), generator=self.gen)
+        lo, hi = cfg.tau_range
+        tau = cfg.tau_nominal * (lo + (hi - lo) * self._rand(n, 1))
+        play = cfg.backlash_range[0] + (cfg.backlash_range[1] - cfg.backlash_range[0]) * self._rand(n, 1)
+        offset = torch.cat(
+            (
+                cfg.offset_xy * torch.randn(n, 2, generator=self.gen, dtype=self.dtype),
+                -cfg.offset_sag * self._rand(n, 1),
+            ),
+            1,
+        )
+        with torch.no_grad():
+            shape = self.model(q0)
+        new = {
+            "q": q0,
+            "rod": q0.clone(),
+            "command": q0.clone(),
+            "z": q0.new_zeros(n, self.policy.config.n_aug),
+            "tau": tau,
+            "play": play,
+            "offset": offset,
+            "traj": traj,
+            "hold": hold,
+            "t": torch.zeros(n, dtype=torch.long),
+            "bias": offset.clone(),
+            "tips": shape.tip.unsqueeze(0).repeat(self.latency + 1, 1, 1),  # model tip at the encoders, oldest first
+            "true": (shape.tip + offset).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
+            "points": self.policy.points_input(shape.points),
+        }
+        if self.draw_obstacles is not None:
+            new["obstacles"] = self.draw_obstacles(traj, self.gen)
+        if not self.state:
+            self.state = new
+            return
+        for k, v in new.items():
+            old = self.state[k]
+            if old.ndim == 3 and k in ("tips", "true"):
+                old = old.clone()
+                old[:, mask] = v
+            else:
+                old = old.clone()
+                old[mask] = v
+            self.state[k] = old
+
+    def targets(self, extra: int) -> torch.Tensor:
+        """``(B, extra, 3)`` targets from each episode's current period on (held first point,
+        then the curve; the last point repeated past the end)."""
+        st = self.state
+        k = st["t"][:, None] + torch.arange(extra)[None] - st["hold"][:, None]
+        k = k.clamp(0, self.pool.shape[1] - 1)
+        return self.pool[st["traj"][:, None], k]
+
+    def weights(self) -> tuple[torch.Tensor, torch.Tensor]:
+        st = self.state
+        scored = st["t"] >= st["hold"] + self.cfg.settle_steps
+        return torch.where(scored, 1.0, self.cfg.hold_weight).to(self.dtype), scored
+
+    def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One period; returns (true tip error vector (B, 3), command change (B, 3n), shape
+        change (B, 3k), weights (B,)) and advances the episodes."""
+        cfg, st, policy, B = self.cfg, self.state, self.policy, self.batch
+        q = st["q"]
+        with torch.no_grad():  # the observation: the model at the fresh encoders, the late frame
+            obs_shape = self.model(q.detach())
+            tip_model = obs_shape.tip
+            frame = st["true"][0].detach() + cfg.obs_noise * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
+            seen = (self._rand(B) >= cfg.frame_loss).to(self.dtype).unsqueeze(1)
+            tips = torch.cat((st["tips"][1:], tip_model.unsqueeze(0)), 0)
+            bias = torch.where(seen > 0, frame - tips[0], st["bias"])
+        preview = self.targets(policy.config.horizon)
+        c, z = policy.step_lab(
+            policy.points_input(obs_shape.points),
+            tip_model,
+            bias,
+            seen,
+            preview,
+            q,
+            st["command"],
+            st["z"],
+            st.get("obstacles"),
+        )
+        if cfg.actuation:
+            alpha = 1.0 - torch.exp(-cfg.dt / st["tau"])
+            q_new = q + torch.maximum(torch.minimum(alpha * (c - q), self.vmax), -self.vmax)
+            half = st["play"] / 2
+            rod = torch.where(self.tendon, torch.minimum(torch.maximum(st["rod"], q_new - half), q_new + half), q_new)
+            rod = torch.maximum(torch.minimum(rod, self.bounds), -self.bounds)
+        else:
+            q_new, rod = c, c
+        shape = self.model(rod)
+        offset = st["offset"] + cfg.offset_drift * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
+        true_tip = shape.tip + offset
+        frac = (shape.s / shape.s[:, -1:]).unsqueeze(-1)  # the offset grows along the body, as a payload's sag
+        self.last_points = shape.points + frac * offset.unsqueeze(1)  # the true body (the obstacle loss)
+        points = policy.points_input(shape.points)
+        err = true_tip - preview[:, 0]
+        dc = c - st["command"]
+        dp = points - st["points"]
+        w, _ = self.weights()
+        true_hist = torch.cat((st["true"][1:], true_tip.unsqueeze(0)), 0)
+        st.update(
+            q=q_new,
+            rod=rod,
+            command=c,
+            z=z,
+            bias=bias,
+            tips=tips,
+            true=true_hist,
+            points=points,
+            offset=offset,
+            t=st["t"] + 1,
+        )
+        return err, dc, dp, w
+
+    def detach(self) -> None:
+        for k, v in self.state.items():
+            if v.is_floating_point():
+                self.state[k] = v.detach()
+        done = self.state["t"] >= self.state["hold"] + self.cfg.episode_steps
+        self._reset(done)
+
+
+def validate_lab(
+    policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None, on_step=None
+) -> float:
+    """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are.
+    ``obstacles`` (the episodes' obstacle draw, see :class:`LabEpisodes`); ``on_step(episodes,
+    scored)`` is called after every period (the obstacle training's clearance record)."""
+    gen = torch.Generator().manual_seed(20_000 + cfg.seed)
+    ep = LabEpisodes(
+        policy,
+        shape_model,
+        replace(cfg, hold_steps=(50, 50)),
+        val_pool,
+        gen,
+        val_pool.shape[0],
+        False,
+        obstacles=obstacles,
+    )
+    ep.state["traj"] = torch.arange(val_pool.shape[0])
+    if obstacles is not None:  # the draw made at construction was for random curves: redraw for these
+        ep.state["obstacles"] = obstacles(ep.state["traj"], gen)
+    sq, count = torch.zeros(3, dtype=ep.dtype), 0
+    with torch.no_grad():
+        for _ in range(50 + cfg.episode_steps):
+            _, scored = ep.weights()
+            err, _, _, _ = ep.step()
+            sq = sq + (err[scored] ** 2).sum(0)
+            count += int(scored.sum())
+            if on_step is not None:
+                on_step(ep, scored)
+    return float(torch.sqrt(sq / max(count, 1)).mean()) * 1e3
+
+
+def lab_loss_terms(
+    cfg: LabTrainConfig, err: torch.Tensor, dc: torch.Tensor, dp: torch.Tensor, w: torch.Tensor
+) -> torch.Tensor:
+    """The lab loss of one period per episode ``(B,)`` (module doc)."""
+    return cfg.alpha * w * err.pow(2).sum(-1) + cfg.beta * dc.pow(2).sum(-1) + cfg.gamma * dp.pow(2).sum(-1)
+
+
+def optimiser_step(
+    policy, opt, sched, loss: torch.Tensor, episodes: LabEpisodes, cfg: LabTrainConfig, it: int, name: str
+) -> float:
+    """Back-propagate ``loss`` through the chunk, step (gradient clipped) and continue the
+    episodes; returns the loss, refusing a non-finite one."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+    opt.step()
+    sched.step()
+    episodes.detach()
+    value = float(loss.detach())
+    if not math.isfinite(value):
+        raise FloatingPointError(f"{name} training diverged at iteration {it} (loss {value})")
+    return value
+
+
+def train_lab_control_node(
+    shape_model, config: LabTrainConfig | None = None, *, progress: bool = True, checkpoint=None
+) -> tuple[ControlNODE, dict[str, Any]]:
+    """Train the lab Control-NODE through the frozen ``shape_model`` (module doc); returns
+    ``(policy, history)``; the weights with the best validation RMSE are kept."""
+    cfg = config or LabTrainConfig()
+    spec: RobotSpec = shape_model.spec
+    dtype = shape_model.dtype
+    freeze(shape_model)
+    policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
+    policy.latency = cfg.latency if cfg.actuation else 0
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    commit = git_commit()
+    t0 = time.perf_counter()
+    length = cfg.episode_steps + cfg.model.horizon + 1
+    pool = target_curves(
+        shape_model,
+        cfg.n_pool,
+        length,
+        dt=cfg.dt,
+        speed_range=cfg.speed_range,
+        corner_fraction=cfg.corner_fraction,
+        gen=gen,
+    )
+    val_pool = target_curves(
+        shape_model,
+        cfg.n_val,
+        length,
+        dt=cfg.dt,
+        speed_range=cfg.speed_range,
+        corner_fraction=cfg.corner_fraction,
+        gen=torch.Generator().manual_seed(30_000 + cfg.seed),
+    )
+    log.info(
+        "target pools: %d train, %d validation curves of %d periods (%.1f s)",
+        cfg.n_pool,
+        cfg.n_val,
+        length,
+        time.perf_counter() - t0,
+    )
+    episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True)
+    history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
+    best, best_state, window = math.inf, None, []
+    bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (lab)", disable=not progress, leave=False)
+    for it in bar:
+        loss = torch.zeros((), dtype=dtype)
+        for _ in range(cfg.rollout):
+            loss = loss + lab_loss_terms(cfg, *episodes.step()).mean()
+        window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "lab Control-NODE"))
+        if it % cfg.eval_every == 0 or it == cfg.iterations:
+            val = validate_lab(policy, shape_model, cfg, val_pool)
+            if record_evaluation(history, it, window, val, t0, bar) < best:
+                best, best_state = val, copy.deepcopy(policy.state_dict())
+            window = []
+            log.info("it %d: loss %.5f, validation RMSE %.3f mm", it, history["loss"][-1], val)
+    bar.close()
+    finish_training(
+        policy,
+        history,
+        best,
+        best_state,
+        t0,
+        cfg,
+        shape_model,
+        checkpoint,
+        commit,
+        extra={
+            "latency": policy.latency,
+            "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
+        },
+    )
+    return policy, history

@@ -1,0 +1,368 @@
+"""The obstacle-aware Control-NODE (``ControlNODEConfig(variant="obstacle")``): the lab
+policy plus a differentiable whole-body clearance term in eq. 13, trained MPC-style through
+the frozen Shape-NODE and the lab actuation of :mod:`tdcr_lib.control.control_lab`.
+
+**Inputs.** Everything the lab policy sees, plus, for each of its ``k`` body points, the
+clearance from the nearest obstacle and the unit direction away from it
+(:meth:`~tdcr_lib.control.control_node.ControlNODE.clearance_input`), computed from the obstacles
+of :attr:`Observation.obstacles` (a lab measures them once). Because the obstacle enters
+as geometry relative to the body, not as an identity, one policy serves spheres and
+vertical posts anywhere in the region it was trained on.
+
+**The clearance term.** On the true body after each period (the Shape-NODE's backbone at
+the rod's actions, moved by the episode's tip offset in proportion to arc length), with
+``c_i`` the clearance of backbone point ``i`` (body radius included, negative inside)::
+
+    L_clear = w_clear * sum_i s * softplus((m - c_i) / s)
+
+a soft hinge: zero gradient far away, a slope of ``w_clear`` per metre of intrusion into
+the margin ``m``, smooth over ``s``. It is added to the lab loss (tip, command change and
+shape change terms, :mod:`tdcr_lib.control.control_lab`).
+
+**The paper's term**, for comparison (``clearance_term="paper"``), is its binary
+``100 * torch.lt(||o - p(S)||^2, 0.01)`` on the backbone points (mean over the points):
+a step function of the shape, whose gradient with respect to the policy's weights is
+exactly zero wherever it is defined, so a policy trained with it learns nothing from it
+(:func:`paper_obstacle_term`; a test checks the zero gradient). As written it also fires
+within 10 cm of the obstacle's centre (``||.||^2 < 0.01 m^2``), not the 1 cm the text
+says; its public code compares a distance with 0.01 (1 cm).
+
+**Episodes.** The lab training's episodes (smooth and cornered target curves at the lab's
+speeds, a hold from a random start, truncated BPTT through the randomised actuation), each
+with one obstacle with probability ``obstacle_fraction``: a sphere, or with probability
+``cylinder_fraction`` a vertical post from the base plane, placed *on the body* that
+generated the episode's target curve at a random period and arc fraction, shifted
+sideways by up to its radius plus the body radius, so that the natural motion would hit
+it; a draw whose reference passes within ``reference_clearance`` of the obstacle is
+replaced (up to ``tries`` times, then the episode has none). A ``through_fraction`` of the
+obstacles sit on the reference instead, so that the policy learns to keep clear before it
+tracks. That is the documented region: obstacles that meet the body of a reachable reference between ``arc_range`` of
+its length, radii within ``sphere_radius`` / ``cylinder_radius``.
+
+**Start.** The weights start from the shipped lab policy (``init="lab"``), its first layer
+widened by zero columns for the clearance inputs: at iteration 0 the policy is the lab
+policy exactly, and the training teaches it to avoid without relearning to track.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from ..learning.optim import cosine_schedule
+from ..report import git_commit
+from ..robots.obstacles import signed_distance
+from .control_lab import (
+    LabEpisodes,
+    LabTrainConfig,
+    lab_loss_terms,
+    lab_policy_config,
+    optimiser_step,
+    target_curves,
+    validate_lab,
+)
+from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
+
+__all__ = [
+    "ObstacleTrainConfig",
+    "train_obstacle_control_node",
+    "obstacle_policy_config",
+    "paper_obstacle_term",
+    "clearance_loss",
+    "widen_from",
+    "CLEARANCE_TERMS",
+]
+
+log = logging.getLogger("tdcr_lib.control.control_obstacle")
+
+CLEARANCE_TERMS = {
+    "hinge": "the differentiable soft hinge on every backbone point's clearance (ours)",
+    "paper": "the paper's binary 100 * lt(||o - p||^2, 0.01) (zero gradient)",
+    "none": "no obstacle term (the same episodes, tracking loss only)",
+}
+
+
+def obstacle_policy_config(**overrides: Any) -> ControlNODEConfig:
+    """The obstacle variant's architecture: the lab policy's, with the clearance inputs."""
+    return lab_policy_config(**{"variant": "obstacle", **overrides})
+
+
+def paper_obstacle_term(points: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """The paper's obstacle term, ``100 * lt(||o - p||^2, 0.01)`` averaged over the backbone
+    points ``(B, N, 3)`` for obstacle centres ``(B, 3)``: ``(B,)``. Piecewise constant in
+    ``points``: its gradient is zero."""
+    d2 = (centres.unsqueeze(1) - points).pow(2).sum(-1)
+    return (100.0 * torch.lt(d2, 0.01).to(points.dtype)).mean(-1)
+
+
+def clearance_loss(
+    points: torch.Tensor, obstacles: torch.Tensor, body_radius: float, *, margin: float, softness: float
+) -> torch.Tensor:
+    """``sum_i s softplus((m - c_i) / s)`` over the backbone points ``(B, N, 3)`` for packed
+    ``obstacles (B, K, 6)``: ``(B,)`` (m)."""
+    c = signed_distance(points, obstacles).amin(-1) - body_radius
+    return (softness * torch.nn.functional.softplus((margin - c) / softness)).sum(-1)
+
+
+@dataclass(frozen=True)
+class ObstacleTrainConfig(LabTrainConfig):
+    """The obstacle policy's training: the lab recipe (every field of :class:`LabTrainConfig`)
+    and the obstacle terms below."""
+
+    iterations: int = 2000
+    """Fine-tuning from the lab policy (``init``): it tracks already. A first run of 1200 at
+    lr 2e-4 still improved its validation score at the end (3.0, from 12 at the start)."""
+    lr: float = 3e-4
+    """Below the lab training's 5e-4: a fine-tuning that should not forget the tracking."""
+    clearance_term: str = "hinge"
+    """One of :data:`CLEARANCE_TERMS`."""
+    clear_weight: float = 30.0
+    """``w_clear`` (per metre of intrusion, summed over the backbone points): 5 mm into the
+    margin at three points costs as much as a 5.5 mm tip error in the 5000 |e|^2 term."""
+    paper_weight: float = 1.0
+    """Weight of the paper's term when ``clearance_term="paper"`` (its own factor 100 inside)."""
+    margin: float = 0.010
+    """m, the clearance below which the hinge acts: 5 mm of target plus 5 mm for the model's
+    error on the body and the servo and camera effects it cannot see."""
+    softness: float = 0.002
+    """m, the hinge's smoothing width."""
+    obstacle_fraction: float = 0.75
+    """Share of episodes with an obstacle (the rest keep the free-workspace tracking)."""
+    cylinder_fraction: float = 0.3
+    """Share of the obstacles that are vertical posts (the rest spheres)."""
+    sphere_radius: tuple[float, float] = (0.006, 0.014)
+    cylinder_radius: tuple[float, float] = (0.005, 0.010)
+    arc_range: tuple[float, float] = (0.25, 0.85)
+    """Where along the generating body (fraction of its length) an obstacle is placed."""
+    reference_clearance: float = 0.010
+    """m, the least clearance the episode's reference tip keeps from its obstacle (body radius
+    included): a reference that the tip can follow without touching it."""
+    tries: int = 4
+    through_fraction: float = 0.15
+    """Share of the obstacles put *on* the reference instead (a sphere centred on the target tip
+    at a random period): no tip can both track and keep clear there, and these episodes teach
+    that clearance comes first. A first shipped version without them tracked straight through
+    such an obstacle (notebook 04, section 9)."""
+    eval_every: int = 100
+    init: str = "lab"
+    """``"lab"``: start from the shipped lab policy (:func:`widen_from`); ``"scratch"``: seeded init."""
+    model: ControlNODEConfig = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.model is None:
+            object.__setattr__(self, "model", obstacle_policy_config())
+        super().__post_init__()
+        if self.model.variant != "obstacle":
+            raise ValueError(f"the obstacle training needs an obstacle-variant policy, got {self.model.variant!r}")
+        if self.clearance_term not in CLEARANCE_TERMS:
+            raise ValueError(f"clearance_term must be one of {sorted(CLEARANCE_TERMS)}, got {self.clearance_term!r}")
+        if self.init not in ("lab", "scratch"):
+            raise ValueError(f"init must be 'lab' or 'scratch', got {self.init!r}")
+        if not (self.margin > 0 and self.softness > 0 and 0 <= self.obstacle_fraction <= 1):
+            raise ValueError(
+                f"bad obstacle terms: margin {self.margin}, softness {self.softness}, "
+                f"obstacle_fraction {self.obstacle_fraction}"
+            )
+
+
+def widen_from(policy: ControlNODE, lab_policy: ControlNODE) -> None:
+    """Copy ``lab_policy``'s weights into the obstacle ``policy``: the first layer's extra
+    input columns (the clearance inputs, last) are zero, so the two act alike until trained."""
+    src, dst = lab_policy.state_dict(), policy.state_dict()
+    w = dst["layers.0.weight"]
+    n_lab = src["layers.0.weight"].shape[1]
+    if src.keys() != dst.keys() or w.shape[1] <= n_lab or w.shape[0] != src["layers.0.weight"].shape[0]:
+        raise ValueError(
+            f"cannot widen a policy with first layer {tuple(src['layers.0.weight'].shape)} "
+            f"into one with {tuple(w.shape)}"
+        )
+    new = {k: v.clone().to(w.dtype) for k, v in src.items()}
+    first = torch.zeros_like(w)
+    first[:, :n_lab] = src["layers.0.weight"]
+    new["layers.0.weight"] = first
+    policy.load_state_dict(new)
+
+
+class ObstacleDraw:
+    """Draws each new episode's obstacle (module doc): ``draw(traj (n,), gen) -> (n, 1, 6)``."""
+
+    FAR = 10.0
+    """m: where "no obstacle" is put (beyond any clearance input's range)."""
+
+    def __init__(self, shape_model, cfg: ObstacleTrainConfig, pool: torch.Tensor, actions: torch.Tensor) -> None:
+        self.model, self.cfg, self.pool, self.actions = shape_model, cfg, pool, actions
+        self.br = shape_model.spec.body_radius
+
+    def __call__(self, traj: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        cfg, n = self.cfg, traj.shape[0]
+        dt = self.pool.dtype
+        rand = lambda *s: torch.rand(*s, generator=gen, dtype=dt)  # noqa: E731
+        rows = torch.zeros(n, 6, dtype=dt)
+        rows[:, 0], rows[:, 4] = self.FAR, 0.01
+        done = rand(n) >= cfg.obstacle_fraction  # these episodes keep the free workspace
+        for _ in range(cfg.tries):
+            j = torch.randint(0, cfg.episode_steps, (n,), generator=gen)
+            with torch.no_grad():
+                body = self.model(self.actions[traj, j]).points  # (n, N, 3)
+            n_pts = body.shape[1]
+            u = cfg.arc_range[0] + (cfg.arc_range[1] - cfg.arc_range[0]) * rand(n)
+            i = (u * (n_pts - 1)).round().long().clamp(1, n_pts - 2)
+            ar = torch.arange(n)
+            p = body[ar, i]
+            t = body[ar, i + 1] - body[ar, i - 1]
+            t = t / t.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            v = torch.randn(n, 3, generator=gen, dtype=dt)
+            v = v - (v * t).sum(-1, keepdim=True) * t
+            v = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            cyl = rand(n) < cfg.cylinder_fraction
+            r_s = cfg.sphere_radius[0] + (cfg.sphere_radius[1] - cfg.sphere_radius[0]) * rand(n)
+            r_c = cfg.cylinder_radius[0] + (cfg.cylinder_radius[1] - cfg.cylinder_radius[0]) * rand(n)
+            r = torch.where(cyl, r_c, r_s)
+            c = p + (rand(n) * (r + self.br)).unsqueeze(-1) * v
+            top = c[:, 2] + (-0.01 + 0.03 * rand(n))
+            cand = torch.stack(
+                (
+                    c[:, 0],
+                    c[:, 1],
+                    torch.where(cyl, torch.zeros_like(top), c[:, 2]),
+                    torch.where(cyl, top, c[:, 2]),
+                    r,
+                    cyl.to(dt),
+                ),
+                1,
+            )
+            ref_clear = signed_distance(self.pool[traj], cand.unsqueeze(1)).amin((1, 2)) - self.br
+            ok = (~done) & (ref_clear >= cfg.reference_clearance) & (cyl.logical_not() | (top > 0.02))
+            rows[ok] = cand[ok]
+            done = done | ok
+        # a share on the reference itself: a sphere centred on the target at a random period
+        through = rand(n) < cfg.through_fraction * cfg.obstacle_fraction
+        if bool(through.any()):
+            k = torch.randint(10, cfg.episode_steps, (n,), generator=gen)  # along the curve, past its start
+            g = self.pool[traj, k]
+            r_s = cfg.sphere_radius[0] + (cfg.sphere_radius[1] - cfg.sphere_radius[0]) * rand(n)
+            on = torch.stack((g[:, 0], g[:, 1], g[:, 2], g[:, 2], r_s, torch.zeros_like(r_s)), 1)
+            rows[through] = on[through]
+        return rows.unsqueeze(1)
+
+
+def train_obstacle_control_node(
+    shape_model,
+    config: ObstacleTrainConfig | None = None,
+    *,
+    init_policy: ControlNODE | None = None,
+    progress: bool = True,
+    checkpoint=None,
+) -> tuple[ControlNODE, dict[str, Any]]:
+    """Train the obstacle Control-NODE through the frozen ``shape_model`` (module doc);
+    ``init_policy`` is the lab policy to start from (``config.init == "lab"``; default the
+    shipped one). Returns ``(policy, history)``; the weights with the best validation score
+    (tip RMSE in mm plus the mean shortfall of the episodes' least clearance below 5 mm, in
+    mm, over the scored periods after the hold, as the tables score a run) are kept."""
+    cfg = config or ObstacleTrainConfig()
+    spec = shape_model.spec
+    dtype = shape_model.dtype
+    freeze(shape_model)
+    policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
+    if cfg.init == "lab":
+        if init_policy is None:
+            from ..pretrained import load_pretrained
+
+            init_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
+        widen_from(policy, init_policy)
+    policy.latency = cfg.latency if cfg.actuation else 0
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    commit = git_commit()
+    t0 = time.perf_counter()
+    length = cfg.episode_steps + cfg.model.horizon + 1
+    kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=cfg.corner_fraction, return_actions=True)
+    pool, acts = target_curves(shape_model, cfg.n_pool, length, gen=gen, **kw)
+    val_pool, val_acts = target_curves(
+        shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed), **kw
+    )
+    draw, val_draw = ObstacleDraw(shape_model, cfg, pool, acts), ObstacleDraw(shape_model, cfg, val_pool, val_acts)
+    episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True, obstacles=draw)
+    br = spec.body_radius
+    history: dict[str, Any] = {
+        "iteration": [],
+        "loss": [],
+        "val_tip_error_mm": [],
+        "seconds": [],
+        "val_rmse_mm": [],
+        "val_min_clearance_mm": [],
+        "val_colliding_episodes": [],
+        "val_shortfall_mm": [],
+    }
+    best, best_state, window = math.inf, None, []
+    bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (obstacle)", disable=not progress, leave=False)
+    for it in bar:
+        loss = torch.zeros((), dtype=dtype)
+        for _ in range(cfg.rollout):
+            terms = lab_loss_terms(cfg, *episodes.step())
+            obst = episodes.state["obstacles"]
+            if cfg.clearance_term == "hinge":
+                terms = terms + cfg.clear_weight * clearance_loss(
+                    episodes.last_points, obst, br, margin=cfg.margin, softness=cfg.softness
+                )
+            elif cfg.clearance_term == "paper":
+                terms = terms + cfg.paper_weight * paper_obstacle_term(episodes.last_points, obst[:, 0, :3])
+            loss = loss + terms.mean()
+        window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "obstacle Control-NODE"))
+        if it % cfg.eval_every == 0 or it == cfg.iterations or it == 1:
+            least = torch.full((cfg.n_val,), math.inf, dtype=dtype)
+
+            def record(ep, scored, least=least):  # the scored periods only, as track() scores a run
+                c = signed_distance(ep.last_points, ep.state["obstacles"]).amin((1, 2)) - br
+                least.copy_(torch.where(scored, torch.minimum(least, c), least))
+
+            rmse = validate_lab(policy, shape_model, cfg, val_pool, obstacles=val_draw, on_step=record)
+            has = torch.isfinite(least) & (least < 1.0)  # episodes with an obstacle
+            shortfall = float((0.005 - least[has]).clamp_min(0).mean()) * 1e3 if bool(has.any()) else 0.0
+            val = rmse + shortfall
+            history["val_rmse_mm"].append(rmse)
+            history["val_min_clearance_mm"].append(float(least[has].min()) * 1e3 if bool(has.any()) else math.nan)
+            history["val_colliding_episodes"].append(int((least[has] < 0).sum()))
+            history["val_shortfall_mm"].append(shortfall)
+            if record_evaluation(history, it, window, val, t0, bar) < best:
+                best, best_state = val, copy.deepcopy(policy.state_dict())
+            window = []
+            log.info(
+                "it %d: loss %.5f, validation RMSE %.3f mm, least clearance %.1f mm, %d of %d colliding",
+                it,
+                history["loss"][-1],
+                rmse,
+                history["val_min_clearance_mm"][-1],
+                history["val_colliding_episodes"][-1],
+                int(has.sum()),
+            )
+    bar.close()
+    finish_training(
+        policy,
+        history,
+        best,
+        best_state,
+        t0,
+        cfg,
+        shape_model,
+        checkpoint,
+        commit,
+        extra={
+            "latency": policy.latency,
+            "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
+            "(mm), held-out obstacle episodes through the training plant",
+            "obstacle_history": {
+                k: list(history[k])
+                for k in ("val_rmse_mm", "val_min_clearance_mm", "val_colliding_episodes", "val_shortfall_mm")
+            },
+        },
+    )
+    return policy, history

@@ -1,0 +1,304 @@
+"""Classical controllers (policies for :func:`tdcr_lib.control.tracking.track`), the baselines every
+tracking table puts beside the learned policy.
+
+:class:`JacobianPolicy` is resolved-rate control on the tip Jacobian ``J = d tip / d a`` of a
+differentiable shape model (the prior, or a trained Shape-NODE), with damped least squares
+``J+ = J^T (J J^T + lambda^2 I)^-1``. At step ``k`` the policy gets the encoders ``q``, the
+measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the previous one):
+
+* plain feedback (default)::
+
+      c = q + K J+ (g_k - x)
+
+* ``feedforward=True``, the reference velocity fed forward::
+
+      c = q + J+ ((g_k - g_(k-1)) + K (g_(k-1) - x))
+
+* ``compensate=True`` (with feedforward): the tip is predicted over the measurement
+  latency from the encoders' motion, ``x_now = x + J (q - q_then)``, and a nominal
+  first-order servo lag ``tau`` (identified from a step response,
+  :func:`identify_servo_lag`) is inverted, the step kept within the servos' speed limits::
+
+      d = clip(J+ ((g_k - g_(k-1)) + K (g_(k-1) - x_now)), -v dt, v dt),   c = q + d / (1 - exp(-dt / tau))
+
+* ``feedback=False``: the paper's open-loop baseline. It never reads the measurement: it
+  integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
+  model's tip (which is ``J+ dx_ref`` once the model's tip is on the reference).
+
+* ``avoid=True`` (with any feedback variant): whole-body obstacle avoidance by redundancy
+  resolution, the standard approach for continuum robots. The model's backbone points
+  ``p_i(q)`` at the encoders give a repulsive potential on their clearances ``c_i`` from the
+  obstacles of :attr:`Observation.obstacles` (body radius included),
+  ``U(q) = sum_i 0.5 max(0, d_0 - c_i)^2`` (m^2) with the influence distance ``d_0``, and its
+  gradient is projected into the tip Jacobian's null space, so that it bends the body away
+  without moving the tip (to first order)::
+
+      c = q + step + (I - J+ J) (-k_o grad_q U)
+
+  ``grad_q U`` by central differences over the same stencil as the Jacobian (or autograd).
+
+Commands are kept ``margin`` (fraction) inside the bounds. The Jacobian comes from
+autograd (a differentiable torch model, the prior) or from central differences
+(``jacobian="central"``: any callable, e.g. the Shape-NODE's compiled engine, which is
+float64 and 2-3x faster at these batch sizes).
+
+On a step without a measured tip (a lost frame) :func:`~tdcr_lib.control.tracking.track` calls
+:meth:`JacobianPolicy.skip`: the uncompensated and open-loop variants return ``None`` (the
+loop holds the last command); the compensated one dead-reckons, the tip predicted from the
+last frame and the encoders' motion since it was taken, ``x_now = x_last + J (q - q_last)``,
+and acts on that.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from ..robots.robot import Observation, Robot
+from ..rods.prior import prior_shape
+from ..rods.spec import RobotSpec
+
+__all__ = ["JacobianPolicy", "identify_servo_lag", "ServoIdentification"]
+
+
+class JacobianPolicy:
+    """Resolved-rate damped-least-squares tip control on ``model`` (default: the prior);
+    see the module doc for the variants.
+
+    ``model(actions (B, 3n)) -> Shape`` must be differentiable. ``gain`` is ``K``,
+    ``damping`` (m) is ``lambda``. ``compensate=True`` needs ``dt`` (s), ``servo_tau`` (s, the
+    nominal lag) and optionally ``speed_limits`` (m/s per channel, ``None`` entries for none)
+    and ``latency`` (control periods) -- what a lab knows from its datasheet and one step
+    response, never the simulator's hidden values."""
+
+    horizon = 1
+
+    def __init__(
+        self,
+        spec: RobotSpec,
+        model: Callable | None = None,
+        *,
+        gain: float = 1.0,
+        damping: float = 0.005,
+        margin: float = 0.02,
+        feedforward: bool = False,
+        feedback: bool = True,
+        compensate: bool = False,
+        dt: float | None = None,
+        servo_tau: float | None = None,
+        speed_limits: Sequence[float | None] | None = None,
+        latency: int = 1,
+        jacobian: str = "autograd",
+        fd_step: float = 1e-6,
+        avoid: bool = False,
+        avoid_gain: float = 0.004,
+        avoid_distance: float = 0.015,
+    ) -> None:
+        if not (math.isfinite(gain) and gain > 0):
+            raise ValueError(f"gain must be positive, got {gain}")
+        if jacobian not in ("autograd", "central"):
+            raise ValueError(f"jacobian must be 'autograd' or 'central', got {jacobian!r}")
+        if not fd_step > 0:
+            raise ValueError(f"fd_step must be positive (m), got {fd_step}")
+        if avoid:
+            if not feedback:
+                raise ValueError("avoid=True needs feedback (the open-loop baseline reads no observation)")
+            if not (math.isfinite(avoid_gain) and avoid_gain > 0):
+                raise ValueError(f"avoid_gain must be positive, got {avoid_gain}")
+            if not (math.isfinite(avoid_distance) and avoid_distance > 0):
+                raise ValueError(f"avoid_distance must be positive (m), got {avoid_distance}")
+        if compensate:
+            if not feedback:
+                raise ValueError("compensate=True needs feedback (the open-loop baseline has nothing to compensate)")
+            if dt is None or not dt > 0:
+                raise ValueError(f"compensate=True needs the control period dt > 0 (s), got {dt}")
+            if servo_tau is None or not (math.isfinite(servo_tau) and servo_tau >= 0):
+                raise ValueError(f"compensate=True needs a nominal servo_tau >= 0 (s), got {servo_tau}")
+            if int(latency) < 0:
+                raise ValueError(f"latency must be >= 0 control periods, got {latency}")
+        self.spec = spec
+        self.model = model if model is not None else (lambda a: prior_shape(a, spec))
+        self.gain, self.damping = float(gain), float(damping)
+        self.feedforward, self.feedback, self.compensate = (
+            bool(feedforward or compensate),
+            bool(feedback),
+            bool(compensate),
+        )
+        self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
+        self.jacobian, self.fd_step = jacobian, float(fd_step)
+        self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
+        self._obstacles, self._grad_u = None, None
+        n = spec.n_actions
+        if speed_limits is not None and len(speed_limits) != n:
+            raise ValueError(f"speed_limits must have {n} entries (one per action), got {len(speed_limits)}")
+        self.speed_limits = (
+            None
+            if speed_limits is None
+            else torch.tensor([np.inf if v is None else float(v) for v in speed_limits], dtype=torch.float64)
+        )
+        self.bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64) * (1.0 - margin)
+        params = next(iter(getattr(self.model, "parameters", lambda: iter(()))()), None)
+        self._dtype = params.dtype if params is not None else torch.float64
+        self.reset(None)
+
+    def reset(self, obs: Observation | None) -> None:
+        """Forget the previous target, the encoder history and (open loop) the command."""
+        self._prev_goal: torch.Tensor | None = None
+        self._q_hist: list[torch.Tensor] = []
+        self._anchor: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._command = None if obs is None else obs.actions.to(torch.float64).clone()
+
+    def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
+        """A step without a tip: ``None`` (hold the last command), or for the compensated
+        variant a command on the dead-reckoned tip (module doc)."""
+        if not self.compensate or self._anchor is None:
+            return None
+        q = obs.actions.to(torch.float64)
+        self._set_obstacles(obs, q.shape[0])
+        self._remember(q)
+        x_last, q_last = self._anchor
+        _, jac = self._tip_and_jacobian(q)
+        x_now = x_last + (jac @ (q - q_last).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x_now, jac, targets)
+
+    def _remember(self, q: torch.Tensor) -> None:
+        self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1) :]
+
+    def _potential(self, points: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
+        """``U`` of the module doc for backbones ``points (B', N, 3)`` and packed ``obstacles (B', K, 6)``."""
+        from ..robots.obstacles import signed_distance
+
+        clear = signed_distance(points, obstacles).amin(-1) - self.spec.body_radius  # (B', N)
+        return 0.5 * (self.avoid_distance - clear).clamp_min(0).pow(2).sum(-1)
+
+    def _tip_and_jacobian(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The model's tip ``(B, 3)`` and Jacobian ``(B, 3, 3n)`` at ``a (B, 3n)``; with
+        ``avoid`` and obstacles, also stores ``grad_q U`` ``(B, 3n)`` in ``self._grad_u``."""
+        obst = self._obstacles if self.avoid else None
+        if self.jacobian == "central":
+            b, n = a.shape
+            eye = self.fd_step * torch.eye(n, dtype=torch.float64)
+            x = torch.cat([a.unsqueeze(1), a.unsqueeze(1) + eye, a.unsqueeze(1) - eye], 1).reshape(-1, n)
+            shape = self.model(x.to(self._dtype))
+            tips = shape.tip.to(torch.float64).reshape(b, 2 * n + 1, 3)
+            jac = (tips[:, 1 : n + 1] - tips[:, n + 1 :]).transpose(1, 2) / (2 * self.fd_step)
+            if obst is not None:
+                pts = shape.points.to(torch.float64)
+                u = self._potential(pts, obst.repeat_interleave(2 * n + 1, 0)).reshape(b, 2 * n + 1)
+                self._grad_u = (u[:, 1 : n + 1] - u[:, n + 1 :]) / (2 * self.fd_step)
+            return tips[:, 0], jac
+        a = a.detach().requires_grad_(True)
+        with torch.enable_grad():
+            shape = self.model(a.to(self._dtype))
+            tip = shape.tip.to(torch.float64)
+            rows = [torch.autograd.grad(tip[:, i].sum(), a, retain_graph=True)[0] for i in range(3)]
+            if obst is not None:
+                u = self._potential(shape.points.to(torch.float64), obst)
+                self._grad_u = torch.autograd.grad(u.sum(), a)[0]
+        return tip.detach(), torch.stack(rows, 1)
+
+    def _set_obstacles(self, obs: Observation, batch: int) -> None:
+        from ..robots.obstacles import pack
+
+        self._obstacles = pack(obs.obstacles, batch) if self.avoid and obs.obstacles else None
+        self._grad_u = None
+
+    def _solve(self, jac: torch.Tensor, err: torch.Tensor) -> torch.Tensor:
+        jjt = jac @ jac.transpose(1, 2) + self.damping**2 * torch.eye(3, dtype=torch.float64)
+        return (jac.transpose(1, 2) @ torch.linalg.solve(jjt, err.unsqueeze(-1))).squeeze(-1)
+
+    def _clip(self, a: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(torch.minimum(a, self.bounds), -self.bounds)
+
+    def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
+        """``targets (B, M, 3)``: the first is the next goal. Returns ``(B, 3n)``."""
+        if not self.feedback:  # open loop: the model's own tip, never the measurement
+            goal = targets[:, 0].to(torch.float64)
+            c = obs.actions.to(torch.float64) if self._command is None else self._command
+            tip, jac = self._tip_and_jacobian(c)
+            self._command = self._clip(c + self._solve(jac, goal - tip))
+            return self._command.clone()
+        if obs.tip is None:
+            raise ValueError("JacobianPolicy needs a measured tip; the observation has none")
+        q = obs.actions.to(torch.float64)
+        x = obs.tip.to(torch.float64)
+        self._set_obstacles(obs, q.shape[0])
+        _, jac = self._tip_and_jacobian(q)
+        if self.compensate:  # the tip now, from the encoders' motion since the frame was taken
+            self._remember(q)
+            self._anchor = (x.clone(), self._q_hist[0])
+            x = x + (jac @ (q - self._q_hist[0]).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x, jac, targets)
+
+    def _law(self, q: torch.Tensor, x: torch.Tensor, jac: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """The feedback law of the module doc on the tip ``x`` (measured, or predicted)."""
+        goal = targets[:, 0].to(torch.float64)
+        prev = goal if self._prev_goal is None or self._prev_goal.shape != goal.shape else self._prev_goal
+        self._prev_goal = goal.clone()
+        if self.feedforward:
+            err = (goal - prev) + self.gain * (prev - x)
+        else:
+            err = self.gain * (goal - x)
+        step = self._solve(jac, err)
+        if self._obstacles is not None and self._grad_u is not None:  # the null-space push away
+            push = -self.avoid_gain * self._grad_u
+            step = step + push - self._solve(jac, (jac @ push.unsqueeze(-1)).squeeze(-1))
+        if self.compensate:
+            if self.speed_limits is not None:
+                lim = self.speed_limits * self.dt
+                step = torch.maximum(torch.minimum(step, lim), -lim)
+            if self.servo_tau > 0:
+                step = step / (1.0 - math.exp(-self.dt / self.servo_tau))
+        return self._clip(q + step)
+
+
+class ServoIdentification(dict):
+    """What :func:`identify_servo_lag` found: ``tau`` (s), ``residual`` (m, RMS of the fit),
+    ``channels``, ``step`` (m), ``dt`` (s), and the recorded ``response`` (steps x channels)."""
+
+
+def identify_servo_lag(
+    robot: Robot, *, channels: Sequence[int] | None = None, step: float = 0.0005, n_steps: int = 12
+) -> ServoIdentification:
+    """A nominal first-order servo lag from a step response, the way a lab identifies it once:
+    from rest at zero, command a step of ``step`` (m, small enough that no speed limit is
+    reached) on each of ``channels`` (default: every tendon channel), read the encoders
+    (:attr:`Observation.actions`) for ``n_steps`` periods and fit
+    ``q_k = step (1 - exp(-k dt / tau))`` by least squares over ``tau``. The same code runs on
+    the simulated robot, the twin and the hardware. The robot is stopped afterwards."""
+    from scipy.optimize import minimize_scalar
+
+    spec = robot.spec
+    chans = [j for j in range(spec.n_actions) if j % 3 != 0] if channels is None else [int(c) for c in channels]
+    if not chans or any(not 0 <= c < spec.n_actions for c in chans):
+        raise ValueError(f"channels must be action indices in [0, {spec.n_actions}), got {channels}")
+    bounds = np.asarray(spec.action_bounds)
+    if not (0 < step < 0.5 * bounds[chans].min()):
+        raise ValueError(f"step must be positive and below half the channels' bounds, got {step}")
+    try:
+        obs = robot.reset()
+        batch = obs.actions.shape[0]
+        cmd = torch.zeros(batch, spec.n_actions, dtype=torch.float64)
+        cmd[:, chans] = step
+        resp = []
+        for _ in range(int(n_steps)):
+            robot.apply(cmd)
+            resp.append(robot.measure().actions[:, chans].to(torch.float64).mean(0).numpy())
+    finally:
+        robot.stop()
+    resp = np.asarray(resp)  # (n_steps, channels)
+    k = np.arange(1, resp.shape[0] + 1)[:, None]
+    dt = float(robot.dt)
+
+    def sse(tau):
+        return float(np.sum((resp - step * (1 - np.exp(-k * dt / tau))) ** 2))
+
+    if np.allclose(resp, step, atol=1e-9 * step):  # reached within one period: no lag to see
+        tau = 0.0
+    else:
+        tau = float(minimize_scalar(sse, bounds=(1e-3, 10.0), method="bounded").x)
+    resid = math.sqrt(sse(tau) / resp.size) if tau > 0 else float(np.sqrt(np.mean((resp - step) ** 2)))
+    return ServoIdentification(tau=tau, residual=resid, channels=chans, step=step, dt=dt, response=resp.tolist())

@@ -1,0 +1,657 @@
+"""The study's experiment toolkit: run controllers over trajectories and runs in the same
+loop, summarise them, and write the tables with the paper's numbers beside ours.
+
+::
+
+    ev = evaluate({"Jacobian (prior)": JacobianPolicy(spec), ...},
+                  trajectories_at(period=10.0, dt=0.1),
+                  lambda batch, seed: SimRobot(spec, regime=Regime.lab(), batch=batch, seed=seed),
+                  n_runs=5, seed=0)
+    ev.cell("Jacobian (prior)", "circle").rmse_mean      # mm, mean over runs, per axis
+    write_table(ev, FIG / "table_x", title=..., paper=PAPER_TABLE2)
+
+Every controller meets the same start states and the same robot seeds on a trajectory, so
+the rows differ only by the controller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..control import trajectories as tr
+from ..control.tracking import TrackingResult, clearance_metrics, track, tracking_errors
+from ..robots.robot import Robot
+
+__all__ = [
+    "PAPER_TABLE2",
+    "PAPER_TABLE3",
+    "TRAJECTORY_NAMES",
+    "Cell",
+    "Evaluation",
+    "evaluate",
+    "trajectories_at",
+    "write_table",
+    "results_table",
+    "tune_gain",
+    "tune_classical",
+    "classical_controller",
+    "classical_controllers",
+    "CLASSICAL",
+    "UNCOMPENSATED",
+    "COMPENSATED",
+    "OPEN_LOOP",
+    "GAINS",
+    "tuning_table",
+    "AVOIDING",
+    "AVOID_GAINS",
+    "obstacle_scenarios",
+    "SCENARIO_NAMES",
+    "moved_obstacles",
+    "avoiding_controller",
+    "obstacle_score",
+    "tune_avoidance",
+    "obstacle_table",
+    "obstacle_csv",
+]
+
+AXES = ("x", "y", "z")
+TRAJECTORY_NAMES = {"circle": "Circle", "square": "Square", "s_shape": "S-shape", "ellipse": "Ellipse"}
+PAPER_TABLE2 = {
+    "circle": (4.432, 2.621, 1.77, 2.259, 1.840, 1.051),
+    "square": (6.059, 2.332, 1.578, 3.577, 1.412, 0.963),
+    "s_shape": (1.092, 2.854, 1.400, 1.150, 1.684, 0.996),
+    "ellipse": (5.176, 2.822, 0.998, 2.584, 1.779, 0.724),
+}
+"""The paper's Table II (its simulator): RMSE x, y, z then STD x, y, z (mm) per trajectory."""
+PAPER_TABLE3 = {
+    "circle": (3.11, 3.41, 3.23, 3.81, 3.01, 3.021),
+    "square": (5.04, 4.31, 4.81, 2.61, 3.72, 3.01),
+    "s_shape": (2.12, 2.22, 1.83, 2.01, 2.04, 1.86),
+    "ellipse": (3.16, 3.82, 2.18, 2.41, 2.79, 2.43),
+}
+"""The paper's Table III (its real robot), same layout."""
+
+
+def trajectories_at(period: float, dt: float, names=tuple(TRAJECTORY_NAMES)) -> dict[str, np.ndarray]:
+    """The four tracking trajectories sampled once per control period ``dt`` (s) over one
+    ``period`` (s): ``round(period / dt)`` samples each."""
+    n = int(round(period / dt))
+    return {k: tr.TRAJECTORIES[k](n) for k in names}
+
+
+@dataclass
+class Cell:
+    """One controller on one trajectory over ``n`` runs; metrics in mm."""
+
+    results: list[TrackingResult]
+    runs: list[dict[str, float]]
+    """:func:`tracking_errors` of each run."""
+    decision_ms: float
+
+    def _axes(self, key: str) -> np.ndarray:
+        return np.array([[r[f"{key}_{a}"] for a in AXES] for r in self.runs])  # (runs, 3)
+
+    @property
+    def rmse_mean(self) -> np.ndarray:
+        """Per-axis RMSE, mean over runs ``(3,)``."""
+        return self._axes("rmse").mean(0)
+
+    @property
+    def rmse_std(self) -> np.ndarray:
+        """Per-axis RMSE, std over runs ``(3,)``."""
+        return self._axes("rmse").std(0)
+
+    @property
+    def mean_rmse(self) -> float:
+        """The mean over axes of the per-axis RMSE (mean over runs): one number per cell."""
+        return float(self.rmse_mean.mean())
+
+    @property
+    def max_error(self) -> float:
+        """The largest Euclidean tip error of any run and step."""
+        return float(max(r["max_dist"] for r in self.runs))
+
+    @property
+    def min_clearance(self) -> float:
+        """The body's smallest clearance from an obstacle over every run and step (mm);
+        NaN without obstacles."""
+        return (
+            float(min((r["min_clearance"] for r in self.runs), default=float("nan")))
+            if "min_clearance" in self.runs[0]
+            else float("nan")
+        )
+
+    @property
+    def collisions(self) -> int:
+        """Steps in collision, summed over the runs (0 without obstacles)."""
+        return int(sum(r.get("collisions", 0) for r in self.runs))
+
+    @property
+    def start_collisions(self) -> int:
+        """Runs that started in collision."""
+        return int(sum(r.get("start_collisions", 0) for r in self.runs))
+
+    @property
+    def pooled(self) -> dict[str, float]:
+        """:func:`tracking_errors` over every run's steps together."""
+        tips = np.concatenate([r.tips for r in self.results], 0)
+        return tracking_errors(tips, self.results[0].targets)
+
+
+@dataclass
+class Evaluation:
+    """:func:`evaluate`'s cells by ``(controller, trajectory)``."""
+
+    cells: dict[tuple[str, str], Cell] = field(default_factory=dict)
+
+    @property
+    def controllers(self) -> list[str]:
+        return list(dict.fromkeys(c for c, _ in self.cells))
+
+    @property
+    def trajectories(self) -> list[str]:
+        return list(dict.fromkeys(t for _, t in self.cells))
+
+    def cell(self, controller: str, trajectory: str) -> Cell:
+        return self.cells[(controller, trajectory)]
+
+    def best(self, trajectory: str, among=None) -> str:
+        """The controller (of ``among``, default all) with the lowest mean RMSE on ``trajectory``."""
+        names = list(among) if among is not None else self.controllers
+        return min(names, key=lambda c: self.cell(c, trajectory).mean_rmse)
+
+    def mean_over_trajectories(self, controller: str) -> float:
+        return float(np.mean([self.cell(controller, t).mean_rmse for t in self.trajectories]))
+
+
+def evaluate(
+    controllers: Mapping[str, object],
+    trajectories: Mapping[str, np.ndarray],
+    make_robot: Callable[[int, int], Robot],
+    *,
+    spec,
+    n_runs: int,
+    seed: int = 0,
+    batched: bool = True,
+    start_fraction: float = 0.3,
+    settle_s: float = 5.0,
+    close_robots: bool = True,
+    progress: bool = True,
+    obstacles=(),
+    start_clearance: float = 0.005,
+) -> Evaluation:
+    """Every controller on every trajectory, ``n_runs`` runs each, for the robot ``spec``.
+
+    ``make_robot(batch, seed)`` builds the robot; with ``batched`` the runs are one robot of
+    ``batch = n_runs`` stepped together (``SimRobot``), else ``n_runs`` robots of batch 1 run
+    one after another (the twin, hardware). Runs start from actions uniform within
+    ``start_fraction`` of the bounds, then ``settle_s`` seconds steer toward the first point
+    unscored (``round(settle_s / robot.dt)`` steps: 10 in the paper regime, 50 at 10 Hz, where
+    the speed-limited servos need the time). A trajectory's start states and robot seeds are drawn
+    from ``seed`` (batched: the starts, then one seed; one after another: a start and a seed
+    per run) and shared by every controller, so the rows differ only by the controller.
+    Each robot is closed after its run unless ``close_robots=False`` (a hardware connection
+    that ``make_robot`` hands out again: close it yourself). With ``obstacles`` (those the
+    robots hold), a start whose body (the truth model at the start actions, no payload) is
+    within ``start_clearance`` (m) of one is drawn again from the same stream, so no run starts
+    in collision."""
+    if n_runs < 1:
+        raise ValueError(f"n_runs must be at least 1, got {n_runs}")
+    ev = Evaluation()
+    rng = np.random.default_rng(seed)
+    bounds = np.asarray(spec.action_bounds)
+    n = spec.n_actions
+    total = len(controllers) * len(trajectories) * (1 if batched else n_runs)
+    bar = tqdm(total=total, disable=not progress, desc="evaluate", leave=False)
+
+    def starts(k: int) -> torch.Tensor:
+        a = rng.uniform(-start_fraction, start_fraction, (k, n)) * bounds
+        if obstacles:
+            from ..robots.obstacles import clearance
+            from ..rods.truth import truth_shape
+
+            for _ in range(100):
+                pts = truth_shape(torch.from_numpy(a), spec).points.numpy()
+                bad = clearance(pts, obstacles, spec.body_radius).min(-1) < start_clearance
+                if not bad.any():
+                    break
+                a[bad] = rng.uniform(-start_fraction, start_fraction, (int(bad.sum()), n)) * bounds
+            else:
+                raise RuntimeError(
+                    f"no start state within {start_fraction} of the bounds keeps "
+                    f"{start_clearance * 1e3:.0f} mm from the obstacles after 100 draws"
+                )
+        return torch.from_numpy(a)
+
+    for traj, ref in trajectories.items():
+        if batched:
+            draws = [(starts(n_runs), int(rng.integers(1 << 30)))]
+        else:
+            draws = [(starts(1), int(rng.integers(1 << 30))) for _ in range(n_runs)]
+        for name, policy in controllers.items():
+            results = []
+            for start, robot_seed in draws:
+                robot = make_robot(start.shape[0], robot_seed)
+                try:
+                    results.append(
+                        track(policy, robot, ref, start_actions=start, settle=int(round(settle_s / robot.dt)))
+                    )
+                finally:
+                    if close_robots:
+                        robot.close()
+                bar.update()
+            runs = [
+                {
+                    **tracking_errors(r.tips[b : b + 1], r.targets),
+                    **(
+                        clearance_metrics(r.clearance[b : b + 1], r.start_clearance[b : b + 1])
+                        if r.clearance is not None
+                        else {}
+                    ),
+                }
+                for r in results
+                for b in range(r.tips.shape[0])
+            ]
+            ms = float(np.mean([r.seconds_per_step for r in results])) * 1e3
+            ev.cells[(name, traj)] = Cell(results, runs, ms)
+    bar.close()
+    return ev
+
+
+def tune_gain(
+    make_policy: Callable[[float], object],
+    reference: np.ndarray,
+    make_robot: Callable[[int, int], Robot],
+    gains,
+    *,
+    spec,
+    n_runs: int,
+    seed: int = 0,
+    batched: bool = True,
+) -> tuple[float, dict[float, Cell]]:
+    """The gain of ``make_policy(gain)`` with the lowest mean RMSE on ``reference`` (a
+    trajectory that is not evaluated), and each gain's :class:`Cell`."""
+    cells = {}
+    for g in gains:
+        ev = evaluate(
+            {"tuned": make_policy(float(g))},
+            {"tuning": reference},
+            make_robot,
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            batched=batched,
+            progress=False,
+        )
+        cells[float(g)] = ev.cell("tuned", "tuning")
+    best = min(cells, key=lambda g: cells[g].mean_rmse)
+    return best, cells
+
+
+UNCOMPENSATED = ("Jacobian (prior)", "Jacobian (prior) + ff", "Jacobian (Shape-NODE)", "Jacobian (Shape-NODE) + ff")
+"""The classical feedback controllers without a model of the actuation."""
+COMPENSATED = "compensated Jacobian (Shape-NODE)"
+OPEN_LOOP = "open-loop J+ (Shape-NODE)"
+CLASSICAL = (*UNCOMPENSATED, COMPENSATED, OPEN_LOOP)
+"""Every classical row of the tracking tables."""
+GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
+"""The gain grid of :func:`tune_classical`."""
+
+
+def classical_controller(
+    name: str,
+    spec,
+    shape_model,
+    *,
+    gain: float = 1.0,
+    regime=None,
+    servo_tau: float = 0.0,
+    avoid_gain: float | None = None,
+):
+    """The classical row ``name`` (one of :data:`CLASSICAL`) as a :class:`JacobianPolicy`.
+    The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
+    latency, and the nominal ``servo_tau`` identified from a step response. The Shape-NODE
+    rows take ``shape_model``'s compiled engine where it has one (Jacobian by central
+    differences) and pass any other model to autograd."""
+    from ..control.controllers import JacobianPolicy
+    from ..robots.regime import Regime
+
+    regime = regime or Regime.paper()
+    kw: dict = {} if avoid_gain is None else {"avoid": True, "avoid_gain": avoid_gain}  # null-space avoidance
+    model = None
+    if "Shape-NODE" in name:
+        model = shape_model
+        if hasattr(shape_model, "inference_engine"):  # packing the weights takes a millisecond
+            model, kw = shape_model.inference_engine(), {**kw, "jacobian": "central"}
+    if name == OPEN_LOOP:
+        return JacobianPolicy(spec, model, feedback=False, **kw)
+    if name == COMPENSATED:
+        return JacobianPolicy(
+            spec,
+            model,
+            gain=gain,
+            compensate=True,
+            dt=regime.dt,
+            servo_tau=servo_tau,
+            speed_limits=regime.speed_limits(spec.n_segments),
+            latency=regime.latency,
+            **kw,
+        )
+    if name in UNCOMPENSATED:
+        return JacobianPolicy(spec, model, gain=gain, feedforward=name.endswith("+ ff"), **kw)
+    raise ValueError(f"unknown classical controller {name!r}; known: {list(CLASSICAL)}")
+
+
+def tune_classical(
+    spec,
+    shape_model,
+    reference: np.ndarray,
+    make_robot: Callable[[int, int], Robot],
+    *,
+    regime,
+    servo_tau: float,
+    gains=GAINS,
+    n_runs: int = 3,
+    seed: int = 0,
+    batched: bool = True,
+) -> tuple[dict[str, float], dict[str, dict[float, Cell]]]:
+    """Tune the gain of every classical feedback row on ``reference`` (not an evaluated
+    trajectory): returns the chosen gain per row and every gain's :class:`Cell`."""
+    chosen, cells = {}, {}
+    for name in (*UNCOMPENSATED, COMPENSATED):
+        chosen[name], cells[name] = tune_gain(
+            lambda g, name=name: classical_controller(
+                name, spec, shape_model, gain=g, regime=regime, servo_tau=servo_tau
+            ),
+            reference,
+            make_robot,
+            gains,
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            batched=batched,
+        )
+    return chosen, cells
+
+
+def classical_controllers(
+    spec, shape_model, gains: Mapping[str, float], *, regime=None, servo_tau: float = 0.0
+) -> dict[str, object]:
+    """Every row of :data:`CLASSICAL`, with the tuned ``gains``."""
+    return {
+        name: classical_controller(
+            name, spec, shape_model, gain=gains.get(name, 1.0), regime=regime, servo_tau=servo_tau
+        )
+        for name in CLASSICAL
+    }
+
+
+def tuning_table(cells: Mapping[str, Mapping[float, Cell]], chosen: Mapping[str, float]) -> str:
+    """Markdown: mean RMSE (mm) of each classical row at each gain; the chosen gain in bold."""
+    gains = sorted({g for c in cells.values() for g in c})
+    lines = [
+        "| controller | " + " | ".join(f"K = {g:g}" for g in gains) + " | chosen |",
+        "|" + "---|" * (len(gains) + 2),
+    ]
+    for name, by_gain in cells.items():
+        vals = [
+            (f"**{by_gain[g].mean_rmse:.3f}**" if g == chosen[name] else f"{by_gain[g].mean_rmse:.3f}")
+            if g in by_gain
+            else "—"
+            for g in gains
+        ]
+        lines.append(f"| {name} | " + " | ".join(vals) + f" | {chosen[name]:g} |")
+    return "\n".join(lines) + "\n"
+
+
+def _pm(mean: float, std: float) -> str:
+    return f"{mean:.3f} ± {std:.3f}"
+
+
+def results_table(
+    ev: Evaluation, *, paper: Mapping[str, tuple] | None = None, paper_label: str = "paper (its Control-NODE)"
+) -> str:
+    """Markdown: a row per (trajectory, controller): RMSE x / y / z (mean ± std over runs),
+    their mean, the max error and the decision time; the paper's RMSE row per trajectory.
+    The best mean RMSE of each trajectory is in bold."""
+    header = ["trajectory", "controller", "RMSE x", "RMSE y", "RMSE z", "mean RMSE", "max error", "decision (ms)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for t in ev.trajectories:
+        best = ev.best(t)
+        for c in ev.controllers:
+            cell = ev.cell(c, t)
+            mean = f"{cell.mean_rmse:.3f}"
+            lines.append(
+                "| "
+                + " | ".join(
+                    [TRAJECTORY_NAMES.get(t, t), c]
+                    + [_pm(m, s) for m, s in zip(cell.rmse_mean, cell.rmse_std)]
+                    + [f"**{mean}**" if c == best else mean, f"{cell.max_error:.2f}", f"{cell.decision_ms:.1f}"]
+                )
+                + " |"
+            )
+        if paper is not None and t in paper:
+            p = paper[t]
+            lines.append(
+                "| "
+                + " | ".join(
+                    [
+                        TRAJECTORY_NAMES.get(t, t),
+                        paper_label,
+                        *(f"{v:.3f}" for v in p[:3]),
+                        f"{np.mean(p[:3]):.3f}",
+                        "—",
+                        "—",
+                    ]
+                )
+                + " |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_table(
+    ev: Evaluation,
+    stem: str | Path,
+    *,
+    title: str,
+    paper: Mapping[str, tuple] | None = None,
+    extra: Mapping[str, object] | None = None,
+    note: str = "",
+    paper_label: str = "paper (its Control-NODE)",
+) -> str:
+    """``stem.md`` (title, ``note``, :func:`results_table`) and ``stem.csv`` (a row per cell: per-axis
+    RMSE mean and std over runs, mean RMSE, max error, decision time, runs; ``extra``
+    columns with the same value on every row). Returns the markdown table."""
+    stem = Path(stem)
+    table = results_table(ev, paper=paper, paper_label=paper_label)
+    stem.with_suffix(".md").write_text(f"# {title}\n\n" + (note.rstrip() + "\n\n" if note else "") + table)
+    extra = dict(extra or {})
+    cols = [
+        "trajectory",
+        "controller",
+        *(f"rmse_{a}_mm" for a in AXES),
+        *(f"rmse_{a}_std_mm" for a in AXES),
+        "mean_rmse_mm",
+        "max_error_mm",
+        "decision_ms",
+        "runs",
+        *extra,
+    ]
+    rows = [",".join(cols)]
+    for (c, t), cell in ev.cells.items():
+        vals = [
+            t,
+            c,
+            *(f"{v:.6f}" for v in cell.rmse_mean),
+            *(f"{v:.6f}" for v in cell.rmse_std),
+            f"{cell.mean_rmse:.6f}",
+            f"{cell.max_error:.6f}",
+            f"{cell.decision_ms:.4f}",
+            str(len(cell.runs)),
+            *(str(v) for v in extra.values()),
+        ]
+        rows.append(",".join(vals))
+    stem.with_suffix(".csv").write_text("\n".join(rows) + "\n")
+    return table
+
+
+# ---------------------------------------------------------------------------- obstacles (notebook 04)
+AVOIDING = "compensated Jacobian + null-space avoidance (Shape-NODE)"
+"""The classical whole-body baseline: the compensated Jacobian with ``avoid=True``."""
+AVOID_GAINS = (0.002, 0.004, 0.008, 0.016, 0.032, 0.064)
+"""The grid of :func:`tune_avoidance` (the null-space gain ``k_o``)."""
+
+
+def obstacle_scenarios() -> dict[str, tuple[str, tuple]]:
+    """The four obstacle scenarios of notebook 04, after the paper's figure "obs" (which gives
+    no positions): ``name -> (trajectory, obstacles)``. Each obstacle sits where the body of
+    an obstacle-free controller passes on that trajectory at the lab regime's 10 s period
+    (read from runs of the lab Control-NODE and the compensated Jacobian, notebook 04
+    section 1), at least 25 mm from the reference, so that the tip can follow the
+    reference while the body must make room."""
+    from ..robots.obstacles import Cylinder, Sphere
+
+    return {
+        "circle_above": ("circle", (Sphere((-0.021, -0.031, 0.061), 0.010),)),
+        "circle_beside": ("circle", (Sphere((0.018, -0.022, 0.070), 0.010),)),
+        "square_above": ("square", (Sphere((0.008, -0.032, 0.068), 0.009),)),
+        "square_post": ("square", (Cylinder((0.005, -0.030), 0.006, z_max=0.070),)),
+    }
+
+
+SCENARIO_NAMES = {
+    "circle_above": "Circle above a sphere",
+    "circle_beside": "Circle beside a sphere",
+    "square_above": "Square above a sphere",
+    "square_post": "Square beside a post",
+}
+
+
+def moved_obstacles(
+    obstacles: tuple, rng: np.random.Generator, *, turn_deg: float = 25.0, lift: float = 0.008
+) -> tuple:
+    """``obstacles`` turned about the robot's axis by an angle uniform in ``+-turn_deg`` and
+    lifted by ``+-lift`` (m): the unseen positions of notebook 04 (inside the training region:
+    on the body's path, off the reference)."""
+    from ..robots.obstacles import Cylinder, Sphere
+
+    a = np.deg2rad(rng.uniform(-turn_deg, turn_deg))
+    dz = rng.uniform(-lift, lift)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    out = []
+    for o in obstacles:
+        if isinstance(o, Sphere):
+            xy = rot @ np.asarray(o.center[:2])
+            out.append(Sphere((xy[0], xy[1], o.center[2] + dz), o.radius))
+        else:
+            xy = rot @ np.asarray(o.center_xy)
+            out.append(Cylinder(tuple(xy), o.radius, z_max=o.z_max + dz, z_min=o.z_min))
+    return tuple(out)
+
+
+def avoiding_controller(spec, shape_model, *, gain: float, avoid_gain: float, regime, servo_tau: float):
+    """:data:`AVOIDING` as a :class:`JacobianPolicy` (the compensated law plus the null-space term)."""
+    return classical_controller(
+        COMPENSATED, spec, shape_model, gain=gain, regime=regime, servo_tau=servo_tau, avoid_gain=avoid_gain
+    )
+
+
+def obstacle_score(cell: Cell) -> float:
+    """How :func:`tune_avoidance` ranks a gain: the mean RMSE (mm) plus 10 per collision step
+    and 1 per mm of the least clearance below 5 mm."""
+    return cell.mean_rmse + 10.0 * cell.collisions + max(0.0, 5.0 - cell.min_clearance)
+
+
+def tune_avoidance(
+    make_policy: Callable[[float], object],
+    reference: np.ndarray,
+    make_robot: Callable[[int, int], Robot],
+    gains=AVOID_GAINS,
+    *,
+    spec,
+    n_runs: int,
+    seed: int = 0,
+    obstacles=(),
+) -> tuple[float, dict[float, Cell]]:
+    """The null-space gain with the lowest :func:`obstacle_score` on ``reference`` with its
+    ``obstacles`` (a scenario no table evaluates)."""
+    cells = {}
+    for g in gains:
+        ev = evaluate(
+            {"tuned": make_policy(float(g))},
+            {"tuning": reference},
+            make_robot,
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            progress=False,
+            obstacles=obstacles,
+        )
+        cells[float(g)] = ev.cell("tuned", "tuning")
+    return min(cells, key=lambda g: obstacle_score(cells[g])), cells
+
+
+def obstacle_table(evs: Mapping[str, Evaluation], *, names: Mapping[str, str] | None = None) -> str:
+    """Markdown: per scenario and controller, the mean RMSE (mm, mean over axes and runs), the
+    max error, the least clearance (mm, over runs and steps), the steps in collision (summed
+    over the runs, of ``runs x steps``) and the decision time. ``evs``: scenario -> its one-trajectory
+    :class:`Evaluation`."""
+    names = names or SCENARIO_NAMES
+    lines = [
+        "| scenario | controller | mean RMSE | max error | min clearance | collision steps | decision (ms) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for sc, ev in evs.items():
+        (traj,) = ev.trajectories
+        for c in ev.controllers:
+            cell = ev.cell(c, traj)
+            steps = sum(r.tips.shape[0] * r.tips.shape[1] for r in cell.results)
+            lines.append(
+                f"| {names.get(sc, sc)} | {c} | {cell.mean_rmse:.3f} | {cell.max_error:.2f} | "
+                f"{cell.min_clearance:.1f} | {cell.collisions} / {steps} | {cell.decision_ms:.1f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def obstacle_csv(evs: Mapping[str, Evaluation], path: str | Path, **extra) -> None:
+    """The cells of :func:`obstacle_table` as CSV (``extra`` columns on every row)."""
+    cols = [
+        "scenario",
+        "trajectory",
+        "controller",
+        "mean_rmse_mm",
+        "max_error_mm",
+        "min_clearance_mm",
+        "collision_steps",
+        "start_collisions",
+        "runs",
+        *extra,
+    ]
+    rows = [",".join(cols)]
+    for sc, ev in evs.items():
+        (traj,) = ev.trajectories
+        for c in ev.controllers:
+            cell = ev.cell(c, traj)
+            rows.append(
+                ",".join(
+                    [
+                        sc,
+                        traj,
+                        c,
+                        f"{cell.mean_rmse:.6f}",
+                        f"{cell.max_error:.6f}",
+                        f"{cell.min_clearance:.6f}",
+                        str(cell.collisions),
+                        str(cell.start_collisions),
+                        str(len(cell.runs)),
+                        *(str(v) for v in extra.values()),
+                    ]
+                )
+            )
+    Path(path).write_text("\n".join(rows) + "\n")
