@@ -113,6 +113,12 @@ def main(argv: list[str] | None = None) -> int:
 
     seal = sub.add_parser("seal", help="add the weights' sha256 to checkpoints made before it was recorded")
     seal.add_argument("paths", type=Path, nargs="+")
+    seal.add_argument(
+        "--shape-model",
+        type=Path,
+        help="policies only: also record the sha256 of the shape model they were trained through (this file, "
+        "checked by its creation time)",
+    )
 
     args = parser.parse_args(argv)
     if args.command == "reproduce":
@@ -280,11 +286,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
         return 0
     if args.command == "seal":
-        from .learning.checkpoint import CheckpointError, seal_checkpoint
+        from .learning.checkpoint import CheckpointError, seal_checkpoint, seal_shape_model
 
         try:
             for path in args.paths:
                 print(f"{path}: weights sha256 {seal_checkpoint(path)}")
+                if args.shape_model:
+                    print(f"{path}: trained through shape model sha256 {seal_shape_model(path, args.shape_model)}")
         except CheckpointError as exc:
             print(f"seal failed: {exc}", file=sys.stderr)
             return 1

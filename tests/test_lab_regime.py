@@ -256,3 +256,27 @@ def test_a_flipped_byte_in_the_weights_is_refused_naming_the_file(tmp_path):
         load_checkpoint(legacy)
     assert seal_checkpoint(legacy) == load_checkpoint(src)["weights_sha256"]
     assert load_checkpoint(legacy)["git_commit"] == load_checkpoint(src)["git_commit"]
+
+
+def test_a_policy_records_the_shape_model_it_was_trained_through_only_from_that_very_file(tmp_path):
+    from tdcr_lib.learning.checkpoint import seal_shape_model
+
+    shape_src = pretrained_path("shape_node", 3)
+    shape = load_checkpoint(shape_src)
+    legacy = tmp_path / "policy.pt"
+    record = torch.load(pretrained_path("control_node", 3), weights_only=True)
+    record.pop("shape_model_sha256", None)  # as policies were written before they recorded it
+    record["shape_node"] = shape["created"]
+    torch.save(record, legacy)
+    assert seal_shape_model(legacy, shape_src) == shape["weights_sha256"]
+    after = load_checkpoint(legacy)
+    assert after["shape_model_sha256"] == shape["weights_sha256"] and after["git_commit"] == record["git_commit"]
+    assert seal_shape_model(legacy, shape_src) == shape["weights_sha256"]  # again: only checked
+    other = tmp_path / "other.pt"
+    record["shape_node"] = "2000-01-01T00:00:00+00:00"  # trained through some other file
+    torch.save(record, other)
+    with pytest.raises(CheckpointError, match="not the file it was trained through"):
+        seal_shape_model(other, shape_src)
+    assert "shape_model_sha256" not in torch.load(other, weights_only=True)
+    with pytest.raises(CheckpointError, match="other weights"):
+        seal_shape_model(legacy, pretrained_path("shape_node", 3, "plain"))

@@ -16,6 +16,7 @@ the rows differ only by the controller.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,9 @@ __all__ = [
     "evaluate",
     "trajectories_at",
     "write_table",
+    "save_table",
+    "describe_training",
+    "Targets",
     "results_table",
     "tune_gain",
     "tune_classical",
@@ -168,6 +172,14 @@ class Evaluation:
 
     def mean_over_trajectories(self, controller: str) -> float:
         return float(np.mean([self.cell(controller, t).mean_rmse for t in self.trajectories]))
+
+    def max_over_trajectories(self, controller: str) -> float:
+        """The largest tip error of ``controller`` over every trajectory, run and step."""
+        return max(self.cell(controller, t).max_error for t in self.trajectories)
+
+    def summary(self, controller: str) -> tuple[float, float]:
+        """``(mean RMSE over the trajectories, max error over them)``, mm: one table row's numbers."""
+        return self.mean_over_trajectories(controller), self.max_over_trajectories(controller)
 
 
 def evaluate(
@@ -408,6 +420,64 @@ def tuning_table(cells: Mapping[str, Mapping[float, Cell]], chosen: Mapping[str,
         ]
         lines.append(f"| {name} | " + " | ".join(vals) + f" | {chosen[name]:g} |")
     return "\n".join(lines) + "\n"
+
+
+class Targets:
+    """An issue's targets as a notebook checks them: each recorded with its measured number and
+    whether it is met, so that the table says **not met** where a target is missed instead of
+    the notebook stopping there; :meth:`table` is that table."""
+
+    def __init__(self) -> None:
+        self.rows: list[list[str]] = []
+
+    def check(self, name: str, measured: str, ok: bool, target: str = "") -> bool:
+        """Record a target whose test is ``ok``; ``measured`` and ``target`` are its text."""
+        self.rows.append([name, measured, target, "met" if ok else "**not met**"])
+        return bool(ok)
+
+    def at_most(self, name: str, value: float, limit: float, unit: str = "") -> bool:
+        """Record ``value <= limit`` (a NaN value is not met)."""
+        value = float(value)
+        return self.check(name, f"{value:.3f}{unit}", bool(value <= limit), f"<= {limit:.3f}{unit}")
+
+    @property
+    def missed(self) -> list[str]:
+        return [r[0] for r in self.rows if r[3] != "met"]
+
+    def table(self, header: str = "target") -> str:
+        from ..report import markdown_table
+
+        return markdown_table([header, "measured", "target", ""], self.rows)
+
+
+def describe_training(meta: Mapping) -> str:
+    """One line on how a shipped model was trained, from its checkpoint metadata: iterations,
+    wall time, machine, commit and the best validation number it recorded."""
+    m, machine = meta.get("metrics", {}), meta.get("machine", {})
+    best = {k: v for k, v in m.items() if k.startswith("best_val")}
+    minutes, ms = m.get("seconds_total", float("nan")) / 60, m.get("seconds_per_iteration", float("nan")) * 1e3
+    return (
+        f"{meta.get('train_config', {}).get('iterations', '?')} iterations, {minutes:.1f} min ({ms:.0f} "
+        f"ms/iteration) on {machine.get('cpu', '?')} ({machine.get('cores', '?')} cores), commit "
+        f"{meta.get('git_commit', 'unknown')}" + "".join(f"; {k.replace('_', ' ')} {v:.3f}" for k, v in best.items())
+    )
+
+
+def save_table(stem: str | Path, title: str, header: list[str], rows: list[list], *, notes: str = "") -> str:
+    """Write ``rows`` as ``<stem>.md`` (a ``# title`` line, the table, ``notes``) and ``<stem>.csv``
+    (the header made column names; floats with 6 decimals); returns the markdown table."""
+    from ..report import markdown_table
+
+    if any(len(r) != len(header) for r in rows):
+        raise ValueError(f"save_table {stem}: every row needs {len(header)} values ({header})")
+    md = markdown_table(header, rows)
+    stem = Path(stem)
+    stem.with_suffix(".md").write_text(f"# {title}\n\n" + md + (f"\n{notes.rstrip()}\n" if notes else ""))
+    col = lambda h: re.sub(r"[^a-z0-9]+", "_", h.lower()).strip("_")  # noqa: E731
+    cell = lambda v: f"{v:.6f}" if isinstance(v, float) else str(v).replace(",", ";")  # noqa: E731
+    lines = [",".join(col(h) for h in header)] + [",".join(cell(v) for v in r) for r in rows]
+    stem.with_suffix(".csv").write_text("\n".join(lines) + "\n")
+    return md
 
 
 def _pm(mean: float, std: float) -> str:

@@ -168,6 +168,35 @@ def seal_checkpoint(path: str | Path) -> str:
     return record["weights_sha256"]
 
 
+def seal_shape_model(path: str | Path, shape_path: str | Path) -> str:
+    """Add ``shape_model_sha256`` to a policy checkpoint written before policies recorded it
+    (they recorded only the shape model's creation time, ``shape_node``). The digest is taken
+    from ``shape_path``, and only when that file's creation time is the one the policy recorded,
+    i.e. it is the very file the policy was trained through; every other entry is kept. Once
+    recorded, a retraining of the shape model that reproduces its weights bit for bit (same
+    seed, same code: a new creation time) no longer makes the policy look stale. Returns the
+    digest; a policy that records one already is only checked against ``shape_path``."""
+    path, shape_path = Path(path), Path(shape_path)
+    load_checkpoint(path)  # a valid checkpoint, its own weights verified
+    shape = load_checkpoint(shape_path, "shape_node")
+    record = torch.load(path, map_location="cpu", weights_only=True)
+    if "shape_model_sha256" in record:
+        if record["shape_model_sha256"] != shape["weights_sha256"]:
+            raise CheckpointError(f"{path}: was trained through other weights than those of {shape_path}")
+        return record["shape_model_sha256"]
+    if record.get("shape_node") != shape.get("created"):
+        raise CheckpointError(
+            f"{path}: records a shape model created {record.get('shape_node')!r}, but {shape_path} was created "
+            f"{shape.get('created')!r}: not the file it was trained through"
+        )
+    record["shape_model_sha256"] = shape["weights_sha256"]
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(record, tmp)
+    tmp.replace(path)
+    load_checkpoint(path)
+    return record["shape_model_sha256"]
+
+
 def pretrained_path(kind: str, n_segments: int, variant: str | None = None, *, study: bool = False) -> Path:
     """``data/models/<kind>[_<variant>]_<n>seg.pt`` (``study``: under ``data/models/study/``,
     the comparison study's models at its own budget)."""
