@@ -55,6 +55,7 @@ from tdcr_lib import (
     shape_errors,
     train_shape_node,
 )
+from tdcr_lib.learning.checkpoint import weights_sha256
 from tdcr_lib.learning.shape_node import SOLVERS
 from tdcr_lib.learning.shape_training import predict, study_dataset
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
@@ -230,11 +231,15 @@ print(
     f"test mean point distance {meta['metrics']['test']['mean_dist']:.3f} mm"
 )
 print(f"this run: {DEMO_ITERATIONS} iterations, {runs['prior'][1]['test_metrics']['mean_dist']:.3f} mm")
+if DEMO_ITERATIONS == meta["train_config"]["iterations"]:  # the shipped recipe: the same weights?
+    same = weights_sha256(runs["prior"][0].state_dict()) == meta["weights_sha256"]
+    print(f"this run's weights are {'bit-identical to' if same else 'NOT the same as'} the shipped model's (sha256)")
 
 # %% [markdown]
 # In a full run the demonstration repeats the shipped model's recipe (same data, seeds and
-# iterations), so the two numbers above agree to the run-to-run noise of multithreaded float32
-# training. Under `TDCR_FAST=1` it is a 300-iteration smoke run: it must already beat the prior.
+# iterations) and the cell above compares the weights it gets with the shipped model's by their
+# sha256: on the same CPU build and thread count, the same seed and code give the same weights.
+# Under `TDCR_FAST=1` it is a 300-iteration smoke run: it must already beat the prior.
 #
 # ## 4. Table I: the shipped models on 50 held-out shapes per robot
 #

@@ -58,6 +58,7 @@ from tdcr_lib import trajectories as tr
 from tdcr_lib.control.control_lab import ABLATIONS, LabTrainConfig, train_lab_control_node
 from tdcr_lib.control.control_node import ControlTrainConfig, train_control_node
 from tdcr_lib.control.controllers import identify_servo_lag
+from tdcr_lib.experiments import plots
 from tdcr_lib.learning.checkpoint import pretrained_path
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
 from tdcr_lib.robots.robot import SimRobot
@@ -130,26 +131,19 @@ if ITERATIONS and not RETRAIN and not FAST:  # the same seed, code and budget: t
     ours = torch.load(out, weights_only=True)["state_dict"]
     diff = max((ours[k] - v).abs().max().item() for k, v in shipped_policy.state_dict().items())
     print(f"largest weight difference between this run and the shipped policy: {diff:.3g}")
-hist = meta["history"]
-print(
-    f"shipped policy {shipped.name}: {meta['train_config']['iterations']} iterations, M = {meta['model_config']['horizon']}, "
-    f"{meta['metrics']['seconds_total'] / 60:.1f} min ({meta['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) "
-    f"on {meta['machine']['cpu']} ({meta['machine']['cores']} cores), "
-    f"commit {meta['git_commit']}; best validation terminal tip error {meta['metrics']['best_val_tip_error_mm']:.3f} mm"
+print(f"shipped policy {shipped.name}: {study.describe_training(meta)}")
+runs = [("shipped policy", meta["history"])] + (
+    [(f"this run ({ITERATIONS} it.)", run)] if ITERATIONS and not RETRAIN else []
 )
-fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-runs = [("shipped policy", hist)] + ([(f"this run ({ITERATIONS} it.)", run)] if ITERATIONS and not RETRAIN else [])
-for (label, h), style in zip(runs, (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"))):
-    ax[0].semilogy(h["iteration"], h["loss"], label=label, **style)
-    ax[1].semilogy(h["iteration"], h["val_tip_error_mm"], label=label, **style)
-ax[0].set_xlabel("iteration")
-ax[0].set_ylabel("eq. 13 loss (mean between evaluations)")
-ax[0].legend(fontsize=7)
-ax[1].set_xlabel("iteration")
-ax[1].set_ylabel("validation tip error after M steps (mm)")
-fig.suptitle("Control-NODE training through the Shape-NODE (random targets only)", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_control_training.png", dpi=150)
+plots.training_curves(
+    runs,
+    [
+        ("loss", "eq. 13 loss (mean between evaluations)", "log", None),
+        ("val_tip_error_mm", "validation tip error after M steps (mm)", "log", None),
+    ],
+    title="Control-NODE training through the Shape-NODE (random targets only)",
+    path=FIG / "fig_control_training.png",
+)
 plt.show()
 
 # %% [markdown]
@@ -268,33 +262,13 @@ display(
 # by time, the tip's path in black (paper Fig. 4).
 
 # %%
-fig = plt.figure(figsize=(13, 3.9))
-for i, n in enumerate(names):
-    ax = fig.add_subplot(1, 4, i + 1, projection="3d")
-    r = ev_paper.cell("Control-NODE", n).results[0]
-    ref = r.targets * 1e3
-    ax.scatter(*ref[::2].T, color="red", s=4, label="reference")
-    every = max(1, r.shapes.shape[1] // 12)
-    cols = plt.cm.viridis(np.linspace(0, 1, r.shapes.shape[1]))
-    for t in range(0, r.shapes.shape[1], every):
-        ax.plot(*(r.shapes[0, t] * 1e3).T, color=cols[t], lw=1.0, alpha=0.8)
-    ax.plot(*(r.tips[0] * 1e3).T, color="black", lw=0.8, label="tip")
-    ax.set_xlim(-70, 70)
-    ax.set_ylim(-70, 70)
-    ax.set_zlim(0, 140)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (mm)", fontsize=7)
-    ax.set_ylabel("y (mm)", fontsize=7)
-    ax.set_zlabel("z (mm)", fontsize=7)
-    ax.tick_params(labelsize=6)
-    m = results[n]
-    ax.set_title(f"({'abcd'[i]}) {names[n]}: RMSE {m['rmse_x']:.2f}/{m['rmse_y']:.2f}/{m['rmse_z']:.2f} mm", fontsize=8)
-fig.suptitle(
-    "Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
-    fontsize=9,
+plots.tracking_panels(
+    ev_paper,
+    "Control-NODE",
+    names,
+    title="Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
+    path=FIG / "fig_traj.png",
 )
-fig.tight_layout()
-fig.savefig(FIG / "fig_traj.png", dpi=150)
 plt.show()
 
 # %% [markdown]
@@ -428,34 +402,22 @@ lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
 lab_policy.shape_model = shape_node.inference_engine()
 assert lab_policy.latency == lab.latency, "the lab policy pairs frames with the rig's latency"
 meta_lab = lab_policy.checkpoint_metadata
-hist_lab = meta_lab["history"]
 print(
-    f"shipped lab policy {shipped_lab.name}: {meta_lab['train_config']['iterations']} iterations, preview M = "
-    f"{meta_lab['model_config']['horizon']}, {meta_lab['metrics']['seconds_total'] / 60:.1f} min "
-    f"({meta_lab['metrics']['seconds_per_iteration'] * 1e3:.0f} ms/iteration) on {meta_lab['machine']['cpu']} "
-    f"({meta_lab['machine']['cores']} cores), commit {meta_lab['git_commit']}; best validation RMSE "
-    f"{meta_lab['metrics']['best_val_tip_error_mm']:.3f} mm"
+    f"shipped lab policy {shipped_lab.name}: preview M = {meta_lab['model_config']['horizon']}, {study.describe_training(meta_lab)}"
 )
-fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-runs = [("shipped lab policy", hist_lab)] + (
+runs = [("shipped lab policy", meta_lab["history"])] + (
     [(f"this run ({LAB_ITERATIONS} it.)", run_lab)] if LAB_ITERATIONS and not RETRAIN_LAB else []
 )
-for (label, h), style in zip(runs, (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"))):
-    ax[0].semilogy(h["iteration"], h["loss"], label=label, **style)
-    ax[1].plot(h["iteration"], h["val_tip_error_mm"], label=label, **style)
-ax[0].set_xlabel("iteration")
-ax[0].set_ylabel("loss (mean between evaluations)")
-ax[0].legend(fontsize=7)
-ax[1].set_xlabel("iteration")
-ax[1].set_ylabel("validation tip RMSE (mm)")
-ax[1].set_ylim(0, 3.0)
-fig.suptitle(
-    "Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
+plots.training_curves(
+    runs,
+    [
+        ("loss", "loss (mean between evaluations)", "log", None),
+        ("val_tip_error_mm", "validation tip RMSE (mm)", None, (0, 3.0)),
+    ],
+    title="Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
     "(validation: held-out closed-loop episodes)",
-    fontsize=8,
+    path=FIG / "fig_lab_policy_training.png",
 )
-fig.tight_layout()
-fig.savefig(FIG / "fig_lab_policy_training.png", dpi=150)
 plt.show()
 
 # %% [markdown]
@@ -517,28 +479,15 @@ display(
 # the compensated law removes part of that; open loop, blind to the lagging servos, trails furthest.
 
 # %%
-fig, ax = plt.subplots(figsize=(9, 3.2))
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
-for c, col in zip(
+plots.error_over_time(
+    ev_lab,
     ("Control-NODE", "Control-NODE (lab)", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
-    ("tab:blue", "tab:purple", "tab:green", "tab:red", "tab:gray"),
-):
-    r = ev_lab.cell(c, "circle").results[0]
-    err = np.linalg.norm(r.tips[0] - r.targets, axis=1) * 1e3
-    ax.plot(
-        np.arange(len(err)) * lab.dt,
-        err,
-        lw=1.0,
-        color=col,
-        label=f"{c} (mean RMSE {ev_lab.cell(c, 'circle').mean_rmse:.2f} mm)",
-    )
-ax.set_xlabel("time (s)")
-ax.set_ylabel("tip error (mm)")
-ax.set_yscale("log")
-ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-ax.set_title(f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_lab_error.png", dpi=140)
+    "circle",
+    lab.dt,
+    title=f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0",
+    path=FIG / "fig_lab_error.png",
+)
 plt.show()
 
 # %% [markdown]
@@ -555,51 +504,21 @@ for period in SWEEP_PERIODS:
         sweep[period] = study.Evaluation({k: v for k, v in ev_lab.cells.items() if k[1] in SWEEP_TRAJ})
     else:
         sweep[period] = study.evaluate(rows_lab, refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED + int(period))
-rows = []
-for c in rows_lab:
-    rows.append(
-        [c]
-        + [sweep[p].mean_over_trajectories(c) for p in SWEEP_PERIODS]
-        + [max(sweep[p].cell(c, t).max_error for t in sweep[p].trajectories) for p in SWEEP_PERIODS]
-    )
-sweep_md = markdown_table(
-    ["controller"]
-    + [f"mean RMSE, {p:.0f} s" for p in SWEEP_PERIODS]
-    + [f"max error, {p:.0f} s" for p in SWEEP_PERIODS],
-    rows,
+rows = {c: [sweep[p].summary(c)[i] for i in (0, 1) for p in SWEEP_PERIODS] for c in rows_lab}
+sweep_md = study.save_table(
+    FIG / "table_speed_sweep",
+    f"Lab regime speed sweep (mm; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs)",
+    ["controller"] + [f"{h}, {p:.0f} s" for h in ("mean RMSE", "max error") for p in SWEEP_PERIODS],
+    [[c, *v] for c, v in rows.items()],
 )
 display(
     Markdown(
         f"**Speed sweep, lab regime** (mm; mean over {', '.join(names[t] for t in SWEEP_TRAJ)} and runs)\n\n" + sweep_md
     )
 )
-(FIG / "table_speed_sweep.md").write_text(
-    f"# Lab regime speed sweep (mm; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs)\n\n" + sweep_md
+plots.against_period(
+    rows, SWEEP_PERIODS, title="Lab regime: error against speed (faster to the right)", path=FIG / "fig_speed_sweep.png"
 )
-(FIG / "table_speed_sweep.csv").write_text(
-    "controller,"
-    + ",".join(f"mean_rmse_{p:.0f}s_mm" for p in SWEEP_PERIODS)
-    + ","
-    + ",".join(f"max_error_{p:.0f}s_mm" for p in SWEEP_PERIODS)
-    + "\n"
-    + "\n".join(",".join([r[0]] + [f"{v:.6f}" for v in r[1:]]) for r in rows)
-    + "\n"
-)
-fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
-for r in rows:
-    ax[0].plot(SWEEP_PERIODS, r[1:4], "o-", label=r[0])
-    ax[1].plot(SWEEP_PERIODS, r[4:7], "o-", label=r[0])
-for a, lab_y in zip(ax, ("mean RMSE over axes (mm)", "max tip error (mm)")):
-    a.set_xlabel("trajectory period (s)")
-    a.set_ylabel(lab_y)
-    a.set_yscale("log")
-    a.invert_xaxis()
-    a.set_xticks(SWEEP_PERIODS)
-    a.set_xticklabels([f"{p:.0f}" for p in SWEEP_PERIODS])
-ax[0].legend(fontsize=6)
-fig.suptitle("Lab regime: error against speed (faster to the right)", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_speed_sweep.png", dpi=140)
 plt.show()
 
 # %% [markdown]
@@ -628,15 +547,7 @@ for effects in [(), ("lag",), ("latency",), ("backlash",), ("calibration",), ("f
     }
     ablation[label] = study.evaluate(ctrl, abl_refs, sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
 abl_cols = list(dict.fromkeys((best_classical, best_uncomp)))
-abl_rows = [
-    [label]
-    + [
-        v
-        for c in abl_cols
-        for v in (ev.mean_over_trajectories(c), max(ev.cell(c, t).max_error for t in ev.trajectories))
-    ]
-    for label, ev in ablation.items()
-]
+abl_rows = [[label] + [v for c in abl_cols for v in ev.summary(c)] for label, ev in ablation.items()]
 abl_md = markdown_table(
     ["effect switched on"] + [f"{h}, {c}" for c in abl_cols for h in ("mean RMSE", "max error")], abl_rows
 )
@@ -694,10 +605,7 @@ abl_rows_lab = {
     for k, p in abl_policies.items()
 }
 ev_recipe = study.evaluate(abl_rows_lab, abl_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
-recipe_rows = [
-    [c, ev_recipe.mean_over_trajectories(c), max(ev_recipe.cell(c, t).max_error for t in ev_recipe.trajectories)]
-    for c in abl_rows_lab
-]
+recipe_rows = [[c, *ev_recipe.summary(c)] for c in abl_rows_lab]
 recipe_rows.append(
     [
         f"shipped lab Control-NODE ({meta_lab['train_config']['iterations']} it.)",
@@ -770,17 +678,12 @@ display(
 (FIG / "table_lab_payload.md").write_text(
     f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md
 )
-fig, ax = plt.subplots(figsize=(6, 3.2))
-for c in payload_rows:
-    m = [payload_ev[g].cell(c, "helix").mean_rmse for g in PAYLOADS_G]
-    ax.plot(PAYLOADS_G, m, "o-", label=c)
-ax.set_xlabel("payload on the tip (g), unknown to every controller")
-ax.set_ylabel("mean RMSE over axes (mm)")
-ax.set_ylim(bottom=0)
-ax.legend(fontsize=7)
-ax.set_title(f"Helix in the lab regime ({LAB_PERIOD:.0f} s period) with an unknown payload", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_lab_payload.png", dpi=140)
+plots.against_payload(
+    {c: [payload_ev[g].cell(c, "helix").mean_rmse for g in PAYLOADS_G] for c in payload_rows},
+    PAYLOADS_G,
+    title=f"Helix in the lab regime ({LAB_PERIOD:.0f} s period) with an unknown payload",
+    path=FIG / "fig_lab_payload.png",
+)
 plt.show()
 
 # %% [markdown]
@@ -835,30 +738,22 @@ print(text_lab)
 print(why)
 # ---- the lab Control-NODE's targets (issue: the lab policy)
 LAB = "Control-NODE (lab)"
-tgt = []
-
-
-def target(name, value, limit, unit=""):
-    ok = bool(value <= limit)
-    tgt.append([name, f"{value:.3f}{unit}", f"<= {limit:.3f}{unit}", "met" if ok else "**not met**"])
-    return ok
-
-
+targets = study.Targets()
 for n in names:
     unc = min(study.UNCOMPENSATED, key=lambda c: ev_lab.cell(c, n).mean_rmse)
-    target(
+    targets.at_most(
         f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
         ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(unc, n).mean_rmse,
         0.7,
     )
-    target(
+    targets.at_most(
         f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
         ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse,
         1.0,
     )
-    target(f"lab 10 s, {names[n]}: max error", ev_lab.cell(LAB, n).max_error, 3.0, " mm")
+    targets.at_most(f"lab 10 s, {names[n]}: max error", ev_lab.cell(LAB, n).max_error, 3.0, " mm")
 fast_p = min(SWEEP_PERIODS)
-target(
+targets.at_most(
     f"lab {fast_p:.0f} s: max error ({', '.join(SWEEP_TRAJ)})",
     max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories),
     5.0,
@@ -868,20 +763,20 @@ better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
 best_fb = min(
     (c for c in rows_paper if c in study.CLASSICAL and c != study.OPEN_LOOP), key=ev_paper.mean_over_trajectories
 )
-target(
+targets.at_most(
     f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
     ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(best_fb),
     1.1,
 )
-target(
+targets.at_most(
     f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
     ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
     1.1,
 )
-target(f"paper regime: {better} max error", max(ev_paper.cell(better, n).max_error for n in names), 2.0, " mm")
-target("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
-target("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
-targets_md = markdown_table(["target (lab Control-NODE)", "measured", "target", ""], tgt)
+targets.at_most(f"paper regime: {better} max error", max(ev_paper.cell(better, n).max_error for n in names), 2.0, " mm")
+targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
+targets.at_most("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
+targets_md = targets.table("target (lab Control-NODE)")
 display(
     Markdown(
         "**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n" + targets_md

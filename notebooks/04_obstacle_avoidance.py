@@ -55,6 +55,7 @@ from tdcr_lib.control.control_obstacle import (
     train_obstacle_control_node,
 )
 from tdcr_lib.control.controllers import identify_servo_lag
+from tdcr_lib.experiments import plots
 from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
 from tdcr_lib.robots.obstacles import Sphere, pack
 
@@ -337,19 +338,6 @@ for ev in ev_lab.values():
 
 
 # %%
-def draw_obstacle(ax, o, color="tab:green"):
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
-    if isinstance(o, Sphere):
-        x, y, z = (
-            o.center[i] + o.radius * f for i, f in enumerate((np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)))
-        )
-    else:
-        h = np.linspace(o.z_min, o.z_max, 12)[:, None] * np.ones((1, 24))
-        ang = np.linspace(0, 2 * np.pi, 24)[None]
-        x, y, z = o.center_xy[0] + o.radius * np.cos(ang) + 0 * h, o.center_xy[1] + o.radius * np.sin(ang) + 0 * h, h
-    ax.plot_surface(x * 1e3, y * 1e3, z * 1e3, color=color, alpha=0.6, linewidth=0)
-
-
 fig = plt.figure(figsize=(15, 4.2))
 for k, (name, (traj, obst)) in enumerate(SCEN.items()):
     ax = fig.add_subplot(1, 4, k + 1, projection="3d")
@@ -361,7 +349,7 @@ for k, (name, (traj, obst)) in enumerate(SCEN.items()):
         ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=cmap(j / T), lw=1.0)
     ax.scatter(*(res.targets.T * 1e3), color="red", s=3)
     for o in obst:
-        draw_obstacle(ax, o)
+        plots.draw_obstacle(ax, o)
     ax.set_title(f"({'abcd'[k]}) {study.SCENARIO_NAMES[name]}", fontsize=9)
     ax.set_xlim(-70, 70)
     ax.set_ylim(-70, 70)
@@ -541,13 +529,8 @@ def cells(evs, c):
     return [(n, ev.cell(c, ev.trajectories[0])) for n, ev in evs.items()]
 
 
-target_rows = []
-
-
-def target(name, value, ok):
-    target_rows.append((name, value, "met" if ok else "**not met**"))
-
-
+targets = study.Targets()
+target = targets.check  # (name, measured, ok)
 worst = min(cl.min_clearance for _, cl in cells(ev_lab, C))
 target(
     "clearance policy, lab regime: 0 collision steps in every scenario and run",
@@ -592,7 +575,7 @@ paper_coll = sum(cl.collisions for _, cl in cells(ev_lab, B))
 target("the paper's term: the policy trained with it keeps colliding", f"{paper_coll} collision steps", paper_coll > 0)
 train_min = shipped["hinge"].checkpoint_metadata["metrics"]["seconds_total"] / 60
 target("training at most 45 min on 2 cores (the shipped file's record)", f"{train_min:.1f} min", train_min <= 45)
-targets_md = "| target | measured | |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in target_rows)
+targets_md = targets.table()
 display(Markdown(targets_md))
 free_coll = {n: ev.cell(A, ev.trajectories[0]).collisions for n, ev in ev_lab.items()}
 print("obstacle-free lab policy, collision steps per scenario:", free_coll)

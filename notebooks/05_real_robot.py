@@ -62,6 +62,7 @@ from tdcr_lib import Regime, RobotSpec, SimRobot, load_pretrained, study
 from tdcr_lib import trajectories as tr
 from tdcr_lib.control.controllers import identify_servo_lag
 from tdcr_lib.control.tracking import track
+from tdcr_lib.experiments import plots
 from tdcr_lib.report import fast_mode, figures_dir, markdown_table, write_section
 from tdcr_lib.robots.hardware import MarkerLostError, SafetyLayer, connect
 from tdcr_lib.robots.sim import CHESSBOARD_PATTERN, TwinRobot, TwinScene, calibrate_twin, chessboard_pose
@@ -407,29 +408,14 @@ for key, ev in ev3.items():
             "bold)\n\n" + tables3[key]
         )
     )
-fig = plt.figure(figsize=(13, 3.9))
-for i, n in enumerate(results):
-    ax = fig.add_subplot(1, 4, i + 1, projection="3d")
-    r = ev3[first].cell("Control-NODE", n).results[0]
-    ax.scatter(*(r.targets[::2] * 1e3).T, color="red", s=4)
-    if r.shapes is not None:
-        cols = plt.cm.viridis(np.linspace(0, 1, r.shapes.shape[1]))
-        for t in range(0, r.shapes.shape[1], max(1, r.shapes.shape[1] // 12)):
-            ax.plot(*(r.shapes[0, t] * 1e3).T, color=cols[t], lw=1.0, alpha=0.8)
-    ax.plot(*(r.tips[0] * 1e3).T, color="black", lw=0.8)
-    ax.set_xlim(-70, 70)
-    ax.set_ylim(-70, 70)
-    ax.set_zlim(0, 140)
-    ax.set_box_aspect((1, 1, 1))
-    ax.tick_params(labelsize=6)
-    m = results[n]
-    ax.set_title(f"({'abcd'[i]}) {names[n]}: RMSE {m['rmse_x']:.2f}/{m['rmse_y']:.2f}/{m['rmse_z']:.2f} mm", fontsize=8)
-fig.suptitle(
-    f"Control-NODE with the camera in the loop ({BACKEND}, {first} regime): reference red, backbone by time, tip black",
-    fontsize=9,
+plots.tracking_panels(
+    ev3[first],
+    "Control-NODE",
+    names,
+    title=f"Control-NODE with the camera in the loop ({BACKEND}, {first} regime): reference red, backbone by time, "
+    "tip black",
+    path=FIG / "fig_real_traj.png",
 )
-fig.tight_layout()
-fig.savefig(FIG / "fig_real_traj.png", dpi=150)
 plt.show()
 
 # %% [markdown]

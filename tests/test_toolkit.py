@@ -83,6 +83,14 @@ def test_every_figure_draws_and_saves(ev, tmp_path):
         plots.against_period({"J": [1.0, 2.0, 3.0, 4.0]}, (10.0, 5.0), title="t", path=tmp_path / "d.png"),
         plots.against_payload({"J": [1.0, 1.2]}, (0, 20), title="t", path=tmp_path / "e.png"),
     ]
+    from tdcr_lib import Cylinder, Sphere
+
+    ax3 = plt.figure().add_subplot(projection="3d")
+    plots.draw_obstacle(ax3, Sphere((0.0, 0.02, 0.1), 0.01))
+    plots.draw_obstacle(ax3, Cylinder((0.02, 0.0), 0.005, z_min=0.0, z_max=0.1))
+    assert len(ax3.collections) == 2
+    with pytest.raises(TypeError, match="Sphere or a Cylinder"):
+        plots.draw_obstacle(ax3, (0, 0, 0))
     assert len(figs[1].axes) == 2  # a panel per trajectory
     assert len(figs[2].axes[0].lines) == 2  # a line per controller
     for name in "abcde":

@@ -14,7 +14,14 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["training_curves", "tracking_panels", "error_over_time", "against_period", "against_payload"]
+__all__ = [
+    "draw_obstacle",
+    "training_curves",
+    "tracking_panels",
+    "error_over_time",
+    "against_period",
+    "against_payload",
+]
 
 _STYLES = (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"), dict(lw=1.0, ls=":"))
 
@@ -24,6 +31,26 @@ def _save(fig, path: str | Path | None, dpi: int):
     if path is not None:
         fig.savefig(path, dpi=dpi)
     return fig
+
+
+def draw_obstacle(ax, obstacle, color: str = "tab:green", alpha: float = 0.6) -> None:
+    """Draw a :class:`~tdcr_lib.robots.obstacles.Sphere` or vertical
+    :class:`~tdcr_lib.robots.obstacles.Cylinder` to scale on a 3D axis (mm)."""
+    from ..robots.obstacles import Cylinder, Sphere
+
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
+    if isinstance(obstacle, Sphere):
+        c, r = np.asarray(obstacle.center), obstacle.radius
+        x, y, z = c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v), c[2] + r * np.cos(v)
+    elif isinstance(obstacle, Cylinder):
+        h = np.linspace(obstacle.z_min, obstacle.z_max, 12)[:, None] * np.ones((1, 24))
+        ang = np.linspace(0, 2 * np.pi, 24)[None] * np.ones((12, 1))
+        x = obstacle.center_xy[0] + obstacle.radius * np.cos(ang)
+        y = obstacle.center_xy[1] + obstacle.radius * np.sin(ang)
+        z = h
+    else:
+        raise TypeError(f"draw_obstacle: a Sphere or a Cylinder, got {type(obstacle).__name__}")
+    ax.plot_surface(x * 1e3, y * 1e3, z * 1e3, color=color, alpha=alpha, linewidth=0)
 
 
 def training_curves(
