@@ -68,7 +68,7 @@ ITERATIONS = 200 if FAST else 10_000  # policy training here (paper: 10k; about 
 RETRAIN = False  # True: the run overwrites the shipped policy; False: it goes to build/
 LAB_ITERATIONS = 60 if FAST else 3000  # lab policy training here (about 25 min on 2 CPU cores)
 RETRAIN_LAB = False  # True: overwrite the shipped lab policy
-PAYLOADS_G = (0, 5, 10, 15, 20)  # g, the unknown payload of the lab helix
+PAYLOADS_G = (0, 20) if FAST else (0, 5, 10, 15, 20)  # g, the unknown payload of the lab helix
 N_PAYLOAD_RUNS = 1 if FAST else 3  # runs per payload
 N_POINTS = 200  # samples per trajectory period (the task itself: not reduced)
 N_RUNS = 2 if FAST else 5  # runs per trajectory (paper: 5), noise seeds and start states
@@ -633,7 +633,7 @@ display(
 )
 
 # %% [markdown]
-# **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g hung
+# **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung
 # on the tip of the lab-regime robot. No controller is told: the Shape-NODE was trained without payload, and
 # 20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it.
 

@@ -78,7 +78,7 @@ GAINS = (0.85, 1.0) if FAST else study.GAINS  # the tuning grid of the classical
 REGIME_LAB = Regime.lab()  # twin: the lab rig simulated; hardware: what the controllers are told
 # about your rig (dt, speed limits, latency): edit to your datasheet
 N_TRACKER = 20 if FAST else 200  # random poses for the tracker accuracy
-PAYLOADS_G = (0, 5, 10, 15, 20)  # paper: 5-20 g, plus none
+PAYLOADS_G = (0, 20) if FAST else (0, 5, 10, 15, 20)  # paper: 5-20 g, plus none
 HELIX_POINTS = 300  # helix samples (two turns)
 SEED = 0
 FIG = figures_dir()
@@ -421,7 +421,7 @@ plt.show()
 # %% [markdown]
 # ## 5. The payload helix
 #
-# The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g hung on
+# The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung on
 # the tip, in the paper regime. The controller is not told: the Shape-NODE it uses was trained without
 # payload, and only the tracked tip shows the sag, which the closed loop corrects. (On hardware, attach each
 # weight when asked.)
