@@ -233,7 +233,12 @@ print(
 print(f"this run: {DEMO_ITERATIONS} iterations, {runs['prior'][1]['test_metrics']['mean_dist']:.3f} mm")
 if DEMO_ITERATIONS == meta["train_config"]["iterations"]:  # the shipped recipe: the same weights?
     same = weights_sha256(runs["prior"][0].state_dict()) == meta["weights_sha256"]
-    print(f"this run's weights are {'bit-identical to' if same else 'NOT the same as'} the shipped model's (sha256)")
+    threads = (torch.get_num_threads(), int(meta["machine"]["torch threads"]))
+    print(
+        f"this run's weights are {'bit-identical to' if same else 'NOT the same as'} the shipped model's (sha256); "
+        f"torch threads here {threads[0]}, when it was trained {threads[1]}"
+        + ("" if threads[0] == threads[1] else " (float sums in another order: bit identity is not expected)")
+    )
 
 # %% [markdown]
 # In a full run the demonstration repeats the shipped model's recipe (same data, seeds and
