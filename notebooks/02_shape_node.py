@@ -237,13 +237,13 @@ if DEMO_ITERATIONS == meta["train_config"]["iterations"]:  # the shipped recipe:
     print(
         f"this run's weights are {'bit-identical to' if same else 'NOT the same as'} the shipped model's (sha256); "
         f"torch threads here {threads[0]}, when it was trained {threads[1]}"
-        + ("" if threads[0] == threads[1] else " (float sums in another order: bit identity is not expected)")
     )
 
 # %% [markdown]
 # In a full run the demonstration repeats the shipped model's recipe (same data, seeds and
 # iterations) and the cell above compares the weights it gets with the shipped model's by their
-# sha256: on the same CPU build and thread count, the same seed and code give the same weights.
+# sha256 (with the same seed and code they should agree; a different CPU build or thread count
+# may sum floats in another order, so there a difference would not by itself mean other code).
 # Under `TDCR_FAST=1` it is a 300-iteration smoke run: it must already beat the prior.
 #
 # ## 4. Table I: the shipped models on 50 held-out shapes per robot
