@@ -146,6 +146,14 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
     return record
 
 
+def _rewrite(path: Path, record: dict[str, Any]) -> None:
+    """Replace the checkpoint at ``path`` by ``record`` (atomically), then check it loads."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(record, tmp)
+    tmp.replace(path)
+    load_checkpoint(path)
+
+
 def seal_checkpoint(path: str | Path) -> str:
     """Add ``weights_sha256`` to a checkpoint written before it existed (every other entry,
     the recorded commit included, is kept as it is); returns the digest. A file that has
@@ -161,10 +169,7 @@ def seal_checkpoint(path: str | Path) -> str:
         load_checkpoint(path)
         return record["weights_sha256"]
     record["weights_sha256"] = weights_sha256(record["state_dict"])
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(record, tmp)
-    tmp.replace(path)
-    load_checkpoint(path)
+    _rewrite(path, record)
     return record["weights_sha256"]
 
 
@@ -190,10 +195,7 @@ def seal_shape_model(path: str | Path, shape_path: str | Path) -> str:
             f"{shape.get('created')!r}: not the file it was trained through"
         )
     record["shape_model_sha256"] = shape["weights_sha256"]
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(record, tmp)
-    tmp.replace(path)
-    load_checkpoint(path)
+    _rewrite(path, record)
     return record["shape_model_sha256"]
 
 
