@@ -19,6 +19,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     mode.add_argument("--full", action="store_true", help="paper-scale run (the default)")
     rep.add_argument("--only", nargs="+", metavar="NN", help="run only these notebook numbers")
+    rep.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="notebooks run at a time, each with cores/jobs threads (default: one per core, at most six); "
+        "1 runs them one after another in this process",
+    )
 
     data = sub.add_parser("data", help="generate truth shape datasets (.npz)")
     data.add_argument("--segments", type=int, nargs="+", default=[1, 2, 3, 4])
@@ -125,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         from .experiments.runner import ReproduceError, reproduce
 
         try:
-            reproduce(fast=args.fast, only=args.only)
+            reproduce(fast=args.fast, only=args.only, jobs=args.jobs)
         except ReproduceError as exc:
             print(f"reproduce failed: {exc}", file=sys.stderr)
             return 1

@@ -83,3 +83,31 @@ def test_publish_outputs_keeps_what_a_reader_needs(tmp_path):
     _notebook(path, ["1"])  # the source changed under the run: refused
     with pytest.raises(runner.ReproduceError, match="changed while it ran"):
         runner.publish_outputs(executed, path)
+
+
+def test_lane_order_longest_first():
+    from pathlib import Path
+
+    nbs = [Path(f"0{i}_x.ipynb") for i in range(1, 5)]
+    last = {"01_x.ipynb": 5.0, "03_x.ipynb": 300.0, "04_x.ipynb": 20.0}
+    assert [p.name[:2] for p in runner.lane_order(nbs, last)] == ["03", "04", "01", "02"]
+    assert runner.lane_order(nbs, {}) == nbs
+    assert 1 <= runner.default_jobs(6) <= 6 and runner.default_jobs(1) == 1
+
+
+def test_lanes_run_in_parallel_and_report_failures(tmp_path, monkeypatch):
+    """Two lanes, two notebooks in child processes with one thread each; a failing notebook's
+    error names it, and the other still finishes."""
+    monkeypatch.setenv("TDCR_FIGURES", str(tmp_path / "fig"))
+    ok, bad = tmp_path / "01_ok.ipynb", tmp_path / "02_bad.ipynb"
+    _notebook(ok, ["import os, time\nassert os.environ['OMP_NUM_THREADS'] == '1'", "time.sleep(1)"])
+    _notebook(bad, ["raise ValueError('lane boom 7')"])
+    with pytest.raises(runner.ReproduceError, match=r"02_bad.ipynb: cell 0 .*lane boom 7"):
+        runner._run_lanes([ok, bad], 2, True, log=lambda *a: None)
+    times = runner._run_lanes([ok], 2, True, log=lambda *a: None)
+    assert times["01_ok.ipynb"]["seconds"] > 0.9
+    monkeypatch.setattr(runner.os, "cpu_count", lambda: 2)
+    path = runner._write_times("fast", "abc", 2, times, 3.0)
+    assert "01_ok.ipynb" in path.read_text() and runner._last_times("fast") == {
+        "01_ok.ipynb": times["01_ok.ipynb"]["seconds"]
+    }

@@ -7,12 +7,21 @@ outputs) are written to ``build/executed/``; a full run (not ``--fast``) also wr
 over ``notebooks/NN_*.ipynb`` (:func:`publish_outputs`), so that the committed notebooks show
 the last full run's figures and tables on the web, without the cells' timing metadata or the
 machine's absolute paths.
+
+The notebooks do not read each other's outputs (each trains into ``build/`` and evaluates the
+shipped models), so :func:`reproduce` runs them in parallel *lanes*: ``jobs`` notebooks at a
+time, each in its own process with ``cores // jobs`` threads (never more threads than cores:
+oversubscribed OpenMP loops slow the closed-loop notebooks down many times over), longest
+first by the last run's wall times. The wall times go to ``reproduce.md`` / ``reproduce.json``
+beside the figures.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,9 +30,17 @@ import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 
-from ..report import assemble_results, figures_dir, git_commit, repo_root
+from ..report import assemble_results, figures_dir, git_commit, machine_info, markdown_table, repo_root
 
-__all__ = ["ReproduceError", "study_notebooks", "run_notebook", "reproduce", "publish_outputs"]
+__all__ = [
+    "ReproduceError",
+    "study_notebooks",
+    "run_notebook",
+    "reproduce",
+    "publish_outputs",
+    "lane_order",
+    "default_jobs",
+]
 
 _PATTERN = re.compile(r"^(\d\d)_.+\.ipynb$")
 
@@ -97,30 +114,146 @@ def publish_outputs(executed: Path, target: Path) -> Path:
     return target
 
 
-def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> Path:
+def default_jobs(n_notebooks: int = 6) -> int:
+    """Lanes for a machine: one per core, at most one per notebook."""
+    return max(1, min(n_notebooks, os.cpu_count() or 1))
+
+
+def lane_order(notebooks: list[Path], last: dict[str, float] | None = None) -> list[Path]:
+    """Longest first by the last run's wall times (seconds by notebook file name); notebooks
+    without a time keep their numeric order, after the timed ones. Longest-first keeps the
+    lanes even: the longest notebook does not start last, beside an idle lane."""
+    last = last or {}
+    timed = sorted((p for p in notebooks if p.name in last), key=lambda p: -last[p.name])
+    return timed + [p for p in notebooks if p.name not in last]
+
+
+def _thread_env(threads: int) -> dict[str, str]:
+    n = str(threads)
+    return {"OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "NUMBA_NUM_THREADS": n}
+
+
+def _last_times(mode: str) -> dict[str, float]:
+    path = figures_dir() / "reproduce.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    if record.get("mode") != mode:
+        return {}
+    return {k: float(v["seconds"]) for k, v in record.get("notebooks", {}).items()}
+
+
+def _run_lanes(notebooks: list[Path], jobs: int, fast: bool, log) -> dict[str, dict]:
+    """Run the notebooks ``jobs`` at a time, each in a child process (``python -m
+    tdcr_lib.experiments.runner``) with its share of the cores. A failure stops new starts;
+    the running notebooks finish (their work is kept) before the error is raised."""
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    logs = repo_root() / "build" / "reproduce"
+    logs.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, **_thread_env(threads))
+    queue = lane_order(notebooks, _last_times("fast" if fast else "full"))
+    free = list(range(1, jobs + 1))
+    running: dict[subprocess.Popen, tuple[Path, int, float, Path]] = {}
+    times: dict[str, dict] = {}
+    failures: list[str] = []
+    log(f"  {jobs} lane(s), {threads} thread(s) each; logs in {logs.relative_to(repo_root())}/")
+    while queue or running:
+        while queue and free and not failures:
+            path = queue.pop(0)
+            lane = free.pop(0)
+            out = logs / f"{path.stem}.log"
+            cmd = [sys.executable, "-m", "tdcr_lib.experiments.runner", str(path)]
+            if not fast:
+                cmd.append("--publish")
+            handle = out.open("w")
+            child = subprocess.Popen(cmd, env=env, stdout=handle, stderr=subprocess.STDOUT, cwd=repo_root())
+            handle.close()
+            running[child] = (path, lane, time.perf_counter(), out)
+            log(f"  lane {lane}: {path.name} started")
+            sys.stdout.flush()
+        if not running:
+            break
+        time.sleep(1.0)
+        for child in [c for c in running if c.poll() is not None]:
+            path, lane, t0, out = running.pop(child)
+            free.append(lane)
+            free.sort()
+            dt = time.perf_counter() - t0
+            if child.returncode == 0:
+                times[path.name] = {"seconds": round(dt, 1), "lane": lane, "threads": threads}
+                log(f"  lane {lane}: {path.name} done in {dt:.1f} s")
+            else:
+                lines = [ln for ln in out.read_text(errors="replace").splitlines() if ln.strip()]
+                failures.append(f"{lines[-1] if lines else f'exit code {child.returncode}'} (log: {out})")
+                log(f"  lane {lane}: {path.name} FAILED after {dt:.1f} s")
+            sys.stdout.flush()
+        queue = [] if failures else queue
+    if failures:
+        raise ReproduceError("; ".join(failures))
+    return times
+
+
+def _write_times(mode: str, commit: str, jobs: int, times: dict[str, dict], wall: float) -> Path:
+    """``reproduce.json`` (read back by the next run's lane order) and ``reproduce.md``."""
+    out = figures_dir()
+    info = machine_info()
+    info.pop("torch threads", None)
+    info.pop("numba threads", None)
+    info.pop("commit", None)
+    record = {"mode": mode, "commit": commit, "jobs": jobs, "wall_seconds": round(wall, 1), "machine": info}
+    record["notebooks"] = dict(sorted(times.items()))
+    (out / "reproduce.json").write_text(json.dumps(record, indent=1) + "\n")
+    rows = [[name, v["lane"], v["threads"], f"{v['seconds'] / 60:.1f}"] for name, v in sorted(times.items())]
+    serial = sum(v["seconds"] for v in times.values())
+    text = (
+        "# Wall time of `python -m tdcr_lib reproduce`\n\n"
+        f"Mode {mode}, {jobs} lane(s), commit `{commit}`; machine: {info['cpu']}, {info['cores']} cores, "
+        f"torch {info['torch']}, python {info['python']}. Written by `reproduce` (all notebooks).\n\n"
+        + markdown_table(["notebook", "lane", "threads", "wall (min)"], rows)
+        + f"\nTotal wall time {wall / 60:.1f} min; the notebooks' times add up to {serial / 60:.1f} min.\n"
+    )
+    path = out / "reproduce.md"
+    path.write_text(text)
+    return path
+
+
+def reproduce(fast: bool = False, only: list[str] | None = None, jobs: int | None = None, log=print) -> Path:
     """Run every study notebook (or those whose number is in ``only``), then write
-    ``results.md``. ``fast`` sets ``TDCR_FAST=1`` for the notebooks' kernels."""
+    ``results.md``. ``fast`` sets ``TDCR_FAST=1`` for the notebooks' kernels. ``jobs``
+    notebooks run at a time (default: one lane per core, see :func:`default_jobs`); with
+    ``jobs=1`` they run one after another in this process."""
     os.environ["TDCR_FAST"] = "1" if fast else "0"
     notebooks = study_notebooks()
     if only:
         notebooks = [p for p in notebooks if p.name[:2] in {o.zfill(2) for o in only}]
         if not notebooks:
             raise ReproduceError(f"no notebook numbered {only}")
+    jobs = default_jobs(len(notebooks)) if jobs is None else int(jobs)
+    if jobs < 1:
+        raise ReproduceError(f"jobs must be at least 1, got {jobs}")
+    jobs = min(jobs, len(notebooks))
     mode = "fast (TDCR_FAST=1)" if fast else "full"
     log(f"tdcr_lib reproduce: {len(notebooks)} notebook(s), {mode} mode, figures -> {figures_dir()}")
     start = time.perf_counter()
     commit = git_commit()  # the code that runs (publishing the notebooks' outputs changes the tree)
     told = os.environ.get("TDCR_GIT_COMMIT")
     os.environ["TDCR_GIT_COMMIT"] = commit  # the kernels record it in their sections and checkpoints
+    times: dict[str, dict] = {}
     try:
-        for i, path in enumerate(notebooks, start=1):
-            t0 = time.perf_counter()
-            log(f"[{i}/{len(notebooks)}] {path.name} ...")
-            sys.stdout.flush()
-            executed = run_notebook(path, log=log)
-            if not fast:  # the committed notebook shows the last full run
-                publish_outputs(executed, path)
-            log(f"[{i}/{len(notebooks)}] {path.name} done in {time.perf_counter() - t0:.1f} s")
+        if jobs > 1:
+            times = _run_lanes(notebooks, jobs, fast, log)
+        else:
+            for i, path in enumerate(notebooks, start=1):
+                t0 = time.perf_counter()
+                log(f"[{i}/{len(notebooks)}] {path.name} ...")
+                sys.stdout.flush()
+                executed = run_notebook(path, log=log)
+                if not fast:  # the committed notebook shows the last full run
+                    publish_outputs(executed, path)
+                dt = time.perf_counter() - t0
+                times[path.name] = {"seconds": round(dt, 1), "lane": 1, "threads": os.cpu_count() or 1}
+                log(f"[{i}/{len(notebooks)}] {path.name} done in {dt:.1f} s")
     finally:
         if told is None:
             os.environ.pop("TDCR_GIT_COMMIT", None)
@@ -135,5 +268,30 @@ def reproduce(fast: bool = False, only: list[str] | None = None, log=print) -> P
         from .animation import demo_animation
 
         log(f"demo animation -> {demo_animation(figures_dir() / 'demo.gif')}")
-    log(f"all notebooks ran in {time.perf_counter() - start:.1f} s; results: {results}")
+    wall = time.perf_counter() - start
+    if not only:
+        log(f"wall times -> {_write_times('fast' if fast else 'full', commit, jobs, times, wall)}")
+    log(f"all notebooks ran in {wall:.1f} s; results: {results}")
     return results
+
+
+def _main(argv: list[str] | None = None) -> int:
+    """One lane's notebook: ``python -m tdcr_lib.experiments.runner NOTEBOOK [--publish]``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m tdcr_lib.experiments.runner", description=_main.__doc__)
+    parser.add_argument("notebook", type=Path)
+    parser.add_argument("--publish", action="store_true", help="write the outputs over the notebook")
+    args = parser.parse_args(argv)
+    try:
+        executed = run_notebook(args.notebook, log=lambda m: print(m, flush=True))
+        if args.publish:
+            publish_outputs(executed, args.notebook)
+    except ReproduceError as exc:
+        print(f"reproduce failed: {exc}", flush=True)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())
