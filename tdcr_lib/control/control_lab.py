@@ -53,7 +53,6 @@ from tqdm.auto import tqdm
 
 from ..learning.optim import cosine_schedule
 from ..report import git_commit
-from ..rods.spec import RobotSpec
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 
 __all__ = [
@@ -67,6 +66,7 @@ __all__ = [
     "validate_lab",
     "lab_loss_terms",
     "optimiser_step",
+    "LabTraining",
 ]
 
 log = logging.getLogger("tdcr_lib.control.control_lab")
@@ -482,74 +482,119 @@ def optimiser_step(
     return value
 
 
+@dataclass
+class LabTraining:
+    """What both lab-rig trainings (this module's and the obstacle policy's) set up the same
+    way: the policy (seeded by ``cfg.seed``), the episode generator, the training and
+    held-out target pools (``actions``: the action curves behind them, when asked for), the
+    commit and the start time."""
+
+    policy: ControlNODE
+    gen: torch.Generator
+    pool: torch.Tensor
+    val_pool: torch.Tensor
+    actions: tuple[torch.Tensor, torch.Tensor] | None
+    commit: str
+    t0: float
+
+    @classmethod
+    def start(cls, shape_model, cfg: LabTrainConfig, *, with_actions: bool = False) -> LabTraining:
+        freeze(shape_model)
+        policy = ControlNODE(shape_model.spec, cfg.model, dtype=shape_model.dtype, seed=cfg.seed)
+        policy.latency = cfg.latency if cfg.actuation else 0
+        gen = torch.Generator().manual_seed(cfg.seed)
+        commit, t0 = git_commit(), time.perf_counter()
+        length = cfg.episode_steps + cfg.model.horizon + 1
+        kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=cfg.corner_fraction)
+        if with_actions:
+            kw["return_actions"] = True
+        pool = target_curves(shape_model, cfg.n_pool, length, gen=gen, **kw)
+        val_pool = target_curves(
+            shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed), **kw
+        )
+        actions = (pool[1], val_pool[1]) if with_actions else None
+        if with_actions:
+            pool, val_pool = pool[0], val_pool[0]
+        log.info(
+            "target pools: %d train, %d validation curves of %d periods (%.1f s)",
+            cfg.n_pool,
+            cfg.n_val,
+            length,
+            time.perf_counter() - t0,
+        )
+        return cls(policy, gen, pool, val_pool, actions, commit, t0)
+
+    def run(
+        self,
+        episodes: LabEpisodes,
+        cfg: LabTrainConfig,
+        history: dict[str, Any],
+        *,
+        name: str,
+        period_loss,
+        validate,
+        evaluate_first: bool = False,
+        progress: bool = True,
+    ) -> tuple[float, dict | None]:
+        """The training loop: each iteration sums ``period_loss(episodes)`` (``(B,)``, one
+        period each) over ``cfg.rollout`` periods, takes one clipped Adam step on a cosine
+        schedule and continues the episodes; every ``cfg.eval_every`` iterations (and the
+        last, and with ``evaluate_first`` the first) ``validate() -> (score, message)`` is
+        recorded and logged. Returns ``(best score, its state_dict)``."""
+        policy = self.policy
+        opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+        sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
+        best, best_state, window = math.inf, None, []
+        bar = tqdm(range(1, cfg.iterations + 1), desc=f"Control-NODE ({name})", disable=not progress, leave=False)
+        for it in bar:
+            loss = torch.zeros((), dtype=episodes.dtype)
+            for _ in range(cfg.rollout):
+                loss = loss + period_loss(episodes).mean()
+            window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, f"{name} Control-NODE"))
+            if it % cfg.eval_every == 0 or it == cfg.iterations or (evaluate_first and it == 1):
+                val, message = validate()
+                if record_evaluation(history, it, window, val, self.t0, bar) < best:
+                    best, best_state = val, copy.deepcopy(policy.state_dict())
+                window = []
+                log.info("it %d: loss %.5f, %s", it, history["loss"][-1], message)
+        bar.close()
+        return best, best_state
+
+
 def train_lab_control_node(
     shape_model, config: LabTrainConfig | None = None, *, progress: bool = True, checkpoint=None
 ) -> tuple[ControlNODE, dict[str, Any]]:
     """Train the lab Control-NODE through the frozen ``shape_model`` (module doc); returns
     ``(policy, history)``; the weights with the best validation RMSE are kept."""
     cfg = config or LabTrainConfig()
-    spec: RobotSpec = shape_model.spec
-    dtype = shape_model.dtype
-    freeze(shape_model)
-    policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
-    policy.latency = cfg.latency if cfg.actuation else 0
-    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
-    sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    commit = git_commit()
-    t0 = time.perf_counter()
-    length = cfg.episode_steps + cfg.model.horizon + 1
-    pool = target_curves(
-        shape_model,
-        cfg.n_pool,
-        length,
-        dt=cfg.dt,
-        speed_range=cfg.speed_range,
-        corner_fraction=cfg.corner_fraction,
-        gen=gen,
-    )
-    val_pool = target_curves(
-        shape_model,
-        cfg.n_val,
-        length,
-        dt=cfg.dt,
-        speed_range=cfg.speed_range,
-        corner_fraction=cfg.corner_fraction,
-        gen=torch.Generator().manual_seed(30_000 + cfg.seed),
-    )
-    log.info(
-        "target pools: %d train, %d validation curves of %d periods (%.1f s)",
-        cfg.n_pool,
-        cfg.n_val,
-        length,
-        time.perf_counter() - t0,
-    )
-    episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True)
+    run = LabTraining.start(shape_model, cfg)
+    policy = run.policy
+    episodes = LabEpisodes(policy, shape_model, cfg, run.pool, run.gen, cfg.batch_size, stagger=True)
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
-    best, best_state, window = math.inf, None, []
-    bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (lab)", disable=not progress, leave=False)
-    for it in bar:
-        loss = torch.zeros((), dtype=dtype)
-        for _ in range(cfg.rollout):
-            loss = loss + lab_loss_terms(cfg, *episodes.step()).mean()
-        window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "lab Control-NODE"))
-        if it % cfg.eval_every == 0 or it == cfg.iterations:
-            val = validate_lab(policy, shape_model, cfg, val_pool)
-            if record_evaluation(history, it, window, val, t0, bar) < best:
-                best, best_state = val, copy.deepcopy(policy.state_dict())
-            window = []
-            log.info("it %d: loss %.5f, validation RMSE %.3f mm", it, history["loss"][-1], val)
-    bar.close()
+
+    def validate():
+        val = validate_lab(policy, shape_model, cfg, run.val_pool)
+        return val, f"validation RMSE {val:.3f} mm"
+
+    best, best_state = run.run(
+        episodes,
+        cfg,
+        history,
+        name="lab",
+        period_loss=lambda ep: lab_loss_terms(cfg, *ep.step()),
+        validate=validate,
+        progress=progress,
+    )
     finish_training(
         policy,
         history,
         best,
         best_state,
-        t0,
+        run.t0,
         cfg,
         shape_model,
         checkpoint,
-        commit,
+        run.commit,
         extra={
             "latency": policy.latency,
             "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",

@@ -46,29 +46,23 @@ policy exactly, and the training teaches it to avoid without relearning to track
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import torch
-from tqdm.auto import tqdm
 
-from ..learning.optim import cosine_schedule
-from ..report import git_commit
 from ..robots.obstacles import signed_distance
 from .control_lab import (
     LabEpisodes,
     LabTrainConfig,
+    LabTraining,
     lab_loss_terms,
     lab_policy_config,
-    optimiser_step,
-    target_curves,
     validate_lab,
 )
-from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
+from .control_node import ControlNODE, ControlNODEConfig, finish_training
 
 __all__ = [
     "ObstacleTrainConfig",
@@ -267,31 +261,18 @@ def train_obstacle_control_node(
     (tip RMSE in mm plus the mean shortfall of the episodes' least clearance below 5 mm, in
     mm, over the scored periods after the hold, as the tables score a run) are kept."""
     cfg = config or ObstacleTrainConfig()
-    spec = shape_model.spec
-    dtype = shape_model.dtype
-    freeze(shape_model)
-    policy = ControlNODE(spec, cfg.model, dtype=dtype, seed=cfg.seed)
+    run = LabTraining.start(shape_model, cfg, with_actions=True)
+    policy = run.policy
     if cfg.init == "lab":
         if init_policy is None:
             from ..pretrained import load_pretrained
 
-            init_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
+            init_policy = load_pretrained("control_node", n_segments=shape_model.spec.n_segments, variant="lab")
         widen_from(policy, init_policy)
-    policy.latency = cfg.latency if cfg.actuation else 0
-    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
-    sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    commit = git_commit()
-    t0 = time.perf_counter()
-    length = cfg.episode_steps + cfg.model.horizon + 1
-    kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=cfg.corner_fraction, return_actions=True)
-    pool, acts = target_curves(shape_model, cfg.n_pool, length, gen=gen, **kw)
-    val_pool, val_acts = target_curves(
-        shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed), **kw
-    )
-    draw, val_draw = ObstacleDraw(shape_model, cfg, pool, acts), ObstacleDraw(shape_model, cfg, val_pool, val_acts)
-    episodes = LabEpisodes(policy, shape_model, cfg, pool, gen, cfg.batch_size, stagger=True, obstacles=draw)
-    br = spec.body_radius
+    draw = ObstacleDraw(shape_model, cfg, run.pool, run.actions[0])
+    val_draw = ObstacleDraw(shape_model, cfg, run.val_pool, run.actions[1])
+    episodes = LabEpisodes(policy, shape_model, cfg, run.pool, run.gen, cfg.batch_size, stagger=True, obstacles=draw)
+    br = shape_model.spec.body_radius
     history: dict[str, Any] = {
         "iteration": [],
         "loss": [],
@@ -302,59 +283,57 @@ def train_obstacle_control_node(
         "val_colliding_episodes": [],
         "val_shortfall_mm": [],
     }
-    best, best_state, window = math.inf, None, []
-    bar = tqdm(range(1, cfg.iterations + 1), desc="Control-NODE (obstacle)", disable=not progress, leave=False)
-    for it in bar:
-        loss = torch.zeros((), dtype=dtype)
-        for _ in range(cfg.rollout):
-            terms = lab_loss_terms(cfg, *episodes.step())
-            obst = episodes.state["obstacles"]
-            if cfg.clearance_term == "hinge":
-                terms = terms + cfg.clear_weight * clearance_loss(
-                    episodes.last_points, obst, br, margin=cfg.margin, softness=cfg.softness
-                )
-            elif cfg.clearance_term == "paper":
-                terms = terms + cfg.paper_weight * paper_obstacle_term(episodes.last_points, obst[:, 0, :3])
-            loss = loss + terms.mean()
-        window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, "obstacle Control-NODE"))
-        if it % cfg.eval_every == 0 or it == cfg.iterations or it == 1:
-            least = torch.full((cfg.n_val,), math.inf, dtype=dtype)
 
-            def record(ep, scored, least=least):  # the scored periods only, as track() scores a run
-                c = signed_distance(ep.last_points, ep.state["obstacles"]).amin((1, 2)) - br
-                least.copy_(torch.where(scored, torch.minimum(least, c), least))
-
-            rmse = validate_lab(policy, shape_model, cfg, val_pool, obstacles=val_draw, on_step=record)
-            has = torch.isfinite(least) & (least < 1.0)  # episodes with an obstacle
-            shortfall = float((0.005 - least[has]).clamp_min(0).mean()) * 1e3 if bool(has.any()) else 0.0
-            val = rmse + shortfall
-            history["val_rmse_mm"].append(rmse)
-            history["val_min_clearance_mm"].append(float(least[has].min()) * 1e3 if bool(has.any()) else math.nan)
-            history["val_colliding_episodes"].append(int((least[has] < 0).sum()))
-            history["val_shortfall_mm"].append(shortfall)
-            if record_evaluation(history, it, window, val, t0, bar) < best:
-                best, best_state = val, copy.deepcopy(policy.state_dict())
-            window = []
-            log.info(
-                "it %d: loss %.5f, validation RMSE %.3f mm, least clearance %.1f mm, %d of %d colliding",
-                it,
-                history["loss"][-1],
-                rmse,
-                history["val_min_clearance_mm"][-1],
-                history["val_colliding_episodes"][-1],
-                int(has.sum()),
+    def period_loss(ep: LabEpisodes) -> torch.Tensor:
+        terms = lab_loss_terms(cfg, *ep.step())
+        obst = ep.state["obstacles"]
+        if cfg.clearance_term == "hinge":
+            terms = terms + cfg.clear_weight * clearance_loss(
+                ep.last_points, obst, br, margin=cfg.margin, softness=cfg.softness
             )
-    bar.close()
+        elif cfg.clearance_term == "paper":
+            terms = terms + cfg.paper_weight * paper_obstacle_term(ep.last_points, obst[:, 0, :3])
+        return terms
+
+    def validate():
+        least = torch.full((cfg.n_val,), math.inf, dtype=shape_model.dtype)
+
+        def record(ep, scored):  # the scored periods only, as track() scores a run
+            c = signed_distance(ep.last_points, ep.state["obstacles"]).amin((1, 2)) - br
+            least.copy_(torch.where(scored, torch.minimum(least, c), least))
+
+        rmse = validate_lab(policy, shape_model, cfg, run.val_pool, obstacles=val_draw, on_step=record)
+        has = torch.isfinite(least) & (least < 1.0)  # episodes with an obstacle
+        shortfall = float((0.005 - least[has]).clamp_min(0).mean()) * 1e3 if bool(has.any()) else 0.0
+        history["val_rmse_mm"].append(rmse)
+        history["val_min_clearance_mm"].append(float(least[has].min()) * 1e3 if bool(has.any()) else math.nan)
+        history["val_colliding_episodes"].append(int((least[has] < 0).sum()))
+        history["val_shortfall_mm"].append(shortfall)
+        return rmse + shortfall, (
+            f"validation RMSE {rmse:.3f} mm, least clearance {history['val_min_clearance_mm'][-1]:.1f} mm, "
+            f"{history['val_colliding_episodes'][-1]} of {int(has.sum())} colliding"
+        )
+
+    best, best_state = run.run(
+        episodes,
+        cfg,
+        history,
+        name="obstacle",
+        period_loss=period_loss,
+        validate=validate,
+        evaluate_first=True,
+        progress=progress,
+    )
     finish_training(
         policy,
         history,
         best,
         best_state,
-        t0,
+        run.t0,
         cfg,
         shape_model,
         checkpoint,
-        commit,
+        run.commit,
         extra={
             "latency": policy.latency,
             "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
