@@ -22,6 +22,7 @@ __all__ = [
     "write_section",
     "assemble_results",
     "markdown_table",
+    "write_csv",
     "git_commit",
     "machine_info",
     "checkpoint_machine",
@@ -128,6 +129,20 @@ def markdown_table(header: list[str], rows: list[list], digits: int = 3) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def write_csv(path: str | Path, header: list[str], rows: list[list]) -> Path:
+    """The one CSV writer of the study's tables: a header line, then a line per row; floats
+    with 6 decimals, anything else as ``str`` (a comma inside a value becomes ``;``, so every
+    line splits into as many fields as the header). A row of the wrong length is refused."""
+    bad = [i for i, r in enumerate(rows) if len(r) != len(header)]
+    if bad:
+        raise ValueError(f"{Path(path).name}: row {bad[0]} has {len(rows[bad[0]])} values, the header {len(header)}")
+    cell = lambda v: f"{v:.6f}" if isinstance(v, float) else str(v).replace(",", ";")  # noqa: E731
+    lines = [",".join(header)] + [",".join(cell(v) for v in r) for r in rows]
+    path = Path(path)
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def write_section(name: str, markdown: str) -> Path:

@@ -102,3 +102,14 @@ def test_every_figure_draws_and_saves(ev, tmp_path):
         plots.against_period({"J": [1.0]}, (10.0, 5.0), title="t")
     with pytest.raises(ValueError, match="no runs"):
         plots.training_curves([], [("loss", "y", None, None)], title="t")
+
+
+def test_one_csv_writer_keeps_every_line_the_header_s_width(tmp_path):
+    from tdcr_lib.report import write_csv
+
+    path = write_csv(tmp_path / "t.csv", ["name", "value", "n"], [["a, b", 0.1234567891, 3], ["c", 2.0, "x"]])
+    lines = path.read_text().splitlines()
+    assert lines == ["name,value,n", "a; b,0.123457,3", "c,2.000000,x"]
+    assert all(len(line.split(",")) == 3 for line in lines)
+    with pytest.raises(ValueError, match="row 1 has 2 values, the header 3"):
+        write_csv(tmp_path / "u.csv", ["name", "value", "n"], [["a", 1.0, 1], ["b", 2.0]])

@@ -46,7 +46,7 @@ from ..learning.checkpoint import CheckpointError, load_checkpoint
 from ..learning.data import DatasetError, ShapeDataset, load_dataset, make_dataset
 from ..learning.shape_training import action_radius, predict
 from ..pretrained import model_from_checkpoint
-from ..report import repo_root
+from ..report import repo_root, write_csv
 from ..rods.spec import RobotSpec
 from .sweep import STUDY_MODELS, STUDY_SEEDS, policy_job_name, shape_job_name
 
@@ -335,17 +335,8 @@ def shape_tables(rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], f
 
 def rows_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
     """Every row of :func:`shape_study` or :func:`tracking_rows` as CSV (one line per row)."""
-    path = Path(path)
     cols = list(dict.fromkeys(k for r in rows for k in r))
-    text = (
-        ",".join(cols)
-        + "\n"
-        + "\n".join(
-            ",".join(f"{r[c]:.6f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols) for r in rows
-        )
-    )
-    path.write_text(text + "\n")
-    return path
+    return write_csv(path, cols, [[r.get(c, "") for c in cols] for r in rows])
 
 
 # ---------------------------------------------------------------------------- policies

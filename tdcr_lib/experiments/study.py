@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 
 from ..control import trajectories as tr
 from ..control.tracking import TrackingResult, clearance_metrics, track, tracking_errors
+from ..report import markdown_table, write_csv
 from ..robots.robot import Robot
 
 __all__ = [
@@ -445,8 +446,6 @@ class Targets:
         return [r[0] for r in self.rows if r[3] != "met"]
 
     def table(self, header: str = "target") -> str:
-        from ..report import markdown_table
-
         return markdown_table([header, "measured", "target", ""], self.rows)
 
 
@@ -466,17 +465,13 @@ def describe_training(meta: Mapping) -> str:
 def save_table(stem: str | Path, title: str, header: list[str], rows: list[list], *, notes: str = "") -> str:
     """Write ``rows`` as ``<stem>.md`` (a ``# title`` line, the table, ``notes``) and ``<stem>.csv``
     (the header made column names; floats with 6 decimals); returns the markdown table."""
-    from ..report import markdown_table
-
     if any(len(r) != len(header) for r in rows):
         raise ValueError(f"save_table {stem}: every row needs {len(header)} values ({header})")
     md = markdown_table(header, rows)
     stem = Path(stem)
     stem.with_suffix(".md").write_text(f"# {title}\n\n" + md + (f"\n{notes.rstrip()}\n" if notes else ""))
     col = lambda h: re.sub(r"[^a-z0-9]+", "_", h.lower()).strip("_")  # noqa: E731
-    cell = lambda v: f"{v:.6f}" if isinstance(v, float) else str(v).replace(",", ";")  # noqa: E731
-    lines = [",".join(col(h) for h in header)] + [",".join(cell(v) for v in r) for r in rows]
-    stem.with_suffix(".csv").write_text("\n".join(lines) + "\n")
+    write_csv(stem.with_suffix(".csv"), [col(h) for h in header], rows)
     return md
 
 
@@ -553,21 +548,21 @@ def write_table(
         "runs",
         *extra,
     ]
-    rows = [",".join(cols)]
-    for (c, t), cell in ev.cells.items():
-        vals = [
+    rows = [
+        [
             t,
             c,
-            *(f"{v:.6f}" for v in cell.rmse_mean),
-            *(f"{v:.6f}" for v in cell.rmse_std),
-            f"{cell.mean_rmse:.6f}",
-            f"{cell.max_error:.6f}",
+            *(float(v) for v in cell.rmse_mean),
+            *(float(v) for v in cell.rmse_std),
+            float(cell.mean_rmse),
+            float(cell.max_error),
             f"{cell.decision_ms:.4f}",
-            str(len(cell.runs)),
-            *(str(v) for v in extra.values()),
+            len(cell.runs),
+            *extra.values(),
         ]
-        rows.append(",".join(vals))
-    stem.with_suffix(".csv").write_text("\n".join(rows) + "\n")
+        for (c, t), cell in ev.cells.items()
+    ]
+    write_csv(stem.with_suffix(".csv"), cols, rows)
     return table
 
 
@@ -703,25 +698,23 @@ def obstacle_csv(evs: Mapping[str, Evaluation], path: str | Path, **extra) -> No
         "runs",
         *extra,
     ]
-    rows = [",".join(cols)]
+    rows = []
     for sc, ev in evs.items():
         (traj,) = ev.trajectories
         for c in ev.controllers:
             cell = ev.cell(c, traj)
             rows.append(
-                ",".join(
-                    [
-                        sc,
-                        traj,
-                        c,
-                        f"{cell.mean_rmse:.6f}",
-                        f"{cell.max_error:.6f}",
-                        f"{cell.min_clearance:.6f}",
-                        str(cell.collisions),
-                        str(cell.start_collisions),
-                        str(len(cell.runs)),
-                        *(str(v) for v in extra.values()),
-                    ]
-                )
+                [
+                    sc,
+                    traj,
+                    c,
+                    float(cell.mean_rmse),
+                    float(cell.max_error),
+                    float(cell.min_clearance),
+                    cell.collisions,
+                    cell.start_collisions,
+                    len(cell.runs),
+                    *extra.values(),
+                ]
             )
-    Path(path).write_text("\n".join(rows) + "\n")
+    write_csv(path, cols, rows)
