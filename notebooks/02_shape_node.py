@@ -36,29 +36,15 @@
 
 # %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
-import time
-from dataclasses import replace
-
 import matplotlib.pyplot as plt
-import numpy as np
 import torch
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import (
-    RobotSpec,
-    ShapeNODE,
-    ShapeTrainConfig,
-    load_dataset,
-    load_pretrained,
-    prior_shape,
-    shape_errors,
-    train_shape_node,
-)
-from tdcr_lib.learning.checkpoint import weights_sha256
-from tdcr_lib.learning.shape_node import SOLVERS
-from tdcr_lib.learning.shape_training import predict, study_dataset
-from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
+from tdcr_lib import RobotSpec, load_pretrained
+from tdcr_lib.experiments import plots, study
+from tdcr_lib.experiments import shape_eval as se
+from tdcr_lib.report import fast_mode, figures_dir, write_section
 
 FAST = fast_mode()
 DEMO_SEGMENTS = 3  # robot of the training demonstration
@@ -68,7 +54,6 @@ EVAL_EVERY = 50 if FAST else 250
 N_CHECK = 64 if FAST else 256  # random actions for the initialisation checks
 SEED = 0
 FIG = figures_dir()
-DATA = repo_root() / "data"
 torch.manual_seed(SEED)
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 
@@ -97,27 +82,9 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 #   measured backbone points (11 per segment).
 
 # %%
-spec4 = RobotSpec.paper(4)
-a4 = torch.from_numpy(spec4.sample_actions(N_CHECK, np.random.default_rng(SEED)))
-closed = prior_shape(a4, spec4)
-rows = []
-for solver in SOLVERS:
-    model = ShapeNODE(spec4, solver=solver, dtype=torch.float64)
-    with torch.no_grad():
-        t0 = time.perf_counter()
-        pts = model(a4).points
-        dt = time.perf_counter() - t0
-    gap = (pts - closed.points).norm(dim=-1)
-    n_eval = model.evaluations_per_forward()
-    rows.append(
-        [solver, "adaptive" if n_eval is None else str(n_eval), float(gap.max() * 1e6), float(gap.mean() * 1e6)]
-    )
-    if solver == "lie_euler":
-        assert gap.max() < 1e-12, gap.max()
-init_table = markdown_table(
-    ["solver (10 steps/segment)", "network evaluations (4 seg)", "max gap to closed form (µm)", "mean gap (µm)"], rows
-)
+init_table, gaps = se.initial_gap(RobotSpec.paper(4), N_CHECK, seed=SEED)
 display(Markdown(init_table))
+assert gaps["lie_euler"] < 1e-12, gaps
 
 # %% [markdown]
 # The untrained model reproduces the prior's closed form to the accuracy of its solver.
@@ -143,37 +110,7 @@ display(Markdown(init_table))
 # interpolated and no sample wastes steps past its end.
 
 # %%
-spec3 = RobotSpec.paper(3)
-a3 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 1)))
-ref = prior_shape(a3, spec3)
-masked = prior_shape(a3, spec3, method="ode", step=spec3.ds)  # the paper's scheme, RK4
-t0 = time.perf_counter()
-prior_shape(a3, spec3, method="ode", step=spec3.ds)
-t_mask = time.perf_counter() - t0
-rk4 = ShapeNODE(spec3, solver="rk4", dtype=torch.float64)
-with torch.no_grad():
-    t0 = time.perf_counter()
-    norm = rk4(a3)
-    t_norm = time.perf_counter() - t0
-longest = float(a3.reshape(256, 3, 3)[..., 0].max() + spec3.l0)
-mask_table = markdown_table(
-    ["scheme (RK4, batch 256, 3 segments)", "steps per segment", "max gap to closed form (µm)", "time (ms)"],
-    [
-        [
-            "masked in s, step 5 mm, grid holds every sample's points (paper)",
-            f"{int(np.ceil(longest / spec3.ds))} uniform + {256 * 10} sample points",
-            float((masked.points - ref.points).norm(dim=-1).max() * 1e6),
-            t_mask * 1e3,
-        ],
-        [
-            "normalised arc length sigma (Shape-NODE)",
-            "10",
-            float((norm.points - ref.points).norm(dim=-1).max() * 1e6),
-            t_norm * 1e3,
-        ],
-    ],
-)
-display(Markdown(mask_table))
+display(Markdown(se.masking_comparison(RobotSpec.paper(3), 256, seed=SEED + 1)))
 
 # %% [markdown]
 # To sample every shape at its own points, the masked scheme has to put all 2,560 sample positions
@@ -190,54 +127,17 @@ display(Markdown(mask_table))
 # outputs the full twist itself, no prior curvature, no unit tangent, no segment lengths).
 
 # %%
-demo_ds = study_dataset(DEMO_SEGMENTS, DEMO_TRAIN + 1050)
-spec_d = demo_ds.spec
-cfg = ShapeTrainConfig(iterations=DEMO_ITERATIONS, eval_every=EVAL_EVERY, seed=SEED)
-runs = {}
-for variant in ("prior", "plain"):
-    c = cfg if variant == "prior" else replace(cfg, model=replace(cfg.model, prior=False))
-    model, hist = train_shape_node(spec_d, demo_ds, c)
-    runs[variant] = (model, hist)
-    print(
-        f"{variant:5s}: {hist['seconds_per_iteration'] * 1e3:.1f} ms/iteration, "
-        f"test mean point distance {hist['test_metrics']['mean_dist']:.3f} mm"
-    )
-split = runs["prior"][1]["split"]
-prior_demo = shape_errors(prior_shape(demo_ds.actions_tensor(split["test"]), spec_d), demo_ds.shape(split["test"]))
-print(f"prior alone: test mean point distance {prior_demo['mean_dist']:.3f} mm")
-
-fig, ax = plt.subplots(figsize=(6.4, 3.6))
-for variant, style in (("prior", "-"), ("plain", "--")):
-    h = runs[variant][1]
-    name = "Shape-NODE" if variant == "prior" else "plain neural ODE"
-    ax.semilogy(h["iteration"], h["train_loss_mm"], style, color="C0", label=f"{name}: train")
-    ax.semilogy(h["iteration"], h["val_mean_dist_mm"], style, color="C1", label=f"{name}: validation")
-ax.axhline(prior_demo["mean_dist"], color="gray", lw=1, label="prior alone (test)")
-ax.set_xlabel("iteration")
-ax.set_ylabel("mean point distance (mm)")
-ax.set_title(f"{DEMO_SEGMENTS}-segment robot, {len(split['train'])} training shapes")
-ax.legend(fontsize=7)
-fig.tight_layout()
-fig.savefig(FIG / "fig_shape_training.png", dpi=150)
+demo = se.train_demo(DEMO_SEGMENTS, DEMO_TRAIN, DEMO_ITERATIONS, EVAL_EVERY, seed=SEED)
+plots.shape_training(
+    demo["runs"],
+    demo["prior_mm"],
+    title=f"{DEMO_SEGMENTS}-segment robot, {demo['n_train']} training shapes",
+    path=FIG / "fig_shape_training.png",
+)
 plt.show()
 
 # %%
-shipped = load_pretrained("shape_node", n_segments=DEMO_SEGMENTS)
-meta = shipped.checkpoint_metadata
-print(
-    f"shipped {DEMO_SEGMENTS}-segment model: {meta['train_config']['iterations']} iterations, commit "
-    f"{meta['git_commit'][:12]}, trained {meta['created']} on {meta['machine']['cpu']} "
-    f"({meta['machine']['torch threads']} threads) in {meta['metrics']['seconds_total'] / 60:.1f} min; "
-    f"test mean point distance {meta['metrics']['test']['mean_dist']:.3f} mm"
-)
-print(f"this run: {DEMO_ITERATIONS} iterations, {runs['prior'][1]['test_metrics']['mean_dist']:.3f} mm")
-if DEMO_ITERATIONS == meta["train_config"]["iterations"]:  # the shipped recipe: the same weights?
-    same = weights_sha256(runs["prior"][0].state_dict()) == meta["weights_sha256"]
-    threads = (torch.get_num_threads(), int(meta["machine"]["torch threads"]))
-    print(
-        f"this run's weights are {'bit-identical to' if same else 'NOT the same as'} the shipped model's (sha256); "
-        f"torch threads here {threads[0]}, when it was trained {threads[1]}"
-    )
+print(se.compare_to_shipped(demo, load_pretrained("shape_node", n_segments=DEMO_SEGMENTS)))
 
 # %% [markdown]
 # In a full run the demonstration repeats the shipped model's recipe (same data, seeds and
@@ -253,76 +153,10 @@ if DEMO_ITERATIONS == meta["train_config"]["iterations"]:  # the shipped recipe:
 # tip error. The same 50 shapes go through the prior alone and the plain NODE.
 
 # %%
-PAPER = {
-    1: (0.539, 0.545, 0.290, 0.538, 0.547, 0.290),
-    2: (0.314, 0.349, 0.357, 0.314, 0.347, 0.357),
-    3: (1.101, 1.169, 0.981, 1.093, 1.168, 0.972),
-    4: (1.917, 2.161, 2.094, 1.913, 2.160, 2.094),
-}
-results, tests, models = {}, {}, {}
-for k in (1, 2, 3, 4):
-    test = load_dataset(DATA / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
-    tests[k] = test
-    truth = test.shape()
-    a = test.actions_tensor(dtype=torch.float32)
-    models[k] = load_pretrained("shape_node", n_segments=k)
-    results[(k, "Shape-NODE")] = shape_errors(predict(models[k], a), truth)
-    results[(k, "plain NODE")] = shape_errors(
-        predict(load_pretrained("shape_node", n_segments=k, variant="plain"), a), truth
-    )
-    results[(k, "prior only")] = shape_errors(prior_shape(test.actions_tensor(), test.spec), truth)
-
-axes = ("x", "y", "z")
-table1 = markdown_table(
-    ["robot", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [
-        [f"{k} segment" + ("s" if k > 1 else "")]
-        + [results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes]
-        + [results[(k, "Shape-NODE")][f"std_{ax}"] for ax in axes]
-        + list(PAPER[k])
-        for k in (1, 2, 3, 4)
-    ],
-    digits=4,
-)
-compare = markdown_table(
-    ["robot", "model", "RMSE x̃", "ỹ", "z̃", "tip RMSE x̃", "ỹ", "z̃", "mean point dist.", "max point dist."],
-    [
-        [f"{k}", name]
-        + [results[(k, name)][f"rmse_{ax}"] for ax in axes]
-        + [results[(k, name)][f"tip_rmse_{ax}"] for ax in axes]
-        + [results[(k, name)]["mean_dist"], results[(k, name)]["max_dist"]]
-        for k in (1, 2, 3, 4)
-        for name in ("Shape-NODE", "prior only", "plain NODE")
-    ],
-    digits=4,
-)
+results, tests, models = se.table1()
+table1, compare = se.write_shape_tables(results, FIG)
 display(Markdown("**Table I** (mm; ours on the gravity-loaded truth robot, the paper's on its simulator)\n\n" + table1))
 display(Markdown("**Shape-NODE against the prior alone and the plain neural ODE** (mm, same 50 shapes)\n\n" + compare))
-
-keys = [
-    "rmse_x",
-    "rmse_y",
-    "rmse_z",
-    "std_x",
-    "std_y",
-    "std_z",
-    "tip_rmse_x",
-    "tip_rmse_y",
-    "tip_rmse_z",
-    "mean_dist",
-    "max_dist",
-    "tip_dist",
-]
-lines = ["segments,model," + ",".join(f"{key}_mm" for key in keys) + ",n_shapes"]
-for (k, name), r in results.items():
-    lines.append(f"{k},{name}," + ",".join(f"{r[key]:.6f}" for key in keys) + f",{r['n_shapes']}")
-(FIG / "table_shape_prediction.csv").write_text("\n".join(lines) + "\n")
-(FIG / "table_shape_prediction.md").write_text(
-    "# Table I: shape prediction, 50 held-out shapes per robot (mm)\n\n"
-    + table1
-    + "\n## Against the prior alone and the plain neural ODE\n\n"
-    + compare
-)
 
 # %% [markdown]
 # ## 5. The shape figure
@@ -332,40 +166,13 @@ for (k, name), r in results.items():
 # what was learned.
 
 # %%
-fig = plt.figure(figsize=(13, 3.9))
-colors = plt.cm.viridis(np.linspace(0.05, 0.85, 5))
-for k in (1, 2, 3, 4):
-    ax = fig.add_subplot(1, 4, k, projection="3d")
-    test = tests[k]
-    idx = np.arange(5)
-    truth = test.points[idx] * 1e3
-    a = test.actions_tensor(idx, dtype=torch.float32)
-    pred = predict(models[k], a).points.double().numpy() * 1e3
-    pri = prior_shape(test.actions_tensor(idx), test.spec).points.numpy() * 1e3
-    for i, c in enumerate(colors):
-        ax.plot(*truth[i].T, color=c, lw=1.6)
-        ax.plot(*pred[i].T, color=c, lw=5, alpha=0.3)
-        ax.plot(*pri[i].T, color=c, lw=0.8, ls=":")
-    allp = np.concatenate([truth.reshape(-1, 3), pri.reshape(-1, 3)])
-    lo, hi = allp.min(0), allp.max(0)
-    mid, half = (lo + hi) / 2, (hi - lo).max() / 2 + 2
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (mm)", fontsize=7)
-    ax.set_ylabel("y (mm)", fontsize=7)
-    ax.set_zlabel("z (mm)", fontsize=7)
-    ax.tick_params(labelsize=6)
-    r = results[(k, "Shape-NODE")]
-    ax.set_title(
-        f"({'abcd'[k - 1]}) {k} segment{'s' if k > 1 else ''}: RMSE "
-        f"{r['rmse_x']:.3f}/{r['rmse_y']:.3f}/{r['rmse_z']:.3f} mm",
-        fontsize=8,
-    )
-fig.suptitle("Shape-NODE on held-out shapes: truth solid, prediction transparent, prior dotted", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_shape.png", dpi=150)
+plots.shape_panels(
+    tests,
+    models,
+    results,
+    title="Shape-NODE on held-out shapes: truth solid, prediction transparent, prior dotted",
+    path=FIG / "fig_shape.png",
+)
 plt.show()
 
 # %% [markdown]
@@ -378,53 +185,33 @@ plt.show()
 # the float32 timings are in `figures/benchmarks.md`).
 
 # %%
-test3 = tests[3]
-a3t = test3.actions_tensor()  # float64 here: dopri5's tolerances are below float32 rounding
-a256 = torch.from_numpy(spec3.sample_actions(256, np.random.default_rng(SEED + 2)))
-solver_rows = []
-for solver, steps in (("lie_euler", 10), ("lie_euler", 40), ("fixed_adams", 10), ("rk4", 10), ("dopri5", 10)):
-    m = load_pretrained("shape_node", n_segments=3, solver=solver, steps_per_segment=steps, dtype=torch.float64)
-    r = shape_errors(predict(m, a3t), test3.shape())
-    with torch.no_grad():
-        m(a256)
-        times = []
-        for _ in range(3 if FAST else 7):
-            t0 = time.perf_counter()
-            m(a256)
-            times.append(time.perf_counter() - t0)
-    n = m.evaluations_per_forward()
-    solver_rows.append(
-        [
-            f"{solver}, {steps} steps/segment" + (" (trained)" if (solver, steps) == ("lie_euler", 10) else ""),
-            "adaptive" if n is None else str(n),
-            r["rmse_x"],
-            r["rmse_y"],
-            r["rmse_z"],
-            r["mean_dist"],
-            float(np.median(times) * 1e3),
-        ]
-    )
-solver_table = markdown_table(
-    ["solver", "network evaluations", "RMSE x̃", "ỹ", "z̃", "mean point dist.", "forward, batch 256, float64 (ms)"],
-    solver_rows,
-    digits=4,
-)
+solver_table = se.solver_study(tests[3], seed=SEED + 2, repeats=3 if FAST else 7)
 display(Markdown(solver_table))
 
 # %% [markdown]
 # ## 7. Results and the targets
 #
-# The tables go to `figures/results.md` beside the paper's. The assertions are the issue's targets,
-# checked on the **shipped** models, so CI checks the real result: every Table I cell at or below
-# the paper's, and the learned model at least 5x better than the prior alone on the three-segment
-# robot. The demonstration run must beat the prior too, in either mode.
+# The tables go to `figures/results.md` beside the paper's. The targets are checked on the
+# **shipped** models, so CI checks the real result: every Table I cell at or below the paper's, the
+# Shape-NODE better than the plain NODE on every robot, and at least 5x better than the prior alone
+# on the three-segment robot. The demonstration run must beat the prior too, in either mode. The
+# table records each target with its number; the last line stops the notebook if any is missed.
 
 # %%
-speedup = {
-    k: np.mean([results[(k, "prior only")][f"rmse_{ax}"] / results[(k, "Shape-NODE")][f"rmse_{ax}"] for ax in axes])
-    for k in (1, 2, 3, 4)
-}
-worst = max(results[(k, "Shape-NODE")][f"rmse_{ax}"] for k in (1, 2, 3, 4) for ax in axes)
+ratio = se.prior_ratio(results)
+node = {k: results[(k, "Shape-NODE")] for k in se.ROBOTS}
+targets = study.Targets()
+for k in se.ROBOTS:
+    for i, ax in enumerate("xyz"):
+        targets.at_most(f"{k} seg, RMSE {ax} at most the paper's (mm)", node[k][f"rmse_{ax}"], se.PAPER_TABLE1[k][i])
+        targets.at_most(f"{k} seg, STD {ax} at most the paper's (mm)", node[k][f"std_{ax}"], se.PAPER_TABLE1[k][3 + i])
+    plain = results[(k, "plain NODE")]["mean_dist"]
+    targets.at_most(f"{k} seg, mean point distance below the plain NODE's (mm)", node[k]["mean_dist"], plain)
+targets.check("3 seg: at least 5x better than the prior alone", f"{ratio[3]:.1f}x", ratio[3] >= 5.0, ">= 5x")
+demo_mm = demo["runs"]["prior"][1]["test_metrics"]["mean_dist"]
+targets.at_most("the demonstration run beats the prior alone (mm)", demo_mm, demo["prior_mm"])
+worst = max(node[k][f"rmse_{ax}"] for k in se.ROBOTS for ax in "xyz")
+display(Markdown(targets.table()))
 section = f"""## Shape prediction, Table I (notebook 02)
 
 Shipped Shape-NODEs (`data/models/`, `python -m tdcr_lib train shape_node`: 10k iterations, 20,000 training
@@ -436,26 +223,17 @@ model (no gravity); ours are on the gravity-loaded tendon-mechanics truth robot.
 Against the prior alone and the plain neural ODE (same network, same budget, no prior):
 
 {compare}
-Mean RMSE ratio prior / Shape-NODE: {", ".join(f"{k} seg {speedup[k]:.0f}x" for k in (1, 2, 3, 4))}. Largest
+Mean RMSE ratio prior / Shape-NODE: {", ".join(f"{k} seg {ratio[k]:.0f}x" for k in se.ROBOTS)}. Largest
 Shape-NODE RMSE of any axis and robot: {worst:.3f} mm.
 
 The 3-segment model evaluated with other solvers (the weights were trained through `lie_euler`):
 
 {solver_table}
+**Targets**
+
+{targets.table()}
 Figures: `fig_shape.png`, `fig_shape_training.png`; tables `table_shape_prediction.{{csv,md}}`.
 Regenerate: `python -m tdcr_lib reproduce --only 02` (the models: `python -m tdcr_lib train shape_node`).
 """
 write_section("02_shape_node", section)
-
-for k in (1, 2, 3, 4):
-    for i, ax in enumerate(axes):
-        ours, paper = results[(k, "Shape-NODE")][f"rmse_{ax}"], PAPER[k][i]
-        assert ours <= paper, f"{k} segments, RMSE {ax}: {ours:.3f} mm above the paper's {paper} mm"
-        ours, paper = results[(k, "Shape-NODE")][f"std_{ax}"], PAPER[k][3 + i]
-        assert ours <= paper, f"{k} segments, STD {ax}: {ours:.3f} mm above the paper's {paper} mm"
-assert speedup[3] >= 5.0, f"3 segments: the Shape-NODE is only {speedup[3]:.1f}x better than the prior"
-assert all(results[(k, "Shape-NODE")]["mean_dist"] < results[(k, "plain NODE")]["mean_dist"] for k in (1, 2, 3, 4))
-assert runs["prior"][1]["test_metrics"]["mean_dist"] < prior_demo["mean_dist"], (
-    "the demonstration run did not beat the prior"
-)
-print("targets met; largest RMSE", round(worst, 3), "mm")
+assert not targets.missed, f"targets missed: {targets.missed}"

@@ -21,6 +21,8 @@ __all__ = [
     "error_over_time",
     "against_period",
     "against_payload",
+    "shape_training",
+    "shape_panels",
 ]
 
 _STYLES = (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"), dict(lw=1.0, ls=":"))
@@ -198,4 +200,80 @@ def against_payload(
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=7)
     ax.set_title(title, fontsize=9)
+    return _save(fig, path, dpi)
+
+
+def shape_training(
+    runs: Mapping[str, tuple[object, Mapping]],
+    prior_mm: float,
+    *,
+    title: str,
+    path: str | Path | None = None,
+    dpi: int = 150,
+):
+    """Notebook 02's training figure: train and validation mean point distance of the
+    Shape-NODE (``runs["prior"]``, solid) and the plain neural ODE (``runs["plain"]``, dashed)
+    against the iteration, beside the prior alone on the test split (grey)."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for variant, style, name in (("prior", "-", "Shape-NODE"), ("plain", "--", "plain neural ODE")):
+        h = runs[variant][1]
+        ax.semilogy(h["iteration"], h["train_loss_mm"], style, color="C0", label=f"{name}: train")
+        ax.semilogy(h["iteration"], h["val_mean_dist_mm"], style, color="C1", label=f"{name}: validation")
+    ax.axhline(prior_mm, color="gray", lw=1, label="prior alone (test)")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("mean point distance (mm)")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return _save(fig, path, dpi)
+
+
+def shape_panels(
+    tests: Mapping[int, object],
+    models: Mapping[int, object],
+    results: Mapping,
+    *,
+    title: str,
+    path: str | Path | None = None,
+    n_shapes: int = 5,
+    dpi: int = 150,
+):
+    """The paper's shape figure (its Fig. 3): per robot, ``n_shapes`` test shapes, the truth
+    solid, the model's prediction wide and transparent over it, the prior dotted; each panel
+    titled with the model's RMSE per axis (``results[(k, "Shape-NODE")]``)."""
+    import torch
+
+    from ..learning.shape_training import predict
+    from ..rods.prior import prior_shape
+
+    robots = list(tests)
+    fig = plt.figure(figsize=(3.25 * len(robots), 3.9))
+    colors = plt.cm.viridis(np.linspace(0.05, 0.85, n_shapes))
+    for i, k in enumerate(robots):
+        ax = fig.add_subplot(1, len(robots), i + 1, projection="3d")
+        test = tests[k]
+        idx = np.arange(n_shapes)
+        truth = test.points[idx] * 1e3
+        pred = predict(models[k], test.actions_tensor(idx, dtype=torch.float32)).points.double().numpy() * 1e3
+        pri = prior_shape(test.actions_tensor(idx), test.spec).points.numpy() * 1e3
+        for j, c in enumerate(colors):
+            ax.plot(*truth[j].T, color=c, lw=1.6)
+            ax.plot(*pred[j].T, color=c, lw=5, alpha=0.3)
+            ax.plot(*pri[j].T, color=c, lw=0.8, ls=":")
+        allp = np.concatenate([truth.reshape(-1, 3), pri.reshape(-1, 3)])
+        lo, hi = allp.min(0), allp.max(0)
+        mid, half = (lo + hi) / 2, (hi - lo).max() / 2 + 2
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] - half, mid[1] + half)
+        ax.set_zlim(mid[2] - half, mid[2] + half)
+        ax.set_box_aspect((1, 1, 1))
+        for set_label, axis in ((ax.set_xlabel, "x"), (ax.set_ylabel, "y"), (ax.set_zlabel, "z")):
+            set_label(f"{axis} (mm)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        r = results[(k, "Shape-NODE")]
+        ax.set_title(
+            f"({'abcdefgh'[i]}) {k} segment{'s' if k > 1 else ''}: RMSE "
+            f"{r['rmse_x']:.3f}/{r['rmse_y']:.3f}/{r['rmse_z']:.3f} mm",
+            fontsize=8,
+        )
+    fig.suptitle(title, fontsize=9)
     return _save(fig, path, dpi)
