@@ -39,22 +39,18 @@
 # `python -m tdcr_lib reproduce --only 06`; retrain the models: `python -m tdcr_lib sweep`.
 
 # %%
-# Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks the tracking runs, never logic.
-import json
-import time
-
+# Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
 import matplotlib.pyplot as plt
-import numpy as np
 import torch
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import Regime, RobotSpec, load_pretrained, study
+from tdcr_lib import RobotSpec, load_pretrained, study
 from tdcr_lib import comparison as cmp
 from tdcr_lib import trajectories as tr
-from tdcr_lib.control.controllers import identify_servo_lag
-from tdcr_lib.experiments.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
-from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
+from tdcr_lib.experiments import comparison_study as cs
+from tdcr_lib.experiments.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS
+from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
 
 FAST = fast_mode()
 torch.set_num_threads(1)  # batch-1 control loops gain nothing from threads, and lose a lot on a busy machine
@@ -72,8 +68,7 @@ N_POINTS = 200  # paper regime: samples per period, as notebook 03
 SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
-M = cmp.MODEL_NAMES
-MODELS = list(M)
+MODELS = list(cmp.MODEL_NAMES)
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 
 # %% [markdown]
@@ -98,34 +93,11 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 # fixed base.
 
 # %%
-jobs = comparison_jobs()
-state = {j.name: job_is_done(j, repo_root() / "data" / "models")[1] for j in jobs}
-missing = [n for n, s in state.items() if s != "done"]
-assert not missing, f"study checkpoints missing or stale (run `python -m tdcr_lib sweep`): {missing}"
+jobs = cs.require_sweep()
 nets = {m: cmp.load_study_model(m, 3, 0) for m in MODELS}
+display(Markdown(cs.models_table(nets)))
 hist = {(m, s): cmp.load_study_model(m, 3, s).checkpoint_metadata["history"] for m in MODELS for s in (0, 1, 2)}
-display(
-    Markdown(
-        "| model | weights | training (3 seg, seed 0) |\n|---|---|---|\n"
-        + "\n".join(
-            f"| {M[m]} | {sum(p.numel() for p in nets[m].parameters()):,} | "
-            f"{nets[m].checkpoint_metadata['metrics']['seconds_total'] / 60:.1f} min, {STUDY_SHAPE_ITERATIONS} iterations |"
-            for m in MODELS
-        )
-    )
-)
-fig, ax = plt.subplots(figsize=(6.4, 3.4))
-for i, m in enumerate(MODELS):
-    for s in (0, 1, 2):
-        h = hist[(m, s)]
-        ax.semilogy(h["iteration"], h["val_mean_dist_mm"], color=f"C{i}", alpha=0.85, label=M[m] if s == 0 else None)
-ax.set_xlabel("iteration")
-ax.set_ylabel("validation mean point distance (mm)")
-ax.set_title("Shape models, 3 segments: validation error while training (3 seeds each)", fontsize=9)
-ax.legend(fontsize=8)
-ax.grid(alpha=0.3, which="both")
-fig.tight_layout()
-fig.savefig(FIG / "fig_comparison_training.png", dpi=110)
+cs.plot_training(hist, path=FIG / "fig_comparison_training.png")
 plt.show()
 
 # %% [markdown]
@@ -137,46 +109,15 @@ plt.show()
 # trained the same way (`load_pretrained("shape_node", n_segments=k, variant="mlp" | "rnn")`).
 
 # %%
-t0 = time.perf_counter()
 sets = cmp.evaluation_sets()
 shape_rows = cmp.shape_study(sets=sets)
-shipped = {}
-for m in MODELS:
-    for k in (3, 4):
-        try:
-            net = load_pretrained("shape_node", n_segments=k, variant=None if m == "node" else m)
-        except tdcr_lib.CheckpointError:
-            continue  # the 10k baseline is not trained (python -m tdcr_lib sweep --jobs 'shape_node_mlp_*' ...)
-        test = tdcr_lib.load_dataset(repo_root() / "data" / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
-        with torch.no_grad():
-            pred = net(test.actions_tensor(dtype=next(net.parameters()).dtype))
-        shipped[(m, k)] = cmp.point_rmse(pred.points, torch.as_tensor(test.points))
-id_table, ood_table = cmp.shape_tables(shape_rows, shipped)
+id_table, ood_table = cmp.shape_tables(shape_rows, cs.shipped_rmse(MODELS))
 cmp.rows_csv(shape_rows, FIG / "table_comparison_shapes.csv")
-print(f"{len(shape_rows)} scores in {time.perf_counter() - t0:.1f} s")
 display(Markdown("**Point RMSE (mm), in distribution**\n\n" + id_table))
-s_sum = cmp.summarise(shape_rows)
 
 # %%
 test3 = tdcr_lib.load_dataset(repo_root() / "data" / "eval" / "shape_test_3seg.npz", spec)
-i = int(np.argmax(np.linalg.norm(test3.tip[:, :2], axis=1)))  # the most bent test shape
-fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.8))
-truth = test3.points[i] * 1e3
-for ax, (a, b) in zip(axs, ((0, 2), (1, 2))):
-    ax.plot(truth[:, a], truth[:, b], "k-", lw=3, alpha=0.35, label="truth")
-    for j, m in enumerate(MODELS):
-        with torch.no_grad():
-            p = nets[m](test3.actions_tensor([i], dtype=torch.float32)).points[0].numpy() * 1e3
-        err = np.sqrt(np.mean(np.sum((p - truth) ** 2, -1)[1:]))
-        ax.plot(p[:, a], p[:, b], color=f"C{j}", lw=1.2, marker=".", ms=3, label=f"{M[m]} ({err:.2f} mm)")
-    ax.set_xlabel("xyz"[a] + " (mm)")
-    ax.set_ylabel("xyz"[b] + " (mm)")
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-axs[0].legend(fontsize=7)
-fig.suptitle("The most bent 3-segment test shape and each model's prediction (seed 0, study budget)", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_comparison_shapes.png", dpi=110)
+cs.plot_bent_shape(nets, test3, path=FIG / "fig_comparison_shapes.png")
 plt.show()
 
 # %% [markdown]
@@ -193,49 +134,19 @@ plt.show()
 
 # %%
 display(Markdown("**Point RMSE (mm) out of distribution** (mean ± std over seeds; growth per seed)\n\n" + ood_table))
-ratio = lambda m, k, num, den: cmp.growth(shape_rows, m, k, num, den)  # noqa: E731
-fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.2))
-xs = np.arange(len(MODELS))
-for ax, (title, vals) in zip(
-    axs,
-    (
-        ("(a) outer ring / inner region, 3 seg", [ratio(m, 3, "outer", "inner") for m in MODELS]),
-        ("(b) 20 g / 0 g payload, 3 seg", [ratio(m, 3, "payload_20g", "payload_0g") for m in MODELS]),
-    ),
-):
-    ax.bar(xs, [v[0] for v in vals], yerr=[v[1] for v in vals], color=[f"C{i}" for i in xs], capsize=4)
-    ax.set_xticks(xs, [M[m] for m in MODELS], rotation=20, fontsize=8)
-    ax.set_title(title, fontsize=9)
-    ax.set_ylabel("error growth (x)")
-    ax.axhline(1.0, color="k", lw=0.8)
-    ax.grid(alpha=0.3, axis="y")
-fig.tight_layout()
-fig.savefig(FIG / "fig_comparison_ood.png", dpi=110)
+cs.plot_growth(shape_rows, MODELS, path=FIG / "fig_comparison_ood.png")
 plt.show()
 
 # %% [markdown]
 # Why the payload ratios reward the worse models: the sag itself is the same for every model (it is in the
 # truth, not in any model), and it is nearly orthogonal to each model's own error, so the two add in
-# quadrature, $e_{20} pprox \sqrt{e_0^2 + e_{sag}^2}$, with $e_{sag}$ the point RMSE between the truth at
+# quadrature, $e_{20} \approx \sqrt{e_0^2 + e_{sag}^2}$, with $e_{sag}$ the point RMSE between the truth at
 # 20 g and at 0 g for the same actions. A model that is already 4 mm off at 0 g grows by a smaller factor.
 # The check, per model (3 segments, seed means):
 
 # %%
-sag = cmp.point_rmse(torch.as_tensor(sets["payload_20g_3seg"].points), torch.as_tensor(sets["payload_0g_3seg"].points))
-quad_rows = [
-    [
-        M[m],
-        s_sum[(m, 3, "payload_0g")][0],
-        s_sum[(m, 3, "payload_20g")][0],
-        float(np.hypot(s_sum[(m, 3, "payload_0g")][0], sag)),
-    ]
-    for m in MODELS
-]
-quad_md = f"The 20 g sag alone: point RMSE {sag:.2f} mm between the truth at 20 g and at 0 g.\n\n" + markdown_table(
-    ["model", "0 g", "20 g (measured)", "sqrt(0 g^2 + sag^2)"], quad_rows, 2
-)
+quad_md = cs.point_rmse_payload(sets, cmp.summarise(shape_rows), MODELS)
 display(Markdown(quad_md))
-
 
 # %% [markdown]
 # ## 4. Policies through each model, on the truth robot
@@ -259,233 +170,62 @@ display(Markdown(quad_md))
 
 
 # %%
-def sim(regime):
-    return cmp.make_sim(spec, regime)
-
-
+setups = cs.settings(
+    lab_period=LAB_PERIOD,
+    hard_period=HARD_PERIOD,
+    hard_loss=HARD_LOSS,
+    trajectories=TRAJ,
+    unseen=UNSEEN,
+    paper_trajectories=PAPER_TRAJ,
+    n_points=N_POINTS,
+)
 shape_node = load_pretrained("shape_node", n_segments=3)
-t0 = time.perf_counter()
-regimes = {
-    "lab": (
-        Regime.lab(),
-        {
-            **study.trajectories_at(LAB_PERIOD, 0.1, TRAJ),
-            **{n: tr.UNSEEN[n](int(round(LAB_PERIOD / 0.1))) for n in UNSEEN},
-        },
-        tr.helix(int(round(LAB_PERIOD / 0.1))),
-    ),
-    "lab_hard": (
-        Regime.lab(frame_loss=HARD_LOSS),
-        {
-            **study.trajectories_at(HARD_PERIOD, 0.1, TRAJ),
-            **{n: tr.UNSEEN[n](int(round(HARD_PERIOD / 0.1))) for n in UNSEEN},
-        },
-        tr.helix(int(round(HARD_PERIOD / 0.1))),
-    ),
-    "paper": (Regime.paper(), {n: tr.TRAJECTORIES[n](N_POINTS) for n in PAPER_TRAJ}, tr.helix(N_POINTS)),
-}
-track_rows, gains = {}, {}
-for name, (regime, refs, tune_ref) in regimes.items():
-    tau = identify_servo_lag(cmp.make_sim(spec, regime)(1, 0))["tau"]
-
-    def make(g, regime=regime, tau=tau):
-        return study.classical_controller(study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau)
-
-    gains[name], _ = study.tune_gain(make, tune_ref, sim(regime), GAINS, spec=spec, n_runs=N_TUNE_RUNS, seed=SEED + 100)
-    lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
-    lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
-    refs_ev = study.evaluate(
-        {study.COMPENSATED: make(gains[name]), "Control-NODE (lab), shipped": lab_policy},
-        refs,
-        sim(regime),
-        spec=spec,
-        n_runs=N_RUNS,
-        seed=SEED,
-        progress=False,
-    )
-    evs = {
-        s: study.evaluate(
-            cmp.policy_controllers(s, regime=regime),
-            refs,
-            sim(regime),
-            spec=spec,
-            n_runs=N_RUNS,
-            seed=SEED,
-            progress=False,
-        )
-        for s in SEEDS
-    }
-    track_rows[name] = cmp.tracking_rows(evs, refs_ev)
-    print(
-        f"{name} regime: {len(SEEDS)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x {N_RUNS} runs, "
-        f"compensated gain {gains[name]:g}, {time.perf_counter() - t0:.0f} s"
-    )
+track_rows, gains = cs.run_tracking(
+    spec, shape_node, setups, seeds=SEEDS, n_runs=N_RUNS, n_tune_runs=N_TUNE_RUNS, gains=GAINS, seed=SEED
+)
 cmp.rows_csv(
     [{**r, "regime": n} for n, rows in track_rows.items() for r in rows], FIG / "table_comparison_tracking.csv"
 )
-CL = {m: f"Control-NODE via {M[m]}" for m in MODELS}
-OL = {m: f"open-loop J+ ({M[m]})" for m in MODELS}
-paper_map = {CL[m]: cmp.PAPER_SQUARE[m] for m in MODELS} | {OL["node"]: cmp.PAPER_SQUARE["open_loop"]}
+paper_map = {cs.closed_loop(m): cmp.PAPER_SQUARE[m] for m in MODELS} | {
+    cs.open_loop("node"): cmp.PAPER_SQUARE["open_loop"]
+}
 names = {**study.TRAJECTORY_NAMES, "triangle": "Triangle (unseen)", "lissajous": "Lissajous (unseen)"}
-lab_table = cmp.seed_table(track_rows["lab"], TRAJ + UNSEEN, paper=paper_map, names=names)
-hard_table = cmp.seed_table(track_rows["lab_hard"], TRAJ + UNSEEN, paper=paper_map, names=names)
-paper_table = cmp.seed_table(track_rows["paper"], PAPER_TRAJ, paper=paper_map, names=names)
+tables = {
+    n: cmp.seed_table(track_rows[n], TRAJ + UNSEEN if n != "paper" else PAPER_TRAJ, paper=paper_map, names=names)
+    for n in setups
+}
 display(
     Markdown(
         f"**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz, truth robot, {N_RUNS} runs; mean RMSE over axes, mm)\n\n"
-        + lab_table
+        + tables["lab"]
         + f"\n**Lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost)\n\n"
-        + hard_table
+        + tables["lab_hard"]
         + f"\n**Paper regime** ({N_POINTS} points per period)\n\n"
-        + paper_table
+        + tables["paper"]
     )
 )
 
 # %%
-ours = [CL[m] for m in ("node", "plain", "rnn", "mlp")] + [OL["node"]]
-paper_v = [cmp.PAPER_SQUARE[k] for k in cmp.PAPER_ORDER]
-fig, ax = plt.subplots(figsize=(8.4, 3.6))
-xs = np.arange(len(ours))
-for j, (setting, label) in enumerate(
-    (
-        ("lab", f"ours, lab regime, {LAB_PERIOD:.0f} s"),
-        ("lab_hard", f"ours, lab, {HARD_PERIOD:.0f} s, {HARD_LOSS:.0%} lost"),
-    )
-):
-    sq = [r for r in track_rows[setting] if r["trajectory"] == "square"]
-    v = [cmp.seed_means(sq, c, ["square"]) for c in ours]
-    ax.bar(
-        xs - 0.27 + 0.27 * j,
-        [x.mean() for x in v],
-        0.27,
-        yerr=[x.std() for x in v],
-        capsize=3,
-        color=f"C{j}",
-        label=f"{label} (mean ± std over {len(SEEDS)} seeds)",
-    )
-ax.bar(
-    xs + 0.27,
-    [p[0] for p in paper_v],
-    0.27,
-    yerr=[p[1] for p in paper_v],
-    capsize=3,
-    color="0.7",
-    hatch="//",
-    label="paper §V (its robot; ± its std over one run)",
+cs.plot_square_bars(
+    track_rows,
+    {n: setups[n][3] for n in ("lab", "lab_hard")},
+    len(SEEDS),
+    path=FIG / "fig_comparison_bars.png",
 )
-sq = [r for r in track_rows["lab_hard"] if r["trajectory"] == "square"]
-for c, col in ((study.COMPENSATED, "C3"), ("Control-NODE (lab), shipped", "C2")):
-    v = cmp.seed_means(sq, c, ["square"])[0]
-    ax.axhline(v, ls="--", lw=1, color=col, label=f"{c} (hard setting): {v:.2f} mm")
-ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in cmp.PAPER_ORDER], rotation=12, fontsize=8)
-ax.set_ylabel("square, mean RMSE (mm)")
-ax.legend(fontsize=7)
-ax.grid(alpha=0.3, axis="y")
-ax.set_title("The paper's comparison on the square: its numbers beside ours", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_comparison_bars.png", dpi=110)
 plt.show()
-
 
 # %% [markdown]
 # ## 5. Where the paper's ordering holds, and the targets
 
 
 # %%
-SETTINGS = {"lab_hard": f"lab, {HARD_PERIOD:.0f} s, {HARD_LOSS:.0%} frames lost", "lab": f"lab, {LAB_PERIOD:.0f} s"}
-
-
-def mean_rmse(setting, c, traj=TRAJ):
-    """Per seed, ``c``'s mean RMSE over ``traj`` in ``setting``."""
-    return cmp.seed_means(track_rows[setting], c, traj)
-
-
-def ordering(setting):
-    val = {k: mean_rmse(setting, CL[k] if k in CL else OL["node"], ["square"]).mean() for k in cmp.PAPER_ORDER}
-    lines = [
-        f"* {cmp.PAPER_ROW[a]} < {cmp.PAPER_ROW[b]}: **{'holds' if val[a] < val[b] else 'does not hold'}** "
-        f"({val[a]:.3f} vs {val[b]:.3f} mm)"
-        for a, b in zip(cmp.PAPER_ORDER[:-1], cmp.PAPER_ORDER[1:])
-    ]
-    ours = " < ".join(cmp.PAPER_ROW[k] for k in sorted(val, key=val.get))
-    return f"**{SETTINGS[setting]}, the square**: ours {ours}\n\n" + "\n".join(lines)
-
-
-order_md = (
-    "**The paper's ordering** (closed loop < neural ODE < RNN < end-to-end < open loop; the closed loops are the "
-    "policies through each model, the open loop J+ on the Shape-NODE)\n\n" + "\n\n".join(ordering(s) for s in SETTINGS)
-)
+SETTINGS = {n: setups[n][3] for n in ("lab_hard", "lab")}  # the hard setting first: it tells the models apart
+order_md = cs.ordering(track_rows, SETTINGS)
 display(Markdown(order_md))
-
-target_rows = []
-
-
-def target(name, value, ok):
-    target_rows.append((name, value, "met" if ok else "**not met**"))
-
-
-for k in (3, 4):
-    best = min(MODELS, key=lambda m, k=k: s_sum[(m, k, "test")][0])
-    target(
-        f"in distribution, {k} segments: the Shape-NODE is the most accurate shape model (mean over seeds)",
-        ", ".join(f"{M[m]} {s_sum[(m, k, 'test')][0]:.3f}" for m in MODELS) + " mm",
-        best == "node",
-    )
-for label, num, den in (("(a) outer ring", "outer", "inner"), ("(b) 20 g payload", "payload_20g", "payload_0g")):
-    g = {m: ratio(m, 3, num, den)[0] for m in MODELS}
-    d = {m: cmp.growth(shape_rows, m, 3, num, den, diff=True)[0] for m in MODELS}
-    least = min(g, key=g.get)
-    target(
-        f"out of distribution {label}: the Shape-NODE's error grows the least (3 seg, ratio)",
-        ", ".join(f"{M[m]} {v:.2f}x" for m, v in g.items())
-        + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less")
-        + "; in mm: "
-        + ", ".join(f"{M[m]} +{v:.2f}" for m, v in d.items()),
-        least == "node",
-    )
-cl, best_ol = {}, {}
-for setting, label in SETTINGS.items():
-    cl[setting] = {m: mean_rmse(setting, CL[m]).mean() for m in MODELS}
-    c = cl[setting]
-    target(
-        f"{label}: the policy through the Shape-NODE is the best model variant (mean over the trajectories and seeds)",
-        ", ".join(f"{M[m]} {v:.3f}" for m, v in c.items()) + " mm",
-        min(c, key=c.get) == "node",
-    )
-    best_ol[setting] = min(mean_rmse(setting, OL[m]).mean() for m in MODELS)
-    target(
-        f"{label}: every closed-loop variant beats open-loop J+ (on its best model)",
-        f"worst closed loop {max(c.values()):.3f} vs best open loop {best_ol[setting]:.3f} mm",
-        max(c.values()) < best_ol[setting],
-    )
-    unseen = {m: mean_rmse(setting, CL[m], UNSEEN).mean() for m in MODELS}
-    target(
-        f"{label}, (c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
-        ", ".join(f"{M[m]} {v:.3f}" for m, v in unseen.items()) + " mm",
-        min(unseen, key=unseen.get) == "node",
-    )
-    comp = mean_rmse(setting, study.COMPENSATED).mean()
-    target(
-        f"{label}: the policy through the Shape-NODE (study budget) beats the compensated Jacobian",
-        f"{c['node']:.3f} vs {comp:.3f} mm",
-        c["node"] < comp,
-    )
-bench = repo_root() / "figures" / "benchmarks.json"
-runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
-if runs:
-    r = [row for row in runs["rows"] if row[2] == "x"][0]
-    target(
-        "sweep: Ray, 2 jobs at a time with 1 thread each, at most 0.8x the sequential wall time (bench)",
-        f"{r[1]:.2f}x on {runs['machine']['cores']} cores",
-        r[1] <= 0.8,
-    )
-else:
-    target("sweep speed-up (python -m tdcr_lib bench --only sweep)", "not measured", False)
-seconds = {
-    j.name: tdcr_lib.load_checkpoint(repo_root() / "data" / "models" / f"{j.name}.pt")["metrics"]["seconds_total"]
-    for j in jobs
-}
-targets_md = "| target | measured | |\n|---|---|---|\n" + "\n".join(f"| {a} | {b} | {c} |" for a, b, c in target_rows)
+targets, closed, best_open = cs.study_targets(
+    shape_rows, track_rows, SETTINGS, models=MODELS, trajectories=TRAJ, unseen=UNSEEN
+)
+targets_md = targets.table()
 display(Markdown(targets_md))
 
 # %% [markdown]
@@ -500,18 +240,7 @@ display(Markdown(targets_md))
 # study at the shipped budget (10k and 3000 iterations).
 
 # %%
-kinds = {
-    "shape": [s for n, s in seconds.items() if "shape_node" in n],
-    "policy": [s for n, s in seconds.items() if "control" in n],
-}
-total = sum(seconds.values())
-sweep_md = (
-    f"{len(seconds)} jobs: {len(kinds['shape'])} shape models ({sum(kinds['shape']) / 60:.0f} min of training in all, "
-    f"{STUDY_SHAPE_ITERATIONS} iterations each) and {len(kinds['policy'])} policies ({sum(kinds['policy']) / 60:.0f} min, "
-    f"{STUDY_POLICY_ITERATIONS} iterations each): {total / 3600:.2f} h of job time as recorded in the checkpoints "
-    f"(run two at a time on this 2-core machine, one thread each). On a cluster with N free cores the wall time "
-    f"approaches the longest job, {max(seconds.values()) / 60:.1f} min."
-)
+sweep_md = cs.sweep_cost(jobs)
 display(Markdown(sweep_md))
 
 # %%
@@ -530,14 +259,14 @@ the full-box models trained at 0 g):
 **Tracking, lab regime** ({LAB_PERIOD:.0f} s period, truth robot, {N_RUNS} runs, {len(SEEDS)} policy seeds; mean RMSE over axes, mm;
 policies trained {STUDY_POLICY_ITERATIONS} iterations through each model):
 
-{lab_table}
+{tables["lab"]}
 **Tracking, lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the camera frames lost; the setting that tells the
 models apart):
 
-{hard_table}
+{tables["lab_hard"]}
 **Tracking, paper regime** ({N_POINTS} points per period):
 
-{paper_table}
+{tables["paper"]}
 {order_md}
 
 **Targets**
@@ -550,12 +279,6 @@ Figures: `fig_comparison_training.png`, `fig_comparison_shapes.png`, `fig_compar
 Regenerate with `python -m tdcr_lib reproduce --only 06` (retrain: `python -m tdcr_lib sweep`).
 """
 write_section("06_comparison", section)
-# assertions on what holds for the shipped models (the targets table reports every target, met or not)
-for k in (3, 4):
-    assert min(MODELS, key=lambda m, k=k: s_sum[(m, k, "test")][0]) == "node", f"{k} seg: the Shape-NODE is not best"
-for setting in SETTINGS:
-    assert max(cl[setting].values()) < best_ol[setting], f"{setting}: a closed loop lost to open-loop J+"
-# the tables the README copies (python -m tdcr_lib readme)
 (FIG / "table_comparison_shapes.md").write_text(
     f"# Comparison study: shape models (notebook 06)\n\nPoint RMSE (mm), mean ± std over 3 seeds, "
     f"{STUDY_SHAPE_ITERATIONS} iterations each; the last columns are seed 0 at 10k iterations.\n\n{id_table}\n"
@@ -564,8 +287,12 @@ for setting in SETTINGS:
 (FIG / "table_comparison_tracking.md").write_text(
     f"# Comparison study: policies through each model (notebook 06)\n\nMean RMSE over axes (mm), mean ± std over "
     f"{len(SEEDS)} policy seeds, {N_RUNS} runs each, truth robot; worst max error over seeds and trajectories.\n\n"
-    f"**Lab regime, hard: {HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost**\n\n{hard_table}\n"
-    f"**Lab regime, {LAB_PERIOD:.0f} s period**\n\n{lab_table}\n**Paper regime, {N_POINTS} points per period**\n\n"
-    f"{paper_table}"
+    f"**Lab regime, hard: {HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost**\n\n{tables['lab_hard']}\n"
+    f"**Lab regime, {LAB_PERIOD:.0f} s period**\n\n{tables['lab']}\n**Paper regime, {N_POINTS} points per period**\n\n"
+    f"{tables['paper']}"
 )
-print("wrote the results section")
+for k in (3, 4):
+    best = min(MODELS, key=lambda m, k=k: cmp.summarise(shape_rows)[(m, k, "test")][0])
+    assert best == "node", f"{k} seg: the Shape-NODE is not the most accurate shape model ({best} is)"
+for setting in SETTINGS:
+    assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"

@@ -96,3 +96,32 @@ def test_unseen_trajectories_are_new_and_reachable():
         assert p.shape == (100, 3) and np.all(np.abs(p[:, :2]) <= 0.05)
         speed = np.linalg.norm(np.diff(np.vstack((p, p[:1])), axis=0), axis=1) / 0.1
         assert speed.max() <= 0.07  # within the lab policy's training speeds at the 10 s period
+
+
+def test_comparison_study_ordering_and_settings():
+    from tdcr_lib.experiments import comparison as cmp
+    from tdcr_lib.experiments import comparison_study as cs
+
+    rows = []
+    for key in cmp.PAPER_ORDER:  # the paper's ordering, except the RNN beats the plain NODE
+        rmse = {"node": 1.0, "plain": 3.0, "rnn": 2.0, "mlp": 4.0, "open_loop": 5.0}[key]
+        name = cs.open_loop("node") if key == "open_loop" else cs.closed_loop(key)
+        rows += [
+            {"seed": s, "controller": name, "trajectory": "square", "rmse_mm": rmse, "max_error_mm": 1.0}
+            for s in (0, 1)
+        ]
+    text = cs.ordering({"lab": rows}, {"lab": "lab, 10 s"})
+    assert "neural ODE < RNN: **does not hold** (3.000 vs 2.000 mm)" in text
+    assert "RNN < end-to-end: **holds**" in text
+    setups = cs.settings(
+        lab_period=10.0,
+        hard_period=5.0,
+        hard_loss=0.3,
+        trajectories=("square",),
+        unseen=("triangle",),
+        paper_trajectories=("circle",),
+        n_points=20,
+    )
+    assert list(setups) == ["lab", "lab_hard", "paper"]
+    assert setups["lab_hard"][0].frame_loss == 0.3 and setups["lab"][1]["square"].shape == (100, 3)
+    assert set(setups["lab"][1]) == {"square", "triangle"} and setups["paper"][1]["circle"].shape == (20, 3)

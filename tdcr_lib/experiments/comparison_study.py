@@ -1,0 +1,463 @@
+"""Notebook 06's runs and pictures, so that the notebook reads as the comparison study:
+:mod:`~tdcr_lib.experiments.comparison` scores models and formats its tables; this module
+checks the sweep's checkpoints, runs every policy in the three tracking settings, draws the
+study's figures and records its targets.
+
+The three settings (:func:`settings`): the lab regime at notebook 03's headline 10 s period,
+the *hard* lab setting (5 s, the fastest of notebook 03's speed sweep, with 30 % of the
+camera frames lost) and the paper regime. Lengths in mm.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from ..control import trajectories as tr
+from ..control.controllers import identify_servo_lag
+from ..learning.checkpoint import CheckpointError, load_checkpoint
+from ..learning.data import load_dataset
+from ..report import markdown_table, repo_root
+from ..robots.regime import Regime
+from ..rods.spec import RobotSpec
+from . import comparison as cmp
+from . import study
+from .sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
+
+__all__ = [
+    "SHIPPED_LAB",
+    "closed_loop",
+    "open_loop",
+    "require_sweep",
+    "models_table",
+    "shipped_rmse",
+    "point_rmse_payload",
+    "settings",
+    "run_tracking",
+    "ordering",
+    "study_targets",
+    "sweep_cost",
+    "plot_training",
+    "plot_bent_shape",
+    "plot_growth",
+    "plot_square_bars",
+]
+
+SHIPPED_LAB = "Control-NODE (lab), shipped"
+"""The row of the shipped lab policy (its full budget) beside the study's policies."""
+
+
+def closed_loop(m: str) -> str:
+    """The row name of the policy trained through shape model ``m``."""
+    return f"Control-NODE via {cmp.MODEL_NAMES[m]}"
+
+
+def open_loop(m: str) -> str:
+    """The row name of the paper's open-loop ``J+`` on shape model ``m``."""
+    return f"open-loop J+ ({cmp.MODEL_NAMES[m]})"
+
+
+def _row(key: str) -> str:
+    """A :data:`~tdcr_lib.experiments.comparison.PAPER_ORDER` key as our row: the closed loop
+    through that model, or the open loop on the Shape-NODE."""
+    return open_loop("node") if key == "open_loop" else closed_loop(key)
+
+
+def require_sweep(models: str | Path | None = None) -> list:
+    """The sweep's jobs, refusing (naming them) any whose checkpoint is missing or stale."""
+    folder = Path(models) if models else repo_root() / "data" / "models"
+    jobs = comparison_jobs()
+    missing = [j.name for j in jobs if job_is_done(j, folder)[1] != "done"]
+    if missing:
+        raise CheckpointError(f"study checkpoints missing or stale (run `python -m tdcr_lib sweep`): {missing}")
+    return jobs
+
+
+def models_table(nets: Mapping[str, Any]) -> str:
+    """Markdown: each shape model's weight count and its (seed 0, 3 segments) training time."""
+    rows = [
+        [
+            cmp.MODEL_NAMES[m],
+            f"{sum(p.numel() for p in net.parameters()):,}",
+            f"{net.checkpoint_metadata['metrics']['seconds_total'] / 60:.1f} min, {STUDY_SHAPE_ITERATIONS} iterations",
+        ]
+        for m, net in nets.items()
+    ]
+    return markdown_table(["model", "weights", "training (3 seg, seed 0)"], rows)
+
+
+def shipped_rmse(models: Iterable[str], segments: Iterable[int] = (3, 4)) -> dict[tuple[str, int], float]:
+    """Point RMSE (mm) of the shipped 10k-iteration models on the held-out test sets, per
+    ``(model, segments)``; a baseline not trained at 10k is left out (``python -m tdcr_lib
+    sweep --jobs 'shape_node_<model>_*'`` trains it)."""
+    from ..pretrained import load_pretrained
+
+    out = {}
+    for m in models:
+        for k in segments:
+            try:
+                net = load_pretrained("shape_node", n_segments=k, variant=None if m == "node" else m)
+            except CheckpointError:
+                continue
+            test = load_dataset(repo_root() / "data" / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
+            with torch.no_grad():
+                pred = net(test.actions_tensor(dtype=next(net.parameters()).dtype))
+            out[(m, k)] = cmp.point_rmse(pred.points, torch.as_tensor(test.points))
+    return out
+
+
+def point_rmse_payload(sets: Mapping[str, Any], summary: Mapping, models: Iterable[str]) -> str:
+    """Markdown: the 20 g sag alone, and each model's error at 0 g and at 20 g beside the
+    quadrature sum of its 0 g error and the sag (what an error that ignores the payload gives)."""
+    sag = cmp.point_rmse(
+        torch.as_tensor(sets["payload_20g_3seg"].points), torch.as_tensor(sets["payload_0g_3seg"].points)
+    )
+    rows = [
+        [
+            cmp.MODEL_NAMES[m],
+            summary[(m, 3, "payload_0g")][0],
+            summary[(m, 3, "payload_20g")][0],
+            float(np.hypot(summary[(m, 3, "payload_0g")][0], sag)),
+        ]
+        for m in models
+    ]
+    return f"The 20 g sag alone: point RMSE {sag:.2f} mm between the truth at 20 g and at 0 g.\n\n" + markdown_table(
+        ["model", "0 g", "20 g (measured)", "sqrt(0 g^2 + sag^2)"], rows, 2
+    )
+
+
+def settings(
+    *,
+    lab_period: float,
+    hard_period: float,
+    hard_loss: float,
+    trajectories: Sequence[str],
+    unseen: Sequence[str],
+    paper_trajectories: Sequence[str],
+    n_points: int,
+    dt: float = 0.1,
+) -> dict[str, tuple]:
+    """The tracking settings: name -> ``(regime, references, tuning helix, label)``."""
+
+    def lab_refs(period):
+        n = int(round(period / dt))
+        return {**study.trajectories_at(period, dt, trajectories), **{u: tr.UNSEEN[u](n) for u in unseen}}
+
+    return {
+        "lab": (
+            Regime.lab(),
+            lab_refs(lab_period),
+            tr.helix(int(round(lab_period / dt))),
+            f"lab, {lab_period:.0f} s",
+        ),
+        "lab_hard": (
+            Regime.lab(frame_loss=hard_loss),
+            lab_refs(hard_period),
+            tr.helix(int(round(hard_period / dt))),
+            f"lab, {hard_period:.0f} s, {hard_loss:.0%} frames lost",
+        ),
+        "paper": (
+            Regime.paper(),
+            {n: tr.TRAJECTORIES[n](n_points) for n in paper_trajectories},
+            tr.helix(n_points),
+            f"paper, {n_points} points",
+        ),
+    }
+
+
+def run_tracking(
+    spec: RobotSpec,
+    shape_node,
+    setups: Mapping[str, tuple],
+    *,
+    seeds: Sequence[int],
+    n_runs: int,
+    n_tune_runs: int,
+    gains: Sequence[float],
+    seed: int,
+    log=print,
+) -> tuple[dict[str, list[dict]], dict[str, float]]:
+    """Every study policy (per training seed) and the paper's open loops, and beside them the
+    compensated Jacobian (its gain tuned on the helix) and the shipped lab policy, in each
+    setting on the truth robot; the same starts and noise for every row. Returns the rows of
+    :func:`~tdcr_lib.experiments.comparison.tracking_rows` per setting and the chosen gains."""
+    from ..pretrained import load_pretrained
+
+    rows, chosen = {}, {}
+    t0 = time.perf_counter()
+    for name, (regime, refs, tune_ref, _) in setups.items():
+        sim = cmp.make_sim(spec, regime)
+        tau = identify_servo_lag(sim(1, 0))["tau"]
+
+        def make(g, regime=regime, tau=tau):
+            return study.classical_controller(study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau)
+
+        chosen[name], _ = study.tune_gain(make, tune_ref, sim, gains, spec=spec, n_runs=n_tune_runs, seed=seed + 100)
+        lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
+        lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
+        references = study.evaluate(
+            {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy},
+            refs,
+            sim,
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            progress=False,
+        )
+        evs = {
+            s: study.evaluate(
+                cmp.policy_controllers(s, regime=regime), refs, sim, spec=spec, n_runs=n_runs, seed=seed, progress=False
+            )
+            for s in seeds
+        }
+        rows[name] = cmp.tracking_rows(evs, references)
+        log(
+            f"{name} regime: {len(seeds)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x "
+            f"{n_runs} runs, compensated gain {chosen[name]:g}, {time.perf_counter() - t0:.0f} s"
+        )
+    return rows, chosen
+
+
+def _mean(rows, controller: str, trajectories) -> float:
+    return float(cmp.seed_means(rows, controller, trajectories).mean())
+
+
+def ordering(track_rows: Mapping[str, list], labels: Mapping[str, str]) -> str:
+    """Markdown: in each setting of ``labels``, whether each step of the paper's ordering on the
+    square (closed loop < neural ODE < RNN < end-to-end < open loop) holds, with the numbers."""
+    parts = []
+    for setting, label in labels.items():
+        val = {k: _mean(track_rows[setting], _row(k), ["square"]) for k in cmp.PAPER_ORDER}
+        lines = [
+            f"* {cmp.PAPER_ROW[a]} < {cmp.PAPER_ROW[b]}: **{'holds' if val[a] < val[b] else 'does not hold'}** "
+            f"({val[a]:.3f} vs {val[b]:.3f} mm)"
+            for a, b in zip(cmp.PAPER_ORDER[:-1], cmp.PAPER_ORDER[1:])
+        ]
+        ours = " < ".join(cmp.PAPER_ROW[k] for k in sorted(val, key=val.get))
+        parts.append(f"**{label}, the square**: ours {ours}\n\n" + "\n".join(lines))
+    return (
+        "**The paper's ordering** (closed loop < neural ODE < RNN < end-to-end < open loop; the closed loops are the "
+        "policies through each model, the open loop J+ on the Shape-NODE)\n\n" + "\n\n".join(parts)
+    )
+
+
+def study_targets(
+    shape_rows: list[dict],
+    track_rows: Mapping[str, list],
+    labels: Mapping[str, str],
+    *,
+    models: Sequence[str],
+    trajectories: Sequence[str],
+    unseen: Sequence[str],
+    bench: str | Path | None = None,
+) -> tuple[study.Targets, dict[str, dict[str, float]], dict[str, float]]:
+    """The issue's targets, each with its numbers: the Shape-NODE the most accurate shape
+    model (3 and 4 segments) and the one whose error grows the least out of distribution;
+    per setting of ``labels``, the policy through the Shape-NODE the best variant (seen and
+    unseen trajectories) and better than the compensated Jacobian, every closed loop better
+    than the best open loop; the sweep's speed-up (from ``figures/benchmarks.json``).
+    Returns the targets, the closed loops' mean RMSE per setting and the best open loop's."""
+    M = cmp.MODEL_NAMES
+    s_sum = cmp.summarise(shape_rows)
+    targets = study.Targets()
+    for k in (3, 4):
+        best = min(models, key=lambda m, k=k: s_sum[(m, k, "test")][0])
+        targets.check(
+            f"in distribution, {k} segments: the Shape-NODE is the most accurate shape model (mean over seeds)",
+            ", ".join(f"{M[m]} {s_sum[(m, k, 'test')][0]:.3f}" for m in models) + " mm",
+            best == "node",
+        )
+    for label, num, den in (("(a) outer ring", "outer", "inner"), ("(b) 20 g payload", "payload_20g", "payload_0g")):
+        g = {m: cmp.growth(shape_rows, m, 3, num, den)[0] for m in models}
+        d = {m: cmp.growth(shape_rows, m, 3, num, den, diff=True)[0] for m in models}
+        least = min(g, key=g.get)
+        targets.check(
+            f"out of distribution {label}: the Shape-NODE's error grows the least (3 seg, ratio)",
+            ", ".join(f"{M[m]} {v:.2f}x" for m, v in g.items())
+            + ("" if least == "node" else f"; {M[least]} grows {g['node'] / g[least]:.2f}x less")
+            + "; in mm: "
+            + ", ".join(f"{M[m]} +{v:.2f}" for m, v in d.items()),
+            least == "node",
+        )
+    closed, best_open = {}, {}
+    for setting, label in labels.items():
+        rows = track_rows[setting]
+        c = closed[setting] = {m: _mean(rows, closed_loop(m), trajectories) for m in models}
+        targets.check(
+            f"{label}: the policy through the Shape-NODE is the best model variant "
+            "(mean over the trajectories and seeds)",
+            ", ".join(f"{M[m]} {v:.3f}" for m, v in c.items()) + " mm",
+            min(c, key=c.get) == "node",
+        )
+        best_open[setting] = min(_mean(rows, open_loop(m), trajectories) for m in models)
+        targets.check(
+            f"{label}: every closed-loop variant beats open-loop J+ (on its best model)",
+            f"worst closed loop {max(c.values()):.3f} vs best open loop {best_open[setting]:.3f} mm",
+            max(c.values()) < best_open[setting],
+        )
+        u = {m: _mean(rows, closed_loop(m), unseen) for m in models}
+        targets.check(
+            f"{label}, (c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
+            ", ".join(f"{M[m]} {v:.3f}" for m, v in u.items()) + " mm",
+            min(u, key=u.get) == "node",
+        )
+        comp = _mean(rows, study.COMPENSATED, trajectories)
+        targets.check(
+            f"{label}: the policy through the Shape-NODE (study budget) beats the compensated Jacobian",
+            f"{c['node']:.3f} vs {comp:.3f} mm",
+            c["node"] < comp,
+        )
+    bench = Path(bench) if bench else repo_root() / "figures" / "benchmarks.json"
+    runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
+    if runs:
+        r = [row for row in runs["rows"] if row[2] == "x"][0]
+        targets.check(
+            "sweep: Ray, 2 jobs at a time with 1 thread each, at most 0.8x the sequential wall time (bench)",
+            f"{r[1]:.2f}x on {runs['machine']['cores']} cores",
+            r[1] <= 0.8,
+        )
+    else:
+        targets.check("sweep speed-up (python -m tdcr_lib bench --only sweep)", "not measured", False)
+    return targets, closed, best_open
+
+
+def sweep_cost(jobs: Sequence, models: str | Path | None = None) -> str:
+    """One paragraph: the sweep's jobs and their training time as recorded in the checkpoints."""
+    folder = Path(models) if models else repo_root() / "data" / "models"
+    seconds = {j.name: load_checkpoint(folder / f"{j.name}.pt")["metrics"]["seconds_total"] for j in jobs}
+    shape = [s for n, s in seconds.items() if "shape_node" in n]
+    policy = [s for n, s in seconds.items() if "control" in n]
+    return (
+        f"{len(seconds)} jobs: {len(shape)} shape models ({sum(shape) / 60:.0f} min of training in all, "
+        f"{STUDY_SHAPE_ITERATIONS} iterations each) and {len(policy)} policies ({sum(policy) / 60:.0f} min, "
+        f"{STUDY_POLICY_ITERATIONS} iterations each): {sum(seconds.values()) / 3600:.2f} h of job time as recorded in "
+        f"the checkpoints (run two at a time on this 2-core machine, one thread each). On a cluster with N free cores "
+        f"the wall time approaches the longest job, {max(seconds.values()) / 60:.1f} min."
+    )
+
+
+# ---------------------------------------------------------------------------- figures
+def _save(fig, path, dpi=110):
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=dpi)
+    return fig
+
+
+def plot_training(histories: Mapping[tuple[str, int], Mapping], *, path: str | Path | None = None):
+    """Validation mean point distance while training, a colour per model, a line per seed."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    models = list(dict.fromkeys(m for m, _ in histories))
+    for i, m in enumerate(models):
+        seeds = sorted(s for mm, s in histories if mm == m)
+        for s in seeds:
+            h = histories[(m, s)]
+            label = cmp.MODEL_NAMES[m] if s == seeds[0] else None
+            ax.semilogy(h["iteration"], h["val_mean_dist_mm"], color=f"C{i}", alpha=0.85, label=label)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("validation mean point distance (mm)")
+    n = max(len([1 for mm, _ in histories if mm == m]) for m in models)
+    ax.set_title(f"Shape models, 3 segments: validation error while training ({n} seeds each)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return _save(fig, path)
+
+
+def plot_bent_shape(nets: Mapping[str, Any], test, *, path: str | Path | None = None):
+    """The most bent test shape (largest horizontal tip offset) and each model's prediction,
+    in the x-z and y-z planes, each labelled with its point RMSE."""
+    i = int(np.argmax(np.linalg.norm(test.tip[:, :2], axis=1)))
+    fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.8))
+    truth = test.points[i] * 1e3
+    for ax, (a, b) in zip(axs, ((0, 2), (1, 2))):
+        ax.plot(truth[:, a], truth[:, b], "k-", lw=3, alpha=0.35, label="truth")
+        for j, (m, net) in enumerate(nets.items()):
+            with torch.no_grad():
+                p = net(test.actions_tensor([i], dtype=torch.float32)).points[0].numpy() * 1e3
+            err = np.sqrt(np.mean(np.sum((p - truth) ** 2, -1)[1:]))
+            ax.plot(
+                p[:, a], p[:, b], color=f"C{j}", lw=1.2, marker=".", ms=3, label=f"{cmp.MODEL_NAMES[m]} ({err:.2f} mm)"
+            )
+        ax.set_xlabel("xyz"[a] + " (mm)")
+        ax.set_ylabel("xyz"[b] + " (mm)")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=7)
+    fig.suptitle(
+        f"The most bent {test.spec.n_segments}-segment test shape and each model's prediction (seed 0, study budget)",
+        fontsize=9,
+    )
+    return _save(fig, path)
+
+
+def plot_growth(shape_rows: list[dict], models: Sequence[str], *, path: str | Path | None = None):
+    """The error growth out of distribution per model: (a) outer ring / inner region and
+    (b) 20 g / 0 g payload (3 segments, mean ± std over seeds)."""
+    fig, axs = plt.subplots(1, 2, figsize=(8.6, 3.2))
+    xs = np.arange(len(models))
+    for ax, (title, num, den) in zip(
+        axs,
+        (
+            ("(a) outer ring / inner region, 3 seg", "outer", "inner"),
+            ("(b) 20 g / 0 g payload, 3 seg", "payload_20g", "payload_0g"),
+        ),
+    ):
+        vals = [cmp.growth(shape_rows, m, 3, num, den) for m in models]
+        ax.bar(xs, [v[0] for v in vals], yerr=[v[1] for v in vals], color=[f"C{i}" for i in xs], capsize=4)
+        ax.set_xticks(xs, [cmp.MODEL_NAMES[m] for m in models], rotation=20, fontsize=8)
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel("error growth (x)")
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.grid(alpha=0.3, axis="y")
+    return _save(fig, path)
+
+
+def plot_square_bars(
+    track_rows: Mapping[str, list], labels: Mapping[str, str], n_seeds: int, *, path: str | Path | None = None
+):
+    """The paper's §V comparison on the square: ours (mean ± std over policy seeds) in each
+    setting of ``labels`` beside the paper's bars, and the compensated Jacobian and the
+    shipped lab policy of the last setting as lines."""
+    keys = cmp.PAPER_ORDER
+    paper_v = [cmp.PAPER_SQUARE[k] for k in keys]
+    fig, ax = plt.subplots(figsize=(8.4, 3.6))
+    xs = np.arange(len(keys))
+    w = 0.8 / (len(labels) + 1)
+    for j, (setting, label) in enumerate(labels.items()):
+        v = [cmp.seed_means(track_rows[setting], _row(k), ["square"]) for k in keys]
+        ax.bar(
+            xs - 0.4 + w / 2 + w * j,
+            [x.mean() for x in v],
+            w,
+            yerr=[x.std() for x in v],
+            capsize=3,
+            color=f"C{j}",
+            label=f"ours, {label} (mean ± std over {n_seeds} seeds)",
+        )
+    ax.bar(
+        xs - 0.4 + w / 2 + w * len(labels),
+        [p[0] for p in paper_v],
+        w,
+        yerr=[p[1] for p in paper_v],
+        capsize=3,
+        color="0.7",
+        hatch="//",
+        label="paper §V (its robot; ± its std over one run)",
+    )
+    last = list(labels)[-1]
+    for c, col in ((study.COMPENSATED, "C3"), (SHIPPED_LAB, "C2")):
+        v = cmp.seed_means(track_rows[last], c, ["square"])[0]
+        ax.axhline(v, ls="--", lw=1, color=col, label=f"{c} ({labels[last]}): {v:.2f} mm")
+    ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in keys], rotation=12, fontsize=8)
+    ax.set_ylabel("square, mean RMSE (mm)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title("The paper's comparison on the square: its numbers beside ours", fontsize=9)
+    return _save(fig, path)
