@@ -39,6 +39,26 @@ def test_no_result_section_was_made_at_a_dirty_commit():
     assert not bad, f"figures/results.md names commits that are not clean: {bad}"
 
 
+SECTIONS = sorted((ROOT / "figures" / "sections").glob("*.md"))
+
+
+@pytest.mark.parametrize("path", SECTIONS, ids=lambda p: p.stem)
+def test_every_result_section_names_the_clean_commit_of_a_full_run(path):
+    """Each notebook's part of ``results.md`` ends with the commit and mode that made it."""
+    last = path.read_text().strip().splitlines()[-1]
+    m = re.fullmatch(r"_Made at commit `([^`]+)`, (.+) mode\._", last)
+    assert m, f"{path.name} does not say which commit made it (last line {last!r})"
+    assert HEX.match(m.group(1)), f"{path.name}: made at {m.group(1)!r}, not a clean commit"
+    assert m.group(2) == "full", f"{path.name}: made in {m.group(2)} mode"
+
+
+def test_the_reproduce_wall_time_names_a_clean_commit():
+    text = (ROOT / "figures" / "reproduce.md").read_text()
+    commits = _recorded_commits(text)
+    assert commits and all(HEX.match(c) for c in commits), f"figures/reproduce.md: {commits}"
+    assert "Mode full" in text
+
+
 def test_no_benchmark_section_was_made_at_a_dirty_commit():
     text = (ROOT / "figures" / "benchmarks.md").read_text()
     sections = re.split(r"^## ", text, flags=re.M)[1:]

@@ -4,9 +4,12 @@
   same loop, the paper's numbers, tables with the paper beside ours, targets met or not.
 - :mod:`.plots`: the recurring figures (training curves, the paper's tracking panels, error over
   time, against period and payload, obstacles drawn to scale).
-- :mod:`.comparison`: the comparison study's scoring (notebook 06).
+- :mod:`.shape_eval`: notebook 02's experiments (the Shape-NODE against the prior, Table I, the
+  solvers).
+- :mod:`.comparison`: the comparison study's scoring (notebook 06); :mod:`.comparison_study`: its
+  runs, targets and figures.
 - :mod:`.sweep`: the study's trainings as jobs, through Ray or one after another.
-- :mod:`.runner`: ``reproduce``, executing the notebooks in order.
+- :mod:`.runner`: ``reproduce``, executing the notebooks in parallel lanes.
 - :mod:`.bench`: the speed and memory benchmarks.
 - :mod:`.readme`, :mod:`.animation`: the README's generated tables and its animation.
 """
