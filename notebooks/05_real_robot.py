@@ -49,23 +49,22 @@
 
 # %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
+import logging
 import time
 
-import cv2
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import Regime, RobotSpec, SimRobot, load_pretrained, study
+from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import trajectories as tr
-from tdcr_lib.control.controllers import identify_servo_lag
-from tdcr_lib.control.tracking import track
+from tdcr_lib.experiments import camera_study as cam
 from tdcr_lib.experiments import plots
-from tdcr_lib.report import fast_mode, figures_dir, markdown_table, write_section
-from tdcr_lib.robots.hardware import MarkerLostError, SafetyLayer, connect
-from tdcr_lib.robots.sim import CHESSBOARD_PATTERN, TwinRobot, TwinScene, calibrate_twin, chessboard_pose
+from tdcr_lib.report import fast_mode, figures_dir, write_section
+from tdcr_lib.robots.hardware import SafetyLayer, connect
+from tdcr_lib.robots.sim import TwinRobot, TwinScene, calibrate_twin
 
 BACKEND = "twin"  # "twin" or "hardware"
 CONFIG = "robot.json"  # hardware only: serial port, camera, calibration files
@@ -136,71 +135,12 @@ def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
 # %%
 if BACKEND == "twin":
     twin = TwinRobot(spec, seed=SEED)
-    bounds = np.asarray(spec.action_bounds)
     show = torch.tensor([[0.0, 0.004, -0.002, 0.0, 0.003, 0.001, 0.0, -0.002, 0.003]], dtype=torch.float64)
-    twin.reset(show)
-    obs = twin.measure()
-    frame = twin.tracker.draw(twin.last_frame, twin.last_detection)
-    err = (obs.tip - twin.shape.tip).norm().item() * 1e3
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
-    ax.imshow(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-    ax.axis("off")
-    ax.set_title(
-        f"twin camera, 640x480: detected marker and its axes; tracked tip {err:.2f} mm from the true tip", fontsize=8
-    )
-    fig.tight_layout()
-    fig.savefig(FIG / "fig_camera_frame.png", dpi=120)
+    cam.camera_frame(twin, show, path=FIG / "fig_camera_frame.png")
     plt.show()
-
-    # tracker accuracy across the workspace: random poses within 30 % of the action bounds
-    rng = np.random.default_rng(SEED)
-    errors, missed, tilts = [], 0, []
-    for _ in range(N_TRACKER):
-        twin.reset(torch.from_numpy(rng.uniform(-0.3, 0.3, (1, 9)) * bounds))
-        o = twin.measure()
-        tilt = np.degrees(np.arccos(np.clip(twin.shape.tip_rotation[0, 2, 2].item(), -1, 1)))
-        if o.tip is None:
-            missed += 1
-            continue
-        errors.append(((o.tip - twin.shape.tip)[0] * 1e3).numpy())
-        tilts.append(tilt)
-    errors = np.array(errors)
-    dist = np.linalg.norm(errors, axis=1)
-    tracker_stats = {
-        "median": float(np.median(dist)),
-        "p90": float(np.percentile(dist, 90)),
-        "max": float(dist.max()),
-        "rmse": np.sqrt((errors**2).mean(0)),
-        "detected": len(dist),
-        "poses": N_TRACKER,
-    }
-    display(
-        Markdown(
-            markdown_table(
-                ["poses", "detected", "median (mm)", "90th pct (mm)", "max (mm)", "RMSE x", "y", "z"],
-                [
-                    [
-                        N_TRACKER,
-                        len(dist),
-                        tracker_stats["median"],
-                        tracker_stats["p90"],
-                        tracker_stats["max"],
-                        *tracker_stats["rmse"],
-                    ]
-                ],
-            )
-        )
-    )
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3))
-    ax[0].hist(dist, bins=30)
-    ax[0].set_xlabel("tracked tip error (mm)")
-    ax[0].set_ylabel("frames")
-    ax[1].scatter(tilts, dist, s=6)
-    ax[1].set_xlabel("tip tilt from vertical (deg)")
-    ax[1].set_ylabel("error (mm)")
-    fig.suptitle("ArucoTracker on rendered frames against the true tip", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(FIG / "fig_tracker_accuracy.png", dpi=130)
+    tracker_stats = cam.tracker_accuracy(twin, N_TRACKER, seed=SEED)  # random poses within 30 % of the bounds
+    display(Markdown(cam.tracker_table(tracker_stats)))
+    cam.plot_tracker(tracker_stats, path=FIG / "fig_tracker_accuracy.png")
     plt.show()
 
 # %% [markdown]
@@ -214,20 +154,7 @@ if BACKEND == "twin":
 
 # %%
 if BACKEND == "twin":
-    safe = make_robot(seed=SEED)
-    safe.reset()
-    safe.apply(torch.as_tensor(spec.action_bounds) * 3.0)  # clamped and rate-limited
-    safe.measure()
-    safe.robot.scene.occlude(True)  # the marker disappears
-    try:
-        for _ in range(5):
-            safe.apply(torch.zeros(1, 9))
-            safe.measure()
-    except MarkerLostError as exc:
-        print("MarkerLostError:", exc)
-    safe.robot.scene.occlude(False)
-    safe.close()
-    display(Markdown(markdown_table(["t (s)", "event", "detail"], [[e.time, e.kind, e.detail] for e in safe.events])))
+    display(Markdown(cam.safety_demo(make_robot(seed=SEED))))
 
 # %% [markdown]
 # ## 3. Calibrating the camera as a lab does
@@ -246,61 +173,8 @@ CALIB = None
 if BACKEND == "twin":
     t0 = time.perf_counter()
     CALIB = calibrate_twin(TwinScene(spec, seed=SEED), seed=SEED)
-    calib_s = time.perf_counter() - t0
-    cs = CALIB.summary()
-    display(
-        Markdown(
-            markdown_table(
-                ["quantity", "value"],
-                [
-                    ["chessboard views used", f"{CALIB.views} of {CALIB.views_shown}"],
-                    ["reprojection RMS (px)", cs["reprojection_rms_px"]],
-                    [
-                        "focal length fx / fy (px; rendered: 600)",
-                        f"{CALIB.intrinsics.K[0, 0]:.1f} / {CALIB.intrinsics.K[1, 1]:.1f}",
-                    ],
-                    [
-                        "principal point (px; rendered: 320, 239)",
-                        f"{CALIB.intrinsics.K[0, 2]:.1f}, {CALIB.intrinsics.K[1, 2]:.1f}",
-                    ],
-                    ["jig poses tracked", CALIB.jig_poses],
-                    ["rigid-fit residual (mm)", cs["rigid_residual_mm"]],
-                    ["tip bias with the calibrated camera (mm)", cs["tip_bias_mm"]],
-                    [
-                        "tip RMSE calibrated / exact camera (mm)",
-                        f"{cs['tip_rmse_mm']:.3f} / {cs['tip_rmse_exact_mm']:.3f}",
-                    ],
-                    [
-                        "calibration error: rotation (deg) / offset (mm)",
-                        f"{cs['rotation_deg']:.3f} / {cs['offset_mm']:.3f}",
-                    ],
-                    [
-                        "SimRobot's lab calibration error: rotation (deg) / offset (mm)",
-                        f"{np.degrees(REGIME_LAB.calib_rotation):.3f} / {REGIME_LAB.calib_offset * 1e3:.3f}",
-                    ],
-                    ["time (s)", calib_s],
-                ],
-            )
-        )
-    )
-    # one of the views, with the corners OpenCV found
-    scene = TwinScene(spec, seed=SEED)
-    scene.hide_robot()
-    scene.show_chessboard(chessboard_pose(scene, np.random.default_rng(SEED)))
-    view = scene.render()
-    found, corners = cv2.findChessboardCorners(cv2.cvtColor(view, cv2.COLOR_BGR2GRAY), CHESSBOARD_PATTERN)
-    cv2.drawChessboardCorners(view, CHESSBOARD_PATTERN, corners, found)
-    scene.close()
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
-    ax.imshow(cv2.cvtColor(view, cv2.COLOR_BGR2RGB))
-    ax.axis("off")
-    ax.set_title(
-        f"a calibration view in the twin: the 9x6 inner corners found; reprojection RMS over "
-        f"{CALIB.views} views {cs['reprojection_rms_px']:.2f} px",
-        fontsize=8,
-    )
-    fig.tight_layout()
-    fig.savefig(FIG / "fig_calibration.png", dpi=110)
+    display(Markdown(cam.calibration_table(CALIB, REGIME_LAB, time.perf_counter() - t0)))
+    cam.plot_calibration_view(spec, CALIB, seed=SEED, path=FIG / "fig_calibration.png")  # one view, corners found
     plt.show()
 else:
     print("hardware: the tracker uses the lab's calibration files named in", CONFIG)
@@ -320,98 +194,37 @@ else:
 #   frames, the **calibrated** camera of section 3; the 10 s period (100 points).
 
 # %%
-import logging
-
 logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
 policy = load_pretrained("control_node", n_segments=3)
 shape_node = load_pretrained("shape_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()
-names = study.TRAJECTORY_NAMES
-axes = ("x", "y", "z")
 regimes = {"paper": Regime.paper(), "lab": REGIME_LAB} if BACKEND == "twin" else {"lab": REGIME_LAB}
-ev3, gains3, taus = {}, {}, {}
-for key, regime in regimes.items():
-    sim = lambda batch, seed, regime=regime: SimRobot(spec, regime=regime, batch=batch, seed=seed)  # noqa: E731
-    taus[key] = identify_servo_lag(make_robot(regime=regime, calibration=CALIB))["tau"]  # on the robot itself
-    n_tune = N_POINTS if key == "paper" else int(round(LAB_PERIOD / regime.dt))
-    gains3[key], _ = study.tune_classical(
-        spec,
-        shape_node,
-        tr.helix(n_tune),
-        sim,
-        regime=regime,
-        servo_tau=taus[key],
-        gains=GAINS,
-        n_runs=2,
-        seed=SEED + 100,
-    )
-    rows = {"Control-NODE": policy}
-    if key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
-        lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
-        lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
-        rows["Control-NODE (lab)"] = lab_policy
-    rows.update(study.classical_controllers(spec, shape_node, gains3[key], regime=regime, servo_tau=taus[key]))
-    refs = (
-        {n: tr.TRAJECTORIES[n](N_POINTS) for n in TABLE3_TRAJ}
-        if key == "paper"
-        else {n: r for n, r in study.trajectories_at(LAB_PERIOD, regime.dt).items() if n in TABLE3_TRAJ}
-    )
-    t0 = time.perf_counter()
-    ev3[key] = study.evaluate(
-        rows,
-        refs,
-        lambda batch, seed, regime=regime: make_robot(seed=seed, regime=regime, calibration=CALIB),
-        spec=spec,
-        n_runs=N_RUNS,
-        seed=SEED + 1,
-        batched=False,
-        close_robots=BACKEND == "twin",
-    )
-    print(
-        f"{key} regime: {len(rows)} controllers x {len(refs)} trajectories x {N_RUNS} runs with the camera in "
-        f"{(time.perf_counter() - t0) / 60:.1f} min; identified servo lag {taus[key]:.3f} s; gains "
-        + ", ".join(f"{k} {v:g}" for k, v in gains3[key].items())
-    )
+ev3, gains3, taus = cam.run_table3(
+    spec,
+    shape_node,
+    policy,
+    regimes,
+    make_robot,
+    calibration=CALIB,
+    trajectories=TABLE3_TRAJ,
+    n_points=N_POINTS,
+    lab_period=LAB_PERIOD,
+    gains=GAINS,
+    n_runs=N_RUNS,
+    seed=SEED,
+    close_robots=BACKEND == "twin",
+)
 first = next(iter(ev3))
-results = {n: ev3[first].cell("Control-NODE", n).pooled for n in ev3[first].trajectories}
-table3 = markdown_table(
-    ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [
-        [names[n]]
-        + [results[n][f"rmse_{a}"] for a in axes]
-        + [results[n][f"std_{a}"] for a in axes]
-        + list(study.PAPER_TABLE3[n])
-        for n in results
-    ],
-)
+table3, tables3 = cam.write_table3(ev3, FIG, BACKEND)
 display(
-    Markdown(
-        f"**Table III** (Control-NODE, {BACKEND}, {first} regime, camera in the loop, pooled over runs; mm)\n\n"
-        + table3
-    )
+    Markdown(f"**Table III** (Control-NODE, {BACKEND}, {first} regime, camera in the loop, pooled; mm)\n\n" + table3)
 )
-tables3 = {}
-for key, ev in ev3.items():
-    stem = "table_real_robot_tracking" + ("" if key == "paper" else "_lab")
-    tables3[key] = study.write_table(
-        ev,
-        FIG / stem,
-        title=f"Table III: tracking with the camera in the loop ({BACKEND}, {key} regime, mm)",
-        paper=study.PAPER_TABLE3,
-        paper_label="paper (its real robot)",
-        note=("Control-NODE, pooled over runs, beside the paper's:\n\n" + table3 if key == first else ""),
-        extra={"backend": BACKEND, "regime": key},
-    )
-    display(
-        Markdown(
-            f"**Every controller, {key} regime** ({BACKEND}; RMSE per axis mean ± std over runs; best in "
-            "bold)\n\n" + tables3[key]
-        )
-    )
+for key, table in tables3.items():
+    display(Markdown(f"**Every controller, {key} regime** ({BACKEND}; RMSE per axis mean ± std over runs)\n\n{table}"))
 plots.tracking_panels(
     ev3[first],
     "Control-NODE",
-    names,
+    study.TRAJECTORY_NAMES,
     title=f"Control-NODE with the camera in the loop ({BACKEND}, {first} regime): reference red, backbone by time, "
     "tip black",
     path=FIG / "fig_real_traj.png",
@@ -428,36 +241,9 @@ plt.show()
 
 # %%
 helix = tr.helix(HELIX_POINTS)
-payload_runs = {}
-for g in PAYLOADS_G:
-    if BACKEND == "hardware":
-        input(f"attach {g} g to the tip and press Enter")
-    robot = make_robot(payload=g * 1e-3, seed=SEED + g)
-    payload_runs[g] = track(policy, robot, helix)
-    if BACKEND == "twin":
-        robot.close()
-rows = [
-    [g, *(payload_runs[g].metrics[f"rmse_{a}"] for a in axes), payload_runs[g].metrics["mean_dist"]] for g in PAYLOADS_G
-]
-display(Markdown(markdown_table(["payload (g)", "RMSE x̃", "ỹ", "z̃", "mean error (mm)"], rows)))
-rmse = {g: float(np.sqrt(np.mean(np.sum((payload_runs[g].tips[0] - helix) ** 2, axis=1)))) * 1e3 for g in PAYLOADS_G}
-fig = plt.figure(figsize=(11, 4.2))
-ax = fig.add_subplot(1, 2, 1, projection="3d")
-ax.scatter(*(helix[::3] * 1e3).T, color="red", s=3, label="reference")
-for g, col in zip(PAYLOADS_G, plt.cm.plasma(np.linspace(0, 0.85, len(PAYLOADS_G)))):
-    ax.plot(*(payload_runs[g].tips[0] * 1e3).T, color=col, lw=1, label=f"{g} g")
-ax.set_xlabel("x (mm)")
-ax.set_ylabel("y (mm)")
-ax.set_zlabel("z (mm)")
-ax.legend(fontsize=7)
-ax.tick_params(labelsize=6)
-ax2 = fig.add_subplot(1, 2, 2)
-ax2.bar([str(g) for g in PAYLOADS_G], [rmse[g] for g in PAYLOADS_G], color="tab:blue")
-ax2.set_xlabel("payload on the tip (g)")
-ax2.set_ylabel("tip RMSE (mm, Euclidean)")
-fig.suptitle(f"Helix with an unknown payload ({BACKEND}, camera in the loop)", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_real_payload.png", dpi=150)
+ask = input if BACKEND == "hardware" else None  # hardware: attach each weight when asked
+payload_runs, rmse = cam.payload_helix(policy, make_robot, PAYLOADS_G, helix, seed=SEED, ask=ask)
+cam.plot_payload(payload_runs, rmse, helix, BACKEND, path=FIG / "fig_real_payload.png")
 plt.show()
 
 # %% [markdown]
@@ -468,65 +254,17 @@ plt.show()
 # `python -m tdcr_lib bench --only twin`).
 
 # %%
-ev_dt = {k: r.dt for k, r in regimes.items()}
-steps = {}
-for k, ev in ev3.items():
-    per = {
-        c: float(
-            np.median(
-                [
-                    r.seconds_total / (len(r.targets) + round(5.0 / ev_dt[k]))
-                    for t in ev.trajectories
-                    for r in ev.cell(c, t).results
-                ]
-            )
-        )
-        * 1e3
-        for c in ev.controllers
-    }
-    steps[k] = per
-loop_hz = 1e3 / float(np.median(list(steps[first].values())))
+steps = cam.loop_steps(ev3, {k: r.dt for k, r in regimes.items()})
 slowest = {k: max(v, key=v.get) for k, v in steps.items()}
-texts = []
-for key, ev in ev3.items():
-    classical = [c for c in ev.controllers if c in study.CLASSICAL]
-    best_cl = min(classical, key=ev.mean_over_trajectories)
-    cn, cl = ev.mean_over_trajectories("Control-NODE"), ev.mean_over_trajectories(best_cl)
-    texts.append(
-        f"{key.capitalize()} regime ({BACKEND}): Control-NODE {cn:.3f} mm mean RMSE, best classical ({best_cl}) "
-        f"{cl:.3f} mm (ratio {cn / cl:.2f}); open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
-        "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + "."
-    )
-if "lab" in ev3 and "Control-NODE (lab)" in ev3["lab"].controllers:
-    ev_l = ev3["lab"]
-    unc = min((c for c in ev_l.controllers if c in study.UNCOMPENSATED), key=ev_l.mean_over_trajectories)
-    lab_tgt = [
-        [
-            names[t],
-            ev_l.cell("Control-NODE (lab)", t).mean_rmse / ev_l.cell(unc, t).mean_rmse,
-            ev_l.cell("Control-NODE (lab)", t).mean_rmse / ev_l.cell(study.COMPENSATED, t).mean_rmse,
-            ev_l.cell("Control-NODE (lab)", t).max_error,
-        ]
-        for t in ev_l.trajectories
-    ]
-    lab_tgt_md = markdown_table(
-        [
-            "trajectory",
-            f"RMSE / best uncompensated ({unc}) (target <= 0.7)",
-            "RMSE / compensated (target <= 1.0)",
-            "max error, mm (target <= 3)",
-        ],
-        lab_tgt,
-    )
-    met = all(r[1] <= 0.7 and r[2] <= 1.0 and r[3] <= 3.0 for r in lab_tgt)
-    texts.append(
-        f"Lab Control-NODE with the camera in the loop ({BACKEND}, lab regime): mean RMSE "
-        f"{ev_l.mean_over_trajectories('Control-NODE (lab)'):.3f} mm; its targets are "
-        + ("met" if met else "**not met**")
-        + ":\n\n"
-        + lab_tgt_md
-    )
+texts, lab_rows = cam.summaries(ev3, BACKEND)
 print("\n".join(texts))
+targets = cam.study_targets(
+    ev3, rmse, steps, tracker=tracker_stats if BACKEND == "twin" else None, calibration=CALIB, lab_rows=lab_rows
+)
+display(Markdown(targets.table()))
+
+# %%
+names, cs = study.TRAJECTORY_NAMES, CALIB.summary() if CALIB is not None else None
 section = (
     f"""## Camera in the loop, Table III (notebook 05, backend `{BACKEND}`)
 
@@ -552,31 +290,17 @@ calibration error {cs["rotation_deg"]:.3f} deg / {cs["offset_mm"]:.3f} mm (SimRo
         if BACKEND == "twin"
         else ""
     )
-    + """Figures: `fig_camera_frame.png`, `fig_tracker_accuracy.png`, `fig_calibration.png`, `fig_real_traj.png`, `fig_real_payload.png`.
+    + f"""
+**Targets**
+
+{targets.table()}
+Figures: `fig_camera_frame.png`, `fig_tracker_accuracy.png`, `fig_calibration.png`, `fig_real_traj.png`, `fig_real_payload.png`.
 Regenerate: `python -m tdcr_lib reproduce --only 05`.
 """
 )
 write_section("05_real_robot", section)
 if BACKEND == "hardware":
     ROBOT.close()  # the one connection: motors stopped, port and camera closed
-for n in results:
-    for i, a in enumerate(axes):
-        assert results[n][f"rmse_{a}"] <= study.PAPER_TABLE3[n][i], (
-            f"{n} RMSE {a} above the paper's {study.PAPER_TABLE3[n][i]}"
-        )
-        assert results[n][f"std_{a}"] <= study.PAPER_TABLE3[n][3 + i], (
-            f"{n} STD {a} above the paper's {study.PAPER_TABLE3[n][3 + i]}"
-        )
-assert rmse[PAYLOADS_G[-1]] <= 1.5 * rmse[0], f"20 g RMSE {rmse[PAYLOADS_G[-1]]:.2f} > 1.5 x the 0 g {rmse[0]:.2f}"
-if BACKEND == "twin":
-    assert tracker_stats["median"] < 1.0, f"tracker median {tracker_stats['median']:.3f} mm"
-    assert CALIB.reprojection_rms < 0.5, f"reprojection RMS {CALIB.reprojection_rms:.3f} px"
-    lab_ev, paper_ev = ev3["lab"], ev3["paper"]
-    best_lab = min((c for c in lab_ev.controllers if c in study.CLASSICAL), key=lab_ev.mean_over_trajectories)
-    best_paper = min((c for c in paper_ev.controllers if c in study.CLASSICAL), key=paper_ev.mean_over_trajectories)
-    # the lab regime separates the controllers on the twin too: the best classical worse than in the paper regime,
-    # open loop the worst row on every trajectory
-    assert lab_ev.mean_over_trajectories(best_lab) > 1.2 * paper_ev.mean_over_trajectories(best_paper)
-    for t in lab_ev.trajectories:
-        assert lab_ev.cell(study.OPEN_LOOP, t).mean_rmse > 1.5 * lab_ev.cell(best_lab, t).mean_rmse, t
-print("targets met")
+assert_missed = [m for m in targets.missed if not m.startswith("lab Control-NODE")]
+assert not assert_missed, f"targets missed: {assert_missed}"
+print("targets met (the lab Control-NODE's own targets are in the table above)")

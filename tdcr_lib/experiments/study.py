@@ -33,6 +33,7 @@ from ..robots.robot import Robot
 __all__ = [
     "PAPER_TABLE2",
     "PAPER_TABLE3",
+    "paper_table",
     "TRAJECTORY_NAMES",
     "Cell",
     "Evaluation",
@@ -459,6 +460,19 @@ def describe_training(meta: Mapping) -> str:
         f"{meta.get('train_config', {}).get('iterations', '?')} iterations, {minutes:.1f} min ({ms:.0f} "
         f"ms/iteration) on {machine.get('cpu', '?')} ({machine.get('cores', '?')} cores), commit "
         f"{meta.get('git_commit', 'unknown')}" + "".join(f"; {k.replace('_', ' ')} {v:.3f}" for k, v in best.items())
+    )
+
+
+def paper_table(ev: Evaluation, controller: str, paper: Mapping[str, tuple], names=TRAJECTORY_NAMES) -> str:
+    """Markdown in the layout of the paper's Tables II and III: ``controller``'s RMSE and STD
+    per axis on each trajectory of ``ev`` (pooled over runs) beside the paper's six numbers."""
+    rows = []
+    for t in ev.trajectories:
+        m = ev.cell(controller, t).pooled
+        rows.append([names.get(t, t), *(m[f"rmse_{a}"] for a in AXES), *(m[f"std_{a}"] for a in AXES), *paper[t]])
+    return markdown_table(
+        ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
+        rows,
     )
 
 

@@ -1,0 +1,469 @@
+"""Notebook 05's experiments (the camera in the loop, Table III), so that the notebook reads as
+the study: the tracker on rendered frames, the safety layer at work, the lab's calibration,
+Table III in both regimes, the payload helix, the loop rate and the targets.
+
+Every function takes the robot factory the notebook builds (``make_robot(payload=, seed=,
+regime=, calibration=)``: a :class:`~tdcr_lib.robots.hardware.SafetyLayer` around the twin or
+the lab's one hardware connection), so the same code runs on the twin and on a real robot.
+Lengths in the tables are millimetres.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from ..control import trajectories as tr
+from ..control.controllers import identify_servo_lag
+from ..control.tracking import track
+from ..report import markdown_table
+from ..robots.sim import SimRobot
+from . import study
+
+__all__ = [
+    "camera_frame",
+    "tracker_accuracy",
+    "tracker_table",
+    "plot_tracker",
+    "safety_demo",
+    "calibration_table",
+    "plot_calibration_view",
+    "run_table3",
+    "write_table3",
+    "payload_helix",
+    "plot_payload",
+    "loop_steps",
+    "summaries",
+    "study_targets",
+]
+
+AXES = ("x", "y", "z")
+
+
+def _save(fig, path, dpi):
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=dpi)
+    return fig
+
+
+def camera_frame(twin, actions: torch.Tensor, *, path: str | Path | None = None):
+    """One rendered frame of ``twin`` at ``actions`` with the detected marker and its axes
+    drawn; returns ``(figure, tracked tip error in mm)``."""
+    import cv2
+
+    twin.reset(actions)
+    obs = twin.measure()
+    frame = twin.tracker.draw(twin.last_frame, twin.last_detection)
+    err = (obs.tip - twin.shape.tip).norm().item() * 1e3
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    ax.imshow(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
+    ax.axis("off")
+    h, w = frame.shape[:2]
+    ax.set_title(
+        f"twin camera, {w}x{h}: detected marker and its axes; tracked tip {err:.2f} mm from the true tip", fontsize=8
+    )
+    return _save(fig, path, 120), err
+
+
+def tracker_accuracy(twin, n_poses: int, seed: int, fraction: float = 0.3) -> dict[str, Any]:
+    """The tracker against the true tip on ``n_poses`` random poses (actions uniform within
+    ``fraction`` of the bounds, the renderer's exact camera): median, 90th percentile and max
+    of the error (mm), RMSE per axis, how many frames gave a tip, and the per-pose errors and
+    tip tilts (deg) for :func:`plot_tracker`."""
+    spec = twin.spec
+    bounds = np.asarray(spec.action_bounds)
+    rng = np.random.default_rng(seed)
+    errors, tilts = [], []
+    for _ in range(n_poses):
+        twin.reset(torch.from_numpy(rng.uniform(-fraction, fraction, (1, spec.n_actions)) * bounds))
+        o = twin.measure()
+        tilt = np.degrees(np.arccos(np.clip(twin.shape.tip_rotation[0, 2, 2].item(), -1, 1)))
+        if o.tip is None:
+            continue
+        errors.append(((o.tip - twin.shape.tip)[0] * 1e3).numpy())
+        tilts.append(tilt)
+    if not errors:
+        raise RuntimeError(f"tracker_accuracy: the marker was found in none of the {n_poses} poses")
+    errors = np.array(errors)
+    dist = np.linalg.norm(errors, axis=1)
+    return {
+        "median": float(np.median(dist)),
+        "p90": float(np.percentile(dist, 90)),
+        "max": float(dist.max()),
+        "rmse": np.sqrt((errors**2).mean(0)),
+        "detected": len(dist),
+        "poses": n_poses,
+        "dist": dist,
+        "tilts": np.array(tilts),
+    }
+
+
+def tracker_table(stats: Mapping[str, Any]) -> str:
+    """Markdown of :func:`tracker_accuracy`."""
+    return markdown_table(
+        ["poses", "detected", "median (mm)", "90th pct (mm)", "max (mm)", "RMSE x", "y", "z"],
+        [
+            [
+                stats["poses"],
+                stats["detected"],
+                stats["median"],
+                stats["p90"],
+                stats["max"],
+                *(float(v) for v in stats["rmse"]),
+            ]
+        ],
+    )
+
+
+def plot_tracker(stats: Mapping[str, Any], *, path: str | Path | None = None):
+    """Histogram of the tracked tip error, and the error against the tip's tilt from vertical."""
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3))
+    ax[0].hist(stats["dist"], bins=30)
+    ax[0].set_xlabel("tracked tip error (mm)")
+    ax[0].set_ylabel("frames")
+    ax[1].scatter(stats["tilts"], stats["dist"], s=6)
+    ax[1].set_xlabel("tip tilt from vertical (deg)")
+    ax[1].set_ylabel("error (mm)")
+    fig.suptitle("ArucoTracker on rendered frames against the true tip", fontsize=9)
+    return _save(fig, path, 130)
+
+
+def safety_demo(safe, lost_steps: int = 5) -> str:
+    """The safety layer at work on the twin ``safe``: a command three times the bounds
+    (clamped, rate-limited), then the marker covered for ``lost_steps`` steps (held, then
+    stopped with :class:`~tdcr_lib.robots.hardware.MarkerLostError`). Returns the layer's
+    event log as markdown; the robot is closed."""
+    from ..robots.hardware import MarkerLostError
+
+    spec = safe.spec
+    try:
+        safe.reset()
+        safe.apply(torch.as_tensor(spec.action_bounds) * 3.0)
+        safe.measure()
+        safe.robot.scene.occlude(True)
+        try:
+            for _ in range(lost_steps):
+                safe.apply(torch.zeros(1, spec.n_actions))
+                safe.measure()
+        except MarkerLostError as exc:
+            print("MarkerLostError:", exc)
+        safe.robot.scene.occlude(False)
+    finally:
+        safe.close()
+    return markdown_table(["t (s)", "event", "detail"], [[e.time, e.kind, e.detail] for e in safe.events])
+
+
+def calibration_table(calib, regime, seconds: float) -> str:
+    """Markdown: what the lab's calibration of the twin found and the error it leaves, beside
+    the calibration error ``SimRobot`` applies in ``regime``."""
+    cs = calib.summary()
+    K = calib.intrinsics.K
+    return markdown_table(
+        ["quantity", "value"],
+        [
+            ["chessboard views used", f"{calib.views} of {calib.views_shown}"],
+            ["reprojection RMS (px)", cs["reprojection_rms_px"]],
+            ["focal length fx / fy (px; rendered: 600)", f"{K[0, 0]:.1f} / {K[1, 1]:.1f}"],
+            ["principal point (px; rendered: 320, 239)", f"{K[0, 2]:.1f}, {K[1, 2]:.1f}"],
+            ["jig poses tracked", calib.jig_poses],
+            ["rigid-fit residual (mm)", cs["rigid_residual_mm"]],
+            ["tip bias with the calibrated camera (mm)", cs["tip_bias_mm"]],
+            ["tip RMSE calibrated / exact camera (mm)", f"{cs['tip_rmse_mm']:.3f} / {cs['tip_rmse_exact_mm']:.3f}"],
+            ["calibration error: rotation (deg) / offset (mm)", f"{cs['rotation_deg']:.3f} / {cs['offset_mm']:.3f}"],
+            [
+                "SimRobot's lab calibration error: rotation (deg) / offset (mm)",
+                f"{np.degrees(regime.calib_rotation):.3f} / {regime.calib_offset * 1e3:.3f}",
+            ],
+            ["time (s)", seconds],
+        ],
+    )
+
+
+def plot_calibration_view(spec, calib, seed: int, *, path: str | Path | None = None):
+    """One chessboard view in the twin with the inner corners OpenCV found."""
+    import cv2
+
+    from ..robots.sim import CHESSBOARD_PATTERN, TwinScene, chessboard_pose
+
+    scene = TwinScene(spec, seed=seed)
+    try:
+        scene.hide_robot()
+        scene.show_chessboard(chessboard_pose(scene, np.random.default_rng(seed)))
+        view = scene.render()
+    finally:
+        scene.close()
+    found, corners = cv2.findChessboardCorners(cv2.cvtColor(view, cv2.COLOR_BGR2GRAY), CHESSBOARD_PATTERN)
+    cv2.drawChessboardCorners(view, CHESSBOARD_PATTERN, corners, found)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    ax.imshow(cv2.cvtColor(view, cv2.COLOR_BGR2RGB))
+    ax.axis("off")
+    ax.set_title(
+        f"a calibration view in the twin: the {CHESSBOARD_PATTERN[0]}x{CHESSBOARD_PATTERN[1]} inner corners found; "
+        f"reprojection RMS over {calib.views} views {calib.summary()['reprojection_rms_px']:.2f} px",
+        fontsize=8,
+    )
+    return _save(fig, path, 110)
+
+
+def run_table3(
+    spec,
+    shape_node,
+    policy,
+    regimes: Mapping[str, Any],
+    make_robot: Callable[..., Any],
+    *,
+    calibration,
+    trajectories: Sequence[str],
+    n_points: int,
+    lab_period: float,
+    gains: Sequence[float],
+    n_runs: int,
+    seed: int,
+    close_robots: bool,
+    log=print,
+) -> tuple[dict, dict, dict]:
+    """Every controller of notebook 03's tables on ``make_robot``'s robot in each regime: the
+    classical gains tuned on the simulated robot of the regime (on a helix), the servo lag
+    identified on the robot itself; the lab regime adds the lab Control-NODE. ``seed`` + 100
+    seeds the tuning runs, ``seed`` + 1 the table's. Returns
+    ``(evaluations, gains, identified lags)`` by regime name."""
+    from ..pretrained import load_pretrained
+
+    evs, chosen, taus = {}, {}, {}
+    for key, regime in regimes.items():
+
+        def sim(batch, seed, regime=regime):
+            return SimRobot(spec, regime=regime, batch=batch, seed=seed)
+
+        taus[key] = identify_servo_lag(make_robot(regime=regime, calibration=calibration))["tau"]
+        n_tune = n_points if key == "paper" else int(round(lab_period / regime.dt))
+        chosen[key], _ = study.tune_classical(
+            spec,
+            shape_node,
+            tr.helix(n_tune),
+            sim,
+            regime=regime,
+            servo_tau=taus[key],
+            gains=gains,
+            n_runs=2,
+            seed=seed + 100,
+        )
+        rows = {"Control-NODE": policy}
+        if key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
+            lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
+            lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
+            rows["Control-NODE (lab)"] = lab_policy
+        rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
+        refs = (
+            {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
+            if key == "paper"
+            else {n: r for n, r in study.trajectories_at(lab_period, regime.dt).items() if n in trajectories}
+        )
+        t0 = time.perf_counter()
+        evs[key] = study.evaluate(
+            rows,
+            refs,
+            lambda batch, seed, regime=regime: make_robot(seed=seed, regime=regime, calibration=calibration),
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed + 1,
+            batched=False,
+            close_robots=close_robots,
+        )
+        log(
+            f"{key} regime: {len(rows)} controllers x {len(refs)} trajectories x {n_runs} runs with the camera in "
+            f"{(time.perf_counter() - t0) / 60:.1f} min; identified servo lag {taus[key]:.3f} s; gains "
+            + ", ".join(f"{k} {v:g}" for k, v in chosen[key].items())
+        )
+    return evs, chosen, taus
+
+
+def write_table3(evs: Mapping[str, Any], folder: str | Path, backend: str) -> tuple[str, dict[str, str]]:
+    """Table III (the Control-NODE of the first regime beside the paper's real robot) and
+    every controller's table per regime, written as ``table_real_robot_tracking[_lab].{csv,md}``.
+    Returns ``(table III, {regime: every controller's table})``."""
+    first = next(iter(evs))
+    table3 = study.paper_table(evs[first], "Control-NODE", study.PAPER_TABLE3)
+    tables = {}
+    for key, ev in evs.items():
+        stem = "table_real_robot_tracking" + ("" if key == "paper" else "_lab")
+        tables[key] = study.write_table(
+            ev,
+            Path(folder) / stem,
+            title=f"Table III: tracking with the camera in the loop ({backend}, {key} regime, mm)",
+            paper=study.PAPER_TABLE3,
+            paper_label="paper (its real robot)",
+            note=("Control-NODE, pooled over runs, beside the paper's:\n\n" + table3 if key == first else ""),
+            extra={"backend": backend, "regime": key},
+        )
+    return table3, tables
+
+
+def payload_helix(
+    policy, make_robot: Callable[..., Any], payloads_g: Sequence[float], helix: np.ndarray, *, seed: int, ask=None
+) -> tuple[dict, dict[float, float]]:
+    """The helix with each payload (g) on the tip, unknown to ``policy``; ``ask(message)`` is
+    called before each run (hardware: attach the weight), and a twin robot is closed after it.
+    Returns the runs and the Euclidean tip RMSE (mm) per payload."""
+    runs = {}
+    for g in payloads_g:
+        if ask is not None:
+            ask(f"attach {g} g to the tip and press Enter")
+        robot = make_robot(payload=g * 1e-3, seed=seed + g)
+        runs[g] = track(policy, robot, helix)
+        if ask is None:
+            robot.close()
+    rmse = {g: float(np.sqrt(np.mean(np.sum((runs[g].tips[0] - helix) ** 2, axis=1)))) * 1e3 for g in payloads_g}
+    return runs, rmse
+
+
+def plot_payload(runs: Mapping, rmse: Mapping, helix: np.ndarray, backend: str, *, path: str | Path | None = None):
+    """The helix's reference and the tip's path with each payload, and the tip RMSE per payload."""
+    payloads = list(runs)
+    fig = plt.figure(figsize=(11, 4.2))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.scatter(*(helix[::3] * 1e3).T, color="red", s=3, label="reference")
+    for g, col in zip(payloads, plt.cm.plasma(np.linspace(0, 0.85, len(payloads)))):
+        ax.plot(*(runs[g].tips[0] * 1e3).T, color=col, lw=1, label=f"{g} g")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.legend(fontsize=7)
+    ax.tick_params(labelsize=6)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.bar([str(g) for g in payloads], [rmse[g] for g in payloads], color="tab:blue")
+    ax2.set_xlabel("payload on the tip (g)")
+    ax2.set_ylabel("tip RMSE (mm, Euclidean)")
+    fig.suptitle(f"Helix with an unknown payload ({backend}, camera in the loop)", fontsize=9)
+    return _save(fig, path, 150)
+
+
+def loop_steps(evs: Mapping[str, Any], dts: Mapping[str, float], settle_s: float = 5.0) -> dict[str, dict[str, float]]:
+    """Per regime and controller, the median wall time of one loop step (ms): each run's wall
+    time over its steps (the trajectory plus the ``settle_s`` settling steps)."""
+    return {
+        k: {
+            c: float(
+                np.median(
+                    [
+                        r.seconds_total / (len(r.targets) + round(settle_s / dts[k]))
+                        for t in ev.trajectories
+                        for r in ev.cell(c, t).results
+                    ]
+                )
+            )
+            * 1e3
+            for c in ev.controllers
+        }
+        for k, ev in evs.items()
+    }
+
+
+def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | None]:
+    """One paragraph per regime (the Control-NODE against the best classical row and the open
+    loop; the best row per trajectory) and, for the lab regime, the lab Control-NODE against
+    its targets per trajectory: ``[trajectory, RMSE / best uncompensated (<= 0.7), RMSE /
+    compensated (<= 1.0), max error (<= 3 mm)]``. Returns ``(paragraphs, lab rows or None)``."""
+    names = study.TRAJECTORY_NAMES
+    texts = []
+    for key, ev in evs.items():
+        classical = [c for c in ev.controllers if c in study.CLASSICAL]
+        best_cl = min(classical, key=ev.mean_over_trajectories)
+        cn, cl = ev.mean_over_trajectories("Control-NODE"), ev.mean_over_trajectories(best_cl)
+        texts.append(
+            f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, best classical ({best_cl}) "
+            f"{cl:.3f} mm (ratio {cn / cl:.2f}); open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
+            "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + "."
+        )
+    ev_l = evs.get("lab")
+    if ev_l is None or "Control-NODE (lab)" not in ev_l.controllers:
+        return texts, None
+    lab = "Control-NODE (lab)"
+    unc = min((c for c in ev_l.controllers if c in study.UNCOMPENSATED), key=ev_l.mean_over_trajectories)
+    rows = [
+        [
+            names[t],
+            ev_l.cell(lab, t).mean_rmse / ev_l.cell(unc, t).mean_rmse,
+            ev_l.cell(lab, t).mean_rmse / ev_l.cell(study.COMPENSATED, t).mean_rmse,
+            ev_l.cell(lab, t).max_error,
+        ]
+        for t in ev_l.trajectories
+    ]
+    table = markdown_table(
+        [
+            "trajectory",
+            f"RMSE / best uncompensated ({unc}) (target <= 0.7)",
+            "RMSE / compensated (target <= 1.0)",
+            "max error, mm (target <= 3)",
+        ],
+        rows,
+    )
+    met = all(r[1] <= 0.7 and r[2] <= 1.0 and r[3] <= 3.0 for r in rows)
+    texts.append(
+        f"Lab Control-NODE with the camera in the loop ({backend}, lab regime): mean RMSE "
+        f"{ev_l.mean_over_trajectories(lab):.3f} mm; its targets are "
+        + ("met" if met else "**not met**")
+        + ":\n\n"
+        + table
+    )
+    return texts, rows
+
+
+def study_targets(
+    evs: Mapping[str, Any],
+    rmse: Mapping[float, float],
+    steps: Mapping[str, Mapping[str, float]],
+    *,
+    tracker: Mapping[str, Any] | None = None,
+    calibration=None,
+    lab_rows: Sequence | None = None,
+) -> study.Targets:
+    """Notebook 05's targets, each with its number: Table III's Control-NODE at or below the
+    paper's real robot on every cell (first regime); the heaviest payload's helix RMSE at most
+    1.5x the 0 g one; the lab loop under 100 ms a step for every row; on the twin (``tracker``
+    and ``calibration`` given, both regimes run) the tracker median under 1 mm, the
+    calibration's reprojection RMS under 0.5 px, and the lab regime separating the controllers
+    (the best classical row 1.2x worse than in the paper regime, open loop 1.5x worse than
+    the best classical on every trajectory); the lab Control-NODE's own targets (``lab_rows``
+    of :func:`summaries`), whose names start with "lab Control-NODE"."""
+    targets = study.Targets()
+    first = next(iter(evs))
+    for n in evs[first].trajectories:
+        pooled, paper = evs[first].cell("Control-NODE", n).pooled, study.PAPER_TABLE3[n]
+        for i, a in enumerate(AXES):
+            targets.at_most(f"{n}: RMSE {a} at most the paper's (mm)", pooled[f"rmse_{a}"], paper[i])
+            targets.at_most(f"{n}: STD {a} at most the paper's (mm)", pooled[f"std_{a}"], paper[3 + i])
+    payloads = list(rmse)
+    targets.at_most(
+        f"helix: {payloads[-1]} g RMSE at most 1.5x the 0 g (mm)", rmse[payloads[-1]], 1.5 * rmse[payloads[0]]
+    )
+    if "lab" in steps:
+        slowest = max(steps["lab"], key=steps["lab"].get)
+        targets.at_most(f"lab loop: the slowest row's step ({slowest}) under 100 ms (ms)", steps["lab"][slowest], 100.0)
+    if tracker is not None:
+        targets.at_most("tracker median error (mm)", tracker["median"], 1.0)
+    if calibration is not None:
+        targets.at_most("calibration reprojection RMS (px)", calibration.reprojection_rms, 0.5)
+    if tracker is not None and {"lab", "paper"} <= set(evs):
+        lab_ev, paper_ev = evs["lab"], evs["paper"]
+        best_lab = min((c for c in lab_ev.controllers if c in study.CLASSICAL), key=lab_ev.mean_over_trajectories)
+        best_paper = min((c for c in paper_ev.controllers if c in study.CLASSICAL), key=paper_ev.mean_over_trajectories)
+        b_lab, b_paper = lab_ev.mean_over_trajectories(best_lab), paper_ev.mean_over_trajectories(best_paper)
+        targets.check(
+            "lab best classical > 1.2x paper best classical", f"{b_lab:.3f} vs {b_paper:.3f} mm", b_lab > 1.2 * b_paper
+        )
+        for t in lab_ev.trajectories:
+            ol, bc = lab_ev.cell(study.OPEN_LOOP, t).mean_rmse, lab_ev.cell(best_lab, t).mean_rmse
+            targets.check(f"lab, {t}: open loop > 1.5x the best classical", f"{ol:.3f} vs {bc:.3f} mm", ol > 1.5 * bc)
+    for t, to_unc, to_comp, max_err in lab_rows or ():
+        targets.at_most(f"lab Control-NODE, {t}: RMSE / best uncompensated", to_unc, 0.7)
+        targets.at_most(f"lab Control-NODE, {t}: RMSE / compensated", to_comp, 1.0)
+        targets.at_most(f"lab Control-NODE, {t}: max error (mm)", max_err, 3.0)
+    return targets
