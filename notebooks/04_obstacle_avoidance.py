@@ -38,26 +38,17 @@
 
 # %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
-import time
-
 import matplotlib.pyplot as plt
 import numpy as np
-import torch
 from IPython.display import Markdown, display
 
 import tdcr_lib
-from tdcr_lib import Regime, RobotSpec, SimRobot, load_pretrained, study, track
+from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import trajectories as tr
-from tdcr_lib.control.control_obstacle import (
-    ObstacleTrainConfig,
-    clearance_loss,
-    paper_obstacle_term,
-    train_obstacle_control_node,
-)
-from tdcr_lib.control.controllers import identify_servo_lag
-from tdcr_lib.experiments import plots
+from tdcr_lib.control.control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
+from tdcr_lib.experiments import obstacle_study as obs
 from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
-from tdcr_lib.robots.obstacles import Sphere, pack
+from tdcr_lib.robots.obstacles import Sphere
 
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
@@ -65,6 +56,7 @@ N_RUNS = 1 if FAST else 5  # runs per scenario (random starts, noise seeds)
 N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the Jacobian and its null-space gain
 N_MOVED = 1 if FAST else 2  # unseen obstacle positions per scenario
 PAPER_SCENARIOS = 2 if FAST else 4  # scenarios run in the paper regime
+GAINS = (0.85, 1.0) if FAST else study.GAINS  # the tuning grid of the tip gain (as notebook 03)
 LAB_PERIOD = 10.0  # s, as notebook 03's lab tables
 N_POINTS = 200  # paper regime: samples per period, as notebook 03
 SEED = 0
@@ -96,19 +88,10 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 
 # %%
 shape_node = load_pretrained("shape_node", n_segments=3)
-engine = shape_node.inference_engine()
 lab, paper = Regime.lab(), Regime.paper()
 SCEN = study.obstacle_scenarios()
 lab_refs = study.trajectories_at(LAB_PERIOD, lab.dt)
-for name, (traj, obst) in SCEN.items():
-    ref_clear = min(float(o.distance(lab_refs[traj]).min()) for o in obst) - spec.body_radius
-    print(f"{study.SCENARIO_NAMES[name]:24s} {traj:7s} {obst[0]}  reference clearance {ref_clear * 1e3:.0f} mm")
-    assert ref_clear > 0.02
-
-
-def sim(regime, obstacles=()):
-    return lambda batch, seed: SimRobot(spec, regime=regime, batch=batch, seed=seed, obstacles=obstacles)
-
+obs.check_scenarios(spec, SCEN, lab_refs)  # every reference keeps 20 mm from its obstacle
 
 # %% [markdown]
 # ## 2. The paper's term is inert
@@ -122,35 +105,10 @@ def sim(regime, obstacles=()):
 
 # %%
 probe = load_pretrained("control_node", n_segments=3, variant="obstacle")
-q = (
-    (torch.rand(64, 9, generator=torch.Generator().manual_seed(SEED), dtype=shape_node.dtype) * 2 - 1)
-    * 0.3
-    * probe.bounds
-)
-shape = shape_node(q)
-obst_b = pack([Sphere((0.01, -0.02, 0.07), 0.01)], 64, dtype=shape_node.dtype)
-tip = shape.tip
-c, _ = probe.step_lab(
-    probe.points_input(shape.points),
-    tip,
-    torch.zeros_like(tip),
-    torch.ones(64, 1, dtype=tip.dtype),
-    tip.unsqueeze(1).repeat(1, 5, 1),
-    q,
-    q,
-    torch.zeros(64, 8, dtype=tip.dtype),
-    obst_b,
-)
-body = shape_node(c).points
-params = list(probe.parameters())
-paper_term = paper_obstacle_term(body, obst_b[:, 0, :3]).mean()
-hinge = clearance_loss(body, obst_b, spec.body_radius, margin=0.010, softness=0.002).mean()
-print(f"paper term {float(paper_term):.2f} (it fires), attached to the graph: {paper_term.grad_fn is not None}")
-g_hinge = torch.autograd.grad(hinge, params)
-print(
-    f"gradient norm: paper term 0 (no graph), clearance term {float(torch.cat([g.flatten() for g in g_hinge]).norm()):.3g}"
-)
-assert paper_term > 0 and paper_term.grad_fn is None
+paper_term, attached, grad_norm = obs.probe_paper_term(shape_node, probe, seed=SEED)
+print(f"paper term {paper_term:.2f} (it fires), attached to the graph: {attached}")
+print(f"gradient norm: paper term 0 (no graph), clearance term {grad_norm:.3g}")
+assert paper_term > 0 and not attached
 
 # %% [markdown]
 # ## 3. The clearance term and the obstacle Control-NODE
@@ -189,34 +147,12 @@ if OBST_ITERATIONS:
     out = repo_root() / "build" / ("fast" if FAST else "full") / "models" / "control_node_obstacle_3seg.pt"
     _, hist = train_obstacle_control_node(shape_node, cfg, checkpoint=out)
     print(f"trained {OBST_ITERATIONS} iterations in {hist['seconds_total'] / 60:.1f} min -> {out}")
-fig, ax = plt.subplots(1, 3, figsize=(13, 3.4))
-for t, p in shipped.items():
-    h, oh = p.checkpoint_metadata["history"], p.checkpoint_metadata["obstacle_history"]
-    label = {"hinge": "clearance term (ours)", "paper": "paper's binary term"}[t]
-    ax[0].plot(h["iteration"], oh["val_rmse_mm"], label=label)
-    ax[1].plot(h["iteration"], oh["val_shortfall_mm"], label=label)
-    ax[2].plot(h["iteration"], oh["val_colliding_episodes"], label=label)
-for a, y in zip(
-    ax,
-    (
-        "validation tip RMSE (mm)",
-        "mean clearance shortfall below 5 mm (mm)",
-        "colliding episodes (of ~96 with an obstacle)",
-    ),
-):
-    a.set_xlabel("iteration")
-    a.set_ylabel(y)
-    a.grid(alpha=0.3)
-ax[0].legend()
-fig.suptitle("The shipped obstacle policies' training (held-out episodes through the training plant)")
-fig.tight_layout(rect=(0, 0, 1, 0.93))
-fig.savefig(FIG / "fig_obstacle_training.png", dpi=110)
+obs.plot_training(shipped, path=FIG / "fig_obstacle_training.png")
 plt.show()
 for t, p in shipped.items():
     m = p.checkpoint_metadata
     print(
-        f"{t}: {m['train_config']['iterations']} iterations, {m['metrics']['seconds_total'] / 60:.1f} min, "
-        f"commit {m['git_commit'][:12]}"
+        f"{t}: {m['train_config']['iterations']} iterations, {m['metrics']['seconds_total'] / 60:.1f} min, commit {m['git_commit'][:12]}"
     )
 
 # %% [markdown]
@@ -234,42 +170,11 @@ for t, p in shipped.items():
 # evaluates: the helix with a sphere put on the obstacle-free controller's body half-way along it.
 
 # %%
-tau_lab = identify_servo_lag(SimRobot(spec, regime=lab))["tau"]
 helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
-GAINS = (0.85, 1.0) if FAST else study.GAINS
-tip_gain, _ = study.tune_gain(
-    lambda g: study.classical_controller(study.COMPENSATED, spec, shape_node, gain=g, regime=lab, servo_tau=tau_lab),
-    helix_lab,
-    sim(lab),
-    GAINS,
-    spec=spec,
-    n_runs=N_TUNE_RUNS,
-    seed=SEED + 100,
+tau_lab, tip_gain, k_o, tuning_md = obs.tune_baseline(
+    spec, shape_node, lab, helix_lab, gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED
 )
-free_jac = study.classical_controller(study.COMPENSATED, spec, shape_node, gain=tip_gain, regime=lab, servo_tau=tau_lab)
-run = track(free_jac, SimRobot(spec, regime=lab, seed=SEED + 7), helix_lab, settle=50)
-mid = run.shapes[0, run.shapes.shape[1] // 2]
-tune_obst = (Sphere(tuple(np.round(mid[mid.shape[0] // 2], 3)), 0.010),)
-k_o, tune_cells = study.tune_avoidance(
-    lambda g: study.avoiding_controller(spec, shape_node, gain=tip_gain, avoid_gain=g, regime=lab, servo_tau=tau_lab),
-    helix_lab,
-    sim(lab, tune_obst),
-    spec=spec,
-    n_runs=N_TUNE_RUNS,
-    seed=SEED + 100,
-    obstacles=tune_obst,
-)
-display(
-    Markdown(
-        f"tip gain K = {tip_gain:g} (helix); tuning obstacle {tune_obst[0]}\n\n"
-        "| k_o | mean RMSE | min clearance | collision steps |\n|---|---|---|---|\n"
-        + "\n".join(
-            f"| {f'**{g:g}**' if g == k_o else f'{g:g}'} | {c.mean_rmse:.3f} | {c.min_clearance:.1f} | {c.collisions} |"
-            for g, c in tune_cells.items()
-        )
-    )
-)
-
+display(Markdown(tuning_md))
 
 # %% [markdown]
 # ## 5. The four scenarios, lab regime
@@ -282,107 +187,23 @@ display(
 
 
 # %%
-def policy(variant, regime):
-    p = load_pretrained("control_node", n_segments=3, variant=variant)
-    p.shape_model, p.latency = engine, regime.latency
-    return p
+def lab_rows():
+    return obs.controller_rows(spec, shape_node, lab, tau=tau_lab, gain=tip_gain, k_o=k_o)
 
 
-def rows(regime, tau, gain):
-    return {
-        "(a) Control-NODE (lab), no obstacle input": policy("lab", regime),
-        "(b) Control-NODE, paper's term": policy("obstacle_paper", regime),
-        "(c) Control-NODE, clearance term (ours)": policy("obstacle", regime),
-        "(d) " + study.AVOIDING: study.avoiding_controller(
-            spec, shape_node, gain=gain, avoid_gain=k_o, regime=regime, servo_tau=tau
-        ),
-        study.COMPENSATED: study.classical_controller(
-            study.COMPENSATED, spec, shape_node, gain=gain, regime=regime, servo_tau=tau
-        ),
-    }
-
-
-A, B, C, D = (
-    "(a) Control-NODE (lab), no obstacle input",
-    "(b) Control-NODE, paper's term",
-    "(c) Control-NODE, clearance term (ours)",
-    "(d) " + study.AVOIDING,
-)
-t0 = time.perf_counter()
-ev_lab = {
-    name: study.evaluate(
-        rows(lab, tau_lab, tip_gain),
-        {traj: lab_refs[traj]},
-        sim(lab, obst),
-        spec=spec,
-        n_runs=N_RUNS,
-        seed=SEED,
-        progress=False,
-        obstacles=obst,
-    )
-    for name, (traj, obst) in SCEN.items()
-}
-print(f"lab regime: 4 scenarios x 5 controllers x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
-table_lab = study.obstacle_table(ev_lab)
-(FIG / "table_obstacles_lab.md").write_text(
-    f"# Obstacle avoidance, lab regime ({LAB_PERIOD:.0f} s period, {N_RUNS} runs; mm)\n\n" + table_lab
-)
-study.obstacle_csv(ev_lab, FIG / "table_obstacles_lab.csv", regime="lab", runs=N_RUNS)
+ev_lab = obs.run_scenarios(spec, lab_rows, SCEN, lab_refs, lab, n_runs=N_RUNS, seed=SEED)
+title = f"Obstacle avoidance, lab regime ({LAB_PERIOD:.0f} s period, {N_RUNS} runs; mm)"
+table_lab = obs.write_obstacle_table(ev_lab, FIG, "table_obstacles_lab", title, regime="lab", runs=N_RUNS)
 display(Markdown(table_lab))
-for ev in ev_lab.values():
-    assert all(ev.cell(c, ev.trajectories[0]).start_collisions == 0 for c in ev.controllers)  # no run starts inside
-
 
 # %% [markdown]
 # ## 6. The figure: backbone over time (the paper's layout), and clearance over time
 
 
 # %%
-fig = plt.figure(figsize=(15, 4.2))
-for k, (name, (traj, obst)) in enumerate(SCEN.items()):
-    ax = fig.add_subplot(1, 4, k + 1, projection="3d")
-    res = ev_lab[name].cell(C, traj).results[0]
-    cmap = plt.get_cmap("viridis")
-    T = res.shapes.shape[1]
-    for j in range(0, T, max(1, T // 25)):
-        pts = res.shapes[0, j] * 1e3
-        ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color=cmap(j / T), lw=1.0)
-    ax.scatter(*(res.targets.T * 1e3), color="red", s=3)
-    for o in obst:
-        plots.draw_obstacle(ax, o)
-    ax.set_title(f"({'abcd'[k]}) {study.SCENARIO_NAMES[name]}", fontsize=9)
-    ax.set_xlim(-70, 70)
-    ax.set_ylim(-70, 70)
-    ax.set_zlim(0, 140)
-    ax.set_box_aspect((1, 1, 1))
-    ax.view_init(18, -60)
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y (mm)")
-    ax.set_zlabel("z (mm)")
-fig.suptitle(
-    "Obstacle Control-NODE (clearance term), lab regime: backbone over time (dark to light), reference "
-    "(red), obstacle to scale (green)",
-    fontsize=10,
-)
-fig.tight_layout()
-fig.savefig(FIG / "fig_obstacles.png", dpi=110)
+obs.plot_backbones(ev_lab, SCEN, path=FIG / "fig_obstacles.png")
 plt.show()
-
-fig, ax = plt.subplots(1, 4, figsize=(15, 3.2), sharey=True)
-for k, (name, (traj, _obst)) in enumerate(SCEN.items()):
-    for c, col in ((A, "tab:gray"), (B, "tab:orange"), (C, "tab:blue"), (D, "tab:purple")):
-        res = ev_lab[name].cell(c, traj).results[0]
-        ax[k].plot(np.arange(res.clearance.shape[1]) * lab.dt, res.clearance[0] * 1e3, color=col, label=c[:3], lw=1.2)
-    ax[k].axhline(0, color="k", lw=0.8)
-    ax[k].axhline(5, color="k", lw=0.8, ls="--")
-    ax[k].set_title(study.SCENARIO_NAMES[name], fontsize=9)
-    ax[k].set_xlabel("time (s)")
-    ax[k].grid(alpha=0.3)
-ax[0].set_ylabel("least body clearance (mm)")
-fig.legend(*ax[0].get_legend_handles_labels(), loc="center right", fontsize=8)
-fig.suptitle("Clearance over time, run 1 of each scenario (below 0: collision; dashed: the 5 mm target)", fontsize=10)
-fig.tight_layout(rect=(0, 0, 0.96, 1))
-fig.savefig(FIG / "fig_obstacle_clearance.png", dpi=110)
+obs.plot_clearance(ev_lab, SCEN, lab.dt, path=FIG / "fig_obstacle_clearance.png")
 plt.show()
 
 # %% [markdown]
@@ -391,19 +212,14 @@ plt.show()
 # and the marker the tracker detects on the tip.
 
 # %%
-from tdcr_lib.robots.sim import TwinRobot
-
-traj_a, obst_a = SCEN["circle_above"]
-res_a = ev_lab["circle_above"].cell(C, traj_a).results[0]
-with TwinRobot(spec, obstacles=obst_a) as twin:
-    seen = twin.reset(torch.as_tensor(res_a.actions[0, res_a.actions.shape[1] // 2]).unsqueeze(0))
-    frame = twin.last_frame
-fig, ax = plt.subplots(figsize=(5.5, 4.2))
-ax.imshow(frame[..., ::-1])
-ax.set_axis_off()  # the camera's BGR frame, shown as RGB
-ax.set_title(f"twin camera, scenario (a): tip {'detected' if seen.tip is not None else 'not detected'}", fontsize=9)
-fig.tight_layout()
-fig.savefig(FIG / "fig_obstacle_camera.png", dpi=100)
+traj_a = SCEN["circle_above"][0]
+obs.plot_twin_view(
+    spec,
+    SCEN["circle_above"],
+    ev_lab["circle_above"].cell(obs.CLEARANCE, traj_a).results[0],
+    "scenario (a)",
+    path=FIG / "fig_obstacle_camera.png",
+)
 plt.show()
 
 # %% [markdown]
@@ -415,40 +231,23 @@ plt.show()
 # over to the obstacle policies.
 
 # %%
-tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
-paper_gain, _ = study.tune_gain(
-    lambda g: study.classical_controller(
-        study.COMPENSATED, spec, shape_node, gain=g, regime=paper, servo_tau=tau_paper
-    ),
-    tr.helix(N_POINTS),
-    sim(paper),
-    GAINS,
-    spec=spec,
-    n_runs=N_TUNE_RUNS,
-    seed=SEED + 100,
+tau_paper, paper_gain, _, _ = obs.tune_baseline(
+    spec, shape_node, paper, tr.helix(N_POINTS), gains=GAINS, n_runs=N_TUNE_RUNS, seed=SEED, avoid=False
 )
 paper_ctrl = load_pretrained("control_node", n_segments=3)
-paper_ctrl.shape_model = engine
-t0 = time.perf_counter()
-ev_paper = {}
-for name, (traj, obst) in list(SCEN.items())[:PAPER_SCENARIOS]:
-    ctrl = {"Control-NODE (paper), no obstacle input": paper_ctrl, **rows(paper, tau_paper, paper_gain)}
-    ev_paper[name] = study.evaluate(
-        ctrl,
-        {traj: tr.TRAJECTORIES[traj](N_POINTS)},
-        sim(paper, obst),
-        spec=spec,
-        n_runs=N_RUNS,
-        seed=SEED,
-        progress=False,
-        obstacles=obst,
-    )
-print(f"paper regime: {len(ev_paper)} scenarios in {time.perf_counter() - t0:.0f} s")
-table_paper = study.obstacle_table(ev_paper)
-(FIG / "table_obstacles_paper.md").write_text(
-    f"# Obstacle avoidance, paper regime ({N_RUNS} runs; mm)\n\n" + table_paper
-)
-study.obstacle_csv(ev_paper, FIG / "table_obstacles_paper.csv", regime="paper", runs=N_RUNS)
+paper_ctrl.shape_model = shape_node.inference_engine()
+
+
+def paper_rows():
+    rows = obs.controller_rows(spec, shape_node, paper, tau=tau_paper, gain=paper_gain, k_o=k_o)
+    return {"Control-NODE (paper), no obstacle input": paper_ctrl, **rows}
+
+
+paper_refs = {t: tr.TRAJECTORIES[t](N_POINTS) for t in tr.TRAJECTORIES}
+scen_paper = dict(list(SCEN.items())[:PAPER_SCENARIOS])
+ev_paper = obs.run_scenarios(spec, paper_rows, scen_paper, paper_refs, paper, n_runs=N_RUNS, seed=SEED)
+title = f"Obstacle avoidance, paper regime ({N_RUNS} runs; mm)"
+table_paper = obs.write_obstacle_table(ev_paper, FIG, "table_obstacles_paper", title, regime="paper", runs=N_RUNS)
 display(Markdown(table_paper))
 
 # %% [markdown]
@@ -459,28 +258,9 @@ display(Markdown(table_paper))
 # policy beside the null-space Jacobian and the obstacle-free lab policy.
 
 # %%
-rng = np.random.default_rng(SEED + 4)
-ev_moved = {}
-for name, (traj, obst) in SCEN.items():
-    for j in range(N_MOVED):
-        moved = study.moved_obstacles(obst, rng)
-        r = rows(lab, tau_lab, tip_gain)
-        ev_moved[f"{name}_moved{j + 1}"] = study.evaluate(
-            {k: r[k] for k in (A, C, D)},
-            {traj: lab_refs[traj]},
-            sim(lab, moved),
-            spec=spec,
-            n_runs=N_RUNS,
-            seed=SEED + 1 + j,
-            progress=False,
-            obstacles=moved,
-        )
-        print(f"{name}_moved{j + 1}: {moved[0]}")
-names_moved = {k: study.SCENARIO_NAMES[k.rsplit("_moved", 1)[0]] + f", moved {k[-1]}" for k in ev_moved}
-table_moved = study.obstacle_table(ev_moved, names=names_moved)
-(FIG / "table_obstacles_moved.md").write_text(
-    f"# Obstacle avoidance at unseen positions, lab regime ({N_RUNS} runs; mm)\n\n" + table_moved
-)
+ev_moved, names_moved = obs.run_moved(spec, lab_rows, SCEN, lab_refs, lab, n_moved=N_MOVED, n_runs=N_RUNS, seed=SEED)
+title = f"Obstacle avoidance at unseen positions, lab regime ({N_RUNS} runs; mm)"
+table_moved = obs.write_obstacle_table(ev_moved, FIG, "table_obstacles_moved", title, names=names_moved)
 display(Markdown(table_moved))
 
 # %% [markdown]
@@ -493,118 +273,26 @@ display(Markdown(table_moved))
 
 # %%
 on_path = (Sphere((0.05 * np.cos(np.pi / 3), 0.05 * np.sin(np.pi / 3), tr.DEFAULT_HEIGHT), 0.008),)
-thru = {}
-r = rows(lab, tau_lab, tip_gain)
-for c in (A, C, D):
-    thru[c] = track(r[c], SimRobot(spec, regime=lab, seed=SEED, obstacles=on_path), lab_refs["circle"], settle=50)
-fig, ax = plt.subplots(1, 2, figsize=(11, 3.3))
-for c, col in ((A, "tab:gray"), (C, "tab:blue"), (D, "tab:purple")):
-    res = thru[c]
-    t = np.arange(res.tips.shape[1]) * lab.dt
-    ax[0].plot(t, res.clearance[0] * 1e3, color=col, label=c[:3])
-    ax[1].plot(t, np.linalg.norm(res.tips[0] - res.targets, axis=1) * 1e3, color=col, label=c[:3])
-    print(
-        f"{c}: min clearance {res.metrics['min_clearance']:.1f} mm, collision steps {int(res.metrics['collisions'])}, "
-        f"RMSE {np.mean([res.metrics['rmse_' + a] for a in 'xyz']):.2f} mm"
-    )
-ax[0].axhline(0, color="k", lw=0.8)
-ax[0].set_ylabel("least body clearance (mm)")
-ax[1].set_ylabel("tip error (mm)")
-for a in ax:
-    a.set_xlabel("time (s)")
-    a.grid(alpha=0.3)
-    a.legend(fontsize=8)
-fig.suptitle("Circle through an 8 mm sphere on the reference, lab regime, one run", fontsize=10)
-fig.tight_layout()
-fig.savefig(FIG / "fig_obstacle_through.png", dpi=110)
+thru = obs.run_through(spec, lab_rows(), lab_refs["circle"], on_path, lab, seed=SEED)
+obs.plot_through(
+    thru,
+    lab.dt,
+    title="Circle through an 8 mm sphere on the reference, lab regime, one run",
+    path=FIG / "fig_obstacle_through.png",
+)
 plt.show()
-
 
 # %% [markdown]
 # ## 10. Targets
 
 
 # %%
-def cells(evs, c):
-    return [(n, ev.cell(c, ev.trajectories[0])) for n, ev in evs.items()]
-
-
-targets = study.Targets()
-target = targets.check  # (name, measured, ok)
-worst = min(cl.min_clearance for _, cl in cells(ev_lab, C))
-target(
-    "clearance policy, lab regime: 0 collision steps in every scenario and run",
-    f"{sum(cl.collisions for _, cl in cells(ev_lab, C))} steps",
-    all(cl.collisions == 0 for _, cl in cells(ev_lab, C)),
-)
-target("... min clearance >= 5 mm", f"{worst:.1f} mm", worst >= 5.0)
-ratios = {
-    n: ev_lab[n].cell(C, ev_lab[n].trajectories[0]).mean_rmse / ev_lab[n].cell(A, ev_lab[n].trajectories[0]).mean_rmse
-    for n in ev_lab
-}
-target(
-    "... RMSE <= 1.5x the obstacle-free policy on the same trajectory",
-    ", ".join(f"{r:.2f}" for r in ratios.values()),
-    max(ratios.values()) <= 1.5,
-)
-worst_m = min(cl.min_clearance for _, cl in cells(ev_moved, C))
-target(
-    "unseen positions: 0 collision steps, min clearance >= 5 mm",
-    f"{sum(cl.collisions for _, cl in cells(ev_moved, C))} steps, {worst_m:.1f} mm",
-    all(cl.collisions == 0 for _, cl in cells(ev_moved, C)) and worst_m >= 5.0,
-)
-ratios_m = {
-    n: ev.cell(C, ev.trajectories[0]).mean_rmse / ev.cell(A, ev.trajectories[0]).mean_rmse for n, ev in ev_moved.items()
-}
-target(
-    "unseen positions: RMSE <= 1.5x the obstacle-free policy",
-    ", ".join(f"{r:.2f}" for r in ratios_m.values()),
-    max(ratios_m.values()) <= 1.5,
-)
-clear_c = np.mean([cl.min_clearance for _, cl in cells(ev_lab, C)])
-clear_d = np.mean([cl.min_clearance for _, cl in cells(ev_lab, D)])
-rmse_c = np.mean([cl.mean_rmse for _, cl in cells(ev_lab, C)])
-rmse_d = np.mean([cl.mean_rmse for _, cl in cells(ev_lab, D)])
-target(
-    "clearance policy vs null-space Jacobian: clearance at least matched (mean of the scenarios' least clearance)",
-    f"{clear_c:.1f} vs {clear_d:.1f} mm",
-    clear_c >= clear_d,
-)
-target("... and tracking beaten (mean RMSE over the scenarios)", f"{rmse_c:.3f} vs {rmse_d:.3f} mm", rmse_c < rmse_d)
-paper_coll = sum(cl.collisions for _, cl in cells(ev_lab, B))
-target("the paper's term: the policy trained with it keeps colliding", f"{paper_coll} collision steps", paper_coll > 0)
-train_min = shipped["hinge"].checkpoint_metadata["metrics"]["seconds_total"] / 60
-target("training at most 45 min on 2 cores (the shipped file's record)", f"{train_min:.1f} min", train_min <= 45)
+targets = obs.study_targets(ev_lab, ev_moved, shipped["hinge"])
 targets_md = targets.table()
 display(Markdown(targets_md))
-free_coll = {n: ev.cell(A, ev.trajectories[0]).collisions for n, ev in ev_lab.items()}
+free_coll = {n: ev.cell(obs.FREE, ev.trajectories[0]).collisions for n, ev in ev_lab.items()}
 print("obstacle-free lab policy, collision steps per scenario:", free_coll)
-
-# which approach wins where, from the numbers above
-lines = []
-for n, ev in ev_lab.items():
-    t = ev.trajectories[0]
-    c, d = ev.cell(C, t), ev.cell(D, t)
-    win = "the clearance policy" if c.mean_rmse < d.mean_rmse else "the null-space Jacobian"
-    lines.append(
-        f"* {study.SCENARIO_NAMES[n]}: tracking won by {win} ({c.mean_rmse:.3f} vs {d.mean_rmse:.3f} mm); "
-        f"least clearance {c.min_clearance:.1f} vs {d.min_clearance:.1f} mm; collision steps {c.collisions} vs "
-        f"{d.collisions}"
-    )
-pc = [(n, ev.cell(C, ev.trajectories[0]), ev.cell(D, ev.trajectories[0])) for n, ev in ev_paper.items()]
-lines.append(
-    f"* paper regime: the null-space Jacobian wins every scenario on tracking (mean RMSE "
-    f"{np.mean([d.mean_rmse for _, _, d in pc]):.3f} vs {np.mean([c.mean_rmse for _, c, _ in pc]):.3f} mm for the "
-    f"lab-trained clearance policy, which expects servos that lag); both keep clear ("
-    f"{sum(c.collisions for _, c, _ in pc)} and {sum(d.collisions for _, _, d in pc)} collision steps)"
-    if all(d.mean_rmse < c.mean_rmse for _, c, d in pc)
-    else "* paper regime: "
-    + "; ".join(f"{study.SCENARIO_NAMES[n]} {c.mean_rmse:.3f} vs {d.mean_rmse:.3f} mm" for n, c, d in pc)
-)
-wins_md = (
-    "**Which approach wins where** (lab regime unless said; clearance policy vs null-space Jacobian)\n\n"
-    + "\n".join(lines)
-)
+wins_md = obs.wins(ev_lab, ev_paper)  # which approach wins where, from the numbers above
 display(Markdown(wins_md))
 
 # %% [markdown]
@@ -637,8 +325,9 @@ Null-space gain k_o = {k_o:g}, tip gain {tip_gain:g} (lab), {paper_gain:g} (pape
 """
 write_section("04_obstacle_avoidance", section)
 # assertions on what holds for the shipped policies (the targets table reports every target, met or not)
-assert paper_coll > 0, "the paper-term policy should keep colliding (its term has no gradient)"
-assert sum(cl.collisions for _, cl in cells(ev_lab, C)) < sum(cl.collisions for _, cl in cells(ev_lab, A)), (
+collisions = {c: sum(ev.cell(c, ev.trajectories[0]).collisions for ev in ev_lab.values()) for c in obs.ROWS}
+assert collisions[obs.PAPER_TERM] > 0, "the paper-term policy should keep colliding (its term has no gradient)"
+assert collisions[obs.CLEARANCE] < collisions[obs.FREE], (
     "the clearance policy collides no less than the obstacle-free one"
 )
 assert sum(v > 0 for v in free_coll.values()) >= 3, "the scenarios must make the obstacle-free policy collide"
