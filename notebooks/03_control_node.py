@@ -45,22 +45,17 @@
 
 # %%
 # Parameters: the only knobs of this notebook. TDCR_FAST=1 (CI) shrinks sizes, never logic.
-import time
-
 import matplotlib.pyplot as plt
-import numpy as np
-import torch
 from IPython.display import Markdown, display
 
 import tdcr_lib
 from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import trajectories as tr
-from tdcr_lib.control.control_lab import ABLATIONS, LabTrainConfig, train_lab_control_node
-from tdcr_lib.control.control_node import ControlTrainConfig, train_control_node
+from tdcr_lib.control.control_lab import ABLATIONS
 from tdcr_lib.control.controllers import identify_servo_lag
+from tdcr_lib.experiments import control_study as cst
 from tdcr_lib.experiments import plots
-from tdcr_lib.learning.checkpoint import pretrained_path
-from tdcr_lib.report import fast_mode, figures_dir, markdown_table, repo_root, write_section
+from tdcr_lib.report import fast_mode, figures_dir, write_section
 from tdcr_lib.robots.robot import SimRobot
 
 FAST = fast_mode()
@@ -81,6 +76,7 @@ SWEEP_TRAJ = ("circle", "square") if FAST else tuple(study.TRAJECTORY_NAMES)  # 
 SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
+names = study.TRAJECTORY_NAMES
 print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 
 # %% [markdown]
@@ -110,40 +106,8 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 
 # %%
 shape_node = load_pretrained("shape_node", n_segments=3)
-shipped = pretrained_path("control_node", 3)
-if ITERATIONS:
-    cfg = ControlTrainConfig(iterations=ITERATIONS, eval_every=50 if FAST else 500, seed=SEED)
-    out = (
-        shipped
-        if RETRAIN and not FAST
-        else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped.name
-    )
-    t0 = time.perf_counter()
-    _, run = train_control_node(shape_node, cfg, checkpoint=out)
-    print(
-        f"trained {ITERATIONS} iterations, horizon M = {cfg.model.horizon}: {run['seconds_per_iteration'] * 1e3:.0f} "
-        f"ms/iteration, {(time.perf_counter() - t0) / 60:.1f} min; validation terminal tip error "
-        f"{run['best_val_tip_error_mm']:.3f} mm -> {out}"
-    )
-shipped_policy = load_pretrained("control_node", n_segments=3)
-meta = shipped_policy.checkpoint_metadata
-if ITERATIONS and not RETRAIN and not FAST:  # the same seed, code and budget: the same weights?
-    ours = torch.load(out, weights_only=True)["state_dict"]
-    diff = max((ours[k] - v).abs().max().item() for k, v in shipped_policy.state_dict().items())
-    print(f"largest weight difference between this run and the shipped policy: {diff:.3g}")
-print(f"shipped policy {shipped.name}: {study.describe_training(meta)}")
-runs = [("shipped policy", meta["history"])] + (
-    [(f"this run ({ITERATIONS} it.)", run)] if ITERATIONS and not RETRAIN else []
-)
-plots.training_curves(
-    runs,
-    [
-        ("loss", "eq. 13 loss (mean between evaluations)", "log", None),
-        ("val_tip_error_mm", "validation tip error after M steps (mm)", "log", None),
-    ],
-    title="Control-NODE training through the Shape-NODE (random targets only)",
-    path=FIG / "fig_control_training.png",
-)
+S = cst.Setup(spec, shape_node, gains=GAINS, n_runs=N_RUNS, n_tune_runs=N_TUNE_RUNS, seed=SEED, folder=FIG)
+policy = cst.rerun_paper_policy(S, ITERATIONS, retrain=RETRAIN, fast=FAST)
 plt.show()
 
 # %% [markdown]
@@ -177,81 +141,34 @@ plt.show()
 # feedforward law equals plain feedback.
 
 # %%
-policy = load_pretrained("control_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()
-names = study.TRAJECTORY_NAMES
-axes = ("x", "y", "z")
-
-
-def sim(regime):
-    return lambda batch, seed: SimRobot(spec, regime=regime, batch=batch, seed=seed)
-
-
 paper = Regime.paper()
 assert paper.tip_noise == NOISE
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
-gains_paper, tuning_paper = study.tune_classical(
-    spec,
-    shape_node,
-    tr.helix(N_POINTS),
-    sim(paper),
-    regime=paper,
-    servo_tau=tau_paper,
-    gains=GAINS,
-    n_runs=N_TUNE_RUNS,
-    seed=SEED + 100,
-)
-display(
-    Markdown(
-        f"**Gain tuning, paper regime** (mean RMSE over axes, mm, on the helix; identified servo lag "
-        f"{tau_paper:.3f} s)\n\n" + study.tuning_table(tuning_paper, gains_paper)
-    )
-)
 lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
 lab_policy_paper.shape_model, lab_policy_paper.latency = shape_node.inference_engine(), paper.latency
-rows_paper = {
-    "Control-NODE": policy,
-    "Control-NODE (lab)": lab_policy_paper,
-    **study.classical_controllers(spec, shape_node, gains_paper, regime=paper, servo_tau=tau_paper),
-}
-t0 = time.perf_counter()
-ev_paper = study.evaluate(
-    rows_paper, {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}, sim(paper), spec=spec, n_runs=N_RUNS, seed=SEED
-)
-print(
-    f"paper regime: {len(rows_paper)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s"
-)
-results = {n: ev_paper.cell("Control-NODE", n).pooled for n in names}
-table2 = markdown_table(
-    ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
-    [
-        [names[n]]
-        + [results[n][f"rmse_{a}"] for a in axes]
-        + [results[n][f"std_{a}"] for a in axes]
-        + list(study.PAPER_TABLE2[n])
-        for n in names
-    ],
+paper_refs = {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}
+policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper}
+ev_paper, gains_paper, tuning_md, rows_paper = cst.run_regime(
+    S, policies, paper, paper_refs, tr.helix(N_POINTS), tau_paper
 )
 display(
-    Markdown(
-        "**Table II** (Control-NODE, mm, pooled over runs; closed loop on the truth robot; the paper's on its "
-        "simulator)\n\n" + table2
-    )
+    Markdown(f"**Gain tuning, paper regime** (mean RMSE on the helix, mm; servo lag {tau_paper:.3f} s)\n\n{tuning_md}")
 )
-compare_paper = study.write_table(
+title = "Table II: trajectory tracking on the truth robot, paper regime (mm)"
+table2, compare_paper = cst.regime_table(
     ev_paper,
-    FIG / "table_trajectory_tracking",
-    title="Table II: trajectory tracking on the truth robot, paper regime (mm)",
-    paper=study.PAPER_TABLE2,
-    note="Control-NODE, pooled over runs, beside the paper's:\n\n"
-    + table2
-    + "\nEvery controller in the same loop: RMSE per axis, mean ± std over runs:\n",
-    extra={"regime": "paper", "points": N_POINTS},
+    "Control-NODE",
+    study.PAPER_TABLE2,
+    FIG,
+    "table_trajectory_tracking",
+    title,
+    {"regime": "paper", "points": N_POINTS},
 )
+display(Markdown("**Table II** (Control-NODE, mm, pooled over runs; the paper's on its simulator)\n\n" + table2))
 display(
     Markdown(
-        "**Every controller, paper regime** (RMSE per axis mean ± std over runs; the best mean in bold)\n\n"
-        + compare_paper
+        "**Every controller, paper regime** (RMSE per axis mean ± std over runs; best in bold)\n\n" + compare_paper
     )
 )
 
@@ -266,8 +183,8 @@ plots.tracking_panels(
     ev_paper,
     "Control-NODE",
     names,
-    title="Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
     path=FIG / "fig_traj.png",
+    title="Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
 )
 plt.show()
 
@@ -295,51 +212,13 @@ plt.show()
 
 # %%
 lab = Regime.lab()
-display(
-    Markdown(
-        markdown_table(
-            ["field", "paper", "lab"], [[k, str(v), str(lab.to_dict()[k])] for k, v in paper.to_dict().items()]
-        )
-    )
-)
+display(Markdown(cst.regime_fields(paper, lab)))
 ident = identify_servo_lag(SimRobot(spec, regime=lab))
 tau_nom = ident["tau"]
 print(
-    f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um) from a "
-    f"{ident['step'] * 1e3:.1f} mm step on channels {ident['channels']}"
+    f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um), channels {ident['channels']}"
 )
-# what backlash does: a tendon driven back and forth; the encoder follows the servo, the tendon lags at reversals
-probe = SimRobot(spec, regime=lab, noise=0.0)
-probe.reset()
-tri = np.concatenate([np.linspace(0, 1.5e-3, 15), np.linspace(1.5e-3, -1.5e-3, 30), np.linspace(-1.5e-3, 0, 15)])
-cmd_log, enc_log, rod_log = [], [], []
-for v in tri:
-    a = torch.zeros(1, 9, dtype=torch.float64)
-    a[0, 1] = v
-    probe.apply(a)
-    cmd_log.append(v)
-    enc_log.append(probe.actions[0, 1].item())
-    rod_log.append(probe.rod_actions[0, 1].item())
-fig, ax = plt.subplots(1, 2, figsize=(10, 3.2))
-k = np.arange(1, len(ident["response"]) + 1) * lab.dt
-ax[0].step(np.r_[0, k], np.r_[0, np.full(len(k), ident["step"])] * 1e3, where="post", color="gray", label="command")
-ax[0].plot(np.r_[0, k], np.r_[0, np.asarray(ident["response"]).mean(1)] * 1e3, "o", label="encoders (mean of channels)")
-kk = np.linspace(0, k[-1], 100)
-ax[0].plot(kk, ident["step"] * (1 - np.exp(-kk / tau_nom)) * 1e3, "-", label=f"fit, tau = {tau_nom:.3f} s")
-ax[0].set_xlabel("time (s)")
-ax[0].set_ylabel("tendon displacement (mm)")
-ax[0].legend(fontsize=7)
-ax[0].set_title("(a) step response: the nominal servo lag", fontsize=8)
-tt = np.arange(1, len(tri) + 1) * lab.dt
-ax[1].plot(tt, np.array(cmd_log) * 1e3, color="gray", label="command")
-ax[1].plot(tt, np.array(enc_log) * 1e3, label="encoder")
-ax[1].plot(tt, np.array(rod_log) * 1e3, label="tendon (after backlash)")
-ax[1].set_xlabel("time (s)")
-ax[1].set_ylabel("tendon displacement (mm)")
-ax[1].legend(fontsize=7)
-ax[1].set_title("(b) a tendon driven back and forth: lag and the 0.2 mm dead band at reversals", fontsize=8)
-fig.tight_layout()
-fig.savefig(FIG / "fig_lab_actuation.png", dpi=140)
+cst.plot_actuation(spec, lab, ident, path=FIG / "fig_lab_actuation.png")
 plt.show()
 assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, the servo's is {lab.servo_tau} s"
 
@@ -383,42 +262,10 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # `RETRAIN_LAB`).
 
 # %%
-shipped_lab = pretrained_path("control_node", 3, "lab")
-if LAB_ITERATIONS:
-    lab_cfg = LabTrainConfig(
-        iterations=LAB_ITERATIONS, seed=SEED, **(dict(eval_every=20, n_pool=256, n_val=16) if FAST else {})
-    )
-    out_lab = (
-        shipped_lab
-        if RETRAIN_LAB and not FAST
-        else repo_root() / "build" / ("fast" if FAST else "full") / "models" / shipped_lab.name
-    )
-    _, run_lab = train_lab_control_node(shape_node, lab_cfg, checkpoint=out_lab)
-    print(
-        f"trained {LAB_ITERATIONS} iterations: {run_lab['seconds_per_iteration'] * 1e3:.0f} ms/iteration, "
-        f"{run_lab['seconds_total'] / 60:.1f} min; validation RMSE {run_lab['best_val_tip_error_mm']:.3f} mm -> {out_lab}"
-    )
-lab_policy = load_pretrained("control_node", n_segments=3, variant="lab")
-lab_policy.shape_model = shape_node.inference_engine()
-assert lab_policy.latency == lab.latency, "the lab policy pairs frames with the rig's latency"
-meta_lab = lab_policy.checkpoint_metadata
-print(
-    f"shipped lab policy {shipped_lab.name}: preview M = {meta_lab['model_config']['horizon']}, {study.describe_training(meta_lab)}"
-)
-runs = [("shipped lab policy", meta_lab["history"])] + (
-    [(f"this run ({LAB_ITERATIONS} it.)", run_lab)] if LAB_ITERATIONS and not RETRAIN_LAB else []
-)
-plots.training_curves(
-    runs,
-    [
-        ("loss", "loss (mean between evaluations)", "log", None),
-        ("val_tip_error_mm", "validation tip RMSE (mm)", None, (0, 3.0)),
-    ],
-    title="Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
-    "(validation: held-out closed-loop episodes)",
-    path=FIG / "fig_lab_policy_training.png",
-)
+lab_policy = cst.rerun_lab_policy(S, LAB_ITERATIONS, retrain=RETRAIN_LAB, fast=FAST)
 plt.show()
+lab_policy.shape_model, meta_lab = shape_node.inference_engine(), lab_policy.checkpoint_metadata
+assert lab_policy.latency == lab.latency, "the lab policy pairs frames with the rig's latency"
 
 # %% [markdown]
 # ## 6. Table II in the lab regime (the headline: 10 s period)
@@ -430,44 +277,23 @@ plt.show()
 
 # %%
 lab_refs = study.trajectories_at(LAB_PERIOD, lab.dt)
-tune_ref = tr.helix(int(round(LAB_PERIOD / lab.dt)))
-gains_lab, tuning_lab = study.tune_classical(
-    spec,
-    shape_node,
-    tune_ref,
-    sim(lab),
-    regime=lab,
-    servo_tau=tau_nom,
-    gains=GAINS,
-    n_runs=N_TUNE_RUNS,
-    seed=SEED + 100,
+policies = {"Control-NODE": policy, cst.LAB: lab_policy}
+ev_lab, gains_lab, tuning_md, rows_lab = cst.run_regime(
+    S, policies, lab, lab_refs, tr.helix(len(lab_refs["circle"])), tau_nom
 )
-display(
-    Markdown(
-        f"**Gain tuning, lab regime** (mean RMSE over axes, mm, on the helix over {LAB_PERIOD:.0f} s)\n\n"
-        + study.tuning_table(tuning_lab, gains_lab)
-    )
-)
-rows_lab = {
-    "Control-NODE": policy,
-    "Control-NODE (lab)": lab_policy,
-    **study.classical_controllers(spec, shape_node, gains_lab, regime=lab, servo_tau=tau_nom),
-}
-t0 = time.perf_counter()
-ev_lab = study.evaluate(rows_lab, lab_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED)
-print(f"lab regime: {len(rows_lab)} controllers x 4 trajectories x {N_RUNS} runs in {time.perf_counter() - t0:.0f} s")
-table2_lab = study.write_table(
+display(Markdown(f"**Gain tuning, lab regime** (mean RMSE on the helix over {LAB_PERIOD:.0f} s, mm)\n\n{tuning_md}"))
+title = f"Table II, lab regime: {LAB_PERIOD:.0f} s period at 10 Hz, truth robot (mm)"
+table2_lab_policy, table2_lab = cst.regime_table(
     ev_lab,
-    FIG / "table_trajectory_tracking_lab",
-    title=f"Table II, lab regime: {LAB_PERIOD:.0f} s period at 10 Hz, truth robot (mm)",
-    paper=study.PAPER_TABLE2,
-    extra={"regime": "lab", "period_s": LAB_PERIOD},
+    cst.LAB,
+    study.PAPER_TABLE2,
+    FIG,
+    "table_trajectory_tracking_lab",
+    title,
+    {"regime": "lab", "period_s": LAB_PERIOD},
 )
 display(
-    Markdown(
-        "**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; the best mean in bold; the paper's "
-        "row is its quasi-static simulator)\n\n" + table2_lab
-    )
+    Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; best mean in bold)\n\n" + table2_lab)
 )
 
 # %% [markdown]
@@ -482,7 +308,7 @@ display(
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
 plots.error_over_time(
     ev_lab,
-    ("Control-NODE", "Control-NODE (lab)", best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
+    ("Control-NODE", cst.LAB, best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
     "circle",
     lab.dt,
     title=f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0",
@@ -497,28 +323,8 @@ plt.show()
 # the circle's tip at 16, 31 and 63 mm/s).
 
 # %%
-sweep = {}
-for period in SWEEP_PERIODS:
-    refs = {n: r for n, r in study.trajectories_at(period, lab.dt).items() if n in SWEEP_TRAJ}
-    if period == LAB_PERIOD:
-        sweep[period] = study.Evaluation({k: v for k, v in ev_lab.cells.items() if k[1] in SWEEP_TRAJ})
-    else:
-        sweep[period] = study.evaluate(rows_lab, refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED + int(period))
-rows = {c: [sweep[p].summary(c)[i] for i in (0, 1) for p in SWEEP_PERIODS] for c in rows_lab}
-sweep_md = study.save_table(
-    FIG / "table_speed_sweep",
-    f"Lab regime speed sweep (mm; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs)",
-    ["controller"] + [f"{h}, {p:.0f} s" for h in ("mean RMSE", "max error") for p in SWEEP_PERIODS],
-    [[c, *v] for c, v in rows.items()],
-)
-display(
-    Markdown(
-        f"**Speed sweep, lab regime** (mm; mean over {', '.join(names[t] for t in SWEEP_TRAJ)} and runs)\n\n" + sweep_md
-    )
-)
-plots.against_period(
-    rows, SWEEP_PERIODS, title="Lab regime: error against speed (faster to the right)", path=FIG / "fig_speed_sweep.png"
-)
+sweep, _, sweep_md = cst.speed_sweep(S, rows_lab, lab, ev_lab, LAB_PERIOD, SWEEP_PERIODS, SWEEP_TRAJ)
+display(Markdown(f"**Speed sweep, lab regime** (mm; mean over {', '.join(SWEEP_TRAJ)} and runs)\n\n{sweep_md}"))
 plt.show()
 
 # %% [markdown]
@@ -532,30 +338,13 @@ plt.show()
 # $z^2 - z + K$, of modulus $\sqrt K$, so without the servo lag that damps it, it is stable only for $K < 1$.
 
 # %%
-classical_lab = [c for c in rows_lab if c in study.CLASSICAL]
-best_classical = min(classical_lab, key=ev_lab.mean_over_trajectories)
-best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
+best_classical = min((c for c in rows_lab if c in study.CLASSICAL), key=ev_lab.mean_over_trajectories)
 abl_refs = {n: r for n, r in lab_refs.items() if n in SWEEP_TRAJ}
-ablation = {}
-for effects in [(), ("lag",), ("latency",), ("backlash",), ("calibration",), ("frame_loss",), None]:
-    regime = lab if effects is None else lab.only(*effects)
-    label = "all (lab)" if effects is None else (" + ".join(effects) if effects else "none (10 Hz, noise only)")
-    tau_r = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    ctrl = {
-        c: study.classical_controller(c, spec, shape_node, gain=gains_lab[c], regime=regime, servo_tau=tau_r)
-        for c in dict.fromkeys((best_classical, best_uncomp))
-    }
-    ablation[label] = study.evaluate(ctrl, abl_refs, sim(regime), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
 abl_cols = list(dict.fromkeys((best_classical, best_uncomp)))
-abl_rows = [[label] + [v for c in abl_cols for v in ev.summary(c)] for label, ev in ablation.items()]
-abl_md = markdown_table(
-    ["effect switched on"] + [f"{h}, {c}" for c in abl_cols for h in ("mean RMSE", "max error")], abl_rows
-)
+ablation, abl_rows, abl_md = cst.effect_ablation(S, lab, abl_cols, gains_lab, abl_refs)
 display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm)\n\n" + abl_md))
-(FIG / "table_lab_ablation.md").write_text(
-    f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period "
-    f"({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n" + abl_md
-)
+header = f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period ({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)"
+(FIG / "table_lab_ablation.md").write_text(f"{header}\n\n{abl_md}")
 
 # %% [markdown]
 # ### Marker dropout
@@ -565,23 +354,13 @@ display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm
 
 # %%
 best_lab = min(rows_lab, key=ev_lab.mean_over_trajectories)
-drop = study.evaluate(
-    {best_lab: rows_lab[best_lab]},
-    lab_refs,
-    sim(lab.replace(frame_loss=0.3)),
-    spec=spec,
-    n_runs=N_RUNS,
-    seed=SEED,
-    progress=False,
+drop, drop_ratio, held = cst.dropout(S, best_lab, rows_lab[best_lab], lab, lab_refs, ev_lab, loss=0.3)
+drop_md = (
+    f"Marker dropout: {best_lab} with 30 % of frames lost ({held:.0%} of steps held), mean RMSE "
+    f"{drop.mean_over_trajectories(best_lab):.3f} mm against {ev_lab.mean_over_trajectories(best_lab):.3f} mm with the "
+    f"lab's 2 % (ratio {drop_ratio:.2f}, target at most 2)."
 )
-drop_ratio = drop.mean_over_trajectories(best_lab) / ev_lab.mean_over_trajectories(best_lab)
-held = np.mean(
-    [r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(best_lab, t).results]
-)
-print(
-    f"{best_lab}: mean RMSE {ev_lab.mean_over_trajectories(best_lab):.3f} mm with 2 % lost frames, "
-    f"{drop.mean_over_trajectories(best_lab):.3f} mm with 30 % ({held:.0%} of steps held): ratio {drop_ratio:.2f}"
-)
+print(drop_md)
 
 # %% [markdown]
 # ## 7. The lab policy: what each ingredient is worth, and an unknown payload
@@ -594,43 +373,17 @@ print(
 # of its time), so the row isolates what training through the actuation adds.
 
 # %%
-abl_policies = {}
-for name in ("none", *ABLATIONS):
-    p = load_pretrained("control_node", n_segments=3, variant=f"lab_{name}")
-    p.shape_model, p.latency = shape_node.inference_engine(), lab.latency
-    abl_policies[name] = p
-abl_rows_lab = {
-    f"lab Control-NODE, {'full recipe' if k == 'none' else k.replace('_', ' ')} "
-    f"({p.checkpoint_metadata['train_config']['iterations']} it.)": p
-    for k, p in abl_policies.items()
-}
-ev_recipe = study.evaluate(abl_rows_lab, abl_refs, sim(lab), spec=spec, n_runs=N_RUNS, seed=SEED, progress=False)
-recipe_rows = [[c, *ev_recipe.summary(c)] for c in abl_rows_lab]
-recipe_rows.append(
-    [
-        f"shipped lab Control-NODE ({meta_lab['train_config']['iterations']} it.)",
-        np.mean([ev_lab.cell("Control-NODE (lab)", t).mean_rmse for t in abl_refs]),
-        max(ev_lab.cell("Control-NODE (lab)", t).max_error for t in abl_refs),
-    ]
-)
-recipe_md = markdown_table(["policy", "mean RMSE (mm)", "max error (mm)"], recipe_rows)
-removed = {k: v for k, v in zip(("none", *ABLATIONS), recipe_rows)}
+shipped_it = meta_lab["train_config"]["iterations"]
+recipe_rows, recipe_md = cst.recipe_ablation(S, lab, ABLATIONS, abl_refs, ev_lab, shipped_it)
+meaning = "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
 display(
     Markdown(
-        f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s period, {', '.join(names[t] for t in SWEEP_TRAJ)}, "
-        f"{N_RUNS} runs; what each removal means: "
-        + "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
-        + ")\n\n"
-        + recipe_md
+        f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s period, {N_RUNS} runs; {meaning})\n\n{recipe_md}"
     )
 )
-(FIG / "table_lab_policy_ablation.md").write_text(
-    f"# Ablation of the lab Control-NODE's recipe ({LAB_PERIOD:.0f} s period; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)\n\n"
-    + recipe_md
-    + "\n"
-    + "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items())
-    + "\n"
-)
+header = f"# Ablation of the lab Control-NODE's recipe ({LAB_PERIOD:.0f} s period; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)"
+legend = "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items())
+(FIG / "table_lab_policy_ablation.md").write_text(f"{header}\n\n{recipe_md}\n{legend}\n")
 
 # %% [markdown]
 # **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung
@@ -638,51 +391,15 @@ display(
 # 20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it.
 
 # %%
-helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
-payload_rows = {
-    "Control-NODE (lab)": lab_policy,
-    study.COMPENSATED: rows_lab[study.COMPENSATED],
-    best_uncomp: rows_lab[best_uncomp],
-}
-payload_ev = {}
-for g in PAYLOADS_G:
-    payload_ev[g] = study.evaluate(
-        payload_rows,
-        {"helix": helix_lab},
-        lambda batch, seed, g=g: SimRobot(spec, payload=g * 1e-3, regime=lab, batch=batch, seed=seed),
-        spec=spec,
-        n_runs=N_PAYLOAD_RUNS,
-        seed=SEED + 200,
-        progress=False,
-    )
-pay_table = [
-    [g]
-    + [
-        f"{payload_ev[g].cell(c, 'helix').mean_rmse:.3f} ± "
-        f"{np.std([np.mean([m[f'rmse_{a}'] for a in axes]) for m in payload_ev[g].cell(c, 'helix').runs]):.3f}"
-        for c in payload_rows
-    ]
-    for g in PAYLOADS_G
-]
-pay_ratio = {
-    c: payload_ev[PAYLOADS_G[-1]].cell(c, "helix").mean_rmse / payload_ev[0].cell(c, "helix").mean_rmse
-    for c in payload_rows
-}
-pay_md = markdown_table(["payload (g)"] + [f"{c}: mean RMSE ± std over runs" for c in payload_rows], pay_table)
-pay_md += "\n20 g / 0 g: " + ", ".join(f"{c} {v:.2f}" for c, v in pay_ratio.items()) + "\n"
+payload_rows = {cst.LAB: lab_policy, study.COMPENSATED: rows_lab[study.COMPENSATED], best_uncomp: rows_lab[best_uncomp]}
+_, pay_ratio, pay_md = cst.payload_helix(S, payload_rows, lab, PAYLOADS_G, LAB_PERIOD, N_PAYLOAD_RUNS, SEED + 200)
 display(
     Markdown(
-        f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s period, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md
+        f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s period, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n{pay_md}"
     )
 )
 (FIG / "table_lab_payload.md").write_text(
-    f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n" + pay_md
-)
-plots.against_payload(
-    {c: [payload_ev[g].cell(c, "helix").mean_rmse for g in PAYLOADS_G] for c in payload_rows},
-    PAYLOADS_G,
-    title=f"Helix in the lab regime ({LAB_PERIOD:.0f} s period) with an unknown payload",
-    path=FIG / "fig_lab_payload.png",
+    f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n{pay_md}"
 )
 plt.show()
 
@@ -697,192 +414,50 @@ plt.show()
 
 # %%
 meta = policy.checkpoint_metadata
-worst = max(results[n][f"rmse_{a}"] for n in names for a in axes)
-classical_paper = [c for c in rows_paper if c in study.CLASSICAL]
-best_paper = min(classical_paper, key=ev_paper.mean_over_trajectories)
-cn_paper, cl_paper = ev_paper.mean_over_trajectories("Control-NODE"), ev_paper.mean_over_trajectories(best_paper)
-cn_lab, cl_lab = ev_lab.mean_over_trajectories("Control-NODE"), ev_lab.mean_over_trajectories(best_classical)
-unc_lab = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
-open_lab = ev_lab.mean_over_trajectories(study.OPEN_LOOP)
-wins_paper = {n: ev_paper.best(n) for n in names}
-wins_lab = {n: ev_lab.best(n) for n in names}
-
-
-def verdict(ev, best_cl, cn, cl, label):
-    who = "the Control-NODE" if cn < cl else best_cl
-    return (
-        f"In the {label} the lowest mean RMSE over the four trajectories is {who}'s: Control-NODE {cn:.3f} mm, "
-        f"best classical ({best_cl}) {cl:.3f} mm, ratio {cn / cl:.2f}. Per trajectory the best row is "
-        + ", ".join(f"{names[n]}: {ev.best(n)}" for n in names)
-        + "."
-    )
-
-
-text_paper = verdict(ev_paper, best_paper, cn_paper, cl_paper, "paper regime")
-text_lab = verdict(ev_lab, best_classical, cn_lab, cl_lab, "lab regime at the 10 s period")
-open_paper = ev_paper.mean_over_trajectories(study.OPEN_LOOP)
-fb_paper = min(ev_paper.mean_over_trajectories(c) for c in rows_paper if c != study.OPEN_LOOP)
-why = (
-    f"Why: in the paper regime any feedback law reaches its target within one period, so the feedback rows sit near "
-    f"the {NOISE * 1e3:.2f} mm measurement noise (best {fb_paper:.3f} mm: the tuned feedforward laws filter some of it), and "
-    f"open loop, which never reads the noisy tip, gets {open_paper:.3f} mm: on the unloaded truth robot the Shape-NODE's own "
-    f"tip error is far below the camera noise, so in that regime the model beats the measurement. In the lab regime a law that ignores the servo lag and "
-    f"the old frame trails the reference (best uncompensated, {unc_lab}: {ev_lab.mean_over_trajectories(unc_lab):.3f} mm), "
-    f"the compensated law predicts the tip over the latency and inverts the identified lag "
-    f"({ev_lab.mean_over_trajectories(study.COMPENSATED):.3f} mm), and the shipped Control-NODE, trained through a plant "
-    f"that moves instantly, does neither ({cn_lab:.3f} mm). Open loop, blind, now keeps every actuation error (its commands "
-    f"run ahead of the lagging, speed-limited servos, and the backlash is never seen): {open_lab:.3f} mm, the worst row."
-)
-print(text_paper)
-print(text_lab)
-print(why)
-# ---- the lab Control-NODE's targets (issue: the lab policy)
-LAB = "Control-NODE (lab)"
-targets = study.Targets()
-for n in names:
-    unc = min(study.UNCOMPENSATED, key=lambda c: ev_lab.cell(c, n).mean_rmse)
-    targets.at_most(
-        f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
-        ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(unc, n).mean_rmse,
-        0.7,
-    )
-    targets.at_most(
-        f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
-        ev_lab.cell(LAB, n).mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse,
-        1.0,
-    )
-    targets.at_most(f"lab 10 s, {names[n]}: max error", ev_lab.cell(LAB, n).max_error, 3.0, " mm")
-fast_p = min(SWEEP_PERIODS)
-targets.at_most(
-    f"lab {fast_p:.0f} s: max error ({', '.join(SWEEP_TRAJ)})",
-    max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories),
-    5.0,
-    " mm",
-)
-better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
-best_fb = min(
-    (c for c in rows_paper if c in study.CLASSICAL and c != study.OPEN_LOOP), key=ev_paper.mean_over_trajectories
-)
-targets.at_most(
-    f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
-    ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(best_fb),
-    1.1,
-)
-targets.at_most(
-    f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
-    ev_paper.mean_over_trajectories(better) / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
-    1.1,
-)
-targets.at_most(f"paper regime: {better} max error", max(ev_paper.cell(better, n).max_error for n in names), 2.0, " mm")
-targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
-targets.at_most("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
-targets_md = targets.table("target (lab Control-NODE)")
+worst = max(ev_paper.cell("Control-NODE", n).pooled[f"rmse_{a}"] for n in names for a in "xyz")
+best_paper = min((c for c in rows_paper if c in study.CLASSICAL), key=ev_paper.mean_over_trajectories)
+texts = {
+    "paper": cst.verdict(ev_paper, best_paper, "paper regime", names),
+    "lab": cst.verdict(ev_lab, best_classical, "lab regime at the 10 s period", names),
+    "why": cst.why_text(ev_paper, ev_lab, NOISE),
+    "lab_policy": cst.lab_policy_text(ev_paper, ev_lab),
+    "dropout": drop_md,
+}
+print("\n\n".join(texts.values()))
+targets_md = cst.lab_targets(ev_lab, ev_paper, sweep, pay_ratio, meta_lab, names).table("target (lab Control-NODE)")
 display(
     Markdown(
-        "**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n" + targets_md
+        f"**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n{targets_md}"
     )
 )
-lab_mean, comp_mean = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(study.COMPENSATED)
-text_labpol = (
-    f"The lab Control-NODE, trained through the rig's known actuation with what a lab cannot know randomised, "
-    f"tracks at {lab_mean:.3f} mm mean RMSE over the four trajectories in the lab regime (10 s period), against "
-    f"{comp_mean:.3f} mm for the compensated Jacobian (ratio {lab_mean / comp_mean:.2f}), "
-    f"{ev_lab.mean_over_trajectories(unc_lab):.3f} mm for the best uncompensated law ({unc_lab}) and {cn_lab:.3f} mm "
-    f"for the paper's policy. In the paper regime it is {ev_paper.mean_over_trajectories(LAB):.3f} mm (trained for a "
-    f"lagging 10 Hz rig, it over-drives a robot that reaches every command), the paper's policy "
-    f"{cn_paper:.3f} mm, the best feedback law {ev_paper.mean_over_trajectories(best_fb):.3f} mm and open loop "
-    f"{open_paper:.3f} mm."
+
+# %%
+tables = dict(table2=table2, compare_paper=compare_paper, table2_lab=table2_lab, targets=targets_md, recipe=recipe_md)
+tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md)
+section = cst.section(
+    S,
+    meta=meta,
+    meta_lab=meta_lab,
+    noise=NOISE,
+    n_points=N_POINTS,
+    lab_period=LAB_PERIOD,
+    n_payload_runs=N_PAYLOAD_RUNS,
+    sweep_traj=SWEEP_TRAJ,
+    gains={"paper": gains_paper, "lab": gains_lab},
+    tau_nom=tau_nom,
+    tables=tables,
+    texts=texts,
+    worst=worst,
 )
-print(text_labpol)
-section = f"""## Trajectory tracking, Table II (notebook 03)
-
-Shipped Control-NODE (`data/models/control_node_3seg.pt`: {meta["train_config"]["iterations"]} iterations, horizon
-M = {meta["model_config"]["horizon"]}, trained on random targets through the shipped 3-segment Shape-NODE in
-{meta["metrics"]["seconds_total"] / 60:.1f} min, {meta["metrics"]["seconds_per_iteration"] * 1e3:.0f} ms/iteration) in closed
-loop on the truth robot; {N_RUNS} runs per trajectory (noise seeds and random start states), z = 120 mm. mm.
-
-**Paper regime** (`Regime.paper()`: quasi-static, {NOISE * 1e3:.2f} mm tip noise, {N_POINTS} points per period), the
-Control-NODE pooled over runs beside the paper's:
-
-{table2}
-Every controller in the same loop (RMSE per axis, mean ± std over runs; gains tuned on a helix, not evaluated:
-{", ".join(f"{k} K = {v:g}" for k, v in gains_paper.items())}):
-
-{compare_paper}
-{text_paper}
-
-**Lab regime** (`Regime.lab()`: 10 Hz, servo lag 0.15 s and speed limits 10/20 mm/s, 0.2 mm tendon backlash, the
-frame one period old, 2 % lost frames, calibrated camera; {LAB_PERIOD:.0f} s period, 100 points; gains tuned again:
-{", ".join(f"{k} K = {v:g}" for k, v in gains_lab.items())}; identified servo lag {tau_nom:.3f} s):
-
-{table2_lab}
-{text_lab}
-
-{why}
-
-{text_labpol}
-
-The lab Control-NODE's targets (`data/models/control_node_lab_3seg.pt`: {meta_lab["train_config"]["iterations"]} iterations,
-{meta_lab["metrics"]["seconds_total"] / 60:.1f} min on {meta_lab["machine"]["cpu"]}, {meta_lab["machine"]["cores"]} cores):
-
-{targets_md}
-Ablation of its recipe ({LAB_PERIOD:.0f} s period; mm):
-
-{recipe_md}
-Payload helix, lab regime ({N_PAYLOAD_RUNS} runs per mass; mm):
-
-{pay_md}
-
-Speed sweep ({", ".join(names[t] for t in SWEEP_TRAJ)}):
-
-{sweep_md}
-Ablation (one effect at a time; mm):
-
-{abl_md}
-Marker dropout: {best_lab} with 30 % of frames lost, mean RMSE {drop.mean_over_trajectories(best_lab):.3f} mm against
-{ev_lab.mean_over_trajectories(best_lab):.3f} mm with the lab's 2 % (ratio {drop_ratio:.2f}, target at most 2).
-
-Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
-Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_policy_training.png`, `fig_lab_error.png`,
-`fig_speed_sweep.png`, `fig_lab_payload.png`.
-Regenerate: `python -m tdcr_lib reproduce --only 03`.
-"""
 write_section("03_control_node", section)
-# the paper's targets, on the shipped policy
-for n in names:
-    for i, a in enumerate(axes):
-        assert results[n][f"rmse_{a}"] <= study.PAPER_TABLE2[n][i], (
-            f"{n} RMSE {a}: {results[n][f'rmse_{a}']:.3f} > paper"
-        )
-        assert results[n][f"std_{a}"] <= study.PAPER_TABLE2[n][3 + i], (
-            f"{n} STD {a}: {results[n][f'std_{a}']:.3f} > paper"
-        )
-# the lab regime separates controllers: the best classical is measurably worse than in the paper regime ...
-assert cl_lab > 1.2 * cl_paper, f"best classical: lab {cl_lab:.3f} mm vs paper {cl_paper:.3f} mm"
-# ... open loop is clearly the worst row on every trajectory ...
-for n in names:
-    assert ev_lab.cell(study.OPEN_LOOP, n).mean_rmse > 1.5 * ev_lab.cell(best_classical, n).mean_rmse, n
-# ... and the feedback rows spread (the spread the paper regime does not show)
-spread_lab = max(ev_lab.mean_over_trajectories(c) for c in study.UNCOMPENSATED) / cl_lab
-assert spread_lab > 1.2, f"lab spread {spread_lab:.2f}"
-# the best controller of the lab table keeps within 2x under 30 % dropout
-assert drop_ratio <= 2.0, f"30 % dropout: {drop_ratio:.2f} x"
-# the ablation: the lab's effects together cost the best classical controller something measurable
-full, none = (ablation[k].mean_over_trajectories(best_classical) for k in ("all (lab)", "none (10 Hz, noise only)"))
-assert full > 1.2 * none, abl_rows
-# the lab Control-NODE (the targets above that this policy meets, asserted at their thresholds; the table says which
-# are not met): at or below the compensated Jacobian on every trajectory, at most 0.7x the best uncompensated law
-# over the four, within 3 mm on the circle, the square and the ellipse ...
-for n in names:
-    assert ev_lab.cell(LAB, n).mean_rmse <= ev_lab.cell(study.COMPENSATED, n).mean_rmse, n
-assert lab_mean <= 0.7 * ev_lab.mean_over_trajectories(unc_lab), (lab_mean, unc_lab)
-for n in ("circle", "square", "ellipse"):
-    assert ev_lab.cell(LAB, n).max_error <= 3.0, (n, ev_lab.cell(LAB, n).max_error)
-# ... and each ingredient of its recipe earns its place: removing any one is worse at the same budget
-full_recipe = recipe_rows[0][1]
-for row in recipe_rows[1 : len(ABLATIONS) + 1]:
-    assert row[1] > full_recipe, (row, full_recipe)
-print(
-    f"targets met; paper-regime largest Control-NODE RMSE {worst:.3f} mm; best classical lab/paper "
-    f"{cl_lab / cl_paper:.2f}x; open loop {open_lab:.3f} mm; dropout ratio {drop_ratio:.2f}"
+claims = cst.check_claims(
+    ev_paper,
+    ev_lab,
+    best_classical=best_classical,
+    best_uncomp=best_uncomp,
+    drop_ratio=drop_ratio,
+    ablation=ablation,
+    recipe_rows=recipe_rows,
+    n_ablations=len(ABLATIONS),
 )
+print(f"{len(claims)} claims hold; paper-regime largest Control-NODE RMSE {worst:.3f} mm")

@@ -1,0 +1,628 @@
+"""Notebook 03's experiments (the Control-NODE, Table II in both regimes), so that the notebook
+reads as the study: a policy's training rerun beside the shipped one, a regime's table with
+every controller in the same loop, the lab rig's actuation shown, the speed sweep, the
+ablation of the lab's effects, marker dropout, the ablation of the lab policy's recipe, the
+payload helix, and the verdicts and targets written from the numbers.
+
+Lengths in the tables are millimetres; every evaluation goes through
+:func:`~tdcr_lib.experiments.study.evaluate`, so the rows of one table share starts and seeds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+
+from ..control import trajectories as tr
+from ..control.controllers import identify_servo_lag
+from ..report import markdown_table, repo_root
+from ..robots.sim import SimRobot
+from . import plots, study
+
+__all__ = [
+    "Setup",
+    "LAB",
+    "make_sim",
+    "rerun_training",
+    "regime_table",
+    "run_regime",
+    "regime_fields",
+    "plot_actuation",
+    "speed_sweep",
+    "effect_ablation",
+    "dropout",
+    "recipe_ablation",
+    "payload_helix",
+    "verdict",
+    "lab_targets",
+]
+
+LAB = "Control-NODE (lab)"
+"""The row of the lab Control-NODE."""
+
+
+@dataclass
+class Setup:
+    """What every run of notebook 03 shares: the robot, the shipped Shape-NODE the classical
+    rows use, the tuning grid, the runs and the seed, and where tables and figures go."""
+
+    spec: Any
+    shape_node: Any
+    gains: Sequence[float]
+    n_runs: int
+    n_tune_runs: int
+    seed: int
+    folder: Path
+    names: Mapping[str, str] = field(default_factory=lambda: dict(study.TRAJECTORY_NAMES))
+
+
+def make_sim(spec, regime, **kw) -> Callable[[int, int], SimRobot]:
+    """``make_robot(batch, seed)``: the truth robot in ``regime``."""
+    return lambda batch, seed: SimRobot(spec, regime=regime, batch=batch, seed=seed, **kw)
+
+
+def rerun_training(
+    train: Callable[..., tuple[Any, dict]],
+    shape_node,
+    cfg,
+    shipped_path: Path,
+    *,
+    variant: str | None,
+    retrain: bool,
+    fast: bool,
+    panels: Sequence[tuple],
+    title: str,
+    fig_path: Path | None,
+    log=print,
+):
+    """Train a policy again with ``train(shape_node, cfg, checkpoint=...)`` (to ``build/``, or
+    over the shipped file with ``retrain``), compare its weights with the shipped policy's when
+    the budgets agree, and draw both training curves (``panels`` as
+    :func:`~tdcr_lib.experiments.plots.training_curves` takes them). ``cfg`` None: no training,
+    only the shipped curve. Returns the shipped policy (loaded after the training)."""
+    from ..pretrained import load_pretrained
+
+    run = None
+    if cfg is not None:
+        build = repo_root() / "build" / ("fast" if fast else "full") / "models" / shipped_path.name
+        out = shipped_path if retrain and not fast else build
+        _, run = train(shape_node, cfg, checkpoint=out)
+        log(
+            f"trained {cfg.iterations} iterations: {run['seconds_per_iteration'] * 1e3:.0f} ms/iteration, "
+            f"{run['seconds_total'] / 60:.1f} min; validation {run['best_val_tip_error_mm']:.3f} mm -> {out}"
+        )
+    shipped = load_pretrained("control_node", n_segments=shape_node.spec.n_segments, variant=variant)
+    meta = shipped.checkpoint_metadata
+    if run is not None and not retrain and cfg.iterations == meta["train_config"]["iterations"]:
+        ours = torch.load(out, weights_only=True)["state_dict"]
+        diff = max((ours[k] - v).abs().max().item() for k, v in shipped.state_dict().items())
+        log(f"largest weight difference between this run and the shipped policy: {diff:.3g}")
+    log(f"shipped policy {shipped_path.name}: {study.describe_training(meta)}")
+    runs = [("shipped policy", meta["history"])]
+    if run is not None and not retrain:
+        runs.append((f"this run ({cfg.iterations} it.)", run))
+    plots.training_curves(runs, panels, title=title, path=fig_path)
+    return shipped
+
+
+def regime_table(
+    ev, controller: str, paper: Mapping, folder: Path, stem: str, title: str, extra: Mapping
+) -> tuple[str, str]:
+    """Table II of ``controller`` beside the paper's (:func:`~tdcr_lib.experiments.study.paper_table`)
+    and every controller's table, written as ``stem.{csv,md}``; returns both."""
+    table2 = study.paper_table(ev, controller, paper)
+    every = study.write_table(
+        ev,
+        folder / stem,
+        title=title,
+        paper=paper,
+        note=f"{controller}, pooled over runs, beside the paper's:\n\n"
+        + table2
+        + "\nEvery controller in the same loop: "
+        "RMSE per axis, mean ± std over runs:\n",
+        extra=extra,
+    )
+    return table2, every
+
+
+def run_regime(
+    S: Setup,
+    policies: Mapping[str, Any],
+    regime,
+    refs: Mapping[str, np.ndarray],
+    tune_ref: np.ndarray,
+    servo_tau: float,
+) -> tuple[Any, dict, str, dict]:
+    """The classical gains tuned on ``tune_ref`` (seed + 100), then ``policies`` and every
+    classical row on ``refs`` in ``regime`` (seed). Returns ``(evaluation, gains, tuning
+    markdown, rows)``."""
+    sim = make_sim(S.spec, regime)
+    chosen, tuning = study.tune_classical(
+        S.spec,
+        S.shape_node,
+        tune_ref,
+        sim,
+        regime=regime,
+        servo_tau=servo_tau,
+        gains=S.gains,
+        n_runs=S.n_tune_runs,
+        seed=S.seed + 100,
+    )
+    classical = study.classical_controllers(S.spec, S.shape_node, chosen, regime=regime, servo_tau=servo_tau)
+    rows = {**policies, **classical}
+    ev = study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed)
+    return ev, chosen, study.tuning_table(tuning, chosen), rows
+
+
+def regime_fields(paper, lab) -> str:
+    """Markdown: every field of the two regimes side by side."""
+    return markdown_table(
+        ["field", "paper", "lab"], [[k, str(v), str(lab.to_dict()[k])] for k, v in paper.to_dict().items()]
+    )
+
+
+def plot_actuation(spec, regime, ident: Mapping, *, path: str | Path | None = None):
+    """(a) the step response :func:`identify_servo_lag` fitted, (b) one tendon driven back and
+    forth through ``regime``'s servo and backlash: the encoder follows the servo, the tendon
+    lags by the dead band at each reversal."""
+    probe = SimRobot(spec, regime=regime, noise=0.0)
+    probe.reset()
+    tri = np.concatenate([np.linspace(0, 1.5e-3, 15), np.linspace(1.5e-3, -1.5e-3, 30), np.linspace(-1.5e-3, 0, 15)])
+    enc, rod = [], []
+    for v in tri:
+        a = torch.zeros(1, spec.n_actions, dtype=torch.float64)
+        a[0, 1] = v
+        probe.apply(a)
+        enc.append(probe.actions[0, 1].item())
+        rod.append(probe.rod_actions[0, 1].item())
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.2))
+    k = np.arange(1, len(ident["response"]) + 1) * regime.dt
+    step, tau = ident["step"], ident["tau"]
+    ax[0].step(np.r_[0, k], np.r_[0, np.full(len(k), step)] * 1e3, where="post", color="gray", label="command")
+    ax[0].plot(
+        np.r_[0, k], np.r_[0, np.asarray(ident["response"]).mean(1)] * 1e3, "o", label="encoders (mean of channels)"
+    )
+    kk = np.linspace(0, k[-1], 100)
+    ax[0].plot(kk, step * (1 - np.exp(-kk / tau)) * 1e3, "-", label=f"fit, tau = {tau:.3f} s")
+    ax[0].set_xlabel("time (s)")
+    ax[0].set_ylabel("tendon displacement (mm)")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("(a) step response: the nominal servo lag", fontsize=8)
+    tt = np.arange(1, len(tri) + 1) * regime.dt
+    ax[1].plot(tt, tri * 1e3, color="gray", label="command")
+    ax[1].plot(tt, np.array(enc) * 1e3, label="encoder")
+    ax[1].plot(tt, np.array(rod) * 1e3, label="tendon (after backlash)")
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_ylabel("tendon displacement (mm)")
+    ax[1].legend(fontsize=7)
+    ax[1].set_title(
+        f"(b) a tendon driven back and forth: lag and the {regime.backlash * 1e3:.1f} mm dead band at reversals",
+        fontsize=8,
+    )
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=140)
+    return fig
+
+
+def speed_sweep(
+    S: Setup, rows: Mapping, regime, ev_headline, headline: float, periods: Sequence[float], trajectories: Sequence[str]
+) -> tuple[dict, dict, str]:
+    """Every row of ``rows`` at each period (s) on ``trajectories`` (the headline period reuses
+    ``ev_headline``; another period ``p`` runs with seed + p). Writes ``table_speed_sweep`` and
+    ``fig_speed_sweep.png``; returns the evaluations by period, the per-row values (mean RMSE
+    then max error per period) and the table."""
+    sweep = {}
+    for period in periods:
+        if period == headline:
+            sweep[period] = study.Evaluation({k: v for k, v in ev_headline.cells.items() if k[1] in trajectories})
+        else:
+            refs = {n: r for n, r in study.trajectories_at(period, regime.dt).items() if n in trajectories}
+            sim = make_sim(S.spec, regime)
+            sweep[period] = study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + int(period))
+    values = {c: [sweep[p].summary(c)[i] for i in (0, 1) for p in periods] for c in rows}
+    md = study.save_table(
+        S.folder / "table_speed_sweep",
+        f"Lab regime speed sweep (mm; {', '.join(trajectories)}; {S.n_runs} runs)",
+        ["controller"] + [f"{h}, {p:.0f} s" for h in ("mean RMSE", "max error") for p in periods],
+        [[c, *v] for c, v in values.items()],
+    )
+    title = "Lab regime: error against speed (faster to the right)"
+    plots.against_period(values, periods, title=title, path=S.folder / "fig_speed_sweep.png")
+    return sweep, values, md
+
+
+EFFECTS = ((), ("lag",), ("latency",), ("backlash",), ("calibration",), ("frame_loss",), None)
+"""The ablation of the lab regime: none, each effect alone, all (``None``)."""
+
+
+def effect_ablation(
+    S: Setup, regime, controllers: Sequence[str], gains: Mapping, refs: Mapping
+) -> tuple[dict, list, str]:
+    """``controllers`` (classical rows, gains as tuned on the full rig) with one lab effect
+    switched on at a time (:data:`EFFECTS`), the servo lag identified again on each variant.
+    Returns the evaluations by label, the rows and the markdown."""
+    ablation = {}
+    for effects in EFFECTS:
+        r = regime if effects is None else regime.only(*effects)
+        label = "all (lab)" if effects is None else (" + ".join(effects) if effects else "none (10 Hz, noise only)")
+        tau = identify_servo_lag(SimRobot(S.spec, regime=r))["tau"]
+        ctrl = {
+            c: study.classical_controller(c, S.spec, S.shape_node, gain=gains[c], regime=r, servo_tau=tau)
+            for c in controllers
+        }
+        sim = make_sim(S.spec, r)
+        ablation[label] = study.evaluate(ctrl, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
+    rows = [[label] + [v for c in controllers for v in ev.summary(c)] for label, ev in ablation.items()]
+    header = ["effect switched on"] + [f"{h}, {c}" for c in controllers for h in ("mean RMSE", "max error")]
+    return ablation, rows, markdown_table(header, rows)
+
+
+def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float):
+    """``controller`` with ``loss`` of the frames lost; returns the evaluation, the ratio of its
+    mean RMSE to ``ev_base``'s, and the share of steps the loop held its command."""
+    sim = make_sim(S.spec, regime.replace(frame_loss=loss))
+    drop = study.evaluate({name: controller}, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
+    ratio = drop.mean_over_trajectories(name) / ev_base.mean_over_trajectories(name)
+    steps = [r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(name, t).results]
+    return drop, ratio, float(np.mean(steps))
+
+
+def recipe_ablation(
+    S: Setup, regime, ablations: Mapping[str, str], refs: Mapping, ev_lab, shipped_iterations: int
+) -> tuple[list, str]:
+    """The lab policies trained with one ingredient of the recipe removed (``lab_<name>``)
+    beside the full recipe at the same budget (``lab_none``) and the shipped lab policy (its
+    numbers from ``ev_lab``). Returns the rows ``[policy, mean RMSE, max error]`` (the full
+    recipe first, then the ablations in order, the shipped policy last) and the markdown."""
+    from ..pretrained import load_pretrained
+
+    policies = {}
+    for name in ("none", *ablations):
+        p = load_pretrained("control_node", n_segments=S.spec.n_segments, variant=f"lab_{name}")
+        p.shape_model, p.latency = S.shape_node.inference_engine(), regime.latency
+        label = "full recipe" if name == "none" else name.replace("_", " ")
+        policies[f"lab Control-NODE, {label} ({p.checkpoint_metadata['train_config']['iterations']} it.)"] = p
+    sim = make_sim(S.spec, regime)
+    ev = study.evaluate(policies, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
+    rows = [[c, *ev.summary(c)] for c in policies]
+    rows.append(
+        [
+            f"shipped lab Control-NODE ({shipped_iterations} it.)",
+            float(np.mean([ev_lab.cell(LAB, t).mean_rmse for t in refs])),
+            max(ev_lab.cell(LAB, t).max_error for t in refs),
+        ]
+    )
+    return rows, markdown_table(["policy", "mean RMSE (mm)", "max error (mm)"], rows)
+
+
+def payload_helix(
+    S: Setup, rows: Mapping, regime, payloads_g: Sequence[float], period: float, n_runs: int, seed: int
+) -> tuple[dict, dict, str]:
+    """``rows`` on the helix at ``period`` with each payload (g) on the tip, unknown to all
+    (``n_runs`` runs from ``seed``). Writes ``fig_lab_payload.png``; returns the evaluations
+    by payload, the heaviest / none RMSE ratio per row and the markdown."""
+    helix = tr.helix(int(round(period / regime.dt)))
+    evs = {}
+    for g in payloads_g:
+        sim = make_sim(S.spec, regime, payload=g * 1e-3)
+        evs[g] = study.evaluate(rows, {"helix": helix}, sim, spec=S.spec, n_runs=n_runs, seed=seed, progress=False)
+
+    def spread(g, c):  # std over runs of the mean RMSE over axes
+        return np.std([np.mean([m[f"rmse_{a}"] for a in "xyz"]) for m in evs[g].cell(c, "helix").runs])
+
+    table = [[g] + [f"{evs[g].cell(c, 'helix').mean_rmse:.3f} ± {spread(g, c):.3f}" for c in rows] for g in payloads_g]
+    heavy, none = payloads_g[-1], payloads_g[0]
+    ratio = {c: evs[heavy].cell(c, "helix").mean_rmse / evs[none].cell(c, "helix").mean_rmse for c in rows}
+    md = markdown_table(["payload (g)"] + [f"{c}: mean RMSE ± std over runs" for c in rows], table)
+    md += f"\n{heavy} g / {none} g: " + ", ".join(f"{c} {v:.2f}" for c, v in ratio.items()) + "\n"
+    plots.against_payload(
+        {c: [evs[g].cell(c, "helix").mean_rmse for g in payloads_g] for c in rows},
+        payloads_g,
+        title=f"Helix in the lab regime ({period:.0f} s period) with an unknown payload",
+        path=S.folder / "fig_lab_payload.png",
+    )
+    return evs, ratio, md
+
+
+def verdict(ev, best_classical: str, label: str, names: Mapping, policy: str = "Control-NODE") -> str:
+    """One sentence: who has the lowest mean RMSE over the trajectories, ``policy`` or the best
+    classical row, with the numbers, and the best row per trajectory."""
+    cn, cl = ev.mean_over_trajectories(policy), ev.mean_over_trajectories(best_classical)
+    who = f"the {policy}" if cn < cl else best_classical
+    return (
+        f"In the {label} the lowest mean RMSE over the four trajectories is {who}'s: {policy} {cn:.3f} mm, "
+        f"best classical ({best_classical}) {cl:.3f} mm, ratio {cn / cl:.2f}. Per trajectory the best row is "
+        + ", ".join(f"{names[n]}: {ev.best(n)}" for n in ev.trajectories)
+        + "."
+    )
+
+
+def lab_targets(
+    ev_lab, ev_paper, sweep: Mapping, pay_ratio: Mapping, meta_lab: Mapping, names: Mapping
+) -> study.Targets:
+    """The lab Control-NODE's targets, each with its number: per trajectory at the 10 s
+    period at most 0.7x the best uncompensated law, at most the compensated Jacobian and within
+    3 mm; within 5 mm at the sweep's fastest period; in the paper regime the better policy
+    within 1.1x the best feedback baseline and open loop and within 2 mm; the heaviest payload
+    at most 1.25x none; the training at most 45 min."""
+    targets = study.Targets()
+    for n in ev_lab.trajectories:
+        unc = min(study.UNCOMPENSATED, key=lambda c: ev_lab.cell(c, n).mean_rmse)
+        lab = ev_lab.cell(LAB, n)
+        targets.at_most(
+            f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
+            lab.mean_rmse / ev_lab.cell(unc, n).mean_rmse,
+            0.7,
+        )
+        targets.at_most(
+            f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
+            lab.mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse,
+            1.0,
+        )
+        targets.at_most(f"lab 10 s, {names[n]}: max error", lab.max_error, 3.0, " mm")
+    fast_p = min(sweep)
+    targets.at_most(
+        f"lab {fast_p:.0f} s: max error ({', '.join(sweep[fast_p].trajectories)})",
+        max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories),
+        5.0,
+        " mm",
+    )
+    better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
+    feedback = [c for c in ev_paper.controllers if c in study.CLASSICAL and c != study.OPEN_LOOP]
+    best_fb = min(feedback, key=ev_paper.mean_over_trajectories)
+    b = ev_paper.mean_over_trajectories(better)
+    targets.at_most(
+        f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
+        b / ev_paper.mean_over_trajectories(best_fb),
+        1.1,
+    )
+    targets.at_most(
+        f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
+        b / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
+        1.1,
+    )
+    targets.at_most(f"paper regime: {better} max error", ev_paper.max_over_trajectories(better), 2.0, " mm")
+    targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
+    targets.at_most("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
+    return targets
+
+
+def why_text(ev_paper, ev_lab, noise: float) -> str:
+    """Why the rows order as they do in each regime, written from the numbers."""
+    open_paper = ev_paper.mean_over_trajectories(study.OPEN_LOOP)
+    fb_paper = min(ev_paper.mean_over_trajectories(c) for c in ev_paper.controllers if c != study.OPEN_LOOP)
+    unc = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
+    return (
+        f"Why: in the paper regime any feedback law reaches its target within one period, so the feedback rows "
+        f"sit near the {noise * 1e3:.2f} mm measurement noise (best {fb_paper:.3f} mm: the tuned feedforward laws "
+        f"filter some of it), and open loop, which never reads the noisy tip, gets {open_paper:.3f} mm: on the "
+        f"unloaded truth robot the Shape-NODE's own tip error is far below the camera noise, so in that regime the "
+        f"model beats the measurement. In the lab regime a law that ignores the servo lag and the old frame trails "
+        f"the reference (best uncompensated, {unc}: {ev_lab.mean_over_trajectories(unc):.3f} mm), the compensated "
+        f"law predicts the tip over the latency and inverts the identified lag "
+        f"({ev_lab.mean_over_trajectories(study.COMPENSATED):.3f} mm), and the shipped "
+        f"Control-NODE, trained through a plant that moves instantly, does neither "
+        f"({ev_lab.mean_over_trajectories('Control-NODE'):.3f} mm). Open loop, blind, now keeps every actuation error "
+        f"(its commands run ahead of the lagging, speed-limited servos, and the backlash is never seen): "
+        f"{ev_lab.mean_over_trajectories(study.OPEN_LOOP):.3f} mm, the worst row."
+    )
+
+
+def lab_policy_text(ev_paper, ev_lab) -> str:
+    """The lab Control-NODE against the compensated Jacobian, the best uncompensated law and the
+    paper's policy in both regimes, written from the numbers."""
+    unc = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
+    feedback = [c for c in ev_paper.controllers if c in study.CLASSICAL and c != study.OPEN_LOOP]
+    best_fb = min(feedback, key=ev_paper.mean_over_trajectories)
+    lab_mean, comp_mean = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(study.COMPENSATED)
+    m = ev_paper.mean_over_trajectories
+    return (
+        f"The lab Control-NODE, trained through the rig's known actuation with what a lab cannot know randomised, "
+        f"tracks at {lab_mean:.3f} mm mean RMSE over the four trajectories in the lab regime (10 s period), against "
+        f"{comp_mean:.3f} mm for the compensated Jacobian (ratio {lab_mean / comp_mean:.2f}), "
+        f"{ev_lab.mean_over_trajectories(unc):.3f} mm for the best uncompensated law ({unc}) and "
+        f"{ev_lab.mean_over_trajectories('Control-NODE'):.3f} mm for the paper's policy. In the paper regime it is "
+        f"{m(LAB):.3f} mm (trained for a lagging 10 Hz rig, it over-drives a robot that reaches every command), the "
+        f"paper's policy {m('Control-NODE'):.3f} mm, the best feedback law {m(best_fb):.3f} mm and open loop "
+        f"{m(study.OPEN_LOOP):.3f} mm."
+    )
+
+
+def section(
+    S: Setup,
+    *,
+    meta: Mapping,
+    meta_lab: Mapping,
+    noise: float,
+    n_points: int,
+    lab_period: float,
+    n_payload_runs: int,
+    sweep_traj: Sequence[str],
+    gains: Mapping[str, Mapping[str, float]],
+    tau_nom: float,
+    tables: Mapping[str, str],
+    texts: Mapping[str, str],
+    worst: float,
+) -> str:
+    """Notebook 03's part of ``results.md``: ``tables`` (``table2``, ``compare_paper``,
+    ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``) and
+    ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``dropout``) in their places."""
+    m, ml = meta["metrics"], meta_lab["metrics"]
+    k = lambda g: ", ".join(f"{c} K = {v:g}" for c, v in g.items())  # noqa: E731
+    return f"""## Trajectory tracking, Table II (notebook 03)
+
+Shipped Control-NODE (`data/models/control_node_3seg.pt`: {meta["train_config"]["iterations"]} iterations, horizon
+M = {meta["model_config"]["horizon"]}, trained on random targets through the shipped 3-segment Shape-NODE in
+{m["seconds_total"] / 60:.1f} min, {m["seconds_per_iteration"] * 1e3:.0f} ms/iteration) in closed
+loop on the truth robot; {S.n_runs} runs per trajectory (noise seeds and random start states), z = 120 mm. mm.
+
+**Paper regime** (`Regime.paper()`: quasi-static, {noise * 1e3:.2f} mm tip noise, {n_points} points per period), the
+Control-NODE pooled over runs beside the paper's:
+
+{tables["table2"]}
+Every controller in the same loop (RMSE per axis, mean ± std over runs; gains tuned on a helix, not evaluated:
+{k(gains["paper"])}):
+
+{tables["compare_paper"]}
+{texts["paper"]}
+
+**Lab regime** (`Regime.lab()`: 10 Hz, servo lag 0.15 s and speed limits 10/20 mm/s, 0.2 mm tendon backlash, the
+frame one period old, 2 % lost frames, calibrated camera; {lab_period:.0f} s period, 100 points; gains tuned again:
+{k(gains["lab"])}; identified servo lag {tau_nom:.3f} s):
+
+{tables["table2_lab"]}
+{texts["lab"]}
+
+{texts["why"]}
+
+{texts["lab_policy"]}
+
+The lab Control-NODE's targets (`data/models/control_node_lab_3seg.pt`: {meta_lab["train_config"]["iterations"]}
+iterations, {ml["seconds_total"] / 60:.1f} min on {meta_lab["machine"]["cpu"]}, {meta_lab["machine"]["cores"]} cores):
+
+{tables["targets"]}
+Ablation of its recipe ({lab_period:.0f} s period; mm):
+
+{tables["recipe"]}
+Payload helix, lab regime ({n_payload_runs} runs per mass; mm):
+
+{tables["payload"]}
+
+Speed sweep ({", ".join(S.names[t] for t in sweep_traj)}):
+
+{tables["sweep"]}
+Ablation (one effect at a time; mm):
+
+{tables["ablation"]}
+{texts["dropout"]}
+
+Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
+Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_policy_training.png`,
+`fig_lab_error.png`, `fig_speed_sweep.png`, `fig_lab_payload.png`.
+Regenerate: `python -m tdcr_lib reproduce --only 03`.
+"""
+
+
+def check_claims(
+    ev_paper,
+    ev_lab,
+    *,
+    best_classical: str,
+    best_uncomp: str,
+    drop_ratio: float,
+    ablation: Mapping,
+    recipe_rows: Sequence,
+    n_ablations: int,
+) -> list[str]:
+    """What notebook 03 claims of the shipped policies, raising :class:`AssertionError` (with
+    the numbers) at the first that fails; returns the claims checked. The paper's Table II on
+    every Control-NODE cell; the lab regime separating the controllers (the best classical row
+    1.2x worse than in the paper regime, open loop 1.5x worse than it on every trajectory, the
+    uncompensated rows spread 1.2x); 30 % dropout within 2x; the lab's effects together
+    costing the best classical row 1.2x; and the lab Control-NODE's targets that it meets, at
+    their thresholds (at or below the compensated Jacobian on every trajectory, at most 0.7x
+    the best uncompensated law over the four, within 3 mm on the circle, square and ellipse,
+    each ingredient of its recipe worth its place)."""
+    checked = []
+
+    def claim(ok: bool, text: str) -> None:
+        if not ok:
+            raise AssertionError(text)
+        checked.append(text)
+
+    for n in ev_paper.trajectories:
+        pooled, paper = ev_paper.cell("Control-NODE", n).pooled, study.PAPER_TABLE2[n]
+        for i, a in enumerate("xyz"):
+            claim(pooled[f"rmse_{a}"] <= paper[i], f"{n} RMSE {a}: {pooled[f'rmse_{a}']:.3f} vs the paper's {paper[i]}")
+            claim(
+                pooled[f"std_{a}"] <= paper[3 + i],
+                f"{n} STD {a}: {pooled[f'std_{a}']:.3f} vs the paper's {paper[3 + i]}",
+            )
+    best_paper = min((c for c in ev_paper.controllers if c in study.CLASSICAL), key=ev_paper.mean_over_trajectories)
+    cl_paper, cl_lab = ev_paper.mean_over_trajectories(best_paper), ev_lab.mean_over_trajectories(best_classical)
+    claim(cl_lab > 1.2 * cl_paper, f"best classical: lab {cl_lab:.3f} mm > 1.2 x paper {cl_paper:.3f} mm")
+    for n in ev_lab.trajectories:
+        ol, bc = ev_lab.cell(study.OPEN_LOOP, n).mean_rmse, ev_lab.cell(best_classical, n).mean_rmse
+        claim(ol > 1.5 * bc, f"lab {n}: open loop {ol:.3f} mm > 1.5 x the best classical {bc:.3f} mm")
+    spread = max(ev_lab.mean_over_trajectories(c) for c in study.UNCOMPENSATED) / cl_lab
+    claim(spread > 1.2, f"lab: the uncompensated rows spread {spread:.2f}x > 1.2x")
+    claim(drop_ratio <= 2.0, f"30 % dropout: {drop_ratio:.2f}x <= 2x")
+    full, none = (ablation[k].mean_over_trajectories(best_classical) for k in ("all (lab)", "none (10 Hz, noise only)"))
+    claim(full > 1.2 * none, f"lab effects together: {full:.3f} mm > 1.2 x {none:.3f} mm")
+    for n in ev_lab.trajectories:
+        lab, comp = ev_lab.cell(LAB, n).mean_rmse, ev_lab.cell(study.COMPENSATED, n).mean_rmse
+        claim(lab <= comp, f"lab {n}: lab Control-NODE {lab:.3f} mm <= compensated {comp:.3f} mm")
+    lab_mean, unc = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(best_uncomp)
+    claim(lab_mean <= 0.7 * unc, f"lab: lab Control-NODE {lab_mean:.3f} mm <= 0.7 x {best_uncomp} {unc:.3f} mm")
+    for n in ("circle", "square", "ellipse"):
+        if n in ev_lab.trajectories:
+            e = ev_lab.cell(LAB, n).max_error
+            claim(e <= 3.0, f"lab {n}: lab Control-NODE max error {e:.2f} mm <= 3 mm")
+    for row in recipe_rows[1 : n_ablations + 1]:
+        claim(
+            row[1] > recipe_rows[0][1], f"recipe: {row[0]} {row[1]:.3f} mm > the full recipe {recipe_rows[0][1]:.3f} mm"
+        )
+    return checked
+
+
+def rerun_paper_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, log=print):
+    """Notebook 03's rerun of the paper's Control-NODE training (:func:`rerun_training` with
+    the shipped recipe at ``iterations``; evaluated every 500 iterations, 50 under ``fast``);
+    returns the shipped policy."""
+    from ..control.control_node import ControlTrainConfig, train_control_node
+    from ..learning.checkpoint import pretrained_path
+
+    cfg = ControlTrainConfig(iterations=iterations, eval_every=50 if fast else 500, seed=S.seed) if iterations else None
+    panels = [
+        ("loss", "eq. 13 loss (mean between evaluations)", "log", None),
+        ("val_tip_error_mm", "validation tip error after M steps (mm)", "log", None),
+    ]
+    return rerun_training(
+        train_control_node,
+        S.shape_node,
+        cfg,
+        pretrained_path("control_node", S.spec.n_segments),
+        variant=None,
+        retrain=retrain,
+        fast=fast,
+        panels=panels,
+        title="Control-NODE training through the Shape-NODE (random targets only)",
+        fig_path=S.folder / "fig_control_training.png",
+        log=log,
+    )
+
+
+def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, log=print):
+    """Notebook 03's rerun of the lab Control-NODE training (the shipped recipe at
+    ``iterations``; under ``fast`` a 256-curve pool, 16 validation episodes, evaluated every
+    20 iterations); returns the shipped lab policy."""
+    from ..control.control_lab import LabTrainConfig, train_lab_control_node
+    from ..learning.checkpoint import pretrained_path
+
+    small = dict(eval_every=20, n_pool=256, n_val=16) if fast else {}
+    cfg = LabTrainConfig(iterations=iterations, seed=S.seed, **small) if iterations else None
+    panels = [
+        ("loss", "loss (mean between evaluations)", "log", None),
+        ("val_tip_error_mm", "validation tip RMSE (mm)", None, (0, 3.0)),
+    ]
+    return rerun_training(
+        train_lab_control_node,
+        S.shape_node,
+        cfg,
+        pretrained_path("control_node", S.spec.n_segments, "lab"),
+        variant="lab",
+        retrain=retrain,
+        fast=fast,
+        panels=panels,
+        title="Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
+        "(validation: held-out closed-loop episodes)",
+        fig_path=S.folder / "fig_lab_policy_training.png",
+        log=log,
+    )
