@@ -6,6 +6,8 @@
   time, against period and payload, obstacles drawn to scale).
 - :mod:`.shape_eval`: notebook 02's experiments (the Shape-NODE against the prior, Table I, the
   solvers).
+- :mod:`.control_study`, :mod:`.obstacle_study`, :mod:`.camera_study`: the experiments of
+  notebooks 03, 04 and 05.
 - :mod:`.comparison`: the comparison study's scoring (notebook 06); :mod:`.comparison_study`: its
   runs, targets and figures.
 - :mod:`.sweep`: the study's trainings as jobs, through Ray or one after another.
