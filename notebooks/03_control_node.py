@@ -152,25 +152,14 @@ policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper}
 ev_paper, gains_paper, tuning_md, rows_paper = cst.run_regime(
     S, policies, paper, paper_refs, tr.helix(N_POINTS), tau_paper
 )
-display(
-    Markdown(f"**Gain tuning, paper regime** (mean RMSE on the helix, mm; servo lag {tau_paper:.3f} s)\n\n{tuning_md}")
-)
+display(Markdown(f"**Gain tuning, paper regime** (mean RMSE on the helix, mm; lag {tau_paper:.3f} s)\n\n{tuning_md}"))
 title = "Table II: trajectory tracking on the truth robot, paper regime (mm)"
+meta_tab = {"regime": "paper", "points": N_POINTS}
 table2, compare_paper = cst.regime_table(
-    ev_paper,
-    "Control-NODE",
-    study.PAPER_TABLE2,
-    FIG,
-    "table_trajectory_tracking",
-    title,
-    {"regime": "paper", "points": N_POINTS},
+    ev_paper, "Control-NODE", study.PAPER_TABLE2, FIG, "table_trajectory_tracking", title, meta_tab
 )
 display(Markdown("**Table II** (Control-NODE, mm, pooled over runs; the paper's on its simulator)\n\n" + table2))
-display(
-    Markdown(
-        "**Every controller, paper regime** (RMSE per axis mean ± std over runs; best in bold)\n\n" + compare_paper
-    )
-)
+display(Markdown("**Every controller, paper regime** (RMSE per axis, mean ± std over runs)\n\n" + compare_paper))
 
 # %% [markdown]
 # ## 3. The tracking figure
@@ -179,13 +168,8 @@ display(
 # by time, the tip's path in black (paper Fig. 4).
 
 # %%
-plots.tracking_panels(
-    ev_paper,
-    "Control-NODE",
-    names,
-    path=FIG / "fig_traj.png",
-    title="Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black",
-)
+title = "Control-NODE in closed loop on the truth robot (paper regime): reference red, backbone by time, tip black"
+plots.tracking_panels(ev_paper, "Control-NODE", names, path=FIG / "fig_traj.png", title=title)
 plt.show()
 
 # %% [markdown]
@@ -216,7 +200,7 @@ display(Markdown(cst.regime_fields(paper, lab)))
 ident = identify_servo_lag(SimRobot(spec, regime=lab))
 tau_nom = ident["tau"]
 print(
-    f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um), channels {ident['channels']}"
+    f"identified servo lag: tau = {tau_nom:.3f} s (fit residual {ident['residual'] * 1e6:.2f} um), {ident['channels']}"
 )
 cst.plot_actuation(spec, lab, ident, path=FIG / "fig_lab_actuation.png")
 plt.show()
@@ -283,18 +267,11 @@ ev_lab, gains_lab, tuning_md, rows_lab = cst.run_regime(
 )
 display(Markdown(f"**Gain tuning, lab regime** (mean RMSE on the helix over {LAB_PERIOD:.0f} s, mm)\n\n{tuning_md}"))
 title = f"Table II, lab regime: {LAB_PERIOD:.0f} s period at 10 Hz, truth robot (mm)"
-table2_lab_policy, table2_lab = cst.regime_table(
-    ev_lab,
-    cst.LAB,
-    study.PAPER_TABLE2,
-    FIG,
-    "table_trajectory_tracking_lab",
-    title,
-    {"regime": "lab", "period_s": LAB_PERIOD},
+meta_tab = {"regime": "lab", "period_s": LAB_PERIOD}
+_, table2_lab = cst.regime_table(
+    ev_lab, cst.LAB, study.PAPER_TABLE2, FIG, "table_trajectory_tracking_lab", title, meta_tab
 )
-display(
-    Markdown("**Table II, lab regime** (RMSE per axis mean ± std over runs, mm; best mean in bold)\n\n" + table2_lab)
-)
+display(Markdown("**Table II, lab regime** (RMSE per axis, mean ± std over runs, mm)\n\n" + table2_lab))
 
 # %% [markdown]
 # ### Error over time
@@ -306,14 +283,9 @@ display(
 
 # %%
 best_uncomp = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
-plots.error_over_time(
-    ev_lab,
-    ("Control-NODE", cst.LAB, best_uncomp, study.COMPENSATED, study.OPEN_LOOP),
-    "circle",
-    lab.dt,
-    title=f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0",
-    path=FIG / "fig_lab_error.png",
-)
+shown = ("Control-NODE", cst.LAB, best_uncomp, study.COMPENSATED, study.OPEN_LOOP)
+title = f"Circle in the lab regime ({LAB_PERIOD:.0f} s period): tip error along run 0"
+plots.error_over_time(ev_lab, shown, "circle", lab.dt, title=title, path=FIG / "fig_lab_error.png")
 plt.show()
 
 # %% [markdown]
@@ -341,10 +313,8 @@ plt.show()
 best_classical = min((c for c in rows_lab if c in study.CLASSICAL), key=ev_lab.mean_over_trajectories)
 abl_refs = {n: r for n, r in lab_refs.items() if n in SWEEP_TRAJ}
 abl_cols = list(dict.fromkeys((best_classical, best_uncomp)))
-ablation, abl_rows, abl_md = cst.effect_ablation(S, lab, abl_cols, gains_lab, abl_refs)
+ablation, abl_rows, abl_md = cst.effect_ablation(S, lab, abl_cols, gains_lab, abl_refs, LAB_PERIOD)
 display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm)\n\n" + abl_md))
-header = f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s period ({', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)"
-(FIG / "table_lab_ablation.md").write_text(f"{header}\n\n{abl_md}")
 
 # %% [markdown]
 # ### Marker dropout
@@ -354,12 +324,7 @@ header = f"# Lab-regime ablation: {', '.join(abl_cols)}, {LAB_PERIOD:.0f} s peri
 
 # %%
 best_lab = min(rows_lab, key=ev_lab.mean_over_trajectories)
-drop, drop_ratio, held = cst.dropout(S, best_lab, rows_lab[best_lab], lab, lab_refs, ev_lab, loss=0.3)
-drop_md = (
-    f"Marker dropout: {best_lab} with 30 % of frames lost ({held:.0%} of steps held), mean RMSE "
-    f"{drop.mean_over_trajectories(best_lab):.3f} mm against {ev_lab.mean_over_trajectories(best_lab):.3f} mm with the "
-    f"lab's 2 % (ratio {drop_ratio:.2f}, target at most 2)."
-)
+drop, drop_ratio, drop_md = cst.dropout(S, best_lab, rows_lab[best_lab], lab, lab_refs, ev_lab, loss=0.3)
 print(drop_md)
 
 # %% [markdown]
@@ -374,16 +339,9 @@ print(drop_md)
 
 # %%
 shipped_it = meta_lab["train_config"]["iterations"]
-recipe_rows, recipe_md = cst.recipe_ablation(S, lab, ABLATIONS, abl_refs, ev_lab, shipped_it)
+recipe_rows, recipe_md = cst.recipe_ablation(S, lab, ABLATIONS, abl_refs, ev_lab, shipped_it, LAB_PERIOD)
 meaning = "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
-display(
-    Markdown(
-        f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s period, {N_RUNS} runs; {meaning})\n\n{recipe_md}"
-    )
-)
-header = f"# Ablation of the lab Control-NODE's recipe ({LAB_PERIOD:.0f} s period; {', '.join(SWEEP_TRAJ)}; {N_RUNS} runs; mm)"
-legend = "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items())
-(FIG / "table_lab_policy_ablation.md").write_text(f"{header}\n\n{recipe_md}\n{legend}\n")
+display(Markdown(f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s; {meaning})\n\n{recipe_md}"))
 
 # %% [markdown]
 # **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung
@@ -393,14 +351,7 @@ legend = "\n".join(f"- `{k}`: {v}" for k, v in ABLATIONS.items())
 # %%
 payload_rows = {cst.LAB: lab_policy, study.COMPENSATED: rows_lab[study.COMPENSATED], best_uncomp: rows_lab[best_uncomp]}
 _, pay_ratio, pay_md = cst.payload_helix(S, payload_rows, lab, PAYLOADS_G, LAB_PERIOD, N_PAYLOAD_RUNS, SEED + 200)
-display(
-    Markdown(
-        f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s period, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n{pay_md}"
-    )
-)
-(FIG / "table_lab_payload.md").write_text(
-    f"# Payload helix, lab regime ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n{pay_md}"
-)
+display(Markdown(f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n{pay_md}"))
 plt.show()
 
 # %% [markdown]
@@ -425,39 +376,16 @@ texts = {
 }
 print("\n\n".join(texts.values()))
 targets_md = cst.lab_targets(ev_lab, ev_paper, sweep, pay_ratio, meta_lab, names).table("target (lab Control-NODE)")
-display(
-    Markdown(
-        f"**The lab Control-NODE's targets** (shipped policy; decision time: `figures/benchmarks.md`)\n\n{targets_md}"
-    )
-)
+display(Markdown(f"**The lab Control-NODE's targets** (decision time: `figures/benchmarks.md`)\n\n{targets_md}"))
 
 # %%
 tables = dict(table2=table2, compare_paper=compare_paper, table2_lab=table2_lab, targets=targets_md, recipe=recipe_md)
 tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md)
-section = cst.section(
-    S,
-    meta=meta,
-    meta_lab=meta_lab,
-    noise=NOISE,
-    n_points=N_POINTS,
-    lab_period=LAB_PERIOD,
-    n_payload_runs=N_PAYLOAD_RUNS,
-    sweep_traj=SWEEP_TRAJ,
-    gains={"paper": gains_paper, "lab": gains_lab},
-    tau_nom=tau_nom,
-    tables=tables,
-    texts=texts,
-    worst=worst,
-)
+gains = {"paper": gains_paper, "lab": gains_lab}
+settings = dict(noise=NOISE, n_points=N_POINTS, lab_period=LAB_PERIOD, n_payload_runs=N_PAYLOAD_RUNS)
+settings.update(sweep_traj=SWEEP_TRAJ, gains=gains, tau_nom=tau_nom, worst=worst)
+section = cst.section(S, meta=meta, meta_lab=meta_lab, tables=tables, texts=texts, **settings)
 write_section("03_control_node", section)
-claims = cst.check_claims(
-    ev_paper,
-    ev_lab,
-    best_classical=best_classical,
-    best_uncomp=best_uncomp,
-    drop_ratio=drop_ratio,
-    ablation=ablation,
-    recipe_rows=recipe_rows,
-    n_ablations=len(ABLATIONS),
-)
+found = dict(best_classical=best_classical, best_uncomp=best_uncomp, drop_ratio=drop_ratio, ablation=ablation)
+claims = cst.check_claims(ev_paper, ev_lab, recipe_rows=recipe_rows, n_ablations=len(ABLATIONS), **found)
 print(f"{len(claims)} claims hold; paper-regime largest Control-NODE RMSE {worst:.3f} mm")

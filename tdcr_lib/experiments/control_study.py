@@ -243,11 +243,11 @@ EFFECTS = ((), ("lag",), ("latency",), ("backlash",), ("calibration",), ("frame_
 
 
 def effect_ablation(
-    S: Setup, regime, controllers: Sequence[str], gains: Mapping, refs: Mapping
+    S: Setup, regime, controllers: Sequence[str], gains: Mapping, refs: Mapping, period: float
 ) -> tuple[dict, list, str]:
     """``controllers`` (classical rows, gains as tuned on the full rig) with one lab effect
     switched on at a time (:data:`EFFECTS`), the servo lag identified again on each variant.
-    Returns the evaluations by label, the rows and the markdown."""
+    Writes ``table_lab_ablation.md``; returns the evaluations by label, the rows and the markdown."""
     ablation = {}
     for effects in EFFECTS:
         r = regime if effects is None else regime.only(*effects)
@@ -261,26 +261,38 @@ def effect_ablation(
         ablation[label] = study.evaluate(ctrl, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
     rows = [[label] + [v for c in controllers for v in ev.summary(c)] for label, ev in ablation.items()]
     header = ["effect switched on"] + [f"{h}, {c}" for c in controllers for h in ("mean RMSE", "max error")]
-    return ablation, rows, markdown_table(header, rows)
+    md = markdown_table(header, rows)
+    where = f"{period:.0f} s period ({', '.join(refs)}; {S.n_runs} runs; mm)"
+    title = f"Lab-regime ablation: {', '.join(controllers)}, {where}"
+    (S.folder / "table_lab_ablation.md").write_text(f"# {title}\n\n{md}")
+    return ablation, rows, md
 
 
-def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float):
+def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float) -> tuple:
     """``controller`` with ``loss`` of the frames lost; returns the evaluation, the ratio of its
-    mean RMSE to ``ev_base``'s, and the share of steps the loop held its command."""
+    mean RMSE to ``ev_base``'s (the same runs with the rig's own frame loss) and a sentence with
+    both numbers and the share of steps the loop held its command."""
     sim = make_sim(S.spec, regime.replace(frame_loss=loss))
     drop = study.evaluate({name: controller}, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
     ratio = drop.mean_over_trajectories(name) / ev_base.mean_over_trajectories(name)
-    steps = [r.held_steps / (len(r.targets) + 10) for t in drop.trajectories for r in drop.cell(name, t).results]
-    return drop, ratio, float(np.mean(steps))
+    runs = [r for t in drop.trajectories for r in drop.cell(name, t).results]
+    held = np.mean([r.held_steps / (len(r.targets) + 10) for r in runs])
+    text = (
+        f"Marker dropout: {name} with {loss * 100:.0f} % of frames lost ({held:.0%} of steps held), mean RMSE "
+        f"{drop.mean_over_trajectories(name):.3f} mm against {ev_base.mean_over_trajectories(name):.3f} mm with the "
+        f"lab's {regime.frame_loss * 100:.0f} % (ratio {ratio:.2f}, target at most 2)."
+    )
+    return drop, ratio, text
 
 
 def recipe_ablation(
-    S: Setup, regime, ablations: Mapping[str, str], refs: Mapping, ev_lab, shipped_iterations: int
+    S: Setup, regime, ablations: Mapping[str, str], refs: Mapping, ev_lab, shipped_iterations: int, period: float
 ) -> tuple[list, str]:
     """The lab policies trained with one ingredient of the recipe removed (``lab_<name>``)
     beside the full recipe at the same budget (``lab_none``) and the shipped lab policy (its
-    numbers from ``ev_lab``). Returns the rows ``[policy, mean RMSE, max error]`` (the full
-    recipe first, then the ablations in order, the shipped policy last) and the markdown."""
+    numbers from ``ev_lab``). Writes ``table_lab_policy_ablation.md`` (with the legend of
+    ``ablations``); returns the rows ``[policy, mean RMSE, max error]`` (the full recipe
+    first, then the ablations in order, the shipped policy last) and the markdown."""
     from ..pretrained import load_pretrained
 
     policies = {}
@@ -299,14 +311,19 @@ def recipe_ablation(
             max(ev_lab.cell(LAB, t).max_error for t in refs),
         ]
     )
-    return rows, markdown_table(["policy", "mean RMSE (mm)", "max error (mm)"], rows)
+    md = markdown_table(["policy", "mean RMSE (mm)", "max error (mm)"], rows)
+    title = f"Ablation of the lab Control-NODE's recipe ({period:.0f} s period; {', '.join(refs)}; {S.n_runs} runs; mm)"
+    legend = "\n".join(f"- `{k}`: {v}" for k, v in ablations.items())
+    (S.folder / "table_lab_policy_ablation.md").write_text(f"# {title}\n\n{md}\n{legend}\n")
+    return rows, md
 
 
 def payload_helix(
     S: Setup, rows: Mapping, regime, payloads_g: Sequence[float], period: float, n_runs: int, seed: int
 ) -> tuple[dict, dict, str]:
     """``rows`` on the helix at ``period`` with each payload (g) on the tip, unknown to all
-    (``n_runs`` runs from ``seed``). Writes ``fig_lab_payload.png``; returns the evaluations
+    (``n_runs`` runs from ``seed``). Writes ``table_lab_payload.md`` and
+    ``fig_lab_payload.png``; returns the evaluations
     by payload, the heaviest / none RMSE ratio per row and the markdown."""
     helix = tr.helix(int(round(period / regime.dt)))
     evs = {}
@@ -322,6 +339,8 @@ def payload_helix(
     ratio = {c: evs[heavy].cell(c, "helix").mean_rmse / evs[none].cell(c, "helix").mean_rmse for c in rows}
     md = markdown_table(["payload (g)"] + [f"{c}: mean RMSE ± std over runs" for c in rows], table)
     md += f"\n{heavy} g / {none} g: " + ", ".join(f"{c} {v:.2f}" for c, v in ratio.items()) + "\n"
+    title = f"Payload helix, lab regime ({period:.0f} s, {n_runs} runs per mass; mm)"
+    (S.folder / "table_lab_payload.md").write_text(f"# {title}\n\n{md}")
     plots.against_payload(
         {c: [evs[g].cell(c, "helix").mean_rmse for g in payloads_g] for c in rows},
         payloads_g,
