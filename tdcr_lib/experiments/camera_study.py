@@ -24,7 +24,7 @@ from ..control.controllers import identify_servo_lag
 from ..control.tracking import track
 from ..report import markdown_table
 from ..robots.sim import SimRobot
-from . import study
+from . import plots, study
 
 __all__ = [
     "camera_frame",
@@ -46,13 +46,6 @@ __all__ = [
 AXES = ("x", "y", "z")
 
 
-def _save(fig, path, dpi):
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=dpi)
-    return fig
-
-
 def camera_frame(twin, actions: torch.Tensor, *, path: str | Path | None = None):
     """One rendered frame of ``twin`` at ``actions`` with the detected marker and its axes
     drawn; returns ``(figure, tracked tip error in mm)``."""
@@ -69,7 +62,7 @@ def camera_frame(twin, actions: torch.Tensor, *, path: str | Path | None = None)
     ax.set_title(
         f"twin camera, {w}x{h}: detected marker and its axes; tracked tip {err:.2f} mm from the true tip", fontsize=8
     )
-    return _save(fig, path, 120), err
+    return plots.save_figure(fig, path, 120), err
 
 
 def tracker_accuracy(twin, n_poses: int, seed: int, fraction: float = 0.3) -> dict[str, Any]:
@@ -132,7 +125,7 @@ def plot_tracker(stats: Mapping[str, Any], *, path: str | Path | None = None):
     ax[1].set_xlabel("tip tilt from vertical (deg)")
     ax[1].set_ylabel("error (mm)")
     fig.suptitle("ArucoTracker on rendered frames against the true tip", fontsize=9)
-    return _save(fig, path, 130)
+    return plots.save_figure(fig, path, 130)
 
 
 def safety_demo(safe, lost_steps: int = 5) -> str:
@@ -209,7 +202,7 @@ def plot_calibration_view(spec, calib, seed: int, *, path: str | Path | None = N
         f"reprojection RMS over {calib.views} views {calib.summary()['reprojection_rms_px']:.2f} px",
         fontsize=8,
     )
-    return _save(fig, path, 110)
+    return plots.save_figure(fig, path, 110)
 
 
 def run_table3(
@@ -342,7 +335,7 @@ def plot_payload(runs: Mapping, rmse: Mapping, helix: np.ndarray, backend: str, 
     ax2.set_xlabel("payload on the tip (g)")
     ax2.set_ylabel("tip RMSE (mm, Euclidean)")
     fig.suptitle(f"Helix with an unknown payload ({backend}, camera in the loop)", fontsize=9)
-    return _save(fig, path, 150)
+    return plots.save_figure(fig, path, 150)
 
 
 def loop_steps(evs: Mapping[str, Any], dts: Mapping[str, float], settle_s: float = 5.0) -> dict[str, dict[str, float]]:

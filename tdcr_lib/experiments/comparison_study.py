@@ -28,7 +28,7 @@ from ..report import markdown_table, repo_root
 from ..robots.regime import Regime
 from ..rods.spec import RobotSpec
 from . import comparison as cmp
-from . import study
+from . import plots, study
 from .sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
 
 __all__ = [
@@ -344,13 +344,6 @@ def sweep_cost(jobs: Sequence, models: str | Path | None = None) -> str:
 
 
 # ---------------------------------------------------------------------------- figures
-def _save(fig, path, dpi=110):
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=dpi)
-    return fig
-
-
 def plot_training(histories: Mapping[tuple[str, int], Mapping], *, path: str | Path | None = None):
     """Validation mean point distance while training, a colour per model, a line per seed."""
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
@@ -367,7 +360,7 @@ def plot_training(histories: Mapping[tuple[str, int], Mapping], *, path: str | P
     ax.set_title(f"Shape models, 3 segments: validation error while training ({n} seeds each)", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    return _save(fig, path)
+    return plots.save_figure(fig, path)
 
 
 def plot_bent_shape(nets: Mapping[str, Any], test, *, path: str | Path | None = None):
@@ -394,7 +387,7 @@ def plot_bent_shape(nets: Mapping[str, Any], test, *, path: str | Path | None = 
         f"The most bent {test.spec.n_segments}-segment test shape and each model's prediction (seed 0, study budget)",
         fontsize=9,
     )
-    return _save(fig, path)
+    return plots.save_figure(fig, path)
 
 
 def plot_growth(shape_rows: list[dict], models: Sequence[str], *, path: str | Path | None = None):
@@ -416,7 +409,7 @@ def plot_growth(shape_rows: list[dict], models: Sequence[str], *, path: str | Pa
         ax.set_ylabel("error growth (x)")
         ax.axhline(1.0, color="k", lw=0.8)
         ax.grid(alpha=0.3, axis="y")
-    return _save(fig, path)
+    return plots.save_figure(fig, path)
 
 
 def plot_square_bars(
@@ -460,4 +453,4 @@ def plot_square_bars(
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3, axis="y")
     ax.set_title("The paper's comparison on the square: its numbers beside ours", fontsize=9)
-    return _save(fig, path)
+    return plots.save_figure(fig, path)

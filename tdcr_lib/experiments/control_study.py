@@ -205,10 +205,7 @@ def plot_actuation(spec, regime, ident: Mapping, *, path: str | Path | None = No
         f"(b) a tendon driven back and forth: lag and the {regime.backlash * 1e3:.1f} mm dead band at reversals",
         fontsize=8,
     )
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=140)
-    return fig
+    return plots.save_figure(fig, path, 140)
 
 
 def speed_sweep(

@@ -121,10 +121,7 @@ def plot_training(shipped: Mapping[str, Any], *, path: str | Path | None = None)
         a.grid(alpha=0.3)
     ax[0].legend()
     fig.suptitle("The shipped obstacle policies' training (held-out episodes through the training plant)")
-    fig.tight_layout(rect=(0, 0, 1, 0.93))
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig
+    return plots.save_figure(fig, path, 110, rect=(0, 0, 1, 0.93))
 
 
 def tune_baseline(
@@ -305,10 +302,7 @@ def plot_backbones(evs: Mapping, scenarios: Mapping, row: str = CLEARANCE, *, pa
         "(red), obstacle to scale (green)",
         fontsize=10,
     )
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig
+    return plots.save_figure(fig, path, 110)
 
 
 def plot_clearance(evs: Mapping, scenarios: Mapping, dt: float, *, path: str | Path | None = None):
@@ -330,10 +324,7 @@ def plot_clearance(evs: Mapping, scenarios: Mapping, dt: float, *, path: str | P
     fig.suptitle(
         "Clearance over time, run 1 of each scenario (below 0: collision; dashed: the 5 mm target)", fontsize=10
     )
-    fig.tight_layout(rect=(0, 0, 0.96, 1))
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig
+    return plots.save_figure(fig, path, 110, rect=(0, 0, 0.96, 1))
 
 
 def plot_twin_view(spec, scenario: tuple, result, label: str, *, path: str | Path | None = None):
@@ -349,10 +340,7 @@ def plot_twin_view(spec, scenario: tuple, result, label: str, *, path: str | Pat
     ax.imshow(frame[..., ::-1])  # the camera's BGR frame, shown as RGB
     ax.set_axis_off()
     ax.set_title(f"twin camera, {label}: tip {'detected' if seen.tip is not None else 'not detected'}", fontsize=9)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=100)
-    return fig
+    return plots.save_figure(fig, path, 100)
 
 
 def plot_through(runs: Mapping, dt: float, *, title: str, path: str | Path | None = None):
@@ -370,10 +358,7 @@ def plot_through(runs: Mapping, dt: float, *, title: str, path: str | Path | Non
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig
+    return plots.save_figure(fig, path, 110)
 
 
 def _cells(evs: Mapping, c: str):

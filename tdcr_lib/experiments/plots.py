@@ -15,6 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 __all__ = [
+    "save_figure",
     "draw_obstacle",
     "training_curves",
     "tracking_panels",
@@ -28,8 +29,10 @@ __all__ = [
 _STYLES = (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"), dict(lw=1.0, ls=":"))
 
 
-def _save(fig, path: str | Path | None, dpi: int):
-    fig.tight_layout()
+def save_figure(fig, path: str | Path | None = None, dpi: int = 110, rect: tuple | None = None):
+    """Lay ``fig`` out (``tight_layout``, within ``rect`` when given) and save it to ``path``
+    (PNG at ``dpi``) unless ``path`` is None; returns ``fig``. Every study figure goes through it."""
+    fig.tight_layout() if rect is None else fig.tight_layout(rect=rect)
     if path is not None:
         fig.savefig(path, dpi=dpi)
     return fig
@@ -82,7 +85,7 @@ def training_curves(
         ax.set_ylabel(ylabel)
     axes[0][0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def tracking_panels(
@@ -124,7 +127,7 @@ def tracking_panels(
             fontsize=8,
         )
     fig.suptitle(title, fontsize=9)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def error_over_time(
@@ -151,7 +154,7 @@ def error_over_time(
     ax.set_yscale("log")
     ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title(title, fontsize=9)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def against_period(
@@ -180,7 +183,7 @@ def against_period(
         ax.set_xticklabels([f"{p:.0f}" for p in periods])
     axes[0].legend(fontsize=6)
     fig.suptitle(title, fontsize=9)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def against_payload(
@@ -200,7 +203,7 @@ def against_payload(
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=7)
     ax.set_title(title, fontsize=9)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def shape_training(
@@ -224,7 +227,7 @@ def shape_training(
     ax.set_ylabel("mean point distance (mm)")
     ax.set_title(title)
     ax.legend(fontsize=7)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def shape_panels(
@@ -276,4 +279,4 @@ def shape_panels(
             fontsize=8,
         )
     fig.suptitle(title, fontsize=9)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
