@@ -103,8 +103,9 @@ def test_lanes_run_in_parallel_and_report_failures(tmp_path, monkeypatch):
     _notebook(ok, ["import os, time\nassert os.environ['OMP_NUM_THREADS'] == '1'", "time.sleep(1)"])
     _notebook(bad, ["raise ValueError('lane boom 7')"])
     with pytest.raises(runner.ReproduceError, match=r"02_bad.ipynb: cell 0 .*lane boom 7"):
-        runner._run_lanes([ok, bad], 2, True, log=lambda *a: None)
-    times = runner._run_lanes([ok], 2, True, log=lambda *a: None)
+        runner._run_lanes([ok, bad], 2, True, log=lambda *a: None, logs=tmp_path / "logs")
+    times = runner._run_lanes([ok], 2, True, log=lambda *a: None, logs=tmp_path / "logs")
+    assert (tmp_path / "logs" / "02_bad.log").exists()  # the lanes' logs go where they are told
     assert times["01_ok.ipynb"]["seconds"] > 0.9
     monkeypatch.setattr(runner.os, "cpu_count", lambda: 2)
     path = runner._write_times("fast", "abc", 2, times, 3.0)

@@ -144,12 +144,13 @@ def _last_times(mode: str) -> dict[str, float]:
     return {k: float(v["seconds"]) for k, v in record.get("notebooks", {}).items()}
 
 
-def _run_lanes(notebooks: list[Path], jobs: int, fast: bool, log) -> dict[str, dict]:
+def _run_lanes(notebooks: list[Path], jobs: int, fast: bool, log, logs: Path | None = None) -> dict[str, dict]:
     """Run the notebooks ``jobs`` at a time, each in a child process (``python -m
-    tdcr_lib.experiments.runner``) with its share of the cores. A failure stops new starts;
-    the running notebooks finish (their work is kept) before the error is raised."""
+    tdcr_lib.experiments.runner``) with its share of the cores, its output in ``logs``
+    (default ``build/reproduce/``). A failure stops new starts; the running notebooks finish
+    (their work is kept) before the error is raised."""
     threads = max(1, (os.cpu_count() or 1) // jobs)
-    logs = repo_root() / "build" / "reproduce"
+    logs = repo_root() / "build" / "reproduce" if logs is None else Path(logs)
     logs.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, **_thread_env(threads))
     queue = lane_order(notebooks, _last_times("fast" if fast else "full"))
@@ -157,7 +158,7 @@ def _run_lanes(notebooks: list[Path], jobs: int, fast: bool, log) -> dict[str, d
     running: dict[subprocess.Popen, tuple[Path, int, float, Path]] = {}
     times: dict[str, dict] = {}
     failures: list[str] = []
-    log(f"  {jobs} lane(s), {threads} thread(s) each; logs in {logs.relative_to(repo_root())}/")
+    log(f"  {jobs} lane(s), {threads} thread(s) each; logs in {logs}/")
     while queue or running:
         while queue and free and not failures:
             path = queue.pop(0)
