@@ -32,7 +32,7 @@ _STYLES = (dict(lw=3.5, alpha=0.45), dict(lw=1.2, ls="--"), dict(lw=1.0, ls=":")
 def save_figure(fig, path: str | Path | None = None, dpi: int = 110, rect: tuple | None = None):
     """Lay ``fig`` out (``tight_layout``, within ``rect`` when given) and save it to ``path``
     (PNG at ``dpi``) unless ``path`` is None; returns ``fig``. Every study figure goes through it."""
-    fig.tight_layout() if rect is None else fig.tight_layout(rect=rect)
+    fig.tight_layout(rect=rect)  # rect None: the whole figure
     if path is not None:
         fig.savefig(path, dpi=dpi)
     return fig
