@@ -14,6 +14,7 @@ import torch
 from tdcr_lib import RobotSpec
 from tdcr_lib.control.tracking import track
 from tdcr_lib.robots.hardware import (
+    ArucoTracker,
     CalibrationError,
     CameraIntrinsics,
     CameraSource,
@@ -473,3 +474,68 @@ def test_config_obstacles_reach_every_observation(tmp_path):
     path.write_text(json.dumps(cfg))
     with pytest.raises(ValueError, match="bad obstacle.*finite"):
         HardwareConfig.load(path)
+
+
+# ---------------------------------------------------------------- the tilt ambiguity
+def _marker_frames(tracker, rotations, t, seed):
+    """Frames of ``tracker``'s marker (a 14 mm square, 27 px at 0.32 m) at each pose, blurred
+    and with 4 grey levels of sensor noise; the true tip of each."""
+    import cv2
+
+    K, L, px, margin = tracker.intrinsics.K, tracker.marker_length, 400, 60
+    tex = np.full((px + 2 * margin,) * 2, 255, np.uint8)
+    tex[margin:-margin, margin:-margin] = tracker.marker_image(px)
+    side = L * tex.shape[0] / px  # the textured square (m), quiet zone included
+    A = np.array([[side / tex.shape[1], 0, -side / 2], [0, -side / tex.shape[0], side / 2], [0, 0, 1]])
+    rng = np.random.default_rng(seed)
+    frames, tips = [], []
+    for R in rotations:
+        H = K @ np.column_stack([R[:, 0], R[:, 1], t]) @ A  # texture pixel -> image pixel
+        img = cv2.warpPerspective(tex, H, (640, 480), flags=cv2.INTER_AREA, borderValue=255).astype(float)
+        img = cv2.GaussianBlur(img, (0, 0), 0.8) + rng.normal(0, 4.0, img.shape)
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+        tips.append(R @ (-tracker.markers[0].t) + t)
+    return frames, tips
+
+
+def _facing(tilt_deg, azimuth):
+    """A marker facing the camera, tilted ``tilt_deg`` from face-on towards ``azimuth``."""
+    from scipy.spatial.transform import Rotation
+
+    tilt = [180 + tilt_deg * np.cos(azimuth), tilt_deg * np.sin(azimuth), 30]
+    return Rotation.from_euler("xyz", tilt, degrees=True).as_matrix()
+
+
+def test_a_near_face_on_marker_is_resolved_by_the_prior_orientation():
+    """Nearly face-on, a small noisy marker's mirrored pose often fits its corners better
+    than the true one and moves the tip 5-9 mm (the tip is 12.5 mm behind the face). With
+    the tip's orientation as a prior (given, or tracked from the frames before) the tracker
+    keeps the true pose; the frames it still misses by over 2 mm are depth errors, which the
+    prior does not change."""
+    intr = CameraIntrinsics(np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]]), np.zeros(5), (640, 480))
+    tracker = ArucoTracker(intr, marker_length=0.014, tip_offset=(0, 0, -0.0125))
+    t = np.array([0.01, -0.01, 0.32])
+    rotations = [_facing(tilt, az) for tilt in (10, 14, 18) for az in range(40)]
+    frames, tips = _marker_frames(tracker, rotations, t, seed=0)
+    alone, given = [], []
+    for frame, tip, R in zip(frames, tips, rotations):
+        tracker.reset()
+        alone.append(np.linalg.norm(tracker.detect(frame).tip - tip))
+        tracker.reset()
+        given.append(np.linalg.norm(tracker.detect(frame, prior=R).tip - tip))
+    alone, given = np.array(alone), np.array(given)
+    assert (alone > 4e-3).sum() >= 6, f"only {(alone > 4e-3).sum()} mirrored frames: the test lost its point"
+    print(f"mirrored: {(alone > 4e-3).sum()} of {len(alone)} alone, {(given > 4e-3).sum()} with the true prior")
+    assert given.max() < 4e-3, f"{(given > 4e-3).sum()} frames still mirrored with the true prior"
+    # tracked: a marker turning slowly from an unambiguous 30 degrees to 8 degrees off face-on
+    path = [_facing(tilt, 0.8 + 0.05 * k) for k, tilt in enumerate(np.linspace(30, 8, 80))]
+    frames, tips = _marker_frames(tracker, path, t, seed=1)
+    tracker.reset()
+    tracked = np.array([np.linalg.norm(tracker.detect(f).tip - p) for f, p in zip(frames, tips)])
+    fresh = []
+    for f, p in zip(frames, tips):
+        tracker.reset()
+        fresh.append(np.linalg.norm(tracker.detect(f).tip - p))
+    assert max(fresh) > 4e-3 and tracked.max() < 4e-3, (max(fresh), tracked.max())
+    with pytest.raises(ValueError, match="prior must be a finite"):
+        tracker.detect(frames[0], prior=np.eye(2))

@@ -67,6 +67,8 @@ __all__ = [
     "lab_loss_terms",
     "optimiser_step",
     "LabTraining",
+    "PayloadResponse",
+    "fit_payload_response",
 ]
 
 log = logging.getLogger("tdcr_lib.control.control_lab")
@@ -135,6 +137,15 @@ class LabTrainConfig:
     offset_drift: float = 0.0001
     """m per period, std of the offset's random walk (the payload's sag changes as the robot
     moves)."""
+    payload_range: tuple[float, float] = (0.0, 0.0)
+    """kg, the tip payload of an episode, drawn uniformly (never an input). Its effect on the
+    true tip is :class:`PayloadResponse`, fitted to a payload calibration (the tip with and
+    without a weight at ``payload_poses`` poses), scaled by the mass: on this robot 20 g sags
+    the tip 0-26 mm and swings it sideways up to 18 mm, depending on the pose, so the effect
+    changes as the robot moves and alters what a command does. (0, 0): no payload model; the
+    constant ``offset_sag`` (and its drift) stands in for it, as in the first recipe."""
+    payload_poses: int = 8192
+    """Poses of the payload calibration (truth solves with and without the weight)."""
     obs_noise: float = 0.00033
     frame_loss: float = 0.05
     """Probability that a period's frame is lost (the lab loses 2 %; trained at 5 %)."""
@@ -262,6 +273,85 @@ def target_curves(
     return curves, a0 + w * (a1 - a0)
 
 
+# ---------------------------------------------------------------------------- the payload
+class PayloadResponse(torch.nn.Module):
+    """``response(actions (B, 3n)) -> (B, 3)``: how far a tip payload of ``mass`` kg moves the
+    tip (m) at those actions, an MLP (two tanh layers of ``hidden``) on the actions scaled by
+    their bounds. Fitted by :func:`fit_payload_response`; the lab training scales it by
+    ``m / mass`` for an episode's payload ``m`` (the response is close to linear in the mass
+    over 0-20 g: at 10 g it is half the 20 g one within 0.5 mm at the 95th percentile)."""
+
+    def __init__(self, spec, mass: float, hidden: int = 128, dtype=torch.float64) -> None:
+        super().__init__()
+        self.mass = float(mass)
+        self.register_buffer("bounds", torch.as_tensor(spec.action_bounds, dtype=dtype))
+        n = spec.n_actions
+        self.net = torch.nn.Sequential(
+            torch.nn.Linear(n, hidden),
+            torch.nn.Tanh(),
+            torch.nn.Linear(hidden, hidden),
+            torch.nn.Tanh(),
+            torch.nn.Linear(hidden, 3),
+        ).to(dtype)
+
+    def forward(self, actions: torch.Tensor) -> torch.Tensor:
+        return self.net(actions / self.bounds) * 0.01  # the net works in centimetres
+
+
+def fit_payload_response(
+    spec,
+    *,
+    mass: float = 0.02,
+    poses: int = 8192,
+    steps: int = 3000,
+    fraction: float = 0.6,
+    seed: int = 0,
+    dtype=torch.float64,
+) -> tuple[PayloadResponse, dict[str, float]]:
+    """The payload calibration a lab makes once: the tip with and without a ``mass`` kg weight
+    at ``poses`` random poses (actions uniform within ``fraction`` of the bounds; here solved
+    on the truth robot, the stand-in for the physical one), and a :class:`PayloadResponse`
+    fitted to the difference (Adam, batches of 1024, ``steps`` steps; an eighth of the poses
+    held out). Returns the response and its held-out error (mm: median, 95th percentile, max)."""
+    from ..rods.truth import truth_shape
+
+    if poses < 16 or not mass > 0:
+        raise ValueError(f"the payload calibration needs >= 16 poses and a positive mass, got {poses}, {mass}")
+    gen = torch.Generator().manual_seed(10_000 + seed)
+    bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64)
+    actions = (torch.rand(poses, spec.n_actions, generator=gen, dtype=torch.float64) * 2 - 1) * fraction * bounds
+    with torch.no_grad():
+        delta = (truth_shape(actions, spec, payload=mass).tip - truth_shape(actions, spec).tip).to(dtype)
+    actions = actions.to(dtype)
+    torch.manual_seed(seed)
+    response = PayloadResponse(spec, mass, dtype=dtype)
+    n_val = max(poses // 8, 1)
+    (x, y), (xv, yv) = (actions[n_val:], delta[n_val:]), (actions[:n_val], delta[:n_val])
+    opt = torch.optim.Adam(response.parameters(), lr=3e-3)
+    sched = cosine_schedule(opt, 3e-3, 1e-4, steps)
+    for _ in range(steps):
+        idx = torch.randint(0, x.shape[0], (min(1024, x.shape[0]),), generator=gen)
+        loss = ((response(x[idx]) - y[idx]) * 100).pow(2).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+    with torch.no_grad():
+        err = (response(xv) - yv).norm(dim=-1) * 1e3
+        size = yv.norm(dim=-1) * 1e3
+    for p in response.parameters():
+        p.requires_grad_(False)
+    stats = {
+        "median_mm": float(err.median()),
+        "p95_mm": float(err.quantile(0.95)),
+        "max_mm": float(err.max()),
+        "effect_median_mm": float(size.median()),
+        "effect_max_mm": float(size.max()),
+    }
+    log.info("payload response (%g g, %d poses): held-out error %s", mass * 1e3, poses, stats)
+    return response, stats
+
+
 # ---------------------------------------------------------------------------- the plant
 class LabEpisodes:
     """``B`` episodes through the training plant; all state batch-first tensors."""
@@ -276,10 +366,14 @@ class LabEpisodes:
         batch: int,
         stagger: bool,
         obstacles=None,
+        payload: PayloadResponse | None = None,
     ) -> None:
         """``obstacles(traj (n,), gen) -> (n, K, 6)``, when given, draws each new episode's
-        packed obstacles (the obstacle training), given to the policy every period."""
+        packed obstacles (the obstacle training), given to the policy every period.
+        ``payload``: the payload response (:func:`fit_payload_response`); each episode's
+        payload is drawn in ``cfg.payload_range``."""
         self.policy, self.model, self.cfg, self.pool, self.gen = policy, shape_model, cfg, pool, gen
+        self.payload = payload if cfg.payload_range[1] > 0 else None
         self.draw_obstacles = obstacles
         self.last_points: torch.Tensor | None = None
         spec = shape_model.spec
@@ -298,6 +392,12 @@ class LabEpisodes:
     def _rand(self, *shape) -> torch.Tensor:
         return torch.rand(*shape, generator=self.gen, dtype=self.dtype)
 
+    def _sag(self, rod: torch.Tensor, mass: torch.Tensor) -> torch.Tensor:
+        """The payload's tip displacement (B, 3) at the rod's actions (zero without a model)."""
+        if self.payload is None:
+            return rod.new_zeros(rod.shape[0], 3)
+        return mass * self.payload(rod)
+
     def _reset(self, mask: torch.Tensor) -> None:
         cfg, n = self.cfg, int(mask.sum())
         if n == 0:
@@ -315,8 +415,11 @@ class LabEpisodes:
             ),
             1,
         )
+        lo_m, hi_m = cfg.payload_range
+        mass = (lo_m + (hi_m - lo_m) * self._rand(n, 1)) / (self.payload.mass if self.payload is not None else 1.0)
         with torch.no_grad():
             shape = self.model(q0)
+            sag = self._sag(q0, mass)
         new = {
             "q": q0,
             "rod": q0.clone(),
@@ -330,7 +433,8 @@ class LabEpisodes:
             "t": torch.zeros(n, dtype=torch.long),
             "bias": offset.clone(),
             "tips": shape.tip.unsqueeze(0).repeat(self.latency + 1, 1, 1),  # model tip at the encoders, oldest first
-            "true": (shape.tip + offset).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
+            "true": (shape.tip + offset + sag).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
+            "mass": mass,  # the payload over the response's mass
             "points": self.policy.points_input(shape.points),
         }
         if self.draw_obstacles is not None:
@@ -395,9 +499,10 @@ class LabEpisodes:
             q_new, rod = c, c
         shape = self.model(rod)
         offset = st["offset"] + cfg.offset_drift * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
-        true_tip = shape.tip + offset
+        moved = offset + self._sag(rod, st["mass"])
+        true_tip = shape.tip + moved
         frac = (shape.s / shape.s[:, -1:]).unsqueeze(-1)  # the offset grows along the body, as a payload's sag
-        self.last_points = shape.points + frac * offset.unsqueeze(1)  # the true body (the obstacle loss)
+        self.last_points = shape.points + frac * moved.unsqueeze(1)  # the true body (the obstacle loss)
         points = policy.points_input(shape.points)
         err = true_tip - preview[:, 0]
         dc = c - st["command"]
@@ -427,7 +532,7 @@ class LabEpisodes:
 
 
 def validate_lab(
-    policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None, on_step=None
+    policy, shape_model, cfg: LabTrainConfig, val_pool: torch.Tensor, obstacles=None, on_step=None, payload=None
 ) -> float:
     """Mean tip RMSE (mm, over axes) of held-out closed-loop episodes, scored as the tables are.
     ``obstacles`` (the episodes' obstacle draw, see :class:`LabEpisodes`); ``on_step(episodes,
@@ -442,6 +547,7 @@ def validate_lab(
         val_pool.shape[0],
         False,
         obstacles=obstacles,
+        payload=payload,
     )
     ep.state["traj"] = torch.arange(val_pool.shape[0])
     if obstacles is not None:  # the draw made at construction was for random curves: redraw for these
@@ -496,6 +602,8 @@ class LabTraining:
     actions: tuple[torch.Tensor, torch.Tensor] | None
     commit: str
     t0: float
+    payload: PayloadResponse | None = None
+    payload_fit: dict[str, float] | None = None
 
     @classmethod
     def start(cls, shape_model, cfg: LabTrainConfig, *, with_actions: bool = False) -> LabTraining:
@@ -515,6 +623,16 @@ class LabTraining:
         actions = (pool[1], val_pool[1]) if with_actions else None
         if with_actions:
             pool, val_pool = pool[0], val_pool[0]
+        payload = payload_fit = None
+        if cfg.payload_range[1] > 0:
+            payload, payload_fit = fit_payload_response(
+                shape_model.spec,
+                mass=cfg.payload_range[1],
+                poses=cfg.payload_poses,
+                steps=3000 if cfg.payload_poses >= 4096 else 500,
+                seed=cfg.seed,
+                dtype=shape_model.dtype,
+            )
         log.info(
             "target pools: %d train, %d validation curves of %d periods (%.1f s)",
             cfg.n_pool,
@@ -522,7 +640,7 @@ class LabTraining:
             length,
             time.perf_counter() - t0,
         )
-        return cls(policy, gen, pool, val_pool, actions, commit, t0)
+        return cls(policy, gen, pool, val_pool, actions, commit, t0, payload, payload_fit)
 
     def run(
         self,
@@ -569,11 +687,13 @@ def train_lab_control_node(
     cfg = config or LabTrainConfig()
     run = LabTraining.start(shape_model, cfg)
     policy = run.policy
-    episodes = LabEpisodes(policy, shape_model, cfg, run.pool, run.gen, cfg.batch_size, stagger=True)
+    episodes = LabEpisodes(
+        policy, shape_model, cfg, run.pool, run.gen, cfg.batch_size, stagger=True, payload=run.payload
+    )
     history: dict[str, Any] = {"iteration": [], "loss": [], "val_tip_error_mm": [], "seconds": []}
 
     def validate():
-        val = validate_lab(policy, shape_model, cfg, run.val_pool)
+        val = validate_lab(policy, shape_model, cfg, run.val_pool, payload=run.payload)
         return val, f"validation RMSE {val:.3f} mm"
 
     best, best_state = run.run(
@@ -598,6 +718,7 @@ def train_lab_control_node(
         extra={
             "latency": policy.latency,
             "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
+            **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
         },
     )
     return policy, history

@@ -477,6 +477,7 @@ def calibrate_twin(
         for _ in range(n):
             sim.reset(torch.from_numpy(rng.uniform(-0.3, 0.3, (1, spec.n_actions)) * bounds))
             scene.update(sim.shape)
+            tracker.reset()  # unrelated poses: no prior orientation
             det = tracker.detect(scene.render())
             if det is not None:
                 cam.append(det.tip)
@@ -506,6 +507,7 @@ def calibrate_twin(
         sim.reset(torch.from_numpy(rng.uniform(-0.3, 0.3, (1, spec.n_actions)) * bounds))
         scene.update(sim.shape)
         frame = scene.render()
+        calibrated.reset(), exact.reset()  # unrelated poses: no prior orientation
         d_cal, d_ex = calibrated.detect(frame), exact.detect(frame)
         if d_cal is None or d_ex is None:
             continue
@@ -621,6 +623,7 @@ class TwinRobot(Robot):
     def reset(self, actions: torch.Tensor | None = None) -> Observation:
         self._sim.reset(actions)
         self._loss_rng = np.random.default_rng([self._seed, 104_729])
+        self.tracker.reset()  # a new run: no prior orientation from the last one
         return self.measure()
 
     def apply(self, actions: torch.Tensor) -> None:
@@ -629,9 +632,8 @@ class TwinRobot(Robot):
     def measure(self) -> Observation:
         self.scene.update(self._sim.sensed_shape)
         frame, t = self.camera.read()
-        det = self.tracker.detect(frame)
-        if self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss:
-            det = None  # the frame was dropped on its way (USB, exposure)
+        dropped = self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss
+        det = None if dropped else self.tracker.detect(frame)  # a dropped frame (USB, exposure) never reaches it
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
         return Observation(tip=tip, points=None, actions=self._sim.actions, time=t, obstacles=self.obstacles)

@@ -10,6 +10,22 @@ result into the robot base frame with the camera-to-base transform::
 ``o`` the tip in the marker frame (x right, y up in the printed marker, z out of its
 face). A frame without the marker (occluded, out of view, blurred) gives ``None``.
 
+**The tilt ambiguity of one square.** The four corners of one planar square fit two
+poses, mirrored about the line of sight; IPPE returns both, ordered by reprojection
+error. Seen nearly face-on, or small and noisy, the two errors are close (their ratio
+below ``ambiguity_ratio``, or apart by at most ``ambiguity_px``: both within the corner
+noise) and image noise alone can rank the wrong one first. The tip
+lies half a cube side behind the face, so that pose moves it by millimetres: on the
+twin, one such frame put the tip 8.3 mm off during a closed-loop circle (the correct pose
+had a reprojection error 1.38 times the wrong one's). Both poses are therefore kept, and
+an ambiguous frame takes the one whose tip orientation is nearest a *prior*: the
+orientation of the last accepted detection (the tip turns a few degrees per frame, the
+mirrored pose is tens of degrees away), within ``prior_frames`` calls of :meth:`detect`,
+or one the caller passes (a model's prediction). Without a prior the lower error wins.
+With two or more markers in view the joint fit over all their corners (not coplanar) is
+started from each of the squarest marker's poses and keeps the better fit.
+:meth:`ArucoTracker.reset` forgets the prior (a robot calls it when it is reset).
+
 **Corner accuracy.** Depth comes from the marker's apparent size, so a corner bias of
 0.2 px on a 50 px marker at 0.25 m is a 1 mm depth error. The detector's own refinement
 (``cornerSubPix``) is built for chessboard saddles and pulls the L-shaped outer corners of
@@ -134,6 +150,11 @@ class TipDetection:
     """The marker the tip was found from."""
     view_angle: float = 0.0
     """Degrees between that marker's normal and the line of sight."""
+    tip_rotation: np.ndarray | None = None
+    """The tip frame's orientation in the camera frame, ``(3, 3)``."""
+    ambiguous: bool = False
+    """The marker's two IPPE poses fitted about as well (the tracker's ``ambiguity_ratio``
+    and ``ambiguity_px``); the one nearest the prior was taken, if there was one."""
 
 
 class ArucoTracker:
@@ -150,7 +171,7 @@ class ArucoTracker:
     or seen more than ``max_view_angle`` degrees off the marker's normal (where the pose
     of a small marker becomes unreliable: on the twin's rendered frames the error grows
     from under 0.8 mm below 50 degrees to 2 mm at 60 and up to 9 mm beyond), are rejected
-    (``None``)."""
+    (``None``). ``ambiguity_ratio`` and ``prior_frames``: the tilt ambiguity (module doc)."""
 
     def __init__(
         self,
@@ -166,8 +187,22 @@ class ArucoTracker:
         max_view_angle: float = 55.0,
         max_joint_view_angle: float = 70.0,
         markers: dict[int, RigidTransform] | None = None,
+        ambiguity_ratio: float = 3.0,
+        ambiguity_px: float = 0.1,
+        prior_frames: int = 10,
     ) -> None:
         import cv2
+
+        if not ambiguity_ratio >= 1.0:
+            raise ValueError(f"ambiguity_ratio must be at least 1, got {ambiguity_ratio}")
+        if int(prior_frames) < 0:
+            raise ValueError(f"prior_frames must be >= 0, got {prior_frames}")
+        if not ambiguity_px >= 0:
+            raise ValueError(f"ambiguity_px must be >= 0, got {ambiguity_px}")
+        self.ambiguity_ratio, self.ambiguity_px = float(ambiguity_ratio), float(ambiguity_px)
+        self.prior_frames = int(prior_frames)
+        self._prior: np.ndarray | None = None  # the last accepted tip orientation (camera frame)
+        self._prior_age = 0
 
         if refine not in ("edges", "opencv"):
             raise ValueError(f"refine must be 'edges' or 'opencv', got {refine!r}")
@@ -205,34 +240,67 @@ class ArucoTracker:
         mid = self.marker_id if marker_id is None else int(marker_id)
         return cv2.aruco.generateImageMarker(self.dictionary, mid, pixels, borderBits=border)
 
-    def detect(self, frame: np.ndarray) -> TipDetection | None:
+    def reset(self) -> None:
+        """Forget the prior orientation (a new run, a robot moved while unseen)."""
+        self._prior, self._prior_age = None, 0
+
+    def detect(self, frame: np.ndarray, *, prior: np.ndarray | None = None) -> TipDetection | None:
+        """The tip in ``frame``, or ``None``. ``prior`` (``(3, 3)``, the tip's expected
+        orientation in the camera frame) resolves an ambiguous marker pose; default the
+        last accepted detection's, if at most ``prior_frames`` calls old."""
         import cv2
 
         self.intrinsics.check_frame(frame)
+        if prior is not None:
+            prior = np.asarray(prior, float)
+            if prior.shape != (3, 3) or not np.isfinite(prior).all():
+                raise ValueError(f"prior must be a finite (3, 3) rotation, got shape {prior.shape}")
+        elif self._prior is not None and self._prior_age <= self.prior_frames:
+            prior = self._prior
+        det = self._detect(frame, prior, cv2)
+        if det is None:
+            self._prior_age += 1
+        else:
+            self._prior, self._prior_age = det.tip_rotation, 1
+        return det
+
+    def _detect(self, frame: np.ndarray, prior: np.ndarray | None, cv2) -> TipDetection | None:
         gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
             return None
         ids = ids.reshape(-1)
-        seen = []
+        seen = []  # per marker, its candidate poses (the second only when ambiguous)
         for mid in self.markers:
             hits = np.nonzero(ids == mid)[0]
             if len(hits) != 1:  # absent, or ambiguous (two markers with one id)
                 continue
-            det = self._pose(gray, corners[hits[0]].reshape(4, 2).astype(np.float64), mid)
-            if det is not None:
-                seen.append(det)
+            cands = self._pose(gray, corners[hits[0]].reshape(4, 2).astype(np.float64), mid)
+            if cands:
+                seen.append(self._order(cands, prior))
         if not seen:
             return None
-        best = min(seen, key=lambda d: d.view_angle)
+        best = min(seen, key=lambda c: c[0].view_angle)
         if len(seen) == 1:
-            return best if best.view_angle <= self.max_view_angle else None
-        return self._joint_pose(seen, best)
+            return best[0] if best[0].view_angle <= self.max_view_angle else None
+        fits = [self._joint_pose([c[0] if c is not best else start for c in seen], start) for start in best]
+        fits = [f for f in fits if f is not None]
+        return min(fits, key=lambda d: d.reprojection_px) if fits else best[0]
 
-    def _joint_pose(self, seen: list[TipDetection], best: TipDetection) -> TipDetection:
+    def _order(self, cands: list[TipDetection], prior: np.ndarray | None) -> list[TipDetection]:
+        """The candidates of one marker, the one to trust first: nearest ``prior`` when ambiguous."""
+        if len(cands) == 1 or prior is None:
+            return cands
+
+        def turn(d: TipDetection) -> float:  # rotation angle between d's tip orientation and the prior
+            return float(np.arccos(np.clip((np.trace(prior.T @ d.tip_rotation) - 1) / 2, -1.0, 1.0)))
+
+        return sorted(cands, key=turn)
+
+    def _joint_pose(self, seen: list[TipDetection], best: TipDetection) -> TipDetection | None:
         """One pose of the tip frame from the corners of every trusted marker (8-20 points,
-        not coplanar: no single-marker tilt ambiguity), started from the squarest marker's
-        pose; falls back to that marker if the joint fit is worse than the threshold."""
+        not coplanar: no single-marker tilt ambiguity), started from ``best`` (a pose of the
+        squarest marker); ``None`` if the fit fails or is worse than the threshold."""
         import cv2
 
         obj = np.concatenate([self._object @ self.markers[d.marker_id].R.T + self.markers[d.marker_id].t for d in seen])
@@ -254,11 +322,12 @@ class ArucoTracker:
             flags=cv2.SOLVEPNP_ITERATIVE,
         )
         if not ok:
-            return best
+            return None
         proj, _ = cv2.projectPoints(obj, rvec, tvec, K, None)
         err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
         if err > self.max_reprojection_px:
-            return best
+            return None
+        R_joint, _ = cv2.Rodrigues(rvec)
         return TipDetection(
             self.camera_to_base.apply(tvec.reshape(3)),
             rvec.reshape(3),
@@ -267,31 +336,47 @@ class ArucoTracker:
             err,
             best.marker_id,
             best.view_angle,
+            R_joint,
         )
 
-    def _pose(self, gray: np.ndarray, img: np.ndarray, mid: int) -> TipDetection | None:
+    def _pose(self, gray: np.ndarray, img: np.ndarray, mid: int) -> list[TipDetection]:
+        """Marker ``mid``'s poses from its corners ``img``: the best IPPE fit, and the
+        mirrored one too when it fits within ``ambiguity_ratio`` of it; ``[]`` if none passes."""
         import cv2
 
         K, dist = self.intrinsics.K, self.intrinsics.dist
         if self.refine == "edges":
             fine = refine_corners(gray, img, K, dist)
             if fine is None:
-                return None
+                return []
             img, dist = fine, np.zeros(5)  # undistorted pixel coordinates
-        ok, rvec, tvec = cv2.solvePnP(self._object, img, K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        if not ok:
-            return None
-        proj, _ = cv2.projectPoints(self._object, rvec, tvec, K, dist)
-        err = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - img) ** 2, axis=1))))
-        if err > self.max_reprojection_px or tvec[2, 0] <= 0:
-            return None
-        R, _ = cv2.Rodrigues(rvec)
-        sight = -tvec.reshape(3) / np.linalg.norm(tvec)
-        angle = float(np.degrees(np.arccos(np.clip(R[:, 2] @ sight, -1.0, 1.0))))
-        if angle > self.max_joint_view_angle:
-            return None
-        p_cam = R @ self._tip_in_marker[mid] + tvec.reshape(3)
-        return TipDetection(self.camera_to_base.apply(p_cam), rvec.reshape(3), tvec.reshape(3), img, err, mid, angle)
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(self._object, img, K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        out = []
+        for rvec, tvec in zip(rvecs[:n], tvecs[:n]):
+            proj, _ = cv2.projectPoints(self._object, rvec, tvec, K, dist)
+            err = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - img) ** 2, axis=1))))
+            if err > self.max_reprojection_px or tvec[2, 0] <= 0:
+                continue
+            R, _ = cv2.Rodrigues(rvec)
+            sight = -tvec.reshape(3) / np.linalg.norm(tvec)
+            angle = float(np.degrees(np.arccos(np.clip(R[:, 2] @ sight, -1.0, 1.0))))
+            if angle > self.max_joint_view_angle:
+                continue
+            p_cam = R @ self._tip_in_marker[mid] + tvec.reshape(3)
+            tip_rot = R @ self.markers[mid].R.T  # camera <- tip
+            out.append(
+                TipDetection(
+                    self.camera_to_base.apply(p_cam), rvec.reshape(3), tvec.reshape(3), img, err, mid, angle, tip_rot
+                )
+            )
+        out.sort(key=lambda d: d.reprojection_px)
+        if len(out) == 2:
+            e0, e1 = out[0].reprojection_px, out[1].reprojection_px
+            if e1 <= self.ambiguity_ratio * e0 or e1 - e0 <= self.ambiguity_px:
+                out[0].ambiguous = out[1].ambiguous = True
+            else:
+                out = out[:1]
+        return out
 
     def draw(self, frame: np.ndarray, detection: TipDetection | None, axis_length: float | None = None) -> np.ndarray:
         """A copy of ``frame`` with the detected marker outlined and its axes drawn

@@ -90,6 +90,8 @@ class HardwareRobot(Robot):
         self._command(a)
         self._sleep(self.settle_s)
         self._t0 = self._last_apply = self._clock()
+        if hasattr(self.tracker, "reset"):  # a new run: no prior orientation from the last one
+            self.tracker.reset()
         return self.measure()
 
     def apply(self, actions: torch.Tensor) -> None:
