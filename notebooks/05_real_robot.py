@@ -90,11 +90,14 @@ if BACKEND not in ("twin", "hardware"):
 ROBOT = connect(CONFIG, spec) if BACKEND == "hardware" else None  # one connection for every run, closed at the end
 
 
+FRAMES = []  # every lab-regime twin frame: the tracked tip against the true one
+
+
 def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
-    # Every experiment drives the robot through the safety layer. The twin: a fresh, seeded one per run
-    # (close it after); hardware: the one connection (the rig is whatever regime it is in).
+    # Through the safety layer: a fresh, seeded twin per run (closed after), or the one hardware connection
     if BACKEND == "twin":
-        return SafetyLayer(TwinRobot(spec, payload=payload, seed=seed, regime=regime, calibration=calibration))
+        log = FRAMES if regime is REGIME_LAB else None
+        return SafetyLayer(TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration, frame_log=log))
     return ROBOT
 
 
@@ -119,6 +122,17 @@ def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
 # 28 mm cube centred on the tip, `cube_markers`): from any direction one face is within 54.7 degrees of the line
 # of sight. A lone face is trusted up to 55 degrees; where two or three faces are in view, one `solvePnP` over
 # all their corners (8-12 points, not coplanar) gives the pose without the single-marker tilt ambiguity.
+#
+# That ambiguity is worst where a lone face is seen nearly **face-on**: the four corners of one square fit
+# two poses mirrored about the line of sight, and with a few tenths of a pixel of corner noise the mirrored
+# one often fits better (its reprojection error below the noise, down to 0.003 px). The tip sits half a cube
+# side behind the face, so that pose moves it 4-8 mm. IPPE returns both; when their errors are within a
+# factor 3 or 0.1 px of each other the tracker takes the one whose tip orientation is nearest the last
+# accepted frame's (the tip turns a few degrees per frame; the mirrored pose is 15-30 degrees away), and the
+# joint fit is started from each. Section 4 counts, over every frame of its lab-regime runs, the frames
+# this tracker misses by more than 2 and 3 mm beside the same tracker judging each frame alone. It does
+# not remove them all: in some frames the mirrored pose fits decisively better, and a frame that follows a
+# mirrored orientation is mirrored too.
 #
 # Depth comes from the marker's apparent size, so the corners must be right to a small fraction of a
 # pixel: 0.2 px on a 50 px marker at 0.25 m is a 1 mm depth error. `ArucoTracker` therefore refines each
@@ -221,6 +235,8 @@ display(
 )
 for key, table in tables3.items():
     display(Markdown(f"**Every controller, {key} regime** ({BACKEND}; RMSE per axis mean ± std over runs)\n\n{table}"))
+if BACKEND == "twin":  # the tracker over the lab regime's runs (section 1: the tilt ambiguity)
+    display(Markdown("**The tracker in the loop**, lab regime, every frame\n\n" + cam.tracker_in_loop(FRAMES)[1]))
 plots.tracking_panels(
     ev3[first],
     "Control-NODE",

@@ -70,6 +70,26 @@ def test_closed_loop_with_the_camera(twin):
     assert res.metrics["mean_dist"] < 3.0, res.metrics
 
 
+def test_the_frame_log_scores_the_tracker_in_the_loop():
+    """``frame_log`` records each frame's tracked error beside the same frame judged alone;
+    ``tracker_in_loop`` tabulates both (the ambiguity resolution itself: test_hardware)."""
+    from tdcr_lib.experiments.camera_study import tracker_in_loop
+
+    log = []
+    robot = TwinRobot(SPEC, seed=3, frame_log=log)
+    try:
+        ref = np.stack([0.03 * np.cos(np.linspace(0, 1, 6)), 0.03 * np.sin(np.linspace(0, 1, 6)), np.full(6, 0.12)], 1)
+        track(JacobianPolicy(SPEC), SafetyLayer(robot, max_step=0.3), ref, settle=4)
+    finally:
+        robot.close()
+    assert len(log) >= 10 and {"error_mm", "alone_mm", "ambiguous"} <= set(log[0])
+    stats, md = tracker_in_loop(log)
+    assert stats["error_mm"]["frames"] == len(log) and stats["error_mm"]["median"] < 1.0
+    assert "each frame alone" in md and f"of {len(log)} frames" in md
+    with pytest.raises(ValueError, match="empty"):
+        tracker_in_loop([])
+
+
 def test_recorded_frames_replay_through_the_video_camera(twin, tmp_path):
     """Frames of the twin written to a video file, read back by VideoFileCamera, tracked:
     the replay path a lab uses to re-run the tracker offline."""

@@ -98,6 +98,35 @@ def tracker_accuracy(twin, n_poses: int, seed: int, fraction: float = 0.3) -> di
     }
 
 
+def tracker_in_loop(frame_log: Sequence[Mapping[str, Any]]) -> tuple[dict[str, dict[str, float]], str]:
+    """The tracker on the frames of closed-loop runs (:class:`~tdcr_lib.robots.sim.TwinRobot`'s
+    ``frame_log``): the tracked tip's error as run (the prior orientation resolving ambiguous
+    markers) and with each frame judged alone (the lower-error pose). Returns the statistics
+    (mm) by row and their markdown."""
+    if not frame_log:
+        raise ValueError("tracker_in_loop: the frame log is empty (pass frame_log= to the twins)")
+    rows, stats = [], {}
+    n_amb = sum(bool(f["ambiguous"]) for f in frame_log)
+    for key, label in (("error_mm", "as run: the prior resolves ambiguous markers"), ("alone_mm", "each frame alone")):
+        e = np.array([f[key] for f in frame_log], float)
+        ok = e[np.isfinite(e)]
+        st = {
+            "frames": len(e),
+            "found": len(ok),
+            "median": float(np.median(ok)),
+            "p99": float(np.percentile(ok, 99)),
+            "over_2mm": int((ok > 2).sum()),
+            "over_3mm": int((ok > 3).sum()),
+            "max": float(ok.max()),
+        }
+        stats[key] = st
+        rows.append([label, st["found"], st["median"], st["p99"], st["over_2mm"], st["over_3mm"], st["max"]])
+    md = markdown_table(
+        ["tracker", "frames with a tip", "median (mm)", "99th pct (mm)", "> 2 mm", "> 3 mm", "max (mm)"], rows
+    )
+    return stats, md + f"\n{n_amb} of {len(frame_log)} frames had an ambiguous marker.\n"
+
+
 def tracker_table(stats: Mapping[str, Any]) -> str:
     """Markdown of :func:`tracker_accuracy`."""
     return markdown_table(

@@ -557,7 +557,11 @@ class TwinRobot(Robot):
     ``measure()`` reports the tracked tip (``None`` when the marker is not found) and no
     backbone points, like the real rig; :attr:`shape` is the true shape, :attr:`last_frame`
     the last rendered image and :attr:`last_detection` its detection. ``close()`` releases
-    the scene if the twin made it (pass ``scene=`` to share one)."""
+    the scene if the twin made it (pass ``scene=`` to share one). With ``frame_log`` (a list)
+    every frame that reaches the tracker appends the tracked tip's error against the true tip
+    (mm, NaN when not found), the error of the same tracker judging that frame alone (the
+    lower-error pose of an ambiguous marker, no prior) and whether the marker was ambiguous:
+    :func:`~tdcr_lib.experiments.camera_study.tracker_in_loop` tabulates them."""
 
     def __init__(
         self,
@@ -570,6 +574,7 @@ class TwinRobot(Robot):
         scene: TwinScene | None = None,
         calibration: TwinCalibration | None = None,
         obstacles=(),
+        frame_log: list | None = None,
         **scene_kwargs,
     ) -> None:
         regime = Regime.paper() if regime is None else regime
@@ -611,6 +616,18 @@ class TwinRobot(Robot):
         self._loss_rng = np.random.default_rng([self._seed, 104_729])
         self.last_frame: np.ndarray | None = None
         self.last_detection = None
+        self.frame_log = frame_log
+        if frame_log is not None:  # the same tracker judging each frame alone: the lower-error pose
+            t = self.tracker
+            self._alone = ArucoTracker(
+                t.intrinsics,
+                marker_length=t.marker_length,
+                dictionary=t.dictionary_name,
+                markers=t.markers,
+                camera_to_base=t.camera_to_base,
+                ambiguity_ratio=1.0,
+                ambiguity_px=0.0,
+            )
 
     @property
     def shape(self) -> Shape:
@@ -635,6 +652,16 @@ class TwinRobot(Robot):
         dropped = self.regime.frame_loss > 0 and self._loss_rng.random() < self.regime.frame_loss
         det = None if dropped else self.tracker.detect(frame)  # a dropped frame (USB, exposure) never reaches it
         self.last_frame, self.last_detection = frame, det
+        if self.frame_log is not None and not dropped:
+            truth = self._sim.sensed_shape.tip[0].numpy()
+            alone = self._alone.detect(frame)
+            self.frame_log.append(
+                {
+                    "error_mm": np.nan if det is None else float(np.linalg.norm(det.tip - truth) * 1e3),
+                    "alone_mm": np.nan if alone is None else float(np.linalg.norm(alone.tip - truth) * 1e3),
+                    "ambiguous": det is not None and det.ambiguous,
+                }
+            )
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
         return Observation(tip=tip, points=None, actions=self._sim.actions, time=t, obstacles=self.obstacles)
 
