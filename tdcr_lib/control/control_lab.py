@@ -131,19 +131,21 @@ class LabTrainConfig:
     """m, width of the tendon play operator, drawn per episode."""
     offset_xy: float = 0.002
     """m, std of the constant horizontal tip offset of an episode (calibration, model error)."""
-    offset_sag: float = 0.015
-    """m, the vertical offset of an episode is uniform in [-offset_sag, 0] (a 0-20 g payload
-    sags the tip 3-25 mm, 10 mm on average, on this robot)."""
+    offset_sag: float = 0.0
+    """m, a vertical offset of an episode uniform in [-offset_sag, 0]. The first recipe drew it in
+    [-15 mm, 0] as its stand-in for a 0-20 g payload (constant per episode); ``payload_range``
+    models the payload now, and 0 leaves it out."""
     offset_drift: float = 0.0001
     """m per period, std of the offset's random walk (the payload's sag changes as the robot
     moves)."""
-    payload_range: tuple[float, float] = (0.0, 0.0)
+    payload_range: tuple[float, float] = (0.0, 0.02)
     """kg, the tip payload of an episode, drawn uniformly (never an input). Its effect on the
     true tip is :class:`PayloadResponse`, fitted to a payload calibration (the tip with and
     without a weight at ``payload_poses`` poses), scaled by the mass: on this robot 20 g sags
     the tip 0-26 mm and swings it sideways up to 18 mm, depending on the pose, so the effect
-    changes as the robot moves and alters what a command does. (0, 0): no payload model; the
-    constant ``offset_sag`` (and its drift) stands in for it, as in the first recipe."""
+    changes as the robot moves and alters what a command does. At 400 iterations this took the
+    payload helix's 20 g / 0 g RMSE ratio from 1.30 to 1.04 (the first recipe's constant
+    ``offset_sag`` stand-in), at 8 % on the unloaded helix. (0, 0): no payload model."""
     payload_poses: int = 8192
     """Poses of the payload calibration (truth solves with and without the weight)."""
     obs_noise: float = 0.00033
@@ -152,8 +154,11 @@ class LabTrainConfig:
     # ---- targets
     corner_fraction: float = 0.3
     """Share of piecewise-linear target curves (corners, as on the square)."""
-    speed_range: tuple[float, float] = (0.005, 0.07)
-    """m/s, the range of mean tip speeds of the target curves (the lab's tables run 16-63 mm/s)."""
+    speed_range: tuple[float, float] = (0.005, 0.14)
+    """m/s, the range of mean tip speeds of the target curves: the lab's tables run 16-63 mm/s at
+    the 10 s period and up to 130 mm/s in the 5 s sweep. The first recipe stopped at 70 mm/s; at
+    400 iterations the wider range lowered the 5 s sweep's mean RMSE from 0.963 to 0.875 mm and
+    the 10 s one from 0.578 to 0.567 mm."""
     start_fraction: float = 0.3
     """Start actions uniform within this fraction of the bounds (as the tables' starts)."""
     n_pool: int = 2048

@@ -145,6 +145,11 @@ class ObstacleTrainConfig(LabTrainConfig):
     that clearance comes first. A first shipped version without them tracked straight through
     such an obstacle (notebook 04, section 9)."""
     eval_every: int = 100
+    speed_range: tuple[float, float] = (0.005, 0.07)
+    payload_range: tuple[float, float] = (0.0, 0.0)
+    offset_sag: float = 0.015
+    """The first lab recipe's target speeds and payload stand-in, with which the shipped obstacle
+    policy was trained (the lab recipe's later payload model and faster curves are not in it)."""
     init: str = "lab"
     """``"lab"``: start from the shipped lab policy (:func:`widen_from`); ``"scratch"``: seeded init."""
     model: ControlNODEConfig = None  # type: ignore[assignment]
