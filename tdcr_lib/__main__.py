@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
 
             cfg = LabTrainConfig() if args.ablation is None else ablation_config(args.ablation)
             if fast_mode():
-                cfg = replace(cfg, iterations=60, eval_every=20, n_pool=256, n_val=16)
+                cfg = replace(cfg, iterations=60, eval_every=20, n_pool=256, n_val=16, payload_poses=512)
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
             for k in args.segments or [3]:

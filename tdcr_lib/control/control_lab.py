@@ -634,7 +634,7 @@ class LabTraining:
                 shape_model.spec,
                 mass=cfg.payload_range[1],
                 poses=cfg.payload_poses,
-                steps=3000 if cfg.payload_poses >= 4096 else 500,
+                steps=3000 if cfg.payload_poses >= 4096 else 300,
                 seed=cfg.seed,
                 dtype=shape_model.dtype,
             )

@@ -253,7 +253,15 @@ def job_train_config(job: Job, fast: bool = False):
 
         cfg = replace(ablation_config(p.get("ablation", "none")), iterations=int(p["iterations"]), seed=int(p["seed"]))
         if fast:
-            cfg = replace(cfg, iterations=min(cfg.iterations, 6), eval_every=3, n_pool=64, n_val=8, batch_size=16)
+            cfg = replace(
+                cfg,
+                iterations=min(cfg.iterations, 6),
+                eval_every=3,
+                n_pool=64,
+                n_val=8,
+                batch_size=16,
+                payload_poses=64,
+            )
         return cfg
     if job.kind == "control_paper":
         from ..control.control_node import ControlTrainConfig
