@@ -184,7 +184,7 @@ def test_the_payload_calibration_and_its_effect_on_the_training_plant(prior_mode
     true tip is the model's tip moved by its offset plus its payload's share of the response."""
     from tdcr_lib.control.control_lab import fit_payload_response
 
-    response, stats = fit_payload_response(SPEC, mass=0.02, poses=1024, steps=1500, seed=0)
+    response, stats = fit_payload_response(SPEC, mass=0.02, poses=1024, steps=1500, seed=0, dtype=prior_model.dtype)
     assert stats["median_mm"] < 0.25 * stats["effect_median_mm"], stats  # 1.5 of 10.7 mm (8192 poses: 0.7)
     assert stats["effect_max_mm"] > 5.0  # 20 g moves this robot's tip by millimetres to centimetres
     with pytest.raises(ValueError, match="payload calibration"):
