@@ -1,6 +1,8 @@
 """The lab Control-NODE: its inputs, its training plant, its training signal, checkpoints and
 the closed-loop interface on the lab-regime robot."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -173,3 +175,44 @@ def test_lab_act_pairs_the_late_frame_with_the_old_encoders():
     np.testing.assert_allclose(seen[2][0].numpy(), seen[1][0].numpy())
     with pytest.raises(ValueError, match="no tip position"):
         policy.act(Observation(tip=None, points=None, actions=q1, time=0.2), window)
+
+
+def test_the_payload_calibration_and_its_effect_on_the_training_plant(prior_model):
+    """The payload response fitted to truth solves with and without 20 g (a lab's calibration
+    with a weight) predicts held-out poses far better than assuming no effect, and each episode's
+    true tip is the model's tip moved by its offset plus its payload's share of the response."""
+    from tdcr_lib.control.control_lab import fit_payload_response
+
+    response, stats = fit_payload_response(SPEC, mass=0.02, poses=1024, steps=1500, seed=0, dtype=prior_model.dtype)
+    assert stats["median_mm"] < 0.25 * stats["effect_median_mm"], stats  # 1.5 of 10.7 mm (8192 poses: 0.7)
+    assert stats["effect_max_mm"] > 5.0  # 20 g moves this robot's tip by millimetres to centimetres
+    with pytest.raises(ValueError, match="payload calibration"):
+        fit_payload_response(SPEC, poses=4)
+    cfg = LabTrainConfig(
+        payload_range=(0.0, 0.02),
+        batch_size=6,
+        episode_steps=12,
+        hold_steps=(2, 2),
+        n_pool=8,
+        model=lab_policy_config(hidden=(16, 16)),
+    )
+    gen = torch.Generator().manual_seed(0)
+    pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
+    ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 6, stagger=False, payload=response)
+    mass = ep.state["mass"]
+    assert mass.shape == (6, 1) and (mass >= 0).all() and (mass <= 1).all()
+    ep.step()
+    with torch.no_grad():
+        expect = prior_model(ep.state["rod"]).tip + ep.state["offset"] + mass * response(ep.state["rod"])
+    assert torch.allclose(ep.state["true"][-1], expect)
+    off = LabEpisodes(
+        ControlNODE(SPEC, cfg.model),
+        prior_model,
+        replace(cfg, payload_range=(0.0, 0.0)),
+        pool,
+        gen,
+        6,
+        stagger=False,
+        payload=response,
+    )
+    assert off.payload is None  # (0, 0): no payload model

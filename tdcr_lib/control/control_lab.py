@@ -320,8 +320,13 @@ def fit_payload_response(
     gen = torch.Generator().manual_seed(10_000 + seed)
     bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64)
     actions = (torch.rand(poses, spec.n_actions, generator=gen, dtype=torch.float64) * 2 - 1) * fraction * bounds
+    threads = torch.get_num_threads()
     with torch.no_grad():
         delta = (truth_shape(actions, spec, payload=mass).tip - truth_shape(actions, spec).tip).to(dtype)
+    # numba's parallel solve sets the OpenMP pool it shares with torch to its own thread count:
+    # left there, torch's ops run on more threads than it was given (a 2-core run of the lab
+    # training slowed from 0.44 to 15-20 s per iteration beside another job)
+    torch.set_num_threads(threads)
     actions = actions.to(dtype)
     torch.manual_seed(seed)
     response = PayloadResponse(spec, mass, dtype=dtype)
