@@ -420,8 +420,10 @@ class LabEpisodes:
             ),
             1,
         )
-        lo_m, hi_m = cfg.payload_range
-        mass = (lo_m + (hi_m - lo_m) * self._rand(n, 1)) / (self.payload.mass if self.payload is not None else 1.0)
+        mass = q0.new_zeros(n, 1)  # without a payload model no draw: the episodes' random stream is the first recipe's
+        if self.payload is not None:
+            lo_m, hi_m = cfg.payload_range
+            mass = (lo_m + (hi_m - lo_m) * self._rand(n, 1)) / self.payload.mass
         with torch.no_grad():
             shape = self.model(q0)
             sag = self._sag(q0, mass)
