@@ -16,6 +16,7 @@ the tracker is given the same camera-to-base transform the renderer used.
 
 from __future__ import annotations
 
+import copy
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -617,17 +618,10 @@ class TwinRobot(Robot):
         self.last_frame: np.ndarray | None = None
         self.last_detection = None
         self.frame_log = frame_log
-        if frame_log is not None:  # the same tracker judging each frame alone: the lower-error pose
-            t = self.tracker
-            self._alone = ArucoTracker(
-                t.intrinsics,
-                marker_length=t.marker_length,
-                dictionary=t.dictionary_name,
-                markers=t.markers,
-                camera_to_base=t.camera_to_base,
-                ambiguity_ratio=1.0,
-                ambiguity_px=0.0,
-            )
+        if frame_log is not None:  # the same tracker judging each frame alone: never ambiguous, no prior
+            self._alone = copy.copy(self.tracker)
+            self._alone.ambiguity_ratio, self._alone.ambiguity_px = 1.0, 0.0
+            self._alone.reset()
 
     @property
     def shape(self) -> Shape:

@@ -171,7 +171,7 @@ class ArucoTracker:
     or seen more than ``max_view_angle`` degrees off the marker's normal (where the pose
     of a small marker becomes unreliable: on the twin's rendered frames the error grows
     from under 0.8 mm below 50 degrees to 2 mm at 60 and up to 9 mm beyond), are rejected
-    (``None``). ``ambiguity_ratio`` and ``prior_frames``: the tilt ambiguity (module doc)."""
+    (``None``). ``ambiguity_ratio``, ``ambiguity_px`` and ``prior_frames``: the tilt ambiguity (module doc)."""
 
     def __init__(
         self,
@@ -341,7 +341,8 @@ class ArucoTracker:
 
     def _pose(self, gray: np.ndarray, img: np.ndarray, mid: int) -> list[TipDetection]:
         """Marker ``mid``'s poses from its corners ``img``: the best IPPE fit, and the
-        mirrored one too when it fits within ``ambiguity_ratio`` of it; ``[]`` if none passes."""
+        mirrored one too when it fits within ``ambiguity_ratio`` or ``ambiguity_px`` of it; ``[]``
+        if none passes."""
         import cv2
 
         K, dist = self.intrinsics.K, self.intrinsics.dist
