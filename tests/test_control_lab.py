@@ -190,7 +190,12 @@ def test_the_payload_calibration_and_its_effect_on_the_training_plant(prior_mode
     with pytest.raises(ValueError, match="payload calibration"):
         fit_payload_response(SPEC, poses=4)
     cfg = LabTrainConfig(
-        batch_size=6, episode_steps=12, hold_steps=(2, 2), n_pool=8, model=lab_policy_config(hidden=(16, 16))
+        payload_range=(0.0, 0.02),
+        batch_size=6,
+        episode_steps=12,
+        hold_steps=(2, 2),
+        n_pool=8,
+        model=lab_policy_config(hidden=(16, 16)),
     )
     gen = torch.Generator().manual_seed(0)
     pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
