@@ -196,6 +196,8 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     assert len(hist["val_rmse_mm"]) == 2 and all(np.isfinite(hist["loss"]))
     back = model_from_checkpoint(load_checkpoint(path, "control_node"))
     assert back.config.variant == "obstacle" and back.latency == 1
+    start = load_pretrained("control_node", n_segments=3, variant="lab")  # it starts from the shipped lab policy
+    assert back.checkpoint_metadata["init_policy_sha256"] == start.checkpoint_metadata["weights_sha256"]
     assert back.checkpoint_metadata["obstacle_history"]["val_colliding_episodes"] == hist["val_colliding_episodes"]
     # the draws: obstacles on the body, off the reference by the configured clearance
     from tdcr_lib.control.control_lab import target_curves

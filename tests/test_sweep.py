@@ -120,3 +120,27 @@ def test_a_policy_is_retrained_after_its_shape_model(tmp_path):
     assert job_is_done(POLICY, tmp_path / "models", fast=True) == (True, "done")
     rec = load_checkpoint(tmp_path / "models" / f"{POLICY.name}.pt")
     assert rec["shape_model_sha256"] == load_checkpoint(tmp_path / "models" / f"{SHAPE.name}.pt")["weights_sha256"]
+
+
+def test_an_obstacle_policy_is_stale_when_the_policy_it_starts_from_changed(tmp_path):
+    import shutil
+
+    import torch
+
+    src = repo_root() / "data" / "models"
+    job = next(j for j in shipped_jobs() if j.name == "control_node_obstacle_3seg")
+    for name in (job.name, *job.needs):
+        shutil.copy(src / f"{name}.pt", tmp_path / f"{name}.pt")
+    lab = load_checkpoint(tmp_path / "control_node_lab_3seg.pt")
+    record = torch.load(tmp_path / f"{job.name}.pt", weights_only=True)
+    for start, expected in (
+        (lab["weights_sha256"], (True, "done")),
+        ("0" * 64, (False, "fine-tuned from another version of control_node_lab_3seg")),
+    ):
+        torch.save({**record, "init_policy_sha256": start}, tmp_path / f"{job.name}.pt")
+        assert job_is_done(job, tmp_path) == expected
+    (tmp_path / "control_node_lab_3seg.pt").write_bytes(b"not a checkpoint")
+    assert job_is_done(job, tmp_path) == (
+        False,
+        "the policy it starts from (control_node_lab_3seg) is missing or invalid",
+    )

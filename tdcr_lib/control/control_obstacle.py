@@ -341,6 +341,12 @@ def train_obstacle_control_node(
         run.commit,
         extra={
             "latency": policy.latency,
+            # the policy it was fine-tuned from: a sweep retrains it when that policy changes
+            "init_policy_sha256": (
+                getattr(init_policy, "checkpoint_metadata", {}).get("weights_sha256", "untracked")
+                if init_policy is not None
+                else "none"
+            ),
             "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
             "(mm), held-out obstacle episodes through the training plant",
             "obstacle_history": {

@@ -334,6 +334,14 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
             same = record.get("shape_node") == used.get("created")
         if not same:
             return False, f"trained through another version of {job.needs[0]}"
+    if len(job.needs) > 1 and "init_policy_sha256" in record:  # fine-tuned from another policy
+        start = Path(models) / f"{job.needs[1]}.pt"
+        try:
+            init = load_checkpoint(start)
+        except CheckpointError:
+            return False, f"the policy it starts from ({job.needs[1]}) is missing or invalid"
+        if record["init_policy_sha256"] != init.get("weights_sha256"):
+            return False, f"fine-tuned from another version of {job.needs[1]}"
     return True, "done"
 
 
