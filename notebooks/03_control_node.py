@@ -228,12 +228,17 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # * the pending command $\mathbf c_{k-1} - \mathbf q_k$ (the servos still move toward it).
 #
 # **Training** (eq. 13 through the frozen Shape-NODE) runs *episodes*: 128 robots each follow a smooth reachable target curve
-# (the Shape-NODE's tips along random action curves, 5-70 mm/s, 30 % with corners) for 12 s after holding its first point, and
-# every iteration continues every episode by 8 periods (truncated back-propagation through time), so the policy trains on the
-# states its own long runs reach. Between command and tip sits the lab's **known** actuation (the servo law with the datasheet
-# speed limits and the identified lag, the one-period-old frame) and what a lab **cannot know**, drawn per episode and never an
-# input: the true lag (0.67-1.33 x the identified 0.15 s), tendon backlash (0-0.4 mm), a tip offset standing for payload,
-# calibration and model error (0-15 mm of sag, 2 mm sideways, drifting), 0.33 mm noise and 5 % lost frames. The loss per period:
+# (the Shape-NODE's tips along random action curves at a mean speed drawn log-uniformly in 5-140 mm/s, which covers the 5 s
+# sweep's fastest trajectories; 30 % with corners) for 12 s after holding its first point, and every iteration continues every
+# episode by 8 periods (truncated back-propagation through time), so the policy trains on the states its own long runs reach.
+# Between command and tip sits the lab's **known** actuation (the servo law with the datasheet speed limits and the identified
+# lag, the one-period-old frame) and what a lab **cannot know**, drawn per episode and never an input: the true lag (0.67-1.33 x
+# the identified 0.15 s), tendon backlash (0-0.4 mm), a **payload** of 0-20 g, a tip offset for calibration and model error
+# (2 mm sideways, drifting), 0.33 mm noise and 5 % lost frames. The payload acts through a `PayloadResponse`, a small network
+# fitted before training to a *payload calibration* (truth solves with and without 20 g at 8192 poses) and scaled by the
+# episode's mass: 20 g sags this robot's tip by 0-26 mm and swings it sideways by up to 18 mm depending on the pose, so the
+# payload's pull changes as the robot moves and changes what a command does. (The first shipped recipe stopped at 70 mm/s and
+# stood in for the payload with a constant 0-15 mm sag; the README's history gives what each change bought.) The loss per period:
 #
 # $$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$
 #
@@ -328,31 +333,39 @@ drop, drop_ratio, drop_md = cst.dropout(S, best_lab, rows_lab[best_lab], lab, la
 print(drop_md)
 
 # %% [markdown]
-# ## 7. The lab policy: what each ingredient is worth, and an unknown payload
+# ## 7. The lab policy: an unknown payload, and what each ingredient is worth
 #
-# **Ablation of the recipe.** Each row is a policy trained by the same code with one ingredient removed
-# (`python -m tdcr_lib train control_node --variant lab --ablation NAME`), at a reduced budget (the
-# iterations in the table), beside the full recipe at that same budget (`none`) and the shipped policy;
-# all in the lab regime at the 10 s period, on the runs of the sweep's trajectories. A policy trained on
-# the quasi-static plant is still run with the rig's latency known (it pairs each frame with the encoders
-# of its time), so the row isolates what training through the actuation adds.
-
-# %%
-shipped_it = meta_lab["train_config"]["iterations"]
-recipe_rows, recipe_md = cst.recipe_ablation(S, lab, ABLATIONS, abl_refs, ev_lab, shipped_it, LAB_PERIOD)
-meaning = "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
-display(Markdown(f"**Ablation of the lab policy's recipe** ({LAB_PERIOD:.0f} s; {meaning})\n\n{recipe_md}"))
-
-# %% [markdown]
-# **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung
-# on the tip of the lab-regime robot. No controller is told: the Shape-NODE was trained without payload, and
-# 20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it.
+# **An unknown payload.** The helix (radius 30 mm, two turns) at the 10 s period with 0, 5, 10, 15 and 20 g (0 and 20 g under
+# `TDCR_FAST=1`) hung on the tip of the lab-regime robot. No controller is told: the Shape-NODE was trained without payload, and
+# 20 g sags this robot's tip by 3-25 mm depending on its pose, so only the late camera frame shows it. (The lab policy was
+# trained with random payloads through its payload model, but is never told the mass.)
 
 # %%
 payload_rows = {cst.LAB: lab_policy, study.COMPENSATED: rows_lab[study.COMPENSATED], best_uncomp: rows_lab[best_uncomp]}
-_, pay_ratio, pay_md = cst.payload_helix(S, payload_rows, lab, PAYLOADS_G, LAB_PERIOD, N_PAYLOAD_RUNS, SEED + 200)
+pay_evs, pay_ratio, pay_md = cst.payload_helix(S, payload_rows, lab, PAYLOADS_G, LAB_PERIOD, N_PAYLOAD_RUNS, SEED + 200)
 display(Markdown(f"**Payload helix, lab regime** ({LAB_PERIOD:.0f} s, {N_PAYLOAD_RUNS} runs per mass; mm)\n\n{pay_md}"))
 plt.show()
+
+# %% [markdown]
+# **Ablation of the recipe.** Each row is a policy trained by the same code with one ingredient removed
+# (`python -m tdcr_lib train control_node --variant lab --ablation NAME`), at a reduced budget (the
+# iterations in the table), beside the full recipe at that same budget (`none`) and the shipped policy,
+# each measured where its ingredient acts: at the 10 s period and at the sweep's 5 s on the sweep's
+# trajectories (same runs), and on the helix above at its lightest and heaviest payload. A policy trained on
+# the quasi-static plant is still run with the rig's latency known (it pairs each frame with the encoders
+# of its time), so the row isolates what training through the actuation adds. The assertions below ask each
+# row to be worse than the full recipe where its ingredient acts (`ABLATION_METRIC`): the preview, the
+# actuator model and the prior steps at 10 s, the faster target curves at 5 s, the payload model on the
+# 20 g / 0 g ratio.
+
+# %%
+shipped_it = meta_lab["train_config"]["iterations"]
+recipe_rows, recipe_md = cst.recipe_ablation(
+    S, lab, ABLATIONS, abl_refs, ev_lab, shipped_it, LAB_PERIOD, sweep=sweep, pay_evs=pay_evs,
+    n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200,
+)  # fmt: skip
+meaning = "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
+display(Markdown(f"**Ablation of the lab policy's recipe** ({meaning})\n\n{recipe_md}"))
 
 # %% [markdown]
 # ## 8. Results and the targets
@@ -387,5 +400,6 @@ settings.update(sweep_traj=SWEEP_TRAJ, gains=gains, tau_nom=tau_nom, worst=worst
 section = cst.section(S, meta=meta, meta_lab=meta_lab, tables=tables, texts=texts, **settings)
 write_section("03_control_node", section)
 found = dict(best_classical=best_classical, best_uncomp=best_uncomp, drop_ratio=drop_ratio, ablation=ablation)
-claims = cst.check_claims(ev_paper, ev_lab, recipe_rows=recipe_rows, n_ablations=len(ABLATIONS), **found)
+found.update(sweep=sweep, pay_ratio=pay_ratio)
+claims = cst.check_claims(ev_paper, ev_lab, recipe_rows=recipe_rows, ablations_of_rows=list(ABLATIONS), **found)
 print(f"{len(claims)} claims hold; paper-regime largest Control-NODE RMSE {worst:.3f} mm")

@@ -217,3 +217,29 @@ def test_the_payload_calibration_and_its_effect_on_the_training_plant(prior_mode
         payload=response,
     )
     assert off.payload is None  # (0, 0): no payload model
+
+
+def test_each_ablation_removes_one_ingredient_and_names_where_it_acts():
+    from tdcr_lib.control.control_lab import ABLATION_METRIC, ABLATIONS, ablation_config
+    from tdcr_lib.experiments.control_study import RECIPE_COLUMN
+
+    full = LabTrainConfig()
+    assert set(ABLATION_METRIC) == set(ABLATIONS) and set(ABLATION_METRIC.values()) <= set(RECIPE_COLUMN)
+    assert ablation_config("none") == full
+    changed = {}
+    for name in ABLATIONS:
+        cfg = ablation_config(name)
+        diff = {k for k, v in cfg.to_dict().items() if v != full.to_dict()[k]}
+        diff |= {f"model.{k}" for k, v in cfg.model.to_dict().items() if v != full.model.to_dict()[k]}
+        changed[name] = diff - {"model"}
+    assert changed == {
+        "no_preview": {"model.horizon"},
+        "no_actuation": {"actuation"},
+        "no_prior_steps": {"model.prior_steps"},
+        "first_speeds": {"speed_range"},
+        "sag_offset": {"payload_range", "offset_sag"},
+    }
+    assert ablation_config("first_speeds").speed_range == (0.005, 0.07)
+    assert ablation_config("sag_offset").payload_range == (0.0, 0.0) and ablation_config("sag_offset").offset_sag > 0
+    with pytest.raises(ValueError, match="unknown ablation"):
+        ablation_config("no_such_thing")

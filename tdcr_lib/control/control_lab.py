@@ -61,6 +61,7 @@ __all__ = [
     "target_curves",
     "lab_policy_config",
     "ABLATIONS",
+    "ABLATION_METRIC",
     "ablation_config",
     "LabEpisodes",
     "validate_lab",
@@ -143,9 +144,9 @@ class LabTrainConfig:
     true tip is :class:`PayloadResponse`, fitted to a payload calibration (the tip with and
     without a weight at ``payload_poses`` poses), scaled by the mass: on this robot 20 g sags
     the tip 0-26 mm and swings it sideways up to 18 mm, depending on the pose, so the effect
-    changes as the robot moves and alters what a command does. At 400 iterations this took the
-    payload helix's 20 g / 0 g RMSE ratio from 1.30 to 1.04 (the first recipe's constant
-    ``offset_sag`` stand-in), at 8 % on the unloaded helix. (0, 0): no payload model."""
+    changes as the robot moves and alters what a command does. Its ablation row (``sag_offset``:
+    the first recipe's constant ``offset_sag`` stand-in) is in notebook 03's recipe table. (0, 0):
+    no payload model."""
     payload_poses: int = 8192
     """Poses of the payload calibration (truth solves with and without the weight)."""
     obs_noise: float = 0.00033
@@ -156,9 +157,8 @@ class LabTrainConfig:
     """Share of piecewise-linear target curves (corners, as on the square)."""
     speed_range: tuple[float, float] = (0.005, 0.14)
     """m/s, the range of mean tip speeds of the target curves: the lab's tables run 16-63 mm/s at
-    the 10 s period and up to 130 mm/s in the 5 s sweep. The first recipe stopped at 70 mm/s; at
-    400 iterations the wider range lowered the 5 s sweep's mean RMSE from 0.963 to 0.875 mm and
-    the 10 s one from 0.578 to 0.567 mm."""
+    the 10 s period and up to 130 mm/s in the 5 s sweep. The first recipe stopped at 70 mm/s (its
+    ablation row, ``first_speeds``, is in notebook 03's recipe table)."""
     start_fraction: float = 0.3
     """Start actions uniform within this fraction of the bounds (as the tables' starts)."""
     n_pool: int = 2048
@@ -191,9 +191,23 @@ ABLATIONS = {
     "no_preview": "the policy sees only the next target (horizon 1), as the paper's",
     "no_actuation": "trained on the quasi-static plant: no lag, speed limit, latency or backlash",
     "no_prior_steps": "without the prior's damped-least-squares step inputs",
+    "first_speeds": "target curves at 5-70 mm/s, as the first recipe (not 5-140)",
+    "sag_offset": "no payload model: a constant 0-15 mm sag per episode stands in for the payload, as the first recipe",
 }
 """The ablation rows of the lab recipe (``python -m tdcr_lib train control_node --variant lab
 --ablation NAME``): one ingredient removed each."""
+
+ABLATION_METRIC = {
+    "no_preview": "10 s",
+    "no_actuation": "10 s",
+    "no_prior_steps": "10 s",
+    "first_speeds": "5 s",
+    "sag_offset": "payload",
+}
+"""What each ingredient is for, so where its row must be worse than the full recipe: the
+10 s tracking (``"10 s"``: mean RMSE at the headline period), the fastest period of the speed
+sweep (``"5 s"``: its mean RMSE) or an unknown payload (``"payload"``: the helix's 20 g / 0 g
+RMSE ratio)."""
 
 
 def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainConfig:
@@ -208,6 +222,10 @@ def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainCo
         return replace(base, actuation=False)
     if name == "no_prior_steps":
         return replace(base, model=replace(base.model, prior_steps=False))
+    if name == "first_speeds":
+        return replace(base, speed_range=(0.005, 0.07))
+    if name == "sag_offset":
+        return replace(base, payload_range=(0.0, 0.0), offset_sag=0.015)
     raise ValueError(f"unknown ablation {name!r}; known: {sorted(ABLATIONS)}")
 
 

@@ -131,7 +131,9 @@ def shipped_jobs() -> list[Job]:
     jobs.append(
         Job("control_node_lab_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 3000}, ("shape_node_3seg",))
     )
-    for abl in ("none", "no_preview", "no_actuation", "no_prior_steps"):
+    from ..control.control_lab import ABLATIONS
+
+    for abl in ("none", *ABLATIONS):
         jobs.append(
             Job(
                 f"control_node_lab_{abl}_3seg",
