@@ -11,9 +11,10 @@ What the policy is trained on, per control period ``dt`` (the notes of
   periods old;
 * **unknown, randomised per episode and never given to the policy**: the true lag
   (``tau_nominal`` times a factor in ``tau_range``), the tendon backlash (a play operator
-  of width in ``backlash_range``), a tip offset standing in for the payload, the model
-  error and the calibration (a constant draw, plus a slow random walk as the robot
-  moves), the measurement noise and lost frames.
+  of width in ``backlash_range``), a tip payload in ``payload_range`` acting through a
+  :class:`PayloadResponse` fitted to a payload calibration (so its pull depends on the
+  pose), a tip offset standing in for the model error and the calibration (a constant
+  draw, plus a slow random walk as the robot moves), the measurement noise and lost frames.
 
 The rollouts are *episodes*, not isolated ``M``-step snippets: each of the ``batch_size``
 episodes follows a smooth reachable target curve (the Shape-NODE's tips along random
