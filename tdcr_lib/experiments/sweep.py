@@ -307,6 +307,16 @@ def _default_dict(cfg) -> dict:
     return out
 
 
+_NEED_DIGESTS = (
+    ("shape_model_sha256", "shape_node", "the model it trains through", "trained through another version of"),
+    ("init_policy_sha256", None, "the policy it starts from", "fine-tuned from another version of"),
+)
+"""For a job's needs in order (the shape model a policy trains through, then the policy a
+fine-tuned one starts from): the checkpoint key holding the need's ``weights_sha256``, the key
+of the need's creation time in checkpoints recorded before that digest (None: nothing to
+compare), and the words of the reasons a job is not done."""
+
+
 def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
     """Whether ``models/<job.name>.pt`` is a valid checkpoint of this job; and why not."""
     from ..learning.checkpoint import CheckpointError, load_checkpoint
@@ -324,26 +334,20 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
         return False, f"bad job ({type(exc).__name__}: {exc})"
     if not _matches(_plain(cfg.to_dict()), _plain(record.get("train_config", {})), _default_dict(cfg)):
         return False, "trained with another config"
-    if job.needs:  # a policy is stale when the shape model it was trained through has changed since
-        need = Path(models) / f"{job.needs[0]}.pt"
+    # a policy is stale when a checkpoint it was made from has changed since (:data:`_NEED_DIGESTS`)
+    for name, (key, legacy, role, stale) in zip(job.needs, _NEED_DIGESTS):
+        if key not in record and legacy is None:  # recorded before the digest was, nothing to compare
+            continue
         try:
-            used = load_checkpoint(need)
+            used = load_checkpoint(Path(models) / f"{name}.pt")
         except CheckpointError:
-            return False, f"the model it trains through ({job.needs[0]}) is missing or invalid"
-        if "shape_model_sha256" in record:
-            same = record["shape_model_sha256"] == used.get("weights_sha256")
-        else:  # recorded before the digest was: the shape model's creation time
-            same = record.get("shape_node") == used.get("created")
+            return False, f"{role} ({name}) is missing or invalid"
+        if key in record:
+            same = record[key] == used.get("weights_sha256")
+        else:  # recorded before the digest was: the need's creation time
+            same = record.get(legacy) == used.get("created")
         if not same:
-            return False, f"trained through another version of {job.needs[0]}"
-    if len(job.needs) > 1 and "init_policy_sha256" in record:  # fine-tuned from another policy
-        start = Path(models) / f"{job.needs[1]}.pt"
-        try:
-            init = load_checkpoint(start)
-        except CheckpointError:
-            return False, f"the policy it starts from ({job.needs[1]}) is missing or invalid"
-        if record["init_policy_sha256"] != init.get("weights_sha256"):
-            return False, f"fine-tuned from another version of {job.needs[1]}"
+            return False, f"{stale} {name}"
     return True, "done"
 
 
