@@ -188,10 +188,13 @@ class ControlNODE(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.layers[0].weight.dtype
 
+    def shape_point_indices(self, n_points: int) -> list[int]:
+        """The backbone points of the shape input, from a backbone of ``n_points``."""
+        return shape_indices(n_points, self.config.n_shape_points)
+
     def points_input(self, points: torch.Tensor) -> torch.Tensor:
         """``(B, N, 3)`` backbone -> ``(B, 3 k)`` the downsampled shape input."""
-        idx = shape_indices(points.shape[1], self.config.n_shape_points)
-        return points[:, idx].reshape(points.shape[0], -1)
+        return points[:, self.shape_point_indices(points.shape[1])].reshape(points.shape[0], -1)
 
     def step(
         self, shape_in: torch.Tensor, tip: torch.Tensor, q: torch.Tensor, goal: torch.Tensor, z: torch.Tensor
@@ -287,6 +290,16 @@ class ControlNODE(nn.Module):
             d, n = nearest(pts, obstacles.to(pts.dtype), far=1.0)
             c = (d - self.spec.body_radius).clamp(max=cfg.clearance_far) / cfg.clearance_scale
             return torch.cat((c, n.reshape(b, -1)), 1)
+
+    def inference_engine(self, shape_model):
+        """A compiled (numba, float64, CPU) copy of the lab policy and its Shape-NODE
+        (``shape_model``: a :class:`~tdcr_lib.learning.shape_node.ShapeNODE` or its
+        ``inference_engine()``) for the control loop of a rig: the same ``act``/``skip``
+        interface and decision, without the torch step's per-operation overhead
+        (:class:`~tdcr_lib.control.policy_engine.ControlNODEEngine`). Only the lab variant."""
+        from .policy_engine import ControlNODEEngine
+
+        return ControlNODEEngine(self, shape_model)
 
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:

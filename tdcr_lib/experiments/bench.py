@@ -217,6 +217,30 @@ def bench_control_node(fast: bool) -> list[tuple]:
             1.0,
         )
     )
+    # the same step compiled (the path for a rig's control loop): the Shape-NODE engine's arrays,
+    # then the policy kernel with the prior's DLS steps; the first call compiles or loads the cache
+    t0 = time.perf_counter()
+    engine = lab.inference_engine(policy.shape_model)
+    engine.act(obs, window)
+    first = time.perf_counter() - t0
+    step = _median_time(lambda: engine.act(obs, window), 51 if fast else 501)
+    rows.append(
+        (
+            "Control-NODE (lab) engine: first call (numba compile or cache load)",
+            first * 1e3,
+            "ms",
+            "-",
+            "-",
+        )
+    )
+    rows.append(
+        _row(
+            "Control-NODE (lab) control step, batch 1, compiled engine (`policy.inference_engine(shape_node)`: "
+            "numba, float64; the same decision)",
+            step * 1e3,
+            1.0,
+        )
+    )
     try:
         rec = load_checkpoint(pretrained_path("control_node", 3, "lab"), "control_node")
         m = rec["metrics"]

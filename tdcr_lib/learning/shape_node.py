@@ -432,21 +432,9 @@ class ShapeNODEEngine:
         """``actions (B, 3n)`` (m; tensor or array) -> :class:`Shape` (float64, CPU)."""
         a = torch.as_tensor(actions).detach().to("cpu", torch.float64)
         check_actions(a, self.spec)
-        cfg = self.config
         length, u = segment_curvatures(a, self.spec)
-        qn = a.numpy() * self._scale
-        k = cfg.points_per_segment
-        points, tip, rot = self._kernel(
-            length.numpy(),
-            np.ascontiguousarray(u.numpy()),
-            qn,
-            self._mount,
-            prior=cfg.prior,
-            n_steps=cfg.steps_per_segment,
-            stride=cfg.steps_per_segment // (k - 1),
-            slope=cfg.negative_slope,
-            **self._w,
-        )
+        points, tip, rot = self._forward(a.numpy(), length.numpy(), u.numpy())
+        k = self.config.points_per_segment
         _, s = sample_arc_lengths(length, torch.linspace(0.0, 1.0, k, dtype=torch.float64))
         return Shape(
             points=torch.from_numpy(points),
@@ -454,4 +442,32 @@ class ShapeNODEEngine:
             tip=torch.from_numpy(tip),
             tip_rotation=torch.from_numpy(rot),
             points_per_segment=k,
+        )
+
+    def arrays(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The forward pass on a float64 array ``actions (B, 3n)`` that the caller has already
+        checked (:func:`~tdcr_lib.rods.spec.check_actions`): ``points (B, N, 3)``, ``tip (B, 3)``
+        and ``tip_rotation (B, 3, 3)`` as arrays, without building a :class:`Shape` (the
+        compiled policy's path, where each tensor operation counts)."""
+        a = np.ascontiguousarray(actions, dtype=np.float64)
+        n = self.spec.n_segments
+        q = a.reshape(a.shape[0], n, 3)
+        length = q[..., 0] + self.spec.l0
+        w = q[..., 1:] / (length * self.spec.d)[..., None]  # the convention of segment_curvatures
+        u = np.stack((-w[..., 1], w[..., 0], np.zeros_like(length)), -1)
+        return self._forward(a, length, u)
+
+    def _forward(self, a: np.ndarray, length: np.ndarray, u: np.ndarray):
+        cfg = self.config
+        k = cfg.points_per_segment
+        return self._kernel(
+            np.ascontiguousarray(length),
+            np.ascontiguousarray(u),
+            a * self._scale,
+            self._mount,
+            prior=cfg.prior,
+            n_steps=cfg.steps_per_segment,
+            stride=cfg.steps_per_segment // (k - 1),
+            slope=cfg.negative_slope,
+            **self._w,
         )

@@ -1,0 +1,119 @@
+"""The lab Control-NODE's compiled engine: the same decision as the torch policy, step by step
+and in closed loop on the lab-regime robot, and clear errors on bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_lib import Regime, RobotSpec, ShapeNODE, load_pretrained
+from tdcr_lib import trajectories as tr
+from tdcr_lib.control import _policy_kernel
+from tdcr_lib.control.control_lab import lab_policy_config
+from tdcr_lib.control.control_node import ControlNODE, prior_dls_steps
+from tdcr_lib.control.tracking import track
+from tdcr_lib.robots.robot import Observation, SimRobot
+
+SPEC = RobotSpec.paper(3)
+BOUNDS = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def shape_node():
+    return load_pretrained("shape_node", n_segments=3)
+
+
+def _inputs(batch, seed, shape_engine):
+    rng = np.random.default_rng(seed)
+    q = torch.from_numpy(SPEC.sample_actions(batch, rng))
+    tip = shape_engine(q).tip + torch.from_numpy(rng.normal(0, 0.002, (batch, 3)))
+    window = tip.unsqueeze(1) + torch.from_numpy(rng.normal(0, 0.005, (batch, 5, 3)))
+    return q, tip, window
+
+
+def test_prior_dls_kernel_equals_the_torch_steps():
+    rng = np.random.default_rng(0)
+    q = SPEC.sample_actions(6, rng)
+    q[0] = SPEC.action_bounds  # at the bounds: the stencil is kept inside
+    q[1] = 0.0  # straight: the series branch of the closed form
+    err = rng.normal(0, 0.005, (6, 5, 3))
+    ref = prior_dls_steps(torch.from_numpy(q), torch.from_numpy(err), SPEC).numpy()
+    mount = np.asarray(SPEC.mount_rotation, dtype=np.float64).reshape(3, 3)
+    out = np.empty((5, 9))
+    for b in range(6):
+        _policy_kernel.prior_dls(q[b], err[b], SPEC.action_bounds, SPEC.l0, SPEC.d, mount, 0.005, 1e-6, out)
+        np.testing.assert_allclose(out, ref[b], rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("latency", [1, 2])
+def test_engine_step_equals_the_float64_torch_policy(shape_node, latency):
+    """A float64 policy with untrained weights (every input matters): seen frames, a lost
+    frame and a batch of three give the torch step's commands to float64 rounding."""
+    policy = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=4)
+    policy.shape_model, policy.latency = shape_node.inference_engine(), latency
+    engine = policy.inference_engine(shape_node)
+    assert engine.latency == latency and engine.horizon == policy.horizon == 5
+    q, tip, window = _inputs(3, 1, policy.shape_model)
+    for t in range(8):
+        obs = Observation(tip=None if t == 4 else tip, points=None, actions=q, time=0.1 * t)
+        a = policy.skip(obs, window) if t == 4 else policy.act(obs, window)
+        b = engine.skip(obs, window) if t == 4 else engine.act(obs, window)
+        assert b.dtype == torch.float64 and b.shape == (3, 9)
+        torch.testing.assert_close(b, a, rtol=0, atol=1e-12)
+        q, tip = a, policy.shape_model(a).tip + 0.001 * (t % 3)
+
+
+def test_engine_equals_the_shipped_policy_within_float32_rounding(shape_node):
+    policy = load_pretrained("control_node", n_segments=3, variant="lab")
+    policy.shape_model = shape_node.inference_engine()
+    engine = policy.inference_engine(shape_node.inference_engine())
+    assert engine.checkpoint_metadata["git_commit"] == policy.checkpoint_metadata["git_commit"]
+    q, tip, window = _inputs(4, 2, policy.shape_model)
+    for t in range(10):
+        obs = Observation(tip=tip, points=None, actions=q, time=0.1 * t)
+        a, b = policy.act(obs, window), engine.act(obs, window)
+        assert ((a - b).abs() / BOUNDS).max() < 2e-6  # float32 rounding of the torch policy
+        q, tip = b, policy.shape_model(b).tip
+
+
+def test_engine_tracks_like_the_torch_policy_in_closed_loop(shape_node):
+    """The shipped lab policy on the lab-regime truth robot (lag, backlash, late and lost
+    frames): the engine's run is the torch policy's run."""
+    policy = load_pretrained("control_node", n_segments=3, variant="lab")
+    policy.shape_model = shape_node.inference_engine()
+    engine = policy.inference_engine(shape_node)
+    regime = Regime.lab().replace(frame_loss=0.2)
+    runs = [track(p, SimRobot(SPEC, regime=regime, batch=2, seed=5), tr.circle(40), settle=5) for p in (policy, engine)]
+    assert runs[0].held_steps == runs[1].held_steps > 0
+    assert np.abs(runs[0].tips - runs[1].tips).max() < 1e-5  # m: float32 rounding, not a different run
+    for key in ("rmse_x", "rmse_y", "rmse_z", "max_dist"):
+        assert abs(runs[0].metrics[key] - runs[1].metrics[key]) < 0.01  # mm
+    assert runs[0].metrics["mean_dist"] < 3.0  # it tracks (mm)
+
+
+def test_engine_refuses_bad_input(shape_node):
+    lab = ControlNODE(SPEC, lab_policy_config(), seed=0)
+    with pytest.raises(ValueError, match="implements the lab policy, this one is the 'paper' variant"):
+        ControlNODE(SPEC, seed=0).inference_engine(shape_node)
+    with pytest.raises(TypeError, match="shape_model must be a ShapeNODE or its inference_engine"):
+        lab.inference_engine(lambda q: q)
+    with pytest.raises(ValueError, match="shape model is for 2 segments, the policy for 3"):
+        lab.inference_engine(ShapeNODE(RobotSpec.paper(2), solver="lie_euler"))
+    engine = lab.inference_engine(shape_node)
+    q, tip, window = _inputs(1, 3, shape_node.inference_engine())
+    assert engine.skip(Observation(tip=None, points=None, actions=q, time=0.0), window) is None  # nothing seen yet
+    with pytest.raises(ValueError, match="no tip position"):
+        engine.act(Observation(tip=None, points=None, actions=q, time=0.0), window)
+    bad = q.clone()
+    bad[0, 4] = float("nan")
+    with pytest.raises(ValueError, match=r"actions\[0, 4\] is nan"):
+        engine.act(Observation(tip=tip, points=None, actions=bad, time=0.0), window)
+    far = q.clone()
+    far[0, 1] = 1.0
+    with pytest.raises(ValueError, match="outside the tendon displacement bound"):
+        engine.act(Observation(tip=tip, points=None, actions=far, time=0.0), window)
+    with pytest.raises(ValueError, match=r"targets must have shape \(1, 5, 3\), got \(1, 3, 3\)"):
+        engine.act(Observation(tip=tip, points=None, actions=q, time=0.0), window[:, :3])
+    with pytest.raises(ValueError, match="targets contain non-finite"):
+        engine.act(Observation(tip=tip, points=None, actions=q, time=0.0), window * float("nan"))
+    with pytest.raises(ValueError, match="measured tip must be finite"):
+        engine.act(Observation(tip=tip * float("inf"), points=None, actions=q, time=0.0), window)
