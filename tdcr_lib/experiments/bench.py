@@ -211,7 +211,7 @@ def bench_control_node(fast: bool) -> list[tuple]:
     step = _median_time(lambda: lab.act(obs, window), 51 if fast else 501)
     rows.append(
         _row(
-            f"Control-NODE (lab) control step, batch 1 (Shape-NODE engine, prior DLS steps for "
+            f"Control-NODE (lab) control step, batch 1, torch `act` (Shape-NODE engine, prior DLS steps for "
             f"{lab.config.horizon} preview targets, policy)",
             step * 1e3,
             1.0,
