@@ -236,8 +236,9 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # the identified 0.15 s), tendon backlash (0-0.4 mm), a **payload** of 0-20 g, a tip offset for calibration and model error
 # (2 mm sideways, drifting), 0.33 mm noise and 5 % lost frames. The payload acts through a `PayloadResponse`, a small network
 # fitted before training to a *payload calibration* (truth solves with and without 20 g at 8192 poses) and scaled by the
-# episode's mass: 20 g sags this robot's tip by 0-26 mm and swings it sideways by up to 18 mm depending on the pose, so the
-# payload's pull changes as the robot moves and changes what a command does. (The first shipped recipe stopped at 70 mm/s and
+# episode's mass: 20 g moves this robot's tip by 11.7 mm at the median pose and by up to 37 mm, mostly downward (the
+# shipped checkpoint's `payload_response` record, over 1024 held-out poses), so the payload's pull changes as the robot
+# moves and changes what a command does. (The first shipped recipe stopped at 70 mm/s and
 # stood in for the payload with a constant 0-15 mm sag; the README's history gives what each change bought.) The loss per period:
 #
 # $$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$

@@ -143,9 +143,11 @@ class LabTrainConfig:
     payload_range: tuple[float, float] = (0.0, 0.02)
     """kg, the tip payload of an episode, drawn uniformly (never an input). Its effect on the
     true tip is :class:`PayloadResponse`, fitted to a payload calibration (the tip with and
-    without a weight at ``payload_poses`` poses), scaled by the mass: on this robot 20 g sags
-    the tip 0-26 mm and swings it sideways up to 18 mm, depending on the pose, so the effect
-    changes as the robot moves and alters what a command does. Its ablation row (``sag_offset``:
+    without a weight at ``payload_poses`` poses), scaled by the mass. Its size depends on the
+    pose (the checkpoint's ``payload_response`` record gives the median and the largest
+    displacement over the held-out poses; for the shipped policy 20 g moves the tip 11.7 mm at
+    the median pose and up to 37 mm, mostly downward), so the effect changes as the robot moves
+    and alters what a command does. Its ablation row (``sag_offset``:
     the first recipe's constant ``offset_sag`` stand-in) is in notebook 03's recipe table. (0, 0):
     no payload model."""
     payload_poses: int = 8192
