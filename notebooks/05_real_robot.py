@@ -252,14 +252,21 @@ plt.show()
 #
 # The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung on
 # the tip, in the paper regime. The controller is not told: the Shape-NODE it uses was trained without
-# payload, and only the tracked tip shows the sag, which the closed loop corrects. (On hardware, attach each
-# weight when asked.)
+# payload, and only the tracked tip shows the sag, which the closed loop corrects. Beside it, in the same loop with
+# the same seeds, the best classical controller of the Table III regime above (the lowest mean RMSE over its
+# trajectories, with its tuned gain). (On hardware, attach each weight when asked; both controllers run with it.)
 
 # %%
 helix = tr.helix(HELIX_POINTS)
 ask = input if BACKEND == "hardware" else None  # hardware: attach each weight when asked
-payload_runs, rmse = cam.payload_helix(policy, make_robot, PAYLOADS_G, helix, seed=SEED, ask=ask)
-cam.plot_payload(payload_runs, rmse, helix, BACKEND, path=FIG / "fig_real_payload.png")
+best_cl = min((c for c in ev3[first].controllers if c in study.CLASSICAL), key=ev3[first].mean_over_trajectories)
+classical = study.classical_controllers(spec, shape_node, gains3[first], regime=regimes[first], servo_tau=taus[first])
+helix_rows = {"Control-NODE": policy, best_cl: classical[best_cl]}
+payload_runs, rmse_by = cam.payload_helix(helix_rows, make_robot, PAYLOADS_G, helix, seed=SEED, ask=ask)
+rmse = rmse_by["Control-NODE"]
+payload_md = cam.payload_text(rmse_by)
+display(Markdown(f"**Payload helix** ({BACKEND}, {first} regime; tip RMSE, Euclidean, mm). {payload_md}"))
+cam.plot_payload(payload_runs, rmse_by, helix, BACKEND, path=FIG / "fig_real_payload.png")
 plt.show()
 
 # %% [markdown]
@@ -293,7 +300,7 @@ every step, through the safety layer; {N_RUNS} runs per trajectory ({", ".join(n
     + "\n\n".join(texts)
     + f"""
 
-Payload helix (paper regime, Control-NODE; tip RMSE, Euclidean, mm): {", ".join(f"{g} g: {rmse[g]:.2f}" for g in PAYLOADS_G)}; 20 g / 0 g = {rmse[PAYLOADS_G[-1]] / rmse[0]:.2f}.
+Payload helix ({first} regime; tip RMSE, Euclidean, mm): {payload_md}
 Loop (decide, apply, render or grab, detect; median over runs and controllers): {", ".join(f"{k} regime {1e3 / np.median(list(v.values())):.1f} Hz, slowest row {slowest[k]} {v[slowest[k]]:.0f} ms/step" for k, v in steps.items())}.
 """
     + (

@@ -8,6 +8,14 @@ import sys
 from pathlib import Path
 
 
+def ablation_names() -> list[str]:
+    """The lab recipe's ablation rows (:data:`tdcr_lib.control.control_lab.ABLATIONS`), the
+    ``--ablation`` choices: taken from the recipe, so a new row is trainable here at once."""
+    from .control.control_lab import ABLATIONS
+
+    return list(ABLATIONS)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tdcr_lib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -74,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument(
         "--ablation",
         default=None,
-        choices=["none", "no_preview", "no_actuation", "no_prior_steps"],
+        choices=["none", *ablation_names()],
         help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
         "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)",
     )

@@ -53,6 +53,17 @@ def test_cli_help():
     assert out.returncode == 0 and "reproduce" in out.stdout and "bench" in out.stdout
 
 
+def test_cli_trains_every_ablation_row_of_the_recipe():
+    """`train --ablation` offers every row of the lab recipe's ablation table, and names them
+    when given one it does not know."""
+    from tdcr_lib.control.control_lab import ABLATIONS
+
+    cmd = [sys.executable, "-m", "tdcr_lib", "train", "control_node", "--variant", "lab", "--ablation"]
+    out = subprocess.run([*cmd, "no_such_row"], capture_output=True, text=True)
+    assert out.returncode == 2 and "invalid choice: 'no_such_row'" in out.stderr
+    assert all(f"'{name}'" in out.stderr for name in ("none", *ABLATIONS))
+
+
 def test_demo_animation_is_one_twin_run(tmp_path):
     from PIL import Image
 

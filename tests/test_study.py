@@ -57,3 +57,37 @@ def test_tuning_picks_the_lowest_error_gain_and_every_classical_row_builds():
     with pytest.raises(ValueError, match="unknown classical controller"):
         study.classical_controller("PID", SPEC, None)
     assert study.trajectories_at(10.0, 0.1)["circle"].shape == (100, 3)
+
+
+def _cell(rmse: float, max_dist: float) -> study.Cell:
+    run = {**{f"rmse_{a}": rmse for a in "xyz"}, **{f"std_{a}": 0.0 for a in "xyz"}, "max_dist": max_dist}
+    return study.Cell(results=[], runs=[run], decision_ms=0.0)
+
+
+def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks():
+    """Notebook 03's target table and notebook 05's (camera_study.summaries) name the same law
+    per trajectory: the best uncompensated one on that trajectory, not the best by mean."""
+    from tdcr_lib.experiments import camera_study
+
+    prior, shape = "Jacobian (prior) + ff", "Jacobian (Shape-NODE) + ff"
+    rmse = {  # the prior's law is best by mean (0.9), the Shape-NODE's on the circle
+        ("circle", prior): 1.0,
+        ("circle", shape): 0.8,
+        ("square", prior): 0.8,
+        ("square", shape): 1.2,
+    }
+    ev = study.Evaluation()
+    for t in ("circle", "square"):
+        for c, v in ((prior, rmse[(t, prior)]), (shape, rmse[(t, shape)])):
+            ev.cells[(c, t)] = _cell(v, 2.0)
+        ev.cells[(study.COMPENSATED, t)] = _cell(0.7, 2.0)
+        ev.cells[("Control-NODE (lab)", t)] = _cell(0.56, 2.5)
+        ev.cells[("Control-NODE", t)] = _cell(1.5, 4.0)
+        ev.cells[(study.OPEN_LOOP, t)] = _cell(3.0, 9.0)
+    assert study.best_uncompensated(ev, "circle") == shape and study.best_uncompensated(ev, "square") == prior
+    _, rows = camera_study.summaries({"lab": ev}, "twin")
+    assert [r[:2] for r in rows] == [["Circle", shape], ["Square", prior]]
+    assert rows[0][2] == pytest.approx(0.56 / 0.8) and rows[1][2] == pytest.approx(0.56 / 0.8)
+    assert rows[0][3] == pytest.approx(0.8) and rows[0][4] == 2.5
+    with pytest.raises(ValueError, match="no uncompensated law"):
+        study.best_uncompensated(study.Evaluation({("x", "circle"): _cell(1.0, 1.0)}), "circle")

@@ -37,6 +37,7 @@ __all__ = [
     "run_table3",
     "write_table3",
     "payload_helix",
+    "payload_text",
     "plot_payload",
     "loop_steps",
     "summaries",
@@ -329,40 +330,84 @@ def write_table3(evs: Mapping[str, Any], folder: str | Path, backend: str) -> tu
 
 
 def payload_helix(
-    policy, make_robot: Callable[..., Any], payloads_g: Sequence[float], helix: np.ndarray, *, seed: int, ask=None
-) -> tuple[dict, dict[float, float]]:
-    """The helix with each payload (g) on the tip, unknown to ``policy``; ``ask(message)`` is
-    called before each run (hardware: attach the weight), and a twin robot is closed after it.
-    Returns the runs and the Euclidean tip RMSE (mm) per payload."""
-    runs = {}
+    controllers: Mapping[str, Any],
+    make_robot: Callable[..., Any],
+    payloads_g: Sequence[float],
+    helix: np.ndarray,
+    *,
+    seed: int,
+    ask=None,
+) -> tuple[dict, dict]:
+    """The helix with each payload (g) on the tip, unknown to every controller (``{name:
+    controller}``, the same robot seed for each); ``ask(message)`` is called once per payload
+    before its runs (hardware: attach the weight), and a twin robot is closed after each run.
+    Returns ``runs[name][g]`` and the Euclidean tip RMSE (mm) ``rmse[name][g]``."""
+    if not controllers:
+        raise ValueError("payload_helix needs at least one controller")
+    runs: dict[str, dict] = {name: {} for name in controllers}
     for g in payloads_g:
         if ask is not None:
             ask(f"attach {g} g to the tip and press Enter")
-        robot = make_robot(payload=g * 1e-3, seed=seed + g)
-        runs[g] = track(policy, robot, helix)
-        if ask is None:
-            robot.close()
-    rmse = {g: float(np.sqrt(np.mean(np.sum((runs[g].tips[0] - helix) ** 2, axis=1)))) * 1e3 for g in payloads_g}
+        for name, controller in controllers.items():
+            robot = make_robot(payload=g * 1e-3, seed=seed + g)
+            runs[name][g] = track(controller, robot, helix)
+            if ask is None:
+                robot.close()
+    rmse = {
+        name: {g: float(np.sqrt(np.mean(np.sum((r[g].tips[0] - helix) ** 2, axis=1)))) * 1e3 for g in payloads_g}
+        for name, r in runs.items()
+    }
     return runs, rmse
 
 
-def plot_payload(runs: Mapping, rmse: Mapping, helix: np.ndarray, backend: str, *, path: str | Path | None = None):
-    """The helix's reference and the tip's path with each payload, and the tip RMSE per payload."""
-    payloads = list(runs)
+def payload_text(rmse: Mapping[str, Mapping[float, float]], policy: str = "Control-NODE") -> str:
+    """One sentence per controller (RMSE per payload, heaviest over none) and the comparison of
+    ``policy`` with each other row at the heaviest payload, from the numbers."""
+    parts = []
+    for name, r in rmse.items():
+        g = list(r)
+        per = ", ".join(f"{m} g: {r[m]:.2f}" for m in g)
+        parts.append(f"{name}: {per}; {g[-1]} g / {g[0]} g = {r[g[-1]] / r[g[0]]:.2f}.")
+    own = rmse[policy]
+    heavy = list(own)[-1]
+    for name, r in rmse.items():
+        if name == policy:
+            continue
+        word = "lower" if own[heavy] < r[heavy] else "higher"
+        parts.append(
+            f"At {heavy} g the {policy}'s RMSE is {word} than {name}'s: {own[heavy]:.2f} against {r[heavy]:.2f} mm "
+            f"(ratio {own[heavy] / r[heavy]:.2f})."
+        )
+    return " ".join(parts)
+
+
+def plot_payload(
+    runs: Mapping, rmse: Mapping, helix: np.ndarray, backend: str, *, policy: str = "Control-NODE", path=None
+):
+    """The helix's reference and ``policy``'s tip path with each payload, and every
+    controller's tip RMSE per payload (grouped bars)."""
+    own = runs[policy]
+    payloads = list(own)
     fig = plt.figure(figsize=(11, 4.2))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(*(helix[::3] * 1e3).T, color="red", s=3, label="reference")
     for g, col in zip(payloads, plt.cm.plasma(np.linspace(0, 0.85, len(payloads)))):
-        ax.plot(*(runs[g].tips[0] * 1e3).T, color=col, lw=1, label=f"{g} g")
+        ax.plot(*(own[g].tips[0] * 1e3).T, color=col, lw=1, label=f"{g} g")
+    ax.set_title(f"{policy}: tip path per payload", fontsize=8)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
     ax.legend(fontsize=7)
     ax.tick_params(labelsize=6)
     ax2 = fig.add_subplot(1, 2, 2)
-    ax2.bar([str(g) for g in payloads], [rmse[g] for g in payloads], color="tab:blue")
+    width = 0.8 / len(rmse)
+    x = np.arange(len(payloads))
+    for i, (name, r) in enumerate(rmse.items()):
+        ax2.bar(x + (i - (len(rmse) - 1) / 2) * width, [r[g] for g in payloads], width, label=name)
+    ax2.set_xticks(x, [str(g) for g in payloads])
     ax2.set_xlabel("payload on the tip (g)")
     ax2.set_ylabel("tip RMSE (mm, Euclidean)")
+    ax2.legend(fontsize=7)
     fig.suptitle(f"Helix with an unknown payload ({backend}, camera in the loop)", fontsize=9)
     return plots.save_figure(fig, path, 150)
 
@@ -391,8 +436,10 @@ def loop_steps(evs: Mapping[str, Any], dts: Mapping[str, float], settle_s: float
 def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | None]:
     """One paragraph per regime (the Control-NODE against the best classical row and the open
     loop; the best row per trajectory) and, for the lab regime, the lab Control-NODE against
-    its targets per trajectory: ``[trajectory, RMSE / best uncompensated (<= 0.7), RMSE /
-    compensated (<= 1.0), max error (<= 3 mm)]``. Returns ``(paragraphs, lab rows or None)``."""
+    its targets per trajectory: ``[trajectory, best uncompensated law, RMSE / that law (<= 0.7),
+    RMSE / compensated (<= 1.0), max error (<= 3 mm)]``, the law picked per trajectory as in
+    notebook 03 (:func:`~tdcr_lib.experiments.study.best_uncompensated`). Returns
+    ``(paragraphs, lab rows or None)``."""
     names = study.TRAJECTORY_NAMES
     texts = []
     for key, ev in evs.items():
@@ -408,26 +455,29 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
     if ev_l is None or "Control-NODE (lab)" not in ev_l.controllers:
         return texts, None
     lab = "Control-NODE (lab)"
-    unc = min((c for c in ev_l.controllers if c in study.UNCOMPENSATED), key=ev_l.mean_over_trajectories)
-    rows = [
-        [
-            names[t],
-            ev_l.cell(lab, t).mean_rmse / ev_l.cell(unc, t).mean_rmse,
-            ev_l.cell(lab, t).mean_rmse / ev_l.cell(study.COMPENSATED, t).mean_rmse,
-            ev_l.cell(lab, t).max_error,
-        ]
-        for t in ev_l.trajectories
-    ]
+    rows = []
+    for t in ev_l.trajectories:
+        unc = study.best_uncompensated(ev_l, t)
+        rows.append(
+            [
+                names[t],
+                unc,
+                ev_l.cell(lab, t).mean_rmse / ev_l.cell(unc, t).mean_rmse,
+                ev_l.cell(lab, t).mean_rmse / ev_l.cell(study.COMPENSATED, t).mean_rmse,
+                ev_l.cell(lab, t).max_error,
+            ]
+        )
     table = markdown_table(
         [
             "trajectory",
-            f"RMSE / best uncompensated ({unc}) (target <= 0.7)",
+            "best uncompensated law (on this trajectory)",
+            "RMSE / best uncompensated (target <= 0.7)",
             "RMSE / compensated (target <= 1.0)",
             "max error, mm (target <= 3)",
         ],
         rows,
     )
-    met = all(r[1] <= 0.7 and r[2] <= 1.0 and r[3] <= 3.0 for r in rows)
+    met = all(r[2] <= 0.7 and r[3] <= 1.0 and r[4] <= 3.0 for r in rows)
     texts.append(
         f"Lab Control-NODE with the camera in the loop ({backend}, lab regime): mean RMSE "
         f"{ev_l.mean_over_trajectories(lab):.3f} mm; its targets are "
@@ -484,8 +534,8 @@ def study_targets(
         for t in lab_ev.trajectories:
             ol, bc = lab_ev.cell(study.OPEN_LOOP, t).mean_rmse, lab_ev.cell(best_lab, t).mean_rmse
             targets.check(f"lab, {t}: open loop > 1.5x the best classical", f"{ol:.3f} vs {bc:.3f} mm", ol > 1.5 * bc)
-    for t, to_unc, to_comp, max_err in lab_rows or ():
-        targets.at_most(f"lab Control-NODE, {t}: RMSE / best uncompensated", to_unc, 0.7)
+    for t, unc, to_unc, to_comp, max_err in lab_rows or ():
+        targets.at_most(f"lab Control-NODE, {t}: RMSE / best uncompensated ({unc})", to_unc, 0.7)
         targets.at_most(f"lab Control-NODE, {t}: RMSE / compensated", to_comp, 1.0)
         targets.at_most(f"lab Control-NODE, {t}: max error (mm)", max_err, 3.0)
     return targets

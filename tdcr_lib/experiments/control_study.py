@@ -415,7 +415,7 @@ def lab_targets(
     at most 1.25x none; the training at most 45 min."""
     targets = study.Targets()
     for n in ev_lab.trajectories:
-        unc = min(study.UNCOMPENSATED, key=lambda c: ev_lab.cell(c, n).mean_rmse)
+        unc = study.best_uncompensated(ev_lab, n)
         lab = ev_lab.cell(LAB, n)
         targets.at_most(
             f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",

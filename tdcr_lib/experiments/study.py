@@ -314,6 +314,18 @@ COMPENSATED = "compensated Jacobian (Shape-NODE)"
 OPEN_LOOP = "open-loop J+ (Shape-NODE)"
 CLASSICAL = (*UNCOMPENSATED, COMPENSATED, OPEN_LOOP)
 """Every classical row of the tracking tables."""
+
+
+def best_uncompensated(ev, trajectory: str) -> str:
+    """The uncompensated law (:data:`UNCOMPENSATED`) with the lowest mean RMSE on ``trajectory``
+    in ``ev``: the reference of the lab policy's 0.7x target, picked per trajectory (notebooks 03
+    and 05 alike)."""
+    rows = [c for c in UNCOMPENSATED if c in ev.controllers]
+    if not rows:
+        raise ValueError(f"no uncompensated law among the rows {list(ev.controllers)}")
+    return min(rows, key=lambda c: ev.cell(c, trajectory).mean_rmse)
+
+
 GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 """The gain grid of :func:`tune_classical`."""
 
