@@ -253,15 +253,18 @@ plt.show()
 # The helix (radius 30 mm, rising 30 mm over two turns from z = 100 mm) with 0, 5, 10, 15 and 20 g (0 and 20 g under `TDCR_FAST=1`) hung on
 # the tip, in the paper regime. The controller is not told: the Shape-NODE it uses was trained without
 # payload, and only the tracked tip shows the sag, which the closed loop corrects. Beside it, in the same loop with
-# the same seeds, the best classical controller of the Table III regime above (the lowest mean RMSE over its
-# trajectories, with its tuned gain). (On hardware, attach each weight when asked; both controllers run with it.)
+# the same seeds: the best classical controller of the Table III regime above (the lowest mean RMSE over its
+# trajectories, with its tuned gain) and, where that is open loop (which cannot see the sag), the best feedback one.
+# (On hardware, attach each weight when asked; every controller runs with it.)
 
 # %%
 helix = tr.helix(HELIX_POINTS)
 ask = input if BACKEND == "hardware" else None  # hardware: attach each weight when asked
-best_cl = min((c for c in ev3[first].controllers if c in study.CLASSICAL), key=ev3[first].mean_over_trajectories)
+classical_rows = [c for c in ev3[first].controllers if c in study.CLASSICAL]
+best_cl = min(classical_rows, key=ev3[first].mean_over_trajectories)
+best_fb = min((c for c in classical_rows if c != study.OPEN_LOOP), key=ev3[first].mean_over_trajectories)
 classical = study.classical_controllers(spec, shape_node, gains3[first], regime=regimes[first], servo_tau=taus[first])
-helix_rows = {"Control-NODE": policy, best_cl: classical[best_cl]}
+helix_rows = {"Control-NODE": policy, **{c: classical[c] for c in dict.fromkeys((best_cl, best_fb))}}
 payload_runs, rmse_by = cam.payload_helix(helix_rows, make_robot, PAYLOADS_G, helix, seed=SEED, ask=ask)
 rmse = rmse_by["Control-NODE"]
 payload_md = cam.payload_text(rmse_by)
