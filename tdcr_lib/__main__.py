@@ -8,15 +8,9 @@ import sys
 from pathlib import Path
 
 
-def ablation_names() -> list[str]:
-    """The lab recipe's ablation rows (:data:`tdcr_lib.control.control_lab.ABLATIONS`), the
-    ``--ablation`` choices: taken from the recipe, so a new row is trainable here at once."""
+def main(argv: list[str] | None = None) -> int:
     from .control.control_lab import ABLATIONS
 
-    return list(ABLATIONS)
-
-
-def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tdcr_lib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -82,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument(
         "--ablation",
         default=None,
-        choices=["none", *ablation_names()],
+        choices=["none", *ABLATIONS],  # the recipe's rows: a new one is trainable here at once
         help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
         "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)",
     )

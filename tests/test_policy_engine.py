@@ -9,7 +9,7 @@ from tdcr_lib import Regime, RobotSpec, ShapeNODE, load_pretrained
 from tdcr_lib import trajectories as tr
 from tdcr_lib.control import _policy_kernel
 from tdcr_lib.control.control_lab import lab_policy_config
-from tdcr_lib.control.control_node import ControlNODE, prior_dls_steps
+from tdcr_lib.control.control_node import PRIOR_DLS_DAMPING, PRIOR_FD_STEP, ControlNODE, prior_dls_steps
 from tdcr_lib.control.tracking import track
 from tdcr_lib.robots.robot import Observation, SimRobot
 
@@ -40,7 +40,9 @@ def test_prior_dls_kernel_equals_the_torch_steps():
     mount = np.asarray(SPEC.mount_rotation, dtype=np.float64).reshape(3, 3)
     out = np.empty((5, 9))
     for b in range(6):
-        _policy_kernel.prior_dls(q[b], err[b], SPEC.action_bounds, SPEC.l0, SPEC.d, mount, 0.005, 1e-6, out)
+        _policy_kernel.prior_dls(
+            q[b], err[b], SPEC.action_bounds, SPEC.l0, SPEC.d, mount, PRIOR_DLS_DAMPING, PRIOR_FD_STEP, out
+        )
         np.testing.assert_allclose(out, ref[b], rtol=1e-7, atol=1e-12)
 
 

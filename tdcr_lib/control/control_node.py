@@ -56,8 +56,18 @@ __all__ = [
 log = logging.getLogger("tdcr_lib.control.control_node")
 
 
+PRIOR_DLS_DAMPING = 0.005
+"""m, the damping of the lab policy's prior DLS step inputs (:func:`prior_dls_steps`)."""
+PRIOR_FD_STEP = 1e-6
+"""m, the central-difference step of the prior's tip Jacobian in :func:`prior_dls_steps`."""
+
+
 def prior_dls_steps(
-    q: torch.Tensor, errors: torch.Tensor, spec: RobotSpec, damping: float = 0.005, fd_step: float = 1e-6
+    q: torch.Tensor,
+    errors: torch.Tensor,
+    spec: RobotSpec,
+    damping: float = PRIOR_DLS_DAMPING,
+    fd_step: float = PRIOR_FD_STEP,
 ) -> torch.Tensor:
     """``J+ e`` for each of ``errors (B, M, 3)`` (m) with ``J`` the kinematic prior's tip
     Jacobian at ``q (B, 3n)`` (central differences of the closed form, float64) and
@@ -299,7 +309,7 @@ class ControlNODE(nn.Module):
         (:class:`~tdcr_lib.control.policy_engine.ControlNODEEngine`). Only the lab variant."""
         from .policy_engine import ControlNODEEngine
 
-        return ControlNODEEngine(self, shape_model)
+        return ControlNODEEngine(self, shape_model, damping=PRIOR_DLS_DAMPING, fd_step=PRIOR_FD_STEP)
 
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:

@@ -31,7 +31,7 @@ class ControlNODEEngine:
     policy or the shape model do not reach the engine. CPU, float64, no gradients. (``policy`` is
     not imported here: ``control_node`` builds the engine.)"""
 
-    def __init__(self, policy: Any, shape_model: Any) -> None:
+    def __init__(self, policy: Any, shape_model: Any, *, damping: float, fd_step: float) -> None:
         from ..learning._node_kernel import as_typed_list
         from ..learning.shape_node import ShapeNODE, ShapeNODEEngine
         from . import _policy_kernel
@@ -75,8 +75,8 @@ class ControlNODEEngine:
             l0=float(spec.l0),
             d=float(spec.d),
             mount=np.ascontiguousarray(np.asarray(spec.mount_rotation, dtype=np.float64).reshape(3, 3)),
-            damping=0.005,  # prior_dls_steps' defaults
-            fd_step=1e-6,
+            damping=float(damping),  # the prior DLS step inputs' constants, from control_node
+            fd_step=float(fd_step),
         )
         self._step = _policy_kernel.lab_step
         self._state: dict[str, Any] | None = None

@@ -450,12 +450,8 @@ class ShapeNODEEngine:
         and ``tip_rotation (B, 3, 3)`` as arrays, without building a :class:`Shape` (the
         compiled policy's path, where each tensor operation counts)."""
         a = np.ascontiguousarray(actions, dtype=np.float64)
-        n = self.spec.n_segments
-        q = a.reshape(a.shape[0], n, 3)
-        length = q[..., 0] + self.spec.l0
-        w = q[..., 1:] / (length * self.spec.d)[..., None]  # the convention of segment_curvatures
-        u = np.stack((-w[..., 1], w[..., 0], np.zeros_like(length)), -1)
-        return self._forward(a, length, u)
+        length, u = segment_curvatures(torch.from_numpy(a), self.spec)  # shares a's memory
+        return self._forward(a, length.numpy(), u.numpy())
 
     def _forward(self, a: np.ndarray, length: np.ndarray, u: np.ndarray):
         cfg = self.config
