@@ -155,6 +155,36 @@ def test_widened_policy_acts_as_the_lab_policy_until_trained():
         obst.step_lab(*args)
 
 
+def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
+    spec_kw = dict(clearance_input="proximity")
+    lab = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=3)
+    obst = ControlNODE(SPEC, obstacle_policy_config(**spec_kw), dtype=torch.float64, seed=0)
+    widen_from(obst, lab)
+    with torch.no_grad():  # a fine-tuning that changed the new columns: free space must not see them
+        obst.layers[0].weight[:, -40:] = torch.randn_like(obst.layers[0].weight[:, -40:])
+    q = 0.002 * torch.randn(3, 9, dtype=torch.float64)
+    shape = prior_shape(q, SPEC, points_per_segment=11)
+    pts, bias = lab.points_input(shape.points), torch.zeros(3, 3, dtype=torch.float64)
+    free = pack([], 3)
+    far = pack([Sphere((0.2, 0.0, 0.08), 0.01)], 3)  # 20 cm away: beyond clearance_far
+    near = pack([Sphere((0.025, 0.0, 0.05), 0.005)], 3)
+    assert torch.count_nonzero(obst.clearance_input(pts, bias, free)) == 0
+    assert torch.count_nonzero(obst.clearance_input(pts, bias, far)) == 0  # nothing near reads as nothing
+    x = obst.clearance_input(pts, bias, near)
+    c = (nearest(pts.reshape(3, 10, 3), near)[0] - SPEC.body_radius).clamp(max=0.05)
+    assert torch.allclose(x[:, :10], (0.05 - c) / 0.02) and bool((x[:, :10] > 0).any())
+    assert torch.allclose(x[:, 10:].reshape(3, 10, 3).norm(dim=-1), (0.05 - c) / 0.05)
+    args = (pts, shape.tip, bias, torch.ones(3, 1, dtype=torch.float64))
+    args += (shape.tip.unsqueeze(1).repeat(1, 5, 1) + 0.003, q, q, torch.zeros(3, 8, dtype=torch.float64))
+    assert torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, free)[0])
+    assert not torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, near)[0])
+    old = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)  # the first encoding
+    assert old.config.clearance_input == "clearance"
+    assert torch.allclose(old.clearance_input(pts, bias, free)[:, :10], torch.full((3, 10), 2.5, dtype=torch.float64))
+    with pytest.raises(ValueError, match="clearance_input"):
+        obstacle_policy_config(clearance_input="magic")
+
+
 def test_obstacle_config_checks_its_terms():
     with pytest.raises(ValueError, match="clearance_term"):
         ObstacleTrainConfig(clearance_term="magic")

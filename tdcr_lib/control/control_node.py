@@ -138,6 +138,13 @@ class ControlNODEConfig(NetworkConfig):
     clearance_far: float = 0.05
     """Obstacle variant: clearances beyond this (m) are given as this (nothing near; also what
     a free workspace gives)."""
+    clearance_input: str = "clearance"
+    """Obstacle variant, how a body point's obstacle is encoded (:meth:`ControlNODE.clearance_input`):
+    ``"clearance"``, its clearance clamped at ``clearance_far`` and the unit direction away from
+    it (a free workspace reads ``clearance_far``, a non-zero input); ``"proximity"``, how far it
+    is inside ``clearance_far`` and the direction scaled by the same: every input is exactly 0
+    when nothing is within ``clearance_far``, so a policy widened from the lab policy stays the
+    lab policy's function of its inputs there, whatever the fine-tuning does to the new columns."""
 
     def __post_init__(self) -> None:
         if self.variant not in ("paper", "lab", "obstacle"):
@@ -148,6 +155,8 @@ class ControlNODEConfig(NetworkConfig):
             raise ValueError(f"bad Control-NODE architecture: {self}")
         if not (0 < self.rate <= 1):
             raise ValueError(f"rate must be in (0, 1], got {self.rate}")
+        if self.clearance_input not in ("clearance", "proximity"):
+            raise ValueError(f"clearance_input must be 'clearance' or 'proximity', got {self.clearance_input!r}")
 
 
 class ControlNODE(nn.Module):
@@ -284,12 +293,14 @@ class ControlNODE(nn.Module):
         return self._head(torch.cat(feats, 1), q, z)
 
     def clearance_input(self, shape_in: torch.Tensor, bias: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
-        """The obstacle variant's input ``(B, 4k)``: for each of the ``k`` body points, its
-        clearance from the nearest obstacle (the body radius taken off, clamped at
-        ``clearance_far``, over ``clearance_scale``) and the unit direction away from it. The
-        points are the Shape-NODE's at the encoders moved by the measured tip bias in
-        proportion to their place along the body (a payload's sag grows toward the tip). An
-        observation: no gradient flows through it."""
+        """The obstacle variant's input ``(B, 4k)``: for each of the ``k`` body points, with
+        ``c`` its clearance from the nearest obstacle (the body radius taken off) clamped at
+        ``clearance_far`` and ``n`` the unit direction away from it, ``c / clearance_scale`` and
+        ``n`` (``clearance_input="clearance"``), or ``(far - c) / clearance_scale`` and
+        ``n (far - c) / far`` (``"proximity"``: zero with nothing within ``far``). The points are
+        the Shape-NODE's at the encoders moved by the measured tip bias in proportion to their
+        place along the body (a payload's sag grows toward the tip). An observation: no
+        gradient flows through it."""
         from ..robots.obstacles import nearest
 
         cfg = self.config
@@ -298,8 +309,13 @@ class ControlNODE(nn.Module):
             frac = torch.arange(1, k + 1, dtype=shape_in.dtype, device=shape_in.device) / k
             pts = shape_in.reshape(b, k, 3) + frac[None, :, None] * bias.unsqueeze(1)
             d, n = nearest(pts, obstacles.to(pts.dtype), far=1.0)
-            c = (d - self.spec.body_radius).clamp(max=cfg.clearance_far) / cfg.clearance_scale
-            return torch.cat((c, n.reshape(b, -1)), 1)
+            c = (d - self.spec.body_radius).clamp(max=cfg.clearance_far)
+            if cfg.clearance_input == "clearance":
+                return torch.cat((c / cfg.clearance_scale, n.reshape(b, -1)), 1)
+            near = cfg.clearance_far - c
+            return torch.cat(
+                (near / cfg.clearance_scale, (n * (near / cfg.clearance_far).unsqueeze(-1)).reshape(b, -1)), 1
+            )
 
     def inference_engine(self, shape_model):
         """A compiled (numba, float64, CPU) copy of the lab policy and its Shape-NODE

@@ -436,9 +436,10 @@ def loop_steps(evs: Mapping[str, Any], dts: Mapping[str, float], settle_s: float
 def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | None]:
     """One paragraph per regime (the Control-NODE against the best classical row and the open
     loop; the best row per trajectory) and, for the lab regime, the lab Control-NODE against
-    its targets per trajectory: ``[trajectory, best uncompensated law, RMSE / that law (<= 0.7),
-    RMSE / compensated (<= 1.0), max error (<= 3 mm)]``, the law picked per trajectory as in
-    notebook 03 (:func:`~tdcr_lib.experiments.study.best_uncompensated`). Returns
+    its targets per trajectory (:data:`~tdcr_lib.experiments.study.LAB_POLICY_TARGETS`):
+    ``[trajectory, best uncompensated law, RMSE / that law, RMSE / compensated, max error (mm)]``,
+    the law picked per trajectory as in notebook 03
+    (:func:`~tdcr_lib.experiments.study.best_uncompensated`). Returns
     ``(paragraphs, lab rows or None)``."""
     names = study.TRAJECTORY_NAMES
     texts = []
@@ -455,6 +456,7 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
     if ev_l is None or "Control-NODE (lab)" not in ev_l.controllers:
         return texts, None
     lab = "Control-NODE (lab)"
+    lim = study.LAB_POLICY_TARGETS
     rows = []
     for t in ev_l.trajectories:
         unc = study.best_uncompensated(ev_l, t)
@@ -471,13 +473,15 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
         [
             "trajectory",
             "best uncompensated law (on this trajectory)",
-            "RMSE / best uncompensated (target <= 0.7)",
-            "RMSE / compensated (target <= 1.0)",
-            "max error, mm (target <= 3)",
+            f"RMSE / best uncompensated (target <= {lim['to_uncompensated']})",
+            f"RMSE / compensated (target <= {lim['to_compensated']})",
+            f"max error, mm (target <= {lim['max_error_mm']:g})",
         ],
         rows,
     )
-    met = all(r[2] <= 0.7 and r[3] <= 1.0 and r[4] <= 3.0 for r in rows)
+    met = all(
+        r[2] <= lim["to_uncompensated"] and r[3] <= lim["to_compensated"] and r[4] <= lim["max_error_mm"] for r in rows
+    )
     texts.append(
         f"Lab Control-NODE with the camera in the loop ({backend}, lab regime): mean RMSE "
         f"{ev_l.mean_over_trajectories(lab):.3f} mm; its targets are "
@@ -534,8 +538,9 @@ def study_targets(
         for t in lab_ev.trajectories:
             ol, bc = lab_ev.cell(study.OPEN_LOOP, t).mean_rmse, lab_ev.cell(best_lab, t).mean_rmse
             targets.check(f"lab, {t}: open loop > 1.5x the best classical", f"{ol:.3f} vs {bc:.3f} mm", ol > 1.5 * bc)
+    lim = study.LAB_POLICY_TARGETS
     for t, unc, to_unc, to_comp, max_err in lab_rows or ():
-        targets.at_most(f"lab Control-NODE, {t}: RMSE / best uncompensated ({unc})", to_unc, 0.7)
-        targets.at_most(f"lab Control-NODE, {t}: RMSE / compensated", to_comp, 1.0)
-        targets.at_most(f"lab Control-NODE, {t}: max error (mm)", max_err, 3.0)
+        targets.at_most(f"lab Control-NODE, {t}: RMSE / best uncompensated ({unc})", to_unc, lim["to_uncompensated"])
+        targets.at_most(f"lab Control-NODE, {t}: RMSE / compensated", to_comp, lim["to_compensated"])
+        targets.at_most(f"lab Control-NODE, {t}: max error (mm)", max_err, lim["max_error_mm"])
     return targets

@@ -413,21 +413,21 @@ def lab_targets(
     3 mm; within 5 mm at the sweep's fastest period; in the paper regime the better policy
     within 1.1x the best feedback baseline and open loop and within 2 mm; the heaviest payload
     at most 1.25x none; the training at most 45 min."""
-    targets = study.Targets()
+    targets, lim = study.Targets(), study.LAB_POLICY_TARGETS
     for n in ev_lab.trajectories:
         unc = study.best_uncompensated(ev_lab, n)
         lab = ev_lab.cell(LAB, n)
         targets.at_most(
             f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
             lab.mean_rmse / ev_lab.cell(unc, n).mean_rmse,
-            0.7,
+            lim["to_uncompensated"],
         )
         targets.at_most(
             f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
             lab.mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse,
-            1.0,
+            lim["to_compensated"],
         )
-        targets.at_most(f"lab 10 s, {names[n]}: max error", lab.max_error, 3.0, " mm")
+        targets.at_most(f"lab 10 s, {names[n]}: max error", lab.max_error, lim["max_error_mm"], " mm")
     fast_p = min(sweep)
     targets.at_most(
         f"lab {fast_p:.0f} s: max error ({', '.join(sweep[fast_p].trajectories)})",

@@ -326,6 +326,13 @@ def best_uncompensated(ev, trajectory: str) -> str:
     return min(rows, key=lambda c: ev.cell(c, trajectory).mean_rmse)
 
 
+LAB_POLICY_TARGETS = {"to_uncompensated": 0.7, "to_compensated": 1.0, "max_error_mm": 3.0}
+"""The lab Control-NODE's tracking targets per trajectory (issue 11), one definition for notebooks
+03 and 05: its RMSE at most ``to_uncompensated`` x the best uncompensated law's
+(:func:`best_uncompensated`) and ``to_compensated`` x the compensated Jacobian's, and its max
+error at most ``max_error_mm``."""
+
+
 GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 """The gain grid of :func:`tune_classical`."""
 
