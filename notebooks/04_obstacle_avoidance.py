@@ -120,10 +120,18 @@ assert paper_term > 0 and not attached
 # zero far away, a slope of $w_c$ per metre of intrusion into the margin $m$ (5 mm of target plus 5 mm for
 # what the model cannot see), added to the lab loss of notebook 03 (tip, command change and shape change).
 # The policy (`ControlNODEConfig(variant="obstacle")`) sees everything the lab policy sees and, for each of
-# its 10 body points, the clearance from the nearest obstacle and the unit direction away from it (the
-# points from the Shape-NODE at the encoders, moved by the measured tip bias along the body). The
-# obstacle enters as geometry relative to the body, so one policy serves spheres and posts anywhere in its
-# training region: each training episode (75 %) gets one obstacle placed on the body that generated its
+# its 10 body points (from the Shape-NODE at the encoders, moved by the measured tip bias along the body),
+# how far the nearest obstacle is inside $c_{far}$ = 35 mm and the direction $\mathbf n_i$ away from it,
+#
+# $$x_i = \frac{c_{far} - \min(c_i, c_{far})}{20\text{ mm}}, \qquad
+# \mathbf y_i = \mathbf n_i\,\frac{c_{far} - \min(c_i, c_{far})}{c_{far}},$$
+#
+# both exactly zero when nothing is within 35 mm: in a free workspace the policy reads what the lab
+# policy reads (a first encoding gave the clamped clearance itself, a constant 2.5 for "nothing near",
+# through columns the fine-tuning changed: the file shipped at commit 86d6d1d tracked the circle and the
+# square with no obstacle 1.32x worse than the lab policy, 0.617 and 0.605 against 0.468 and 0.457 mm,
+# by section 8's `obs.run_free`; section 8 measures the shipped policy's price in free space). The obstacle enters as geometry relative to the body, so one policy
+# serves spheres and posts anywhere in its training region: each training episode (75 %) gets one obstacle placed on the body that generated its
 # target curve, at 25-85 % of its length, shifted sideways by up to its radius plus the body radius,
 # spheres of 6-14 mm and posts of 5-10 mm radius, never within 10 mm of the reference; and 15 % of the
 # obstacles sit *on* the reference instead, where no tip can both track and keep clear, so that the
@@ -264,6 +272,19 @@ table_moved = obs.write_obstacle_table(ev_moved, FIG, "table_obstacles_moved", t
 display(Markdown(table_moved))
 
 # %% [markdown]
+# What the obstacle training costs where there is nothing to avoid: the obstacle policies and the lab
+# policy on the circle and the square with **no obstacle** (lab regime, the same runs). The ratio to the
+# lab policy separates the price of fine-tuning from the price of making room, which the scenario tables
+# above mix.
+
+# %%
+free_rows = {k: v for k, v in lab_rows().items() if k in (obs.FREE, obs.PAPER_TERM, obs.CLEARANCE)}
+ev_free, table_free = obs.run_free(
+    spec, free_rows, {t: lab_refs[t] for t in ("circle", "square")}, lab, n_runs=N_RUNS, seed=SEED
+)
+display(Markdown(table_free))
+
+# %% [markdown]
 # ## 9. A reference that runs through the obstacle
 #
 # The circle with a sphere (8 mm) sitting on it: no controller can both track and keep clear. A tip
@@ -313,6 +334,9 @@ collides in {sum(v > 0 for v in free_coll.values())} of 4 scenarios):
 **Unseen obstacle positions** (lab regime):
 
 {table_moved}
+**No obstacle** (lab regime; in brackets the ratio to the obstacle-free lab policy):
+
+{table_free}
 {wins_md}
 
 **Targets**

@@ -156,9 +156,9 @@ def test_widened_policy_acts_as_the_lab_policy_until_trained():
 
 
 def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
-    spec_kw = dict(clearance_input="proximity")
     lab = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=3)
-    obst = ControlNODE(SPEC, obstacle_policy_config(**spec_kw), dtype=torch.float64, seed=0)
+    obst = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)
+    assert obst.config.clearance_input == "proximity"
     widen_from(obst, lab)
     with torch.no_grad():  # a fine-tuning that changed the new columns: free space must not see them
         obst.layers[0].weight[:, -40:] = torch.randn_like(obst.layers[0].weight[:, -40:])
@@ -171,16 +171,18 @@ def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
     assert torch.count_nonzero(obst.clearance_input(pts, bias, free)) == 0
     assert torch.count_nonzero(obst.clearance_input(pts, bias, far)) == 0  # nothing near reads as nothing
     x = obst.clearance_input(pts, bias, near)
-    c = (nearest(pts.reshape(3, 10, 3), near)[0] - SPEC.body_radius).clamp(max=0.05)
-    assert torch.allclose(x[:, :10], (0.05 - c) / 0.02) and bool((x[:, :10] > 0).any())
-    assert torch.allclose(x[:, 10:].reshape(3, 10, 3).norm(dim=-1), (0.05 - c) / 0.05)
+    far_m = obst.config.clearance_far
+    c = (nearest(pts.reshape(3, 10, 3), near)[0] - SPEC.body_radius).clamp(max=far_m)
+    assert torch.allclose(x[:, :10], (far_m - c) / 0.02) and bool((x[:, :10] > 0).any())
+    assert torch.allclose(x[:, 10:].reshape(3, 10, 3).norm(dim=-1), (far_m - c) / far_m)
     args = (pts, shape.tip, bias, torch.ones(3, 1, dtype=torch.float64))
     args += (shape.tip.unsqueeze(1).repeat(1, 5, 1) + 0.003, q, q, torch.zeros(3, 8, dtype=torch.float64))
     assert torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, free)[0])
     assert not torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, near)[0])
-    old = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)  # the first encoding
-    assert old.config.clearance_input == "clearance"
-    assert torch.allclose(old.clearance_input(pts, bias, free)[:, :10], torch.full((3, 10), 2.5, dtype=torch.float64))
+    old = ControlNODE(SPEC, obstacle_policy_config(clearance_input="clearance"), dtype=torch.float64, seed=0)
+    assert old.config.clearance_input == "clearance"  # the first encoding: nothing near reads far / scale
+    first = old.clearance_input(pts, bias, free)[:, :10]
+    assert torch.allclose(first, torch.full((3, 10), old.config.clearance_far / 0.02, dtype=torch.float64))
     with pytest.raises(ValueError, match="clearance_input"):
         obstacle_policy_config(clearance_input="magic")
 

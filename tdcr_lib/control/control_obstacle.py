@@ -2,12 +2,19 @@
 policy plus a differentiable whole-body clearance term in eq. 13, trained MPC-style through
 the frozen Shape-NODE and the lab actuation of :mod:`tdcr_lib.control.control_lab`.
 
-**Inputs.** Everything the lab policy sees, plus, for each of its ``k`` body points, the
-clearance from the nearest obstacle and the unit direction away from it
-(:meth:`~tdcr_lib.control.control_node.ControlNODE.clearance_input`), computed from the obstacles
+**Inputs.** Everything the lab policy sees, plus, for each of its ``k`` body points, how far
+the nearest obstacle is inside ``clearance_far`` (35 mm) and the direction away from it scaled
+by the same (``clearance_input="proximity"``,
+:meth:`~tdcr_lib.control.control_node.ControlNODE.clearance_input`), computed from the obstacles
 of :attr:`Observation.obstacles` (a lab measures them once). Because the obstacle enters
 as geometry relative to the body, not as an identity, one policy serves spheres and
-vertical posts anywhere in the region it was trained on.
+vertical posts anywhere in the region it was trained on. The inputs are exactly zero when
+nothing is within 35 mm, so in a free workspace the policy is the lab policy's network with
+fine-tuned weights, not one that also reads a constant from columns the fine-tuning changed:
+the first encoding (the clamped clearance itself, 2.5 for "nothing near"; the file shipped at
+commit 86d6d1d) tracked the circle and the square with no obstacle at 0.617 and 0.605 mm
+against the lab policy's 0.468 and 0.457 (:func:`~tdcr_lib.experiments.obstacle_study.run_free`,
+lab regime, 5 runs), 1.32x.
 
 **The clearance term.** On the true body after each period (the Shape-NODE's backbone at
 the rod's actions, moved by the episode's tip offset in proportion to arc length), with
@@ -84,8 +91,18 @@ CLEARANCE_TERMS = {
 
 
 def obstacle_policy_config(**overrides: Any) -> ControlNODEConfig:
-    """The obstacle variant's architecture: the lab policy's, with the clearance inputs."""
-    return lab_policy_config(**{"variant": "obstacle", **overrides})
+    """The obstacle variant's architecture: the lab policy's, with the proximity inputs."""
+    return lab_policy_config(
+        **{"variant": "obstacle", "clearance_input": "proximity", "clearance_far": OBSTACLE_FAR, **overrides}
+    )
+
+
+OBSTACLE_FAR = 0.035
+"""m, the shipped obstacle policy's ``clearance_far``: the proximity inputs start 35 mm from an
+obstacle. Picked among three candidate trainings (50 mm with ``clear_weight`` 30 or 10, 35 mm
+with 30) on obstacle positions that no table of notebook 04 uses: it tracked better than the
+50 mm one at the same validation score, and gave up less clearance than the weight-10 one on a
+reference through an obstacle (the numbers are in issue 12's notes; the candidates were not kept)."""
 
 
 def paper_obstacle_term(points: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:

@@ -22,6 +22,7 @@ import torch
 from ..control.control_obstacle import clearance_loss, paper_obstacle_term
 from ..control.controllers import identify_servo_lag
 from ..control.tracking import track
+from ..report import markdown_table
 from ..robots.obstacles import Sphere, pack
 from ..robots.sim import SimRobot
 from . import plots, study
@@ -41,6 +42,7 @@ __all__ = [
     "run_scenarios",
     "write_obstacle_table",
     "run_moved",
+    "run_free",
     "run_through",
     "plot_backbones",
     "plot_clearance",
@@ -259,6 +261,28 @@ def run_moved(
             log(f"{name}_moved{j + 1}: {moved[0]}")
     names = {k: study.SCENARIO_NAMES[k.rsplit("_moved", 1)[0]] + f", moved {k[-1]}" for k in evs}
     return evs, names
+
+
+def run_free(spec, rows: Mapping, refs: Mapping, regime, *, n_runs: int, seed: int) -> tuple[Any, str]:
+    """Every row of ``rows`` on ``refs`` with **no obstacle**: what the obstacle training costs
+    the tracking where there is nothing to avoid (the lab policy's row beside it). Returns the
+    evaluation and a markdown table: per trajectory each row's mean RMSE and its ratio to the
+    obstacle-free lab policy's."""
+    ev = study.evaluate(
+        dict(rows), dict(refs), make_sim(spec, regime), spec=spec, n_runs=n_runs, seed=seed, progress=False
+    )
+    table = markdown_table(
+        ["trajectory (no obstacle)"] + [f"{c}: mean RMSE (x {FREE[:3]})" for c in ev.controllers],
+        [
+            [study.TRAJECTORY_NAMES.get(t, t)]
+            + [
+                f"{ev.cell(c, t).mean_rmse:.3f} ({ev.cell(c, t).mean_rmse / ev.cell(FREE, t).mean_rmse:.2f})"
+                for c in ev.controllers
+            ]
+            for t in ev.trajectories
+        ],
+    )
+    return ev, table
 
 
 def run_through(spec, rows: Mapping, reference: np.ndarray, obstacles, regime, *, seed: int, log=print) -> dict:
