@@ -132,14 +132,13 @@ def test_the_papers_term_has_zero_gradient_wrt_the_policy():
     assert k == 10
 
 
-def test_widened_policy_acts_as_the_lab_policy_until_trained():
-    lab = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=3)
-    obst = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)
-    widen_from(obst, lab)
+def _lab_step_args(policy):
+    """``step_lab``'s arguments for 3 robots near the straight pose (no bias, frames seen,
+    targets 3 mm off, the servos at their commands)."""
     q = 0.002 * torch.randn(3, 9, dtype=torch.float64)
     shape = prior_shape(q, SPEC, points_per_segment=11)
     args = (
-        lab.points_input(shape.points),
+        policy.points_input(shape.points),
         shape.tip,
         torch.zeros(3, 3, dtype=torch.float64),
         torch.ones(3, 1, dtype=torch.float64),
@@ -148,6 +147,14 @@ def test_widened_policy_acts_as_the_lab_policy_until_trained():
         q,
         torch.zeros(3, 8, dtype=torch.float64),
     )
+    return args
+
+
+def test_widened_policy_acts_as_the_lab_policy_until_trained():
+    lab = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=3)
+    obst = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)
+    widen_from(obst, lab)
+    args = _lab_step_args(lab)
     a, _ = lab.step_lab(*args)
     b, _ = obst.step_lab(*args, pack([Sphere((0.01, 0.0, 0.08), 0.01)], 3))
     assert torch.allclose(a, b)
@@ -162,9 +169,8 @@ def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
     widen_from(obst, lab)
     with torch.no_grad():  # a fine-tuning that changed the new columns: free space must not see them
         obst.layers[0].weight[:, -40:] = torch.randn_like(obst.layers[0].weight[:, -40:])
-    q = 0.002 * torch.randn(3, 9, dtype=torch.float64)
-    shape = prior_shape(q, SPEC, points_per_segment=11)
-    pts, bias = lab.points_input(shape.points), torch.zeros(3, 3, dtype=torch.float64)
+    args = _lab_step_args(lab)
+    pts, bias = args[0], args[2]
     free = pack([], 3)
     far = pack([Sphere((0.2, 0.0, 0.08), 0.01)], 3)  # 20 cm away: beyond clearance_far
     near = pack([Sphere((0.025, 0.0, 0.05), 0.005)], 3)
@@ -175,8 +181,6 @@ def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
     c = (nearest(pts.reshape(3, 10, 3), near)[0] - SPEC.body_radius).clamp(max=far_m)
     assert torch.allclose(x[:, :10], (far_m - c) / 0.02) and bool((x[:, :10] > 0).any())
     assert torch.allclose(x[:, 10:].reshape(3, 10, 3).norm(dim=-1), (far_m - c) / far_m)
-    args = (pts, shape.tip, bias, torch.ones(3, 1, dtype=torch.float64))
-    args += (shape.tip.unsqueeze(1).repeat(1, 5, 1) + 0.003, q, q, torch.zeros(3, 8, dtype=torch.float64))
     assert torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, free)[0])
     assert not torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, near)[0])
     old = ControlNODE(SPEC, obstacle_policy_config(clearance_input="clearance"), dtype=torch.float64, seed=0)

@@ -136,8 +136,8 @@ class ControlNODEConfig(NetworkConfig):
     clearance_scale: float = 0.02
     """Obstacle variant: normalisation (m) of the clearance inputs."""
     clearance_far: float = 0.05
-    """Obstacle variant: clearances beyond this (m) are given as this (nothing near; also what
-    a free workspace gives)."""
+    """Obstacle variant: clearances beyond this (m) count as nothing near (``"clearance"``
+    inputs give them as this, ``"proximity"`` inputs as zero; a free workspace reads the same)."""
     clearance_input: str = "clearance"
     """Obstacle variant, how a body point's obstacle is encoded (:meth:`ControlNODE.clearance_input`):
     ``"clearance"``, its clearance clamped at ``clearance_far`` and the unit direction away from

@@ -90,19 +90,19 @@ CLEARANCE_TERMS = {
 }
 
 
-def obstacle_policy_config(**overrides: Any) -> ControlNODEConfig:
-    """The obstacle variant's architecture: the lab policy's, with the proximity inputs."""
-    return lab_policy_config(
-        **{"variant": "obstacle", "clearance_input": "proximity", "clearance_far": OBSTACLE_FAR, **overrides}
-    )
-
-
 OBSTACLE_FAR = 0.035
 """m, the shipped obstacle policy's ``clearance_far``: the proximity inputs start 35 mm from an
 obstacle. Picked among three candidate trainings (50 mm with ``clear_weight`` 30 or 10, 35 mm
 with 30) on obstacle positions that no table of notebook 04 uses: it tracked better than the
 50 mm one at the same validation score, and gave up less clearance than the weight-10 one on a
 reference through an obstacle (the numbers are in issue 12's notes; the candidates were not kept)."""
+
+
+def obstacle_policy_config(**overrides: Any) -> ControlNODEConfig:
+    """The obstacle variant's architecture: the lab policy's, with the proximity inputs."""
+    return lab_policy_config(
+        **{"variant": "obstacle", "clearance_input": "proximity", "clearance_far": OBSTACLE_FAR, **overrides}
+    )
 
 
 def paper_obstacle_term(points: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
