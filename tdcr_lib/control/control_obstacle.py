@@ -20,10 +20,11 @@ lab regime, 5 runs), 1.32x.
 the rod's actions, moved by the episode's tip offset in proportion to arc length), with
 ``c_i`` the clearance of backbone point ``i`` (body radius included, negative inside)::
 
-    L_clear = w_clear * sum_i s * softplus((m - c_i) / s)
+    L_clear = sum_i s * [w_clear softplus((m - c_i) / s) + w_contact softplus((m_c - c_i) / s)]
 
 a soft hinge: zero gradient far away, a slope of ``w_clear`` per metre of intrusion into
-the margin ``m``, smooth over ``s``. It is added to the lab loss (tip, command change and
+the margin ``m``, steepening by ``w_contact`` inside ``m_c < m`` (near contact), smooth over
+``s``. It is added to the lab loss (tip, command change and
 shape change terms, :mod:`tdcr_lib.control.control_lab`).
 
 **The paper's term**, for comparison (``clearance_term="paper"``), is its binary
@@ -144,6 +145,17 @@ class ObstacleTrainConfig(LabTrainConfig):
     error on the body and the servo and camera effects it cannot see."""
     softness: float = 0.002
     """m, the hinge's smoothing width."""
+    contact_weight: float = 0.0
+    """``w_contact``: the hinge's extra slope (per metre, per backbone point) inside
+    ``contact_margin``, added to ``w_clear``'s. The margin's hinge alone is a trade with the
+    tracking term, and with an obstacle on the reference that trade ends inside it: the tip
+    error ``d`` costs ``alpha d^2``, so the tip stops where ``2 alpha d`` equals the hinge's
+    slope times the points it acts on, a few mm from the centre (``w_clear`` 30: d ~ 6 mm, inside
+    an 8 mm sphere and the 9 mm body). Keeping clear wins once the slope near contact exceeds
+    ``2 alpha (r + body radius + contact_margin)`` for the largest radius trained on,
+    ``2 * 5000 * 0.028`` = 280 per metre."""
+    contact_margin: float = 0.005
+    """m, the clearance below which ``contact_weight`` acts (the targets' 5 mm)."""
     obstacle_fraction: float = 0.75
     """Share of episodes with an obstacle (the rest keep the free-workspace tracking)."""
     cylinder_fraction: float = 0.3
@@ -181,10 +193,17 @@ class ObstacleTrainConfig(LabTrainConfig):
             raise ValueError(f"clearance_term must be one of {sorted(CLEARANCE_TERMS)}, got {self.clearance_term!r}")
         if self.init not in ("lab", "scratch"):
             raise ValueError(f"init must be 'lab' or 'scratch', got {self.init!r}")
-        if not (self.margin > 0 and self.softness > 0 and 0 <= self.obstacle_fraction <= 1):
+        if not (
+            self.margin > 0
+            and self.softness > 0
+            and 0 <= self.obstacle_fraction <= 1
+            and self.contact_weight >= 0
+            and 0 <= self.contact_margin <= self.margin
+        ):
             raise ValueError(
                 f"bad obstacle terms: margin {self.margin}, softness {self.softness}, "
-                f"obstacle_fraction {self.obstacle_fraction}"
+                f"obstacle_fraction {self.obstacle_fraction}, contact_weight {self.contact_weight}, "
+                f"contact_margin {self.contact_margin} (needs 0 <= contact_margin <= margin)"
             )
 
 
@@ -313,6 +332,10 @@ def train_obstacle_control_node(
             terms = terms + cfg.clear_weight * clearance_loss(
                 ep.last_points, obst, br, margin=cfg.margin, softness=cfg.softness
             )
+            if cfg.contact_weight > 0:
+                terms = terms + cfg.contact_weight * clearance_loss(
+                    ep.last_points, obst, br, margin=cfg.contact_margin, softness=cfg.softness
+                )
         elif cfg.clearance_term == "paper":
             terms = terms + cfg.paper_weight * paper_obstacle_term(ep.last_points, obst[:, 0, :3])
         return terms
