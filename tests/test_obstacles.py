@@ -191,9 +191,37 @@ def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
         obstacle_policy_config(clearance_input="magic")
 
 
+def test_contact_hinge_steepens_the_clearance_term_only_near_contact():
+    """The slope along the outward normal: ``-(w_clear + w_contact)`` inside the body, the two
+    softplus slopes between, and nothing well outside the margin."""
+    from tdcr_lib.control.control_obstacle import clearance_penalty
+
+    cfg = ObstacleTrainConfig(clear_weight=10.0, contact_weight=1000.0, contact_margin=0.005, margin=0.010)
+    obst = pack([Sphere((0.0, 0.0, 0.0), 0.008)], 1).to(torch.float64)
+    br = SPEC.body_radius
+    slopes = {}
+    for c in (0.030, 0.0085, -0.004):  # clearance of the one point: far, in the margin, in the body
+        x = torch.tensor([[[0.008 + br + c, 0.0, 0.0]]], dtype=torch.float64, requires_grad=True)
+        (g,) = torch.autograd.grad(clearance_penalty(cfg, x, obst, br).sum(), x)
+        slopes[c] = float(g[0, 0, 0])
+    assert abs(slopes[0.030]) < 0.01  # 0.1 % of the margin slope (the softplus tails)
+    sig = lambda z: 1.0 / (1.0 + np.exp(-z))  # noqa: E731  # softplus' derivative
+    in_margin = 10.0 * sig((0.010 - 0.0085) / 0.002) + 1000.0 * sig((0.005 - 0.0085) / 0.002)
+    assert slopes[0.0085] == pytest.approx(-in_margin, rel=1e-6) and 10.0 < in_margin < 200.0
+    assert slopes[-0.004] == pytest.approx(-1010.0, rel=0.02)
+    off = ObstacleTrainConfig(clear_weight=10.0)  # contact_weight 0: the margin's hinge alone
+    x = torch.tensor([[[0.008 + br - 0.004, 0.0, 0.0]]], dtype=torch.float64)
+    alone = clearance_loss(x, obst, br, margin=0.010, softness=off.softness)
+    assert torch.allclose(clearance_penalty(off, x, obst, br), 10.0 * alone)
+
+
 def test_obstacle_config_checks_its_terms():
     with pytest.raises(ValueError, match="clearance_term"):
         ObstacleTrainConfig(clearance_term="magic")
+    with pytest.raises(ValueError, match="contact_margin 0.02"):
+        ObstacleTrainConfig(contact_margin=0.02)
+    with pytest.raises(ValueError, match="contact_weight -1"):
+        ObstacleTrainConfig(contact_weight=-1.0)
     with pytest.raises(ValueError, match="obstacle-variant"):
         ObstacleTrainConfig(model=lab_policy_config())
 

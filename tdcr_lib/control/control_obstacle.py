@@ -78,6 +78,7 @@ __all__ = [
     "obstacle_policy_config",
     "paper_obstacle_term",
     "clearance_loss",
+    "clearance_penalty",
     "widen_from",
     "CLEARANCE_TERMS",
 ]
@@ -121,6 +122,17 @@ def clearance_loss(
     ``obstacles (B, K, 6)``: ``(B,)`` (m)."""
     c = signed_distance(points, obstacles).amin(-1) - body_radius
     return (softness * torch.nn.functional.softplus((margin - c) / softness)).sum(-1)
+
+
+def clearance_penalty(cfg: ObstacleTrainConfig, points: torch.Tensor, obstacles: torch.Tensor, body_radius: float):
+    """The weighted clearance term of eq. 13 (module doc): the margin's hinge times
+    ``clear_weight`` plus, with ``contact_weight``, the hinge at ``contact_margin``: ``(B,)``."""
+    out = cfg.clear_weight * clearance_loss(points, obstacles, body_radius, margin=cfg.margin, softness=cfg.softness)
+    if cfg.contact_weight > 0:
+        out = out + cfg.contact_weight * clearance_loss(
+            points, obstacles, body_radius, margin=cfg.contact_margin, softness=cfg.softness
+        )
+    return out
 
 
 @dataclass(frozen=True)
@@ -329,13 +341,7 @@ def train_obstacle_control_node(
         terms = lab_loss_terms(cfg, *ep.step())
         obst = ep.state["obstacles"]
         if cfg.clearance_term == "hinge":
-            terms = terms + cfg.clear_weight * clearance_loss(
-                ep.last_points, obst, br, margin=cfg.margin, softness=cfg.softness
-            )
-            if cfg.contact_weight > 0:
-                terms = terms + cfg.contact_weight * clearance_loss(
-                    ep.last_points, obst, br, margin=cfg.contact_margin, softness=cfg.softness
-                )
+            terms = terms + clearance_penalty(cfg, ep.last_points, obst, br)
         elif cfg.clearance_term == "paper":
             terms = terms + cfg.paper_weight * paper_obstacle_term(ep.last_points, obst[:, 0, :3])
         return terms
