@@ -308,7 +308,7 @@ plt.show()
 
 
 # %%
-targets = obs.study_targets(ev_lab, ev_moved, shipped["hinge"])
+targets = obs.study_targets(ev_lab, ev_moved, shipped["hinge"], thru)
 targets_md = targets.table()
 display(Markdown(targets_md))
 free_coll = {n: ev.cell(obs.FREE, ev.trajectories[0]).collisions for n, ev in ev_lab.items()}

@@ -114,8 +114,8 @@ def plot_training(shipped: Mapping[str, Any], *, path: str | Path | None = None)
         ax[2].plot(h["iteration"], oh["val_colliding_episodes"], label=label)
     ylabels = (
         "validation tip RMSE (mm)",
-        "mean clearance shortfall below 5 mm (mm)",
-        "colliding episodes (of ~96 with an obstacle)",
+        "mean clearance shortfall\nbelow 5 mm (mm)",
+        "colliding episodes\n(of ~96 with an obstacle)",
     )
     for a, y in zip(ax, ylabels):
         a.set_xlabel("iteration")
@@ -389,11 +389,13 @@ def _cells(evs: Mapping, c: str):
     return [ev.cell(c, ev.trajectories[0]) for ev in evs.values()]
 
 
-def study_targets(ev_lab: Mapping, ev_moved: Mapping, shipped_hinge) -> study.Targets:
+def study_targets(ev_lab: Mapping, ev_moved: Mapping, shipped_hinge, through: Mapping | None = None) -> study.Targets:
     """The issue's targets, each with its number: the clearance policy in the lab regime (no
     collision, 5 mm of clearance, RMSE at most 1.5x the obstacle-free policy's; the same at
     unseen positions), against the null-space Jacobian (clearance matched, tracking beaten),
-    the paper's term still colliding, and the training time."""
+    the paper's term still colliding, the training time and, given :func:`run_through`'s
+    runs, that the clearance policy keeps clear of an obstacle on its reference (no collision
+    step: clearance before tracking)."""
     targets = study.Targets()
     lab_c = _cells(ev_lab, CLEARANCE)
     worst = min(cl.min_clearance for cl in lab_c)
@@ -431,7 +433,7 @@ def study_targets(ev_lab: Mapping, ev_moved: Mapping, shipped_hinge) -> study.Ta
         clear_c >= clear_d,
     )
     targets.check(
-        "... and tracking beaten (mean RMSE over the scenarios)", f"{rmse_c:.3f} vs {rmse_d:.3f} mm", rmse_c < rmse_d
+        "... and tracking beaten (mean RMSE over the scenarios)", f"{rmse_c:.4f} vs {rmse_d:.4f} mm", rmse_c < rmse_d
     )
     paper_coll = sum(cl.collisions for cl in _cells(ev_lab, PAPER_TERM))
     targets.check(
@@ -441,6 +443,13 @@ def study_targets(ev_lab: Mapping, ev_moved: Mapping, shipped_hinge) -> study.Ta
     targets.check(
         "training at most 45 min on 2 cores (the shipped file's record)", f"{train_min:.1f} min", train_min <= 45
     )
+    if through is not None:
+        m = through[CLEARANCE].metrics
+        targets.check(
+            "reference through the obstacle: the clearance policy keeps clear (0 collision steps)",
+            f"least clearance {m['min_clearance']:.1f} mm, {int(m['collisions'])} collision steps",
+            int(m["collisions"]) == 0,
+        )
     return targets
 
 
