@@ -94,10 +94,9 @@ CLEARANCE_TERMS = {
 
 OBSTACLE_FAR = 0.035
 """m, the shipped obstacle policy's ``clearance_far``: the proximity inputs start 35 mm from an
-obstacle. Picked among three candidate trainings (50 mm with ``clear_weight`` 30 or 10, 35 mm
-with 30) on obstacle positions that no table of notebook 04 uses: it tracked better than the
-50 mm one at the same validation score, and gave up less clearance than the weight-10 one on a
-reference through an obstacle (the numbers are in issue 12's notes; the candidates were not kept)."""
+obstacle. Picked among four candidate trainings (50 or 35 mm, ``clear_weight`` 30 or 10) on
+obstacle positions that no table of notebook 04 uses: at either weight it tracked better than
+the 50 mm one (the numbers are in issue 12's notes; the candidates were not kept)."""
 
 
 def obstacle_policy_config(**overrides: Any) -> ControlNODEConfig:
@@ -147,9 +146,14 @@ class ObstacleTrainConfig(LabTrainConfig):
     """Below the lab training's 5e-4: a fine-tuning that should not forget the tracking."""
     clearance_term: str = "hinge"
     """One of :data:`CLEARANCE_TERMS`."""
-    clear_weight: float = 30.0
+    clear_weight: float = 10.0
     """``w_clear`` (per metre of intrusion, summed over the backbone points): 5 mm into the
-    margin at three points costs as much as a 5.5 mm tip error in the 5000 |e|^2 term."""
+    margin at three points costs as much as a 3.2 mm tip error in the 5000 |e|^2 term. Picked
+    with ``clearance_far`` (:data:`OBSTACLE_FAR`) among candidate trainings on obstacle
+    positions no table of notebook 04 uses (issue 12's notes): against 30 it tracked at 0.498
+    against 0.550 mm (mean RMSE, worst ratio to the obstacle-free policy 1.27 against 1.44) at
+    the same least clearance (15.4 mm, 0 collisions), and gave up more on a reference through an
+    obstacle (-14 against -9 mm, which neither keeps clear: :class:`~tdcr_lib.control.safety.ClearanceFilter`)."""
     paper_weight: float = 1.0
     """Weight of the paper's term when ``clearance_term="paper"`` (its own factor 100 inside)."""
     margin: float = 0.010
@@ -165,7 +169,10 @@ class ObstacleTrainConfig(LabTrainConfig):
     slope times the points it acts on, a few mm from the centre (``w_clear`` 30: d ~ 6 mm, inside
     an 8 mm sphere and the 9 mm body). Keeping clear wins once the slope near contact exceeds
     ``2 alpha (r + body radius + contact_margin)`` for the largest radius trained on,
-    ``2 * 5000 * 0.028`` = 280 per metre."""
+    ``2 * 5000 * 0.028`` = 280 per metre. That is the optimum; the training does not reach it:
+    with ``clear_weight`` 10 and ``contact_weight`` 1000 or 400 the held-out tip RMSE was 4.5 and
+    2.6 mm after 1000 iterations (1.2 mm without), and the 13-14 of 94 held-out episodes
+    through their obstacle still collided (issue 12's notes). Off by default."""
     contact_margin: float = 0.005
     """m, the clearance below which ``contact_weight`` acts (the targets' 5 mm)."""
     obstacle_fraction: float = 0.75
