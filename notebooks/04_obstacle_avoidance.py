@@ -28,8 +28,10 @@
 # 3. replaces it by a differentiable **clearance term** (a soft hinge on every backbone point's
 #    clearance) and trains the obstacle Control-NODE with it, MPC-style through the frozen Shape-NODE and
 #    the lab actuation, with the obstacle given as an input, so one policy serves every scenario;
-# 4. puts a classical whole-body baseline in the same loop: the compensated Jacobian with a null-space term
-#    that pushes the Shape-NODE's backbone away from the obstacles;
+# 4. puts two classical whole-body methods in the same loop: the compensated Jacobian with a null-space term
+#    that pushes the Shape-NODE's backbone away from the obstacles, and a **clearance filter** that sends
+#    the command nearest to a policy's whose modelled body keeps a margin (a constraint, not a cost), behind
+#    the tip-only lab policy and behind ours;
 # 5. runs the paper's four scenarios in the lab regime (the main benchmark) and in the paper regime, 5 runs
 #    each, then obstacle positions no policy was evaluated on, and a reference that runs through the
 #    obstacle.
@@ -167,7 +169,7 @@ for t, p in shipped.items():
     )
 
 # %% [markdown]
-# ## 4. The classical whole-body baseline
+# ## 4. The classical whole-body baselines
 #
 # Redundancy resolution, the standard approach for continuum robots: the compensated Jacobian law of
 # notebook 03 for the tip, plus the gradient of a repulsive potential on the Shape-NODE's backbone
@@ -179,6 +181,19 @@ for t, p in shipped.items():
 #
 # Its tip gain is tuned on the helix as in notebook 03, its null-space gain $k_o$ on a scenario no table
 # evaluates: the helix with a sphere put on the obstacle-free controller's body half-way along it.
+#
+# The second is a **clearance filter** (`tdcr_lib.control.safety.ClearanceFilter`), the safety-filter
+# approach: any policy proposes the command $\mathbf c_0$, and the filter sends the nearest command whose
+# Shape-NODE body keeps the margin $m$ = 10 mm,
+#
+# $$\min_{\mathbf c}\ \|\mathbf c - \mathbf c_0\|^2 \quad\text{s.t.}\quad
+# c_i(\mathbf q) + \nabla c_i(\mathbf q)\cdot(\mathbf c - \mathbf q) \ge m \ \text{ for the points near an obstacle},$$
+#
+# linearised at the last command sent $\mathbf q$ (which kept the margin), so that the command slides
+# along the obstacle instead of jumping across it, and solved by Hildreth's dual coordinate ascent. Where
+# the proposal keeps the margin it passes unchanged. Behind the tip-only lab policy it makes a classical
+# whole-body controller out of a tip controller, row (e); behind ours, row (f), it turns the clearance the
+# policy trades against tracking into a constraint (section 9).
 
 # %%
 helix_lab = tr.helix(int(round(LAB_PERIOD / lab.dt)))
@@ -192,7 +207,8 @@ display(Markdown(tuning_md))
 #
 # Rows: (a) the lab Control-NODE of notebook 03, which knows nothing of obstacles; (b) the policy trained
 # with the paper's term; (c) the obstacle Control-NODE (ours); (d) the compensated Jacobian with null-space
-# avoidance; and the compensated Jacobian without it. Truth robot, the lab regime (10 Hz, lagging servos,
+# avoidance; (e) the lab policy (a) behind the clearance filter; (f) ours (c) behind it; and the
+# compensated Jacobian without avoidance. Truth robot, the lab regime (10 Hz, lagging servos,
 # backlash, a one-period-old frame, lost frames, the calibrated camera), 5 runs from random starts, the
 # reference at the 10 s period; scored after 5 s of settling.
 
@@ -291,9 +307,14 @@ display(Markdown(table_free))
 # ## 9. A reference that runs through the obstacle
 #
 # The circle with a sphere (8 mm) sitting on it: no controller can both track and keep clear. A tip
-# controller follows the reference into the obstacle; the clearance policy, trained with 15 % of its
-# obstacles on the reference, should give up tracking for clearance; the null-space term acts only in the
-# tip's null space and cannot. The printed numbers say what each did.
+# controller follows the reference into the obstacle; the null-space term acts only in the tip's null
+# space and cannot keep clear either. The clearance policy was trained with 15 % of its obstacles on the
+# reference, but its loss *trades* clearance against tracking: the tip error $d$ costs $\alpha d^2$ and the
+# hinge a slope $w_c$ per point, so the optimum sits where $2\alpha d = w_c k$ for the $k$ points it acts on,
+# a few mm from the sphere's centre, inside it. A steeper hinge near contact
+# (`ObstacleTrainConfig.contact_weight`) moves that optimum out, but the trainings that tried it (weights
+# 400 and 1000) lost the tracking and still collided on their held-out through-obstacle episodes. The
+# filter makes clearance a constraint: rows (e) and (f) go round. The printed numbers say what each did.
 
 # %%
 on_path = (Sphere((0.05 * np.cos(np.pi / 3), 0.05 * np.sin(np.pi / 3), tr.DEFAULT_HEIGHT), 0.008),)

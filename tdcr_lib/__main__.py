@@ -86,8 +86,23 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)",
     )
+    train.add_argument(
+        "--set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="control_node --variant obstacle: override numeric fields of ObstacleTrainConfig (and the "
+        "policy's clearance_far, m), e.g. --set clear_weight=30 contact_weight=1000: how the candidates "
+        "behind the shipped recipe were trained (write them elsewhere with --out)",
+    )
     train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")
     train.add_argument("--out", type=Path, default=None, help="folder for models/ and eval/ (default data/)")
+
+    sel = sub.add_parser(
+        "obstacle-selection",
+        help="score obstacle-policy checkpoints on the selection set that picked the shipped recipe",
+    )
+    sel.add_argument("checkpoints", nargs="+", help="checkpoint files, or 'shipped' for the shipped obstacle policy")
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
@@ -161,6 +176,30 @@ def main(argv: list[str] | None = None) -> int:
             os.environ.setdefault("TDCR_FAST", "1")
         run_benchmarks(fast=args.fast, only=args.only, out=args.out)
         return 0
+    if args.command == "obstacle-selection":
+        from .experiments.obstacle_study import selection_set
+        from .learning.checkpoint import load_checkpoint
+        from .pretrained import load_pretrained, model_from_checkpoint
+        from .robots.regime import Regime
+        from .rods.spec import RobotSpec
+
+        spec, lab = RobotSpec.paper(3), Regime.lab()
+        shape = load_pretrained("shape_node", n_segments=3)
+        engine = shape.inference_engine()
+
+        def maker(path):
+            def make():
+                if path == "shipped":
+                    p = load_pretrained("control_node", n_segments=3, variant="obstacle")
+                else:
+                    p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
+                p.shape_model, p.latency = engine, lab.latency
+                return p
+
+            return make
+
+        print(selection_set(spec, shape, lab, {p: maker(p) for p in args.checkpoints}))
+        return 0
     if args.command == "train":
         from dataclasses import replace
 
@@ -172,11 +211,13 @@ def main(argv: list[str] | None = None) -> int:
             from .pretrained import load_pretrained
             from .report import fast_mode
 
-            cfg = ObstacleTrainConfig(clearance_term=args.term)
+            cfg = obstacle_overrides(ObstacleTrainConfig(clearance_term=args.term), args.set)
             if fast_mode():
                 cfg = replace(cfg, iterations=40, eval_every=20, n_pool=256, n_val=16)
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
+            if args.set and args.out is None:
+                raise SystemExit("--set trains a candidate, not the shipped file: give --out")
             for k in args.segments or [3]:
                 variant = "obstacle" + ("" if args.term == "hinge" else f"_{args.term}")
                 name = pretrained_path("control_node", k, variant).name
@@ -316,3 +357,27 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def obstacle_overrides(cfg, items):
+    """``cfg`` (an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its numeric fields, or of
+    the policy's ``clearance_far``; a bad key or value is an error naming it."""
+    from dataclasses import fields, replace
+
+    from .control.control_obstacle import obstacle_policy_config
+
+    numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
+        try:
+            if key == "clearance_far":
+                cfg = replace(cfg, model=obstacle_policy_config(clearance_far=float(value)))
+            elif key in numeric:
+                cfg = replace(cfg, **{key: numeric[key](value)})
+            else:
+                raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)} or clearance_far)")
+        except ValueError as exc:
+            raise SystemExit(f"--set {item}: {exc}") from exc
+    return cfg

@@ -332,6 +332,16 @@ class ControlNODE(nn.Module):
         self._z = None
         self._lab_state = None
 
+    def command_sent(self, command: torch.Tensor) -> None:
+        """The command that went out instead of this policy's last one (a safety filter,
+        :class:`~tdcr_lib.control.safety.ClearanceFilter`, changed it): the lab variants' servo
+        model reads it as the previous command. The paper variant keeps no command."""
+        st = getattr(self, "_lab_state", None)
+        if st is not None:
+            if command.shape != st["command"].shape:
+                raise ValueError(f"command_sent needs {tuple(st['command'].shape)}, got {tuple(command.shape)}")
+            st["command"] = command.to(st["command"].dtype)
+
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
         """A step without a frame: the paper variant holds the last command (``None``); the
         lab variant acts on its held bias, told that the frame is missing."""

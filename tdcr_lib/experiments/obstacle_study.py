@@ -5,8 +5,11 @@ obstacle on the reference), the figures, the targets and which approach wins whe
 
 The rows (:data:`ROWS`): (a) the lab Control-NODE without obstacle input, (b) the obstacle
 policy trained with the paper's term, (c) the one trained with our clearance term, (d) the
-compensated Jacobian with null-space avoidance, and the compensated Jacobian alone. Lengths
-in the tables are millimetres.
+compensated Jacobian with null-space avoidance, (e) the lab policy (a) behind the Shape-NODE
+clearance filter (:class:`~tdcr_lib.control.safety.ClearanceFilter`: a tip controller made
+whole-body safe by a constraint, the classical safety-filter baseline), (f) the clearance
+policy (c) behind the same filter, and the compensated Jacobian alone. Lengths in the tables
+are millimetres.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from ..control import trajectories as tr
 from ..control.control_obstacle import clearance_loss, paper_obstacle_term
 from ..control.controllers import identify_servo_lag
 from ..control.tracking import track
@@ -32,6 +36,8 @@ __all__ = [
     "PAPER_TERM",
     "CLEARANCE",
     "AVOIDING",
+    "SAFE_FREE",
+    "SAFE",
     "ROWS",
     "make_sim",
     "check_scenarios",
@@ -50,14 +56,24 @@ __all__ = [
     "plot_through",
     "study_targets",
     "wins",
+    "selection_set",
 ]
 
 FREE = "(a) Control-NODE (lab), no obstacle input"
 PAPER_TERM = "(b) Control-NODE, paper's term"
 CLEARANCE = "(c) Control-NODE, clearance term (ours)"
 AVOIDING = "(d) " + study.AVOIDING
-ROWS = (FREE, PAPER_TERM, CLEARANCE, AVOIDING)
-_COLOURS = {FREE: "tab:gray", PAPER_TERM: "tab:orange", CLEARANCE: "tab:blue", AVOIDING: "tab:purple"}
+SAFE_FREE = "(e) Control-NODE (lab) + clearance filter"
+SAFE = "(f) Control-NODE, clearance term + clearance filter (ours)"
+ROWS = (FREE, PAPER_TERM, CLEARANCE, AVOIDING, SAFE_FREE, SAFE)
+_COLOURS = {
+    FREE: "tab:gray",
+    PAPER_TERM: "tab:orange",
+    CLEARANCE: "tab:blue",
+    AVOIDING: "tab:purple",
+    SAFE_FREE: "tab:olive",
+    SAFE: "tab:cyan",
+}
 
 
 def make_sim(spec, regime, obstacles=()) -> Callable[[int, int], SimRobot]:
@@ -173,6 +189,7 @@ def tune_baseline(
 
 def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: float) -> dict[str, Any]:
     """The table's rows (:data:`ROWS` and the compensated Jacobian alone) for ``regime``."""
+    from ..control.safety import ClearanceFilter
     from ..pretrained import load_pretrained
 
     engine = shape_node.inference_engine()
@@ -187,6 +204,8 @@ def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: f
         PAPER_TERM: policy("obstacle_paper"),
         CLEARANCE: policy("obstacle"),
         AVOIDING: study.avoiding_controller(spec, shape_node, gain=gain, avoid_gain=k_o, regime=regime, servo_tau=tau),
+        SAFE_FREE: ClearanceFilter(policy("lab"), engine, spec),
+        SAFE: ClearanceFilter(policy("obstacle"), engine, spec),
         study.COMPENSATED: study.classical_controller(
             study.COMPENSATED, spec, shape_node, gain=gain, regime=regime, servo_tau=tau
         ),
@@ -239,7 +258,7 @@ def run_moved(
     seed: int,
     log=print,
 ) -> tuple[dict[str, Any], dict[str, str]]:
-    """Rows (a), (c), (d) with each scenario's obstacle moved to ``n_moved`` positions no table
+    """Rows (a), (c), (d), (e), (f) with each scenario's obstacle moved to ``n_moved`` positions no table
     used (:func:`~tdcr_lib.experiments.study.moved_obstacles`, drawn from ``seed`` + 4).
     Returns the evaluations and their display names."""
     rng = np.random.default_rng(seed + 4)
@@ -249,7 +268,7 @@ def run_moved(
             moved = study.moved_obstacles(obst, rng)
             r = rows()
             evs[f"{name}_moved{j + 1}"] = study.evaluate(
-                {k: r[k] for k in (FREE, CLEARANCE, AVOIDING)},
+                {k: r[k] for k in (FREE, CLEARANCE, AVOIDING, SAFE_FREE, SAFE)},
                 {traj: refs[traj]},
                 make_sim(spec, regime, moved),
                 spec=spec,
@@ -286,9 +305,10 @@ def run_free(spec, rows: Mapping, refs: Mapping, regime, *, n_runs: int, seed: i
 
 
 def run_through(spec, rows: Mapping, reference: np.ndarray, obstacles, regime, *, seed: int, log=print) -> dict:
-    """Rows (a), (c), (d) on ``reference`` with ``obstacles`` on it (no path keeps clear), one run each."""
+    """Rows (a), (c), (d), (e), (f) on ``reference`` with ``obstacles`` on it (no path keeps clear),
+    one run each."""
     out = {}
-    for c in (FREE, CLEARANCE, AVOIDING):
+    for c in (FREE, CLEARANCE, AVOIDING, SAFE_FREE, SAFE):
         out[c] = track(rows[c], SimRobot(spec, regime=regime, seed=seed, obstacles=obstacles), reference, settle=50)
         m = out[c].metrics
         log(
@@ -330,7 +350,7 @@ def plot_backbones(evs: Mapping, scenarios: Mapping, row: str = CLEARANCE, *, pa
 
 
 def plot_clearance(evs: Mapping, scenarios: Mapping, dt: float, *, path: str | Path | None = None):
-    """Per scenario, the least body clearance over time of rows (a)-(d), run 1."""
+    """Per scenario, the least body clearance over time of rows (a)-(f), run 1."""
     fig, ax = plt.subplots(1, len(scenarios), figsize=(15, 3.2), sharey=True, squeeze=False)
     ax = ax[0]
     for k, (name, (traj, _obst)) in enumerate(scenarios.items()):
@@ -394,8 +414,8 @@ def study_targets(ev_lab: Mapping, ev_moved: Mapping, shipped_hinge, through: Ma
     collision, 5 mm of clearance, RMSE at most 1.5x the obstacle-free policy's; the same at
     unseen positions), against the null-space Jacobian (clearance matched, tracking beaten),
     the paper's term still colliding, the training time and, given :func:`run_through`'s
-    runs, that the clearance policy keeps clear of an obstacle on its reference (no collision
-    step: clearance before tracking)."""
+    runs, whether the clearance policy keeps clear of an obstacle on its reference (no collision
+    step: clearance before tracking), alone and behind the clearance filter."""
     targets = study.Targets()
     lab_c = _cells(ev_lab, CLEARANCE)
     worst = min(cl.min_clearance for cl in lab_c)
@@ -444,12 +464,13 @@ def study_targets(ev_lab: Mapping, ev_moved: Mapping, shipped_hinge, through: Ma
         "training at most 45 min on 2 cores (the shipped file's record)", f"{train_min:.1f} min", train_min <= 45
     )
     if through is not None:
-        m = through[CLEARANCE].metrics
-        targets.check(
-            "reference through the obstacle: the clearance policy keeps clear (0 collision steps)",
-            f"least clearance {m['min_clearance']:.1f} mm, {int(m['collisions'])} collision steps",
-            int(m["collisions"]) == 0,
-        )
+        for row, what in ((CLEARANCE, "the clearance policy alone"), (SAFE, "the clearance policy + filter")):
+            m = through[row].metrics
+            targets.check(
+                f"reference through the obstacle: {what} keeps clear (0 collision steps)",
+                f"least clearance {m['min_clearance']:.1f} mm, {int(m['collisions'])} collision steps",
+                int(m["collisions"]) == 0,
+            )
     return targets
 
 
@@ -465,6 +486,20 @@ def wins(ev_lab: Mapping, ev_paper: Mapping) -> str:
             f"* {study.SCENARIO_NAMES[n]}: tracking won by {win} ({c.mean_rmse:.3f} vs {d.mean_rmse:.3f} mm); "
             f"least clearance {c.min_clearance:.1f} vs {d.min_clearance:.1f} mm; collision steps {c.collisions} vs "
             f"{d.collisions}"
+        )
+    if all(SAFE in ev.controllers and SAFE_FREE in ev.controllers for ev in ev_lab.values()):
+        e, f, c = _cells(ev_lab, SAFE_FREE), _cells(ev_lab, SAFE), _cells(ev_lab, CLEARANCE)
+        e_rmse, f_rmse, c_rmse = (np.mean([x.mean_rmse for x in cells]) for cells in (e, f, c))
+        why = (
+            " (the filter holds the body off the obstacle; the tip policy does not know why)" if e_rmse > c_rmse else ""
+        )
+        lines.append(
+            f"* the clearance filter: behind it the tip-only lab policy (e) has {sum(x.collisions for x in e)} "
+            f"collision steps (least clearance {min(x.min_clearance for x in e):.1f} mm) and tracks at "
+            f"{e_rmse:.3f} mm mean RMSE, {'worse' if e_rmse > c_rmse else 'better'} than the clearance policy (c) "
+            f"at {c_rmse:.3f} mm{why}; "
+            f"behind the filter the clearance policy (f) tracks at {f_rmse:.3f} mm "
+            f"({sum(x.collisions for x in f)} collision steps)"
         )
     pc = [
         (n, ev.cell(CLEARANCE, ev.trajectories[0]), ev.cell(AVOIDING, ev.trajectories[0])) for n, ev in ev_paper.items()
@@ -484,4 +519,70 @@ def wins(ev_lab: Mapping, ev_paper: Mapping) -> str:
     return (
         "**Which approach wins where** (lab regime unless said; clearance policy vs null-space Jacobian)\n\n"
         + "\n".join(lines)
+    )
+
+
+def selection_set(spec, shape_node, regime, candidates: Mapping[str, Callable[[], Any]], *, log=print) -> str:
+    """How the shipped obstacle recipe was picked, on obstacles no table uses: each candidate
+    (name -> a function building the policy) beside the lab policy on 3 new positions per
+    scenario (:func:`~tdcr_lib.experiments.study.moved_obstacles` from ``rng(77)``, run seeds
+    100+, 3 runs each), and on the circle through an 8 mm sphere at 240 degrees (3 runs, seeds
+    200+). Returns a markdown table: mean RMSE over the positions, the worst and the mean ratio
+    to the lab policy, the least clearance, the collision steps, and the through-obstacle runs'
+    least clearance and collision steps. ``python -m tdcr_lib obstacle-selection`` runs it."""
+    from ..pretrained import load_pretrained
+
+    engine = shape_node.inference_engine()
+
+    def free():
+        p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
+        p.shape_model, p.latency = engine, regime.latency
+        return p
+
+    refs = study.trajectories_at(10.0, regime.dt)
+    ang = 4 * np.pi / 3
+    on = (Sphere((0.05 * np.cos(ang), 0.05 * np.sin(ang), tr.DEFAULT_HEIGHT), 0.008),)
+    rows = []
+    for name, make in candidates.items():
+        rng = np.random.default_rng(77)
+        ratios, clears, colls, rmse = [], [], 0, []
+        for traj, obst in study.obstacle_scenarios().values():
+            for j in range(3):
+                moved = study.moved_obstacles(obst, rng)
+                ev = study.evaluate(
+                    {"free": free(), "cand": make()},
+                    {traj: refs[traj]},
+                    make_sim(spec, regime, moved),
+                    spec=spec,
+                    n_runs=3,
+                    seed=100 + j,
+                    progress=False,
+                    obstacles=moved,
+                )
+                a, c = ev.cell("free", traj), ev.cell("cand", traj)
+                ratios.append(c.mean_rmse / a.mean_rmse)
+                clears.append(c.min_clearance)
+                colls += c.collisions
+                rmse.append(c.mean_rmse)
+        through = []
+        for k in range(3):
+            pol = make()
+            m = track(pol, SimRobot(spec, regime=regime, seed=200 + k, obstacles=on), refs["circle"], settle=50).metrics
+            through.append(f"{m['min_clearance']:.1f} / {int(m['collisions'])}")
+        rows.append(
+            [name, f"{np.mean(rmse):.3f}", f"{max(ratios):.2f}", f"{np.mean(ratios):.2f}", f"{min(clears):.1f}"]
+            + [str(colls), ", ".join(through)]
+        )
+        log(f"{name}: {rows[-1][1:]}")
+    return markdown_table(
+        [
+            "candidate",
+            "mean RMSE (mm)",
+            "worst ratio to lab policy",
+            "mean ratio",
+            "least clearance (mm)",
+            "collision steps",
+            "through a sphere: least clearance (mm) / collision steps",
+        ],
+        rows,
     )
