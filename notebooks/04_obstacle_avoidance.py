@@ -379,4 +379,12 @@ assert collisions[obs.CLEARANCE] < collisions[obs.FREE], (
     "the clearance policy collides no less than the obstacle-free one"
 )
 assert sum(v > 0 for v in free_coll.values()) >= 3, "the scenarios must make the obstacle-free policy collide"
+mean_rmse = {c: np.mean([ev.cell(c, ev.trajectories[0]).mean_rmse for ev in ev_lab.values()]) for c in obs.ROWS}
+assert mean_rmse[obs.CLEARANCE] < mean_rmse[obs.AVOIDING], (
+    f"the clearance policy should out-track the null-space Jacobian: {mean_rmse[obs.CLEARANCE]:.4f} vs "
+    f"{mean_rmse[obs.AVOIDING]:.4f} mm"
+)
+assert collisions[obs.SAFE] == 0 and thru[obs.SAFE].metrics["collisions"] == 0, (
+    "behind the clearance filter the clearance policy should never collide, a sphere on its reference included"
+)
 print("assertions passed")
