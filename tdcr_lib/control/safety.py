@@ -49,8 +49,9 @@ class ClearanceFilter:
     """The clearance filter of the module doc around ``policy``.
 
     ``shape_model`` maps actions ``(B, 3n)`` (float64) to a shape with ``points (B, N, 3)``;
-    ``margin`` (m) is the least modelled clearance; ``iterations`` Gauss-Newton steps at most;
-    ``damping`` is ``lambda``; ``fd_step`` (m) the central differences' step."""
+    ``margin`` (m) is the least modelled clearance; the points within ``margin + band`` (m) of an
+    obstacle at the last command are constrained; ``sweeps`` passes of Hildreth's method;
+    ``fd_step`` (m) the central differences' step."""
 
     def __init__(
         self,
