@@ -8,6 +8,30 @@ import sys
 from pathlib import Path
 
 
+def obstacle_overrides(cfg, items):
+    """``cfg`` (an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its numeric fields, or of
+    the policy's ``clearance_far``; a bad key or value is an error naming it."""
+    from dataclasses import fields, replace
+
+    from .control.control_obstacle import obstacle_policy_config
+
+    numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
+        try:
+            if key == "clearance_far":
+                cfg = replace(cfg, model=obstacle_policy_config(clearance_far=float(value)))
+            elif key in numeric:
+                cfg = replace(cfg, **{key: numeric[key](value)})
+            else:
+                raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)} or clearance_far)")
+        except ValueError as exc:
+            raise SystemExit(f"--set {item}: {exc}") from exc
+    return cfg
+
+
 def main(argv: list[str] | None = None) -> int:
     from .control.control_lab import ABLATIONS
 
@@ -178,27 +202,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set
-        from .learning.checkpoint import load_checkpoint
-        from .pretrained import load_pretrained, model_from_checkpoint
+        from .pretrained import load_pretrained
         from .robots.regime import Regime
         from .rods.spec import RobotSpec
 
-        spec, lab = RobotSpec.paper(3), Regime.lab()
         shape = load_pretrained("shape_node", n_segments=3)
-        engine = shape.inference_engine()
-
-        def maker(path):
-            def make():
-                if path == "shipped":
-                    p = load_pretrained("control_node", n_segments=3, variant="obstacle")
-                else:
-                    p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-                p.shape_model, p.latency = engine, lab.latency
-                return p
-
-            return make
-
-        print(selection_set(spec, shape, lab, {p: maker(p) for p in args.checkpoints}))
+        print(selection_set(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
         return 0
     if args.command == "train":
         from dataclasses import replace
@@ -357,27 +366,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-
-
-def obstacle_overrides(cfg, items):
-    """``cfg`` (an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its numeric fields, or of
-    the policy's ``clearance_far``; a bad key or value is an error naming it."""
-    from dataclasses import fields, replace
-
-    from .control.control_obstacle import obstacle_policy_config
-
-    numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
-        try:
-            if key == "clearance_far":
-                cfg = replace(cfg, model=obstacle_policy_config(clearance_far=float(value)))
-            elif key in numeric:
-                cfg = replace(cfg, **{key: numeric[key](value)})
-            else:
-                raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)} or clearance_far)")
-        except ValueError as exc:
-            raise SystemExit(f"--set {item}: {exc}") from exc
-    return cfg

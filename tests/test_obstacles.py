@@ -347,3 +347,16 @@ def test_train_cli_overrides_name_bad_keys_and_values():
             obstacle_overrides(ObstacleTrainConfig(), [bad])
     with pytest.raises(SystemExit, match="contact_margin 0.5"):
         obstacle_overrides(ObstacleTrainConfig(), ["contact_margin=0.5"])
+
+
+def test_train_cli_runs_the_overrides_through_python_m():
+    """``python -m tdcr_lib train control_node --variant obstacle`` reaches the overrides (as the
+    README runs it, where a helper defined below the entry point would not exist yet)."""
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "tdcr_lib", "train", "control_node", "--variant", "obstacle", "--set"]
+    bad = subprocess.run(base + ["magic=1"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "'magic' is not a numeric field" in bad.stderr, bad.stderr[-500:]
+    no_out = subprocess.run(base + ["clear_weight=30"], capture_output=True, text=True, timeout=120)
+    assert no_out.returncode != 0 and "give --out" in no_out.stderr, no_out.stderr[-500:]

@@ -97,7 +97,7 @@ class ClearanceFilter:
 
     # ------------------------------------------------------------------ the filter
     def _send(self, obs: Observation, command: torch.Tensor) -> torch.Tensor:
-        anchor = getattr(self, "_anchor", None)
+        anchor = self._anchor
         if anchor is None or anchor.shape != command.shape:
             anchor = obs.actions.to(torch.float64)
         c = command

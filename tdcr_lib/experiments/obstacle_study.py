@@ -187,17 +187,28 @@ def tune_baseline(
     return tau, tip_gain, k_o, md
 
 
+def _policy(spec, engine, regime, variant: str, path: str | Path | None = None):
+    """The shipped Control-NODE ``variant`` (or the checkpoint at ``path``), acting through the
+    Shape-NODE ``engine`` with ``regime``'s camera latency."""
+    from ..learning.checkpoint import load_checkpoint
+    from ..pretrained import load_pretrained, model_from_checkpoint
+
+    if path is None:
+        p = load_pretrained("control_node", n_segments=spec.n_segments, variant=variant)
+    else:
+        p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
+    p.shape_model, p.latency = engine, regime.latency
+    return p
+
+
 def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: float) -> dict[str, Any]:
     """The table's rows (:data:`ROWS` and the compensated Jacobian alone) for ``regime``."""
     from ..control.safety import ClearanceFilter
-    from ..pretrained import load_pretrained
 
     engine = shape_node.inference_engine()
 
     def policy(variant):
-        p = load_pretrained("control_node", n_segments=spec.n_segments, variant=variant)
-        p.shape_model, p.latency = engine, regime.latency
-        return p
+        return _policy(spec, engine, regime, variant)
 
     return {
         FREE: policy("lab"),
@@ -522,35 +533,31 @@ def wins(ev_lab: Mapping, ev_paper: Mapping) -> str:
     )
 
 
-def selection_set(spec, shape_node, regime, candidates: Mapping[str, Callable[[], Any]], *, log=print) -> str:
+def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *, log=print) -> str:
     """How the shipped obstacle recipe was picked, on obstacles no table uses: each candidate
-    (name -> a function building the policy) beside the lab policy on 3 new positions per
+    checkpoint (``"shipped"``: the shipped obstacle policy) beside the lab policy on 3 new positions per
     scenario (:func:`~tdcr_lib.experiments.study.moved_obstacles` from ``rng(77)``, run seeds
     100+, 3 runs each), and on the circle through an 8 mm sphere at 240 degrees (3 runs, seeds
     200+). Returns a markdown table: mean RMSE over the positions, the worst and the mean ratio
     to the lab policy, the least clearance, the collision steps, and the through-obstacle runs'
     least clearance and collision steps. ``python -m tdcr_lib obstacle-selection`` runs it."""
-    from ..pretrained import load_pretrained
-
     engine = shape_node.inference_engine()
-
-    def free():
-        p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
-        p.shape_model, p.latency = engine, regime.latency
-        return p
-
     refs = study.trajectories_at(10.0, regime.dt)
     ang = 4 * np.pi / 3
     on = (Sphere((0.05 * np.cos(ang), 0.05 * np.sin(ang), tr.DEFAULT_HEIGHT), 0.008),)
     rows = []
-    for name, make in candidates.items():
+    for name in checkpoints:
+
+        def make(name=name):
+            return _policy(spec, engine, regime, "obstacle", None if name == "shipped" else name)
+
         rng = np.random.default_rng(77)
         ratios, clears, colls, rmse = [], [], 0, []
         for traj, obst in study.obstacle_scenarios().values():
             for j in range(3):
                 moved = study.moved_obstacles(obst, rng)
                 ev = study.evaluate(
-                    {"free": free(), "cand": make()},
+                    {"free": _policy(spec, engine, regime, "lab"), "cand": make()},
                     {traj: refs[traj]},
                     make_sim(spec, regime, moved),
                     spec=spec,
@@ -570,7 +577,7 @@ def selection_set(spec, shape_node, regime, candidates: Mapping[str, Callable[[]
             m = track(pol, SimRobot(spec, regime=regime, seed=200 + k, obstacles=on), refs["circle"], settle=50).metrics
             through.append(f"{m['min_clearance']:.1f} / {int(m['collisions'])}")
         rows.append(
-            [name, f"{np.mean(rmse):.3f}", f"{max(ratios):.2f}", f"{np.mean(ratios):.2f}", f"{min(clears):.1f}"]
+            [str(name), f"{np.mean(rmse):.3f}", f"{max(ratios):.2f}", f"{np.mean(ratios):.2f}", f"{min(clears):.1f}"]
             + [str(colls), ", ".join(through)]
         )
         log(f"{name}: {rows[-1][1:]}")
