@@ -30,7 +30,8 @@
 # 3. **policies**: a lab Control-NODE trained MPC-style through each shape model, and the paper's open-loop
 #    `J+ dx_ref` on each, on the truth robot in the lab regime (the main benchmark) and the paper regime,
 #    on the four trajectories and (c) two trajectories no controller met before, beside the strongest
-#    classical baseline (the compensated Jacobian) and the shipped lab policy;
+#    classical baseline (the compensated Jacobian) and the shipped lab policy; at the study's budget over 3
+#    seeds, and for seed 0 also at the shipped lab policy's budget;
 # 4. where the paper's ordering (closed loop < neural ODE < RNN < end-to-end < open loop) holds here, and
 #    where it does not.
 #
@@ -215,6 +216,45 @@ cs.plot_square_bars(
 plt.show()
 
 # %% [markdown]
+# ### 4b. The policies at the shipped budget (seed 0)
+#
+# The study's policies above train for 400 iterations through shape models trained for 2,000: a much
+# smaller budget than the shipped lab policy's (3000 iterations through the 10k-iteration Shape-NODE), for
+# time. The issue asks for the recipe and budget of the project's best policy, so for seed 0 the sweep also
+# trains a policy for 3000 iterations through each of the shipped 10k-iteration shape models
+# (`python -m tdcr_lib sweep --budget paper`, `data/models/control_node_through_<model>_seed0_3seg.pt`).
+# Through the Shape-NODE that policy *is* the shipped lab policy: the same job (recipe, seed, budget, shape
+# model), trained once. The open loops run on the same 10k models. Same settings, starts and noise as above;
+# the compensated Jacobian and shipped-lab rows are section 4's. One seed only: the other two seeds at this
+# budget were not trained (the cost is below), so these rows have no spread over seeds; section 4's tables
+# give the seed-to-seed spread at the study's budget.
+
+# %%
+full_rows = cs.run_full_budget(spec, setups, track_rows, n_runs=N_RUNS, seed=SEED)
+cmp.rows_csv(
+    [{**r, "regime": n} for n, rows in full_rows.items() for r in rows], FIG / "table_comparison_tracking_full.csv"
+)
+full_tables = {
+    n: cmp.seed_table(full_rows[n], TRAJ + UNSEEN if n != "paper" else PAPER_TRAJ, paper=paper_map, names=names)
+    for n in setups
+}
+# the shipped lab policy, run twice: as the row through the Shape-NODE (acting through the torch model) and as
+# section 4's reference row (through the float64 inference engine of the same model)
+same = cs.same_policy_gap(full_rows)
+display(
+    Markdown(
+        f"**Lab regime, hard, full budget** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost; seed 0)\n\n"
+        + full_tables["lab_hard"]
+        + f"\n**Lab regime, full budget** ({LAB_PERIOD:.0f} s period; seed 0)\n\n"
+        + full_tables["lab"]
+        + f"\n**Paper regime, full budget** ({N_POINTS} points per period; seed 0)\n\n"
+        + full_tables["paper"]
+        + f"\n{same}\n\n"
+        + cs.full_budget_cost()
+    )
+)
+
+# %% [markdown]
 # ## 5. Where the paper's ordering holds, and the targets
 
 
@@ -222,8 +262,10 @@ plt.show()
 SETTINGS = {n: setups[n][3] for n in ("lab_hard", "lab")}  # the hard setting first: it tells the models apart
 order_md = cs.ordering(track_rows, SETTINGS)
 display(Markdown(order_md))
+full_order_md = cs.ordering(full_rows, SETTINGS).replace("**The paper's ordering**", "**At the full budget (seed 0)**")
+display(Markdown(full_order_md))
 targets, closed, best_open = cs.study_targets(
-    shape_rows, track_rows, SETTINGS, models=MODELS, trajectories=TRAJ, unseen=UNSEEN
+    shape_rows, track_rows, SETTINGS, models=MODELS, trajectories=TRAJ, unseen=UNSEEN, full_rows=full_rows
 )
 targets_md = targets.table()
 display(Markdown(targets_md))
@@ -267,7 +309,21 @@ models apart):
 **Tracking, paper regime** ({N_POINTS} points per period):
 
 {tables["paper"]}
+**Tracking at the full budget** (seed 0: policies trained 3000 iterations through the 10k-iteration shape models; the
+policy through the Shape-NODE is the shipped lab policy), lab regime, hard:
+
+{full_tables["lab_hard"]}
+Lab regime, {LAB_PERIOD:.0f} s:
+
+{full_tables["lab"]}
+Paper regime:
+
+{full_tables["paper"]}
+{same}
+
 {order_md}
+
+{full_order_md}
 
 **Targets**
 
@@ -289,10 +345,15 @@ write_section("06_comparison", section)
     f"{len(SEEDS)} policy seeds, {N_RUNS} runs each, truth robot; worst max error over seeds and trajectories.\n\n"
     f"**Lab regime, hard: {HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost**\n\n{tables['lab_hard']}\n"
     f"**Lab regime, {LAB_PERIOD:.0f} s period**\n\n{tables['lab']}\n**Paper regime, {N_POINTS} points per period**\n\n"
-    f"{tables['paper']}"
+    f"{tables['paper']}\n## At the full budget (seed 0; 3000-iteration policies through the 10k-iteration models)\n\n"
+    f"**Lab regime, hard**\n\n{full_tables['lab_hard']}\n**Lab regime, {LAB_PERIOD:.0f} s**\n\n{full_tables['lab']}\n"
+    f"**Paper regime**\n\n{full_tables['paper']}"
 )
 for k in (3, 4):
     best = min(MODELS, key=lambda m, k=k: cmp.summarise(shape_rows)[(m, k, "test")][0])
     assert best == "node", f"{k} seg: the Shape-NODE is not the most accurate shape model ({best} is)"
 for setting in SETTINGS:
     assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"
+    full_closed = {m: cmp.seed_means(full_rows[setting], cs.closed_loop(m), TRAJ).mean() for m in MODELS}
+    full_open = min(cmp.seed_means(full_rows[setting], cs.open_loop(m), TRAJ).mean() for m in MODELS)
+    assert max(full_closed.values()) < full_open, f"{setting}, full budget: a closed loop lost to open-loop J+"

@@ -125,3 +125,65 @@ def test_comparison_study_ordering_and_settings():
     assert list(setups) == ["lab", "lab_hard", "paper"]
     assert setups["lab_hard"][0].frame_loss == 0.3 and setups["lab"][1]["square"].shape == (100, 3)
     assert set(setups["lab"][1]) == {"square", "triangle"} and setups["paper"][1]["circle"].shape == (20, 3)
+
+
+def _policy_rows(rmse, seeds=(0,), trajectories=("square", "triangle")):
+    """Tracking rows with ``rmse[controller]`` on every trajectory and seed (``-1``: a seedless reference row)."""
+    return [
+        {"seed": s, "controller": c, "trajectory": t, "rmse_mm": v, "max_error_mm": 2 * v}
+        for c, v in rmse.items()
+        for s in ((-1,) if c in (STUDY_REFS) else seeds)
+        for t in trajectories
+    ]
+
+
+STUDY_REFS = ("compensated Jacobian (Shape-NODE)", "Control-NODE (lab), shipped")
+
+
+def test_full_budget_targets_are_checked_beside_the_study_budget():
+    from tdcr_lib.experiments import comparison as cmp
+    from tdcr_lib.experiments import comparison_study as cs
+    from tdcr_lib.experiments import study
+
+    assert study.COMPENSATED == STUDY_REFS[0] and cs.SHIPPED_LAB == STUDY_REFS[1]
+    shape_rows = [
+        {"model": m, "segments": k, "seed": 0, "setting": st, "rmse_mm": v * (1 + (st != "test"))}
+        for m, v in {"node": 0.1, "plain": 1.0, "mlp": 3.0, "rnn": 2.0}.items()
+        for k in (3, 4)
+        for st in ("test", "inner", "outer", "payload_0g", "payload_20g")
+    ]
+    base = {cs.open_loop(m): 5.0 for m in cmp.MODEL_NAMES} | {STUDY_REFS[0]: 0.9, STUDY_REFS[1]: 0.5}
+    # study budget: the RNN's policy best; full budget: the Shape-NODE's best, and better than the compensated law
+    study_rows = _policy_rows(
+        base | {cs.closed_loop(m): v for m, v in {"node": 1.0, "plain": 1.2, "mlp": 1.5, "rnn": 0.95}.items()}, (0, 1)
+    )
+    full_rows = _policy_rows(
+        base | {cs.closed_loop(m): v for m, v in {"node": 0.5, "plain": 0.6, "mlp": 0.8, "rnn": 0.55}.items()}
+    )
+    targets, closed, best_open = cs.study_targets(
+        shape_rows,
+        {"lab": study_rows},
+        {"lab": "lab, 10 s"},
+        models=list(cmp.MODEL_NAMES),
+        trajectories=["square"],
+        unseen=["triangle"],
+        full_rows={"lab": full_rows},
+        bench="/nonexistent.json",
+    )
+    got = {r[0]: r[3] for r in targets.rows}
+    best = "the policy through the Shape-NODE is the best model variant (mean over the trajectories and seeds)"
+    assert got[f"lab, 10 s (study budget): {best}"] == "**not met**"
+    assert got[f"lab, 10 s (full budget, seed 0): {best}"] == "met"
+    assert (
+        got["lab, 10 s (study budget): the policy through the Shape-NODE beats the compensated Jacobian"]
+        == "**not met**"
+    )
+    assert (
+        got["lab, 10 s (full budget, seed 0): the policy through the Shape-NODE beats the compensated Jacobian"]
+        == "met"
+    )
+    assert closed["lab"]["rnn"] == 0.95 and best_open["lab"] == 5.0  # the study budget's, as before
+    # the same policy twice (the full-budget row through the Shape-NODE and the shipped reference row)
+    assert "at most 0.0000 mm over 2 cells" in cs.same_policy_gap({"lab": full_rows})
+    with pytest.raises(ValueError, match="no trajectory"):
+        cs.same_policy_gap({"lab": study_rows[:1]})

@@ -47,9 +47,32 @@ def test_job_lists():
     assert job_train_config(by_name["study/shape_node_plain_inner_seed1_3seg"]).model.prior is False
 
 
+def test_the_full_budget_policy_through_the_shape_node_is_the_shipped_lab_policy():
+    from tdcr_lib.experiments.comparison_study import full_budget_jobs
+    from tdcr_lib.experiments.sweep import policy_job_name
+
+    assert policy_job_name("node", 0, 3, "paper") == "control_node_lab_3seg"
+    assert policy_job_name("node", 1, 3, "paper") == "control_node_through_node_seed1_3seg"
+    assert policy_job_name("rnn", 0, 3, "study") == "study/control_node_through_rnn_seed0_3seg"
+    shipped = {j.name: j for j in shipped_jobs()}
+    paper = {j.name: j for j in comparison_jobs("paper")}
+    both = shipped.keys() & paper.keys()  # a job in both lists is one job: the same training, run once
+    assert {"control_node_lab_3seg", "shape_node_3seg", "shape_node_plain_4seg"} <= both
+    assert all(paper[n].to_dict() == shipped[n].to_dict() for n in both)
+    full = full_budget_jobs()
+    assert [j.name for j in full if j.kind == "policy"] == [
+        "control_node_lab_3seg",
+        *(f"control_node_through_{m}_seed0_3seg" for m in ("plain", "mlp", "rnn")),
+    ]
+    assert {n for j in full for n in j.needs} <= {j.name for j in full}
+    assert all(j.params["iterations"] == (3000 if j.kind == "policy" else 10_000) for j in full)
+
+
 def test_shipped_checkpoints_are_the_shipped_jobs():
     models = repo_root() / "data" / "models"
-    for job in shipped_jobs():
+    from tdcr_lib.experiments.comparison_study import full_budget_jobs
+
+    for job in shipped_jobs() + full_budget_jobs():  # and notebook 06's full-budget policies (seed 0)
         done, why = job_is_done(job, models)
         assert done, f"{job.name}: {why}"
     changed = replace(shipped_jobs()[0], params={**shipped_jobs()[0].params, "iterations": 123})

@@ -29,10 +29,13 @@ from ..robots.regime import Regime
 from ..rods.spec import RobotSpec
 from . import comparison as cmp
 from . import plots, study
-from .sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done
+from .sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done, policy_job_name
 
 __all__ = [
     "SHIPPED_LAB",
+    "FULL_BUDGET_SEEDS",
+    "full_budget_jobs",
+    "run_full_budget",
     "closed_loop",
     "open_loop",
     "require_sweep",
@@ -44,6 +47,8 @@ __all__ = [
     "ordering",
     "study_targets",
     "sweep_cost",
+    "full_budget_cost",
+    "same_policy_gap",
     "plot_training",
     "plot_bent_shape",
     "plot_growth",
@@ -52,6 +57,12 @@ __all__ = [
 
 SHIPPED_LAB = "Control-NODE (lab), shipped"
 """The row of the shipped lab policy (its full budget) beside the study's policies."""
+
+
+FULL_BUDGET_SEEDS = (0,)
+"""The seeds whose policies are also trained at the shipped lab policy's budget (3000 iterations)
+through the shipped 10k-iteration shape models (``sweep --budget paper``): the policy through the
+Shape-NODE is then the shipped lab policy itself."""
 
 
 def closed_loop(m: str) -> str:
@@ -70,10 +81,20 @@ def _row(key: str) -> str:
     return open_loop("node") if key == "open_loop" else closed_loop(key)
 
 
-def require_sweep(models: str | Path | None = None) -> list:
-    """The sweep's jobs, refusing (naming them) any whose checkpoint is missing or stale."""
+def full_budget_jobs(seeds: Iterable[int] = FULL_BUDGET_SEEDS) -> list:
+    """The full-budget policies of ``seeds`` (``sweep --budget paper``) and the 3-segment shape
+    models they train through, in the sweep's order."""
+    jobs = comparison_jobs("paper", seeds=seeds)
+    policies = [j for j in jobs if j.kind == "policy"]
+    needed = {n for j in policies for n in j.needs}
+    return [j for j in jobs if j.name in needed or j.kind == "policy"]
+
+
+def require_sweep(models: str | Path | None = None, jobs: Sequence | None = None) -> list:
+    """The sweep's jobs (default: the study's, :func:`~tdcr_lib.experiments.sweep.comparison_jobs`),
+    refusing (naming them) any whose checkpoint is missing or stale."""
     folder = Path(models) if models else repo_root() / "data" / "models"
-    jobs = comparison_jobs()
+    jobs = comparison_jobs() if jobs is None else list(jobs)
     missing = [j.name for j in jobs if job_is_done(j, folder)[1] != "done"]
     if missing:
         raise CheckpointError(f"study checkpoints missing or stale (run `python -m tdcr_lib sweep`): {missing}")
@@ -225,6 +246,64 @@ def run_tracking(
     return rows, chosen
 
 
+def run_full_budget(
+    spec: RobotSpec,
+    setups: Mapping[str, tuple],
+    references: Mapping[str, list[dict]],
+    *,
+    n_runs: int,
+    seed: int,
+    seeds: Sequence[int] = FULL_BUDGET_SEEDS,
+    models: str | Path | None = None,
+    log=print,
+) -> dict[str, list[dict]]:
+    """The policies trained at the shipped budget (3000 iterations, through the 10k-iteration
+    shape models) and the open loops on those models, per seed of ``seeds``, in each setting of
+    :func:`settings` with the starts and noise of :func:`run_tracking` (the same ``n_runs`` and
+    ``seed``). The rows of :func:`~tdcr_lib.experiments.comparison.tracking_rows`, with the
+    seedless reference rows (the compensated Jacobian, the shipped lab policy) of ``references``
+    (:func:`run_tracking`'s rows) beside them."""
+    require_sweep(models, full_budget_jobs(seeds))
+    rows = {}
+    t0 = time.perf_counter()
+    for name, (regime, refs, _, _) in setups.items():
+        sim = cmp.make_sim(spec, regime)
+        evs = {
+            s: study.evaluate(
+                cmp.policy_controllers(s, regime=regime, budget="paper", model_dir=models),
+                refs,
+                sim,
+                spec=spec,
+                n_runs=n_runs,
+                seed=seed,
+                progress=False,
+            )
+            for s in seeds
+        }
+        rows[name] = cmp.tracking_rows(evs) + [r for r in references[name] if r["seed"] == -1]
+        log(f"{name} regime, full budget: {len(seeds)} seed(s) x 8 controllers, {time.perf_counter() - t0:.0f} s")
+    return rows
+
+
+def same_policy_gap(full_rows: Mapping[str, list[dict]]) -> str:
+    """One sentence: the largest RMSE difference, over settings and trajectories, between the
+    full-budget row through the Shape-NODE (the shipped lab policy acting through the torch
+    Shape-NODE) and :data:`SHIPPED_LAB` (the same policy through its float64 inference engine):
+    what the implementation of the same model changes in these tables."""
+    gaps = []
+    for rows in full_rows.values():
+        a = {r["trajectory"]: r["rmse_mm"] for r in rows if r["controller"] == closed_loop("node")}
+        b = {r["trajectory"]: r["rmse_mm"] for r in rows if r["controller"] == SHIPPED_LAB}
+        gaps += [abs(a[t] - b[t]) for t in a.keys() & b.keys()]
+    if not gaps:
+        raise ValueError("no trajectory has both the full-budget Shape-NODE row and the shipped lab row")
+    return (
+        f"The full-budget row through the Shape-NODE and the shipped lab row are the same policy, acting through the "
+        f"torch Shape-NODE and through its float64 inference engine: they differ by at most {max(gaps):.4f} mm over "
+        f"{len(gaps)} cells."
+    )
+
+
 def _mean(rows, controller: str, trajectories) -> float:
     return float(cmp.seed_means(rows, controller, trajectories).mean())
 
@@ -248,6 +327,48 @@ def ordering(track_rows: Mapping[str, list], labels: Mapping[str, str]) -> str:
     )
 
 
+def _policy_checks(
+    targets: study.Targets,
+    rows: list[dict],
+    label: str,
+    budget: str,
+    models: Sequence[str],
+    trajectories: Sequence[str],
+    unseen: Sequence[str],
+) -> tuple[dict[str, float], float]:
+    """The policy targets of one setting's ``rows`` (policies at ``budget``, in words): the
+    policy through the Shape-NODE the best variant (seen and unseen trajectories) and better
+    than the compensated Jacobian, every closed loop better than the best open loop. Returns
+    the closed loops' mean RMSE and the best open loop's."""
+    M = cmp.MODEL_NAMES
+    c = {m: _mean(rows, closed_loop(m), trajectories) for m in models}
+    targets.check(
+        f"{label} ({budget}): the policy through the Shape-NODE is the best model variant "
+        "(mean over the trajectories and seeds)",
+        ", ".join(f"{M[m]} {v:.3f}" for m, v in c.items()) + " mm",
+        min(c, key=c.get) == "node",
+    )
+    best_open = min(_mean(rows, open_loop(m), trajectories) for m in models)
+    targets.check(
+        f"{label} ({budget}): every closed-loop variant beats open-loop J+ (on its best model)",
+        f"worst closed loop {max(c.values()):.3f} vs best open loop {best_open:.3f} mm",
+        max(c.values()) < best_open,
+    )
+    u = {m: _mean(rows, closed_loop(m), unseen) for m in models}
+    targets.check(
+        f"{label} ({budget}), (c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
+        ", ".join(f"{M[m]} {v:.3f}" for m, v in u.items()) + " mm",
+        min(u, key=u.get) == "node",
+    )
+    comp = _mean(rows, study.COMPENSATED, trajectories)
+    targets.check(
+        f"{label} ({budget}): the policy through the Shape-NODE beats the compensated Jacobian",
+        f"{c['node']:.3f} vs {comp:.3f} mm",
+        c["node"] < comp,
+    )
+    return c, best_open
+
+
 def study_targets(
     shape_rows: list[dict],
     track_rows: Mapping[str, list],
@@ -256,14 +377,16 @@ def study_targets(
     models: Sequence[str],
     trajectories: Sequence[str],
     unseen: Sequence[str],
+    full_rows: Mapping[str, list] | None = None,
+    full_seeds: Sequence[int] = FULL_BUDGET_SEEDS,
     bench: str | Path | None = None,
 ) -> tuple[study.Targets, dict[str, dict[str, float]], dict[str, float]]:
     """The issue's targets, each with its numbers: the Shape-NODE the most accurate shape
     model (3 and 4 segments) and the one whose error grows the least out of distribution;
-    per setting of ``labels``, the policy through the Shape-NODE the best variant (seen and
-    unseen trajectories) and better than the compensated Jacobian, every closed loop better
-    than the best open loop; the sweep's speed-up (from ``figures/benchmarks.json``).
-    Returns the targets, the closed loops' mean RMSE per setting and the best open loop's."""
+    per setting of ``labels``, the policy targets of :func:`_policy_checks` for the study's
+    policies and, with ``full_rows`` (:func:`run_full_budget`), for the full-budget ones; the
+    sweep's speed-up (from ``figures/benchmarks.json``). Returns the targets, the study
+    policies' closed loops' mean RMSE per setting and the best open loop's."""
     M = cmp.MODEL_NAMES
     s_sum = cmp.summarise(shape_rows)
     targets = study.Targets()
@@ -288,32 +411,19 @@ def study_targets(
         )
     closed, best_open = {}, {}
     for setting, label in labels.items():
-        rows = track_rows[setting]
-        c = closed[setting] = {m: _mean(rows, closed_loop(m), trajectories) for m in models}
-        targets.check(
-            f"{label}: the policy through the Shape-NODE is the best model variant "
-            "(mean over the trajectories and seeds)",
-            ", ".join(f"{M[m]} {v:.3f}" for m, v in c.items()) + " mm",
-            min(c, key=c.get) == "node",
+        closed[setting], best_open[setting] = _policy_checks(
+            targets, track_rows[setting], label, "study budget", models, trajectories, unseen
         )
-        best_open[setting] = min(_mean(rows, open_loop(m), trajectories) for m in models)
-        targets.check(
-            f"{label}: every closed-loop variant beats open-loop J+ (on its best model)",
-            f"worst closed loop {max(c.values()):.3f} vs best open loop {best_open[setting]:.3f} mm",
-            max(c.values()) < best_open[setting],
-        )
-        u = {m: _mean(rows, closed_loop(m), unseen) for m in models}
-        targets.check(
-            f"{label}, (c) unseen trajectories: the policy through the Shape-NODE is the best model variant",
-            ", ".join(f"{M[m]} {v:.3f}" for m, v in u.items()) + " mm",
-            min(u, key=u.get) == "node",
-        )
-        comp = _mean(rows, study.COMPENSATED, trajectories)
-        targets.check(
-            f"{label}: the policy through the Shape-NODE (study budget) beats the compensated Jacobian",
-            f"{c['node']:.3f} vs {comp:.3f} mm",
-            c["node"] < comp,
-        )
+        if full_rows is not None:
+            _policy_checks(
+                targets,
+                full_rows[setting],
+                label,
+                f"full budget, seed{'s' if len(full_seeds) > 1 else ''} {', '.join(map(str, full_seeds))}",
+                models,
+                trajectories,
+                unseen,
+            )
     bench = Path(bench) if bench else repo_root() / "figures" / "benchmarks.json"
     runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
     if runs:
@@ -340,6 +450,32 @@ def sweep_cost(jobs: Sequence, models: str | Path | None = None) -> str:
         f"{STUDY_POLICY_ITERATIONS} iterations each): {sum(seconds.values()) / 3600:.2f} h of job time as recorded in "
         f"the checkpoints (run two at a time on this 2-core machine, one thread each). On a cluster with N free cores "
         f"the wall time approaches the longest job, {max(seconds.values()) / 60:.1f} min."
+    )
+
+
+def full_budget_cost(models: str | Path | None = None, seeds: Iterable[int] = FULL_BUDGET_SEEDS) -> str:
+    """One paragraph: the full-budget policies' training times as recorded in their checkpoints,
+    and how much of the full-budget study (``sweep --budget paper``) is done."""
+    folder = Path(models) if models else repo_root() / "data" / "models"
+    parts = []
+    for s in seeds:
+        for m in cmp.MODEL_NAMES:
+            name = policy_job_name(m, s, 3, "paper")
+            record = load_checkpoint(folder / f"{name}.pt")
+            its = record["train_config"]["iterations"]
+            parts.append(
+                f"{cmp.MODEL_NAMES[m]} {record['metrics']['seconds_total'] / 60:.1f} min ({its} it., `{name}`)"
+            )
+    every = comparison_jobs("paper")
+    done = sum(job_is_done(j, folder)[0] for j in every)
+    first = [j for j in full_budget_jobs(seeds[:1]) if j.kind in ("shape", "policy")]
+    per_seed = sum(load_checkpoint(folder / f"{j.name}.pt")["metrics"]["seconds_total"] for j in first) / 3600
+    return (
+        "Full-budget policies (3000 iterations through the 10k-iteration shape models), training time as recorded: "
+        + "; ".join(parts)
+        + f". Of the {len(every)} jobs of the study at the full budget (`sweep --budget paper --list`), {done} are "
+        f"done; one more seed of the four 3-segment shape models and their policies is about {per_seed:.1f} h of job "
+        f"time at seed {seeds[0]}'s recorded times."
     )
 
 

@@ -112,6 +112,12 @@ def shape_job_name(model: str, segments: int, seed: int = 0, region: str = "full
 
 
 def policy_job_name(model: str, seed: int, segments: int = 3, budget: str = "study") -> str:
+    """The checkpoint stem of the lab policy trained through a shape model, under ``study/`` at
+    the study's budget. At the shipped budget the policy through the seed-0 Shape-NODE is the
+    shipped lab policy (``control_node_lab_<n>seg``): the same job (recipe, seed, 3000
+    iterations, through ``shape_node_<n>seg``), so it is trained once and shared."""
+    if budget != "study" and model == "node" and seed == 0:
+        return f"control_node_lab_{segments}seg"
     return ("study/" if budget == "study" else "") + f"control_node_through_{model}_seed{seed}_{segments}seg"
 
 
