@@ -8,25 +8,27 @@ import sys
 from pathlib import Path
 
 
-def obstacle_overrides(cfg, items):
-    """``cfg`` (an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its numeric fields, or of
-    the policy's ``clearance_far``; a bad key or value is an error naming it."""
+def train_overrides(cfg, items):
+    """``cfg`` (a LabTrainConfig or an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its
+    numeric fields, or, for the obstacle policy, of its ``clearance_far``; a bad key or value is
+    an error naming it."""
     from dataclasses import fields, replace
 
-    from .control.control_obstacle import obstacle_policy_config
+    from .control.control_obstacle import ObstacleTrainConfig, obstacle_policy_config
 
     numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
+    extra = " or clearance_far" if isinstance(cfg, ObstacleTrainConfig) else ""
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
             raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
         try:
-            if key == "clearance_far":
+            if key == "clearance_far" and extra:
                 cfg = replace(cfg, model=obstacle_policy_config(clearance_far=float(value)))
             elif key in numeric:
                 cfg = replace(cfg, **{key: numeric[key](value)})
             else:
-                raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)} or clearance_far)")
+                raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)}{extra})")
         except ValueError as exc:
             raise SystemExit(f"--set {item}: {exc}") from exc
     return cfg
@@ -115,9 +117,10 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         default=[],
         metavar="KEY=VALUE",
-        help="control_node --variant obstacle: override numeric fields of ObstacleTrainConfig (and the "
-        "policy's clearance_far, m), e.g. --set clear_weight=30 contact_weight=1000: how the candidates "
-        "behind the shipped recipe were trained (write them elsewhere with --out)",
+        help="control_node --variant lab | obstacle: override numeric fields of LabTrainConfig or "
+        "ObstacleTrainConfig (and the obstacle policy's clearance_far, m), e.g. --set start_weight=2 or "
+        "--set clear_weight=30 contact_weight=1000: how the candidates behind the shipped recipes were "
+        "trained (write them elsewhere with --out)",
     )
     train.add_argument("--n-train", type=int, default=20000, help="training samples per robot")
     train.add_argument("--out", type=Path, default=None, help="folder for models/ and eval/ (default data/)")
@@ -220,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
             from .pretrained import load_pretrained
             from .report import fast_mode
 
-            cfg = obstacle_overrides(ObstacleTrainConfig(clearance_term=args.term), args.set)
+            cfg = train_overrides(ObstacleTrainConfig(clearance_term=args.term), args.set)
             if fast_mode():
                 cfg = replace(cfg, iterations=40, eval_every=20, n_pool=256, n_val=16)
             if args.iterations is not None:
@@ -245,11 +248,15 @@ def main(argv: list[str] | None = None) -> int:
             from .pretrained import load_pretrained
             from .report import fast_mode
 
-            cfg = LabTrainConfig() if args.ablation is None else ablation_config(args.ablation)
+            cfg = train_overrides(
+                LabTrainConfig() if args.ablation is None else ablation_config(args.ablation), args.set
+            )
             if fast_mode():
                 cfg = replace(cfg, iterations=60, eval_every=20, n_pool=256, n_val=16, payload_poses=512)
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
+            if args.set and args.out is None:
+                raise SystemExit("--set trains a candidate, not the shipped file: give --out")
             for k in args.segments or [3]:
                 name = pretrained_path("control_node", k, "lab" + (f"_{args.ablation}" if args.ablation else "")).name
                 path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name

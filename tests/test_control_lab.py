@@ -114,6 +114,38 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
     assert (ep.state["t"] == 0).all() and not ep.state["q"].requires_grad
 
 
+def test_start_weight_weights_the_first_periods_of_the_motion(prior_model):
+    gen = torch.Generator().manual_seed(0)
+    pool = target_curves(prior_model, 4, 20, dt=0.1, gen=gen)
+    kw = dict(batch_size=4, episode_steps=12, hold_steps=(3, 3), n_pool=4, model=lab_policy_config(hidden=(16, 16)))
+    seen = {}
+    for sw in (1.0, 3.0):
+        cfg = LabTrainConfig(start_weight=sw, start_steps=2, **kw)
+        ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 4, stagger=False)
+        seen[sw] = []
+        for t in range(7):  # hold for 3 periods, then the motion
+            ep.state["t"][:] = t
+            w, scored = ep.weights()
+            assert bool(scored[0]) == (t >= 3)  # scored from the first period of the motion, either way
+            seen[sw].append(float(w[0]))
+    hold = LabTrainConfig().hold_weight
+    assert seen[1.0] == pytest.approx([hold] * 3 + [1.0] * 4)  # the shipped recipe: unchanged
+    assert seen[3.0] == pytest.approx([hold] * 3 + [3.0] * 2 + [1.0] * 2)
+    with pytest.raises(ValueError, match="start_weight and start_steps"):
+        LabTrainConfig(start_weight=-1.0)
+
+
+def test_train_cli_overrides_the_lab_recipe():
+    from tdcr_lib.__main__ import train_overrides
+
+    cfg = train_overrides(LabTrainConfig(), ["start_weight=2", "start_steps=3", "iterations=7"])
+    assert (cfg.start_weight, cfg.start_steps, cfg.iterations) == (2.0, 3, 7) and cfg.model.variant == "lab"
+    with pytest.raises(SystemExit, match="'clearance_far' is not a numeric field"):  # an obstacle-policy key
+        train_overrides(LabTrainConfig(), ["clearance_far=0.05"])
+    with pytest.raises(SystemExit, match="start_weight and start_steps"):
+        train_overrides(LabTrainConfig(), ["start_steps=-1"])
+
+
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
     cfg = LabTrainConfig(
         iterations=40,

@@ -337,16 +337,16 @@ def test_evaluate_draws_starts_clear_of_the_obstacles():
 
 
 def test_train_cli_overrides_name_bad_keys_and_values():
-    from tdcr_lib.__main__ import obstacle_overrides
+    from tdcr_lib.__main__ import train_overrides
 
-    cfg = obstacle_overrides(ObstacleTrainConfig(), ["clear_weight=30", "clearance_far=0.05", "iterations=5"])
+    cfg = train_overrides(ObstacleTrainConfig(), ["clear_weight=30", "clearance_far=0.05", "iterations=5"])
     assert (cfg.clear_weight, cfg.model.clearance_far, cfg.iterations) == (30.0, 0.05, 5)
     assert cfg.model.variant == "obstacle" and cfg.model.clearance_input == "proximity"
     for bad, match in (("magic=1", "'magic' is not a numeric field"), ("clear_weight=abc", "clear_weight=abc")):
         with pytest.raises(SystemExit, match=match):
-            obstacle_overrides(ObstacleTrainConfig(), [bad])
+            train_overrides(ObstacleTrainConfig(), [bad])
     with pytest.raises(SystemExit, match="contact_margin 0.5"):
-        obstacle_overrides(ObstacleTrainConfig(), ["contact_margin=0.5"])
+        train_overrides(ObstacleTrainConfig(), ["contact_margin=0.5"])
 
 
 def test_train_cli_runs_the_overrides_through_python_m():

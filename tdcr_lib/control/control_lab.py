@@ -110,6 +110,12 @@ class LabTrainConfig:
     """Periods after the hold still weighted ``hold_weight``. 0: the motion is scored from its
     first period, as the tables score it; 20 (a first version) left the start of the motion
     nearly unweighted, and the shipped policy of that version trailed by 2.5 mm there."""
+    start_weight: float = 1.0
+    """Weight of the tip error over the first ``start_steps`` periods of the motion, where the
+    reference leaves rest at full speed and the lab tables' max errors occur. 1: no extra weight
+    (the shipped recipe). Tried at 2 and 4 (5 periods): the max error at the start falls and the
+    mean tracking error rises (README, notebook 03's open targets)."""
+    start_steps: int = 5
     episode_steps: int = 120
     """Periods of each target curve (12 s at 10 Hz)."""
     hold_steps: tuple[int, int] = (40, 60)
@@ -181,6 +187,8 @@ class LabTrainConfig:
         lo, hi = self.tau_range
         if not (0 < lo <= hi):
             raise ValueError(f"tau_range must be 0 < lo <= hi, got {self.tau_range}")
+        if self.start_weight < 0 or self.start_steps < 0:
+            raise ValueError(f"start_weight and start_steps must be >= 0, got {self.start_weight}, {self.start_steps}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
             raise ValueError(f"bad latency {self.latency} or frame_loss {self.frame_loss}")
 
@@ -495,8 +503,12 @@ class LabEpisodes:
 
     def weights(self) -> tuple[torch.Tensor, torch.Tensor]:
         st = self.state
-        scored = st["t"] >= st["hold"] + self.cfg.settle_steps
-        return torch.where(scored, 1.0, self.cfg.hold_weight).to(self.dtype), scored
+        first = st["hold"] + self.cfg.settle_steps
+        scored = st["t"] >= first
+        w = torch.where(scored, 1.0, self.cfg.hold_weight)
+        if self.cfg.start_weight != 1.0:  # the first periods of the motion (off in the shipped recipe)
+            w = torch.where(scored & (st["t"] < first + self.cfg.start_steps), self.cfg.start_weight, w)
+        return w.to(self.dtype), scored
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One period; returns (true tip error vector (B, 3), command change (B, 3n), shape
