@@ -113,8 +113,9 @@ class LabTrainConfig:
     start_weight: float = 1.0
     """Weight of the tip error over the first ``start_steps`` periods of the motion, where the
     reference leaves rest at full speed and the lab tables' max errors occur. 1: no extra weight
-    (the shipped recipe). Tried at 2 and 4 (5 periods): the max error at the start falls and the
-    mean tracking error rises (README, notebook 03's open targets)."""
+    (the shipped recipe). Tried at 2 and 4 over 5 periods and 3 over 3: the max error at the
+    start falls, the ellipse and the unloaded helix track worse (README, beside notebook 03's
+    open targets)."""
     start_steps: int = 5
     episode_steps: int = 120
     """Periods of each target curve (12 s at 10 Hz)."""
