@@ -506,9 +506,8 @@ class LabEpisodes:
         st = self.state
         first = st["hold"] + self.cfg.settle_steps
         scored = st["t"] >= first
-        w = torch.where(scored, 1.0, self.cfg.hold_weight)
-        if self.cfg.start_weight != 1.0:  # the first periods of the motion (off in the shipped recipe)
-            w = torch.where(scored & (st["t"] < first + self.cfg.start_steps), self.cfg.start_weight, w)
+        start = scored & (st["t"] < first + self.cfg.start_steps)  # the first periods of the motion
+        w = torch.where(start, self.cfg.start_weight, torch.where(scored, 1.0, self.cfg.hold_weight))
         return w.to(self.dtype), scored
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -193,6 +193,35 @@ def settings(
     }
 
 
+def _seed_evaluations(
+    seeds: Sequence[int],
+    regime,
+    refs: Mapping[str, np.ndarray],
+    sim,
+    *,
+    spec: RobotSpec,
+    n_runs: int,
+    seed: int,
+    budget: str = "study",
+    models: str | Path | None = None,
+) -> dict[int, Any]:
+    """Per training seed, the policies through each shape model and the open loops on each
+    (:func:`~tdcr_lib.experiments.comparison.policy_controllers` at ``budget``) on ``refs``, with
+    the starts and noise of ``seed``."""
+    return {
+        s: study.evaluate(
+            cmp.policy_controllers(s, regime=regime, budget=budget, model_dir=models),
+            refs,
+            sim,
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            progress=False,
+        )
+        for s in seeds
+    }
+
+
 def run_tracking(
     spec: RobotSpec,
     shape_node,
@@ -232,12 +261,7 @@ def run_tracking(
             seed=seed,
             progress=False,
         )
-        evs = {
-            s: study.evaluate(
-                cmp.policy_controllers(s, regime=regime), refs, sim, spec=spec, n_runs=n_runs, seed=seed, progress=False
-            )
-            for s in seeds
-        }
+        evs = _seed_evaluations(seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed)
         rows[name] = cmp.tracking_rows(evs, references)
         log(
             f"{name} regime: {len(seeds)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x "
@@ -268,18 +292,9 @@ def run_full_budget(
     t0 = time.perf_counter()
     for name, (regime, refs, _, _) in setups.items():
         sim = cmp.make_sim(spec, regime)
-        evs = {
-            s: study.evaluate(
-                cmp.policy_controllers(s, regime=regime, budget="paper", model_dir=models),
-                refs,
-                sim,
-                spec=spec,
-                n_runs=n_runs,
-                seed=seed,
-                progress=False,
-            )
-            for s in seeds
-        }
+        evs = _seed_evaluations(
+            seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, budget="paper", models=models
+        )
         rows[name] = cmp.tracking_rows(evs) + [r for r in references[name] if r["seed"] == -1]
         log(f"{name} regime, full budget: {len(seeds)} seed(s) x 8 controllers, {time.perf_counter() - t0:.0f} s")
     return rows
@@ -453,7 +468,7 @@ def sweep_cost(jobs: Sequence, models: str | Path | None = None) -> str:
     )
 
 
-def full_budget_cost(models: str | Path | None = None, seeds: Iterable[int] = FULL_BUDGET_SEEDS) -> str:
+def full_budget_cost(models: str | Path | None = None, seeds: Sequence[int] = FULL_BUDGET_SEEDS) -> str:
     """One paragraph: the full-budget policies' training times as recorded in their checkpoints,
     and how much of the full-budget study (``sweep --budget paper``) is done."""
     folder = Path(models) if models else repo_root() / "data" / "models"
@@ -468,7 +483,7 @@ def full_budget_cost(models: str | Path | None = None, seeds: Iterable[int] = FU
             )
     every = comparison_jobs("paper")
     done = sum(job_is_done(j, folder)[0] for j in every)
-    first = [j for j in full_budget_jobs(seeds[:1]) if j.kind in ("shape", "policy")]
+    first = full_budget_jobs(seeds[:1])  # one seed's 3-segment shape models and their policies
     per_seed = sum(load_checkpoint(folder / f"{j.name}.pt")["metrics"]["seconds_total"] for j in first) / 3600
     return (
         "Full-budget policies (3000 iterations through the 10k-iteration shape models), training time as recorded: "
