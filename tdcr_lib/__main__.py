@@ -131,6 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     sel.add_argument("checkpoints", nargs="+", help="checkpoint files, or 'shipped' for the shipped obstacle policy")
 
+    cand = sub.add_parser(
+        "lab-candidates",
+        help="score lab-policy checkpoints with notebook 03's seeds (RMSE / max error per trajectory, 5 s, helix)",
+    )
+    cand.add_argument("checkpoints", nargs="+", help="checkpoint files, or 'shipped' for the shipped lab policy")
+
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
         "--jobs",
@@ -202,6 +208,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.fast:
             os.environ.setdefault("TDCR_FAST", "1")
         run_benchmarks(fast=args.fast, only=args.only, out=args.out)
+        return 0
+    if args.command == "lab-candidates":
+        from .experiments.control_study import score_lab_candidates
+        from .pretrained import load_pretrained
+        from .robots.regime import Regime
+        from .rods.spec import RobotSpec
+
+        shape = load_pretrained("shape_node", n_segments=3)
+        print(score_lab_candidates(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

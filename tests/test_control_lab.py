@@ -275,3 +275,24 @@ def test_each_ablation_removes_one_ingredient_and_names_where_it_acts():
     assert ablation_config("sag_offset").payload_range == (0.0, 0.0) and ablation_config("sag_offset").offset_sag > 0
     with pytest.raises(ValueError, match="unknown ablation"):
         ablation_config("no_such_thing")
+
+
+def test_lab_candidates_score_the_shipped_policy_as_notebook_03_does():
+    """``python -m tdcr_lib lab-candidates shipped`` gives notebook 03's 10 s cells of the shipped
+    lab policy (its committed table, the same seeds), so candidates scored with it compare."""
+    import csv
+
+    from tdcr_lib import load_pretrained
+    from tdcr_lib.experiments.control_study import score_lab_candidates
+    from tdcr_lib.report import repo_root
+
+    table = score_lab_candidates(SPEC, load_pretrained("shape_node", n_segments=3), Regime.lab(), ["shipped"])
+    row = [line for line in table.splitlines() if line.startswith("| shipped |")]
+    assert len(row) == 1
+    cells = [c.strip() for c in row[0].strip("|").split("|")][1:5]
+    with open(repo_root() / "figures" / "table_trajectory_tracking_lab.csv") as f:
+        ours = {r["trajectory"]: r for r in csv.DictReader(f) if r["controller"] == "Control-NODE (lab)"}
+    for cell, t in zip(cells, ("circle", "square", "s_shape", "ellipse")):
+        assert cell == f"{float(ours[t]['mean_rmse_mm']):.3f} / {float(ours[t]['max_error_mm']):.2f}", (t, cell)
+    with pytest.raises(Exception, match="nothing.pt"):
+        score_lab_candidates(SPEC, load_pretrained("shape_node", n_segments=3), Regime.lab(), ["nothing.pt"])

@@ -41,6 +41,7 @@ __all__ = [
     "payload_helix",
     "verdict",
     "lab_targets",
+    "score_lab_candidates",
 ]
 
 LAB = "Control-NODE (lab)"
@@ -700,3 +701,64 @@ def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, lo
         fig_path=S.folder / "fig_lab_policy_training.png",
         log=log,
     )
+
+
+def score_lab_candidates(
+    spec, shape_node, regime, checkpoints: Sequence[str | Path], *, n_runs: int = 5, helix_runs: int = 3
+) -> str:
+    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) scored as notebook 03 scores
+    the shipped one, with its seeds: RMSE / max error (mm) per trajectory at the 10 s period
+    (seed 0) and the mean, the 5 s mean and max (seed 5, the speed sweep's), and the helix at 0
+    and 20 g (``helix_runs`` runs from seed 200) with the ratio. **These are the tables' own
+    seeds**: for comparing candidates already trained, not for choosing a recipe to ship (that
+    needs a selection set no table uses). ``python -m tdcr_lib lab-candidates`` runs it."""
+    from ..learning.checkpoint import load_checkpoint
+    from ..pretrained import load_pretrained, model_from_checkpoint
+
+    engine = shape_node.inference_engine()
+    policies = {}
+    for path in checkpoints:
+        if str(path) == "shipped":
+            p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
+        else:
+            p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
+        p.shape_model, p.latency = engine, regime.latency
+        policies[str(path)] = p
+    evs = {
+        period: study.evaluate(
+            policies,
+            study.trajectories_at(period, regime.dt),
+            make_sim(spec, regime),
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            progress=False,
+        )
+        for period, seed in ((10.0, 0), (5.0, 5))
+    }
+    helix = {"helix": tr.helix(int(round(10.0 / regime.dt)))}
+    pay = {
+        g: study.evaluate(
+            policies,
+            helix,
+            make_sim(spec, regime, payload=g * 1e-3),
+            spec=spec,
+            n_runs=helix_runs,
+            seed=200,
+            progress=False,
+        )
+        for g in (0, 20)
+    }
+    names = list(study.TRAJECTORY_NAMES)
+    rows = []
+    for c in policies:
+        ten, five = evs[10.0], evs[5.0]
+        light, heavy = pay[0].cell(c, "helix").mean_rmse, pay[20].cell(c, "helix").mean_rmse
+        rows.append(
+            [c]
+            + [f"{ten.cell(c, t).mean_rmse:.3f} / {ten.cell(c, t).max_error:.2f}" for t in names]
+            + [f"{ten.summary(c)[0]:.3f}", f"{five.summary(c)[0]:.3f} / {five.summary(c)[1]:.2f}"]
+            + [f"{light:.3f}", f"{heavy / light:.3f}"]
+        )
+    head = ["policy", *(f"{study.TRAJECTORY_NAMES[t]}, 10 s" for t in names), "10 s mean", "5 s mean / max"]
+    return markdown_table(head + ["helix 0 g", "20 g / 0 g"], rows)
