@@ -136,6 +136,12 @@ def main(argv: list[str] | None = None) -> int:
         help="score lab-policy checkpoints with notebook 03's seeds (RMSE / max error per trajectory, 5 s, helix)",
     )
     cand.add_argument("checkpoints", nargs="+", help="checkpoint files, or 'shipped' for the shipped lab policy")
+    cand.add_argument(
+        "--selection",
+        action="store_true",
+        help="score them against the lab policy's targets on the selection set (seeds no table uses: "
+        "what a recipe is chosen on), beside the classical rows tuned on it",
+    )
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
@@ -210,13 +216,14 @@ def main(argv: list[str] | None = None) -> int:
         run_benchmarks(fast=args.fast, only=args.only, out=args.out)
         return 0
     if args.command == "lab-candidates":
-        from .experiments.control_study import score_lab_candidates
+        from .experiments.control_study import lab_selection_set, score_lab_candidates
         from .pretrained import load_pretrained
         from .robots.regime import Regime
         from .rods.spec import RobotSpec
 
         shape = load_pretrained("shape_node", n_segments=3)
-        print(score_lab_candidates(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
+        score = lab_selection_set if args.selection else score_lab_candidates
+        print(score(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

@@ -296,3 +296,36 @@ def test_lab_candidates_score_the_shipped_policy_as_notebook_03_does():
         assert cell == f"{float(ours[t]['mean_rmse_mm']):.3f} / {float(ours[t]['max_error_mm']):.2f}", (t, cell)
     with pytest.raises(Exception, match="nothing.pt"):
         score_lab_candidates(SPEC, load_pretrained("shape_node", n_segments=3), Regime.lab(), ["nothing.pt"])
+
+
+def test_lab_selection_set_scores_candidates_against_the_targets():
+    """``lab-candidates --selection``: the candidates beside the classical rows tuned on the
+    selection seeds, each row's 'targets met' agreeing with its own numbers (0.7, 1.0 and 3 mm
+    per trajectory, 5 mm at the fast period, 1.25 for the payload); the set's seeds are none of
+    notebook 03's."""
+    from tdcr_lib import load_pretrained
+    from tdcr_lib.experiments.control_study import SELECTION_SEED, lab_selection_set
+
+    assert SELECTION_SEED >= 1000  # notebook 03 uses 0, 5, 100 and 200
+    table = lab_selection_set(
+        SPEC,
+        load_pretrained("shape_node", n_segments=3),
+        Regime.lab(),
+        ["shipped"],
+        n_runs=1,
+        n_tune_runs=1,
+        gains=(1.0,),
+        helix_runs=1,
+        progress=False,
+    )
+    lines = table.splitlines()
+    assert "targets met" in lines[0] and len(lines) == 3
+    cells = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert cells[0] == "shipped"
+    per = [[float(x) for x in c.split(" / ")] for c in cells[1:5]]
+    assert all(np.isfinite(v).all() and min(v) > 0 for v in per)
+    fast_max, ratio = float(cells[9]), float(cells[10])
+    met = sum(u <= 0.7 for u, _, _ in per) + sum(r <= 1.0 for _, r, _ in per) + sum(m <= 3.0 for _, _, m in per)
+    met += (fast_max <= 5.0) + (ratio <= 1.25)
+    assert cells[11] == f"{met} of 14"
+    assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)

@@ -42,6 +42,8 @@ __all__ = [
     "verdict",
     "lab_targets",
     "score_lab_candidates",
+    "lab_selection_set",
+    "SELECTION_SEED",
 ]
 
 LAB = "Control-NODE (lab)"
@@ -703,15 +705,9 @@ def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, lo
     )
 
 
-def score_lab_candidates(
-    spec, shape_node, regime, checkpoints: Sequence[str | Path], *, n_runs: int = 5, helix_runs: int = 3
-) -> str:
-    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) scored as notebook 03 scores
-    the shipped one, with its seeds: RMSE / max error (mm) per trajectory at the 10 s period
-    (seed 0) and the mean, the 5 s mean and max (seed 5, the speed sweep's), and the helix at 0
-    and 20 g (``helix_runs`` runs from seed 200) with the ratio. **These are the tables' own
-    seeds**: for comparing candidates already trained, not for choosing a recipe to ship (that
-    needs a selection set no table uses). ``python -m tdcr_lib lab-candidates`` runs it."""
+def _lab_policies(spec, shape_node, regime, checkpoints: Sequence[str | Path]) -> dict[str, Any]:
+    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) by name, each acting through
+    the Shape-NODE's inference engine with the regime's latency, as notebook 03 runs them."""
     from ..learning.checkpoint import load_checkpoint
     from ..pretrained import load_pretrained, model_from_checkpoint
 
@@ -724,6 +720,19 @@ def score_lab_candidates(
             p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
         p.shape_model, p.latency = engine, regime.latency
         policies[str(path)] = p
+    return policies
+
+
+def score_lab_candidates(
+    spec, shape_node, regime, checkpoints: Sequence[str | Path], *, n_runs: int = 5, helix_runs: int = 3
+) -> str:
+    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) scored as notebook 03 scores
+    the shipped one, with its seeds: RMSE / max error (mm) per trajectory at the 10 s period
+    (seed 0) and the mean, the 5 s mean and max (seed 5, the speed sweep's), and the helix at 0
+    and 20 g (``helix_runs`` runs from seed 200) with the ratio. **These are the tables' own
+    seeds**: for comparing candidates already trained, not for choosing a recipe to ship (that
+    needs a selection set no table uses). ``python -m tdcr_lib lab-candidates`` runs it."""
+    policies = _lab_policies(spec, shape_node, regime, checkpoints)
     evs = {
         period: study.evaluate(
             policies,
@@ -762,3 +771,85 @@ def score_lab_candidates(
         )
     head = ["policy", *(f"{study.TRAJECTORY_NAMES[t]}, 10 s" for t in names), "10 s mean", "5 s mean / max"]
     return markdown_table(head + ["helix 0 g", "20 g / 0 g"], rows)
+
+
+SELECTION_SEED = 1000
+"""The lab selection set's seed. Notebook 03's tables use seeds 0-200 (10 s: 0, its tuning 100,
+5 s: 5, the helix: 200), notebook 05's twin and notebook 06's settings seeds below 1000; the
+selection set draws its starts, noise and robots from 1000 (10 s), 1100 (the classical rows'
+tuning), 1005 (5 s) and 1200 (the helix), so a recipe picked on it is scored on the tables
+without having seen their runs."""
+
+
+def lab_selection_set(
+    spec,
+    shape_node,
+    regime,
+    checkpoints: Sequence[str | Path],
+    *,
+    seed: int = SELECTION_SEED,
+    n_runs: int = 5,
+    n_tune_runs: int = 3,
+    gains: Sequence[float] = study.GAINS,
+    helix_runs: int = 3,
+    period: float = 10.0,
+    fast_period: float = 5.0,
+    progress: bool = True,
+) -> str:
+    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) against the lab policy's
+    targets (issue 11) on the selection set (:data:`SELECTION_SEED`): the classical rows tuned on
+    the helix and run beside the candidates as notebook 03 runs them (:func:`run_regime`), the four
+    trajectories at ``period``, then at ``fast_period`` and the helix at 0 and 20 g. Returns a
+    markdown table, a row per candidate: per trajectory the RMSE over the best uncompensated
+    law's, over the compensated Jacobian's and the max error (mm; targets 0.7, 1.0, 3 mm), the
+    worst of each, the mean RMSE, the fast period's max error (target 5 mm), the 20 g / 0 g ratio
+    (target 1.25) and how many of those targets the candidate meets. This is what a recipe is
+    chosen on; ``python -m tdcr_lib lab-candidates --selection`` runs it."""
+    policies = _lab_policies(spec, shape_node, regime, checkpoints)
+    S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    refs = study.trajectories_at(period, regime.dt)
+    ev, _, _, _ = run_regime(S, policies, regime, refs, tr.helix(len(refs["circle"])), tau)
+    fast = study.evaluate(
+        policies,
+        study.trajectories_at(fast_period, regime.dt),
+        make_sim(spec, regime),
+        spec=spec,
+        n_runs=n_runs,
+        seed=seed + 5,
+        progress=progress,
+    )
+    helix = {"helix": tr.helix(int(round(period / regime.dt)))}
+    pay = {
+        g: study.evaluate(
+            policies,
+            helix,
+            make_sim(spec, regime, payload=g * 1e-3),
+            spec=spec,
+            n_runs=helix_runs,
+            seed=seed + 200,
+            progress=progress,
+        )
+        for g in (0, 20)
+    }
+    lim = study.LAB_POLICY_TARGETS
+    names = list(ev.trajectories)
+    rows = []
+    for c in policies:
+        unc = [ev.cell(c, n).mean_rmse / ev.cell(study.best_uncompensated(ev, n), n).mean_rmse for n in names]
+        comp = [ev.cell(c, n).mean_rmse / ev.cell(study.COMPENSATED, n).mean_rmse for n in names]
+        peak = [ev.cell(c, n).max_error for n in names]
+        fast_max = fast.max_over_trajectories(c)
+        ratio = pay[20].cell(c, "helix").mean_rmse / pay[0].cell(c, "helix").mean_rmse
+        checks = [u <= lim["to_uncompensated"] for u in unc] + [r <= lim["to_compensated"] for r in comp]
+        checks += [m <= lim["max_error_mm"] for m in peak] + [fast_max <= 5.0, ratio <= 1.25]
+        rows.append(
+            [c]
+            + [f"{u:.3f} / {r:.3f} / {m:.2f}" for u, r, m in zip(unc, comp, peak)]
+            + [f"{max(unc):.3f}", f"{max(comp):.3f}", f"{max(peak):.2f}", f"{ev.mean_over_trajectories(c):.3f}"]
+            + [f"{fast_max:.2f}", f"{ratio:.3f}", f"{sum(checks)} of {len(checks)}"]
+        )
+    head = ["policy", *(f"{study.TRAJECTORY_NAMES[n]}: /unc. / /comp. / max" for n in names)]
+    head += ["worst /unc.", "worst /comp.", f"max, {period:.0f} s", f"mean, {period:.0f} s"]
+    head += [f"max, {fast_period:.0f} s", "20 g / 0 g", "targets met"]
+    return markdown_table(head, rows)
