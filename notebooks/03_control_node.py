@@ -146,7 +146,7 @@ paper = Regime.paper()
 assert paper.tip_noise == NOISE
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
 lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
-lab_policy_paper.shape_model, lab_policy_paper.latency = shape_node.inference_engine(), paper.latency
+lab_policy_paper.attach(shape_node.inference_engine(), paper)
 paper_refs = {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}
 policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper}
 ev_paper, gains_paper, tuning_md, rows_paper = cst.run_regime(

@@ -329,3 +329,13 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
     met += (fast_max <= 5.0) + (ratio <= 1.25)
     assert cells[11] == f"{met} of 14"
     assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)
+
+
+def test_attach_sets_the_shape_model_and_the_regimes_latency():
+    """``ControlNODE.attach``: the policy acts through the given model with the regime's latency
+    (1 period on the lab rig, 0 on the quasi-static robot) and is returned for chaining."""
+    policy = ControlNODE(SPEC, lab_policy_config())
+    engine = object()
+    assert policy.attach(engine, Regime.paper()) is policy
+    assert policy.shape_model is engine and policy.latency == Regime.paper().latency == 0
+    assert policy.attach(engine, Regime.lab()).latency == Regime.lab().latency == 1

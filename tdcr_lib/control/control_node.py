@@ -207,6 +207,13 @@ class ControlNODE(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.layers[0].weight.dtype
 
+    def attach(self, shape_model, regime) -> ControlNODE:
+        """Act through ``shape_model`` (a Shape-NODE or its ``inference_engine()``) on a robot
+        in ``regime``, told its camera latency (periods; 0 for a quasi-static robot): how every
+        notebook deploys a lab-variant policy. Returns the policy."""
+        self.shape_model, self.latency = shape_model, int(regime.latency)
+        return self
+
     def shape_point_indices(self, n_points: int) -> list[int]:
         """The backbone points of the shape input, from a backbone of ``n_points``."""
         return shape_indices(n_points, self.config.n_shape_points)

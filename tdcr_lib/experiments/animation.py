@@ -84,10 +84,9 @@ def demo_animation(
     spec = RobotSpec.paper(3)
     traj_name, obstacles = obstacle_scenarios()["circle_above"]
     ref = circle(steps)
-    policy = load_pretrained("control_node", n_segments=3, variant="obstacle")
-    policy.shape_model = load_pretrained("shape_node", n_segments=3).inference_engine()
     regime = Regime.lab()
-    policy.latency = regime.latency
+    policy = load_pretrained("control_node", n_segments=3, variant="obstacle")
+    policy.attach(load_pretrained("shape_node", n_segments=3).inference_engine(), regime)
     twin = TwinRobot(spec, regime=regime, seed=seed, obstacles=obstacles)
     try:
         rec = FrameRecorder(twin)

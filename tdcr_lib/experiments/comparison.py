@@ -357,7 +357,7 @@ def policy_controllers(
     for m in models:
         shape = load_study_model(m, 3, seed, budget=budget, models=model_dir)
         policy = load_study_policy(m, seed, budget=budget, models=model_dir, shape_model=shape)
-        policy.latency = regime.latency
+        policy.attach(shape, regime)
         out[f"Control-NODE via {MODEL_NAMES[m]}"] = policy
     for m in models:
         out[f"open-loop J+ ({MODEL_NAMES[m]})"] = JacobianPolicy(

@@ -251,7 +251,7 @@ def run_tracking(
 
         chosen[name], _ = study.tune_gain(make, tune_ref, sim, gains, spec=spec, n_runs=n_tune_runs, seed=seed + 100)
         lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
-        lab_policy.shape_model, lab_policy.latency = shape_node.inference_engine(), regime.latency
+        lab_policy.attach(shape_node.inference_engine(), regime)
         references = study.evaluate(
             {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy},
             refs,

@@ -314,7 +314,7 @@ def recipe_ablation(
     policies = {}
     for name in ("none", *ablations):
         p = load_pretrained("control_node", n_segments=S.spec.n_segments, variant=f"lab_{name}")
-        p.shape_model, p.latency = S.shape_node.inference_engine(), regime.latency
+        p.attach(S.shape_node.inference_engine(), regime)
         label = "full recipe" if name == "none" else name.replace("_", " ")
         policies[f"lab Control-NODE, {label} ({p.checkpoint_metadata['train_config']['iterations']} it.)"] = p
     fast_p = min(sweep)
@@ -718,8 +718,7 @@ def _lab_policies(spec, shape_node, regime, checkpoints: Sequence[str | Path]) -
             p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
         else:
             p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-        p.shape_model, p.latency = engine, regime.latency
-        policies[str(path)] = p
+        policies[str(path)] = p.attach(engine, regime)
     return policies
 
 

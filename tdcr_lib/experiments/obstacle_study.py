@@ -197,8 +197,7 @@ def _policy(spec, engine, regime, variant: str, path: str | Path | None = None):
         p = load_pretrained("control_node", n_segments=spec.n_segments, variant=variant)
     else:
         p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-    p.shape_model, p.latency = engine, regime.latency
-    return p
+    return p.attach(engine, regime)
 
 
 def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: float) -> dict[str, Any]:
