@@ -94,6 +94,42 @@ def test_target_curves_are_reachable_and_at_the_drawn_speeds(prior_model):
     )
 
 
+def test_paused_curves_stop_and_go_on_at_full_speed(prior_model):
+    """``pause_fraction``: those curves hold still for 3-10 periods at a time and move again at the
+    drawn speed, the others are untouched; 0 draws nothing more (the shipped recipe's stream)."""
+    from tdcr_lib.control.control_lab import paused_clock
+
+    clock = paused_clock(64, 120, 0.5, (3, 10), gen=torch.Generator().manual_seed(1))
+    steps = torch.diff(clock, dim=1)
+    assert clock[:, 0].eq(0).all() and ((steps == 0) | (steps == 1)).all()
+    stopped = (steps == 0).any(1)
+    assert 16 < int(stopped.sum()) < 48  # about half the curves
+    assert (clock[~stopped] == torch.arange(120.0)).all()
+    for row in steps[stopped]:  # every stop lasts at least 3 periods (overlaps merge; the curve's end cuts one)
+        value, count = torch.unique_consecutive(row, return_counts=True)
+        held = count[value == 0][: -1 if row[-1] == 0 else None]
+        assert (held >= 3).all()
+    with pytest.raises(ValueError, match="pause fraction"):
+        paused_clock(4, 20, 0.0, (3, 10), gen=torch.Generator())
+    with pytest.raises(ValueError, match="pause_fraction"):
+        LabTrainConfig(pause_fraction=1.5)
+
+    def curves(fraction, seed=0):
+        gen = torch.Generator().manual_seed(seed)
+        out = target_curves(prior_model, 16, 60, dt=0.1, speed_range=(0.01, 0.02), gen=gen, pause_fraction=fraction)
+        return out, gen.initial_seed(), torch.rand(1, generator=gen)
+
+    plain, _, after = curves(0.0)
+    again = target_curves(prior_model, 16, 60, dt=0.1, speed_range=(0.01, 0.02), gen=torch.Generator().manual_seed(0))
+    assert torch.equal(plain, again)
+    paused, _, after_paused = curves(1.0)
+    assert not torch.equal(after, after_paused)  # the pauses were drawn from the same stream
+    speed = (paused[:, 1:] - paused[:, :-1]).norm(dim=-1) / 0.1
+    assert float((speed < 1e-9).float().mean()) > 0.1  # held periods
+    moving = speed[speed > 1e-9]
+    assert 0.008 < float(moving.median()) < 0.021  # and the rest at the drawn speed, from the first period on
+
+
 def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_model):
     cfg = LabTrainConfig(
         batch_size=8, episode_steps=12, hold_steps=(2, 2), n_pool=8, model=lab_policy_config(hidden=(16, 16))

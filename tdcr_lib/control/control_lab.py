@@ -60,6 +60,7 @@ __all__ = [
     "LabTrainConfig",
     "train_lab_control_node",
     "target_curves",
+    "paused_clock",
     "lab_policy_config",
     "ABLATIONS",
     "ABLATION_METRIC",
@@ -169,6 +170,12 @@ class LabTrainConfig:
     """m/s, the range of mean tip speeds of the target curves: the lab's tables run 16-63 mm/s at
     the 10 s period and up to 130 mm/s in the 5 s sweep. The first recipe stopped at 70 mm/s (its
     ablation row, ``first_speeds``, is in notebook 03's recipe table)."""
+    pause_fraction: float = 0.0
+    """Share of the target curves that stop for a few periods and go on at full speed
+    (:func:`paused_clock`): more of the starts from rest where the lab tables' max errors occur
+    (the tip trails by about 3 mm two periods into the motion). 0: none (the shipped recipe)."""
+    pause_steps: tuple[int, int] = (3, 10)
+    """Range of a stop's length, periods."""
     start_fraction: float = 0.3
     """Start actions uniform within this fraction of the bounds (as the tables' starts)."""
     n_pool: int = 2048
@@ -190,6 +197,8 @@ class LabTrainConfig:
             raise ValueError(f"tau_range must be 0 < lo <= hi, got {self.tau_range}")
         if self.start_weight < 0 or self.start_steps < 0:
             raise ValueError(f"start_weight and start_steps must be >= 0, got {self.start_weight}, {self.start_steps}")
+        if not (0 <= self.pause_fraction <= 1):
+            raise ValueError(f"pause_fraction must be in [0, 1], got {self.pause_fraction}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
             raise ValueError(f"bad latency {self.latency} or frame_loss {self.frame_loss}")
 
@@ -253,12 +262,16 @@ def target_curves(
     gen: torch.Generator,
     chunk: int = 4096,
     return_actions: bool = False,
+    pause_fraction: float = 0.0,
+    pause_steps: tuple[int, int] = (3, 10),
 ):
     """``(n, steps, 3)`` reachable tip curves: the Shape-NODE's tips along random smooth
     action curves (three sinusoids per channel around a random centre within 30 % of the
     bounds, amplitudes up to 20 % each), a ``corner_fraction`` of them piecewise linear
     between random waypoints (within 50 %),
-    each re-timed to a mean tip speed drawn log-uniformly in ``speed_range`` (m/s). With
+    each re-timed to a mean tip speed drawn log-uniformly in ``speed_range`` (m/s). A
+    ``pause_fraction`` of them stop at random times for ``pause_steps`` periods and go on at
+    full speed (:func:`paused_clock`; 0: none, and nothing more is drawn from ``gen``). With
     ``return_actions`` also the action curves re-timed alike ``(n, steps, 3n)``: one body
     that reaches each target (the obstacle training places its obstacles on it)."""
     spec = shape_model.spec
@@ -290,7 +303,10 @@ def target_curves(
     arc = torch.cat((torch.zeros(n, 1, dtype=dtype), torch.cumsum(seg, 1)), 1)
     lo, hi = speed_range
     speed = torch.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * torch.rand(n, 1, generator=gen, dtype=dtype))
-    want = speed * dt * torch.arange(steps, dtype=dtype)[None]  # arc length at each period
+    clock = torch.arange(steps, dtype=dtype)[None]
+    if pause_fraction > 0:
+        clock = paused_clock(n, steps, pause_fraction, pause_steps, gen=gen, dtype=dtype)
+    want = speed * dt * clock  # arc length at each period
     total = arc[:, -1:].clamp_min(1e-9)
     want = torch.remainder(want, 2 * total)
     want = torch.where(want > total, 2 * total - want, want)  # back and forth along the curve
@@ -306,6 +322,27 @@ def target_curves(
     a0 = acts.gather(1, (idx - 1).unsqueeze(-1).expand(-1, -1, n_a))
     a1 = acts.gather(1, idx.unsqueeze(-1).expand(-1, -1, n_a))
     return curves, a0 + w * (a1 - a0)
+
+
+def paused_clock(
+    n: int, steps: int, fraction: float, pause_steps: tuple[int, int], *, gen: torch.Generator, dtype=torch.float64
+) -> torch.Tensor:
+    """``(n, steps)``: the periods of motion before each period (the clock a curve is re-timed
+    by). A ``fraction`` of the ``n`` curves stop at ``steps // 20`` random periods (overlaps
+    merge) for a length drawn in ``pause_steps`` each, and go on at full speed: the start from
+    rest that every table's motion begins with, several times per episode instead of once. The
+    others run ``0, 1, ..., steps - 1``."""
+    lo, hi = pause_steps
+    if not (0 < fraction <= 1) or not (1 <= lo <= hi):
+        raise ValueError(f"pause fraction must be in (0, 1] and 1 <= lo <= hi periods, got {fraction}, {pause_steps}")
+    k = max(1, steps // 20)
+    at = torch.randint(0, steps, (n, k, 1), generator=gen)
+    length = torch.randint(lo, hi + 1, (n, k, 1), generator=gen)
+    t = torch.arange(steps)
+    paused = ((t >= at) & (t < at + length)).any(1)
+    pausing = torch.rand(n, 1, generator=gen) < fraction
+    moving = (~(paused & pausing)).to(dtype)
+    return torch.cumsum(moving, 1) - moving
 
 
 # ---------------------------------------------------------------------------- the payload
@@ -659,6 +696,7 @@ class LabTraining:
         commit, t0 = git_commit(), time.perf_counter()
         length = cfg.episode_steps + cfg.model.horizon + 1
         kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=cfg.corner_fraction)
+        kw.update(pause_fraction=cfg.pause_fraction, pause_steps=cfg.pause_steps)
         if with_actions:
             kw["return_actions"] = True
         pool = target_curves(shape_model, cfg.n_pool, length, gen=gen, **kw)
