@@ -722,6 +722,24 @@ def _lab_policies(spec, shape_node, regime, checkpoints: Sequence[str | Path]) -
     return policies
 
 
+def _helix_payloads(policies, spec, regime, period: float, n_runs: int, seed: int, *, progress: bool) -> dict:
+    """The policies on the helix over ``period`` with no payload and with 20 g (``n_runs`` runs
+    from ``seed``): ``{0: evaluation, 20: evaluation}``."""
+    helix = {"helix": tr.helix(int(round(period / regime.dt)))}
+    return {
+        g: study.evaluate(
+            policies,
+            helix,
+            make_sim(spec, regime, payload=g * 1e-3),
+            spec=spec,
+            n_runs=n_runs,
+            seed=seed,
+            progress=progress,
+        )
+        for g in (0, 20)
+    }
+
+
 def score_lab_candidates(
     spec, shape_node, regime, checkpoints: Sequence[str | Path], *, n_runs: int = 5, helix_runs: int = 3
 ) -> str:
@@ -744,19 +762,7 @@ def score_lab_candidates(
         )
         for period, seed in ((10.0, 0), (5.0, 5))
     }
-    helix = {"helix": tr.helix(int(round(10.0 / regime.dt)))}
-    pay = {
-        g: study.evaluate(
-            policies,
-            helix,
-            make_sim(spec, regime, payload=g * 1e-3),
-            spec=spec,
-            n_runs=helix_runs,
-            seed=200,
-            progress=False,
-        )
-        for g in (0, 20)
-    }
+    pay = _helix_payloads(policies, spec, regime, 10.0, helix_runs, 200, progress=False)
     names = list(study.TRAJECTORY_NAMES)
     rows = []
     for c in policies:
@@ -818,19 +824,7 @@ def lab_selection_set(
         seed=seed + 5,
         progress=progress,
     )
-    helix = {"helix": tr.helix(int(round(period / regime.dt)))}
-    pay = {
-        g: study.evaluate(
-            policies,
-            helix,
-            make_sim(spec, regime, payload=g * 1e-3),
-            spec=spec,
-            n_runs=helix_runs,
-            seed=seed + 200,
-            progress=progress,
-        )
-        for g in (0, 20)
-    }
+    pay = _helix_payloads(policies, spec, regime, period, helix_runs, seed + 200, progress=progress)
     lim = study.LAB_POLICY_TARGETS
     names = list(ev.trajectories)
     rows = []
