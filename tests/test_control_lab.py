@@ -352,6 +352,8 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
         n_tune_runs=1,
         gains=(1.0,),
         helix_runs=1,
+        period=3.0,
+        fast_period=2.0,
         progress=False,
     )
     lines = table.splitlines()
