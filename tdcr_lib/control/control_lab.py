@@ -170,12 +170,13 @@ class LabTrainConfig:
     """m/s, the range of mean tip speeds of the target curves: the lab's tables run 16-63 mm/s at
     the 10 s period and up to 130 mm/s in the 5 s sweep. The first recipe stopped at 70 mm/s (its
     ablation row, ``first_speeds``, is in notebook 03's recipe table)."""
-    pause_fraction: float = 0.0
+    pause_fraction: float = 0.3
     """Share of the target curves that stop for a few periods and go on at full speed
     (:func:`paused_clock`): more of the starts from rest where the lab tables' max errors occur
-    (the tip trails by about 3 mm two periods into the motion). 0: none (the shipped recipe).
-    0.3 was chosen on the lab selection set (``lab-candidates --selection``; README, beside
-    notebook 03's open targets): every pause candidate met the 10 s max error there, no other."""
+    (the tip trails by about 3 mm two periods into the motion). 0.3: the shipped recipe, chosen
+    on the lab selection set (``lab-candidates --selection``; README, beside notebook 03's
+    targets): every pause candidate met the 10 s max error there, no other; 0: none (the
+    recipe before it)."""
     pause_steps: tuple[int, int] = (3, 10)
     """Range of a stop's length, periods."""
     start_fraction: float = 0.3
@@ -264,7 +265,7 @@ def target_curves(
     gen: torch.Generator,
     chunk: int = 4096,
     return_actions: bool = False,
-    pause_fraction: float = 0.0,
+    pause_fraction: float = 0.3,
     pause_steps: tuple[int, int] = (3, 10),
 ):
     """``(n, steps, 3)`` reachable tip curves: the Shape-NODE's tips along random smooth
