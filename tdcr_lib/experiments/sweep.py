@@ -306,9 +306,18 @@ def _matches(want: dict, have: dict, defaults: dict) -> bool:
     return True
 
 
+AS_ADDED = {"start_weight": 1.0, "start_steps": 5, "pause_fraction": 0.0, "pause_steps": [3, 10]}
+"""Training-config fields added after shipped checkpoints were trained, each with the value it
+was added at (what a checkpoint recorded without it trained with). A record that lacks one
+matches only that value, so changing such a field's default makes the older checkpoints stale
+instead of silently done."""
+
+
 def _default_dict(cfg) -> dict:
-    """``cfg``'s type with its default values, as a plain dict (the model config's too)."""
+    """What a checkpoint that lacks a field of ``cfg`` trained with: the field's default, or for
+    a field of :data:`AS_ADDED` the value it was added at; a plain dict (the model config's too)."""
     out = _plain(type(cfg)().to_dict())
+    out.update({k: v for k, v in AS_ADDED.items() if k in out})
     out["model"] = _plain(type(cfg.model)().to_dict())
     return out
 
