@@ -173,7 +173,7 @@ class LabTrainConfig:
     pause_fraction: float = 0.0
     """Share of the target curves that stop for a few periods and go on at full speed
     (:func:`paused_clock`): more of the starts from rest where the lab tables' max errors occur
-    (the tip trails by about 3 mm two periods into the motion). 0: none (the shipped recipe).
+    (the tip trails the reference as it leaves rest). 0: none (the shipped recipe).
     0.3 was chosen on the lab selection set (``lab-candidates --selection``; README, beside
     notebook 03's open targets): every pause candidate met the 10 s max error there, no other."""
     pause_steps: tuple[int, int] = (3, 10)
