@@ -341,6 +341,7 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
     notebook 03's."""
     from tdcr_lib import load_pretrained
     from tdcr_lib.experiments.control_study import SELECTION_SEED, lab_selection_set
+    from tdcr_lib.experiments.study import LAB_POLICY_TARGETS as lim
 
     assert SELECTION_SEED >= 1000  # notebook 03 uses 0, 5, 100 and 200
     table = lab_selection_set(
@@ -363,8 +364,9 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
     per = [[float(x) for x in c.split(" / ")] for c in cells[1:5]]
     assert all(np.isfinite(v).all() and min(v) > 0 for v in per)
     fast_max, ratio = float(cells[9]), float(cells[10])
-    met = sum(u <= 0.7 for u, _, _ in per) + sum(r <= 1.0 for _, r, _ in per) + sum(m <= 3.0 for _, _, m in per)
-    met += (fast_max <= 5.0) + (ratio <= 1.25)
+    met = sum(u <= lim["to_uncompensated"] for u, _, _ in per) + sum(r <= lim["to_compensated"] for _, r, _ in per)
+    met += sum(m <= lim["max_error_mm"] for _, _, m in per)
+    met += (fast_max <= lim["fast_max_error_mm"]) + (ratio <= lim["payload_ratio"])
     assert cells[11] == f"{met} of 14"
     assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)
 

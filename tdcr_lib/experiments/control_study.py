@@ -435,7 +435,7 @@ def lab_targets(
     targets.at_most(
         f"lab {fast_p:.0f} s: max error ({', '.join(sweep[fast_p].trajectories)})",
         max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories),
-        5.0,
+        lim["fast_max_error_mm"],
         " mm",
     )
     better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
@@ -445,16 +445,23 @@ def lab_targets(
     targets.at_most(
         f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
         b / ev_paper.mean_over_trajectories(best_fb),
-        1.1,
+        lim["paper_to_baseline"],
     )
     targets.at_most(
         f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
         b / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
-        1.1,
+        lim["paper_to_baseline"],
     )
-    targets.at_most(f"paper regime: {better} max error", ev_paper.max_over_trajectories(better), 2.0, " mm")
-    targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
-    targets.at_most("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
+    targets.at_most(
+        f"paper regime: {better} max error", ev_paper.max_over_trajectories(better), lim["paper_max_error_mm"], " mm"
+    )
+    targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], lim["payload_ratio"])
+    targets.at_most(
+        "lab policy full training (min, recorded)",
+        meta_lab["metrics"]["seconds_total"] / 60,
+        lim["training_min"],
+        " min",
+    )
     return targets
 
 
@@ -627,16 +634,26 @@ def check_claims(
     for n in ev_lab.trajectories:
         lab, comp = ev_lab.cell(LAB, n).mean_rmse, ev_lab.cell(study.COMPENSATED, n).mean_rmse
         claim(lab <= comp, f"lab {n}: lab Control-NODE {lab:.3f} mm <= compensated {comp:.3f} mm")
+    lim = study.LAB_POLICY_TARGETS
     lab_mean, unc = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(best_uncomp)
-    claim(lab_mean <= 0.7 * unc, f"lab: lab Control-NODE {lab_mean:.3f} mm <= 0.7 x {best_uncomp} {unc:.3f} mm")
+    claim(
+        lab_mean <= lim["to_uncompensated"] * unc,
+        f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']} x {best_uncomp} {unc:.3f} mm",
+    )
     for n in ("square", "ellipse"):  # the circle and the S-shape miss 3 mm (the targets table)
         if n in ev_lab.trajectories:
             e = ev_lab.cell(LAB, n).max_error
-            claim(e <= 3.0, f"lab {n}: lab Control-NODE max error {e:.2f} mm <= 3 mm")
+            claim(e <= lim["max_error_mm"], f"lab {n}: lab Control-NODE max error {e:.2f} mm <= 3 mm")
     fast_p = min(sweep)
     e = max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories)
-    claim(e <= 5.0, f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= 5 mm")
-    claim(pay_ratio[LAB] <= 1.25, f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= 1.25")
+    claim(
+        e <= lim["fast_max_error_mm"],
+        f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= {lim['fast_max_error_mm']} mm",
+    )
+    claim(
+        pay_ratio[LAB] <= lim["payload_ratio"],
+        f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= {lim['payload_ratio']}",
+    )
     from ..control.control_lab import ABLATION_METRIC
 
     for name, row in zip(ablations_of_rows, recipe_rows[1 : len(ablations_of_rows) + 1], strict=True):
@@ -835,7 +852,8 @@ def lab_selection_set(
         fast_max = fast.max_over_trajectories(c)
         ratio = pay[20].cell(c, "helix").mean_rmse / pay[0].cell(c, "helix").mean_rmse
         checks = [u <= lim["to_uncompensated"] for u in unc] + [r <= lim["to_compensated"] for r in comp]
-        checks += [m <= lim["max_error_mm"] for m in peak] + [fast_max <= 5.0, ratio <= 1.25]
+        checks += [m <= lim["max_error_mm"] for m in peak]
+        checks += [fast_max <= lim["fast_max_error_mm"], ratio <= lim["payload_ratio"]]
         rows.append(
             [c]
             + [f"{u:.3f} / {r:.3f} / {m:.2f}" for u, r, m in zip(unc, comp, peak)]

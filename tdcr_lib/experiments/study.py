@@ -326,11 +326,24 @@ def best_uncompensated(ev, trajectory: str) -> str:
     return min(rows, key=lambda c: ev.cell(c, trajectory).mean_rmse)
 
 
-LAB_POLICY_TARGETS = {"to_uncompensated": 0.7, "to_compensated": 1.0, "max_error_mm": 3.0}
-"""The lab Control-NODE's tracking targets per trajectory (issue 11), one definition for notebooks
-03 and 05: its RMSE at most ``to_uncompensated`` x the best uncompensated law's
-(:func:`best_uncompensated`) and ``to_compensated`` x the compensated Jacobian's, and its max
-error at most ``max_error_mm``."""
+LAB_POLICY_TARGETS = {
+    "to_uncompensated": 0.7,
+    "to_compensated": 1.0,
+    "max_error_mm": 3.0,
+    "fast_max_error_mm": 5.0,
+    "payload_ratio": 1.25,
+    "paper_to_baseline": 1.1,
+    "paper_max_error_mm": 2.0,
+    "training_min": 45.0,
+}
+"""The lab Control-NODE's targets (issue 11), one definition for notebooks 03 and 05 and the
+selection set (``lab-candidates --selection``). Per trajectory at the 10 s period: its RMSE at
+most ``to_uncompensated`` x the best uncompensated law's (:func:`best_uncompensated`) and
+``to_compensated`` x the compensated Jacobian's, its max error at most ``max_error_mm``. At the
+speed sweep's fastest period its max error at most ``fast_max_error_mm``; the 20 g helix's RMSE
+at most ``payload_ratio`` x the 0 g one's. In the paper regime the better of the two policies
+at most ``paper_to_baseline`` x the best baseline, its max error at most
+``paper_max_error_mm``. The full training at most ``training_min`` minutes on 2 cores."""
 
 
 GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
