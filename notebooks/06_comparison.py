@@ -30,13 +30,14 @@
 # 3. **policies**: a lab Control-NODE trained MPC-style through each shape model, and the paper's open-loop
 #    `J+ dx_ref` on each, on the truth robot in the lab regime (the main benchmark) and the paper regime,
 #    on the four trajectories and (c) two trajectories no controller met before, beside the strongest
-#    classical baseline (the compensated Jacobian) and the shipped lab policy; at the study's budget over 3
-#    seeds, and for seed 0 also at the shipped lab policy's budget;
+#    classical baseline (the compensated Jacobian) and the shipped lab policy; every policy at the shipped
+#    lab policy's budget (3000 iterations through a 10k-iteration model), 3 seeds;
 # 4. where the paper's ordering (closed loop < neural ODE < RNN < end-to-end < open loop) holds here, and
 #    where it does not.
 #
-# Every model is loaded from `data/models/study/` (made by `python -m tdcr_lib sweep`, which runs the
-# trainings through Ray when it is installed); this notebook only scores them. Regenerate the tables:
+# Every model is loaded from `data/models/` (made by `python -m tdcr_lib sweep`, which runs the trainings
+# through Ray when it is installed): the shape comparisons' models from `data/models/study/`, the policies
+# and the 10k-iteration models they train through from `data/models/`. This notebook only scores them. Regenerate the tables:
 # `python -m tdcr_lib reproduce --only 06`; retrain the models: `python -m tdcr_lib sweep`.
 
 # %%
@@ -50,7 +51,7 @@ from tdcr_lib import RobotSpec, load_pretrained, study
 from tdcr_lib import comparison as cmp
 from tdcr_lib import trajectories as tr
 from tdcr_lib.experiments import comparison_study as cs
-from tdcr_lib.experiments.sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS
+from tdcr_lib.experiments.sweep import POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, TRACKING_SHAPE_ITERATIONS
 from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
 
 FAST = fast_mode()
@@ -88,8 +89,9 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 # Same data (20,000 truth shapes of the 3- or 4-segment robot, seed 2026), the same split (the same 50 test
 # shapes for every model), loss (mean point distance, eq. 9), optimiser (Adam, cosine decay from 1e-3),
 # batch (256) and iteration budget; seeds 0, 1, 2 change the initial weights and the batch order. The
-# budget of the study is a fifth of the shipped Shape-NODE's 10,000 iterations, for time (48 trainings;
-# section 6); the shipped 10k models of seed 0 are a column of the first table. Every row below is
+# budget of the shape comparisons is a fifth of the shipped Shape-NODE's 10,000 iterations, for time (36
+# trainings; section 6); the 10k models of seeds 0-2 on 3 segments (the ones the policies of section 4
+# train through) and of seed 0 on 4 segments are columns of the first table. Every row below is
 # scored by the **point RMSE** (mm): the root mean square Euclidean error over every backbone point but the
 # fixed base.
 
@@ -126,7 +128,7 @@ plt.show()
 #
 # **(a)** Every model trained again (same budget, seeds) on the samples whose normalised action radius
 # $\lVert \mathbf q / \mathbf q_{max}\rVert / \sqrt{3n}$ is within the 70th percentile of the training split,
-# and scored on a fresh set of 400 shapes (`data/eval/comparison_region_3seg.npz`) split at that radius into
+# and scored on a fresh set of 400 shapes (`data/generated/eval/comparison_region_3seg.npz`, made from its seed) split at that radius into
 # its inner part and the **outer ring** (the 27 % beyond it); the growth is outer / inner, per seed. The
 # full-box model on the same outer ring shows what the missing data costs. **(b)** The full-box models,
 # trained at 0 g, on 100 shapes with a 10 and a 20 g tip payload and the same actions at 0 g; growth =
@@ -152,14 +154,17 @@ display(Markdown(quad_md))
 # %% [markdown]
 # ## 4. Policies through each model, on the truth robot
 #
-# For every shape model and seed, a lab Control-NODE trained MPC-style (eq. 13) through it: the lab recipe
-# of notebook 03 (preview of 5 targets, the actuation model, randomised lag, backlash and payload offsets)
-# at the budget of that notebook's ablation rows (400 iterations), the policy's seed that of its model. The
-# paper's open-loop baseline `J+ dx_ref` (it integrates its own commands and never reads the camera) runs on
-# each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (notebook 03's
-# strongest classical baseline, gain tuned here on the helix) and the **shipped lab policy** (3000
-# iterations). Every controller meets the same start states and noise seeds; the tables give the mean RMSE
-# over axes (mm), mean ± std over the policies' seeds.
+# For every shape model and seed, a lab Control-NODE trained MPC-style (eq. 13) through it with the recipe
+# and budget of the shipped lab policy (notebook 03: preview of 5 targets, the actuation model, randomised
+# lag, backlash and payload; 3000 iterations), through the model trained at the shipped Shape-NODE's
+# budget (10,000 iterations), the policy's seed that of its model. Through the seed-0 Shape-NODE that
+# policy *is* the shipped lab policy: the same job (recipe, seed, budget, shape model), trained once. The
+# paper's open-loop baseline `J+ dx_ref` (it integrates its own commands and never reads the camera) runs
+# on each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (notebook
+# 03's strongest classical baseline, gain tuned here on the helix) and the **shipped lab policy** again,
+# acting through the Shape-NODE's float64 inference engine as notebook 03 runs it. Every controller meets
+# the same start states and noise seeds; the tables give the mean RMSE over axes (mm), mean ± std over the
+# policies' seeds.
 #
 # Two lab settings. At notebook 03's headline **10 s period** the camera's feedback corrects most of any
 # model's error (each policy estimates the measured tip's offset from its model's prediction), so policies
@@ -195,14 +200,19 @@ tables = {
     n: cmp.seed_table(track_rows[n], TRAJ + UNSEEN if n != "paper" else PAPER_TRAJ, paper=paper_map, names=names)
     for n in setups
 }
+# the shipped lab policy, run twice: as the seed-0 row through the Shape-NODE (acting through the torch model)
+# and as the reference row (through the float64 inference engine of the same model)
+same = cs.same_policy_gap(track_rows)
 display(
     Markdown(
-        f"**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz, truth robot, {N_RUNS} runs; mean RMSE over axes, mm)\n\n"
-        + tables["lab"]
-        + f"\n**Lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost)\n\n"
+        f"**Lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost; truth robot, {N_RUNS} runs; "
+        "mean RMSE over axes, mm)\n\n"
         + tables["lab_hard"]
+        + f"\n**Lab regime** ({LAB_PERIOD:.0f} s period at 10 Hz)\n\n"
+        + tables["lab"]
         + f"\n**Paper regime** ({N_POINTS} points per period)\n\n"
         + tables["paper"]
+        + f"\n{same}"
     )
 )
 
@@ -216,45 +226,6 @@ cs.plot_square_bars(
 plt.show()
 
 # %% [markdown]
-# ### 4b. The policies at the shipped budget (seed 0)
-#
-# The study's policies above train for 400 iterations through shape models trained for 2,000: a much
-# smaller budget than the shipped lab policy's (3000 iterations through the 10k-iteration Shape-NODE), for
-# time. The issue asks for the recipe and budget of the project's best policy, so for seed 0 the sweep also
-# trains a policy for 3000 iterations through each of the shipped 10k-iteration shape models
-# (`python -m tdcr_lib sweep --budget paper`, `data/models/control_node_through_<model>_seed0_3seg.pt`).
-# Through the Shape-NODE that policy *is* the shipped lab policy: the same job (recipe, seed, budget, shape
-# model), trained once. The open loops run on the same 10k models. Same settings, starts and noise as above;
-# the compensated Jacobian and shipped-lab rows are section 4's. One seed only: the other two seeds at this
-# budget were not trained (the cost is below), so these rows have no spread over seeds; section 4's tables
-# give the seed-to-seed spread at the study's budget.
-
-# %%
-full_rows = cs.run_full_budget(spec, setups, track_rows, n_runs=N_RUNS, seed=SEED)
-cmp.rows_csv(
-    [{**r, "regime": n} for n, rows in full_rows.items() for r in rows], FIG / "table_comparison_tracking_full.csv"
-)
-full_tables = {
-    n: cmp.seed_table(full_rows[n], TRAJ + UNSEEN if n != "paper" else PAPER_TRAJ, paper=paper_map, names=names)
-    for n in setups
-}
-# the shipped lab policy, run twice: as the row through the Shape-NODE (acting through the torch model) and as
-# section 4's reference row (through the float64 inference engine of the same model)
-same = cs.same_policy_gap(full_rows)
-display(
-    Markdown(
-        f"**Lab regime, hard, full budget** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost; seed 0)\n\n"
-        + full_tables["lab_hard"]
-        + f"\n**Lab regime, full budget** ({LAB_PERIOD:.0f} s period; seed 0)\n\n"
-        + full_tables["lab"]
-        + f"\n**Paper regime, full budget** ({N_POINTS} points per period; seed 0)\n\n"
-        + full_tables["paper"]
-        + f"\n{same}\n\n"
-        + cs.full_budget_cost()
-    )
-)
-
-# %% [markdown]
 # ## 5. Where the paper's ordering holds, and the targets
 
 
@@ -262,10 +233,8 @@ display(
 SETTINGS = {n: setups[n][3] for n in ("lab_hard", "lab")}  # the hard setting first: it tells the models apart
 order_md = cs.ordering(track_rows, SETTINGS)
 display(Markdown(order_md))
-full_order_md = cs.ordering(full_rows, SETTINGS).replace("**The paper's ordering**", "**At the full budget (seed 0)**")
-display(Markdown(full_order_md))
 targets, closed, best_open = cs.study_targets(
-    shape_rows, track_rows, SETTINGS, models=MODELS, trajectories=TRAJ, unseen=UNSEEN, full_rows=full_rows
+    shape_rows, track_rows, SETTINGS, models=MODELS, trajectories=TRAJ, unseen=UNSEEN
 )
 targets_md = targets.table()
 display(Markdown(targets_md))
@@ -273,13 +242,14 @@ display(Markdown(targets_md))
 # %% [markdown]
 # ## 6. The sweep: what retraining the study costs
 #
-# `python -m tdcr_lib sweep` runs the study's 48 trainings (4 shape models x 3 seeds x 3 settings, and a
-# policy through each 3-segment model x seed) as independent jobs: through Ray when it is installed
+# `python -m tdcr_lib sweep` runs the study's 60 trainings (4 shape models x 3 seeds x 3 settings for the
+# shape comparisons; for the policies, 4 shape models x 3 seeds at 10k iterations, of which seed 0's are
+# the shipped ones, and a policy through each) as independent jobs: through Ray when it is installed
 # (`pip install -e ".[cluster]"`; `ray.init()` here, `--address` to join a cluster), else one after another.
 # A job's checkpoint is written with the driver's commit; a re-run skips every job whose checkpoint is there,
 # valid and trained with the job's config; a failed job is reported by name and only the jobs that need it
-# are skipped. `--jobs all` adds the trainings of notebooks 02-04 (16 more), `--budget paper` trains the
-# study at the shipped budget (10k and 3000 iterations).
+# are skipped. `--jobs all` adds the trainings of notebooks 02-04, `--budget paper` trains the shape
+# comparisons at the shipped budget too (10k iterations).
 
 # %%
 sweep_md = cs.sweep_cost(jobs)
@@ -298,32 +268,23 @@ the full-box models trained at 0 g):
 {ood_table}
 {quad_md}
 
-**Tracking, lab regime** ({LAB_PERIOD:.0f} s period, truth robot, {N_RUNS} runs, {len(SEEDS)} policy seeds; mean RMSE over axes, mm;
-policies trained {STUDY_POLICY_ITERATIONS} iterations through each model):
+Policies trained {POLICY_ITERATIONS} iterations (the shipped lab policy's recipe and budget) through each 3-segment model
+trained {TRACKING_SHAPE_ITERATIONS} iterations, {len(SEEDS)} seeds; the seed-0 policy through the Shape-NODE is the shipped
+lab policy. Truth robot, {N_RUNS} runs; mean RMSE over axes, mm.
 
-{tables["lab"]}
 **Tracking, lab regime, hard** ({HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the camera frames lost; the setting that tells the
 models apart):
 
 {tables["lab_hard"]}
+**Tracking, lab regime** ({LAB_PERIOD:.0f} s period):
+
+{tables["lab"]}
 **Tracking, paper regime** ({N_POINTS} points per period):
 
 {tables["paper"]}
-**Tracking at the full budget** (seed 0: policies trained 3000 iterations through the 10k-iteration shape models; the
-policy through the Shape-NODE is the shipped lab policy), lab regime, hard:
-
-{full_tables["lab_hard"]}
-Lab regime, {LAB_PERIOD:.0f} s:
-
-{full_tables["lab"]}
-Paper regime:
-
-{full_tables["paper"]}
 {same}
 
 {order_md}
-
-{full_order_md}
 
 **Targets**
 
@@ -341,19 +302,15 @@ write_section("06_comparison", section)
     f"Out of distribution:\n\n{ood_table}"
 )
 (FIG / "table_comparison_tracking.md").write_text(
-    f"# Comparison study: policies through each model (notebook 06)\n\nMean RMSE over axes (mm), mean ± std over "
+    f"# Comparison study: policies through each model (notebook 06)\n\nPolicies trained {POLICY_ITERATIONS} iterations "
+    f"through each {TRACKING_SHAPE_ITERATIONS}-iteration 3-segment model. Mean RMSE over axes (mm), mean ± std over "
     f"{len(SEEDS)} policy seeds, {N_RUNS} runs each, truth robot; worst max error over seeds and trajectories.\n\n"
     f"**Lab regime, hard: {HARD_PERIOD:.0f} s period, {HARD_LOSS:.0%} of the frames lost**\n\n{tables['lab_hard']}\n"
     f"**Lab regime, {LAB_PERIOD:.0f} s period**\n\n{tables['lab']}\n**Paper regime, {N_POINTS} points per period**\n\n"
-    f"{tables['paper']}\n## At the full budget (seed 0; 3000-iteration policies through the 10k-iteration models)\n\n"
-    f"**Lab regime, hard**\n\n{full_tables['lab_hard']}\n**Lab regime, {LAB_PERIOD:.0f} s**\n\n{full_tables['lab']}\n"
-    f"**Paper regime**\n\n{full_tables['paper']}"
+    f"{tables['paper']}"
 )
 for k in (3, 4):
     best = min(MODELS, key=lambda m, k=k: cmp.summarise(shape_rows)[(m, k, "test")][0])
     assert best == "node", f"{k} seg: the Shape-NODE is not the most accurate shape model ({best} is)"
 for setting in SETTINGS:
     assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"
-    full_closed = {m: cmp.seed_means(full_rows[setting], cs.closed_loop(m), TRAJ).mean() for m in MODELS}
-    full_open = min(cmp.seed_means(full_rows[setting], cs.open_loop(m), TRAJ).mean() for m in MODELS)
-    assert max(full_closed.values()) < full_open, f"{setting}, full budget: a closed loop lost to open-loop J+"

@@ -157,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         "--budget",
         default="study",
         choices=["study", "paper"],
-        help="the comparison's iteration budget (study: 2000 per shape model, 400 per policy; paper: 10k and 3000)",
+        help="the shape comparisons' iteration budget (study: 2000 per shape model; paper: 10k); the policies always "
+        "train 3000 iterations through 10k-iteration 3-segment models, the shipped lab policy's budget",
     )
     sw.add_argument("--backend", default="auto", choices=["auto", "ray", "sequential"])
     sw.add_argument("--address", default=None, help="join an existing Ray cluster (ray.init(address=...))")
@@ -324,17 +325,22 @@ def main(argv: list[str] | None = None) -> int:
             run_sweep,
             select_jobs,
             shipped_jobs,
+            unique_jobs,
         )
         from .report import fast_mode, repo_root
 
         fast = fast_mode()
         pats = args.jobs or []
         if pats == ["all"]:
-            jobs = all_jobs() if args.budget == "study" else shipped_jobs() + comparison_jobs("paper") + baseline_jobs()
+            jobs = (
+                all_jobs()
+                if args.budget == "study"
+                else unique_jobs(shipped_jobs() + comparison_jobs("paper") + baseline_jobs())
+            )
         elif pats == ["shipped"]:
             jobs = shipped_jobs()
         else:
-            pool = shipped_jobs() + comparison_jobs(args.budget) + baseline_jobs()
+            pool = unique_jobs(shipped_jobs() + comparison_jobs(args.budget) + baseline_jobs())
             jobs = select_jobs(pool, pats) if pats else comparison_jobs(args.budget)
         models = args.models or repo_root() / "data" / "models"
         if args.list:

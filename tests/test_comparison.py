@@ -70,6 +70,9 @@ def test_summaries_and_tables():
         ]
     )
     assert "| Shape-NODE | **2.000 ± 1.000** |" in id_table  # a tie goes to the first row
+    id_table, _ = cmp.shape_tables(_rows(), {("node", 3): [1.0, 3.0], ("mlp", 3): [2.5]})
+    assert "3 seg (10k, 2 seeds)" in id_table  # the 10k column: mean ± std where several seeds are trained
+    assert "| Shape-NODE | **2.000 ± 1.000** | 2.000 ± 1.000 |" in id_table and "| 2.500 |" in id_table
     assert cmp.growth(
         _rows() + [{"model": "mlp", "segments": 3, "seed": 0, "setting": "outer", "rmse_mm": 6.0}],
         "mlp",
@@ -140,7 +143,7 @@ def _policy_rows(rmse, seeds=(0,), trajectories=("square", "triangle")):
 STUDY_REFS = ("compensated Jacobian (Shape-NODE)", "Control-NODE (lab), shipped")
 
 
-def test_full_budget_targets_are_checked_beside_the_study_budget():
+def test_policy_targets_over_seeds():
     from tdcr_lib.experiments import comparison as cmp
     from tdcr_lib.experiments import comparison_study as cs
     from tdcr_lib.experiments import study
@@ -153,37 +156,37 @@ def test_full_budget_targets_are_checked_beside_the_study_budget():
         for st in ("test", "inner", "outer", "payload_0g", "payload_20g")
     ]
     base = {cs.open_loop(m): 5.0 for m in cmp.MODEL_NAMES} | {STUDY_REFS[0]: 0.9, STUDY_REFS[1]: 0.5}
-    # study budget: the RNN's policy best; full budget: the Shape-NODE's best, and better than the compensated law
-    study_rows = _policy_rows(
-        base | {cs.closed_loop(m): v for m, v in {"node": 1.0, "plain": 1.2, "mlp": 1.5, "rnn": 0.95}.items()}, (0, 1)
+    # lab: the RNN's policy best, the Shape-NODE's worse than the compensated law; hard: the Shape-NODE's best
+    lab = _policy_rows(
+        base | {cs.closed_loop(m): v for m, v in {"node": 1.0, "plain": 1.2, "mlp": 1.5, "rnn": 0.95}.items()},
+        (0, 1, 2),
     )
-    full_rows = _policy_rows(
-        base | {cs.closed_loop(m): v for m, v in {"node": 0.5, "plain": 0.6, "mlp": 0.8, "rnn": 0.55}.items()}
+    hard = _policy_rows(
+        base | {cs.closed_loop(m): v for m, v in {"node": 0.5, "plain": 0.6, "mlp": 0.8, "rnn": 0.55}.items()},
+        (0, 1, 2),
     )
     targets, closed, best_open = cs.study_targets(
         shape_rows,
-        {"lab": study_rows},
-        {"lab": "lab, 10 s"},
+        {"lab": lab, "lab_hard": hard},
+        {"lab_hard": "lab, hard", "lab": "lab, 10 s"},
         models=list(cmp.MODEL_NAMES),
         trajectories=["square"],
         unseen=["triangle"],
-        full_rows={"lab": full_rows},
         bench="/nonexistent.json",
     )
     got = {r[0]: r[3] for r in targets.rows}
     best = "the policy through the Shape-NODE is the best model variant (mean over the trajectories and seeds)"
-    assert got[f"lab, 10 s (study budget): {best}"] == "**not met**"
-    assert got[f"lab, 10 s (full budget, seed 0): {best}"] == "met"
-    assert (
-        got["lab, 10 s (study budget): the policy through the Shape-NODE beats the compensated Jacobian"]
-        == "**not met**"
-    )
-    assert (
-        got["lab, 10 s (full budget, seed 0): the policy through the Shape-NODE beats the compensated Jacobian"]
-        == "met"
-    )
-    assert closed["lab"]["rnn"] == 0.95 and best_open["lab"] == 5.0  # the study budget's, as before
-    # the same policy twice (the full-budget row through the Shape-NODE and the shipped reference row)
-    assert "at most 0.0000 mm over 2 cells" in cs.same_policy_gap({"lab": full_rows})
+    assert got[f"lab, 10 s (3 seeds): {best}"] == "**not met**"
+    assert got[f"lab, hard (3 seeds): {best}"] == "met"
+    comp = "the policy through the Shape-NODE beats the compensated Jacobian"
+    assert got[f"lab, 10 s (3 seeds): {comp}"] == "**not met**" and got[f"lab, hard (3 seeds): {comp}"] == "met"
+    assert closed["lab"]["rnn"] == pytest.approx(0.95) and closed["lab_hard"]["node"] == pytest.approx(0.5)
+    assert best_open["lab"] == 5.0
+    # the same policy twice (the seed-0 row through the Shape-NODE and the shipped reference row)
+    gap_rows = [r for r in hard if r["seed"] in (0, -1)]
+    for r in gap_rows:
+        if r["controller"] == cs.closed_loop("node"):
+            r["rmse_mm"] = 0.5 + (0.001 if r["trajectory"] == "square" else 0.0)
+    assert "at most 0.0010 mm over 2 cells" in cs.same_policy_gap({"lab_hard": gap_rows})
     with pytest.raises(ValueError, match="no trajectory"):
-        cs.same_policy_gap({"lab": study_rows[:1]})
+        cs.same_policy_gap({"lab": [r for r in lab if r["seed"] == 1]})

@@ -23,56 +23,80 @@ SHAPE = Job(
     "shape",
     {"segments": 3, "model": "mlp", "seed": 0, "iterations": 2000, "region": "full"},
 )
-POLICY = Job(
-    "study/control_node_through_mlp_seed0_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 400}, (SHAPE.name,)
+TRACK_SHAPE = Job(
+    "shape_node_mlp_seed1_3seg",
+    "shape",
+    {"segments": 3, "model": "mlp", "seed": 1, "iterations": 10_000, "region": "full"},
 )
+TRACK_POLICY = Job(
+    "control_node_through_mlp_seed1_3seg", "policy", {"segments": 3, "seed": 1, "iterations": 3000}, (TRACK_SHAPE.name,)
+)
+POLICY = Job(
+    "test/control_node_through_mlp_3seg", "policy", {"segments": 3, "seed": 0, "iterations": 400}, (SHAPE.name,)
+)
+"""A policy trained through ``SHAPE`` (the sweep's runs below; not a job of the study)."""
 
 
 def test_job_lists():
     names = [j.name for j in all_jobs()]
     assert len(names) == len(set(names))
     jobs = comparison_jobs()
-    assert sum(j.kind == "shape" for j in jobs) == 4 * 3 * 3 and sum(j.kind == "policy" for j in jobs) == 4 * 3
+    # the shape comparisons (4 models x 3 seeds x 3 settings) and the tracking arm (4 x 3 models at 10k, a policy each)
+    assert sum(j.kind == "shape" for j in jobs) == 4 * 3 * 3 + 4 * 3 and sum(j.kind == "policy" for j in jobs) == 4 * 3
     by_name = {j.name: j for j in jobs}
     for job in jobs:  # every need is a job of the list, listed before it
         for need in job.needs:
             assert need in by_name and names.index(need) < names.index(job.name)
-    assert SHAPE in jobs and POLICY in jobs
-    assert [j.name for j in select_jobs(jobs, ["study/control_node_through_*_seed2_3seg"])] == [
-        f"study/control_node_through_{m}_seed2_3seg" for m in ("node", "plain", "mlp", "rnn")
+    assert SHAPE in jobs and TRACK_SHAPE in jobs and TRACK_POLICY in jobs
+    assert [j.name for j in select_jobs(jobs, ["control_node_through_*_seed2_3seg"])] == [
+        f"control_node_through_{m}_seed2_3seg" for m in ("node", "plain", "mlp", "rnn")
     ]
+    assert all(j.params["iterations"] == 3000 for j in jobs if j.kind == "policy")
+    assert all(by_name[j.needs[0]].params["iterations"] == 10_000 for j in jobs if j.kind == "policy")
+    # at --budget paper the 3-segment full-box shape models are the tracking arm's, listed once
+    paper = comparison_jobs("paper")
+    assert len(paper) == len({j.name for j in paper}) == 4 * 3 * 3 + 4 * 3
     with pytest.raises(ValueError, match="no job matches"):
         select_jobs(jobs, ["nothing*"])
     assert job_train_config(by_name["study/shape_node_plain_inner_seed1_3seg"]).train_region == 0.7
     assert job_train_config(by_name["study/shape_node_plain_inner_seed1_3seg"]).model.prior is False
 
 
-def test_the_full_budget_policy_through_the_shape_node_is_the_shipped_lab_policy():
-    from tdcr_lib.experiments.comparison_study import full_budget_jobs
-    from tdcr_lib.experiments.sweep import policy_job_name
+def test_the_policy_through_the_seed0_shape_node_is_the_shipped_lab_policy():
+    from tdcr_lib.experiments.comparison_study import tracking_jobs
+    from tdcr_lib.experiments.sweep import policy_job_name, unique_jobs
 
-    assert policy_job_name("node", 0, 3, "paper") == "control_node_lab_3seg"
-    assert policy_job_name("node", 1, 3, "paper") == "control_node_through_node_seed1_3seg"
-    assert policy_job_name("rnn", 0, 3, "study") == "study/control_node_through_rnn_seed0_3seg"
+    assert policy_job_name("node", 0, 3) == "control_node_lab_3seg"
+    assert policy_job_name("node", 1, 3) == "control_node_through_node_seed1_3seg"
+    assert policy_job_name("rnn", 0, 3) == "control_node_through_rnn_seed0_3seg"
     shipped = {j.name: j for j in shipped_jobs()}
     paper = {j.name: j for j in comparison_jobs("paper")}
     both = shipped.keys() & paper.keys()  # a job in both lists is one job: the same training, run once
     assert {"control_node_lab_3seg", "shape_node_3seg", "shape_node_plain_4seg"} <= both
     assert all(paper[n].to_dict() == shipped[n].to_dict() for n in both)
-    full = full_budget_jobs()
+    study = {j.name: j for j in comparison_jobs()}
+    both = shipped.keys() & study.keys()
+    assert both == {"control_node_lab_3seg", "shape_node_3seg", "shape_node_plain_3seg"}
+    assert all(study[n].to_dict() == shipped[n].to_dict() for n in both)
+    full = tracking_jobs()
     assert [j.name for j in full if j.kind == "policy"] == [
         "control_node_lab_3seg",
         *(f"control_node_through_{m}_seed0_3seg" for m in ("plain", "mlp", "rnn")),
+        *(f"control_node_through_{m}_seed{s}_3seg" for s in (1, 2) for m in ("node", "plain", "mlp", "rnn")),
     ]
     assert {n for j in full for n in j.needs} <= {j.name for j in full}
     assert all(j.params["iterations"] == (3000 if j.kind == "policy" else 10_000) for j in full)
+    # a job listed twice is one training, and must be the same job both times
+    assert unique_jobs([SHAPE, TRACK_POLICY, SHAPE]) == [SHAPE, TRACK_POLICY]
+    with pytest.raises(ValueError, match="listed twice with different parameters"):
+        unique_jobs([SHAPE, Job(SHAPE.name, "shape", {**SHAPE.params, "seed": 5})])
 
 
 def test_shipped_checkpoints_are_the_shipped_jobs():
     models = repo_root() / "data" / "models"
-    from tdcr_lib.experiments.comparison_study import full_budget_jobs
+    from tdcr_lib.experiments.comparison_study import tracking_jobs
 
-    for job in shipped_jobs() + full_budget_jobs():  # and notebook 06's full-budget policies (seed 0)
+    for job in shipped_jobs() + tracking_jobs():  # and notebook 06's policies and the models they train through
         done, why = job_is_done(job, models)
         assert done, f"{job.name}: {why}"
     changed = replace(shipped_jobs()[0], params={**shipped_jobs()[0].params, "iterations": 123})

@@ -22,8 +22,9 @@ open-loop Jacobian (9.265 +- 1.063) and gives no protocol. Ours
   - *(b) payloads*: the full-box models (trained at 0 g) on 10 and 20 g tip payloads, with
     the same actions at 0 g as the reference; ratio = error at 20 g / error at 0 g.
 
-* **Policies** -- a lab Control-NODE trained MPC-style through each 3-segment shape model
-  (the lab recipe of notebook 03 at :data:`~tdcr_lib.experiments.sweep.STUDY_POLICY_ITERATIONS`), the
+* **Policies** -- a lab Control-NODE trained MPC-style through each 3-segment shape model at
+  the shipped budget (the lab recipe of notebook 03, :data:`~tdcr_lib.experiments.sweep.POLICY_ITERATIONS`
+  iterations through the model at :data:`~tdcr_lib.experiments.sweep.TRACKING_SHAPE_ITERATIONS`), the
   policy seed that of its model; and the paper's open-loop ``J+ dx_ref`` on each model. Run
   on the truth robot in the lab and the paper regime, 5 runs from random starts shared by
   every controller, on the four tracking trajectories and *(c)* two none was evaluated on
@@ -34,7 +35,7 @@ open-loop Jacobian (9.265 +- 1.063) and gives no protocol. Ours
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -121,10 +122,10 @@ def evaluation_sets(
     progress: bool = False,
 ) -> dict[str, ShapeDataset]:
     """The study's out-of-distribution sets, made from their seeds when missing or damaged
-    and kept in ``data/eval``: ``region_3seg`` (uniform in the box, split at the inner
-    region's radius when scored) and ``payload_<g>g_<n>seg`` for 0, 10, 20 g (the same
-    actions at every mass)."""
-    folder = Path(folder) if folder is not None else repo_root() / "data" / "eval"
+    and kept in ``data/generated/eval`` (not shipped: the 1000 solves take about 2 s):
+    ``region_3seg`` (uniform in the box, split at the inner region's radius when scored) and
+    ``payload_<g>g_<n>seg`` for 0, 10, 20 g (the same actions at every mass)."""
+    folder = Path(folder) if folder is not None else repo_root() / "data" / "generated" / "eval"
     region = _set(folder / "comparison_region_3seg.npz", RobotSpec.paper(3), n_region, REGION_SEED, 0.0, progress)
     if "radius_limit" not in region.metadata:
         region.metadata["radius_limit"] = region_radius_limit()
@@ -164,17 +165,16 @@ def load_study_model(
     return model_from_checkpoint(load_checkpoint(path, "shape_node"), path=path)
 
 
-def load_study_policy(
-    model: str, seed: int = 0, *, budget: str = "study", models: str | Path | None = None, shape_model=None
-):
-    """The lab policy trained through ``model`` (seed ``seed``), with ``shape_model``
-    (default: the model it was trained through) set for acting."""
-    path = _models_dir(models) / f"{policy_job_name(model, seed, 3, budget)}.pt"
+def load_study_policy(model: str, seed: int = 0, *, models: str | Path | None = None, shape_model=None):
+    """The lab policy trained through ``model`` (seed ``seed``; 3000 iterations through the
+    10k-iteration 3-segment model, :func:`~tdcr_lib.experiments.sweep.policy_job_name`), with
+    ``shape_model`` (default: the model it was trained through) set for acting."""
+    path = _models_dir(models) / f"{policy_job_name(model, seed, 3)}.pt"
     if not path.is_file():
         raise CheckpointError(f"{path}: missing; make it with `python -m tdcr_lib sweep`")
     policy = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
     policy.shape_model = (
-        shape_model if shape_model is not None else load_study_model(model, 3, seed, budget=budget, models=models)
+        shape_model if shape_model is not None else load_study_model(model, 3, seed, budget="paper", models=models)
     )
     return policy
 
@@ -285,23 +285,33 @@ def _ratio(rows, model, k, num, den, *, diff: bool = False) -> tuple[float, floa
 growth = _ratio
 
 
-def shape_tables(rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], float] | None = None) -> tuple[str, str]:
+def shape_tables(
+    rows: list[dict[str, Any]], shipped: Mapping[tuple[str, int], Sequence[float]] | None = None
+) -> tuple[str, str]:
     """Markdown: the in-distribution table (point RMSE, mean +- std over seeds, per robot;
-    ``shipped`` adds the 10k seed-0 models' column per ``(model, segments)``) and the
-    out-of-distribution table (the errors and their growth ratios)."""
+    ``shipped`` adds the 10k-iteration models' column per ``(model, segments)``: a value per
+    trained seed, mean +- std where there are several) and the out-of-distribution table (the
+    errors and their growth ratios)."""
     s = summarise(rows)
     models = list(dict.fromkeys(r["model"] for r in rows))
     segs = sorted({r["segments"] for r in rows})
     n_seeds = max(v[2] for v in s.values())
     head = ["shape model", *(f"{k} seg (study budget, {n_seeds} seeds)" for k in segs)]
     if shipped:
-        head += [f"{k} seg (10k, seed 0)" for k in segs]
+        for k in segs:
+            n = max((len(v) for (_, kk), v in shipped.items() if kk == k), default=0)
+            head.append(f"{k} seg (10k, {n} seeds)" if n > 1 else f"{k} seg (10k, seed 0)")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     best = {k: min(models, key=lambda m: s[(m, k, "test")][0]) for k in segs}
     for m in models:
         cells = [(f"**{_pm(s[(m, k, 'test')])}**" if best[k] == m else _pm(s[(m, k, "test")])) for k in segs]
         if shipped:
-            cells += [f"{shipped[(m, k)]:.3f}" if (m, k) in shipped else "—" for k in segs]
+            for k in segs:
+                v = shipped.get((m, k))
+                if not v:
+                    cells.append("—")
+                else:
+                    cells.append(f"{v[0]:.3f}" if len(v) == 1 else _pm((float(np.mean(v)), float(np.std(v)), len(v))))
         lines.append(f"| {MODEL_NAMES[m]} | " + " | ".join(cells) + " |")
     id_table = "\n".join(lines) + "\n"
     head = [
@@ -345,24 +355,21 @@ def policy_controllers(
     *,
     regime,
     models: Iterable[str] = STUDY_MODELS,
-    budget: str = "study",
     model_dir: str | Path | None = None,
 ) -> dict[str, object]:
-    """For one seed: the policy through each shape model (``Control-NODE via <model>``) and
-    the paper's open-loop ``J+ dx_ref`` on each (``open-loop J+ (<model>)``); the policies'
-    camera latency set to ``regime``'s."""
+    """For one seed: the policy through each 10k-iteration 3-segment shape model (``Control-NODE
+    via <model>``) and the paper's open-loop ``J+ dx_ref`` on the same model (``open-loop J+
+    (<model>)``); the policies' camera latency set to ``regime``'s."""
     from ..control.controllers import JacobianPolicy
 
     out: dict[str, object] = {}
+    shapes = {m: load_study_model(m, 3, seed, budget="paper", models=model_dir) for m in models}
     for m in models:
-        shape = load_study_model(m, 3, seed, budget=budget, models=model_dir)
-        policy = load_study_policy(m, seed, budget=budget, models=model_dir, shape_model=shape)
-        policy.attach(shape, regime)
+        policy = load_study_policy(m, seed, models=model_dir, shape_model=shapes[m])
+        policy.attach(shapes[m], regime)
         out[f"Control-NODE via {MODEL_NAMES[m]}"] = policy
     for m in models:
-        out[f"open-loop J+ ({MODEL_NAMES[m]})"] = JacobianPolicy(
-            RobotSpec.paper(3), load_study_model(m, 3, seed, budget=budget, models=model_dir), feedback=False
-        )
+        out[f"open-loop J+ ({MODEL_NAMES[m]})"] = JacobianPolicy(RobotSpec.paper(3), shapes[m], feedback=False)
     return out
 
 

@@ -29,13 +29,18 @@ from ..robots.regime import Regime
 from ..rods.spec import RobotSpec
 from . import comparison as cmp
 from . import plots, study
-from .sweep import STUDY_POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, comparison_jobs, job_is_done, policy_job_name
+from .sweep import (
+    POLICY_ITERATIONS,
+    STUDY_SEEDS,
+    STUDY_SHAPE_ITERATIONS,
+    TRACKING_SHAPE_ITERATIONS,
+    comparison_jobs,
+    job_is_done,
+)
 
 __all__ = [
     "SHIPPED_LAB",
-    "FULL_BUDGET_SEEDS",
-    "full_budget_jobs",
-    "run_full_budget",
+    "tracking_jobs",
     "closed_loop",
     "open_loop",
     "require_sweep",
@@ -47,7 +52,6 @@ __all__ = [
     "ordering",
     "study_targets",
     "sweep_cost",
-    "full_budget_cost",
     "same_policy_gap",
     "plot_training",
     "plot_bent_shape",
@@ -57,12 +61,6 @@ __all__ = [
 
 SHIPPED_LAB = "Control-NODE (lab), shipped"
 """The row of the shipped lab policy (its full budget) beside the study's policies."""
-
-
-FULL_BUDGET_SEEDS = (0,)
-"""The seeds whose policies are also trained at the shipped lab policy's budget (3000 iterations)
-through the shipped 10k-iteration shape models (``sweep --budget paper``): the policy through the
-Shape-NODE is then the shipped lab policy itself."""
 
 
 def closed_loop(m: str) -> str:
@@ -81,10 +79,10 @@ def _row(key: str) -> str:
     return open_loop("node") if key == "open_loop" else closed_loop(key)
 
 
-def full_budget_jobs(seeds: Iterable[int] = FULL_BUDGET_SEEDS) -> list:
-    """The full-budget policies of ``seeds`` (``sweep --budget paper``) and the 3-segment shape
-    models they train through, in the sweep's order."""
-    jobs = comparison_jobs("paper", seeds=seeds)
+def tracking_jobs(seeds: Iterable[int] = STUDY_SEEDS) -> list:
+    """The comparison's tracking arm for ``seeds``: the policies (3000 iterations) and the
+    10k-iteration 3-segment shape models they train through, in the sweep's order."""
+    jobs = comparison_jobs(seeds=seeds)
     policies = [j for j in jobs if j.kind == "policy"]
     needed = {n for j in policies for n in j.needs}
     return [j for j in jobs if j.name in needed or j.kind == "policy"]
@@ -114,23 +112,25 @@ def models_table(nets: Mapping[str, Any]) -> str:
     return markdown_table(["model", "weights", "training (3 seg, seed 0)"], rows)
 
 
-def shipped_rmse(models: Iterable[str], segments: Iterable[int] = (3, 4)) -> dict[tuple[str, int], float]:
-    """Point RMSE (mm) of the shipped 10k-iteration models on the held-out test sets, per
-    ``(model, segments)``; a baseline not trained at 10k is left out (``python -m tdcr_lib
-    sweep --jobs 'shape_node_<model>_*'`` trains it)."""
-    from ..pretrained import load_pretrained
-
-    out = {}
-    for m in models:
-        for k in segments:
-            try:
-                net = load_pretrained("shape_node", n_segments=k, variant=None if m == "node" else m)
-            except CheckpointError:
-                continue
-            test = load_dataset(repo_root() / "data" / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
-            with torch.no_grad():
-                pred = net(test.actions_tensor(dtype=next(net.parameters()).dtype))
-            out[(m, k)] = cmp.point_rmse(pred.points, torch.as_tensor(test.points))
+def shipped_rmse(
+    models: Iterable[str], segments: Iterable[int] = (3, 4), seeds: Iterable[int] = STUDY_SEEDS
+) -> dict[tuple[str, int], list[float]]:
+    """Point RMSE (mm) of the 10k-iteration models on the held-out test sets, per ``(model,
+    segments)`` a value per seed of ``seeds`` that is trained (seed 0: the shipped models; on 3
+    segments seeds 1-2 too, the models the comparison's policies train through); a model not
+    trained at 10k is left out (``python -m tdcr_lib sweep --budget paper`` trains it)."""
+    out: dict[tuple[str, int], list[float]] = {}
+    for k in segments:
+        test = load_dataset(repo_root() / "data" / "eval" / f"shape_test_{k}seg.npz", RobotSpec.paper(k))
+        for m in models:
+            for seed in seeds:
+                try:
+                    net = cmp.load_study_model(m, k, seed, budget="paper")
+                except CheckpointError:
+                    continue
+                with torch.no_grad():
+                    pred = net(test.actions_tensor(dtype=next(net.parameters()).dtype))
+                out.setdefault((m, k), []).append(cmp.point_rmse(pred.points, torch.as_tensor(test.points)))
     return out
 
 
@@ -202,15 +202,14 @@ def _seed_evaluations(
     spec: RobotSpec,
     n_runs: int,
     seed: int,
-    budget: str = "study",
     models: str | Path | None = None,
 ) -> dict[int, Any]:
     """Per training seed, the policies through each shape model and the open loops on each
-    (:func:`~tdcr_lib.experiments.comparison.policy_controllers` at ``budget``) on ``refs``, with
-    the starts and noise of ``seed``."""
+    (:func:`~tdcr_lib.experiments.comparison.policy_controllers`) on ``refs``, with the starts and
+    noise of ``seed``."""
     return {
         s: study.evaluate(
-            cmp.policy_controllers(s, regime=regime, budget=budget, model_dir=models),
+            cmp.policy_controllers(s, regime=regime, model_dir=models),
             refs,
             sim,
             spec=spec,
@@ -232,14 +231,17 @@ def run_tracking(
     n_tune_runs: int,
     gains: Sequence[float],
     seed: int,
+    models: str | Path | None = None,
     log=print,
 ) -> tuple[dict[str, list[dict]], dict[str, float]]:
-    """Every study policy (per training seed) and the paper's open loops, and beside them the
-    compensated Jacobian (its gain tuned on the helix) and the shipped lab policy, in each
-    setting on the truth robot; the same starts and noise for every row. Returns the rows of
+    """Every study policy (per training seed: 3000 iterations through each 10k-iteration shape
+    model) and the paper's open loops on those models, and beside them the compensated Jacobian
+    (its gain tuned on the helix) and the shipped lab policy, in each setting on the truth robot;
+    the same starts and noise for every row. Returns the rows of
     :func:`~tdcr_lib.experiments.comparison.tracking_rows` per setting and the chosen gains."""
     from ..pretrained import load_pretrained
 
+    require_sweep(models, tracking_jobs(seeds))
     rows, chosen = {}, {}
     t0 = time.perf_counter()
     for name, (regime, refs, tune_ref, _) in setups.items():
@@ -261,7 +263,7 @@ def run_tracking(
             seed=seed,
             progress=False,
         )
-        evs = _seed_evaluations(seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed)
+        evs = _seed_evaluations(seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, models=models)
         rows[name] = cmp.tracking_rows(evs, references)
         log(
             f"{name} regime: {len(seeds)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x "
@@ -270,50 +272,20 @@ def run_tracking(
     return rows, chosen
 
 
-def run_full_budget(
-    spec: RobotSpec,
-    setups: Mapping[str, tuple],
-    references: Mapping[str, list[dict]],
-    *,
-    n_runs: int,
-    seed: int,
-    seeds: Sequence[int] = FULL_BUDGET_SEEDS,
-    models: str | Path | None = None,
-    log=print,
-) -> dict[str, list[dict]]:
-    """The policies trained at the shipped budget (3000 iterations, through the 10k-iteration
-    shape models) and the open loops on those models, per seed of ``seeds``, in each setting of
-    :func:`settings` with the starts and noise of :func:`run_tracking` (the same ``n_runs`` and
-    ``seed``). The rows of :func:`~tdcr_lib.experiments.comparison.tracking_rows`, with the
-    seedless reference rows (the compensated Jacobian, the shipped lab policy) of ``references``
-    (:func:`run_tracking`'s rows) beside them."""
-    require_sweep(models, full_budget_jobs(seeds))
-    rows = {}
-    t0 = time.perf_counter()
-    for name, (regime, refs, _, _) in setups.items():
-        sim = cmp.make_sim(spec, regime)
-        evs = _seed_evaluations(
-            seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, budget="paper", models=models
-        )
-        rows[name] = cmp.tracking_rows(evs) + [r for r in references[name] if r["seed"] == -1]
-        log(f"{name} regime, full budget: {len(seeds)} seed(s) x 8 controllers, {time.perf_counter() - t0:.0f} s")
-    return rows
-
-
-def same_policy_gap(full_rows: Mapping[str, list[dict]]) -> str:
+def same_policy_gap(track_rows: Mapping[str, list[dict]]) -> str:
     """One sentence: the largest RMSE difference, over settings and trajectories, between the
-    full-budget row through the Shape-NODE (the shipped lab policy acting through the torch
+    seed-0 row through the Shape-NODE (the shipped lab policy acting through the torch
     Shape-NODE) and :data:`SHIPPED_LAB` (the same policy through its float64 inference engine):
     what the implementation of the same model changes in these tables."""
     gaps = []
-    for rows in full_rows.values():
-        a = {r["trajectory"]: r["rmse_mm"] for r in rows if r["controller"] == closed_loop("node")}
+    for rows in track_rows.values():
+        a = {r["trajectory"]: r["rmse_mm"] for r in rows if r["controller"] == closed_loop("node") and r["seed"] == 0}
         b = {r["trajectory"]: r["rmse_mm"] for r in rows if r["controller"] == SHIPPED_LAB}
         gaps += [abs(a[t] - b[t]) for t in a.keys() & b.keys()]
     if not gaps:
-        raise ValueError("no trajectory has both the full-budget Shape-NODE row and the shipped lab row")
+        raise ValueError("no trajectory has both the seed-0 Shape-NODE row and the shipped lab row")
     return (
-        f"The full-budget row through the Shape-NODE and the shipped lab row are the same policy, acting through the "
+        f"The seed-0 row through the Shape-NODE and the shipped lab row are the same policy, acting through the "
         f"torch Shape-NODE and through its float64 inference engine: they differ by at most {max(gaps):.4f} mm over "
         f"{len(gaps)} cells."
     )
@@ -392,16 +364,13 @@ def study_targets(
     models: Sequence[str],
     trajectories: Sequence[str],
     unseen: Sequence[str],
-    full_rows: Mapping[str, list] | None = None,
-    full_seeds: Sequence[int] = FULL_BUDGET_SEEDS,
     bench: str | Path | None = None,
 ) -> tuple[study.Targets, dict[str, dict[str, float]], dict[str, float]]:
     """The issue's targets, each with its numbers: the Shape-NODE the most accurate shape
     model (3 and 4 segments) and the one whose error grows the least out of distribution;
-    per setting of ``labels``, the policy targets of :func:`_policy_checks` for the study's
-    policies and, with ``full_rows`` (:func:`run_full_budget`), for the full-budget ones; the
-    sweep's speed-up (from ``figures/benchmarks.json``). Returns the targets, the study
-    policies' closed loops' mean RMSE per setting and the best open loop's."""
+    per setting of ``labels``, the policy targets of :func:`_policy_checks` on ``track_rows``
+    (:func:`run_tracking`); the sweep's speed-up (from ``figures/benchmarks.json``). Returns the
+    targets, the closed loops' mean RMSE per setting and the best open loop's."""
     M = cmp.MODEL_NAMES
     s_sum = cmp.summarise(shape_rows)
     targets = study.Targets()
@@ -425,20 +394,11 @@ def study_targets(
             least == "node",
         )
     closed, best_open = {}, {}
+    n_seeds = len({r["seed"] for rows in track_rows.values() for r in rows if r["seed"] >= 0})
     for setting, label in labels.items():
         closed[setting], best_open[setting] = _policy_checks(
-            targets, track_rows[setting], label, "study budget", models, trajectories, unseen
+            targets, track_rows[setting], label, f"{n_seeds} seeds", models, trajectories, unseen
         )
-        if full_rows is not None:
-            _policy_checks(
-                targets,
-                full_rows[setting],
-                label,
-                f"full budget, seed{'s' if len(full_seeds) > 1 else ''} {', '.join(map(str, full_seeds))}",
-                models,
-                trajectories,
-                unseen,
-            )
     bench = Path(bench) if bench else repo_root() / "figures" / "benchmarks.json"
     runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
     if runs:
@@ -454,44 +414,39 @@ def study_targets(
 
 
 def sweep_cost(jobs: Sequence, models: str | Path | None = None) -> str:
-    """One paragraph: the sweep's jobs and their training time as recorded in the checkpoints."""
+    """One paragraph: the sweep's jobs and their training time as recorded in the checkpoints,
+    the shape comparisons' and the tracking arm's apart."""
     folder = Path(models) if models else repo_root() / "data" / "models"
-    seconds = {j.name: load_checkpoint(folder / f"{j.name}.pt")["metrics"]["seconds_total"] for j in jobs}
-    shape = [s for n, s in seconds.items() if "shape_node" in n]
-    policy = [s for n, s in seconds.items() if "control" in n]
-    return (
-        f"{len(seconds)} jobs: {len(shape)} shape models ({sum(shape) / 60:.0f} min of training in all, "
-        f"{STUDY_SHAPE_ITERATIONS} iterations each) and {len(policy)} policies ({sum(policy) / 60:.0f} min, "
-        f"{STUDY_POLICY_ITERATIONS} iterations each): {sum(seconds.values()) / 3600:.2f} h of job time as recorded in "
-        f"the checkpoints (run two at a time on this 2-core machine, one thread each). On a cluster with N free cores "
-        f"the wall time approaches the longest job, {max(seconds.values()) / 60:.1f} min."
-    )
-
-
-def full_budget_cost(models: str | Path | None = None, seeds: Sequence[int] = FULL_BUDGET_SEEDS) -> str:
-    """One paragraph: the full-budget policies' training times as recorded in their checkpoints,
-    and how much of the full-budget study (``sweep --budget paper``) is done."""
-    folder = Path(models) if models else repo_root() / "data" / "models"
-    parts = []
-    for s in seeds:
-        for m in cmp.MODEL_NAMES:
-            name = policy_job_name(m, s, 3, "paper")
-            record = load_checkpoint(folder / f"{name}.pt")
-            its = record["train_config"]["iterations"]
-            parts.append(
-                f"{cmp.MODEL_NAMES[m]} {record['metrics']['seconds_total'] / 60:.1f} min ({its} it., `{name}`)"
-            )
+    record = {j.name: load_checkpoint(folder / f"{j.name}.pt")["metrics"]["seconds_total"] for j in jobs}
+    kinds = {j.name: j.kind for j in jobs}
+    track = {j.name for j in tracking_jobs()}
+    compare = [s for n, s in record.items() if n not in track]
+    track_shape = [s for n, s in record.items() if n in track and kinds[n] == "shape"]
+    policy = [s for n, s in record.items() if kinds[n] == "policy"]
     every = comparison_jobs("paper")
     done = sum(job_is_done(j, folder)[0] for j in every)
-    first = full_budget_jobs(seeds[:1])  # one seed's 3-segment shape models and their policies
-    per_seed = sum(load_checkpoint(folder / f"{j.name}.pt")["metrics"]["seconds_total"] for j in first) / 3600
     return (
-        "Full-budget policies (3000 iterations through the 10k-iteration shape models), training time as recorded: "
-        + "; ".join(parts)
-        + f". Of the {len(every)} jobs of the study at the full budget (`sweep --budget paper --list`), {done} are "
-        f"done; one more seed of the four 3-segment shape models and their policies is about {per_seed:.1f} h of job "
-        f"time at seed {seeds[0]}'s recorded times."
+        f"{len(record)} jobs: {len(compare)} shape models of the shape comparisons ({sum(compare) / 60:.0f} min of "
+        f"training in all, {STUDY_SHAPE_ITERATIONS} iterations each), and the tracking arm's {len(track_shape)} "
+        f"3-segment shape models ({sum(track_shape) / 60:.0f} min, {TRACKING_SHAPE_ITERATIONS} iterations each) and "
+        f"{len(policy)} policies ({sum(policy) / 60:.0f} min, {POLICY_ITERATIONS} iterations each): "
+        f"{sum(record.values()) / 3600:.2f} h of job time as recorded in the checkpoints (run two at a time on this "
+        f"2-core machine, one thread each; the seed-0 tracking models are the shipped ones). On a cluster with N free "
+        f"cores the wall time approaches the longest chain of jobs, a shape model and its policy: "
+        f"{_longest_chain(jobs, record) / 60:.1f} min here. The shape comparisons at the shipped budget "
+        f"(`sweep --budget paper`, 10k iterations for every shape model): {done} of its {len(every)} jobs are done."
     )
+
+
+def _longest_chain(jobs: Sequence, seconds: Mapping[str, float]) -> float:
+    """The longest recorded time along a job and the jobs it needs (seconds)."""
+    by_name = {j.name: j for j in jobs}
+
+    def chain(name: str) -> float:
+        job = by_name.get(name)
+        return seconds.get(name, 0.0) + max((chain(n) for n in (job.needs if job else ())), default=0.0)
+
+    return max(chain(n) for n in seconds)
 
 
 # ---------------------------------------------------------------------------- figures

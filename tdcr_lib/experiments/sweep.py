@@ -50,6 +50,7 @@ __all__ = [
     "comparison_jobs",
     "all_jobs",
     "select_jobs",
+    "unique_jobs",
     "run_sweep",
     "job_is_done",
     "job_train_config",
@@ -58,19 +59,25 @@ __all__ = [
     "policy_job_name",
     "execute_job",
     "STUDY_SHAPE_ITERATIONS",
-    "STUDY_POLICY_ITERATIONS",
+    "POLICY_ITERATIONS",
+    "TRACKING_SHAPE_ITERATIONS",
     "STUDY_SEEDS",
     "STUDY_MODELS",
     "ray_available",
 ]
 
 STUDY_SHAPE_ITERATIONS = 2000
-"""The comparison study's iteration budget for every shape model (a fifth of the shipped
-Shape-NODE's 10k, for time: the study trains 4 models x 3 seeds x 3 settings; ``--budget
-paper`` trains them at 10k)."""
-STUDY_POLICY_ITERATIONS = 400
-"""The comparison study's budget for every policy: the lab recipe at the budget of its
-ablation rows (notebook 03), through each shape model."""
+"""The comparison study's iteration budget for the shape comparisons (a fifth of the shipped
+Shape-NODE's 10k, for time: 4 models x 3 seeds x 3 settings; ``--budget paper`` trains them at
+10k)."""
+POLICY_ITERATIONS = 3000
+"""The budget of every policy of the comparison: the shipped lab policy's (the lab recipe of
+notebook 03, 3000 iterations), as the issue asks (the recipe and budget of the project's best
+policy), whatever the shape comparisons' budget."""
+TRACKING_SHAPE_ITERATIONS = 10_000
+"""The budget of the 3-segment shape models the comparison's policies train through: the
+shipped Shape-NODE's, so that the policy through the seed-0 Shape-NODE is the shipped lab
+policy itself."""
 STUDY_SEEDS = (0, 1, 2)
 STUDY_MODELS = ("node", "plain", "mlp", "rnn")
 """The shape models of the study: the Shape-NODE, the plain neural ODE, the end-to-end MLP
@@ -111,14 +118,15 @@ def shape_job_name(model: str, segments: int, seed: int = 0, region: str = "full
     return ("study/" if budget == "study" else "") + stem
 
 
-def policy_job_name(model: str, seed: int, segments: int = 3, budget: str = "study") -> str:
-    """The checkpoint stem of the lab policy trained through a shape model, under ``study/`` at
-    the study's budget. At the shipped budget the policy through the seed-0 Shape-NODE is the
-    shipped lab policy (``control_node_lab_<n>seg``): the same job (recipe, seed, 3000
+def policy_job_name(model: str, seed: int, segments: int = 3) -> str:
+    """The checkpoint stem of the lab policy trained through a shape model (at
+    :data:`POLICY_ITERATIONS`, through the model at :data:`TRACKING_SHAPE_ITERATIONS`):
+    ``control_node_through_<model>_seed<k>_<n>seg``. The policy through the seed-0 Shape-NODE is
+    the shipped lab policy (``control_node_lab_<n>seg``): the same job (recipe, seed, 3000
     iterations, through ``shape_node_<n>seg``), so it is trained once and shared."""
-    if budget != "study" and model == "node" and seed == 0:
+    if model == "node" and seed == 0:
         return f"control_node_lab_{segments}seg"
-    return ("study/" if budget == "study" else "") + f"control_node_through_{model}_seed{seed}_{segments}seg"
+    return f"control_node_through_{model}_seed{seed}_{segments}seg"
 
 
 def shipped_jobs() -> list[Job]:
@@ -158,35 +166,46 @@ def shipped_jobs() -> list[Job]:
 def comparison_jobs(
     budget: str = "study", seeds: Iterable[int] = STUDY_SEEDS, models: Iterable[str] = STUDY_MODELS
 ) -> list[Job]:
-    """The comparison study (notebook 06): every shape model x seed on the 3- and 4-segment
-    robots' full action box and on the inner 70 % of the 3-segment robot's, and a lab
-    policy through each 3-segment model x seed (policy seed = its shape model's seed)."""
+    """The comparison study (notebook 06), seed-major (a partial sweep holds whole seeds):
+
+    * its **tracking arm**, per seed: each 3-segment shape model at
+      :data:`TRACKING_SHAPE_ITERATIONS` (the shipped names in ``data/models``; seed 0's are the
+      shipped models) and a lab policy through it at :data:`POLICY_ITERATIONS` (policy seed = its
+      model's seed), whatever ``budget``;
+    * its **shape comparisons** at ``budget`` (``study``: :data:`STUDY_SHAPE_ITERATIONS`, under
+      ``study/``; ``paper``: 10k): every shape model x seed on the 3- and 4-segment robots' full
+      action box and on the inner 70 % of the 3-segment robot's. At ``paper`` the 3-segment
+      full-box models are the tracking arm's, listed once."""
     if budget not in ("study", "paper"):
         raise ValueError(f"budget must be 'study' or 'paper', got {budget!r}")
     shape_its = STUDY_SHAPE_ITERATIONS if budget == "study" else 10_000
-    policy_its = STUDY_POLICY_ITERATIONS if budget == "study" else 3000
     jobs = []
     seeds, models = list(seeds), list(models)
-    for seed in seeds:  # seed-major, each policy right after its shape model: a partial sweep holds whole seeds
+    for seed in seeds:
         for model in models:
             jobs.append(
                 Job(
-                    shape_job_name(model, 3, seed, "full", budget),
+                    shape_job_name(model, 3, seed, "full", "paper"),
                     "shape",
-                    {"segments": 3, "model": model, "seed": seed, "iterations": shape_its, "region": "full"},
+                    {
+                        "segments": 3,
+                        "model": model,
+                        "seed": seed,
+                        "iterations": TRACKING_SHAPE_ITERATIONS,
+                        "region": "full",
+                    },
                 )
             )
         for model in models:
-            shape = shape_job_name(model, 3, seed, "full", budget)
             jobs.append(
                 Job(
-                    policy_job_name(model, seed, 3, budget),
+                    policy_job_name(model, seed, 3),
                     "policy",
-                    {"segments": 3, "seed": seed, "iterations": policy_its},
-                    (shape,),
+                    {"segments": 3, "seed": seed, "iterations": POLICY_ITERATIONS},
+                    (shape_job_name(model, 3, seed, "full", "paper"),),
                 )
             )
-        for k, region in ((4, "full"), (3, "inner")):
+        for k, region in ((3, "full"), (4, "full"), (3, "inner")):
             for model in models:
                 jobs.append(
                     Job(
@@ -195,7 +214,19 @@ def comparison_jobs(
                         {"segments": k, "model": model, "seed": seed, "iterations": shape_its, "region": region},
                     )
                 )
-    return jobs
+    return unique_jobs(jobs)
+
+
+def unique_jobs(jobs: Iterable[Job]) -> list[Job]:
+    """``jobs`` in order with each name once: a job listed twice (the shipped Shape-NODE is in
+    the shipped jobs and in the comparison's tracking arm) is one training, and must be the
+    same job both times (else a :class:`ValueError` names it)."""
+    out: dict[str, Job] = {}
+    for job in jobs:
+        seen = out.setdefault(job.name, job)
+        if seen.to_dict() != job.to_dict():
+            raise ValueError(f"job {job.name!r} listed twice with different parameters: {seen} and {job}")
+    return list(out.values())
 
 
 def baseline_jobs() -> list[Job]:
@@ -214,7 +245,7 @@ def baseline_jobs() -> list[Job]:
 
 def all_jobs() -> list[Job]:
     """Every training of the study, in the order a full sweep runs them."""
-    return shipped_jobs() + comparison_jobs() + baseline_jobs()
+    return unique_jobs(shipped_jobs() + comparison_jobs() + baseline_jobs())
 
 
 def select_jobs(jobs: list[Job], patterns: Iterable[str] | None) -> list[Job]:
