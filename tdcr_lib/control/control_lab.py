@@ -175,7 +175,10 @@ class LabTrainConfig:
     (:func:`paused_clock`): more of the starts from rest where the lab tables' max errors occur
     (the tip trails the reference as it leaves rest). 0: none (the shipped recipe).
     0.3 was chosen on the lab selection set (``lab-candidates --selection``; README, beside
-    notebook 03's open targets): every pause candidate met the 10 s max error there, no other."""
+    notebook 03's open targets): every pause candidate met the 10 s max error there, no other.
+    Not shipped: at the recipe ablation's 400 iterations it makes the full recipe worse and the
+    ablation rows stop showing their ingredients (README), so it would need that ablation at
+    the full budget."""
     pause_steps: tuple[int, int] = (3, 10)
     """Range of a stop's length, periods."""
     start_fraction: float = 0.3
