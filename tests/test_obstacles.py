@@ -174,9 +174,9 @@ def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
     free = pack([], 3)
     far = pack([Sphere((0.2, 0.0, 0.08), 0.01)], 3)  # 20 cm away: beyond clearance_far
     near = pack([Sphere((0.025, 0.0, 0.05), 0.005)], 3)
-    assert torch.count_nonzero(obst.clearance_input(pts, bias, free)) == 0
-    assert torch.count_nonzero(obst.clearance_input(pts, bias, far)) == 0  # nothing near reads as nothing
-    x = obst.clearance_input(pts, bias, near)
+    assert torch.count_nonzero(obst.clearance_features(pts, bias, free)) == 0
+    assert torch.count_nonzero(obst.clearance_features(pts, bias, far)) == 0  # nothing near reads as nothing
+    x = obst.clearance_features(pts, bias, near)
     far_m = obst.config.clearance_far
     c = (nearest(pts.reshape(3, 10, 3), near)[0] - SPEC.body_radius).clamp(max=far_m)
     assert torch.allclose(x[:, :10], (far_m - c) / 0.02) and bool((x[:, :10] > 0).any())
@@ -185,7 +185,7 @@ def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
     assert not torch.allclose(lab.step_lab(*args)[0], obst.step_lab(*args, near)[0])
     old = ControlNODE(SPEC, obstacle_policy_config(clearance_input="clearance"), dtype=torch.float64, seed=0)
     assert old.config.clearance_input == "clearance"  # the first encoding: nothing near reads far / scale
-    first = old.clearance_input(pts, bias, free)[:, :10]
+    first = old.clearance_features(pts, bias, free)[:, :10]
     assert torch.allclose(first, torch.full((3, 10), old.config.clearance_far / 0.02, dtype=torch.float64))
     with pytest.raises(ValueError, match="clearance_input"):
         obstacle_policy_config(clearance_input="magic")

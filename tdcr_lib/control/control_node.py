@@ -139,7 +139,7 @@ class ControlNODEConfig(NetworkConfig):
     """Obstacle variant: clearances beyond this (m) count as nothing near (``"clearance"``
     inputs give them as this, ``"proximity"`` inputs as zero; a free workspace reads the same)."""
     clearance_input: str = "clearance"
-    """Obstacle variant, how a body point's obstacle is encoded (:meth:`ControlNODE.clearance_input`):
+    """Obstacle variant, how a body point's obstacle is encoded (:meth:`ControlNODE.clearance_features`):
     ``"clearance"``, its clearance clamped at ``clearance_far`` and the unit direction away from
     it (a free workspace reads ``clearance_far``, a non-zero input); ``"proximity"``, how far it
     is inside ``clearance_far`` and the direction scaled by the same: every input is exactly 0
@@ -296,10 +296,10 @@ class ControlNODE(nn.Module):
         if cfg.variant == "obstacle":
             if obstacles is None:
                 raise ValueError("the obstacle policy needs the packed obstacles (B, K, 6); K = 0 for none")
-            feats.append(self.clearance_input(shape_in, bias, obstacles))
+            feats.append(self.clearance_features(shape_in, bias, obstacles))
         return self._head(torch.cat(feats, 1), q, z)
 
-    def clearance_input(self, shape_in: torch.Tensor, bias: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
+    def clearance_features(self, shape_in: torch.Tensor, bias: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
         """The obstacle variant's input ``(B, 4k)``: for each of the ``k`` body points, with
         ``c`` its clearance from the nearest obstacle (the body radius taken off) clamped at
         ``clearance_far`` and ``n`` the unit direction away from it, ``c / clearance_scale`` and

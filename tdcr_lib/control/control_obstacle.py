@@ -5,7 +5,7 @@ the frozen Shape-NODE and the lab actuation of :mod:`tdcr_lib.control.control_la
 **Inputs.** Everything the lab policy sees, plus, for each of its ``k`` body points, how far
 the nearest obstacle is inside ``clearance_far`` (35 mm) and the direction away from it scaled
 by the same (``clearance_input="proximity"``,
-:meth:`~tdcr_lib.control.control_node.ControlNODE.clearance_input`), computed from the obstacles
+:meth:`~tdcr_lib.control.control_node.ControlNODE.clearance_features`), computed from the obstacles
 of :attr:`Observation.obstacles` (a lab measures them once). Because the obstacle enters
 as geometry relative to the body, not as an identity, one policy serves spheres and
 vertical posts anywhere in the region it was trained on. The inputs are exactly zero when
