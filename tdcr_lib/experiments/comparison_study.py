@@ -397,7 +397,13 @@ def study_targets(
     n_seeds = len({r["seed"] for rows in track_rows.values() for r in rows if r["seed"] >= 0})
     for setting, label in labels.items():
         closed[setting], best_open[setting] = _policy_checks(
-            targets, track_rows[setting], label, f"{n_seeds} seeds", models, trajectories, unseen
+            targets,
+            track_rows[setting],
+            label,
+            f"{n_seeds} seed{'s' if n_seeds != 1 else ''}",
+            models,
+            trajectories,
+            unseen,
         )
     bench = Path(bench) if bench else repo_root() / "figures" / "benchmarks.json"
     runs = json.loads(bench.read_text()).get("sweep") if bench.is_file() else None
