@@ -107,9 +107,10 @@ plt.show()
 # ## 2. Shape prediction in distribution
 #
 # The held-out test shapes of each robot (`data/eval/shape_test_<n>seg.npz`, the 50 shapes every model's
-# split held out), mean ± std over the three seeds. The last columns are the seed-0 models trained at the
-# shipped budget (10,000 iterations): the shipped Shape-NODE and plain neural ODE, and the MLP and RNN
-# trained the same way (`load_pretrained("shape_node", n_segments=k, variant="mlp" | "rnn")`).
+# split held out), mean ± std over the three seeds. The last columns are the models trained at the
+# shipped budget (10,000 iterations): seed 0's are the shipped Shape-NODE and plain neural ODE and the MLP
+# and RNN trained the same way (`load_pretrained("shape_node", n_segments=k, variant="mlp" | "rnn")`); on 3
+# segments seeds 1 and 2 too (mean ± std over the three), the models section 4's policies train through.
 
 # %%
 sets = cmp.evaluation_sets()
@@ -298,7 +299,8 @@ Regenerate with `python -m tdcr_lib reproduce --only 06` (retrain: `python -m td
 write_section("06_comparison", section)
 (FIG / "table_comparison_shapes.md").write_text(
     f"# Comparison study: shape models (notebook 06)\n\nPoint RMSE (mm), mean ± std over 3 seeds, "
-    f"{STUDY_SHAPE_ITERATIONS} iterations each; the last columns are seed 0 at 10k iterations.\n\n{id_table}\n"
+    f"{STUDY_SHAPE_ITERATIONS} iterations each; the last columns are the 10k-iteration models (3 segments: seeds 0-2; "
+    f"4 segments: seed 0).\n\n{id_table}\n"
     f"Out of distribution:\n\n{ood_table}"
 )
 (FIG / "table_comparison_tracking.md").write_text(
