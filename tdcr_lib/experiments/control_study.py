@@ -346,6 +346,7 @@ def recipe_ablation(
     rows = [row(c, ev, ev_fast, ev_light, ev_heavy, c) for c in policies]
     shipped = f"shipped lab Control-NODE ({shipped_iterations} it.)"
     rows.append(row(shipped, ev_lab, sweep[fast_p], pay_evs[light], pay_evs[heavy], LAB))
+    assert all(len(r) == len(RECIPE_FIELDS) for r in rows)  # RECIPE_COLUMN indexes these rows
     cols = ["policy", f"mean RMSE, {period:.0f} s", f"max error, {period:.0f} s"]
     cols += [f"mean RMSE, {fast_p:.0f} s", f"max error, {fast_p:.0f} s"]
     cols += [f"helix {light:g} g", f"helix {heavy:g} g", f"{heavy:g} g / {light:g} g"]
@@ -359,7 +360,11 @@ def recipe_ablation(
     return rows, md
 
 
-RECIPE_COLUMN = {"10 s": 1, "5 s": 3, "payload": 7}
+RECIPE_FIELDS = ("policy", "10 s", "10 s max", "5 s", "5 s max", "helix light", "helix heavy", "payload")
+"""What each entry of a :func:`recipe_ablation` row is: the policy, the mean RMSE and the max
+error at the headline period and at the sweep's fastest, the helix's RMSE with the lightest and
+the heaviest payload, and their ratio."""
+RECIPE_COLUMN = {metric: RECIPE_FIELDS.index(metric) for metric in ("10 s", "5 s", "payload")}
 """Where in a :func:`recipe_ablation` row each :data:`~tdcr_lib.control.control_lab.ABLATION_METRIC` is."""
 
 
