@@ -643,21 +643,24 @@ def check_claims(
     lab_mean, unc = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(best_uncomp)
     claim(
         lab_mean <= lim["to_uncompensated"] * unc,
-        f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']} x {best_uncomp} {unc:.3f} mm",
+        f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']:g} x {best_uncomp} {unc:.3f} mm",
     )
     for n in ("square", "ellipse"):  # the circle and the S-shape miss 3 mm (the targets table)
         if n in ev_lab.trajectories:
             e = ev_lab.cell(LAB, n).max_error
-            claim(e <= lim["max_error_mm"], f"lab {n}: lab Control-NODE max error {e:.2f} mm <= 3 mm")
+            claim(
+                e <= lim["max_error_mm"],
+                f"lab {n}: lab Control-NODE max error {e:.2f} mm <= {lim['max_error_mm']:g} mm",
+            )
     fast_p = min(sweep)
     e = max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories)
     claim(
         e <= lim["fast_max_error_mm"],
-        f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= {lim['fast_max_error_mm']} mm",
+        f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= {lim['fast_max_error_mm']:g} mm",
     )
     claim(
         pay_ratio[LAB] <= lim["payload_ratio"],
-        f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= {lim['payload_ratio']}",
+        f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= {lim['payload_ratio']:g}",
     )
     from ..control.control_lab import ABLATION_METRIC
 
