@@ -1,6 +1,9 @@
 """The lab Control-NODE's targets table (``control_study.lab_targets``, notebook 03): each
 target read from ``study.LAB_POLICY_TARGETS`` and judged on its own numbers, on synthetic
-evaluations whose cells say exactly what each row must show."""
+evaluations whose cells say exactly what each row must show; and notebook 03's claims
+(``check_claims``), which stop the notebook at the first that fails."""
+
+import pytest
 
 from tdcr_lib.experiments import study
 from tdcr_lib.experiments.control_study import LAB, lab_targets
@@ -57,3 +60,67 @@ def test_lab_targets_judge_each_number_against_its_limit():
     assert got["lab payload helix: 20 g RMSE / 0 g RMSE"] == ("1.300", "<= 1.250", "**not met**")
     assert got["lab policy full training (min, recorded)"] == ("30.000 min", "<= 45.000 min", "met")
     assert len(targets.rows) == 3 * len(trajs) + 6 and len(targets.missed) == 6
+
+
+class _Cell(Cell):
+    """A cell with given pooled errors (the paper-regime claims read them)."""
+
+    def __init__(self, rmse: float, max_error: float, pooled: dict | None = None):
+        super().__init__(results=[], runs=_cell(rmse, max_error).runs, decision_ms=0.1)
+        self._pooled = pooled
+
+    @property
+    def pooled(self) -> dict:
+        return self._pooled
+
+
+def _claims_inputs():
+    """check_claims' arguments for a lab regime in which every claim of notebook 03 holds."""
+    from tdcr_lib.control.control_lab import ABLATIONS
+
+    trajs = ("circle", "square")
+    pooled = {f"{k}_{a}": 0.5 for k in ("rmse", "std") for a in "xyz"}  # below every paper cell
+    paper = {(c, t): _Cell(0.2, 0.8) for c in study.CLASSICAL for t in trajs}
+    paper |= {("Control-NODE", t): _Cell(0.5, 2.0, pooled) for t in trajs}
+    lab = {(study.COMPENSATED, t): _Cell(0.6, 3.0) for t in trajs} | {(LAB, t): _Cell(0.5, 2.9) for t in trajs}
+    lab |= {(study.OPEN_LOOP, t): _Cell(3.0, 9.0) for t in trajs}
+    lab |= {(c, t): _Cell(0.8 + 0.1 * i, 4.0) for i, c in enumerate(study.UNCOMPENSATED) for t in trajs}
+    ev_lab = Evaluation(lab)
+    full = ["full recipe", 0.6, 4.0, 1.0, 5.0, 0.5, 0.55, 1.1]
+    rows = [full] + [[name] + [v + 0.1 for v in full[1:]] for name in ABLATIONS]
+    return dict(
+        ev_paper=Evaluation(paper),
+        ev_lab=ev_lab,
+        best_classical=study.COMPENSATED,
+        best_uncomp=study.UNCOMPENSATED[0],
+        drop_ratio=1.5,
+        ablation={
+            "all (lab)": Evaluation({(study.COMPENSATED, t): _Cell(0.6, 3.0) for t in trajs}),
+            "none (10 Hz, noise only)": Evaluation({(study.COMPENSATED, t): _Cell(0.4, 2.0) for t in trajs}),
+        },
+        recipe_rows=rows,
+        ablations_of_rows=list(ABLATIONS),
+        sweep={5.0: Evaluation({(LAB, t): _Cell(1.0, 4.9) for t in trajs}), 10.0: ev_lab},
+        pay_ratio={LAB: 1.1},
+    )
+
+
+def test_notebook_03_claims_hold_and_name_the_first_that_fails():
+    from tdcr_lib.control.control_lab import ABLATIONS
+    from tdcr_lib.experiments.control_study import check_claims
+
+    kw = _claims_inputs()
+    checked = check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
+    assert "lab 5 s: lab Control-NODE max error 4.90 mm <= 5 mm" in checked
+    assert "payload helix: lab Control-NODE 20 g / 0 g 1.10 <= 1.25" in checked
+    assert "lab: lab Control-NODE 0.500 mm <= 0.7 x Jacobian (prior) 0.800 mm" in checked
+    assert "lab square: lab Control-NODE max error 2.90 mm <= 3 mm" in checked
+    assert len(checked) == 2 * 6 + 1 + 2 + 1 + 1 + 1 + 2 + 1 + 1 + 1 + 1 + len(ABLATIONS)
+    kw = _claims_inputs()
+    kw["sweep"][5.0] = Evaluation({(LAB, "circle"): _Cell(1.0, 5.2)})
+    with pytest.raises(AssertionError, match="lab 5 s: lab Control-NODE max error 5.20 mm <= 5 mm"):
+        check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
+    kw = _claims_inputs()
+    kw["recipe_rows"][1][1] = 0.5  # an ingredient whose removal helps the 10 s tracking
+    with pytest.raises(AssertionError, match=r"recipe \(10 s\): no_preview 0.500 > the full recipe 0.600"):
+        check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
