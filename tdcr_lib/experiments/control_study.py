@@ -346,6 +346,7 @@ def recipe_ablation(
     rows = [row(c, ev, ev_fast, ev_light, ev_heavy, c) for c in policies]
     shipped = f"shipped lab Control-NODE ({shipped_iterations} it.)"
     rows.append(row(shipped, ev_lab, sweep[fast_p], pay_evs[light], pay_evs[heavy], LAB))
+    assert all(len(r) == len(RECIPE_FIELDS) for r in rows)  # RECIPE_COLUMN indexes these rows
     cols = ["policy", f"mean RMSE, {period:.0f} s", f"max error, {period:.0f} s"]
     cols += [f"mean RMSE, {fast_p:.0f} s", f"max error, {fast_p:.0f} s"]
     cols += [f"helix {light:g} g", f"helix {heavy:g} g", f"{heavy:g} g / {light:g} g"]
@@ -359,7 +360,11 @@ def recipe_ablation(
     return rows, md
 
 
-RECIPE_COLUMN = {"10 s": 1, "5 s": 3, "payload": 7}
+RECIPE_FIELDS = ("policy", "10 s", "10 s max", "5 s", "5 s max", "helix light", "helix heavy", "payload")
+"""What each entry of a :func:`recipe_ablation` row is: the policy, the mean RMSE and the max
+error at the headline period and at the sweep's fastest, the helix's RMSE with the lightest and
+the heaviest payload, and their ratio."""
+RECIPE_COLUMN = {metric: RECIPE_FIELDS.index(metric) for metric in ("10 s", "5 s", "payload")}
 """Where in a :func:`recipe_ablation` row each :data:`~tdcr_lib.control.control_lab.ABLATION_METRIC` is."""
 
 
@@ -638,21 +643,24 @@ def check_claims(
     lab_mean, unc = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(best_uncomp)
     claim(
         lab_mean <= lim["to_uncompensated"] * unc,
-        f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']} x {best_uncomp} {unc:.3f} mm",
+        f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']:g} x {best_uncomp} {unc:.3f} mm",
     )
     for n in ("square", "ellipse"):  # the circle and the S-shape miss 3 mm (the targets table)
         if n in ev_lab.trajectories:
             e = ev_lab.cell(LAB, n).max_error
-            claim(e <= lim["max_error_mm"], f"lab {n}: lab Control-NODE max error {e:.2f} mm <= 3 mm")
+            claim(
+                e <= lim["max_error_mm"],
+                f"lab {n}: lab Control-NODE max error {e:.2f} mm <= {lim['max_error_mm']:g} mm",
+            )
     fast_p = min(sweep)
     e = max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories)
     claim(
         e <= lim["fast_max_error_mm"],
-        f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= {lim['fast_max_error_mm']} mm",
+        f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= {lim['fast_max_error_mm']:g} mm",
     )
     claim(
         pay_ratio[LAB] <= lim["payload_ratio"],
-        f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= {lim['payload_ratio']}",
+        f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= {lim['payload_ratio']:g}",
     )
     from ..control.control_lab import ABLATION_METRIC
 
