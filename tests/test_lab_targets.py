@@ -10,15 +10,22 @@ from tdcr_lib.experiments.control_study import LAB, lab_targets
 from tdcr_lib.experiments.study import Cell, Evaluation
 
 
-def _cell(rmse: float, max_error: float) -> Cell:
-    """A cell whose mean RMSE over axes is ``rmse`` and whose max error is ``max_error`` (mm)."""
-    return Cell(
-        results=[], runs=[{"rmse_x": rmse, "rmse_y": rmse, "rmse_z": rmse, "max_dist": max_error}], decision_ms=0.1
-    )
+class _Cell(Cell):
+    """A cell whose mean RMSE over axes is ``rmse`` and whose max error is ``max_error`` (mm),
+    with given pooled errors (the paper-regime claims read them)."""
+
+    def __init__(self, rmse: float, max_error: float, pooled: dict | None = None):
+        runs = [{"rmse_x": rmse, "rmse_y": rmse, "rmse_z": rmse, "max_dist": max_error}]
+        super().__init__(results=[], runs=runs, decision_ms=0.1)
+        self._pooled = pooled
+
+    @property
+    def pooled(self) -> dict:
+        return self._pooled
 
 
 def _evaluation(table: dict[str, dict[str, tuple[float, float]]]) -> Evaluation:
-    return Evaluation({(c, t): _cell(*v) for c, row in table.items() for t, v in row.items()})
+    return Evaluation({(c, t): _Cell(*v) for c, row in table.items() for t, v in row.items()})
 
 
 def test_lab_targets_judge_each_number_against_its_limit():
@@ -60,18 +67,6 @@ def test_lab_targets_judge_each_number_against_its_limit():
     assert got["lab payload helix: 20 g RMSE / 0 g RMSE"] == ("1.300", "<= 1.250", "**not met**")
     assert got["lab policy full training (min, recorded)"] == ("30.000 min", "<= 45.000 min", "met")
     assert len(targets.rows) == 3 * len(trajs) + 6 and len(targets.missed) == 6
-
-
-class _Cell(Cell):
-    """A cell with given pooled errors (the paper-regime claims read them)."""
-
-    def __init__(self, rmse: float, max_error: float, pooled: dict | None = None):
-        super().__init__(results=[], runs=_cell(rmse, max_error).runs, decision_ms=0.1)
-        self._pooled = pooled
-
-    @property
-    def pooled(self) -> dict:
-        return self._pooled
 
 
 def _claims_inputs():
