@@ -316,3 +316,9 @@ for k in (3, 4):
     assert best == "node", f"{k} seg: the Shape-NODE is not the most accurate shape model ({best} is)"
 for setting in SETTINGS:
     assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"
+    # the strongest classical row in the same loop: the compensated Jacobian on the shipped Shape-NODE
+    comp = float(cmp.seed_means(track_rows[setting], study.COMPENSATED, TRAJ).mean())
+    assert closed[setting]["node"] < comp, (
+        f"{setting}: the policy through the Shape-NODE ({closed[setting]['node']:.3f} mm) lost to the compensated "
+        f"Jacobian ({comp:.3f} mm)"
+    )
