@@ -330,6 +330,8 @@ def test_lab_candidates_score_the_shipped_policy_as_notebook_03_does():
         ours = {r["trajectory"]: r for r in csv.DictReader(f) if r["controller"] == "Control-NODE (lab)"}
     for cell, t in zip(cells, ("circle", "square", "s_shape", "ellipse")):
         assert cell == f"{float(ours[t]['mean_rmse_mm']):.3f} / {float(ours[t]['max_error_mm']):.2f}", (t, cell)
+    late = float(row[0].strip("|").split("|")[-1])  # the max error after the start of the motion
+    assert "10 s max after the first 1 s" in table and late <= max(float(ours[t]["max_error_mm"]) for t in ours)
     with pytest.raises(Exception, match="nothing.pt"):
         score_lab_candidates(SPEC, load_pretrained("shape_node", n_segments=3), Regime.lab(), ["nothing.pt"])
 

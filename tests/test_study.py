@@ -28,6 +28,11 @@ def test_rows_share_starts_and_seeds_and_the_same_seed_gives_the_same_table(tmp_
     cell = ev.cell("a", "circle")
     assert cell.mean_rmse == pytest.approx(np.mean([[r[f"rmse_{a}"] for a in "xyz"] for r in cell.runs]))
     assert cell.max_error == max(r["max_dist"] for r in cell.runs)
+    assert cell.errors.shape == (2, 12) and cell.max_error_from(0) == pytest.approx(cell.max_error)
+    late = cell.errors[:, 4:].max()  # the start of the motion left out
+    assert cell.max_error_from(4) == pytest.approx(late) and late <= cell.max_error
+    with pytest.raises(ValueError, match="step must be in"):
+        cell.max_error_from(12)
     table = study.write_table(ev, tmp_path / "t", title="T", paper=study.PAPER_TABLE2, extra={"regime": "lab"})
     md, csv = (tmp_path / "t.md").read_text(), (tmp_path / "t.csv").read_text().splitlines()
     assert md.startswith("# T") and table in md and "paper (its Control-NODE)" in md and "| 4.432 |" in md

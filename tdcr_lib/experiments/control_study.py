@@ -766,12 +766,21 @@ def _helix_payloads(policies, spec, regime, period: float, n_runs: int, seed: in
 
 
 def score_lab_candidates(
-    spec, shape_node, regime, checkpoints: Sequence[str | Path], *, n_runs: int = 5, helix_runs: int = 3
+    spec,
+    shape_node,
+    regime,
+    checkpoints: Sequence[str | Path],
+    *,
+    n_runs: int = 5,
+    helix_runs: int = 3,
+    start_s: float = 1.0,
 ) -> str:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) scored as notebook 03 scores
     the shipped one, with its seeds: RMSE / max error (mm) per trajectory at the 10 s period
     (seed 0) and the mean, the 5 s mean and max (seed 5, the speed sweep's), and the helix at 0
-    and 20 g (``helix_runs`` runs from seed 200) with the ratio. **These are the tables' own
+    and 20 g (``helix_runs`` runs from seed 200) with the ratio; last, the 10 s max error over the four
+    trajectories from ``start_s`` into the motion on (:meth:`~tdcr_lib.experiments.study.Cell.max_error_from`),
+    which tells a start transient from an error along the curve. **These are the tables' own
     seeds**: for comparing candidates already trained, not for choosing a recipe to ship (that
     needs a selection set no table uses). ``python -m tdcr_lib lab-candidates`` runs it."""
     policies = _lab_policies(spec, shape_node, regime, checkpoints)
@@ -789,6 +798,7 @@ def score_lab_candidates(
     }
     pay = _helix_payloads(policies, spec, regime, 10.0, helix_runs, 200, progress=False)
     names = list(study.TRAJECTORY_NAMES)
+    start = int(round(start_s / regime.dt))
     rows = []
     for c in policies:
         ten, five = evs[10.0], evs[5.0]
@@ -798,9 +808,10 @@ def score_lab_candidates(
             + [f"{ten.cell(c, t).mean_rmse:.3f} / {ten.cell(c, t).max_error:.2f}" for t in names]
             + [f"{ten.summary(c)[0]:.3f}", f"{five.summary(c)[0]:.3f} / {five.summary(c)[1]:.2f}"]
             + [f"{light:.3f}", f"{heavy / light:.3f}"]
+            + [f"{max(ten.cell(c, t).max_error_from(start) for t in names):.2f}"]
         )
     head = ["policy", *(f"{study.TRAJECTORY_NAMES[t]}, 10 s" for t in names), "10 s mean", "5 s mean / max"]
-    return markdown_table(head + ["helix 0 g", "20 g / 0 g"], rows)
+    return markdown_table(head + ["helix 0 g", "20 g / 0 g", f"10 s max after the first {start_s:g} s"], rows)
 
 
 SELECTION_SEED = 1000

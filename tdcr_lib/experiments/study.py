@@ -124,6 +124,22 @@ class Cell:
         return float(max(r["max_dist"] for r in self.runs))
 
     @property
+    def errors(self) -> np.ndarray:
+        """The Euclidean tip error of every run at every scored step ``(runs, T)`` (mm; NaN
+        where a run has no tip)."""
+        tips = np.concatenate([r.tips for r in self.results], 0)
+        return np.linalg.norm(tips - self.results[0].targets[None], axis=-1) * 1e3
+
+    def max_error_from(self, step: int) -> float:
+        """The largest tip error of any run from scored step ``step`` on (mm): with ``step`` = 0
+        it is :attr:`max_error`; a larger one leaves out the start of the motion, where the
+        reference goes from standing to full speed in one period."""
+        e = self.errors
+        if not 0 <= int(step) < e.shape[1]:
+            raise ValueError(f"step must be in [0, {e.shape[1]}), got {step}")
+        return float(np.nanmax(e[:, int(step) :]))
+
+    @property
     def min_clearance(self) -> float:
         """The body's smallest clearance from an obstacle over every run and step (mm);
         NaN without obstacles."""
