@@ -346,6 +346,7 @@ def recipe_ablation(
     rows = [row(c, ev, ev_fast, ev_light, ev_heavy, c) for c in policies]
     shipped = f"shipped lab Control-NODE ({shipped_iterations} it.)"
     rows.append(row(shipped, ev_lab, sweep[fast_p], pay_evs[light], pay_evs[heavy], LAB))
+    assert all(len(r) == len(RECIPE_FIELDS) for r in rows)  # RECIPE_COLUMN indexes these rows
     cols = ["policy", f"mean RMSE, {period:.0f} s", f"max error, {period:.0f} s"]
     cols += [f"mean RMSE, {fast_p:.0f} s", f"max error, {fast_p:.0f} s"]
     cols += [f"helix {light:g} g", f"helix {heavy:g} g", f"{heavy:g} g / {light:g} g"]
@@ -359,7 +360,11 @@ def recipe_ablation(
     return rows, md
 
 
-RECIPE_COLUMN = {"10 s": 1, "5 s": 3, "payload": 7}
+RECIPE_FIELDS = ("policy", "10 s", "10 s max", "5 s", "5 s max", "helix light", "helix heavy", "payload")
+"""What each entry of a :func:`recipe_ablation` row is: the policy, the mean RMSE and the max
+error at the headline period and at the sweep's fastest, the helix's RMSE with the lightest and
+the heaviest payload, and their ratio."""
+RECIPE_COLUMN = {metric: RECIPE_FIELDS.index(metric) for metric in ("10 s", "5 s", "payload")}
 """Where in a :func:`recipe_ablation` row each :data:`~tdcr_lib.control.control_lab.ABLATION_METRIC` is."""
 
 
@@ -435,7 +440,7 @@ def lab_targets(
     targets.at_most(
         f"lab {fast_p:.0f} s: max error ({', '.join(sweep[fast_p].trajectories)})",
         max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories),
-        5.0,
+        lim["fast_max_error_mm"],
         " mm",
     )
     better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
@@ -445,16 +450,23 @@ def lab_targets(
     targets.at_most(
         f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
         b / ev_paper.mean_over_trajectories(best_fb),
-        1.1,
+        lim["paper_to_baseline"],
     )
     targets.at_most(
         f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
         b / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
-        1.1,
+        lim["paper_to_baseline"],
     )
-    targets.at_most(f"paper regime: {better} max error", ev_paper.max_over_trajectories(better), 2.0, " mm")
-    targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], 1.25)
-    targets.at_most("lab policy full training (min, recorded)", meta_lab["metrics"]["seconds_total"] / 60, 45.0, " min")
+    targets.at_most(
+        f"paper regime: {better} max error", ev_paper.max_over_trajectories(better), lim["paper_max_error_mm"], " mm"
+    )
+    targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], lim["payload_ratio"])
+    targets.at_most(
+        "lab policy full training (min, recorded)",
+        meta_lab["metrics"]["seconds_total"] / 60,
+        lim["training_min"],
+        " min",
+    )
     return targets
 
 
@@ -627,16 +639,29 @@ def check_claims(
     for n in ev_lab.trajectories:
         lab, comp = ev_lab.cell(LAB, n).mean_rmse, ev_lab.cell(study.COMPENSATED, n).mean_rmse
         claim(lab <= comp, f"lab {n}: lab Control-NODE {lab:.3f} mm <= compensated {comp:.3f} mm")
+    lim = study.LAB_POLICY_TARGETS
     lab_mean, unc = ev_lab.mean_over_trajectories(LAB), ev_lab.mean_over_trajectories(best_uncomp)
-    claim(lab_mean <= 0.7 * unc, f"lab: lab Control-NODE {lab_mean:.3f} mm <= 0.7 x {best_uncomp} {unc:.3f} mm")
+    claim(
+        lab_mean <= lim["to_uncompensated"] * unc,
+        f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']:g} x {best_uncomp} {unc:.3f} mm",
+    )
     for n in ("square", "ellipse"):  # the circle and the S-shape miss 3 mm (the targets table)
         if n in ev_lab.trajectories:
             e = ev_lab.cell(LAB, n).max_error
-            claim(e <= 3.0, f"lab {n}: lab Control-NODE max error {e:.2f} mm <= 3 mm")
+            claim(
+                e <= lim["max_error_mm"],
+                f"lab {n}: lab Control-NODE max error {e:.2f} mm <= {lim['max_error_mm']:g} mm",
+            )
     fast_p = min(sweep)
     e = max(sweep[fast_p].cell(LAB, t).max_error for t in sweep[fast_p].trajectories)
-    claim(e <= 5.0, f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= 5 mm")
-    claim(pay_ratio[LAB] <= 1.25, f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= 1.25")
+    claim(
+        e <= lim["fast_max_error_mm"],
+        f"lab {fast_p:.0f} s: lab Control-NODE max error {e:.2f} mm <= {lim['fast_max_error_mm']:g} mm",
+    )
+    claim(
+        pay_ratio[LAB] <= lim["payload_ratio"],
+        f"payload helix: lab Control-NODE 20 g / 0 g {pay_ratio[LAB]:.2f} <= {lim['payload_ratio']:g}",
+    )
     from ..control.control_lab import ABLATION_METRIC
 
     for name, row in zip(ablations_of_rows, recipe_rows[1 : len(ablations_of_rows) + 1], strict=True):
@@ -741,12 +766,21 @@ def _helix_payloads(policies, spec, regime, period: float, n_runs: int, seed: in
 
 
 def score_lab_candidates(
-    spec, shape_node, regime, checkpoints: Sequence[str | Path], *, n_runs: int = 5, helix_runs: int = 3
+    spec,
+    shape_node,
+    regime,
+    checkpoints: Sequence[str | Path],
+    *,
+    n_runs: int = 5,
+    helix_runs: int = 3,
+    start_s: float = 1.0,
 ) -> str:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) scored as notebook 03 scores
     the shipped one, with its seeds: RMSE / max error (mm) per trajectory at the 10 s period
     (seed 0) and the mean, the 5 s mean and max (seed 5, the speed sweep's), and the helix at 0
-    and 20 g (``helix_runs`` runs from seed 200) with the ratio. **These are the tables' own
+    and 20 g (``helix_runs`` runs from seed 200) with the ratio; last, the 10 s max error over the four
+    trajectories from ``start_s`` into the motion on (:meth:`~tdcr_lib.experiments.study.Cell.max_error_from`),
+    which tells a start transient from an error along the curve. **These are the tables' own
     seeds**: for comparing candidates already trained, not for choosing a recipe to ship (that
     needs a selection set no table uses). ``python -m tdcr_lib lab-candidates`` runs it."""
     policies = _lab_policies(spec, shape_node, regime, checkpoints)
@@ -764,6 +798,7 @@ def score_lab_candidates(
     }
     pay = _helix_payloads(policies, spec, regime, 10.0, helix_runs, 200, progress=False)
     names = list(study.TRAJECTORY_NAMES)
+    start = int(round(start_s / regime.dt))
     rows = []
     for c in policies:
         ten, five = evs[10.0], evs[5.0]
@@ -773,9 +808,10 @@ def score_lab_candidates(
             + [f"{ten.cell(c, t).mean_rmse:.3f} / {ten.cell(c, t).max_error:.2f}" for t in names]
             + [f"{ten.summary(c)[0]:.3f}", f"{five.summary(c)[0]:.3f} / {five.summary(c)[1]:.2f}"]
             + [f"{light:.3f}", f"{heavy / light:.3f}"]
+            + [f"{max(ten.cell(c, t).max_error_from(start) for t in names):.2f}"]
         )
     head = ["policy", *(f"{study.TRAJECTORY_NAMES[t]}, 10 s" for t in names), "10 s mean", "5 s mean / max"]
-    return markdown_table(head + ["helix 0 g", "20 g / 0 g"], rows)
+    return markdown_table(head + ["helix 0 g", "20 g / 0 g", f"10 s max after the first {start_s:g} s"], rows)
 
 
 SELECTION_SEED = 1000
@@ -835,7 +871,8 @@ def lab_selection_set(
         fast_max = fast.max_over_trajectories(c)
         ratio = pay[20].cell(c, "helix").mean_rmse / pay[0].cell(c, "helix").mean_rmse
         checks = [u <= lim["to_uncompensated"] for u in unc] + [r <= lim["to_compensated"] for r in comp]
-        checks += [m <= lim["max_error_mm"] for m in peak] + [fast_max <= 5.0, ratio <= 1.25]
+        checks += [m <= lim["max_error_mm"] for m in peak]
+        checks += [fast_max <= lim["fast_max_error_mm"], ratio <= lim["payload_ratio"]]
         rows.append(
             [c]
             + [f"{u:.3f} / {r:.3f} / {m:.2f}" for u, r, m in zip(unc, comp, peak)]

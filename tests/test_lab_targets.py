@@ -1,0 +1,121 @@
+"""The lab Control-NODE's targets table (``control_study.lab_targets``, notebook 03): each
+target read from ``study.LAB_POLICY_TARGETS`` and judged on its own numbers, on synthetic
+evaluations whose cells say exactly what each row must show; and notebook 03's claims
+(``check_claims``), which stop the notebook at the first that fails."""
+
+import pytest
+
+from tdcr_lib.experiments import study
+from tdcr_lib.experiments.control_study import LAB, lab_targets
+from tdcr_lib.experiments.study import Cell, Evaluation
+
+
+class _Cell(Cell):
+    """A cell whose mean RMSE over axes is ``rmse`` and whose max error is ``max_error`` (mm),
+    with given pooled errors (the paper-regime claims read them)."""
+
+    def __init__(self, rmse: float, max_error: float, pooled: dict | None = None):
+        runs = [{"rmse_x": rmse, "rmse_y": rmse, "rmse_z": rmse, "max_dist": max_error}]
+        super().__init__(results=[], runs=runs, decision_ms=0.1)
+        self._pooled = pooled
+
+    @property
+    def pooled(self) -> dict:
+        return self._pooled
+
+
+def _evaluation(table: dict[str, dict[str, tuple[float, float]]]) -> Evaluation:
+    return Evaluation({(c, t): _Cell(*v) for c, row in table.items() for t, v in row.items()})
+
+
+def test_lab_targets_judge_each_number_against_its_limit():
+    lim = study.LAB_POLICY_TARGETS
+    trajs = ("circle", "square")
+    # circle: 0.6 / best uncompensated 1.0 (met), / compensated 0.5 (not met), max 2.9 (met);
+    # square: 0.8 / 1.0 (not met), / 0.9 (met), max 3.2 (not met)
+    lab = {
+        LAB: {"circle": (0.6, 2.9), "square": (0.8, 3.2)},
+        study.COMPENSATED: {"circle": (0.5, 2.0), "square": (0.9, 3.0)},
+        **{c: {"circle": (1.0 + i, 5.0), "square": (1.0 + i, 5.0)} for i, c in enumerate(study.UNCOMPENSATED)},
+    }
+    ev_lab = _evaluation(lab)
+    fast = _evaluation({LAB: {t: (1.0, 4.9) for t in trajs}})
+    paper_rows = {"Control-NODE": (0.4, 1.5), LAB: (5.0, 40.0), study.OPEN_LOOP: (0.02, 0.1)}
+    paper_rows |= {c: (0.2, 0.8) for c in study.UNCOMPENSATED + (study.COMPENSATED,)}
+    ev_paper = _evaluation({c: {t: v for t in trajs} for c, v in paper_rows.items()})
+    targets = lab_targets(
+        ev_lab,
+        ev_paper,
+        {5.0: fast, 10.0: ev_lab},
+        {LAB: 1.3},
+        {"metrics": {"seconds_total": 30 * 60}},
+        study.TRAJECTORY_NAMES,
+    )
+    got = {r[0]: (r[1], r[2], r[3]) for r in targets.rows}
+    assert got["lab 10 s, Circle: RMSE / best uncompensated (Jacobian (prior))"] == ("0.600", "<= 0.700", "met")
+    assert got["lab 10 s, Circle: RMSE / compensated Jacobian"] == ("1.200", "<= 1.000", "**not met**")
+    assert got["lab 10 s, Circle: max error"] == ("2.900 mm", "<= 3.000 mm", "met")
+    assert got["lab 10 s, Square: RMSE / best uncompensated (Jacobian (prior))"][2] == "**not met**"
+    assert got["lab 10 s, Square: RMSE / compensated Jacobian"][2] == "met"
+    assert got["lab 10 s, Square: max error"][2] == "**not met**"
+    assert got["lab 5 s: max error (circle, square)"] == ("4.900 mm", f"<= {lim['fast_max_error_mm']:.3f} mm", "met")
+    # the paper regime: the paper's policy is the better one, 2x the feedback laws and 20x open loop
+    better = "paper regime: better policy (Control-NODE)"
+    assert got[f"{better} / best feedback baseline (Jacobian (prior))"] == ("2.000", "<= 1.100", "**not met**")
+    assert got[f"{better} / open loop (Shape-NODE), the best baseline"][0] == "20.000"
+    assert got["paper regime: Control-NODE max error"] == ("1.500 mm", "<= 2.000 mm", "met")
+    assert got["lab payload helix: 20 g RMSE / 0 g RMSE"] == ("1.300", "<= 1.250", "**not met**")
+    assert got["lab policy full training (min, recorded)"] == ("30.000 min", "<= 45.000 min", "met")
+    assert len(targets.rows) == 3 * len(trajs) + 6 and len(targets.missed) == 6
+
+
+def _claims_inputs():
+    """check_claims' arguments for a lab regime in which every claim of notebook 03 holds."""
+    from tdcr_lib.control.control_lab import ABLATIONS
+
+    trajs = ("circle", "square")
+    pooled = {f"{k}_{a}": 0.5 for k in ("rmse", "std") for a in "xyz"}  # below every paper cell
+    paper = {(c, t): _Cell(0.2, 0.8) for c in study.CLASSICAL for t in trajs}
+    paper |= {("Control-NODE", t): _Cell(0.5, 2.0, pooled) for t in trajs}
+    lab = {(study.COMPENSATED, t): _Cell(0.6, 3.0) for t in trajs} | {(LAB, t): _Cell(0.5, 2.9) for t in trajs}
+    lab |= {(study.OPEN_LOOP, t): _Cell(3.0, 9.0) for t in trajs}
+    lab |= {(c, t): _Cell(0.8 + 0.1 * i, 4.0) for i, c in enumerate(study.UNCOMPENSATED) for t in trajs}
+    ev_lab = Evaluation(lab)
+    full = ["full recipe", 0.6, 4.0, 1.0, 5.0, 0.5, 0.55, 1.1]
+    rows = [full] + [[name] + [v + 0.1 for v in full[1:]] for name in ABLATIONS]
+    return dict(
+        ev_paper=Evaluation(paper),
+        ev_lab=ev_lab,
+        best_classical=study.COMPENSATED,
+        best_uncomp=study.UNCOMPENSATED[0],
+        drop_ratio=1.5,
+        ablation={
+            "all (lab)": Evaluation({(study.COMPENSATED, t): _Cell(0.6, 3.0) for t in trajs}),
+            "none (10 Hz, noise only)": Evaluation({(study.COMPENSATED, t): _Cell(0.4, 2.0) for t in trajs}),
+        },
+        recipe_rows=rows,
+        ablations_of_rows=list(ABLATIONS),
+        sweep={5.0: Evaluation({(LAB, t): _Cell(1.0, 4.9) for t in trajs}), 10.0: ev_lab},
+        pay_ratio={LAB: 1.1},
+    )
+
+
+def test_notebook_03_claims_hold_and_name_the_first_that_fails():
+    from tdcr_lib.control.control_lab import ABLATIONS
+    from tdcr_lib.experiments.control_study import check_claims
+
+    kw = _claims_inputs()
+    checked = check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
+    assert "lab 5 s: lab Control-NODE max error 4.90 mm <= 5 mm" in checked
+    assert "payload helix: lab Control-NODE 20 g / 0 g 1.10 <= 1.25" in checked
+    assert "lab: lab Control-NODE 0.500 mm <= 0.7 x Jacobian (prior) 0.800 mm" in checked
+    assert "lab square: lab Control-NODE max error 2.90 mm <= 3 mm" in checked
+    assert len(checked) == 2 * 6 + 1 + 2 + 1 + 1 + 1 + 2 + 1 + 1 + 1 + 1 + len(ABLATIONS)
+    kw = _claims_inputs()
+    kw["sweep"][5.0] = Evaluation({(LAB, "circle"): _Cell(1.0, 5.2)})
+    with pytest.raises(AssertionError, match="lab 5 s: lab Control-NODE max error 5.20 mm <= 5 mm"):
+        check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
+    kw = _claims_inputs()
+    kw["recipe_rows"][1][1] = 0.5  # an ingredient whose removal helps the 10 s tracking
+    with pytest.raises(AssertionError, match=r"recipe \(10 s\): no_preview 0.500 > the full recipe 0.600"):
+        check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
