@@ -349,20 +349,18 @@ plt.show()
 
 # %% [markdown]
 # **Ablation of the recipe.** Each row is a policy trained by the same code with one ingredient removed
-# (`python -m tdcr_lib train control_node --variant lab --ablation NAME`), at a reduced budget (the
-# iterations in the table), beside the full recipe at that same budget (`none`) and the shipped policy,
-# each measured where its ingredient acts: at the 10 s period and at the sweep's 5 s on the sweep's
-# trajectories (same runs), and on the helix above at its lightest and heaviest payload. A policy trained on
-# the quasi-static plant is still run with the rig's latency known (it pairs each frame with the encoders
-# of its time), so the row isolates what training through the actuation adds. The assertions below ask each
-# row to be worse than the full recipe where its ingredient acts (`ABLATION_METRIC`): the preview, the
-# actuator model and the prior steps at 10 s, the faster target curves at 5 s, the payload model on the
-# 20 g / 0 g ratio.
+# (`python -m tdcr_lib train control_node --variant lab --ablation NAME`) at the shipped policy's budget,
+# beside the shipped policy (the full recipe) in the same runs, each measured where its ingredient acts: at
+# the 10 s period and at the sweep's 5 s on the sweep's trajectories, and on the helix above at its
+# lightest and heaviest payload. A policy trained on the quasi-static plant is still run with the rig's
+# latency known (it pairs each frame with the encoders of its time), so the row isolates what training
+# through the actuation adds. The assertions below ask each row to be worse than the shipped policy where
+# its ingredient acts (`ABLATION_METRIC`): the preview, the actuator model and the prior steps at 10 s,
+# the faster target curves at 5 s, the payload model on the 20 g / 0 g ratio.
 
 # %%
-shipped_it = meta_lab["train_config"]["iterations"]
 recipe_rows, recipe_md = cst.recipe_ablation(
-    S, lab, ABLATIONS, abl_refs, ev_lab, shipped_it, LAB_PERIOD, sweep=sweep, pay_evs=pay_evs,
+    S, lab, ABLATIONS, abl_refs, lab_policy, LAB_PERIOD, sweep=sweep, pay_evs=pay_evs,
     n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200,
 )  # fmt: skip
 meaning = "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())

@@ -102,9 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument(
         "--ablation",
         default=None,
-        choices=["none", *ABLATIONS],  # the recipe's rows: a new one is trainable here at once
-        help="control_node --variant lab: train an ablation row (one ingredient removed, or none: "
-        "the full recipe at the ablations' budget; written as control_node_lab_<ablation>_<n>seg.pt)",
+        choices=list(ABLATIONS),  # the recipe's rows: a new one is trainable here at once
+        help="control_node --variant lab: train an ablation row (one ingredient removed; written as "
+        "control_node_lab_<ablation>_<n>seg.pt; its reference row is the shipped lab policy, so train "
+        "it at the shipped budget, the default)",
     )
     train.add_argument(
         "--iterations",

@@ -81,7 +81,7 @@ def _claims_inputs():
     lab |= {(study.OPEN_LOOP, t): _Cell(3.0, 9.0) for t in trajs}
     lab |= {(c, t): _Cell(0.8 + 0.1 * i, 4.0) for i, c in enumerate(study.UNCOMPENSATED) for t in trajs}
     ev_lab = Evaluation(lab)
-    full = ["full recipe", 0.6, 4.0, 1.0, 5.0, 0.5, 0.55, 1.1]
+    full = ["shipped lab Control-NODE (the full recipe, 3000 it.)", 0.6, 4.0, 1.0, 5.0, 0.5, 0.55, 1.1]
     rows = [full] + [[name] + [v + 0.1 for v in full[1:]] for name in ABLATIONS]
     return dict(
         ev_paper=Evaluation(paper),
@@ -117,5 +117,25 @@ def test_notebook_03_claims_hold_and_name_the_first_that_fails():
         check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
     kw = _claims_inputs()
     kw["recipe_rows"][1][1] = 0.5  # an ingredient whose removal helps the 10 s tracking
-    with pytest.raises(AssertionError, match=r"recipe \(10 s\): no_preview 0.500 > the full recipe 0.600"):
+    with pytest.raises(AssertionError, match=r"recipe \(10 s\): no_preview 0.500 > the shipped policy 0.600"):
         check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
+
+
+def test_recipe_ablation_refuses_a_row_trained_at_another_budget(monkeypatch):
+    """A row trained at another budget than the shipped policy would measure the budget as well as
+    its ingredient: the ablation table refuses it and names the row, both budgets and the fix."""
+    from types import SimpleNamespace
+
+    import tdcr_lib.pretrained as pretrained
+    from tdcr_lib.experiments import control_study as cst
+
+    def fake(kind, n_segments, variant):
+        return SimpleNamespace(checkpoint_metadata={"train_config": {"iterations": 400}})
+
+    monkeypatch.setattr(pretrained, "load_pretrained", fake)
+    shipped = SimpleNamespace(checkpoint_metadata={"train_config": {"iterations": 3000}})
+    S = SimpleNamespace(spec=SimpleNamespace(n_segments=3))
+    with pytest.raises(ValueError, match=r"'no_preview' was trained 400 iterations, the shipped lab policy 3000"):
+        cst.recipe_ablation(
+            S, None, {"no_preview": ""}, {}, shipped, 10.0, sweep={}, pay_evs={}, n_payload_runs=1, payload_seed=0
+        )

@@ -61,7 +61,7 @@ def test_cli_trains_every_ablation_row_of_the_recipe():
     cmd = [sys.executable, "-m", "tdcr_lib", "train", "control_node", "--variant", "lab", "--ablation"]
     out = subprocess.run([*cmd, "no_such_row"], capture_output=True, text=True)
     assert out.returncode == 2 and "invalid choice: 'no_such_row'" in out.stderr
-    assert all(f"'{name}'" in out.stderr for name in ("none", *ABLATIONS))
+    assert all(f"'{name}'" in out.stderr for name in ABLATIONS)
 
 
 def test_demo_animation_is_one_twin_run(tmp_path):

@@ -195,20 +195,16 @@ def test_an_obstacle_policy_is_stale_when_the_policy_it_starts_from_changed(tmp_
 
 def test_a_changed_default_makes_checkpoints_without_the_field_stale():
     """A checkpoint recorded before a field existed trained with the value the field was added
-    at (``AS_ADDED``), not with whatever its default is today: once the shipped recipe's
-    ``pause_fraction`` becomes 0.3, the lab policy recorded without it is no longer done."""
-    from dataclasses import dataclass
-
+    at (``AS_ADDED``), not with whatever its default is today: the shipped recipe's
+    ``pause_fraction`` is 0.3, so a lab policy recorded before the field (the recipe without
+    pauses) is not done, and it matches the recipe with the field at its added value."""
     from tdcr_lib.control.control_lab import LabTrainConfig
     from tdcr_lib.experiments.sweep import AS_ADDED, _default_dict, _matches, _plain
 
-    record = _plain(load_checkpoint(repo_root() / "data" / "models" / "control_node_lab_3seg.pt")["train_config"])
-    assert "pause_fraction" not in record and AS_ADDED["pause_fraction"] == 0.0
-
-    @dataclass(frozen=True)
-    class Later(LabTrainConfig):  # the recipe with the pauses as its default
-        pause_fraction: float = 0.3
-
-    assert not _matches(_plain(Later().to_dict()), record, _default_dict(Later()))
-    old = Later(pause_fraction=0.0)
+    assert LabTrainConfig().pause_fraction == 0.3 and AS_ADDED["pause_fraction"] == 0.0
+    record = _plain(LabTrainConfig(pause_fraction=0.0).to_dict())
+    del record["pause_fraction"], record["pause_steps"]  # recorded before the pauses existed
+    today = LabTrainConfig()
+    assert not _matches(_plain(today.to_dict()), record, _default_dict(today))
+    old = LabTrainConfig(pause_fraction=0.0)
     assert _matches(_plain(old.to_dict()), record, _default_dict(old))

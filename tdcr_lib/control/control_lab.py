@@ -237,7 +237,7 @@ def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainCo
     """``base`` (default :class:`LabTrainConfig`) with the ingredient ``name`` of
     :data:`ABLATIONS` removed (``"none"``: ``base`` itself, the reference row)."""
     base = base or LabTrainConfig()
-    if name == "none":  # the reference row: the full recipe, trained at the ablations' budget
+    if name == "none":  # the full recipe (the shipped policy is the ablation table's reference row)
         return base
     if name == "no_preview":
         return replace(base, model=replace(base.model, horizon=1))

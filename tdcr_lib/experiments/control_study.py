@@ -290,8 +290,7 @@ def recipe_ablation(
     regime,
     ablations: Mapping[str, str],
     refs: Mapping,
-    ev_lab,
-    shipped_iterations: int,
+    shipped_policy,
     period: float,
     *,
     sweep: Mapping,
@@ -299,24 +298,34 @@ def recipe_ablation(
     n_payload_runs: int,
     payload_seed: int,
 ) -> tuple[list, str]:
-    """The lab policies trained with one ingredient of the recipe removed (``lab_<name>``)
-    beside the full recipe at the same budget (``lab_none``) and the shipped lab policy, each
-    where the ingredients act: on ``refs`` at ``period`` (the headline), at the fastest period
-    of ``sweep`` (its trajectories, seed + period as there) and on the helix with the lightest
-    and the heaviest payload of ``pay_evs`` (``n_payload_runs`` runs from ``payload_seed``, as
-    :func:`payload_helix`). The shipped policy's numbers come from ``ev_lab``, ``sweep`` and
-    ``pay_evs``. Writes ``table_lab_policy_ablation.md`` (with the legend of ``ablations``);
-    returns the rows ``[policy, mean RMSE, max error, fast mean RMSE, fast max error, helix
-    light, helix heavy, heavy / light]`` (the full recipe first, then the ablations in order,
-    the shipped policy last) and the markdown."""
+    """The lab policies trained with one ingredient of the recipe removed (``lab_<name>``, at
+    the shipped policy's budget) beside the shipped lab policy (the full recipe), each where the
+    ingredients act: on ``refs`` at ``period`` (the headline), at the fastest period of ``sweep``
+    (its trajectories, seed + period as there) and on the helix with the lightest and the heaviest
+    payload of ``pay_evs`` (``n_payload_runs`` runs from ``payload_seed``, as
+    :func:`payload_helix`). ``shipped_policy`` runs in the same runs as the rows (same starts and
+    robot seeds), so the rows differ only by the ingredient.
+
+    Writes ``table_lab_policy_ablation.md`` (with the legend of ``ablations``); returns the rows
+    ``[policy, mean RMSE, max error, fast mean RMSE, fast max error, helix light, helix heavy,
+    heavy / light]`` (the shipped policy first, then the ablations in order) and the markdown.
+    An ablation trained at another budget than the shipped policy is refused: its row would
+    measure the budget as well as the ingredient."""
     from ..pretrained import load_pretrained
 
-    policies = {}
-    for name in ("none", *ablations):
+    shipped_iterations = shipped_policy.checkpoint_metadata["train_config"]["iterations"]
+    shipped = f"shipped lab Control-NODE (the full recipe, {shipped_iterations} it.)"
+    policies = {shipped: shipped_policy}
+    for name in ablations:
         p = load_pretrained("control_node", n_segments=S.spec.n_segments, variant=f"lab_{name}")
+        it = p.checkpoint_metadata["train_config"]["iterations"]
+        if it != shipped_iterations:
+            raise ValueError(
+                f"the ablation row {name!r} was trained {it} iterations, the shipped lab policy "
+                f"{shipped_iterations}: retrain it (python -m tdcr_lib sweep --jobs control_node_lab_{name}_3seg)"
+            )
         p.attach(S.shape_node.inference_engine(), regime)
-        label = "full recipe" if name == "none" else name.replace("_", " ")
-        policies[f"lab Control-NODE, {label} ({p.checkpoint_metadata['train_config']['iterations']} it.)"] = p
+        policies[f"lab Control-NODE, {name.replace('_', ' ')}"] = p
     fast_p = min(sweep)
     fast_refs = {n: r for n, r in study.trajectories_at(fast_p, regime.dt).items() if n in sweep[fast_p].trajectories}
     light, heavy = min(pay_evs), max(pay_evs)
@@ -343,9 +352,7 @@ def recipe_ablation(
             h1 / h0,
         ]
 
-    rows = [row(c, ev, ev_fast, ev_light, ev_heavy, c) for c in policies]
-    shipped = f"shipped lab Control-NODE ({shipped_iterations} it.)"
-    rows.append(row(shipped, ev_lab, sweep[fast_p], pay_evs[light], pay_evs[heavy], LAB))
+    rows = [row(c, ev, ev_fast, ev_light, ev_heavy, c) for c in policies]  # the shipped policy first
     assert all(len(r) == len(RECIPE_FIELDS) for r in rows)  # RECIPE_COLUMN indexes these rows
     cols = ["policy", f"mean RMSE, {period:.0f} s", f"max error, {period:.0f} s"]
     cols += [f"mean RMSE, {fast_p:.0f} s", f"max error, {fast_p:.0f} s"]
@@ -669,7 +676,7 @@ def check_claims(
         i = RECIPE_COLUMN[metric]
         claim(
             row[i] > recipe_rows[0][i],
-            f"recipe ({metric}): {row[0]} {row[i]:.3f} > the full recipe {recipe_rows[0][i]:.3f}",
+            f"recipe ({metric}): {row[0]} {row[i]:.3f} > the shipped policy {recipe_rows[0][i]:.3f}",
         )
     return checked
 

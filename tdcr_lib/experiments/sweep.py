@@ -147,12 +147,12 @@ def shipped_jobs() -> list[Job]:
     )
     from ..control.control_lab import ABLATIONS
 
-    for abl in ("none", *ABLATIONS):
+    for abl in ABLATIONS:  # at the shipped policy's budget: the shipped policy is their reference row
         jobs.append(
             Job(
                 f"control_node_lab_{abl}_3seg",
                 "policy",
-                {"segments": 3, "seed": 0, "iterations": 400, "ablation": abl},
+                {"segments": 3, "seed": 0, "iterations": POLICY_ITERATIONS, "ablation": abl},
                 ("shape_node_3seg",),
             )
         )
