@@ -234,7 +234,7 @@ plt.show()
 SETTINGS = {n: setups[n][3] for n in ("lab_hard", "lab")}  # the hard setting first: it tells the models apart
 order_md = cs.ordering(track_rows, SETTINGS)
 display(Markdown(order_md))
-targets, closed, best_open = cs.study_targets(
+targets, closed, best_open, compensated = cs.study_targets(
     shape_rows, track_rows, SETTINGS, models=MODELS, trajectories=TRAJ, unseen=UNSEEN
 )
 targets_md = targets.table()
@@ -317,8 +317,7 @@ for k in (3, 4):
 for setting in SETTINGS:
     assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"
     # the strongest classical row in the same loop: the compensated Jacobian on the shipped Shape-NODE
-    comp = float(cmp.seed_means(track_rows[setting], study.COMPENSATED, TRAJ).mean())
-    assert closed[setting]["node"] < comp, (
+    assert closed[setting]["node"] < compensated[setting], (
         f"{setting}: the policy through the Shape-NODE ({closed[setting]['node']:.3f} mm) lost to the compensated "
-        f"Jacobian ({comp:.3f} mm)"
+        f"Jacobian ({compensated[setting]:.3f} mm)"
     )

@@ -165,7 +165,7 @@ def test_policy_targets_over_seeds():
         base | {cs.closed_loop(m): v for m, v in {"node": 0.5, "plain": 0.6, "mlp": 0.8, "rnn": 0.55}.items()},
         (0, 1, 2),
     )
-    targets, closed, best_open = cs.study_targets(
+    targets, closed, best_open, compensated = cs.study_targets(
         shape_rows,
         {"lab": lab, "lab_hard": hard},
         {"lab_hard": "lab, hard", "lab": "lab, 10 s"},
@@ -182,6 +182,7 @@ def test_policy_targets_over_seeds():
     assert got[f"lab, 10 s (3 seeds): {comp}"] == "**not met**" and got[f"lab, hard (3 seeds): {comp}"] == "met"
     assert closed["lab"]["rnn"] == pytest.approx(0.95) and closed["lab_hard"]["node"] == pytest.approx(0.5)
     assert best_open["lab"] == 5.0
+    assert compensated == {"lab": pytest.approx(0.9), "lab_hard": pytest.approx(0.9)}
     # the same policy twice (the seed-0 row through the Shape-NODE and the shipped reference row)
     gap_rows = [r for r in hard if r["seed"] in (0, -1)]
     for r in gap_rows:

@@ -322,11 +322,11 @@ def _policy_checks(
     models: Sequence[str],
     trajectories: Sequence[str],
     unseen: Sequence[str],
-) -> tuple[dict[str, float], float]:
+) -> tuple[dict[str, float], float, float]:
     """The policy targets of one setting's ``rows`` (policies at ``budget``, in words): the
     policy through the Shape-NODE the best variant (seen and unseen trajectories) and better
     than the compensated Jacobian, every closed loop better than the best open loop. Returns
-    the closed loops' mean RMSE and the best open loop's."""
+    the closed loops' mean RMSE, the best open loop's and the compensated Jacobian's."""
     M = cmp.MODEL_NAMES
     c = {m: _mean(rows, closed_loop(m), trajectories) for m in models}
     targets.check(
@@ -353,7 +353,7 @@ def _policy_checks(
         f"{c['node']:.3f} vs {comp:.3f} mm",
         c["node"] < comp,
     )
-    return c, best_open
+    return c, best_open, comp
 
 
 def study_targets(
@@ -365,12 +365,13 @@ def study_targets(
     trajectories: Sequence[str],
     unseen: Sequence[str],
     bench: str | Path | None = None,
-) -> tuple[study.Targets, dict[str, dict[str, float]], dict[str, float]]:
+) -> tuple[study.Targets, dict[str, dict[str, float]], dict[str, float], dict[str, float]]:
     """The issue's targets, each with its numbers: the Shape-NODE the most accurate shape
     model (3 and 4 segments) and the one whose error grows the least out of distribution;
     per setting of ``labels``, the policy targets of :func:`_policy_checks` on ``track_rows``
     (:func:`run_tracking`); the sweep's speed-up (from ``figures/benchmarks.json``). Returns the
-    targets, the closed loops' mean RMSE per setting and the best open loop's."""
+    targets, and per setting the closed loops' mean RMSE, the best open loop's and the
+    compensated Jacobian's (the strongest classical row in the same loop)."""
     M = cmp.MODEL_NAMES
     s_sum = cmp.summarise(shape_rows)
     targets = study.Targets()
@@ -393,10 +394,10 @@ def study_targets(
             + ", ".join(f"{M[m]} +{v:.2f}" for m, v in d.items()),
             least == "node",
         )
-    closed, best_open = {}, {}
+    closed, best_open, compensated = {}, {}, {}
     n_seeds = len({r["seed"] for rows in track_rows.values() for r in rows if r["seed"] >= 0})
     for setting, label in labels.items():
-        closed[setting], best_open[setting] = _policy_checks(
+        closed[setting], best_open[setting], compensated[setting] = _policy_checks(
             targets,
             track_rows[setting],
             label,
@@ -416,7 +417,7 @@ def study_targets(
         )
     else:
         targets.check("sweep speed-up (python -m tdcr_lib bench --only sweep)", "not measured", False)
-    return targets, closed, best_open
+    return targets, closed, best_open, compensated
 
 
 def sweep_cost(jobs: Sequence, models: str | Path | None = None) -> str:

@@ -146,8 +146,7 @@ def error_over_time(
     fig, ax = plt.subplots(figsize=(9, 3.2))
     for c in controllers:
         cell = ev.cell(c, trajectory)
-        r = cell.results[run]
-        err = np.linalg.norm(r.tips[0] - r.targets, axis=1) * 1e3
+        err = cell.errors[run]
         ax.plot(np.arange(len(err)) * dt, err, lw=1.0, label=f"{c} (mean RMSE {cell.mean_rmse:.2f} mm)")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("tip error (mm)")
