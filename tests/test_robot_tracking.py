@@ -52,6 +52,45 @@ def test_sim_robot_rejects_bad_commands_and_keeps_its_state():
             SimRobot(SPEC, **kwargs)
 
 
+# a corner of the action box: segment 3 at its shortest with both tendon pairs pulled, curvature
+# times the tendon offset above 1, so the truth model has no static shape (reached by a policy)
+CORNER = [0.0196, 0.0069, -0.0043, 0.0157, -0.015, 0.0001, -0.03, 0.015, 0.0146]
+
+
+@pytest.mark.parametrize("lab", [False, True])
+def test_sim_robot_stops_a_segment_at_its_bending_limit(lab):
+    """A step into the region without a static shape stops that copy's servos at the last point
+    of the step that has one (to 1/1024 of the step); the other copies move as commanded, the
+    encoders, rod and shape agree, and a start there is refused."""
+    from tdcr_lib.robots.regime import Regime
+
+    corner = torch.tensor([CORNER], dtype=torch.float64)
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        assert not bool(truth_shape(corner, SPEC).converged.all())
+    start = torch.cat([0.5 * corner, 0.8 * corner])
+    command = torch.cat([0.6 * corner, corner])
+    robot = SimRobot(SPEC, batch=2, noise=0.0, regime=Regime.lab() if lab else None)
+    robot.reset(start)
+    for _ in range(30 if lab else 1):  # the lab servos need periods to get there
+        robot.apply(command)
+    assert robot.limit_steps[0] == 0 and robot.limit_steps[1] >= 1
+    rod = robot.rod_actions
+    shape = truth_shape(rod, SPEC)
+    assert bool(shape.converged.all()) and torch.allclose(robot.shape.points, shape.points, atol=1e-12)
+    if not lab:  # no lag, no backlash: copy 0 is at its command, copy 1 short of it on the straight step
+        assert torch.equal(robot.actions[0], command[0])
+        f = (robot.actions[1] - start[1]) / (command[1] - start[1])
+        assert torch.allclose(f, f[0].expand_as(f)) and 0.5 < float(f[0]) < 1.0
+        beyond = start[1] + (float(f[0]) + 2 / 1024) * (command[1] - start[1])
+        with pytest.warns(RuntimeWarning, match="did not converge"):
+            assert not bool(truth_shape(beyond[None], SPEC).converged.all())
+    assert torch.equal(robot.command, command)
+    with pytest.raises(RobotError, match="did not converge for robot 0"):
+        SimRobot(SPEC).reset(corner)
+    robot.reset(start)
+    assert int(robot.limit_steps.sum()) == 0
+
+
 @pytest.mark.parametrize("name", sorted(tr.TRAJECTORIES))
 def test_trajectories_are_the_papers_and_reachable(name):
     ref = tr.TRAJECTORIES[name](200)

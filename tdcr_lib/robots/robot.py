@@ -141,6 +141,16 @@ class SimRobot(Robot):
     are reported in every :class:`Observation`; the truth model does not collide with them
     (the body passes through), so :func:`~tdcr_lib.control.tracking.track` counts every step a real
     robot would have hit one.
+
+    **Bending limit.** Near the corners of the action box (a short segment with both tendon
+    pairs pulled far) the commanded curvature times the tendon offset reaches 1: the inner
+    tendon would need a negative length, and the truth model has no static shape there. A
+    real segment stops bending (its disks close up) and its motors stall against the tension.
+    So when :meth:`apply` moves a copy into that region, the copy's servos stop at the last
+    point of their step that has a shape (bisection along the step, to 1/1024 of it): the
+    encoders and the rod stay there and the command stays what was asked.
+    :attr:`limit_steps` counts, per copy, the periods it spent stopped this way since
+    :meth:`reset` (a start there is refused: :class:`RobotError`).
     """
 
     def __init__(
@@ -191,6 +201,8 @@ class SimRobot(Robot):
         self._rod = self._q.clone()  # what the rod sees (after backlash)
         self._history: list[Shape] = []
         self._steps = 0
+        self.limit_steps = torch.zeros(self.batch, dtype=torch.long)
+        """Per copy, the periods since :meth:`reset` that its servos stopped at the bending limit."""
         self._bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64)
         limits = regime.speed_limits(spec.n_segments)
         self._vmax = torch.tensor([np.inf if v is None else v for v in limits], dtype=torch.float64)
@@ -254,10 +266,13 @@ class SimRobot(Robot):
         R = torch.eye(3, dtype=torch.float64) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)
         return R, offset
 
-    def _solve(self, actions: torch.Tensor) -> Shape:
-        with warnings.catch_warnings():  # an unconverged solve raises below, naming the sample
+    def _truth(self, actions: torch.Tensor) -> Shape:
+        with warnings.catch_warnings():  # an unconverged solve is flagged in Shape.converged
             warnings.simplefilter("ignore")
-            shape = truth_shape(actions, self.spec, payload=self.payload, points_per_segment=self.points_per_segment)
+            return truth_shape(actions, self.spec, payload=self.payload, points_per_segment=self.points_per_segment)
+
+    def _solve(self, actions: torch.Tensor) -> Shape:
+        shape = self._truth(actions)
         if not bool(shape.converged.all()):
             bad = int(torch.nonzero(~shape.converged)[0, 0])
             raise RobotError(
@@ -265,6 +280,32 @@ class SimRobot(Robot):
                 f"{actions[bad].tolist()}; the robot keeps its previous state"
             )
         return shape
+
+    def _stop_at_limit(self, q: torch.Tensor, rod: torch.Tensor, shape: Shape):
+        """Encoders, rod and shape after one period toward ``q`` (rod ``rod``, its shape
+        ``shape``), with each copy whose rod has no static shape stopped at the bending limit
+        (class doc): bisection on the fraction of the servos' step, the rod through the
+        backlash at each trial, so the stopped encoders, rod and shape agree."""
+        bad = ~shape.converged
+        if not bool(bad.any()):
+            return q, rod, shape
+        q0, dq = self._q[bad], q[bad] - self._q[bad]
+        play_state = self._rod[bad]
+        lo = torch.zeros(int(bad.sum()), 1, dtype=torch.float64)  # fraction 0: where it was (has a shape)
+        hi = torch.ones_like(lo)
+        for _ in range(10):
+            mid = (lo + hi) / 2
+            trial = self._play(q0 + mid * dq, rod=play_state)
+            ok = self._truth(trial).converged[:, None]
+            lo, hi = torch.where(ok, mid, lo), torch.where(ok, hi, mid)
+        q = q.clone()
+        q[bad] = q0 + lo * dq
+        rod = rod.clone()
+        rod[bad] = self._play(q[bad], rod=play_state)
+        self.limit_steps[bad] += 1
+        if int(self.limit_steps.sum()) == int(bad.sum()):
+            log.warning("a commanded segment bends past its limit; the servos stop there (SimRobot: bending limit)")
+        return q, rod, self._solve(rod)
 
     def _servo(self, command: torch.Tensor) -> torch.Tensor:
         """The encoders after one period toward ``command`` (module doc of :mod:`~tdcr_lib.robots.regime`, 1)."""
@@ -276,13 +317,15 @@ class SimRobot(Robot):
         lim = self._vmax * r.dt
         return self._q + torch.maximum(torch.minimum(step, lim), -lim)
 
-    def _play(self, q: torch.Tensor) -> torch.Tensor:
-        """The tendon displacement after the backlash (play operator, 2), within the bounds."""
+    def _play(self, q: torch.Tensor, rod: torch.Tensor | None = None) -> torch.Tensor:
+        """The tendon displacement after the backlash (play operator, 2), within the bounds,
+        from the rod's position ``rod`` (default the current one)."""
         b = self.regime.backlash
         if b == 0:
             return q.clone()
         half = b / 2
-        out = torch.where(self._tendon, torch.minimum(torch.maximum(self._rod, q - half), q + half), q)
+        rod = self._rod if rod is None else rod
+        out = torch.where(self._tendon, torch.minimum(torch.maximum(rod, q - half), q + half), q)
         return torch.maximum(torch.minimum(out, self._bounds), -self._bounds)
 
     # ------------------------------------------------------------------ interface
@@ -292,6 +335,7 @@ class SimRobot(Robot):
         self._rng = torch.Generator().manual_seed(self._seed)
         self._loss_rng = np.random.default_rng([self._seed, 104_729])
         self._shape, self._q, self._command, self._rod, self._steps = self._solve(a), a, a.clone(), a.clone(), 0
+        self.limit_steps = torch.zeros(self.batch, dtype=torch.long)
         self._history = [self._shape] * (self.regime.latency + 1)
         return self.measure()
 
@@ -302,7 +346,7 @@ class SimRobot(Robot):
         c = self._as_actions(actions)
         q = self._servo(c)
         rod = self._play(q)
-        shape = self._solve(rod)
+        q, rod, shape = self._stop_at_limit(q, rod, self._truth(rod))
         self._shape, self._q, self._rod, self._command = shape, q, rod, c
         self._history = self._history[1:] + [shape]
         self._steps += 1
