@@ -96,7 +96,7 @@ def test_target_curves_are_reachable_and_at_the_drawn_speeds(prior_model):
 
 def test_paused_curves_stop_and_go_on_at_full_speed(prior_model):
     """``pause_fraction``: those curves hold still for 3-10 periods at a time and move again at the
-    drawn speed, the others are untouched; 0 draws nothing more (the shipped recipe's stream)."""
+    drawn speed, the others are untouched; the default is the shipped recipe's fraction."""
     from tdcr_lib.control.control_lab import paused_clock
 
     clock = paused_clock(64, 120, 0.5, (3, 10), gen=torch.Generator().manual_seed(1))
@@ -120,8 +120,9 @@ def test_paused_curves_stop_and_go_on_at_full_speed(prior_model):
         return out, gen.initial_seed(), torch.rand(1, generator=gen)
 
     plain, _, after = curves(0.0)
-    again = target_curves(prior_model, 16, 60, dt=0.1, speed_range=(0.01, 0.02), gen=torch.Generator().manual_seed(0))
-    assert torch.equal(plain, again)
+    default = target_curves(prior_model, 16, 60, dt=0.1, speed_range=(0.01, 0.02), gen=torch.Generator().manual_seed(0))
+    assert torch.equal(curves(LabTrainConfig().pause_fraction)[0], default)  # the default is the shipped recipe's
+    assert not torch.equal(plain, default)
     paused, _, after_paused = curves(1.0)
     assert not torch.equal(after, after_paused)  # the pauses were drawn from the same stream
     speed = (paused[:, 1:] - paused[:, :-1]).norm(dim=-1) / 0.1
