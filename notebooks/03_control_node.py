@@ -238,8 +238,11 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # fitted before training to a *payload calibration* (truth solves with and without 20 g at 8192 poses) and scaled by the
 # episode's mass: 20 g moves this robot's tip by 11.7 mm at the median pose and by up to 37 mm, mostly downward (the
 # shipped checkpoint's `payload_response` record, over 1024 held-out poses), so the payload's pull changes as the robot
-# moves and changes what a command does. (The first shipped recipe stopped at 70 mm/s and
-# stood in for the payload with a constant 0-15 mm sag; the README's history gives what each change bought.) The loss per period:
+# moves and changes what a command does. 30 % of the curves **pause**: they stop for 3-10 periods at random times and go
+# on at full speed, so the start from rest, where the tables' largest errors occur (the tip trails the reference as it
+# leaves rest), is trained several times per episode instead of once. (The first shipped recipe stopped at 70 mm/s and
+# stood in for the payload with a constant 0-15 mm sag, the second had no pauses; the README's history gives what each
+# change bought.) The loss per period:
 #
 # $$\alpha\,w_k\|\mathbf x_k - \mathbf g_k\|^2 + \beta\|\mathbf c_k - \mathbf c_{k-1}\|^2 + \gamma\|\mathbf P_k - \mathbf P_{k-1}\|^2,\qquad (\alpha, \beta, \gamma) = (5000, 100, 20),$$
 #
