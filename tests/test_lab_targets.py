@@ -110,7 +110,14 @@ def test_notebook_03_claims_hold_and_name_the_first_that_fails():
     assert "payload helix: lab Control-NODE 20 g / 0 g 1.10 <= 1.25" in checked
     assert "lab: lab Control-NODE 0.500 mm <= 0.7 x Jacobian (prior) 0.800 mm" in checked
     assert "lab square: lab Control-NODE max error 2.90 mm <= 3 mm" in checked
-    assert len(checked) == 2 * 6 + 1 + 2 + 1 + 1 + 1 + 2 + 1 + 1 + 1 + 1 + len(ABLATIONS)
+    assert "lab circle: lab Control-NODE max error 2.90 mm <= 3 mm" in checked
+    # paper cells, best classical, open loop x2, spread, dropout, effects, compensated x2,
+    # uncompensated, max error x2 (circle, square), 5 s, payload, the recipe's rows
+    assert len(checked) == 2 * 6 + 1 + 2 + 1 + 1 + 1 + 2 + 1 + 2 + 1 + 1 + len(ABLATIONS)
+    kw = _claims_inputs()
+    kw["ev_lab"].cells[(LAB, "circle")] = _Cell(0.5, 3.1)  # the circle over 3 mm now fails
+    with pytest.raises(AssertionError, match="lab circle: lab Control-NODE max error 3.10 mm <= 3 mm"):
+        check_claims(kw.pop("ev_paper"), kw.pop("ev_lab"), **kw)
     kw = _claims_inputs()
     kw["sweep"][5.0] = Evaluation({(LAB, "circle"): _Cell(1.0, 5.2)})
     with pytest.raises(AssertionError, match="lab 5 s: lab Control-NODE max error 5.20 mm <= 5 mm"):

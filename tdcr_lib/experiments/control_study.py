@@ -613,7 +613,7 @@ def check_claims(
     uncompensated rows spread 1.2x); 30 % dropout within 2x; the lab's effects together
     costing the best classical row 1.2x; and the lab Control-NODE's targets that it meets, at
     their thresholds (at or below the compensated Jacobian on every trajectory, at most 0.7x
-    the best uncompensated law over the four, within 3 mm on the square and the ellipse, within
+    the best uncompensated law over the four, within 3 mm on the circle, the square and the ellipse, within
     5 mm at the sweep's fastest period, a 20 g payload costing at most 1.25x, and each
     ingredient of its recipe, named in ``ablations_of_rows`` in the order of ``recipe_rows``,
     worth its place where it acts: :data:`~tdcr_lib.control.control_lab.ABLATION_METRIC`)."""
@@ -652,7 +652,7 @@ def check_claims(
         lab_mean <= lim["to_uncompensated"] * unc,
         f"lab: lab Control-NODE {lab_mean:.3f} mm <= {lim['to_uncompensated']:g} x {best_uncomp} {unc:.3f} mm",
     )
-    for n in ("square", "ellipse"):  # the circle and the S-shape miss 3 mm (the targets table)
+    for n in ("circle", "square", "ellipse"):  # the S-shape misses 3 mm (the targets table)
         if n in ev_lab.trajectories:
             e = ev_lab.cell(LAB, n).max_error
             claim(
