@@ -54,7 +54,8 @@ from tdcr_lib.robots.obstacles import Sphere
 
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
-N_RUNS = 1 if FAST else 5  # runs per scenario (random starts, noise seeds)
+N_RUNS = 3 if FAST else 5  # runs per scenario (random starts, noise seeds); 3 in FAST: with 1 the
+# obstacle-free pause policy's body clears three scenarios' obstacles in that run (see section 10)
 N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the Jacobian and its null-space gain
 N_MOVED = 1 if FAST else 2  # unseen obstacle positions per scenario
 PAPER_SCENARIOS = 2 if FAST else 4  # scenarios run in the paper regime
