@@ -148,3 +148,24 @@ def test_filter_keeps_the_lab_policy_clear_of_a_sphere_on_its_reference():
     safe = track(flt, SimRobot(SPEC, regime=lab, seed=3, obstacles=on), ref, settle=50).metrics
     assert alone["collisions"] > 0
     assert safe["collisions"] == 0 and safe["min_clearance"] > 0 and flt.steps_filtered > 0
+
+
+def test_a_point_the_commands_cannot_move_out_of_the_margin_does_not_freeze_the_filter():
+    """A post so near the axis that the fixed base is inside the margin (7.6 mm, no command moves
+    it): the filter holds such points where they are and leaves the rest of the command to the
+    policy, so a proposal that bends away from the post passes nearly unchanged."""
+    from tdcr_lib.robots.obstacles import Cylinder
+
+    post = pack([Cylinder((0.005, -0.022), 0.006, z_max=0.072)], 2)
+    flt = ClearanceFilter(Fixed(_bent()), prior, SPEC)
+    zero = torch.zeros(2, 9, dtype=torch.float64)
+    base = flt.clearances(zero, post)[:, 0]
+    assert bool((base < flt.margin).all())  # the base itself sits inside the margin
+    away = zero.clone()
+    away[:, 2] = 0.004  # bend segment 1 toward +y, away from the post at -y
+    assert float(flt.clearances(away, post).min()) >= float(flt.clearances(zero, post).min()) - 1e-6
+    c, _ = flt.filter(away, post, zero)
+    assert bool(torch.isfinite(c).all())
+    assert float((c - away).norm(dim=-1).max()) < 0.1 * float(away.norm(dim=-1).max()), (c, away)
+    after = flt.clearances(c, post).min(-1).values
+    assert bool((after >= flt.clearances(zero, post).min(-1).values - 2e-4).all())  # no point came closer

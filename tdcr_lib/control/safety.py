@@ -14,7 +14,12 @@ backbone at ``c`` (any shape model callable, e.g. the Shape-NODE's compiled engi
 constraints are linearised at the **last command sent** ``q`` (which kept the margin), not at
 the proposal: ``c_i(q) + g_i . (c - q) >= m`` with ``g_i = d c_i / d c`` by central
 differences, for the points within ``margin + band`` at ``q`` or inside the margin at the
-proposal. Where no point is that near, or the proposal's modelled body keeps the margin (the
+proposal. A point already inside the margin at ``q`` (a start there, or a point near the
+robot's fixed base, which no command moves) is held at its clearance, ``g_i . (c - q) >= 0``,
+instead of being pushed out, so ``c = q`` always meets the constraints. (A first version asked
+those points for the whole margin: for a base point, whose ``g_i`` is near zero, that sent the
+command far off, and with a post 22 mm from the robot's axis the robot stayed where it
+started.) Where no point is that near, or the proposal's modelled body keeps the margin (the
 exact check) and meets the linearised constraints (it stays on the side of the obstacle it
 came from), the command passes unchanged, so the filter costs nothing away from obstacles.
 Otherwise the quadratic programme is solved by Hildreth's dual coordinate ascent (``sweeps``
@@ -141,7 +146,10 @@ class ClearanceFilter:
         x = (q.unsqueeze(1) + stencil).reshape(-1, n)
         cl = self.clearances(x, obst.repeat_interleave(2 * n + 1, 0)).reshape(b, 2 * n + 1, -1)
         g = ((cl[:, 1 : n + 1] - cl[:, n + 1 :]) / (2 * self.fd_step)).transpose(1, 2)  # (B, N, n)
-        need = self.margin - clear  # g_i . (c - q) >= need_i for the near points
+        # g_i . (c - q) >= need_i for the near points: a point outside the margin may approach it, one
+        # already inside (a start there, or a point near the fixed base that no command moves) may not
+        # come closer; d = 0 always meets them, so the programme is feasible
+        need = torch.clamp(self.margin - clear, max=0.0)
         d = c0 - q
         linear_ok = ((g @ d.unsqueeze(-1)).squeeze(-1) >= need).logical_or(~near).all()
         if not bool(short.any()) and bool(linear_ok):  # clear, and on the side of the obstacle it came from
