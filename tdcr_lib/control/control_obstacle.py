@@ -193,11 +193,10 @@ class ObstacleTrainConfig(LabTrainConfig):
     that clearance comes first. A first shipped version without them tracked straight through
     such an obstacle (notebook 04, section 9)."""
     eval_every: int = 100
-    speed_range: tuple[float, float] = (0.005, 0.07)
-    payload_range: tuple[float, float] = (0.0, 0.0)
-    offset_sag: float = 0.015
-    """The first lab recipe's target speeds and payload stand-in, with which the shipped obstacle
-    policy was trained (the lab recipe's later payload model and faster curves are not in it)."""
+    # the target speeds (5-140 mm/s), the payload model and the pauses are the lab recipe's (its
+    # third version, from which the policy is fine-tuned): a fine-tuning on the first recipe's
+    # speeds (5-70 mm/s) and constant 0-15 mm sag, as the obstacle policy at 7cdf74f was, tracked
+    # the square with no obstacle at 1.15x the lab policy (README, obstacle avoidance)
     init: str = "lab"
     """``"lab"``: start from the shipped lab policy (:func:`widen_from`); ``"scratch"``: seeded init."""
     model: ControlNODEConfig = None  # type: ignore[assignment]
@@ -331,7 +330,9 @@ def train_obstacle_control_node(
         widen_from(policy, init_policy)
     draw = ObstacleDraw(shape_model, cfg, run.pool, run.actions[0])
     val_draw = ObstacleDraw(shape_model, cfg, run.val_pool, run.actions[1])
-    episodes = LabEpisodes(policy, shape_model, cfg, run.pool, run.gen, cfg.batch_size, stagger=True, obstacles=draw)
+    episodes = LabEpisodes(
+        policy, shape_model, cfg, run.pool, run.gen, cfg.batch_size, stagger=True, obstacles=draw, payload=run.payload
+    )
     br = shape_model.spec.body_radius
     history: dict[str, Any] = {
         "iteration": [],
@@ -360,7 +361,9 @@ def train_obstacle_control_node(
             c = signed_distance(ep.last_points, ep.state["obstacles"]).amin((1, 2)) - br
             least.copy_(torch.where(scored, torch.minimum(least, c), least))
 
-        rmse = validate_lab(policy, shape_model, cfg, run.val_pool, obstacles=val_draw, on_step=record)
+        rmse = validate_lab(
+            policy, shape_model, cfg, run.val_pool, obstacles=val_draw, on_step=record, payload=run.payload
+        )
         has = torch.isfinite(least) & (least < 1.0)  # episodes with an obstacle
         shortfall = float((0.005 - least[has]).clamp_min(0).mean()) * 1e3 if bool(has.any()) else 0.0
         history["val_rmse_mm"].append(rmse)
@@ -400,6 +403,7 @@ def train_obstacle_control_node(
                 if init_policy is not None
                 else "none"
             ),
+            **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
             "validation": "tip RMSE (mm) + mean shortfall of each episode's least clearance below 5 mm "
             "(mm), held-out obstacle episodes through the training plant",
             "obstacle_history": {
