@@ -254,7 +254,10 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     from tdcr_lib.pretrained import model_from_checkpoint
 
     sn = load_pretrained("shape_node", n_segments=3)
-    cfg = ObstacleTrainConfig(iterations=2, batch_size=8, n_pool=32, n_val=8, eval_every=1, rollout=2)
+    cfg = ObstacleTrainConfig(
+        iterations=2, batch_size=8, n_pool=32, n_val=8, eval_every=1, rollout=2, payload_poses=256
+    )
+    assert cfg.speed_range == (0.005, 0.14) and cfg.payload_range == (0.0, 0.02)  # the lab recipe's episodes
     path = tmp_path / "obst.pt"
     policy, hist = train_obstacle_control_node(sn, cfg, progress=False, checkpoint=path)
     assert len(hist["val_rmse_mm"]) == 2 and all(np.isfinite(hist["loss"]))
@@ -263,6 +266,7 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
     start = load_pretrained("control_node", n_segments=3, variant="lab")  # it starts from the shipped lab policy
     assert back.checkpoint_metadata["init_policy_sha256"] == start.checkpoint_metadata["weights_sha256"]
     assert back.checkpoint_metadata["obstacle_history"]["val_colliding_episodes"] == hist["val_colliding_episodes"]
+    assert back.checkpoint_metadata["payload_response"]["effect_max_mm"] > 5.0  # the payload model was fitted and used
     # the draws: obstacles on the body, off the reference by the configured clearance
     from tdcr_lib.control.control_lab import target_curves
 
@@ -360,3 +364,31 @@ def test_train_cli_runs_the_overrides_through_python_m():
     assert bad.returncode != 0 and "'magic' is not a numeric field" in bad.stderr, bad.stderr[-500:]
     no_out = subprocess.run(base + ["clear_weight=30"], capture_output=True, text=True, timeout=120)
     assert no_out.returncode != 0 and "give --out" in no_out.stderr, no_out.stderr[-500:]
+
+
+def test_place_obstacle_moves_an_obstacle_into_every_run_and_keeps_it_off_the_reference():
+    from tdcr_lib.experiments.obstacle_study import place_obstacle
+
+    # two runs of a straight vertical body at x = 0 and x = 2 mm; the reference at the top, 60 mm over
+    z = np.linspace(0.0, 0.12, 25)
+    body = np.stack([np.stack([np.full_like(z, x), np.zeros_like(z), z], -1) for x in (0.0, 0.002)])
+    bodies = np.repeat(body[:, None], 3, axis=1)  # (R=2, T=3, N, 3)
+    ref = np.array([[0.06, 0.0, 0.12]] * 3)
+    far = Sphere((0.03, 0.0, 0.05), 0.008)  # 30 mm from the axis: the body misses it by 13 mm
+    moved, move, runs = place_obstacle(far, bodies, ref, 0.009, depth=0.0035, reach=0.02, step=0.001)
+    assert bool((runs <= -0.0035).all()) and runs.shape == (2,)
+    assert float(moved.distance(ref).min()) - 0.009 >= 0.025
+    # the smallest such move on the 1 mm grid: 17 mm straight at the body (the run at x = 0 needs
+    # the centre within 8 + 9 - 3.5 = 13.5 mm of its axis)
+    assert np.allclose(move, [-0.017, 0.0, 0.0]), move
+    post = Cylinder((0.03, 0.0), 0.006, z_max=0.05)
+    moved, move, _ = place_obstacle(post, bodies, ref, 0.009, depth=0.002)
+    assert isinstance(moved, Cylinder) and moved.z_min == 0.0  # a post moves its top, its foot stays
+    with pytest.raises(ValueError, match="no move"):
+        place_obstacle(far, bodies, ref, 0.009, depth=0.004, reach=0.005)
+    with pytest.raises(ValueError, match="bodies must be"):
+        place_obstacle(far, bodies[0], ref, 0.009)
+    bad = bodies.copy()
+    bad[0, 0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        place_obstacle(far, bad, ref, 0.009)

@@ -57,6 +57,8 @@ __all__ = [
     "study_targets",
     "wins",
     "selection_set",
+    "free_bodies",
+    "place_obstacle",
 ]
 
 FREE = "(a) Control-NODE (lab), no obstacle input"
@@ -591,4 +593,88 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
             "through a sphere: least clearance (mm) / collision steps",
         ],
         rows,
+    )
+
+
+def free_bodies(
+    spec, shape_node, regime, scenarios: Mapping, refs: Mapping, *, n_runs=(1, 5), seed: int = 0
+) -> dict[str, np.ndarray]:
+    """Per scenario, the true backbone points ``(R, T, N, 3)`` (m) of the obstacle-free lab
+    policy (row (a)) on its trajectory among its obstacles, run as :func:`run_scenarios` runs
+    it with each count of ``n_runs`` (the notebook's fast and full sizes), the runs stacked:
+    the bodies :func:`place_obstacle` places the scenarios' obstacles on."""
+    engine = shape_node.inference_engine()
+    out = {}
+    for name, (traj, obst) in scenarios.items():
+        stacks = []
+        for n in n_runs:
+            ev = study.evaluate(
+                {FREE: _policy(spec, engine, regime, "lab")},
+                {traj: refs[traj]},
+                make_sim(spec, regime, obst),
+                spec=spec,
+                n_runs=n,
+                seed=seed,
+                progress=False,
+                obstacles=obst,
+            )
+            stacks.append(np.concatenate([r.shapes for r in ev.cell(FREE, traj).results]))
+        out[name] = np.concatenate(stacks)
+    return out
+
+
+def _translated(obstacle, v: np.ndarray):
+    from ..robots.obstacles import Cylinder
+
+    if isinstance(obstacle, Sphere):
+        return Sphere(tuple(np.asarray(obstacle.center) + v), obstacle.radius)
+    if isinstance(obstacle, Cylinder):  # a post stands on its base: its top moves, its foot stays
+        xy = np.asarray(obstacle.center_xy) + v[:2]
+        return Cylinder(tuple(xy), obstacle.radius, z_max=obstacle.z_max + v[2], z_min=obstacle.z_min)
+    raise TypeError(f"place_obstacle: not an obstacle: {obstacle!r}")
+
+
+def place_obstacle(
+    obstacle,
+    bodies: np.ndarray,
+    reference: np.ndarray,
+    body_radius: float,
+    *,
+    depth: float = 0.004,
+    ref_clearance: float = 0.025,
+    reach: float = 0.02,
+    step: float = 0.001,
+) -> tuple[Any, np.ndarray, np.ndarray]:
+    """The smallest move of ``obstacle`` (on a grid of ``step`` m, at most ``reach`` m; ties by
+    grid order) that puts it into every run of ``bodies (R, T, N, 3)`` by at least ``depth`` m
+    (each run's least body clearance at most ``-depth``) while the ``reference (T, 3)`` keeps
+    ``ref_clearance`` m from its surface and the body's radius: an obstacle that the body of
+    the controller that made ``bodies`` hits in every run, and that a tip on the reference
+    never does. Returns the moved obstacle, the move (m) and the runs' least clearances (m).
+    Raises ``ValueError`` where no move within ``reach`` does it."""
+    bodies = np.asarray(bodies, dtype=np.float64)
+    if bodies.ndim != 4 or bodies.shape[-1] != 3:
+        raise ValueError(f"bodies must be (R, T, N, 3), got {bodies.shape}")
+    if not np.isfinite(bodies).all():
+        raise ValueError("bodies contain NaN or inf")
+    if not (depth >= 0 and ref_clearance >= 0 and reach > 0 and step > 0):
+        raise ValueError(
+            f"depth, ref_clearance >= 0 and reach, step > 0, got {depth}, {ref_clearance}, {reach}, {step}"
+        )
+    k = int(np.floor(reach / step + 1e-9))
+    g = np.arange(-k, k + 1) * step
+    moves = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    norm = np.linalg.norm(moves, axis=1)
+    keep = norm <= reach + 1e-12
+    moves, norm = moves[keep], norm[keep]
+    for i in np.argsort(norm, kind="stable"):
+        moved = _translated(obstacle, moves[i])
+        if float(moved.distance(reference).min()) - body_radius < ref_clearance:
+            continue
+        runs = (moved.distance(bodies) - body_radius).min(axis=(1, 2))
+        if runs.max() <= -depth:
+            return moved, moves[i], runs
+    raise ValueError(
+        f"no move of {obstacle} within {reach * 1e3:.0f} mm puts it {depth * 1e3:.0f} mm into every run "
+        f"while the reference keeps {ref_clearance * 1e3:.0f} mm"
     )
