@@ -54,8 +54,7 @@ from tdcr_lib.robots.obstacles import Sphere
 
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
-N_RUNS = 3 if FAST else 5  # runs per scenario (random starts, noise seeds); 3 in FAST: with 1 the
-# obstacle-free pause policy's body clears three scenarios' obstacles in that run (see section 10)
+N_RUNS = 1 if FAST else 5  # runs per scenario (random starts, noise seeds)
 N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the Jacobian and its null-space gain
 N_MOVED = 1 if FAST else 2  # unseen obstacle positions per scenario
 PAPER_SCENARIOS = 2 if FAST else 4  # scenarios run in the paper regime
@@ -85,9 +84,13 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 # (`collisions`), and it flags a run that *starts* in collision instead of scoring it silently.
 #
 # The paper gives no obstacle positions. Our four scenarios follow its figure's captions, each obstacle
-# placed where the body of an obstacle-free controller passes (read from runs of the lab Control-NODE and
-# the compensated Jacobian at the lab regime's 10 s period), at least 25 mm from the reference, so the tip
-# can follow the reference while the body has to make room.
+# placed where the body of the obstacle-free lab Control-NODE passes at the lab regime's 10 s period: at
+# least 4 mm (about half the body's radius) into it in every run this notebook scores, with 1 run or 5,
+# while the reference keeps at least 25 mm from it, so the tip can follow the reference while the body has
+# to make room (`obs.place_obstacle`, the smallest move that does it; `study.obstacle_scenarios` says from
+# where). The cell below checks that they still are: a retrained lab policy whose body passes elsewhere
+# makes it fail, and the scenarios must then be placed again (the tables at `7cdf74f` were made with
+# positions read off an earlier lab policy, which the shipped one's body missed in three of the four).
 
 # %%
 shape_node = load_pretrained("shape_node", n_segments=3)
@@ -95,6 +98,17 @@ lab, paper = Regime.lab(), Regime.paper()
 SCEN = study.obstacle_scenarios()
 lab_refs = study.trajectories_at(LAB_PERIOD, lab.dt)
 obs.check_scenarios(spec, SCEN, lab_refs)  # every reference keeps 20 mm from its obstacle
+# the obstacle-free lab policy's true bodies in the runs of section 5 (1 and 5 runs, seed 0), and where
+# place_obstacle puts each obstacle on them: where it is (no move), or the scenarios are stale
+bodies = obs.free_bodies(spec, shape_node, lab, SCEN, lab_refs, n_runs=(1, 5), seed=SEED)
+for name, (traj, obst) in SCEN.items():
+    _, move, runs = obs.place_obstacle(obst[0], bodies[name], lab_refs[traj], spec.body_radius)
+    print(
+        f"{study.SCENARIO_NAMES[name]:24s} obstacle-free lab policy's least clearance per run (mm): {np.round(runs * 1e3, 1)}"
+    )
+    assert not move.any(), (
+        f"{name}: the lab policy's body no longer passes 4 mm into it; place it {np.round(move * 1e3)} mm over"
+    )
 
 # %% [markdown]
 # ## 2. The paper's term is inert
