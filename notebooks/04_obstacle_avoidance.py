@@ -86,8 +86,8 @@ print(f"tdcr_lib {tdcr_lib.__version__}, fast mode: {FAST}, figures -> {FIG}")
 # The paper gives no obstacle positions. Our four scenarios follow its figure's captions, each obstacle
 # placed where the body of the obstacle-free lab Control-NODE passes at the lab regime's 10 s period: at
 # least 4 mm (about half the body's radius) into it in every run this notebook scores, with 1 run or 5,
-# while the reference keeps at least 25 mm from it, so the tip can follow the reference while the body has
-# to make room (`obs.place_obstacle`, the smallest move that does it; `study.obstacle_scenarios` says from
+# while the reference keeps at least 25 mm from it and the robot's fixed base 10 mm, so the tip can follow
+# the reference while the body has to make room (`obs.place_obstacle`, the smallest move that does it; `study.obstacle_scenarios` says from
 # where). The cell below checks that they still are: a retrained lab policy whose body passes elsewhere
 # makes it fail, and the scenarios must then be placed again (the tables at `7cdf74f` were made with
 # positions read off an earlier lab policy, which the shipped one's body missed in three of the four).

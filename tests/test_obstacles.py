@@ -381,9 +381,15 @@ def test_place_obstacle_moves_an_obstacle_into_every_run_and_keeps_it_off_the_re
     # the smallest such move on the 1 mm grid: 17 mm straight at the body (the run at x = 0 needs
     # the centre within 8 + 9 - 3.5 = 13.5 mm of its axis)
     assert np.allclose(move, [-0.017, 0.0, 0.0]), move
-    post = Cylinder((0.03, 0.0), 0.006, z_max=0.05)
-    moved, move, _ = place_obstacle(post, bodies, ref, 0.009, depth=0.002)
+    # a body leaning toward +x (x = z / 4) and a post beside its top, 10 mm clear of it
+    lean = np.stack([z / 4, np.zeros_like(z), z], -1)[None, None].repeat(3, axis=1)  # (1, 3, N, 3)
+    post = Cylinder((0.05, 0.0), 0.006, z_max=0.10)
+    moved, move, runs = place_obstacle(post, lean, ref + [0.0, 0.1, 0.0], 0.009, depth=0.002)
     assert isinstance(moved, Cylinder) and moved.z_min == 0.0  # a post moves its top, its foot stays
+    assert float(runs.max()) <= -0.002 and float(np.hypot(*moved.center_xy)) - 0.015 >= 0.010  # the base keeps 10 mm
+    # beside a straight body a post stands as near the fixed base (the bodies' first point) as the body
+    with pytest.raises(ValueError, match="the base 10 mm"):
+        place_obstacle(Cylinder((0.03, 0.0), 0.006, z_max=0.05), bodies, ref, 0.009, depth=0.002)
     with pytest.raises(ValueError, match="no move"):
         place_obstacle(far, bodies, ref, 0.009, depth=0.004, reach=0.005)
     with pytest.raises(ValueError, match="bodies must be"):

@@ -642,25 +642,32 @@ def place_obstacle(
     *,
     depth: float = 0.004,
     ref_clearance: float = 0.025,
+    base_clearance: float = 0.010,
     reach: float = 0.02,
     step: float = 0.001,
 ) -> tuple[Any, np.ndarray, np.ndarray]:
     """The smallest move of ``obstacle`` (on a grid of ``step`` m, at most ``reach`` m; ties by
     grid order) that puts it into every run of ``bodies (R, T, N, 3)`` by at least ``depth`` m
     (each run's least body clearance at most ``-depth``) while the ``reference (T, 3)`` keeps
-    ``ref_clearance`` m from its surface and the body's radius: an obstacle that the body of
-    the controller that made ``bodies`` hits in every run, and that a tip on the reference
-    never does. Returns the moved obstacle, the move (m) and the runs' least clearances (m).
-    Raises ``ValueError`` where no move within ``reach`` does it."""
+    ``ref_clearance`` m from its surface and the body's radius, and the body's first point
+    (the robot's fixed base, which no command moves) ``base_clearance`` m: an obstacle that the
+    body of the controller that made ``bodies`` hits in every run, that a tip on the reference
+    never does, and that a body making room can keep the 10 mm margin of the clearance term and
+    the clearance filter from (a post 21 mm from the axis, nearer the base, let no command keep
+    it: behind the filter the clearance policy tracked at 6.5 mm). Returns the moved obstacle,
+    the move (m) and the runs' least clearances (m). Raises ``ValueError`` where no move within
+    ``reach`` does it."""
     bodies = np.asarray(bodies, dtype=np.float64)
     if bodies.ndim != 4 or bodies.shape[-1] != 3:
         raise ValueError(f"bodies must be (R, T, N, 3), got {bodies.shape}")
     if not np.isfinite(bodies).all():
         raise ValueError("bodies contain NaN or inf")
-    if not (depth >= 0 and ref_clearance >= 0 and reach > 0 and step > 0):
+    if not (depth >= 0 and ref_clearance >= 0 and base_clearance >= 0 and reach > 0 and step > 0):
         raise ValueError(
-            f"depth, ref_clearance >= 0 and reach, step > 0, got {depth}, {ref_clearance}, {reach}, {step}"
+            f"depth, ref_clearance, base_clearance >= 0 and reach, step > 0, got {depth}, {ref_clearance}, "
+            f"{base_clearance}, {reach}, {step}"
         )
+    base = bodies[:, :, 0].reshape(-1, 3)
     k = int(np.floor(reach / step + 1e-9))
     g = np.arange(-k, k + 1) * step
     moves = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
@@ -671,10 +678,12 @@ def place_obstacle(
         moved = _translated(obstacle, moves[i])
         if float(moved.distance(reference).min()) - body_radius < ref_clearance:
             continue
+        if float(moved.distance(base).min()) - body_radius < base_clearance:
+            continue
         runs = (moved.distance(bodies) - body_radius).min(axis=(1, 2))
         if runs.max() <= -depth:
             return moved, moves[i], runs
     raise ValueError(
         f"no move of {obstacle} within {reach * 1e3:.0f} mm puts it {depth * 1e3:.0f} mm into every run "
-        f"while the reference keeps {ref_clearance * 1e3:.0f} mm"
+        f"while the reference keeps {ref_clearance * 1e3:.0f} mm and the base {base_clearance * 1e3:.0f} mm"
     )

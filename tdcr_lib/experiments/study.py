@@ -637,26 +637,26 @@ AVOID_GAINS = (0.002, 0.004, 0.008, 0.016, 0.032, 0.064)
 
 def obstacle_scenarios() -> dict[str, tuple[str, tuple]]:
     """The four obstacle scenarios of notebook 04, after the paper's figure "obs" (which gives
-        no positions): ``name -> (trajectory, obstacles)``. Each obstacle sits where the body of
-        the obstacle-free lab Control-NODE passes on that trajectory at the lab regime's 10 s
-        period: at least 4 mm (about half the body's radius) into its body in every run notebook
-        04 scores (seed 0, 1 and 5 runs: :func:`~tdcr_lib.experiments.obstacle_study.free_bodies`),
-        while the reference keeps at least 25 mm from it, so that the tip can follow the reference
-        while the body must make room. Placed by
-        :func:`~tdcr_lib.experiments.obstacle_study.place_obstacle` (the smallest move on a 1 mm
-        grid), for the lab policy of the pause recipe, from the positions that had been read off
-        the second recipe's policy, which the third's body passed 5.9 mm clear of (circle above) or
-    grazed (the squares: 18 and 13 collision steps of 2500) at ``7cdf74f``:
-        the circle-above sphere moved 19 mm (14, 11, 6), the square's sphere 9 mm (1, 8, 4), the
-        post 10 mm (1, 10, 2); the circle-beside sphere stayed. Notebook 04, section 1, checks that
-        they still are where :func:`place_obstacle` puts them."""
+    no positions): ``name -> (trajectory, obstacles)``. Each obstacle sits where the body of
+    the obstacle-free lab Control-NODE passes on that trajectory at the lab regime's 10 s
+    period: at least 4 mm (about half the body's radius) into its body in every run notebook
+    04 scores (seed 0, 1 and 5 runs: :func:`~tdcr_lib.experiments.obstacle_study.free_bodies`),
+    while the reference keeps at least 25 mm from it and the robot's fixed base 10 mm (the
+    margin a body that makes room keeps), so that the tip can follow the reference while the
+    body must make room. Placed by :func:`~tdcr_lib.experiments.obstacle_study.place_obstacle`
+    (the smallest move on a 1 mm grid) for the lab policy of the pause recipe, from the
+    positions read off the second recipe's policy, which the third's body passed 5.9 mm clear
+    of (circle above) or grazed (the squares: 18 and 13 collision steps of 2500; ``7cdf74f``):
+    the circle-above sphere moved 19 mm (14, 11, 6), the square's sphere 9 mm (1, 8, 4), the
+    post 12 mm (7, 8, 6); the circle-beside sphere stayed. Notebook 04, section 1, checks that
+    they still are where :func:`place_obstacle` puts them."""
     from ..robots.obstacles import Cylinder, Sphere
 
     return {
         "circle_above": ("circle", (Sphere((-0.007, -0.020, 0.067), 0.010),)),
         "circle_beside": ("circle", (Sphere((0.018, -0.022, 0.070), 0.010),)),
         "square_above": ("square", (Sphere((0.009, -0.024, 0.072), 0.009),)),
-        "square_post": ("square", (Cylinder((0.006, -0.020), 0.006, z_max=0.072),)),
+        "square_post": ("square", (Cylinder((0.012, -0.022), 0.006, z_max=0.076),)),
     }
 
 
