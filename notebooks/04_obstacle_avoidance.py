@@ -138,7 +138,9 @@ assert paper_term > 0 and not attached
 # what the model cannot see), added to the lab loss of notebook 03 (tip, command change and shape change).
 # $w_c$ = 10 and $c_{far}$ below were picked among four candidate trainings (weight 30 or 10, 35 or 50 mm) on
 # obstacle positions no table here uses: weight 10 tracked better (0.498 against 0.550 mm) at the same
-# clearance, and gave up more where the reference runs through the obstacle (section 9).
+# clearance, and gave up more where the reference runs through the obstacle (section 9). That choice was
+# made on an earlier lab policy's fine-tune, at the earlier scenario positions; the shipped policy keeps it
+# and was not chosen again.
 # The policy (`ControlNODEConfig(variant="obstacle")`) sees everything the lab policy sees and, for each of
 # its 10 body points (from the Shape-NODE at the encoders, moved by the measured tip bias along the body),
 # how far the nearest obstacle is inside $c_{far}$ = 35 mm and the direction $\mathbf n_i$ away from it,
