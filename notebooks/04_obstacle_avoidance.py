@@ -54,11 +54,14 @@ from tdcr_lib.robots.obstacles import Sphere
 
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
-N_RUNS = 1 if FAST else 5  # runs per scenario (random starts, noise seeds)
-N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the Jacobian and its null-space gain
+N_RUNS = 5  # runs per scenario (random starts, noise seeds), in FAST too (batched, 5 cost little more than 1)
+N_TUNE_RUNS = 3  # runs per gain when tuning the Jacobian and its null-space gain, in FAST too
 N_MOVED = 1 if FAST else 2  # unseen obstacle positions per scenario
 PAPER_SCENARIOS = 2 if FAST else 4  # scenarios run in the paper regime
-GAINS = (0.85, 1.0) if FAST else study.GAINS  # the tuning grid of the tip gain (as notebook 03)
+GAINS = study.GAINS  # the tuning grid of the tip gain (as notebook 03), in FAST too
+# Section 5's tables are the same size in FAST as in a full run: the clearance policy's lead over the
+# null-space Jacobian (section 10's assertion) is smaller than one run's spread and than what a coarser
+# tuning of the Jacobian's gains moves it by, so a smaller table could not check it (see the README)
 LAB_PERIOD = 10.0  # s, as notebook 03's lab tables
 N_POINTS = 200  # paper regime: samples per period, as notebook 03
 SEED = 0
