@@ -600,27 +600,18 @@ def free_bodies(
     spec, shape_node, regime, scenarios: Mapping, refs: Mapping, *, n_runs=(1, 5), seed: int = 0
 ) -> dict[str, np.ndarray]:
     """Per scenario, the true backbone points ``(R, T, N, 3)`` (m) of the obstacle-free lab
-    policy (row (a)) on its trajectory among its obstacles, run as :func:`run_scenarios` runs
-    it with each count of ``n_runs`` (the notebook's fast and full sizes), the runs stacked:
+    policy (row (a)) on its trajectory among its obstacles, run by :func:`run_scenarios` with
+    each count of ``n_runs`` (the notebook's fast and full sizes), the runs stacked:
     the bodies :func:`place_obstacle` places the scenarios' obstacles on."""
     engine = shape_node.inference_engine()
-    out = {}
-    for name, (traj, obst) in scenarios.items():
-        stacks = []
-        for n in n_runs:
-            ev = study.evaluate(
-                {FREE: _policy(spec, engine, regime, "lab")},
-                {traj: refs[traj]},
-                make_sim(spec, regime, obst),
-                spec=spec,
-                n_runs=n,
-                seed=seed,
-                progress=False,
-                obstacles=obst,
-            )
-            stacks.append(np.concatenate([r.shapes for r in ev.cell(FREE, traj).results]))
-        out[name] = np.concatenate(stacks)
-    return out
+    stacks: dict[str, list[np.ndarray]] = {name: [] for name in scenarios}
+    for n in n_runs:
+        evs = run_scenarios(
+            spec, lambda: {FREE: _policy(spec, engine, regime, "lab")}, scenarios, refs, regime, n_runs=n, seed=seed
+        )
+        for name, ev in evs.items():
+            stacks[name].append(np.concatenate([r.shapes for r in ev.cell(FREE, ev.trajectories[0]).results]))
+    return {name: np.concatenate(s) for name, s in stacks.items()}
 
 
 def _translated(obstacle, v: np.ndarray):
