@@ -123,3 +123,16 @@ def test_lanes_run_in_parallel_and_report_failures(tmp_path, monkeypatch):
     assert "01_ok.ipynb" in path.read_text() and runner._last_times("fast") == {
         "01_ok.ipynb": times["01_ok.ipynb"]["seconds"]
     }
+
+
+def test_one_lane_records_the_kernels_threads(monkeypatch):
+    """``--jobs 1`` records the threads the notebook kernels inherit: ``OMP_NUM_THREADS`` when
+    it is set (a reproduce run at one thread on a 2-core machine once said 2), else the cores."""
+    monkeypatch.setattr(runner.os, "cpu_count", lambda: 4)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert runner._kernel_threads() == 1
+    for bad in ("", "zero", "0", "-2"):
+        monkeypatch.setenv("OMP_NUM_THREADS", bad)
+        assert runner._kernel_threads() == 4
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert runner._kernel_threads() == 4

@@ -133,6 +133,16 @@ def _thread_env(threads: int) -> dict[str, str]:
     return {"OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "NUMBA_NUM_THREADS": n}
 
 
+def _kernel_threads() -> int:
+    """The torch threads a notebook kernel started from this process uses: ``OMP_NUM_THREADS``
+    when it is set to a positive integer (the kernel inherits it), else one per core."""
+    try:
+        n = int(os.environ.get("OMP_NUM_THREADS", ""))
+    except ValueError:
+        n = 0
+    return n if n > 0 else (os.cpu_count() or 1)
+
+
 def _last_times(mode: str) -> dict[str, float]:
     path = figures_dir() / "reproduce.json"
     try:
@@ -253,7 +263,7 @@ def reproduce(fast: bool = False, only: list[str] | None = None, jobs: int | Non
                 if not fast:  # the committed notebook shows the last full run
                     publish_outputs(executed, path)
                 dt = time.perf_counter() - t0
-                times[path.name] = {"seconds": round(dt, 1), "lane": 1, "threads": os.cpu_count() or 1}
+                times[path.name] = {"seconds": round(dt, 1), "lane": 1, "threads": _kernel_threads()}
                 log(f"[{i}/{len(notebooks)}] {path.name} done in {dt:.1f} s")
     finally:
         if told is None:
