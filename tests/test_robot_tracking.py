@@ -76,7 +76,9 @@ def test_sim_robot_stops_a_segment_at_its_bending_limit(lab):
     assert robot.limit_steps[0] == 0 and robot.limit_steps[1] >= 1
     rod = robot.rod_actions
     shape = truth_shape(rod, SPEC)
-    assert bool(shape.converged.all()) and torch.allclose(robot.shape.points, shape.points, atol=1e-12)
+    assert bool(shape.converged.all())
+    for name in ("points", "s", "tip", "tip_rotation", "converged", "residual"):  # only the stopped copy re-solved
+        assert torch.equal(getattr(robot.shape, name), getattr(shape, name)), name
     if not lab:  # no lag, no backlash: copy 0 is at its command, copy 1 short of it on the straight step
         assert torch.equal(robot.actions[0], command[0])
         f = (robot.actions[1] - start[1]) / (command[1] - start[1])

@@ -305,7 +305,15 @@ class SimRobot(Robot):
         self.limit_steps[bad] += 1
         if int(self.limit_steps.sum()) == int(bad.sum()):
             log.warning("a commanded segment bends past its limit; the servos stop there (SimRobot: bending limit)")
-        return q, rod, self._solve(rod)
+        # only the stopped copies are solved again: the truth model solves each copy on its own
+        # (the same rows come out whether it is given the whole batch or a part)
+        stopped = self._solve(rod[bad])
+        fields = {}
+        for name in ("points", "s", "tip", "tip_rotation", "converged", "residual"):
+            value = getattr(shape, name).clone()
+            value[bad] = getattr(stopped, name).to(value.dtype)
+            fields[name] = value
+        return q, rod, Shape(points_per_segment=shape.points_per_segment, **fields)
 
     def _servo(self, command: torch.Tensor) -> torch.Tensor:
         """The encoders after one period toward ``command`` (module doc of :mod:`~tdcr_lib.robots.regime`, 1)."""
