@@ -398,3 +398,12 @@ def test_place_obstacle_moves_an_obstacle_into_every_run_and_keeps_it_off_the_re
     bad[0, 0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         place_obstacle(far, bad, ref, 0.009)
+
+
+def test_obstacles_move_about_the_robots_axis():
+    """``moved``: turned about z, then shifted; a post's foot stays on its base."""
+    s = Sphere((0.03, 0.0, 0.07), 0.01).moved((0.001, 0.002, -0.004), turn=np.pi / 2)
+    assert np.allclose(s.center, (0.001, 0.032, 0.066)) and s.radius == 0.01
+    p = Cylinder((0.0, -0.02), 0.006, z_max=0.076).moved((0.0, 0.0, 0.005), turn=np.pi)
+    assert np.allclose(p.center_xy, (0.0, 0.02)) and p.z_min == 0.0 and np.isclose(p.z_max, 0.081)
+    assert Sphere((0.01, 0.02, 0.03), 0.005).moved() == Sphere((0.01, 0.02, 0.03), 0.005)

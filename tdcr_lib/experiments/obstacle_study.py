@@ -615,14 +615,9 @@ def free_bodies(
 
 
 def _translated(obstacle, v: np.ndarray):
-    from ..robots.obstacles import Cylinder
-
-    if isinstance(obstacle, Sphere):
-        return Sphere(tuple(np.asarray(obstacle.center) + v), obstacle.radius)
-    if isinstance(obstacle, Cylinder):  # a post stands on its base: its top moves, its foot stays
-        xy = np.asarray(obstacle.center_xy) + v[:2]
-        return Cylinder(tuple(xy), obstacle.radius, z_max=obstacle.z_max + v[2], z_min=obstacle.z_min)
-    raise TypeError(f"place_obstacle: not an obstacle: {obstacle!r}")
+    if not callable(getattr(obstacle, "moved", None)):
+        raise TypeError(f"place_obstacle: not an obstacle: {obstacle!r}")
+    return obstacle.moved(v)  # a post stands on its base: its top moves, its foot stays
 
 
 def place_obstacle(

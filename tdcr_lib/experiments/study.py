@@ -674,20 +674,9 @@ def moved_obstacles(
     """``obstacles`` turned about the robot's axis by an angle uniform in ``+-turn_deg`` and
     lifted by ``+-lift`` (m): the unseen positions of notebook 04 (inside the training region:
     on the body's path, off the reference)."""
-    from ..robots.obstacles import Cylinder, Sphere
-
     a = np.deg2rad(rng.uniform(-turn_deg, turn_deg))
     dz = rng.uniform(-lift, lift)
-    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-    out = []
-    for o in obstacles:
-        if isinstance(o, Sphere):
-            xy = rot @ np.asarray(o.center[:2])
-            out.append(Sphere((xy[0], xy[1], o.center[2] + dz), o.radius))
-        else:
-            xy = rot @ np.asarray(o.center_xy)
-            out.append(Cylinder(tuple(xy), o.radius, z_max=o.z_max + dz, z_min=o.z_min))
-    return tuple(out)
+    return tuple(o.moved((0.0, 0.0, dz), turn=a) for o in obstacles)
 
 
 def avoiding_controller(spec, shape_model, *, gain: float, avoid_gain: float, regime, servo_tau: float):

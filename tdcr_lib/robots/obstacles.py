@@ -72,6 +72,14 @@ def _positive(value, name: str) -> float:
     return v
 
 
+def _moved_xy(xy, turn: float, shift) -> np.ndarray:
+    """``xy`` turned by ``turn`` rad about the robot's axis (z), then shifted by ``shift[:2]``."""
+    xy = np.asarray(xy, dtype=float)
+    if turn:
+        xy = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]]) @ xy
+    return xy + np.asarray(shift, dtype=float)[:2]
+
+
 @dataclass(frozen=True)
 class Sphere:
     """A sphere of ``radius`` (m) at ``center`` (m, base frame)."""
@@ -86,6 +94,11 @@ class Sphere:
     def row(self) -> tuple[float, ...]:
         x, y, z = self.center
         return (x, y, z, z, self.radius, 0.0)
+
+    def moved(self, shift=(0.0, 0.0, 0.0), *, turn: float = 0.0) -> Sphere:
+        """This sphere turned by ``turn`` rad about the robot's axis (z), then shifted by ``shift`` (m)."""
+        x, y = _moved_xy(self.center[:2], turn, shift)
+        return Sphere((x, y, self.center[2] + float(shift[2])), self.radius)
 
     def distance(self, points) -> np.ndarray:
         """Signed distance (m) of ``points (..., 3)`` to the surface."""
@@ -122,6 +135,12 @@ class Cylinder:
     def row(self) -> tuple[float, ...]:
         x, y = self.center_xy
         return (x, y, self.z_min, self.z_max, self.radius, 1.0)
+
+    def moved(self, shift=(0.0, 0.0, 0.0), *, turn: float = 0.0) -> Cylinder:
+        """This post turned by ``turn`` rad about the robot's axis (z), then shifted by ``shift``
+        (m): it stands on its base, so its top moves by ``shift[2]`` and its foot stays."""
+        x, y = _moved_xy(self.center_xy, turn, shift)
+        return Cylinder((x, y), self.radius, z_max=self.z_max + float(shift[2]), z_min=self.z_min)
 
     def distance(self, points) -> np.ndarray:
         return _sdf_np(points, self.row())
