@@ -175,7 +175,9 @@ shipped = {
 }
 if OBST_ITERATIONS:
     cfg = ObstacleTrainConfig(
-        iterations=OBST_ITERATIONS, seed=SEED, **(dict(eval_every=10, n_pool=256, n_val=16) if FAST else {})
+        iterations=OBST_ITERATIONS,
+        seed=SEED,
+        **(dict(eval_every=10, n_pool=256, n_val=16, payload_poses=512) if FAST else {}),
     )
     out = repo_root() / "build" / ("fast" if FAST else "full") / "models" / "control_node_obstacle_3seg.pt"
     _, hist = train_obstacle_control_node(shape_node, cfg, checkpoint=out)

@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
 
             cfg = train_overrides(ObstacleTrainConfig(clearance_term=args.term), args.set)
             if fast_mode():
-                cfg = replace(cfg, iterations=40, eval_every=20, n_pool=256, n_val=16)
+                cfg = replace(cfg, iterations=40, eval_every=20, n_pool=256, n_val=16, payload_poses=512)
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
             if args.set and args.out is None:
