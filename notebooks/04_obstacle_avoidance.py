@@ -135,15 +135,17 @@ assert paper_term > 0 and not attached
 #
 # Ours is a soft hinge on every backbone point of the true body after each period,
 #
-# $$L_{clear} = w_{c}\sum_i s\,\mathrm{softplus}\!\Big(\frac{m - c_i}{s}\Big),\qquad w_c = 10,\ m = 10\text{ mm},\ s = 2\text{ mm},$$
+# $$L_{clear} = w_{c}\sum_i s\,\mathrm{softplus}\!\Big(\frac{m - c_i}{s}\Big),\qquad w_c = 5,\ m = 10\text{ mm},\ s = 2\text{ mm},$$
 #
 # zero far away, a slope of $w_c$ per metre of intrusion into the margin $m$ (5 mm of target plus 5 mm for
 # what the model cannot see), added to the lab loss of notebook 03 (tip, command change and shape change).
-# $w_c$ = 10 and $c_{far}$ below were picked among four candidate trainings (weight 30 or 10, 35 or 50 mm) on
-# obstacle positions no table here uses: weight 10 tracked better (0.498 against 0.550 mm) at the same
-# clearance, and gave up more where the reference runs through the obstacle (section 9). That choice was
-# made on an earlier lab policy's fine-tune, at the earlier scenario positions; the shipped policy keeps it
-# and was not chosen again.
+# $w_c$ and $c_{far}$ below were picked on obstacle positions no table here uses
+# (`python -m tdcr_lib obstacle-selection`). $c_{far}$ = 35 mm and a weight of 10 against 30 on an earlier
+# lab policy's fine-tune (10 tracked at 0.498 against 0.550 mm, at the same clearance); on the shipped lab
+# policy's fine-tune, weight 5 against 10 (0.489 against 0.506 mm mean RMSE, worst ratio to the obstacle-free
+# policy 1.30 against 1.39, the same 10.1 mm least clearance, no collision; a training with half its
+# episodes obstacle-free instead of a quarter: 0.514 mm). Where the reference runs through the obstacle
+# (section 9) every candidate follows it in.
 # The policy (`ControlNODEConfig(variant="obstacle")`) sees everything the lab policy sees and, for each of
 # its 10 body points (from the Shape-NODE at the encoders, moved by the measured tip bias along the body),
 # how far the nearest obstacle is inside $c_{far}$ = 35 mm and the direction $\mathbf n_i$ away from it,

@@ -208,3 +208,24 @@ def test_a_changed_default_makes_checkpoints_without_the_field_stale():
     assert not _matches(_plain(today.to_dict()), record, _default_dict(today))
     old = LabTrainConfig(pause_fraction=0.0)
     assert _matches(_plain(old.to_dict()), record, _default_dict(old))
+
+
+def test_a_hinge_field_does_not_make_the_paper_term_policy_stale(tmp_path):
+    """``clear_weight`` and the hinge's other fields change the clearance policy's training, not
+    the paper-term policy's (it never reads them): a different value there is stale for the
+    first and done for the second; a field both read (``lr``) is stale for both."""
+    import shutil
+
+    import torch
+
+    src = repo_root() / "data" / "models"
+    jobs = {j.params.get("term", "hinge"): j for j in shipped_jobs() if j.kind == "control_obstacle"}
+    assert set(jobs) == {"hinge", "paper"}
+    for term, job in jobs.items():
+        for name in (job.name, *job.needs):
+            shutil.copy(src / f"{name}.pt", tmp_path / f"{name}.pt")
+        record = torch.load(src / f"{job.name}.pt", weights_only=True)
+        assert job_is_done(job, tmp_path) == (True, "done")
+        for change, stale in (({"clear_weight": 31.0, "margin": 0.02}, term == "hinge"), ({"lr": 1e-5}, True)):
+            torch.save({**record, "train_config": {**record["train_config"], **change}}, tmp_path / f"{job.name}.pt")
+            assert job_is_done(job, tmp_path) == ((False, "trained with another config") if stale else (True, "done"))

@@ -81,6 +81,7 @@ __all__ = [
     "clearance_penalty",
     "widen_from",
     "CLEARANCE_TERMS",
+    "HINGE_FIELDS",
 ]
 
 log = logging.getLogger("tdcr_lib.control.control_obstacle")
@@ -90,6 +91,10 @@ CLEARANCE_TERMS = {
     "paper": "the paper's binary 100 * lt(||o - p||^2, 0.01) (zero gradient)",
     "none": "no obstacle term (the same episodes, tracking loss only)",
 }
+
+HINGE_FIELDS = ("clear_weight", "margin", "softness", "contact_weight", "contact_margin")
+"""The :class:`ObstacleTrainConfig` fields only the hinge reads: a training with the paper's term
+or none never does (its validation scores clearance at a fixed 5 mm), so they do not change it."""
 
 
 OBSTACLE_FAR = 0.035
@@ -146,14 +151,18 @@ class ObstacleTrainConfig(LabTrainConfig):
     """Below the lab training's 5e-4: a fine-tuning that should not forget the tracking."""
     clearance_term: str = "hinge"
     """One of :data:`CLEARANCE_TERMS`."""
-    clear_weight: float = 10.0
+    clear_weight: float = 5.0
     """``w_clear`` (per metre of intrusion, summed over the backbone points): 5 mm into the
-    margin at three points costs as much as a 3.2 mm tip error in the 5000 |e|^2 term. Picked
-    with ``clearance_far`` (:data:`OBSTACLE_FAR`) among candidate trainings on obstacle
-    positions no table of notebook 04 uses (issue 12's notes): against 30 it tracked at 0.498
-    against 0.550 mm (mean RMSE, worst ratio to the obstacle-free policy 1.27 against 1.44) at
-    the same least clearance (15.4 mm, 0 collisions), and gave up more on a reference through an
-    obstacle (-14 against -9 mm, which neither keeps clear: :class:`~tdcr_lib.control.safety.ClearanceFilter`)."""
+    margin at one point costs as much as a 2.2 mm tip error in the 5000 |e|^2 term, at three
+    points as much as 3.9 mm. Picked on
+    obstacle positions no table of notebook 04 uses (:func:`~tdcr_lib.experiments.obstacle_study.selection_set`,
+    ``python -m tdcr_lib obstacle-selection``). On the third lab recipe's fine-tune: 5 against the
+    earlier 10 tracked at 0.489 against 0.506 mm (mean RMSE; worst ratio to the obstacle-free
+    policy 1.30 against 1.39) at the same least clearance (10.1 mm, 0 collisions); through an
+    obstacle on the reference both collide (-14 and -13 mm, 10 and 9 steps; neither keeps clear:
+    :class:`~tdcr_lib.control.safety.ClearanceFilter`); with ``obstacle_fraction`` 0.5 instead it
+    tracked at 0.514 mm. On the second recipe's, 10 against 30: 0.498 against 0.550 mm at the same
+    clearance (issue 12's notes), with :data:`OBSTACLE_FAR`."""
     paper_weight: float = 1.0
     """Weight of the paper's term when ``clearance_term="paper"`` (its own factor 100 inside)."""
     margin: float = 0.010

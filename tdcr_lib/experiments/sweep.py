@@ -363,6 +363,16 @@ of the need's creation time in checkpoints recorded before that digest (None: no
 compare), and the words of the reasons a job is not done."""
 
 
+def _unread_fields(job: Job) -> tuple[str, ...]:
+    """Training-config fields ``job``'s training does not read: the hinge's own for an obstacle
+    policy trained with the paper's term or none (:data:`~tdcr_lib.control.control_obstacle.HINGE_FIELDS`)."""
+    if job.kind == "control_obstacle" and job.params.get("term", "hinge") != "hinge":
+        from ..control.control_obstacle import HINGE_FIELDS
+
+        return HINGE_FIELDS
+    return ()
+
+
 def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
     """Whether ``models/<job.name>.pt`` is a valid checkpoint of this job; and why not."""
     from ..learning.checkpoint import CheckpointError, load_checkpoint
@@ -378,7 +388,11 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
         cfg = job_train_config(job, fast)
     except (KeyError, TypeError, ValueError) as exc:  # a bad job: run_sweep reports it when it fails
         return False, f"bad job ({type(exc).__name__}: {exc})"
-    if not _matches(_plain(cfg.to_dict()), _plain(record.get("train_config", {})), _default_dict(cfg)):
+    want, have, defaults = _plain(cfg.to_dict()), _plain(record.get("train_config", {})), _default_dict(cfg)
+    for key in _unread_fields(job):  # fields this job's training never reads do not make it stale
+        for d in (want, have, defaults):
+            d.pop(key, None)
+    if not _matches(want, have, defaults):
         return False, "trained with another config"
     # a policy is stale when a checkpoint it was made from has changed since (:data:`_NEED_DIGESTS`)
     for name, (key, legacy, role, stale) in zip(job.needs, _NEED_DIGESTS):
