@@ -407,3 +407,25 @@ def test_obstacles_move_about_the_robots_axis():
     p = Cylinder((0.0, -0.02), 0.006, z_max=0.076).moved((0.0, 0.0, 0.005), turn=np.pi)
     assert np.allclose(p.center_xy, (0.0, 0.02)) and p.z_min == 0.0 and np.isclose(p.z_max, 0.081)
     assert Sphere((0.01, 0.02, 0.03), 0.005).moved() == Sphere((0.01, 0.02, 0.03), 0.005)
+
+
+def test_wins_says_who_collides_in_the_paper_regime():
+    """The "which approach wins where" text names a controller that collides instead of saying
+    that both keep clear (the paper-regime line once said so beside 19 collision steps)."""
+    from types import SimpleNamespace
+
+    from tdcr_lib.experiments import obstacle_study as obs
+
+    def ev(c_coll, d_coll, c_rmse=2.0, d_rmse=0.2):
+        cells = {
+            obs.CLEARANCE: SimpleNamespace(mean_rmse=c_rmse, min_clearance=-6.8 if c_coll else 10.0, collisions=c_coll),
+            obs.AVOIDING: SimpleNamespace(mean_rmse=d_rmse, min_clearance=10.5, collisions=d_coll),
+        }
+        return SimpleNamespace(trajectories=["circle"], controllers=list(cells), cell=lambda c, t: cells[c])
+
+    lab = {"circle_above": ev(0, 0, 0.5, 0.54)}
+    text = obs.wins(lab, {"circle_above": ev(19, 0), "square_post": ev(0, 0)})
+    assert "tracking won by the clearance policy (0.500 vs 0.540 mm)" in text
+    assert "the clearance policy collides in Circle above a sphere; the Jacobian collides nowhere (19 and 0" in text
+    assert "both keep clear" not in text
+    assert "both keep clear (0 and 0 collision steps)" in obs.wins(lab, {"circle_above": ev(0, 0)})

@@ -517,10 +517,19 @@ def wins(ev_lab: Mapping, ev_paper: Mapping) -> str:
         (n, ev.cell(CLEARANCE, ev.trajectories[0]), ev.cell(AVOIDING, ev.trajectories[0])) for n, ev in ev_paper.items()
     ]
     if all(d.mean_rmse < c.mean_rmse for _, c, d in pc):
+        hit = {who: [study.SCENARIO_NAMES[n] for n, c, d in pc if (c, d)[k].collisions] for k, who in enumerate("cd")}
+        clear = (
+            "both keep clear"
+            if not (hit["c"] or hit["d"])
+            else "; ".join(
+                f"{who} collides {'in ' + ', '.join(hit[k]) if hit[k] else 'nowhere'}"
+                for k, who in (("c", "the clearance policy"), ("d", "the Jacobian"))
+            )
+        )
         lines.append(
             f"* paper regime: the null-space Jacobian wins every scenario on tracking (mean RMSE "
             f"{np.mean([d.mean_rmse for _, _, d in pc]):.3f} vs {np.mean([c.mean_rmse for _, c, _ in pc]):.3f} mm for "
-            f"the lab-trained clearance policy, which expects servos that lag); both keep clear ("
+            f"the lab-trained clearance policy, which expects servos that lag); {clear} ("
             f"{sum(c.collisions for _, c, _ in pc)} and {sum(d.collisions for _, _, d in pc)} collision steps)"
         )
     else:
