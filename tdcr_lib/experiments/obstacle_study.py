@@ -517,14 +517,15 @@ def wins(ev_lab: Mapping, ev_paper: Mapping) -> str:
         (n, ev.cell(CLEARANCE, ev.trajectories[0]), ev.cell(AVOIDING, ev.trajectories[0])) for n, ev in ev_paper.items()
     ]
     if all(d.mean_rmse < c.mean_rmse for _, c, d in pc):
-        hit = {who: [study.SCENARIO_NAMES[n] for n, c, d in pc if (c, d)[k].collisions] for k, who in enumerate("cd")}
+        hit_c = [study.SCENARIO_NAMES[n] for n, c, _ in pc if c.collisions]
+        hit_d = [study.SCENARIO_NAMES[n] for n, _, d in pc if d.collisions]
         clear = (
-            "both keep clear"
-            if not (hit["c"] or hit["d"])
-            else "; ".join(
-                f"{who} collides {'in ' + ', '.join(hit[k]) if hit[k] else 'nowhere'}"
-                for k, who in (("c", "the clearance policy"), ("d", "the Jacobian"))
+            "; ".join(
+                f"{who} collides {'in ' + ', '.join(hit) if hit else 'nowhere'}"
+                for who, hit in (("the clearance policy", hit_c), ("the Jacobian", hit_d))
             )
+            if hit_c or hit_d
+            else "both keep clear"
         )
         lines.append(
             f"* paper regime: the null-space Jacobian wins every scenario on tracking (mean RMSE "

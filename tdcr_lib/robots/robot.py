@@ -20,6 +20,7 @@ noise on what it reports.
 from __future__ import annotations
 
 import abc
+import dataclasses
 import logging
 import math
 import warnings
@@ -308,12 +309,14 @@ class SimRobot(Robot):
         # only the stopped copies are solved again: the truth model solves each copy on its own
         # (the same rows come out whether it is given the whole batch or a part)
         stopped = self._solve(rod[bad])
-        fields = {}
-        for name in ("points", "s", "tip", "tip_rotation", "converged", "residual"):
-            value = getattr(shape, name).clone()
-            value[bad] = getattr(stopped, name).to(value.dtype)
-            fields[name] = value
-        return q, rod, Shape(points_per_segment=shape.points_per_segment, **fields)
+        merged = {}
+        for f in dataclasses.fields(shape):  # every tensor of the Shape, as Shape.__getitem__ selects them
+            value = getattr(shape, f.name)
+            if isinstance(value, torch.Tensor):
+                value = value.clone()
+                value[bad] = getattr(stopped, f.name).to(value.dtype)
+                merged[f.name] = value
+        return q, rod, dataclasses.replace(shape, **merged)
 
     def _servo(self, command: torch.Tensor) -> torch.Tensor:
         """The encoders after one period toward ``command`` (module doc of :mod:`~tdcr_lib.robots.regime`, 1)."""
