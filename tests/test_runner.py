@@ -29,6 +29,45 @@ def test_failure_names_notebook_and_cell(tmp_path):
         runner.run_notebook(path, out_dir=tmp_path / "out", log=lambda *a: None)
 
 
+def test_a_kernel_that_dies_at_start_is_replaced(tmp_path, monkeypatch):
+    """A kernel that dies before its first reply (several starting at once on a loaded machine)
+    is replaced by a fresh one, logged, and the notebook runs whole; one that never starts
+    gives an error naming the notebook after ``KERNEL_START_TRIES`` tries."""
+    from contextlib import contextmanager
+
+    from nbclient import NotebookClient
+
+    path = tmp_path / "01_ok.ipynb"
+    _notebook(path, ["x = 6 * 7", "print(x)"])
+    real, calls = NotebookClient.setup_kernel, []
+
+    @contextmanager
+    def flaky(self, **kw):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("Kernel died before replying to kernel_info")
+        with real(self, **kw):
+            yield
+
+    monkeypatch.setattr(NotebookClient, "setup_kernel", flaky)
+    lines = []
+    out = runner.run_notebook(path, out_dir=tmp_path / "out", log=lines.append)
+    assert len(calls) == 2 and "kernel did not start" in lines[0] and "(2/3)" in lines[0]
+    assert nbformat.read(out, as_version=4).cells[1].outputs[0]["text"] == "42\n"
+
+    @contextmanager
+    def dead(self, **kw):
+        calls.append(1)
+        raise RuntimeError("Kernel died before replying to kernel_info")
+        yield
+
+    monkeypatch.setattr(NotebookClient, "setup_kernel", dead)
+    calls.clear()
+    with pytest.raises(runner.ReproduceError, match=r"01_ok.ipynb: the notebook's kernel did not start \(3 tries"):
+        runner.run_notebook(path, out_dir=tmp_path / "out", log=lambda *a: None)
+    assert len(calls) == runner.KERNEL_START_TRIES == 3
+
+
 def test_fast_mode_values(monkeypatch):
     monkeypatch.setenv("TDCR_FAST", "1")
     assert report.fast_mode()

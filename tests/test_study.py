@@ -1,6 +1,8 @@
 """The experiment toolkit: every row meets the same starts and seeds, the same seed gives
 the same table, and the tables are written with the paper beside ours."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -96,3 +98,27 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
     assert rows[0][3] == pytest.approx(0.8) and rows[0][4] == 2.5
     with pytest.raises(ValueError, match="no uncompensated law"):
         study.best_uncompensated(study.Evaluation({("x", "circle"): _cell(1.0, 1.0)}), "circle")
+
+
+def test_notebook_05_exempts_only_its_wall_clock_target():
+    """Notebook 05 stops on every missed target but the lab Control-NODE's own (reported in its
+    table) and the loop's step time, whose measurement of record is ``bench --only twin_lab``:
+    the exempt prefix matches the loop row and no other row of the table."""
+    from tdcr_lib.experiments import camera_study
+
+    ref = np.stack([np.linspace(0, 0.01, 50), np.zeros(50), np.full(50, 0.2)], 1)
+    run = SimpleNamespace(targets=ref, tips=(ref + 1e-4)[None])  # 0.1 mm off on every axis
+    ev = study.Evaluation()
+    for t in ("circle", "square"):
+        ev.cells[("Control-NODE", t)] = study.Cell(results=[run], runs=[], decision_ms=0.0)
+    slow = {"lab": {"Control-NODE": 30.0, "Jacobian (Shape-NODE)": 140.0}}
+    targets = camera_study.study_targets({"lab": ev}, {0.0: 1.0, 20.0: 2.0}, slow)
+    assert targets.missed == [
+        "helix: 20.0 g RMSE at most 1.5x the 0 g (mm)",
+        f"{camera_study.TIMED_TARGET}: the slowest row's step (Jacobian (Shape-NODE)) under 100 ms (ms)",
+    ]
+    exempt = [m for m in targets.missed if m.startswith(("lab Control-NODE", camera_study.TIMED_TARGET))]
+    assert exempt == targets.missed[1:]  # the slow loop is reported, the payload miss still stops the notebook
+    assert "140.000" in targets.table() and "**not met**" in targets.table()
+    fast = {"lab": {"Control-NODE": 30.0, "Jacobian (Shape-NODE)": 40.0}}
+    assert camera_study.study_targets({"lab": ev}, {0.0: 1.0, 20.0: 1.2}, fast).missed == []

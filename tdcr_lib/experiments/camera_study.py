@@ -42,9 +42,16 @@ __all__ = [
     "loop_steps",
     "summaries",
     "study_targets",
+    "TIMED_TARGET",
 ]
 
 AXES = ("x", "y", "z")
+
+TIMED_TARGET = "lab loop"
+"""The name's start of :func:`study_targets`' one wall-clock target (the lab loop's step under
+100 ms). Notebook 05 prints it met or not but does not stop on it: a speed target's measurement
+of record is the benchmark (``python -m tdcr_lib bench --only twin_lab``), on an idle machine,
+not a notebook that shares the machine with other work."""
 
 
 def camera_frame(twin, actions: torch.Tensor, *, path: str | Path | None = None):
@@ -521,7 +528,9 @@ def study_targets(
     )
     if "lab" in steps:
         slowest = max(steps["lab"], key=steps["lab"].get)
-        targets.at_most(f"lab loop: the slowest row's step ({slowest}) under 100 ms (ms)", steps["lab"][slowest], 100.0)
+        targets.at_most(
+            f"{TIMED_TARGET}: the slowest row's step ({slowest}) under 100 ms (ms)", steps["lab"][slowest], 100.0
+        )
     if tracker is not None:
         targets.at_most("tracker median error (mm)", tracker["median"], 1.0)
     if calibration is not None:

@@ -24,6 +24,7 @@ import re
 import subprocess
 import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import nbformat
@@ -60,14 +61,43 @@ def study_notebooks(folder: Path | None = None) -> list[Path]:
     return found
 
 
+KERNEL_START_TRIES = 3
+"""Kernel starts :func:`run_notebook` tries before it gives up. A kernel can die before it
+answers its first request when several start at once on a loaded machine (CI's test
+workers and the lanes' notebooks: "Kernel died before replying to kernel_info"); no cell has
+run then, so a fresh kernel loses nothing."""
+
+
+def _start_kernel(nb, path: Path, timeout: int, stack: ExitStack, log) -> NotebookClient:
+    """A client of ``nb`` with a started kernel, its shutdown pushed onto ``stack``; up to
+    :data:`KERNEL_START_TRIES` fresh kernels (new ports) when one dies or stays silent at
+    start, each retry logged; then a :class:`ReproduceError` naming the notebook."""
+    for attempt in range(1, KERNEL_START_TRIES + 1):
+        client = NotebookClient(
+            nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+        )
+        try:
+            stack.enter_context(client.setup_kernel())
+            return client
+        except RuntimeError as exc:  # DeadKernelError and the start timeout are RuntimeErrors
+            why = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            if attempt == KERNEL_START_TRIES:
+                raise ReproduceError(
+                    f"{path.name}: the notebook's kernel did not start ({KERNEL_START_TRIES} tries; last: {why})"
+                ) from None
+            log(
+                f"    {path.name}: the kernel did not start ({why}); "
+                f"starting a fresh one ({attempt + 1}/{KERNEL_START_TRIES})"
+            )
+    raise AssertionError("unreachable")
+
+
 def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None, log=print) -> Path:
     """Execute one notebook top to bottom in its own folder; returns the executed copy."""
     nb = nbformat.read(path, as_version=4)
-    client = NotebookClient(
-        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
-    )
     code_cells = [i for i, c in enumerate(nb.cells) if c.cell_type == "code"]
-    with client.setup_kernel():
+    with ExitStack() as stack:
+        client = _start_kernel(nb, path, timeout, stack, log)
         for n, index in enumerate(code_cells, start=1):
             cell = nb.cells[index]
             t0 = time.perf_counter()
