@@ -544,16 +544,25 @@ def wins(ev_lab: Mapping, ev_paper: Mapping) -> str:
     )
 
 
-def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *, log=print) -> str:
+def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *, paper=None, log=print) -> str:
     """How the shipped obstacle recipe was picked, on obstacles no table uses: each candidate
     checkpoint (``"shipped"``: the shipped obstacle policy) beside the lab policy on 3 new positions per
     scenario (:func:`~tdcr_lib.experiments.study.moved_obstacles` from ``rng(77)``, run seeds
     100+, 3 runs each), and on the circle through an 8 mm sphere at 240 degrees (3 runs, seeds
-    200+). Returns a markdown table: mean RMSE over the positions, the worst and the mean ratio
-    to the lab policy, the least clearance, the collision steps, and the through-obstacle runs'
+    200+). The same positions again in the paper regime (``paper``, default
+    :meth:`Regime.paper`; 200 samples a period, as notebook 04's paper-regime tables): a policy
+    fine-tuned for lagging servos can overshoot into an obstacle on a robot without lag, which
+    the lab positions alone do not show (the ``w_c`` = 5 file, chosen on them, collides above the
+    circle's sphere in notebook 04's paper regime). Returns a markdown table: mean RMSE over the
+    positions, the worst and the mean ratio to the lab policy, the least clearance, the collision
+    steps, the through-obstacle runs' least clearance and collision steps, and the paper regime's
     least clearance and collision steps. ``python -m tdcr_lib obstacle-selection`` runs it."""
+    from ..robots.regime import Regime
+
+    paper = Regime.paper() if paper is None else paper
     engine = shape_node.inference_engine()
     refs = study.trajectories_at(10.0, regime.dt)
+    paper_refs = {t: tr.TRAJECTORIES[t](200) for t in tr.TRAJECTORIES}
     ang = 4 * np.pi / 3
     on = (Sphere((0.05 * np.cos(ang), 0.05 * np.sin(ang), tr.DEFAULT_HEIGHT), 0.008),)
     rows = []
@@ -563,10 +572,22 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
             return _policy(spec, engine, regime, "obstacle", None if name == "shipped" else name)
 
         rng = np.random.default_rng(77)
-        ratios, clears, colls, rmse = [], [], 0, []
+        ratios, clears, colls, rmse, paper_clears, paper_colls = [], [], 0, [], [], 0
         for traj, obst in study.obstacle_scenarios().values():
             for j in range(3):
                 moved = study.moved_obstacles(obst, rng)
+                on_paper = study.evaluate(
+                    {"cand": _policy(spec, engine, paper, "obstacle", None if name == "shipped" else name)},
+                    {traj: paper_refs[traj]},
+                    make_sim(spec, paper, moved),
+                    spec=spec,
+                    n_runs=3,
+                    seed=100 + j,
+                    progress=False,
+                    obstacles=moved,
+                ).cell("cand", traj)
+                paper_clears.append(on_paper.min_clearance)
+                paper_colls += on_paper.collisions
                 ev = study.evaluate(
                     {"free": _policy(spec, engine, regime, "lab"), "cand": make()},
                     {traj: refs[traj]},
@@ -589,7 +610,7 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
             through.append(f"{m['min_clearance']:.1f} / {int(m['collisions'])}")
         rows.append(
             [str(name), f"{np.mean(rmse):.3f}", f"{max(ratios):.2f}", f"{np.mean(ratios):.2f}", f"{min(clears):.1f}"]
-            + [str(colls), ", ".join(through)]
+            + [str(colls), ", ".join(through), f"{min(paper_clears):.1f} / {paper_colls}"]
         )
         log(f"{name}: {rows[-1][1:]}")
     return markdown_table(
@@ -601,6 +622,7 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
             "least clearance (mm)",
             "collision steps",
             "through a sphere: least clearance (mm) / collision steps",
+            "paper regime: least clearance (mm) / collision steps",
         ],
         rows,
     )
