@@ -91,6 +91,9 @@ def test_sim_robot_stops_a_segment_at_its_bending_limit(lab):
         SimRobot(SPEC).reset(corner)
     robot.reset(start)
     assert int(robot.limit_steps.sum()) == 0
+    # a part of the batch solved alone (the stopped copies) names its robots by their batch index
+    with pytest.raises(RobotError, match="did not converge for robot 5 "):
+        robot._solve(torch.cat([start[:1], corner]), rows=torch.tensor([2, 5]))
 
 
 @pytest.mark.parametrize("name", sorted(tr.TRAJECTORIES))

@@ -272,12 +272,15 @@ class SimRobot(Robot):
             warnings.simplefilter("ignore")
             return truth_shape(actions, self.spec, payload=self.payload, points_per_segment=self.points_per_segment)
 
-    def _solve(self, actions: torch.Tensor) -> Shape:
+    def _solve(self, actions: torch.Tensor, rows: torch.Tensor | None = None) -> Shape:
+        """The truth shapes at ``actions``; ``rows``: the copies of the batch they are (default
+        all), so that an error names the robot's index in the batch."""
         shape = self._truth(actions)
         if not bool(shape.converged.all()):
             bad = int(torch.nonzero(~shape.converged)[0, 0])
+            robot = bad if rows is None else int(rows[bad])
             raise RobotError(
-                f"the truth model did not converge for robot {bad} at actions "
+                f"the truth model did not converge for robot {robot} at actions "
                 f"{actions[bad].tolist()}; the robot keeps its previous state"
             )
         return shape
@@ -308,7 +311,7 @@ class SimRobot(Robot):
             log.warning("a commanded segment bends past its limit; the servos stop there (SimRobot: bending limit)")
         # only the stopped copies are solved again: the truth model solves each copy on its own
         # (the same rows come out whether it is given the whole batch or a part)
-        stopped = self._solve(rod[bad])
+        stopped = self._solve(rod[bad], rows=torch.nonzero(bad)[:, 0])
         merged = {}
         for f in dataclasses.fields(shape):  # every tensor of the Shape, as Shape.__getitem__ selects them
             value = getattr(shape, f.name)
