@@ -116,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument(
         "--set",
         nargs="+",
+        action="extend",  # --set a=1 --set b=2 keeps both (a plain nargs="+" would keep only b=2)
         default=[],
         metavar="KEY=VALUE",
         help="control_node --variant lab | obstacle: override numeric fields of LabTrainConfig or "

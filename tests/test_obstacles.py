@@ -364,6 +364,9 @@ def test_train_cli_runs_the_overrides_through_python_m():
     assert bad.returncode != 0 and "'magic' is not a numeric field" in bad.stderr, bad.stderr[-500:]
     no_out = subprocess.run(base + ["clear_weight=30"], capture_output=True, text=True, timeout=120)
     assert no_out.returncode != 0 and "give --out" in no_out.stderr, no_out.stderr[-500:]
+    # a repeated --set adds to the first: the bad field in the first one is still read
+    twice = subprocess.run(base + ["magic=1", "--set", "clear_weight=30"], capture_output=True, text=True, timeout=120)
+    assert twice.returncode != 0 and "'magic' is not a numeric field" in twice.stderr, twice.stderr[-500:]
 
 
 def test_place_obstacle_moves_an_obstacle_into_every_run_and_keeps_it_off_the_reference():
