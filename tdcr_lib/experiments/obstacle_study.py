@@ -565,38 +565,37 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
     paper_refs = {t: tr.TRAJECTORIES[t](200) for t in tr.TRAJECTORIES}
     ang = 4 * np.pi / 3
     on = (Sphere((0.05 * np.cos(ang), 0.05 * np.sin(ang), tr.DEFAULT_HEIGHT), 0.008),)
+
+    def run(policies, in_regime, traj, ref, moved, j):  # 3 runs among the moved obstacles
+        return study.evaluate(
+            policies,
+            {traj: ref},
+            make_sim(spec, in_regime, moved),
+            spec=spec,
+            n_runs=3,
+            seed=100 + j,
+            progress=False,
+            obstacles=moved,
+        )
+
     rows = []
     for name in checkpoints:
 
-        def make(name=name):
-            return _policy(spec, engine, regime, "obstacle", None if name == "shipped" else name)
+        def make(name=name, in_regime=regime):
+            return _policy(spec, engine, in_regime, "obstacle", None if name == "shipped" else name)
 
         rng = np.random.default_rng(77)
         ratios, clears, colls, rmse, paper_clears, paper_colls = [], [], 0, [], [], 0
         for traj, obst in study.obstacle_scenarios().values():
             for j in range(3):
                 moved = study.moved_obstacles(obst, rng)
-                on_paper = study.evaluate(
-                    {"cand": _policy(spec, engine, paper, "obstacle", None if name == "shipped" else name)},
-                    {traj: paper_refs[traj]},
-                    make_sim(spec, paper, moved),
-                    spec=spec,
-                    n_runs=3,
-                    seed=100 + j,
-                    progress=False,
-                    obstacles=moved,
-                ).cell("cand", traj)
+                on_paper = run({"cand": make(in_regime=paper)}, paper, traj, paper_refs[traj], moved, j).cell(
+                    "cand", traj
+                )
                 paper_clears.append(on_paper.min_clearance)
                 paper_colls += on_paper.collisions
-                ev = study.evaluate(
-                    {"free": _policy(spec, engine, regime, "lab"), "cand": make()},
-                    {traj: refs[traj]},
-                    make_sim(spec, regime, moved),
-                    spec=spec,
-                    n_runs=3,
-                    seed=100 + j,
-                    progress=False,
-                    obstacles=moved,
+                ev = run(
+                    {"free": _policy(spec, engine, regime, "lab"), "cand": make()}, regime, traj, refs[traj], moved, j
                 )
                 a, c = ev.cell("free", traj), ev.cell("cand", traj)
                 ratios.append(c.mean_rmse / a.mean_rmse)

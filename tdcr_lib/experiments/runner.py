@@ -61,6 +61,12 @@ def study_notebooks(folder: Path | None = None) -> list[Path]:
     return found
 
 
+def _last_line(exc: BaseException) -> str:
+    """The last non-blank line of ``exc``'s message ("" if it has none)."""
+    text = str(exc).strip()
+    return text.splitlines()[-1] if text else ""
+
+
 KERNEL_START_TRIES = 3
 """Kernel starts :func:`run_notebook` tries before it gives up. A kernel can die before it
 answers its first request when several start at once on a loaded machine (CI's test
@@ -80,7 +86,7 @@ def _start_kernel(nb, path: Path, timeout: int, stack: ExitStack, log) -> Notebo
             stack.enter_context(client.setup_kernel())
             return client
         except RuntimeError as exc:  # DeadKernelError and the start timeout are RuntimeErrors
-            why = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            why = _last_line(exc) or type(exc).__name__
             if attempt == KERNEL_START_TRIES:
                 raise ReproduceError(
                     f"{path.name}: the notebook's kernel did not start ({KERNEL_START_TRIES} tries; last: {why})"
@@ -106,7 +112,7 @@ def run_notebook(path: Path, *, timeout: int = 7200, out_dir: Path | None = None
             except (CellExecutionError, CellTimeoutError, DeadKernelError) as exc:
                 first_line = cell.source.strip().splitlines()[0][:80] if cell.source.strip() else ""
                 detail = getattr(exc, "ename", type(exc).__name__)
-                value = getattr(exc, "evalue", str(exc).strip().splitlines()[-1] if str(exc).strip() else "")
+                value = getattr(exc, "evalue", _last_line(exc))
                 raise ReproduceError(
                     f"{path.name}: cell {index} (code cell {n} of {len(code_cells)}, "
                     f"'{first_line}') failed: {detail}: {value}"
