@@ -382,3 +382,39 @@ def test_attach_sets_the_shape_model_and_the_regimes_latency():
     assert policy.attach(engine, Regime.paper()) is policy
     assert policy.shape_model is engine and policy.latency == Regime.paper().latency == 0
     assert policy.attach(engine, Regime.lab()).latency == Regime.lab().latency == 1
+
+
+def test_weight_averaging_keeps_the_average_and_saves_the_raw_twin(prior_model, tmp_path):
+    """``ema_decay > 0``: the raw weights follow the same trajectory as without averaging (the
+    average is passive), both are scored at every evaluation, the checkpoint holds the
+    average's best and ``<name>.raw.pt`` the raw weights' best."""
+    cfg = LabTrainConfig(
+        iterations=30,
+        batch_size=16,
+        rollout=3,
+        lr=3e-3,
+        eval_every=15,
+        n_pool=16,
+        n_val=4,
+        episode_steps=20,
+        hold_steps=(5, 10),
+        payload_poses=64,
+        model=lab_policy_config(hidden=(32, 32)),
+    )
+    _, plain = train_lab_control_node(prior_model, cfg, progress=False)
+    avg_cfg = replace(cfg, ema_decay=0.9)
+    policy, hist = train_lab_control_node(prior_model, avg_cfg, progress=False, checkpoint=tmp_path / "lab.pt")
+    assert hist["val_raw_tip_error_mm"] == pytest.approx(plain["val_tip_error_mm"], rel=1e-9)
+    assert hist["val_tip_error_mm"] != pytest.approx(plain["val_tip_error_mm"], rel=1e-6)
+    record = load_checkpoint(tmp_path / "lab.pt", "control_node")
+    assert record["train_config"]["ema_decay"] == 0.9
+    assert record["raw_validation"] == pytest.approx(hist["val_raw_tip_error_mm"])
+    assert record["metrics"]["best_val_tip_error_mm"] == min(hist["val_tip_error_mm"])
+    raw = load_checkpoint(tmp_path / "lab.raw.pt", "control_node")
+    assert raw["metrics"]["best_val_tip_error_mm"] == min(plain["val_tip_error_mm"])
+    assert raw["train_config"]["ema_decay"] == 0.0 and "averaged_run" in raw
+    kept = model_from_checkpoint(record)
+    assert all(torch.equal(a, b) for a, b in zip(kept.parameters(), policy.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(kept.parameters(), model_from_checkpoint(raw).parameters()))
+    with pytest.raises(ValueError, match=r"ema_decay must be in \[0, 1\), got 1.0"):
+        LabTrainConfig(ema_decay=1.0)

@@ -47,6 +47,7 @@ import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -184,6 +185,14 @@ class LabTrainConfig:
     n_val: int = 128
     eval_every: int = 250
     grad_clip: float = 1.0
+    ema_decay: float = 0.0
+    """Polyak averaging of the weights: an exponential moving average ``w_avg <- d w_avg +
+    (1 - d) w`` after every step. With ``d > 0`` each evaluation scores the averaged weights
+    (and, for the paired comparison, the raw ones: ``history["val_raw_tip_error_mm"]``) and the
+    kept weights are the average's best; the raw weights' best is saved beside the checkpoint
+    (``<name>.raw.pt``). Why: two seeds of one recipe differ by 5-7 % on the selection set
+    (README), more than longer training gains; averaging the weights is the cheapest remedy for
+    the step-to-step noise of a stochastic-gradient policy. 0: off (the shipped recipe)."""
     seed: int = 0
     model: ControlNODEConfig = field(default_factory=lab_policy_config)
 
@@ -201,6 +210,8 @@ class LabTrainConfig:
             raise ValueError(f"start_weight and start_steps must be >= 0, got {self.start_weight}, {self.start_steps}")
         if not (0 <= self.pause_fraction <= 1):
             raise ValueError(f"pause_fraction must be in [0, 1], got {self.pause_fraction}")
+        if not (0 <= self.ema_decay < 1):
+            raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
             raise ValueError(f"bad latency {self.latency} or frame_loss {self.frame_loss}")
 
@@ -688,6 +699,8 @@ class LabTraining:
     t0: float
     payload: PayloadResponse | None = None
     payload_fit: dict[str, float] | None = None
+    raw_best: tuple[float, dict] | None = None
+    """With ``cfg.ema_decay > 0``: the raw (not averaged) weights' best validation and state."""
 
     @classmethod
     def start(cls, shape_model, cfg: LabTrainConfig, *, with_actions: bool = False) -> LabTraining:
@@ -743,21 +756,48 @@ class LabTraining:
         period each) over ``cfg.rollout`` periods, takes one clipped Adam step on a cosine
         schedule and continues the episodes; every ``cfg.eval_every`` iterations (and the
         last, and with ``evaluate_first`` the first) ``validate() -> (score, message)`` is
-        recorded and logged. Returns ``(best score, its state_dict)``."""
+        recorded and logged. Returns ``(best score, its state_dict)``.
+
+        With ``cfg.ema_decay > 0`` the scored and kept weights are the moving average's (the
+        raw ones are scored too, into ``history["val_raw_tip_error_mm"]``, their best into
+        :attr:`raw_best`); ``validate`` must then be one that can run twice per evaluation."""
         policy = self.policy
         opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
         sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
         best, best_state, window = math.inf, None, []
+        params = list(policy.parameters())
+        average = [p.detach().clone() for p in params] if cfg.ema_decay > 0 else None
+        if average is not None:
+            history.setdefault("val_raw_tip_error_mm", [])
+            self.raw_best = (math.inf, None)
         bar = tqdm(range(1, cfg.iterations + 1), desc=f"Control-NODE ({name})", disable=not progress, leave=False)
         for it in bar:
             loss = torch.zeros((), dtype=episodes.dtype)
             for _ in range(cfg.rollout):
                 loss = loss + period_loss(episodes).mean()
             window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, f"{name} Control-NODE"))
+            if average is not None:
+                with torch.no_grad():
+                    for a, p in zip(average, params):
+                        a.lerp_(p, 1.0 - cfg.ema_decay)
             if it % cfg.eval_every == 0 or it == cfg.iterations or (evaluate_first and it == 1):
                 val, message = validate()
+                if average is not None:  # score the average in the policy's place, then put the raw weights back
+                    history["val_raw_tip_error_mm"].append(val)
+                    if val < self.raw_best[0]:
+                        self.raw_best = (val, copy.deepcopy(policy.state_dict()))
+                    raw = [p.detach().clone() for p in params]
+                    with torch.no_grad():
+                        for p, a in zip(params, average):
+                            p.copy_(a)
+                    val, avg_message = validate()
+                    message = f"raw {message}; averaged {avg_message}"
                 if record_evaluation(history, it, window, val, self.t0, bar) < best:
                     best, best_state = val, copy.deepcopy(policy.state_dict())
+                if average is not None:
+                    with torch.no_grad():
+                        for p, r in zip(params, raw):
+                            p.copy_(r)
                 window = []
                 log.info("it %d: loss %.5f, %s", it, history["loss"][-1], message)
         bar.close()
@@ -804,6 +844,27 @@ def train_lab_control_node(
             "latency": policy.latency,
             "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
             **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
+            **({"raw_validation": list(history["val_raw_tip_error_mm"])} if run.raw_best is not None else {}),
         },
     )
+    if run.raw_best is not None and checkpoint is not None:  # the averaging's paired comparison
+        raw = ControlNODE(shape_model.spec, cfg.model, dtype=shape_model.dtype, seed=cfg.seed)
+        raw.latency = policy.latency
+        finish_training(
+            raw,
+            {**history, "val_tip_error_mm": list(history["val_raw_tip_error_mm"])},
+            run.raw_best[0],
+            run.raw_best[1],
+            run.t0,
+            replace(cfg, ema_decay=0.0),
+            shape_model,
+            Path(checkpoint).with_suffix(".raw.pt"),
+            run.commit,
+            extra={
+                "latency": policy.latency,
+                "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
+                "averaged_run": "the raw weights of a training whose kept weights are their moving average",
+                **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
+            },
+        )
     return policy, history
