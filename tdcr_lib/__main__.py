@@ -11,7 +11,8 @@ from pathlib import Path
 def train_overrides(cfg, items):
     """``cfg`` (a LabTrainConfig or an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its
     numeric fields, or, for the obstacle policy, of its ``clearance_far``; a bad key or value is
-    an error naming it."""
+    an error naming it. ``quasi_static_fraction`` above 0 also gives the policy its plant input
+    (``plant_input``), which a mixed plant needs."""
     from dataclasses import fields, replace
 
     from .control.control_obstacle import ObstacleTrainConfig, obstacle_policy_config
@@ -25,6 +26,8 @@ def train_overrides(cfg, items):
         try:
             if key == "clearance_far" and extra:
                 cfg = replace(cfg, model=obstacle_policy_config(clearance_far=float(value)))
+            elif key == "quasi_static_fraction" and float(value) > 0:  # a mixed plant: the policy is told which
+                cfg = replace(cfg, model=replace(cfg.model, plant_input=True), quasi_static_fraction=float(value))
             elif key in numeric:
                 cfg = replace(cfg, **{key: numeric[key](value)})
             else:
@@ -144,6 +147,11 @@ def main(argv: list[str] | None = None) -> int:
         help="score them against the lab policy's targets on the selection set (seeds no table uses: "
         "what a recipe is chosen on), beside the classical rows tuned on it",
     )
+    cand.add_argument(
+        "--paper",
+        action="store_true",
+        help="with --selection: also the paper regime on the selection set's seeds (the paper-regime targets)",
+    )
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
@@ -227,6 +235,12 @@ def main(argv: list[str] | None = None) -> int:
         shape = load_pretrained("shape_node", n_segments=3)
         score = lab_selection_set if args.selection else score_lab_candidates
         print(score(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
+        if args.paper:
+            from .experiments.control_study import paper_selection_set
+
+            if not args.selection:
+                raise SystemExit("--paper scores the paper regime on the selection set: give --selection too")
+            print(paper_selection_set(RobotSpec.paper(3), shape, args.checkpoints))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

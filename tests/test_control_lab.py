@@ -174,6 +174,7 @@ def test_start_weight_weights_the_first_periods_of_the_motion(prior_model):
 
 def test_train_cli_overrides_the_lab_recipe():
     from tdcr_lib.__main__ import train_overrides
+    from tdcr_lib.control.control_obstacle import ObstacleTrainConfig
 
     cfg = train_overrides(LabTrainConfig(), ["start_weight=2", "start_steps=3", "iterations=7"])
     assert (cfg.start_weight, cfg.start_steps, cfg.iterations) == (2.0, 3, 7) and cfg.model.variant == "lab"
@@ -181,6 +182,10 @@ def test_train_cli_overrides_the_lab_recipe():
         train_overrides(LabTrainConfig(), ["clearance_far=0.05"])
     with pytest.raises(SystemExit, match="start_weight and start_steps"):
         train_overrides(LabTrainConfig(), ["start_steps=-1"])
+    mixed = train_overrides(LabTrainConfig(), ["quasi_static_fraction=0.25"])  # the mixed plant: told its plant
+    assert mixed.quasi_static_fraction == 0.25 and mixed.model.plant_input
+    with pytest.raises(SystemExit, match="obstacle training does not average"):
+        train_overrides(ObstacleTrainConfig(), ["ema_decay=0.5"])
 
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
@@ -225,9 +230,9 @@ def test_lab_act_pairs_the_late_frame_with_the_old_encoders():
     policy.shape_model = lambda q: prior_closed_form(q, SPEC)
     orig = policy.step_lab
 
-    def spy(shape_in, tip_model, bias, flag, preview, q, command, z, obstacles=None):
+    def spy(shape_in, tip_model, bias, flag, preview, q, command, z, obstacles=None, plant=None):
         seen.append((bias.clone(), flag.clone()))
-        return orig(shape_in, tip_model, bias, flag, preview, q, command, z, obstacles)
+        return orig(shape_in, tip_model, bias, flag, preview, q, command, z, obstacles, plant)
 
     policy.step_lab = spy
     q0 = torch.zeros(1, 9, dtype=torch.float64)
@@ -418,3 +423,140 @@ def test_weight_averaging_keeps_the_average_and_saves_the_raw_twin(prior_model, 
     assert not all(torch.equal(a, b) for a, b in zip(kept.parameters(), model_from_checkpoint(raw).parameters()))
     with pytest.raises(ValueError, match=r"ema_decay must be in \[0, 1\), got 1.0"):
         LabTrainConfig(ema_decay=1.0)
+
+
+def test_a_policy_told_its_plant_gets_it_from_attach_and_refuses_without():
+    """``plant_input``: the policy takes ``(tau / dt, latency)``, the identified lag over the
+    period and the camera latency, set by ``attach`` from the regime (``(0, 0)`` on the paper's
+    quasi-static robot); without it, or with a bad lag or a wrong shape, a clear error."""
+    from tdcr_lib.robots.robot import SimRobot
+
+    policy = ControlNODE(SPEC, lab_policy_config(hidden=(16, 16), plant_input=True), dtype=torch.float64)
+    plain = ControlNODE(SPEC, lab_policy_config(hidden=(16, 16)), dtype=torch.float64)
+    assert policy.layers[0].in_features == plain.layers[0].in_features + 2
+    with pytest.raises(ValueError, match="servo_tau=s >= 0\\), got None"):
+        policy.attach(object(), Regime.lab())
+    with pytest.raises(ValueError, match="got nan"):
+        policy.attach(object(), Regime.lab(), servo_tau=float("nan"))
+    assert policy.attach(object(), Regime.lab(), servo_tau=0.15).plant == pytest.approx((1.5, 1.0))
+    assert policy.attach(object(), Regime.paper(), servo_tau=0.0).plant == (0.0, 0.0)
+    assert plain.attach(object(), Regime.lab()).plant is None  # the shipped kind is told nothing
+    n = 2
+    args = dict(
+        shape_in=torch.zeros(n, 30, dtype=torch.float64),
+        tip_model=torch.zeros(n, 3, dtype=torch.float64),
+        bias=torch.zeros(n, 3, dtype=torch.float64),
+        seen=torch.ones(n, 1, dtype=torch.float64),
+        preview=torch.zeros(n, 5, 3, dtype=torch.float64),
+        q=torch.zeros(n, 9, dtype=torch.float64),
+        command=torch.zeros(n, 9, dtype=torch.float64),
+        z=torch.zeros(n, 8, dtype=torch.float64),
+    )
+    with pytest.raises(ValueError, match=r"plant \(B, 2\) = \(tau / dt, latency\), got \(2, 3\)"):
+        policy.step_lab(**args, plant=torch.zeros(n, 3, dtype=torch.float64))
+    lab, _ = policy.step_lab(**args, plant=torch.tensor([[1.5, 1.0]] * n, dtype=torch.float64))
+    qs, _ = policy.step_lab(**args, plant=torch.zeros(n, 2, dtype=torch.float64))
+    assert not torch.equal(lab, qs)  # the plant is an input the decision depends on
+    # closed loop through act(): the features come from attach
+    policy.attach(ShapeNODE(SPEC, solver="lie_euler"), Regime.lab(), servo_tau=0.15)
+    robot = SimRobot(SPEC, regime=Regime.lab(), batch=2, seed=0)
+    res = track(policy, robot, tr.circle(6), settle=2)
+    assert np.isfinite(res.tips).all()
+    with pytest.raises(ValueError, match="does not implement the plant input"):
+        policy.inference_engine(ShapeNODE(SPEC, solver="lie_euler"))
+    with pytest.raises(ValueError, match="quasi_static_fraction 0.5 needs a policy told its plant"):
+        LabTrainConfig(quasi_static_fraction=0.5)
+    with pytest.raises(ValueError, match="quasi_static_fraction must be in"):
+        LabTrainConfig(quasi_static_fraction=1.5, model=lab_policy_config(plant_input=True))
+
+
+def test_quasi_static_episodes_reach_the_command_and_see_a_fresh_frame(prior_model):
+    """``quasi_static_fraction``: those episodes reach each command within the period (no lag, no
+    speed limit, no play) and pair a fresh frame with the fresh encoders; the others keep the
+    lab plant (servo law, one-period-old frame); each is told its plant."""
+    cfg = LabTrainConfig(
+        batch_size=64,
+        episode_steps=12,
+        hold_steps=(2, 2),
+        n_pool=8,
+        obs_noise=0.0,
+        frame_loss=0.0,
+        offset_drift=0.001,  # a moving offset tells a fresh frame from a late one
+        payload_range=(0.0, 0.0),
+        quasi_static_fraction=0.5,
+        model=lab_policy_config(hidden=(16, 16), plant_input=True),
+    )
+    policy = ControlNODE(SPEC, cfg.model, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(0)
+    pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
+    ep = LabEpisodes(policy, prior_model, cfg, pool, gen, 64, stagger=False)
+    qs = ep.state["qs"]
+    assert 16 < int(qs.sum()) < 48
+    assert (ep.state["plant"][qs] == 0).all() and (ep.state["plant"][~qs] == torch.tensor([1.5, 1.0])).all()
+    assert (ep.state["play"][qs] == 0).all()
+    for k in range(3):
+        true, q = ep.state["true"].clone(), ep.state["q"].clone()
+        with torch.no_grad():
+            model_now = prior_model(q).tip
+            ep.step()
+        st = ep.state
+        assert torch.allclose(st["q"][qs], st["command"][qs])  # reached within the period
+        assert not torch.allclose(st["q"][~qs], st["command"][~qs])  # the servo law lags
+        # the bias the policy acted on: the fresh frame less the fresh model tip, or the late pair
+        fresh = true[-1] - model_now
+        assert torch.allclose(st["bias"][qs], fresh[qs])
+        late = true[0] - st["tips"][0]
+        assert torch.allclose(st["bias"][~qs], late[~qs])
+        if k > 0:  # (the histories start as repeats of the start: one late frame shows the start)
+            assert not torch.allclose(st["bias"][~qs], fresh[~qs])
+    assert (ep.state["qs"] == qs).all()  # an episode keeps its plant
+
+
+def test_a_mixed_plant_training_checkpoints_and_scores_in_the_paper_regime(prior_model, tmp_path):
+    """A policy trained on both plants keeps ``plant_input`` through its checkpoint, and
+    ``paper_selection_set`` (``lab-candidates --selection --paper``) scores it and the shipped
+    policy in the paper regime beside the best feedback law and open loop, its 'targets met'
+    agreeing with its own numbers (1.1x each, 2 mm)."""
+    from tdcr_lib import load_pretrained
+    from tdcr_lib.experiments.control_study import paper_selection_set
+    from tdcr_lib.experiments.study import LAB_POLICY_TARGETS as lim
+
+    cfg = LabTrainConfig(
+        iterations=4,
+        batch_size=8,
+        rollout=2,
+        eval_every=2,
+        n_pool=8,
+        n_val=4,
+        episode_steps=10,
+        hold_steps=(2, 3),
+        payload_poses=64,
+        quasi_static_fraction=0.5,
+        model=lab_policy_config(hidden=(16, 16), plant_input=True),
+    )
+    train_lab_control_node(prior_model, cfg, progress=False, checkpoint=tmp_path / "mixed.pt")
+    record = load_checkpoint(tmp_path / "mixed.pt", "control_node")
+    assert record["model_config"]["plant_input"] and record["train_config"]["quasi_static_fraction"] == 0.5
+    table = paper_selection_set(
+        SPEC,
+        load_pretrained("shape_node", n_segments=3),
+        ["shipped", str(tmp_path / "mixed.pt")],
+        n_runs=1,
+        n_tune_runs=1,
+        gains=(1.0,),
+        n_points=12,
+    )
+    lines = table.splitlines()
+    assert "targets met" in lines[0] and len(lines) == 6
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    fb, ol = float(rows[2][1]), float(rows[3][1])
+    for row in rows[:2]:
+        m, peak = float(row[1]), float(row[2])
+        assert float(row[3]) == pytest.approx(m / fb, abs=0.006) and float(row[4]) == pytest.approx(m / ol, abs=0.06)
+        met = (
+            (m / fb <= lim["paper_to_baseline"])
+            + (m / ol <= lim["paper_to_baseline"])
+            + (peak <= lim["paper_max_error_mm"])
+        )
+        assert row[5] == f"{met} of 3"
+    assert "best feedback" in rows[2][0] and rows[3][0] == "open-loop J+ (Shape-NODE)"

@@ -135,6 +135,14 @@ class LabTrainConfig:
     extension_speed: float = 0.020
     """m/s, the datasheet speed limits."""
     latency: int = 1
+    quasi_static_fraction: float = 0.0
+    """Share of the episodes on the quasi-static plant of the paper's regime (each command
+    reached within the period, no speed limit, no backlash, the frame fresh: latency 0), the
+    rest on the lab plant. Needs a policy with ``plant_input``, told which plant it acts on
+    (``(tau_nominal / dt, latency)``, or ``(0, 0)``). Why: the lab policy, trained on the lab
+    plant alone, leads a lag that the paper's robot does not have and oscillates there (4.4 mm
+    mean, 44 mm transients in notebook 03's paper-regime table); one policy that knows its
+    plant could serve both. 0: the lab plant only (the shipped recipe)."""
     # ---- the plant: what the lab cannot know (randomised, never an input)
     tau_range: tuple[float, float] = (0.67, 1.33)
     """The true lag is ``tau_nominal`` times a factor drawn in this range per episode."""
@@ -210,6 +218,13 @@ class LabTrainConfig:
             raise ValueError(f"start_weight and start_steps must be >= 0, got {self.start_weight}, {self.start_steps}")
         if not (0 <= self.pause_fraction <= 1):
             raise ValueError(f"pause_fraction must be in [0, 1], got {self.pause_fraction}")
+        if not (0 <= self.quasi_static_fraction <= 1):
+            raise ValueError(f"quasi_static_fraction must be in [0, 1], got {self.quasi_static_fraction}")
+        if self.quasi_static_fraction > 0 and not (self.model.plant_input and self.actuation):
+            raise ValueError(
+                f"quasi_static_fraction {self.quasi_static_fraction} needs a policy told its plant "
+                "(model plant_input=True) and the lab plant beside it (actuation=True)"
+            )
         if not (0 <= self.ema_decay < 1):
             raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
@@ -474,6 +489,7 @@ class LabEpisodes:
         self.vmax = torch.tensor(limits, dtype=dtype) * cfg.dt
         self.batch = batch
         self.latency = cfg.latency if cfg.actuation else 0
+        self.mixed = cfg.quasi_static_fraction > 0  # some episodes on the quasi-static plant
         self.state: dict[str, torch.Tensor] = {}
         self._reset(torch.ones(batch, dtype=torch.bool))
         if stagger:  # spread the episodes over their length so that resets do not come together
@@ -529,6 +545,16 @@ class LabEpisodes:
             "mass": mass,  # the payload over the response's mass
             "points": self.policy.points_input(shape.points),
         }
+        if self.policy.config.plant_input:  # what the policy is told: (tau / dt, latency) of its plant
+            lab = (cfg.tau_nominal / cfg.dt, float(self.latency)) if cfg.actuation else (0.0, 0.0)
+            new["plant"] = torch.tensor(lab, dtype=self.dtype).repeat(n, 1)
+        if self.mixed:
+            qs = self._rand(n) < cfg.quasi_static_fraction
+            new["qs"] = qs
+            new["play"] = torch.where(qs.unsqueeze(1), 0.0, play)
+            new["plant"] = torch.where(qs.unsqueeze(1), 0.0, new["plant"])
+            # the history's index of the frame: 0, the oldest (``latency`` periods old), or the newest
+            new["frame_index"] = torch.where(qs, self.latency, 0)
         if self.draw_obstacles is not None:
             new["obstacles"] = self.draw_obstacles(traj, self.gen)
         if not self.state:
@@ -568,10 +594,13 @@ class LabEpisodes:
         with torch.no_grad():  # the observation: the model at the fresh encoders, the late frame
             obs_shape = self.model(q.detach())
             tip_model = obs_shape.tip
-            frame = st["true"][0].detach() + cfg.obs_noise * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
+            rows = torch.arange(B)
+            fi = st["frame_index"] if self.mixed else None
+            late = st["true"][fi, rows] if self.mixed else st["true"][0]
+            frame = late.detach() + cfg.obs_noise * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
             seen = (self._rand(B) >= cfg.frame_loss).to(self.dtype).unsqueeze(1)
             tips = torch.cat((st["tips"][1:], tip_model.unsqueeze(0)), 0)
-            bias = torch.where(seen > 0, frame - tips[0], st["bias"])
+            bias = torch.where(seen > 0, frame - (tips[fi, rows] if self.mixed else tips[0]), st["bias"])
         preview = self.targets(policy.config.horizon)
         c, z = policy.step_lab(
             policy.points_input(obs_shape.points),
@@ -583,10 +612,13 @@ class LabEpisodes:
             st["command"],
             st["z"],
             st.get("obstacles"),
+            st.get("plant"),
         )
         if cfg.actuation:
             alpha = 1.0 - torch.exp(-cfg.dt / st["tau"])
             q_new = q + torch.maximum(torch.minimum(alpha * (c - q), self.vmax), -self.vmax)
+            if self.mixed:  # the quasi-static episodes reach the command (their play is 0)
+                q_new = torch.where(st["qs"].unsqueeze(1), c, q_new)
             half = st["play"] / 2
             rod = torch.where(self.tendon, torch.minimum(torch.maximum(st["rod"], q_new - half), q_new + half), q_new)
             rod = torch.maximum(torch.minimum(rod, self.bounds), -self.bounds)

@@ -133,6 +133,14 @@ class ControlNODEConfig(NetworkConfig):
     (5 mm damping, central differences of the closed form): the direction in action space
     that the network would otherwise have to learn as an inverse of the whole workspace."""
 
+    plant_input: bool = False
+    """Lab variant: also give the policy what the lab knows of its actuation, ``(tau / dt,
+    latency)`` (the identified servo lag over the control period, the camera latency in
+    periods; ``(0, 0)`` on a quasi-static robot), so that one policy can serve the lab rig and
+    the paper's quasi-static robot (trained on both: ``LabTrainConfig.quasi_static_fraction``).
+    Set by :meth:`ControlNODE.attach` from the regime and the identified lag. False: the
+    shipped lab policy, which knows only its training plant."""
+
     clearance_scale: float = 0.02
     """Obstacle variant: normalisation (m) of the clearance inputs."""
     clearance_far: float = 0.05
@@ -184,6 +192,7 @@ class ControlNODE(nn.Module):
             n_in = 3 * config.n_shape_points + 3 + 3 + 1 + 3 * config.horizon + 2 * n_q + config.n_aug
             n_in += n_q * config.horizon if config.prior_steps else 0
             n_in += 4 * config.n_shape_points if config.variant == "obstacle" else 0  # clearance, direction
+            n_in += 2 if config.plant_input else 0  # tau / dt, latency
         else:  # P, x, g, g - x, q, z
             n_in = 3 * config.n_shape_points + 3 + 3 + 3 + n_q + config.n_aug
         dims = [n_in, *config.hidden, n_q + config.n_aug]
@@ -200,6 +209,9 @@ class ControlNODE(nn.Module):
         self.latency = 1
         """Lab variant: control periods between the frame and the encoders it is paired
         with (the rig's known camera latency; 0 for a quasi-static robot)."""
+        self.plant: tuple[float, float] | None = None
+        """Lab variant with ``plant_input``: ``(tau / dt, latency)`` of the robot it acts on
+        (:meth:`attach`)."""
         self._z: torch.Tensor | None = None
         self._lab_state: dict[str, Any] | None = None
 
@@ -207,12 +219,28 @@ class ControlNODE(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.layers[0].weight.dtype
 
-    def attach(self, shape_model, regime) -> ControlNODE:
+    def attach(self, shape_model, regime, *, servo_tau: float | None = None) -> ControlNODE:
         """Act through ``shape_model`` (a Shape-NODE or its ``inference_engine()``) on a robot
         in ``regime``, told its camera latency (periods; 0 for a quasi-static robot): how every
-        notebook deploys a lab-variant policy. Returns the policy."""
+        notebook deploys a lab-variant policy. A policy with ``plant_input`` is also told the
+        servo lag ``servo_tau`` (s) the lab identified (never the regime's true one), as
+        ``servo_tau / regime.dt``. Returns the policy."""
         self.shape_model, self.latency = shape_model, int(regime.latency)
+        if self.config.plant_input:
+            if servo_tau is None or not (math.isfinite(servo_tau) and servo_tau >= 0):
+                raise ValueError(
+                    f"this policy is told the identified servo lag: attach(..., servo_tau=s >= 0), got {servo_tau!r}"
+                )
+            self.plant = (float(servo_tau) / float(regime.dt), float(regime.latency))
         return self
+
+    def plant_features(self, batch: int) -> torch.Tensor | None:
+        """``(batch, 2)`` the plant input (None for a policy without one)."""
+        if not self.config.plant_input:
+            return None
+        if self.plant is None:
+            raise RuntimeError("this policy is told its plant: attach(shape_model, regime, servo_tau=...) first")
+        return torch.tensor(self.plant, dtype=self.dtype, device=self.bounds.device).expand(batch, 2)
 
     def shape_point_indices(self, n_points: int) -> list[int]:
         """The backbone points of the shape input, from a backbone of ``n_points``."""
@@ -266,6 +294,7 @@ class ControlNODE(nn.Module):
         command: torch.Tensor,
         z: torch.Tensor,
         obstacles: torch.Tensor | None = None,
+        plant: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One step of the lab variant. ``shape_in (B, 3k)`` and ``tip_model (B, 3)``: the
         Shape-NODE at the encoders ``q (B, 3n)``; ``bias (B, 3)``: the measured tip minus the
@@ -274,7 +303,8 @@ class ControlNODE(nn.Module):
         ``M`` targets; ``command (B, 3n)``: the last command (the servos still move toward
         it). Returns the next command ``q + r b tanh(pi)`` (within the bounds) and ``z``.
         The obstacle variant also takes the packed ``obstacles (B, K, 6)``
-        (:func:`tdcr_lib.robots.obstacles.pack`; ``K = 0`` for none)."""
+        (:func:`tdcr_lib.robots.obstacles.pack`; ``K = 0`` for none). A policy with
+        ``plant_input`` takes ``plant (B, 2)``, ``(tau / dt, latency)`` per row."""
         cfg = self.config
         if preview.shape[1] != cfg.horizon:
             raise ValueError(f"the lab policy takes {cfg.horizon} preview targets, got {preview.shape[1]}")
@@ -297,6 +327,11 @@ class ControlNODE(nn.Module):
             if obstacles is None:
                 raise ValueError("the obstacle policy needs the packed obstacles (B, K, 6); K = 0 for none")
             feats.append(self.clearance_features(shape_in, bias, obstacles))
+        if cfg.plant_input:
+            if plant is None or plant.shape != (q.shape[0], 2):
+                got = None if plant is None else tuple(plant.shape)
+                raise ValueError(f"this policy takes its plant (B, 2) = (tau / dt, latency), got {got}")
+            feats.append(plant.to(q.dtype))
         return self._head(torch.cat(feats, 1), q, z)
 
     def clearance_features(self, shape_in: torch.Tensor, bias: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
@@ -388,6 +423,7 @@ class ControlNODE(nn.Module):
                 st["command"],
                 st["z"],
                 obst,
+                self.plant_features(q.shape[0]),
             )
             st["command"] = c
         return c.double()

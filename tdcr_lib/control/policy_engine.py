@@ -42,6 +42,10 @@ class ControlNODEEngine:
                 f"the compiled engine implements the lab policy, this one is the {cfg.variant!r} variant "
                 "(use its act(); the paper policy's torch step meets its time target)"
             )
+        if cfg.plant_input:
+            raise ValueError(
+                "the compiled engine does not implement the plant input (plant_input=True): use the policy's act()"
+            )
         if isinstance(shape_model, ShapeNODE):
             shape_model = shape_model.inference_engine()
         if not isinstance(shape_model, ShapeNODEEngine):

@@ -22,6 +22,7 @@ import torch
 from ..control import trajectories as tr
 from ..control.controllers import identify_servo_lag
 from ..report import markdown_table, repo_root
+from ..robots.regime import Regime
 from ..robots.sim import SimRobot
 from . import plots, study
 
@@ -737,9 +738,13 @@ def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, lo
     )
 
 
-def _lab_policies(spec, shape_node, regime, checkpoints: Sequence[str | Path]) -> dict[str, Any]:
+def _lab_policies(
+    spec, shape_node, regime, checkpoints: Sequence[str | Path], servo_tau: float | None = None
+) -> dict[str, Any]:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) by name, each acting through
-    the Shape-NODE's inference engine with the regime's latency, as notebook 03 runs them."""
+    the Shape-NODE's inference engine with the regime's latency, as notebook 03 runs them (and,
+    a policy told its plant, the servo lag identified on ``regime``'s robot: ``servo_tau``,
+    identified here when not given)."""
     from ..learning.checkpoint import load_checkpoint
     from ..pretrained import load_pretrained, model_from_checkpoint
 
@@ -750,7 +755,9 @@ def _lab_policies(spec, shape_node, regime, checkpoints: Sequence[str | Path]) -
             p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
         else:
             p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-        policies[str(path)] = p.attach(engine, regime)
+        if p.config.plant_input and servo_tau is None:
+            servo_tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+        policies[str(path)] = p.attach(engine, regime, servo_tau=servo_tau)
     return policies
 
 
@@ -853,9 +860,9 @@ def lab_selection_set(
     worst of each, the mean RMSE, the fast period's max error (target 5 mm), the 20 g / 0 g ratio
     (target 1.25) and how many of those targets the candidate meets. This is what a recipe is
     chosen on; ``python -m tdcr_lib lab-candidates --selection`` runs it."""
-    policies = _lab_policies(spec, shape_node, regime, checkpoints)
-    S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    policies = _lab_policies(spec, shape_node, regime, checkpoints, tau)
+    S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = study.trajectories_at(period, regime.dt)
     ev, _, _, _ = run_regime(S, policies, regime, refs, tr.helix(len(refs["circle"])), tau)
     fast = study.evaluate(
@@ -889,4 +896,42 @@ def lab_selection_set(
     head = ["policy", *(f"{study.TRAJECTORY_NAMES[n]}: /unc. / /comp. / max" for n in names)]
     head += ["worst /unc.", "worst /comp.", f"max, {period:.0f} s", f"mean, {period:.0f} s"]
     head += [f"max, {fast_period:.0f} s", "20 g / 0 g", "targets met"]
+    return markdown_table(head, rows)
+
+
+def paper_selection_set(
+    spec,
+    shape_node,
+    checkpoints: Sequence[str | Path],
+    *,
+    seed: int = SELECTION_SEED,
+    n_runs: int = 5,
+    n_tune_runs: int = 3,
+    gains: Sequence[float] = study.GAINS,
+    n_points: int = 200,
+) -> str:
+    """Lab-policy checkpoints in the paper regime (``Regime.paper()``, ``n_points`` samples a
+    trajectory as notebook 03's Table II) on the selection set's seeds, beside the classical rows
+    tuned on the helix (seed + 100): per candidate the mean RMSE and max error (mm) over the four
+    trajectories and its ratio to the best feedback law and to open loop, against the paper-regime
+    targets of issue 11 (1.1x, 2 mm). ``lab-candidates --selection --paper`` prints it."""
+    regime = Regime.paper()
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    policies = _lab_policies(spec, shape_node, regime, checkpoints, tau)
+    S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
+    refs = {n: f(n_points) for n, f in tr.TRAJECTORIES.items()}
+    ev, _, _, _ = run_regime(S, policies, regime, refs, tr.helix(n_points), tau)
+    lim = study.LAB_POLICY_TARGETS
+    feedback = [c for c in ev.controllers if c in study.CLASSICAL and c != study.OPEN_LOOP]
+    best_fb = min(feedback, key=ev.mean_over_trajectories)
+    fb, ol = ev.mean_over_trajectories(best_fb), ev.mean_over_trajectories(study.OPEN_LOOP)
+    rows = []
+    for c in policies:
+        m, peak = ev.mean_over_trajectories(c), ev.max_over_trajectories(c)
+        met = (m / fb <= lim["paper_to_baseline"]) + (m / ol <= lim["paper_to_baseline"])
+        met += peak <= lim["paper_max_error_mm"]
+        rows.append([c, f"{m:.3f}", f"{peak:.2f}", f"{m / fb:.2f}", f"{m / ol:.1f}", f"{met} of 3"])
+    rows.append([f"{best_fb} (best feedback)", f"{fb:.3f}", f"{ev.max_over_trajectories(best_fb):.2f}", "1", "", ""])
+    rows.append([study.OPEN_LOOP, f"{ol:.3f}", f"{ev.max_over_trajectories(study.OPEN_LOOP):.2f}", "", "1", ""])
+    head = ["policy (paper regime)", "mean RMSE", "max", "/ best feedback", "/ open loop", "targets met"]
     return markdown_table(head, rows)
