@@ -462,8 +462,9 @@ def test_a_policy_told_its_plant_gets_it_from_attach_and_refuses_without():
     robot = SimRobot(SPEC, regime=Regime.lab(), batch=2, seed=0)
     res = track(policy, robot, tr.circle(6), settle=2)
     assert np.isfinite(res.tips).all()
-    with pytest.raises(ValueError, match="does not implement the plant input"):
-        policy.inference_engine(ShapeNODE(SPEC, solver="lie_euler"))
+    unattached = ControlNODE(SPEC, lab_policy_config(hidden=(16, 16), plant_input=True), dtype=torch.float64)
+    with pytest.raises(ValueError, match="told its plant: attach"):
+        unattached.inference_engine(ShapeNODE(SPEC, solver="lie_euler"))
     with pytest.raises(ValueError, match="quasi_static_fraction 0.5 needs a policy told its plant"):
         LabTrainConfig(quasi_static_fraction=0.5)
     with pytest.raises(ValueError, match="quasi_static_fraction must be in"):

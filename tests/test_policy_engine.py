@@ -46,12 +46,14 @@ def test_prior_dls_kernel_equals_the_torch_steps():
         np.testing.assert_allclose(out, ref[b], rtol=1e-7, atol=1e-12)
 
 
-@pytest.mark.parametrize("latency", [1, 2])
-def test_engine_step_equals_the_float64_torch_policy(shape_node, latency):
+@pytest.mark.parametrize("latency, plant", [(1, False), (2, False), (1, True), (0, True)])
+def test_engine_step_equals_the_float64_torch_policy(shape_node, latency, plant):
     """A float64 policy with untrained weights (every input matters): seen frames, a lost
-    frame and a batch of three give the torch step's commands to float64 rounding."""
-    policy = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=4)
-    policy.shape_model, policy.latency = shape_node.inference_engine(), latency
+    frame and a batch of three give the torch step's commands to float64 rounding; a policy
+    told its plant (``plant_input``) gets the same plant input in the engine."""
+    policy = ControlNODE(SPEC, lab_policy_config(plant_input=plant), dtype=torch.float64, seed=4)
+    regime = Regime.lab().replace(latency=latency) if latency else Regime.paper()
+    policy.attach(shape_node.inference_engine(), regime, servo_tau=0.15 if latency else 0.0)
     engine = policy.inference_engine(shape_node)
     assert engine.latency == latency and engine.horizon == policy.horizon == 5
     q, tip, window = _inputs(3, 1, policy.shape_model)

@@ -138,11 +138,13 @@ def lab_step(
     mount,
     damping,
     fd_step,
+    plant,
 ):
     """One step of the lab policy for a batch: ``q (B, 3n)`` the encoders, ``shape_pts (B, k, 3)``
     the Shape-NODE's downsampled backbone, ``tip_model (B, 3)`` its tip, ``bias (B, 3)``,
     ``seen (B,)`` 1 or 0, ``preview (B, M, 3)``, ``command (B, 3n)``, ``z (B, a)``; the
-    network's transposed ``weights`` and ``biases`` (typed lists). Returns the next command
+    network's transposed ``weights`` and ``biases`` (typed lists); ``plant (p,)`` the plant input,
+    the same for every row (empty for a policy without one). Returns the next command
     (within the bounds) and ``z``: :meth:`ControlNODE.step_lab` and ``_head``."""
     bsz, n = q.shape
     k = shape_pts.shape[1]
@@ -186,6 +188,9 @@ def lab_step(
                 for i in range(n):
                     x[b, col] = steps[m, i] / (rate * bounds[i])
                     col += 1
+        for i in range(plant.shape[0]):
+            x[b, col] = plant[i]
+            col += 1
         if col != n_in:
             raise ValueError("the features do not match the network's input width")
     act = x

@@ -42,9 +42,9 @@ class ControlNODEEngine:
                 f"the compiled engine implements the lab policy, this one is the {cfg.variant!r} variant "
                 "(use its act(); the paper policy's torch step meets its time target)"
             )
-        if cfg.plant_input:
+        if cfg.plant_input and policy.plant is None:
             raise ValueError(
-                "the compiled engine does not implement the plant input (plant_input=True): use the policy's act()"
+                "this policy is told its plant: attach(shape_model, regime, servo_tau=...) before the engine"
             )
         if isinstance(shape_model, ShapeNODE):
             shape_model = shape_model.inference_engine()
@@ -81,6 +81,8 @@ class ControlNODEEngine:
             mount=np.ascontiguousarray(np.asarray(spec.mount_rotation, dtype=np.float64).reshape(3, 3)),
             damping=float(damping),  # the prior DLS step inputs' constants, from control_node
             fd_step=float(fd_step),
+            # the plant input (tau / dt, latency), copied as the weights are
+            plant=np.asarray(policy.plant if cfg.plant_input else (), dtype=np.float64),
         )
         self._step = _policy_kernel.lab_step
         self._state: dict[str, Any] | None = None
