@@ -142,7 +142,9 @@ class LabTrainConfig:
     (``(tau_nominal / dt, latency)``, or ``(0, 0)``). Why: the lab policy, trained on the lab
     plant alone, leads a lag that the paper's robot does not have and oscillates there (4.4 mm
     mean, 44 mm transients in notebook 03's paper-regime table); one policy that knows its
-    plant could serve both. 0: the lab plant only (the shipped recipe)."""
+    plant could serve both: at 0.25 and 0.5 it tracks the paper's robot at 0.33 and 0.31 mm (max
+    1.9 and 1.8 mm) on the selection seeds and the lab rig as the shipped policy does (README,
+    beside notebook 03's paper-regime table). 0: the lab plant only (the shipped recipe)."""
     # ---- the plant: what the lab cannot know (randomised, never an input)
     tau_range: tuple[float, float] = (0.67, 1.33)
     """The true lag is ``tau_nominal`` times a factor drawn in this range per episode."""
@@ -200,7 +202,9 @@ class LabTrainConfig:
     kept weights are the average's best; the raw weights' best is saved beside the checkpoint
     (``<name>.raw.pt``). Why: two seeds of one recipe differ by 5-7 % on the selection set
     (README), more than longer training gains; averaging the weights is the cheapest remedy for
-    the step-to-step noise of a stochastic-gradient policy. 0: off (the shipped recipe)."""
+    the step-to-step noise of a stochastic-gradient policy. Tried at 0.998 on two seeds: the
+    average scored worse than the raw weights on validation and on the selection set (README,
+    beside notebook 03's targets), so 0: off (the shipped recipe)."""
     seed: int = 0
     model: ControlNODEConfig = field(default_factory=lab_policy_config)
 
