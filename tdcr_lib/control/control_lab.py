@@ -557,8 +557,6 @@ class LabEpisodes:
             new["qs"] = qs
             new["play"] = torch.where(qs.unsqueeze(1), 0.0, play)
             new["plant"] = torch.where(qs.unsqueeze(1), 0.0, new["plant"])
-            # the history's index of the frame: 0, the oldest (``latency`` periods old), or the newest
-            new["frame_index"] = torch.where(qs, self.latency, 0)
         if self.draw_obstacles is not None:
             new["obstacles"] = self.draw_obstacles(traj, self.gen)
         if not self.state:
@@ -599,7 +597,8 @@ class LabEpisodes:
             obs_shape = self.model(q.detach())
             tip_model = obs_shape.tip
             rows = torch.arange(B)
-            fi = st["frame_index"] if self.mixed else None
+            # the history's index of the frame: 0, the oldest (``latency`` periods old), or the newest
+            fi = st["qs"].long() * self.latency if self.mixed else None
             late = st["true"][fi, rows] if self.mixed else st["true"][0]
             frame = late.detach() + cfg.obs_noise * torch.randn(B, 3, generator=self.gen, dtype=self.dtype)
             seen = (self._rand(B) >= cfg.frame_loss).to(self.dtype).unsqueeze(1)
@@ -866,6 +865,11 @@ def train_lab_control_node(
         validate=validate,
         progress=progress,
     )
+    extra = {
+        "latency": policy.latency,
+        "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
+        **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
+    }
     finish_training(
         policy,
         history,
@@ -877,9 +881,7 @@ def train_lab_control_node(
         checkpoint,
         run.commit,
         extra={
-            "latency": policy.latency,
-            "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
-            **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
+            **extra,
             **({"raw_validation": list(history["val_raw_tip_error_mm"])} if run.raw_best is not None else {}),
         },
     )
@@ -897,10 +899,8 @@ def train_lab_control_node(
             Path(checkpoint).with_suffix(".raw.pt"),
             run.commit,
             extra={
-                "latency": policy.latency,
-                "validation": "mean tip RMSE over axes (mm), held-out episodes through the training plant",
+                **extra,
                 "averaged_run": "the raw weights of a training whose kept weights are their moving average",
-                **({"payload_response": run.payload_fit} if run.payload_fit is not None else {}),
             },
         )
     return policy, history
