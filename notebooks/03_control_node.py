@@ -146,7 +146,7 @@ paper = Regime.paper()
 assert paper.tip_noise == NOISE
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
 lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
-lab_policy_paper.attach(shape_node.inference_engine(), paper)
+lab_policy_paper.attach(shape_node.inference_engine(), paper, servo_tau=tau_paper)
 paper_refs = {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}
 policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper}
 ev_paper, gains_paper, tuning_md, rows_paper = cst.run_regime(
@@ -257,7 +257,8 @@ assert abs(tau_nom - lab.servo_tau) < 0.01, f"identified tau {tau_nom:.3f} s, th
 # %%
 lab_policy = cst.rerun_lab_policy(S, LAB_ITERATIONS, retrain=RETRAIN_LAB, fast=FAST)
 plt.show()
-lab_policy.shape_model, meta_lab = shape_node.inference_engine(), lab_policy.checkpoint_metadata
+lab_policy.attach(shape_node.inference_engine(), lab, servo_tau=tau_nom)  # the rig's latency and identified lag
+meta_lab = lab_policy.checkpoint_metadata
 assert lab_policy.latency == lab.latency, "the lab policy pairs frames with the rig's latency"
 
 # %% [markdown]
@@ -364,7 +365,7 @@ plt.show()
 # %%
 recipe_rows, recipe_md = cst.recipe_ablation(
     S, lab, ABLATIONS, abl_refs, lab_policy, LAB_PERIOD, sweep=sweep, pay_evs=pay_evs,
-    n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200,
+    n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200, servo_tau=tau_nom,
 )  # fmt: skip
 meaning = "; ".join(f"`{k}`: {v}" for k, v in ABLATIONS.items())
 display(Markdown(f"**Ablation of the lab policy's recipe** ({meaning})\n\n{recipe_md}"))

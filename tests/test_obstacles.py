@@ -162,6 +162,28 @@ def test_widened_policy_acts_as_the_lab_policy_until_trained():
         obst.step_lab(*args)
 
 
+def test_widened_plant_told_policy_keeps_its_plant_columns():
+    """A lab policy told its plant widens into an obstacle policy told its plant: the clearance
+    columns go in before the plant input's, so both act alike on every plant, and the plant
+    input still moves the command. A policy told its plant does not widen into one that is not."""
+    lab = ControlNODE(SPEC, lab_policy_config(plant_input=True), dtype=torch.float64, seed=3)
+    obst = ControlNODE(SPEC, obstacle_policy_config(plant_input=True), dtype=torch.float64, seed=0)
+    with torch.no_grad():  # make the plant columns matter, as a trained policy's do
+        lab.layers[0].weight[:, -2:] = torch.randn_like(lab.layers[0].weight[:, -2:])
+    widen_from(obst, lab)
+    args = _lab_step_args(lab)
+    packed = pack([Sphere((0.01, 0.0, 0.08), 0.01)], 3)
+    for tau_dt, latency in ((0.0, 0.0), (1.5, 1.0)):
+        plant = torch.tensor([[tau_dt, latency]], dtype=torch.float64).expand(3, 2)
+        a, _ = lab.step_lab(*args, plant=plant)
+        b, _ = obst.step_lab(*args, packed, plant=plant)
+        assert torch.allclose(a, b)
+    qs = torch.zeros(3, 2, dtype=torch.float64)
+    assert not torch.allclose(lab.step_lab(*args, plant=qs)[0], lab.step_lab(*args, plant=qs + 1.0)[0])
+    with pytest.raises(ValueError, match="plant_input"):
+        widen_from(ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64), lab)
+
+
 def test_proximity_input_is_zero_in_free_space_and_grows_near_an_obstacle():
     lab = ControlNODE(SPEC, lab_policy_config(), dtype=torch.float64, seed=3)
     obst = ControlNODE(SPEC, obstacle_policy_config(), dtype=torch.float64, seed=0)
@@ -283,6 +305,40 @@ def test_obstacle_training_runs_and_ships_a_loadable_policy(tmp_path):
         torch.arange(16), torch.Generator().manual_seed(2)
     )
     assert bool((signed_distance(pool, rows.to(pool.dtype)).amin((1, 2)) < 0).all())
+
+
+def test_a_plant_told_obstacle_policy_fine_tunes_from_a_plant_told_lab_policy_and_deploys(tmp_path):
+    """The obstacle training starts from a lab policy told its plant (widened, its plant columns
+    kept), runs part of its episodes on the quasi-static plant, and the obstacle study deploys
+    the checkpoint told the lag it identifies on each regime's robot: about tau / dt = 1.5 and
+    latency 1 in the lab regime, (0, 0) on the paper's robot."""
+    from tdcr_lib import Regime, load_pretrained
+    from tdcr_lib.control.control_obstacle import obstacle_policy_config, train_obstacle_control_node
+    from tdcr_lib.experiments.obstacle_study import _policy
+
+    sn = load_pretrained("shape_node", n_segments=3)
+    lab = ControlNODE(SPEC, lab_policy_config(plant_input=True), seed=1)
+    cfg = ObstacleTrainConfig(
+        iterations=2,
+        batch_size=8,
+        n_pool=32,
+        n_val=8,
+        eval_every=1,
+        rollout=2,
+        payload_poses=256,
+        quasi_static_fraction=0.5,
+        model=obstacle_policy_config(plant_input=True),
+    )
+    path = tmp_path / "obst_plant.pt"
+    _, hist = train_obstacle_control_node(sn, cfg, init_policy=lab, progress=False, checkpoint=path)
+    assert len(hist["val_rmse_mm"]) == 2 and all(np.isfinite(hist["loss"]))
+    engine = sn.inference_engine()
+    on_lab = _policy(SPEC, engine, Regime.lab(), "obstacle", path)
+    assert on_lab.config.plant_input and on_lab.plant[1] == 1.0
+    assert on_lab.plant[0] == pytest.approx(Regime.lab().servo_tau / Regime.lab().dt, abs=0.1)
+    assert _policy(SPEC, engine, Regime.paper(), "obstacle", path).plant == (0.0, 0.0)
+    with pytest.raises(ValueError, match="plant_input"):  # a lab policy not told its plant does not widen into it
+        train_obstacle_control_node(sn, cfg, init_policy=ControlNODE(SPEC, lab_policy_config()), progress=False)
 
 
 def replace_cfg(cfg, **kw):

@@ -240,7 +240,13 @@ class ObstacleTrainConfig(LabTrainConfig):
 
 def widen_from(policy: ControlNODE, lab_policy: ControlNODE) -> None:
     """Copy ``lab_policy``'s weights into the obstacle ``policy``: the first layer's extra
-    input columns (the clearance inputs, last) are zero, so the two act alike until trained."""
+    input columns (the clearance inputs, after the prior steps and before the plant input of a
+    policy told its plant) are zero, so the two act alike until trained."""
+    if policy.config.plant_input != lab_policy.config.plant_input:
+        raise ValueError(
+            f"cannot widen a policy with plant_input={lab_policy.config.plant_input} into one with "
+            f"plant_input={policy.config.plant_input}: both must take the plant input or neither"
+        )
     src, dst = lab_policy.state_dict(), policy.state_dict()
     w = dst["layers.0.weight"]
     n_lab = src["layers.0.weight"].shape[1]
@@ -249,9 +255,12 @@ def widen_from(policy: ControlNODE, lab_policy: ControlNODE) -> None:
             f"cannot widen a policy with first layer {tuple(src['layers.0.weight'].shape)} "
             f"into one with {tuple(w.shape)}"
         )
+    tail = 2 if policy.config.plant_input else 0  # the plant input's columns stay last
     new = {k: v.clone().to(w.dtype) for k, v in src.items()}
     first = torch.zeros_like(w)
-    first[:, :n_lab] = src["layers.0.weight"]
+    first[:, : n_lab - tail] = src["layers.0.weight"][:, : n_lab - tail]
+    if tail:
+        first[:, -tail:] = src["layers.0.weight"][:, -tail:]
     new["layers.0.weight"] = first
     policy.load_state_dict(new)
 

@@ -73,11 +73,12 @@ def demo_animation(
     import matplotlib.pyplot as plt
     from PIL import Image
 
+    from ..control.controllers import identify_servo_lag
     from ..control.tracking import track
     from ..control.trajectories import circle
     from ..pretrained import load_pretrained
     from ..robots.regime import Regime
-    from ..robots.sim import TwinRobot
+    from ..robots.sim import SimRobot, TwinRobot
     from ..rods.spec import RobotSpec
     from .study import obstacle_scenarios
 
@@ -86,7 +87,8 @@ def demo_animation(
     ref = circle(steps)
     regime = Regime.lab()
     policy = load_pretrained("control_node", n_segments=3, variant="obstacle")
-    policy.attach(load_pretrained("shape_node", n_segments=3).inference_engine(), regime)
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]  # what a policy told its plant is told
+    policy.attach(load_pretrained("shape_node", n_segments=3).inference_engine(), regime, servo_tau=tau)
     twin = TwinRobot(spec, regime=regime, seed=seed, obstacles=obstacles)
     try:
         rec = FrameRecorder(twin)

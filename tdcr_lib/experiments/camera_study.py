@@ -288,7 +288,7 @@ def run_table3(
         rows = {"Control-NODE": policy}
         if key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
             lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
-            rows["Control-NODE (lab)"] = lab_policy.attach(shape_node.inference_engine(), regime)
+            rows["Control-NODE (lab)"] = lab_policy.attach(shape_node.inference_engine(), regime, servo_tau=taus[key])
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}

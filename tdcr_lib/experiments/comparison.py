@@ -356,17 +356,19 @@ def policy_controllers(
     regime,
     models: Iterable[str] = STUDY_MODELS,
     model_dir: str | Path | None = None,
+    servo_tau: float | None = None,
 ) -> dict[str, object]:
     """For one seed: the policy through each 10k-iteration 3-segment shape model (``Control-NODE
     via <model>``) and the paper's open-loop ``J+ dx_ref`` on the same model (``open-loop J+
-    (<model>)``); the policies' camera latency set to ``regime``'s."""
+    (<model>)``); the policies' camera latency set to ``regime``'s (and a policy told its plant
+    told ``servo_tau``, the lag identified on ``regime``'s robot)."""
     from ..control.controllers import JacobianPolicy
 
     out: dict[str, object] = {}
     shapes = {m: load_study_model(m, 3, seed, budget="paper", models=model_dir) for m in models}
     for m in models:
         policy = load_study_policy(m, seed, models=model_dir, shape_model=shapes[m])
-        policy.attach(shapes[m], regime)
+        policy.attach(shapes[m], regime, servo_tau=servo_tau)
         out[f"Control-NODE via {MODEL_NAMES[m]}"] = policy
     for m in models:
         out[f"open-loop J+ ({MODEL_NAMES[m]})"] = JacobianPolicy(RobotSpec.paper(3), shapes[m], feedback=False)

@@ -203,13 +203,14 @@ def _seed_evaluations(
     n_runs: int,
     seed: int,
     models: str | Path | None = None,
+    servo_tau: float | None = None,
 ) -> dict[int, Any]:
     """Per training seed, the policies through each shape model and the open loops on each
-    (:func:`~tdcr_lib.experiments.comparison.policy_controllers`) on ``refs``, with the starts and
-    noise of ``seed``."""
+    (:func:`~tdcr_lib.experiments.comparison.policy_controllers`, told the identified lag
+    ``servo_tau``) on ``refs``, with the starts and noise of ``seed``."""
     return {
         s: study.evaluate(
-            cmp.policy_controllers(s, regime=regime, model_dir=models),
+            cmp.policy_controllers(s, regime=regime, model_dir=models, servo_tau=servo_tau),
             refs,
             sim,
             spec=spec,
@@ -253,7 +254,7 @@ def run_tracking(
 
         chosen[name], _ = study.tune_gain(make, tune_ref, sim, gains, spec=spec, n_runs=n_tune_runs, seed=seed + 100)
         lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
-        lab_policy.attach(shape_node.inference_engine(), regime)
+        lab_policy.attach(shape_node.inference_engine(), regime, servo_tau=tau)
         references = study.evaluate(
             {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy},
             refs,
@@ -263,7 +264,9 @@ def run_tracking(
             seed=seed,
             progress=False,
         )
-        evs = _seed_evaluations(seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, models=models)
+        evs = _seed_evaluations(
+            seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, models=models, servo_tau=tau
+        )
         rows[name] = cmp.tracking_rows(evs, references)
         log(
             f"{name} regime: {len(seeds)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x "

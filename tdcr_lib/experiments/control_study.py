@@ -298,6 +298,7 @@ def recipe_ablation(
     pay_evs: Mapping,
     n_payload_runs: int,
     payload_seed: int,
+    servo_tau: float | None = None,
 ) -> tuple[list, str]:
     """The lab policies trained with one ingredient of the recipe removed (``lab_<name>``, at
     the shipped policy's budget) beside the shipped lab policy (the full recipe), each where the
@@ -305,7 +306,8 @@ def recipe_ablation(
     (its trajectories, seed + period as there) and on the helix with the lightest and the heaviest
     payload of ``pay_evs`` (``n_payload_runs`` runs from ``payload_seed``, as
     :func:`payload_helix`). ``shipped_policy`` runs in the same runs as the rows (same starts and
-    robot seeds), so the rows differ only by the ingredient.
+    robot seeds), so the rows differ only by the ingredient. A row told its plant is told the lag
+    ``servo_tau`` identified on ``regime``'s robot (identified here when not given).
 
     Writes ``table_lab_policy_ablation.md`` (with the legend of ``ablations``); returns the rows
     ``[policy, mean RMSE, max error, fast mean RMSE, fast max error, helix light, helix heavy,
@@ -325,7 +327,9 @@ def recipe_ablation(
                 f"the ablation row {name!r} was trained {it} iterations, the shipped lab policy "
                 f"{shipped_iterations}: retrain it (python -m tdcr_lib sweep --jobs control_node_lab_{name}_3seg)"
             )
-        p.attach(S.shape_node.inference_engine(), regime)
+        if p.config.plant_input and servo_tau is None:
+            servo_tau = identify_servo_lag(SimRobot(S.spec, regime=regime))["tau"]
+        p.attach(S.shape_node.inference_engine(), regime, servo_tau=servo_tau)
         policies[f"lab Control-NODE, {name.replace('_', ' ')}"] = p
     fast_p = min(sweep)
     fast_refs = {n: r for n, r in study.trajectories_at(fast_p, regime.dt).items() if n in sweep[fast_p].trajectories}

@@ -189,9 +189,10 @@ def tune_baseline(
     return tau, tip_gain, k_o, md
 
 
-def _policy(spec, engine, regime, variant: str, path: str | Path | None = None):
+def _policy(spec, engine, regime, variant: str, path: str | Path | None = None, servo_tau: float | None = None):
     """The shipped Control-NODE ``variant`` (or the checkpoint at ``path``), acting through the
-    Shape-NODE ``engine`` with ``regime``'s camera latency."""
+    Shape-NODE ``engine`` with ``regime``'s camera latency (a policy told its plant, also the
+    servo lag ``servo_tau`` identified on ``regime``'s robot: identified here when not given)."""
     from ..learning.checkpoint import load_checkpoint
     from ..pretrained import load_pretrained, model_from_checkpoint
 
@@ -199,7 +200,9 @@ def _policy(spec, engine, regime, variant: str, path: str | Path | None = None):
         p = load_pretrained("control_node", n_segments=spec.n_segments, variant=variant)
     else:
         p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-    return p.attach(engine, regime)
+    if p.config.plant_input and servo_tau is None:
+        servo_tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    return p.attach(engine, regime, servo_tau=servo_tau)
 
 
 def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: float) -> dict[str, Any]:
@@ -209,7 +212,7 @@ def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: f
     engine = shape_node.inference_engine()
 
     def policy(variant):
-        return _policy(spec, engine, regime, variant)
+        return _policy(spec, engine, regime, variant, servo_tau=tau)
 
     return {
         FREE: policy("lab"),
