@@ -327,9 +327,7 @@ def recipe_ablation(
                 f"the ablation row {name!r} was trained {it} iterations, the shipped lab policy "
                 f"{shipped_iterations}: retrain it (python -m tdcr_lib sweep --jobs control_node_lab_{name}_3seg)"
             )
-        if p.config.plant_input and servo_tau is None:
-            servo_tau = identify_servo_lag(SimRobot(S.spec, regime=regime))["tau"]
-        p.attach(S.shape_node.inference_engine(), regime, servo_tau=servo_tau)
+        study.attach_policy(p, S.shape_node.inference_engine(), regime, servo_tau=servo_tau)
         policies[f"lab Control-NODE, {name.replace('_', ' ')}"] = p
     fast_p = min(sweep)
     fast_refs = {n: r for n, r in study.trajectories_at(fast_p, regime.dt).items() if n in sweep[fast_p].trajectories}
@@ -759,9 +757,7 @@ def _lab_policies(
             p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
         else:
             p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-        if p.config.plant_input and servo_tau is None:
-            servo_tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-        policies[str(path)] = p.attach(engine, regime, servo_tau=servo_tau)
+        policies[str(path)] = study.attach_policy(p, engine, regime, servo_tau=servo_tau)
     return policies
 
 

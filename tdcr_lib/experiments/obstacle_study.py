@@ -200,9 +200,7 @@ def _policy(spec, engine, regime, variant: str, path: str | Path | None = None, 
         p = load_pretrained("control_node", n_segments=spec.n_segments, variant=variant)
     else:
         p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-    if p.config.plant_input and servo_tau is None:
-        servo_tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    return p.attach(engine, regime, servo_tau=servo_tau)
+    return study.attach_policy(p, engine, regime, servo_tau=servo_tau)
 
 
 def controller_rows(spec, shape_node, regime, *, tau: float, gain: float, k_o: float) -> dict[str, Any]:
@@ -564,6 +562,8 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
 
     paper = Regime.paper() if paper is None else paper
     engine = shape_node.inference_engine()
+    # the lags a policy told its plant is told, identified once per regime (not once per run)
+    tau_lab, tau_paper = (identify_servo_lag(SimRobot(spec, regime=r))["tau"] for r in (regime, paper))
     refs = study.trajectories_at(10.0, regime.dt)
     paper_refs = {t: tr.TRAJECTORIES[t](200) for t in tr.TRAJECTORIES}
     ang = 4 * np.pi / 3
@@ -584,21 +584,27 @@ def selection_set(spec, shape_node, regime, checkpoints: Sequence[str | Path], *
     rows = []
     for name in checkpoints:
 
-        def make(name=name, in_regime=regime):
-            return _policy(spec, engine, in_regime, "obstacle", None if name == "shipped" else name)
+        def make(name=name, in_regime=regime, tau=tau_lab):
+            path = None if name == "shipped" else name
+            return _policy(spec, engine, in_regime, "obstacle", path, servo_tau=tau)
 
         rng = np.random.default_rng(77)
         ratios, clears, colls, rmse, paper_clears, paper_colls = [], [], 0, [], [], 0
         for traj, obst in study.obstacle_scenarios().values():
             for j in range(3):
                 moved = study.moved_obstacles(obst, rng)
-                on_paper = run({"cand": make(in_regime=paper)}, paper, traj, paper_refs[traj], moved, j).cell(
-                    "cand", traj
-                )
+                on_paper = run(
+                    {"cand": make(in_regime=paper, tau=tau_paper)}, paper, traj, paper_refs[traj], moved, j
+                ).cell("cand", traj)
                 paper_clears.append(on_paper.min_clearance)
                 paper_colls += on_paper.collisions
                 ev = run(
-                    {"free": _policy(spec, engine, regime, "lab"), "cand": make()}, regime, traj, refs[traj], moved, j
+                    {"free": _policy(spec, engine, regime, "lab", servo_tau=tau_lab), "cand": make()},
+                    regime,
+                    traj,
+                    refs[traj],
+                    moved,
+                    j,
                 )
                 a, c = ev.cell("free", traj), ev.cell("cand", traj)
                 ratios.append(c.mean_rmse / a.mean_rmse)

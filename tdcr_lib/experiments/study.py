@@ -48,6 +48,7 @@ __all__ = [
     "tune_classical",
     "classical_controller",
     "classical_controllers",
+    "attach_policy",
     "CLASSICAL",
     "UNCOMPENSATED",
     "COMPENSATED",
@@ -364,6 +365,19 @@ at most ``paper_to_baseline`` x the best baseline, its max error at most
 
 GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 """The gain grid of :func:`tune_classical`."""
+
+
+def attach_policy(policy, shape_model, regime, *, servo_tau: float | None = None):
+    """``policy.attach(shape_model, regime, servo_tau=...)`` as the studies deploy a lab-variant
+    Control-NODE: a policy told its plant gets ``servo_tau``, or, when none is given, the lag
+    identified on a simulated robot of ``regime`` (a step response, as the lab identifies it).
+    Returns the policy."""
+    if policy.config.plant_input and servo_tau is None:
+        from ..control.controllers import identify_servo_lag
+        from ..robots.robot import SimRobot
+
+        servo_tau = identify_servo_lag(SimRobot(policy.spec, regime=regime))["tau"]
+    return policy.attach(shape_model, regime, servo_tau=servo_tau)
 
 
 def classical_controller(
