@@ -152,6 +152,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="with --selection: also the paper regime on the selection set's seeds (the paper-regime targets)",
     )
+    cand.add_argument(
+        "--twin",
+        action="store_true",
+        help="with --selection: also the twin in the lab regime with the camera in the loop (notebook 05's lab "
+        "table) on the selection set's seeds",
+    )
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
@@ -232,15 +238,24 @@ def main(argv: list[str] | None = None) -> int:
         from .robots.regime import Regime
         from .rods.spec import RobotSpec
 
+        for flag in ("paper", "twin"):
+            if getattr(args, flag) and not args.selection:
+                raise SystemExit(f"--{flag} scores on the selection set's seeds: give --selection too")
         shape = load_pretrained("shape_node", n_segments=3)
         score = lab_selection_set if args.selection else score_lab_candidates
         print(score(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
         if args.paper:
             from .experiments.control_study import paper_selection_set
 
-            if not args.selection:
-                raise SystemExit("--paper scores the paper regime on the selection set: give --selection too")
             print(paper_selection_set(RobotSpec.paper(3), shape, args.checkpoints))
+        if args.twin:
+            import logging
+
+            from .experiments.camera_study import twin_selection_set
+
+            # as notebook 05: the safety layer's holds and rate limits stay in its events, not on the terminal
+            logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)
+            print(twin_selection_set(RobotSpec.paper(3), shape, args.checkpoints))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

@@ -103,6 +103,15 @@ def test_cli_trains_every_ablation_row_of_the_recipe():
     assert all(f"'{name}'" in out.stderr for name in ABLATIONS)
 
 
+def test_lab_candidates_paper_and_twin_need_the_selection_set():
+    """`lab-candidates --paper` and `--twin` score on the selection seeds: without `--selection`
+    they stop before any run, naming the flag."""
+    for flag in ("--paper", "--twin"):
+        cmd = [sys.executable, "-m", "tdcr_lib", "lab-candidates", flag, "shipped"]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert out.returncode == 1 and f"{flag} scores on the selection set's seeds" in out.stderr, out.stderr
+
+
 def test_demo_animation_is_one_twin_run(tmp_path):
     from PIL import Image
 

@@ -42,6 +42,8 @@ __all__ = [
     "loop_steps",
     "summaries",
     "study_targets",
+    "twin_selection_set",
+    "TWIN_SELECTION_SEED",
     "TIMED_TARGET",
 ]
 
@@ -257,14 +259,17 @@ def run_table3(
     n_runs: int,
     seed: int,
     close_robots: bool,
+    lab_checkpoints: Sequence[str | Path] | None = None,
     log=print,
 ) -> tuple[dict, dict, dict]:
     """Every controller of notebook 03's tables on ``make_robot``'s robot in each regime: the
     classical gains tuned on the simulated robot of the regime (on a helix), the servo lag
-    identified on the robot itself; the lab regime adds the lab Control-NODE. ``seed`` + 100
-    seeds the tuning runs, ``seed`` + 1 the table's. Returns
-    ``(evaluations, gains, identified lags)`` by regime name."""
+    identified on the robot itself; the lab regime adds the lab Control-NODE (or, given
+    ``lab_checkpoints``, those lab-policy checkpoints by path, ``"shipped"`` the shipped one).
+    ``policy`` None leaves out the paper's Control-NODE. ``seed`` + 100 seeds the tuning runs,
+    ``seed`` + 1 the table's. Returns ``(evaluations, gains, identified lags)`` by regime name."""
     from ..pretrained import load_pretrained
+    from .control_study import _lab_policies
 
     evs, chosen, taus = {}, {}, {}
     for key, regime in regimes.items():
@@ -285,8 +290,10 @@ def run_table3(
             n_runs=2,
             seed=seed + 100,
         )
-        rows = {"Control-NODE": policy}
-        if key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
+        rows = {} if policy is None else {"Control-NODE": policy}
+        if key == "lab" and lab_checkpoints is not None:  # candidates, by path
+            rows.update(_lab_policies(spec, shape_node, regime, lab_checkpoints, taus[key]))
+        elif key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
             lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
             rows["Control-NODE (lab)"] = lab_policy.attach(shape_node.inference_engine(), regime, servo_tau=taus[key])
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
@@ -552,3 +559,66 @@ def study_targets(
         targets.at_most(f"lab Control-NODE, {t}: RMSE / compensated", to_comp, lim["to_compensated"])
         targets.at_most(f"lab Control-NODE, {t}: max error (mm)", max_err, lim["max_error_mm"])
     return targets
+
+
+TWIN_SELECTION_SEED = 2000
+"""The twin selection set's seed (calibration, then + 100 the classical rows' tuning, + 1 the
+runs). Notebook 05 uses 0, 1 and 100. Not the lab selection set's 1000: from that seed's first
+start, the tracker finds no marker for 1.1 s while a classical row settles (11 frames in a row,
+against a 1 s timeout), and the safety layer stops the robot (as it should on a real one), which ends the
+whole set; 2000 runs every row through."""
+
+
+def twin_selection_set(
+    spec,
+    shape_node,
+    checkpoints: Sequence[str | Path],
+    *,
+    seed: int = TWIN_SELECTION_SEED,
+    n_runs: int = 5,
+    period: float = 10.0,
+    gains: Sequence[float] = study.GAINS,
+    trajectories: Sequence[str] | None = None,
+    log=print,
+) -> str:
+    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) on the twin in the lab
+    regime with the camera in the loop, as notebook 05's lab table runs the shipped one: the twin
+    calibrated from its chessboard views, every run through the safety layer, the servo lag
+    identified on the twin, the classical rows tuned on the simulated lab robot (on the helix),
+    the trajectories at ``period``, from :data:`TWIN_SELECTION_SEED` by default, so nothing here
+    is a table's run. Returns the markdown table of :func:`~tdcr_lib.experiments.control_study.tracking_target_row`
+    per candidate, with the count of the 12 tracking targets met.
+    ``python -m tdcr_lib lab-candidates --selection --twin`` prints it."""
+    from ..robots.hardware import SafetyLayer
+    from ..robots.regime import Regime
+    from ..robots.sim import TwinRobot, TwinScene, calibrate_twin
+    from .control_study import tracking_target_head, tracking_target_row
+
+    regime = Regime.lab()
+    calibration = calibrate_twin(TwinScene(spec, seed=seed), seed=seed)
+
+    def make_robot(payload=0.0, seed=seed, regime=regime, calibration=calibration):
+        return SafetyLayer(TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration))
+
+    evs, _, _ = run_table3(
+        spec,
+        shape_node,
+        None,
+        {"lab": regime},
+        make_robot,
+        calibration=calibration,
+        trajectories=tuple(study.TRAJECTORY_NAMES) if trajectories is None else tuple(trajectories),
+        n_points=int(round(period / regime.dt)),
+        lab_period=period,
+        gains=gains,
+        n_runs=n_runs,
+        seed=seed,
+        close_robots=True,
+        lab_checkpoints=checkpoints,
+        log=log,
+    )
+    ev, table = evs["lab"], []
+    for c in map(str, checkpoints):
+        cells, checks = tracking_target_row(ev, c)
+        table.append([c, *cells, f"{sum(checks)} of {len(checks)}"])
+    return markdown_table(tracking_target_head(ev, period) + ["targets met"], table)

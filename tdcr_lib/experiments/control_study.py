@@ -44,6 +44,8 @@ __all__ = [
     "lab_targets",
     "score_lab_candidates",
     "lab_selection_set",
+    "tracking_target_row",
+    "tracking_target_head",
     "SELECTION_SEED",
 ]
 
@@ -876,27 +878,38 @@ def lab_selection_set(
     )
     pay = _helix_payloads(policies, spec, regime, period, helix_runs, seed + 200, progress=progress)
     lim = study.LAB_POLICY_TARGETS
-    names = list(ev.trajectories)
     rows = []
     for c in policies:
-        unc = [ev.cell(c, n).mean_rmse / ev.cell(study.best_uncompensated(ev, n), n).mean_rmse for n in names]
-        comp = [ev.cell(c, n).mean_rmse / ev.cell(study.COMPENSATED, n).mean_rmse for n in names]
-        peak = [ev.cell(c, n).max_error for n in names]
+        cells, checks = tracking_target_row(ev, c)
         fast_max = fast.max_over_trajectories(c)
         ratio = pay[20].cell(c, "helix").mean_rmse / pay[0].cell(c, "helix").mean_rmse
-        checks = [u <= lim["to_uncompensated"] for u in unc] + [r <= lim["to_compensated"] for r in comp]
-        checks += [m <= lim["max_error_mm"] for m in peak]
         checks += [fast_max <= lim["fast_max_error_mm"], ratio <= lim["payload_ratio"]]
-        rows.append(
-            [c]
-            + [f"{u:.3f} / {r:.3f} / {m:.2f}" for u, r, m in zip(unc, comp, peak)]
-            + [f"{max(unc):.3f}", f"{max(comp):.3f}", f"{max(peak):.2f}", f"{ev.mean_over_trajectories(c):.3f}"]
-            + [f"{fast_max:.2f}", f"{ratio:.3f}", f"{sum(checks)} of {len(checks)}"]
-        )
-    head = ["policy", *(f"{study.TRAJECTORY_NAMES[n]}: /unc. / /comp. / max" for n in names)]
-    head += ["worst /unc.", "worst /comp.", f"max, {period:.0f} s", f"mean, {period:.0f} s"]
-    head += [f"max, {fast_period:.0f} s", "20 g / 0 g", "targets met"]
+        rows.append([c] + cells + [f"{fast_max:.2f}", f"{ratio:.3f}", f"{sum(checks)} of {len(checks)}"])
+    head = tracking_target_head(ev, period) + [f"max, {fast_period:.0f} s", "20 g / 0 g", "targets met"]
     return markdown_table(head, rows)
+
+
+def tracking_target_row(ev, c: str) -> tuple[list[str], list[bool]]:
+    """Controller ``c``'s cells of a selection table on ``ev`` (which also holds the classical
+    rows): per trajectory its RMSE over the best uncompensated law's, over the compensated
+    Jacobian's and its max error (mm), then the worst of each and the mean RMSE; and whether each
+    of those per-trajectory numbers meets the lab policy's target (0.7, 1.0, 3 mm)."""
+    lim = study.LAB_POLICY_TARGETS
+    names = list(ev.trajectories)
+    unc = [ev.cell(c, n).mean_rmse / ev.cell(study.best_uncompensated(ev, n), n).mean_rmse for n in names]
+    comp = [ev.cell(c, n).mean_rmse / ev.cell(study.COMPENSATED, n).mean_rmse for n in names]
+    peak = [ev.cell(c, n).max_error for n in names]
+    checks = [u <= lim["to_uncompensated"] for u in unc] + [r <= lim["to_compensated"] for r in comp]
+    checks += [m <= lim["max_error_mm"] for m in peak]
+    cells = [f"{u:.3f} / {r:.3f} / {m:.2f}" for u, r, m in zip(unc, comp, peak)]
+    cells += [f"{max(unc):.3f}", f"{max(comp):.3f}", f"{max(peak):.2f}", f"{ev.mean_over_trajectories(c):.3f}"]
+    return cells, checks
+
+
+def tracking_target_head(ev, period: float) -> list[str]:
+    """The column names of :func:`tracking_target_row`, after a ``policy`` column."""
+    head = ["policy", *(f"{study.TRAJECTORY_NAMES[n]}: /unc. / /comp. / max" for n in ev.trajectories)]
+    return head + ["worst /unc.", "worst /comp.", f"max, {period:.0f} s", f"mean, {period:.0f} s"]
 
 
 def paper_selection_set(
