@@ -269,7 +269,7 @@ def run_table3(
     ``policy`` None leaves out the paper's Control-NODE. ``seed`` + 100 seeds the tuning runs,
     ``seed`` + 1 the table's. Returns ``(evaluations, gains, identified lags)`` by regime name."""
     from ..pretrained import load_pretrained
-    from .control_study import _lab_policies
+    from .control_study import lab_policies
 
     evs, chosen, taus = {}, {}, {}
     for key, regime in regimes.items():
@@ -292,7 +292,7 @@ def run_table3(
         )
         rows = {} if policy is None else {"Control-NODE": policy}
         if key == "lab" and lab_checkpoints is not None:  # candidates, by path
-            rows.update(_lab_policies(spec, shape_node, regime, lab_checkpoints, taus[key]))
+            rows.update(lab_policies(spec, shape_node, regime, lab_checkpoints, taus[key]))
         elif key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
             lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
             rows["Control-NODE (lab)"] = lab_policy.attach(shape_node.inference_engine(), regime, servo_tau=taus[key])

@@ -45,6 +45,7 @@ __all__ = [
     "score_lab_candidates",
     "lab_selection_set",
     "tracking_target_row",
+    "lab_policies",
     "tracking_target_head",
     "SELECTION_SEED",
 ]
@@ -742,7 +743,7 @@ def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, lo
     )
 
 
-def _lab_policies(
+def lab_policies(
     spec, shape_node, regime, checkpoints: Sequence[str | Path], servo_tau: float | None = None
 ) -> dict[str, Any]:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) by name, each acting through
@@ -799,7 +800,7 @@ def score_lab_candidates(
     which tells a start transient from an error along the curve. **These are the tables' own
     seeds**: for comparing candidates already trained, not for choosing a recipe to ship (that
     needs a selection set no table uses). ``python -m tdcr_lib lab-candidates`` runs it."""
-    policies = _lab_policies(spec, shape_node, regime, checkpoints)
+    policies = lab_policies(spec, shape_node, regime, checkpoints)
     evs = {
         period: study.evaluate(
             policies,
@@ -863,7 +864,7 @@ def lab_selection_set(
     (target 1.25) and how many of those targets the candidate meets. This is what a recipe is
     chosen on; ``python -m tdcr_lib lab-candidates --selection`` runs it."""
     tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    policies = _lab_policies(spec, shape_node, regime, checkpoints, tau)
+    policies = lab_policies(spec, shape_node, regime, checkpoints, tau)
     S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = study.trajectories_at(period, regime.dt)
     ev, _, _, _ = run_regime(S, policies, regime, refs, tr.helix(len(refs["circle"])), tau)
@@ -930,7 +931,7 @@ def paper_selection_set(
     targets of issue 11 (1.1x, 2 mm). ``lab-candidates --selection --paper`` prints it."""
     regime = Regime.paper()
     tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    policies = _lab_policies(spec, shape_node, regime, checkpoints, tau)
+    policies = lab_policies(spec, shape_node, regime, checkpoints, tau)
     S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = {n: f(n_points) for n, f in tr.TRAJECTORIES.items()}
     ev, _, _, _ = run_regime(S, policies, regime, refs, tr.helix(n_points), tau)
