@@ -183,4 +183,5 @@ def test_twin_selection_set_scores_candidates_with_the_camera_in_the_loop():
     unc, comp, peak = (float(x) for x in cells[1].split(" / "))
     assert min(unc, comp, peak) > 0 and np.isfinite([unc, comp, peak]).all()
     met = (unc <= lim["to_uncompensated"]) + (comp <= lim["to_compensated"]) + (peak <= lim["max_error_mm"])
-    assert cells[-1] == f"{met} of 3"
+    assert cells[-2] == f"{met} of 3"
+    assert "max after the first 1 s" in lines[0] and 0 < float(cells[-1]) <= peak  # the start left out

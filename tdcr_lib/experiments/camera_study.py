@@ -579,6 +579,7 @@ def twin_selection_set(
     period: float = 10.0,
     gains: Sequence[float] = study.GAINS,
     trajectories: Sequence[str] | None = None,
+    start_s: float = 1.0,
     log=print,
 ) -> str:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) on the twin in the lab
@@ -587,7 +588,9 @@ def twin_selection_set(
     identified on the twin, the classical rows tuned on the simulated lab robot (on the helix),
     the trajectories at ``period``, from :data:`TWIN_SELECTION_SEED` by default, so nothing here
     is a table's run. Returns the markdown table of :func:`~tdcr_lib.experiments.control_study.tracking_target_row`
-    per candidate, with the count of the 12 tracking targets met.
+    per candidate, with the count of the 12 tracking targets met, and last the max error over the
+    trajectories from ``start_s`` into the motion on (not a target: it tells the start of the
+    motion, where the reference leaves rest at full speed, from an error along the curve).
     ``python -m tdcr_lib lab-candidates --selection --twin`` prints it."""
     from ..robots.hardware import SafetyLayer
     from ..robots.regime import Regime
@@ -618,7 +621,10 @@ def twin_selection_set(
         log=log,
     )
     ev, table = evs["lab"], []
+    start = int(round(start_s / regime.dt))
     for c in map(str, checkpoints):
         cells, checks = tracking_target_row(ev, c)
-        table.append([c, *cells, f"{sum(checks)} of {len(checks)}"])
-    return markdown_table(tracking_target_head(ev, period) + ["targets met"], table)
+        late = max(ev.cell(c, t).max_error_from(start) for t in ev.trajectories)
+        table.append([c, *cells, f"{sum(checks)} of {len(checks)}", f"{late:.2f}"])
+    head = tracking_target_head(ev, period) + ["targets met", f"max after the first {start_s:g} s"]
+    return markdown_table(head, table)
