@@ -268,7 +268,6 @@ def run_table3(
     ``lab_checkpoints``, those lab-policy checkpoints by path, ``"shipped"`` the shipped one).
     ``policy`` None leaves out the paper's Control-NODE. ``seed`` + 100 seeds the tuning runs,
     ``seed`` + 1 the table's. Returns ``(evaluations, gains, identified lags)`` by regime name."""
-    from ..pretrained import load_pretrained
     from .control_study import lab_policies
 
     evs, chosen, taus = {}, {}, {}
@@ -291,11 +290,9 @@ def run_table3(
             seed=seed + 100,
         )
         rows = {} if policy is None else {"Control-NODE": policy}
-        if key == "lab" and lab_checkpoints is not None:  # candidates, by path
-            rows.update(lab_policies(spec, shape_node, regime, lab_checkpoints, taus[key]))
-        elif key == "lab":  # the lab rig's policy (notebook 03, section 5), told the rig's latency
-            lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
-            rows["Control-NODE (lab)"] = lab_policy.attach(shape_node.inference_engine(), regime, servo_tau=taus[key])
+        if key == "lab":  # the lab rig's policy (notebook 03, section 5) or the candidates, told the rig's lag
+            lab = lab_policies(spec, shape_node, regime, lab_checkpoints or ["shipped"], taus[key])
+            rows.update(lab if lab_checkpoints is not None else {"Control-NODE (lab)": lab["shipped"]})
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
