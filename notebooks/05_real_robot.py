@@ -162,9 +162,12 @@ if BACKEND == "twin":
 #
 # Every robot here is a `SafetyLayer(robot)`: actions outside the bounds are clamped and reported, no
 # action moves more than 20 % of its bound in one step, NaN or wrongly shaped actions are refused (the
-# robot stopped first), and while the marker is not seen the layer holds the last actions whatever the
-# policy asks; after `lost_timeout` (1 s) it stops the robot and raises `MarkerLostError`. Below: a
-# command far out of bounds, then a card in front of the camera.
+# robot stopped first). While the marker is not seen, commands still pass for the first `blind_s`
+# (`BLIND_S`, 0.3 s: three frames at 10 Hz), so a controller that dead-reckons the tip on its encoders
+# (the lab Control-NODE, the compensated Jacobian) rides out a dropped frame as it does on the simulated
+# robot; after that the layer holds the last actions whatever the policy asks, and after `lost_timeout`
+# (1 s) it stops the robot and raises `MarkerLostError`. Below: a command far out of bounds, then a card
+# in front of the camera.
 
 # %%
 if BACKEND == "twin":

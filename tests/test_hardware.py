@@ -185,7 +185,7 @@ def test_safety_refuses_nan_and_wrong_shapes_and_stops(bad, match):
 
 def test_lost_marker_holds_then_stops():
     robot = CountingSim(SPEC, dt=0.5, lose={2, 3, 4, 5, 6})
-    safe = SafetyLayer(robot, lost_timeout=1.0)
+    safe = SafetyLayer(robot, lost_timeout=1.0, blind_s=0.0)  # hold from the first lost frame
     safe.reset()
     step = B * 0.01
     safe.apply(step)
@@ -203,9 +203,38 @@ def test_lost_marker_holds_then_stops():
     assert robot.stops == 1 and safe.summary()["hold"] == 3
 
 
+def test_lost_marker_passes_commands_for_blind_s_then_holds_then_stops():
+    """With ``blind_s``, a controller's dead-reckoned commands go out (rate-limited) for the
+    first ``blind_s`` seconds of a loss; then the layer holds them; the timeout still stops."""
+    robot = CountingSim(SPEC, dt=0.5, lose={2, 3, 4, 5, 6})
+    safe = SafetyLayer(robot, lost_timeout=1.0, blind_s=0.5, max_step=0.1)
+    safe.reset()
+    step = B * 0.01
+    safe.apply(step)
+    safe.measure()
+    safe.apply(step * 2)
+    assert safe.measure().tip is None  # t = 1.0 s, lost from here
+    safe.apply(B * 2.0)  # lost for 0 s: passes, still clamped and rate-limited
+    assert torch.allclose(robot.applied[-1], step * 2 + B * 0.1)
+    safe.measure()  # t = 1.5 s: lost for 0.5 s = blind_s: held from here
+    safe.apply(step * 5)
+    assert torch.allclose(robot.applied[-1], step * 2 + B * 0.1)
+    safe.measure()  # lost for 1.0 s
+    safe.apply(step * 6)
+    with pytest.raises(MarkerLostError, match="not measured for 1.50 s"):
+        safe.measure()
+    assert robot.stops == 1 and safe.summary()["hold"] == 2
+
+
+@pytest.mark.parametrize("blind", [-0.1, 1.5, float("nan")])
+def test_blind_s_outside_the_timeout_is_refused_by_value(blind):
+    with pytest.raises(ValueError, match="blind_s must be in"):
+        SafetyLayer(CountingSim(SPEC), lost_timeout=1.0, blind_s=blind)
+
+
 def test_marker_found_again_resumes():
     robot = CountingSim(SPEC, dt=0.5, lose={1})
-    safe = SafetyLayer(robot, lost_timeout=1.0)
+    safe = SafetyLayer(robot, lost_timeout=1.0, blind_s=0.0)
     safe.reset()
     safe.apply(B * 0.01)
     assert safe.measure().tip is None
@@ -276,6 +305,7 @@ def test_connect_runs_the_rig_and_ctrl_c_stops_the_motors(tmp_path):
     with FakeFirmware(9) as fw:
         safe = connect(_files(tmp_path, fw.port), SPEC, camera=StillCamera())
         assert isinstance(safe.robot, HardwareRobot)
+        assert safe.blind_s == 0.05  # the default blind window, cut to the config's shorter timeout
         with pytest.raises(MarkerLostError):  # a blank camera: hold, then stop
             track(Interrupting(), safe, np.array([[0.0, 0.0, 0.15]] * 20), settle=0)
         assert fw.log[-1] == "STOP" and not fw.moving

@@ -25,7 +25,7 @@ from .camera import CameraError, CameraSource, OpenCVCamera, VideoFileCamera
 from .motors import MotorError, MotorMap, MotorProtocolError, MotorTimeoutError, TendonMotorDriver
 from .protocol import ProtocolError
 from .robot import HardwareConfig, HardwareRobot, connect
-from .safety import MarkerLostError, SafetyError, SafetyEvent, SafetyLayer
+from .safety import BLIND_S, MarkerLostError, SafetyError, SafetyEvent, SafetyLayer
 
 __all__ = [
     "ArucoTracker",
@@ -51,6 +51,7 @@ __all__ = [
     "SafetyError",
     "SafetyEvent",
     "SafetyLayer",
+    "BLIND_S",
     "HardwareRobot",
     "HardwareConfig",
     "connect",

@@ -181,6 +181,9 @@ class HardwareConfig:
     settle_s: float = 1.0
     max_step: float = 0.2
     lost_timeout: float = 1.0
+    blind_s: float | None = None
+    """s into a loss of the marker during which commands still pass (:class:`~.safety.SafetyLayer`;
+    None: :data:`~.safety.BLIND_S`, 0.3 s, or ``lost_timeout`` where that is shorter)."""
     obstacles: tuple = ()
     """The workspace's static obstacles as the lab measured them, each a dict
     ``{"kind": "sphere", "center": [x, y, z], "radius": r}`` or ``{"kind": "cylinder",
@@ -247,4 +250,4 @@ def connect(
     robot = HardwareRobot(
         spec, drv, cam, tracker, motor_map=motor_map, dt=cfg.dt, settle_s=cfg.settle_s, obstacles=cfg.obstacles
     )
-    return SafetyLayer(robot, max_step=cfg.max_step, lost_timeout=cfg.lost_timeout)
+    return SafetyLayer(robot, max_step=cfg.max_step, lost_timeout=cfg.lost_timeout, blind_s=cfg.blind_s)

@@ -9,9 +9,13 @@
 * **Rate limit**: no action moves more than ``max_step`` (a fraction of its bound) per
   control step; limited steps are reported the same way.
 * **Lost marker**: while the measurement has no tip (marker not seen) or an implausible
-  one (farther from the base than the robot can reach), the layer *holds* the last
-  applied actions whatever is commanded; after ``lost_timeout`` seconds of loss it stops
-  the robot and raises :class:`MarkerLostError`.
+  one (farther from the base than the robot can reach), commands still pass (clamped and
+  rate-limited) for the first ``blind_s`` seconds of the loss, so a controller that
+  dead-reckons the tip on its encoders (its ``skip``, :mod:`~tdcr_lib.control.tracking`)
+  rides out a dropped frame; after that the layer *holds* the last applied actions
+  whatever is commanded, and after ``lost_timeout`` seconds of loss it stops the robot and
+  raises :class:`MarkerLostError`. ``blind_s = 0`` holds from the first lost frame; the
+  default :data:`BLIND_S` (0.3 s) rides out up to three lost frames at 10 Hz.
 * **Stop on exit**: as a context manager it stops the robot on any exit, including an
   exception or Ctrl-C (``KeyboardInterrupt``), and then releases it (on hardware the
   serial port and the camera are closed).
@@ -26,7 +30,15 @@ import torch
 
 from ..robot import Observation, Robot, RobotError
 
-__all__ = ["SafetyLayer", "SafetyError", "MarkerLostError", "SafetyEvent"]
+__all__ = ["SafetyLayer", "SafetyError", "MarkerLostError", "SafetyEvent", "BLIND_S"]
+
+BLIND_S = 0.3
+"""s, how long into a loss of the marker commands still pass (three frames at the lab's 10 Hz).
+On the twin in the lab regime (the twin selection seeds, 5 runs per trajectory at the 10 s
+period), holding from the first lost frame instead left 3.1-3.6 mm spikes right after one or two
+lost frames that the lab Control-NODE and the compensated Jacobian dead-reckon through on the
+simulated robot (which has no safety layer). A controller without a ``skip`` gets the last command
+held by :func:`~tdcr_lib.control.tracking.track` either way."""
 
 log = logging.getLogger("tdcr_lib.robots.hardware.safety")
 
@@ -49,10 +61,17 @@ class SafetyEvent:
 
 
 class SafetyLayer(Robot):
-    """``SafetyLayer(robot, max_step=0.2, lost_timeout=1.0)``; see the module doc."""
+    """``SafetyLayer(robot, max_step=0.2, lost_timeout=1.0, blind_s=None)``; see the module doc.
+    ``blind_s`` None: :data:`BLIND_S`, or ``lost_timeout`` where that is shorter."""
 
     def __init__(
-        self, robot: Robot, *, max_step: float = 0.2, lost_timeout: float = 1.0, reach_margin: float = 1.1
+        self,
+        robot: Robot,
+        *,
+        max_step: float = 0.2,
+        lost_timeout: float = 1.0,
+        blind_s: float | None = None,
+        reach_margin: float = 1.1,
     ) -> None:
         if not isinstance(robot, Robot):
             raise TypeError(f"SafetyLayer wraps a Robot, got {type(robot).__name__}")
@@ -60,6 +79,11 @@ class SafetyLayer(Robot):
             raise ValueError(f"max_step must be a fraction of the bounds in (0, 2], got {max_step}")
         if not lost_timeout >= 0:
             raise ValueError(f"lost_timeout must be >= 0 s, got {lost_timeout}")
+        if blind_s is None:
+            blind_s = min(BLIND_S, lost_timeout)
+        if not (0 <= blind_s <= lost_timeout):
+            raise ValueError(f"blind_s must be in [0, lost_timeout = {lost_timeout}] s, got {blind_s}")
+        self.blind_s = float(blind_s)
         self.robot, self.spec, self.dt = robot, robot.spec, robot.dt
         self.max_step, self.lost_timeout = float(max_step), float(lost_timeout)
         self.reach = reach_margin * robot.spec.n_segments * (robot.spec.l0 + robot.spec.extension_bound)
@@ -126,8 +150,11 @@ class SafetyLayer(Robot):
         if self._last is None:
             raise RobotError("reset() the robot before applying actions")
         a = self._checked(actions)
-        if self._lost_since is not None:
-            self._event("hold", "marker lost: holding the last actions instead of the command")
+        if self._lost_since is not None and self._time - self._lost_since >= self.blind_s - 1e-9:
+            self._event(
+                "hold",
+                f"marker lost for {self._time - self._lost_since:.2f} s: holding the last actions, not the command",
+            )
             a = self._last
         step = self.max_step * self.bounds
         delta = a - self._last
