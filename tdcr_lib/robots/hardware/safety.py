@@ -150,11 +150,9 @@ class SafetyLayer(Robot):
         if self._last is None:
             raise RobotError("reset() the robot before applying actions")
         a = self._checked(actions)
-        if self._lost_since is not None and self._time - self._lost_since >= self.blind_s - 1e-9:
-            self._event(
-                "hold",
-                f"marker lost for {self._time - self._lost_since:.2f} s: holding the last actions, not the command",
-            )
+        lost_for = None if self._lost_since is None else self._time - self._lost_since
+        if lost_for is not None and lost_for >= self.blind_s - 1e-9:  # 1e-9: frame times are sums of dt
+            self._event("hold", f"marker lost for {lost_for:.2f} s: holding the last actions, not the command")
             a = self._last
         step = self.max_step * self.bounds
         delta = a - self._last
