@@ -15,6 +15,7 @@ def train_overrides(cfg, items):
     (``plant_input``), which a mixed plant needs."""
     from dataclasses import fields, replace
 
+    from .control.control_lab import REMOVED_AT, REMOVED_OPTIONS
     from .control.control_obstacle import ObstacleTrainConfig, obstacle_policy_config
 
     numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
@@ -30,6 +31,11 @@ def train_overrides(cfg, items):
                 cfg = replace(cfg, model=replace(cfg.model, plant_input=True), quasi_static_fraction=float(value))
             elif key in numeric:
                 cfg = replace(cfg, **{key: numeric[key](value)})
+            elif key in REMOVED_OPTIONS:
+                raise SystemExit(
+                    f"--set: {key!r} was removed after commit {REMOVED_AT} ({REMOVED_OPTIONS[key][1]}); "
+                    f"check out {REMOVED_AT} to train with it"
+                )
             else:
                 raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)}{extra})")
         except ValueError as exc:
@@ -123,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="KEY=VALUE",
         help="control_node --variant lab | obstacle: override numeric fields of LabTrainConfig or "
-        "ObstacleTrainConfig (and the obstacle policy's clearance_far, m), e.g. --set start_weight=2 or "
+        "ObstacleTrainConfig (and the obstacle policy's clearance_far, m), e.g. --set pause_fraction=0.5 or "
         "--set clear_weight=30 contact_weight=1000: how the candidates behind the shipped recipes were "
         "trained (write them elsewhere with --out)",
     )

@@ -10,6 +10,7 @@ import torch
 from tdcr_lib import Regime, RobotSpec, ShapeNODE
 from tdcr_lib import trajectories as tr
 from tdcr_lib.control.control_lab import (
+    REMOVED_AT,
     LabEpisodes,
     LabTrainConfig,
     lab_policy_config,
@@ -151,41 +152,41 @@ def test_training_plant_applies_the_servo_limits_and_restarts_episodes(prior_mod
     assert (ep.state["t"] == 0).all() and not ep.state["q"].requires_grad
 
 
-def test_start_weight_weights_the_first_periods_of_the_motion(prior_model):
+def test_the_motion_is_weighted_from_its_first_period(prior_model):
+    """The hold (the approach from a random start) at ``hold_weight``, every period of the motion
+    at 1, from its first: the tables score the motion from its first period too."""
     gen = torch.Generator().manual_seed(0)
     pool = target_curves(prior_model, 4, 20, dt=0.1, gen=gen)
-    kw = dict(batch_size=4, episode_steps=12, hold_steps=(3, 3), n_pool=4, model=lab_policy_config(hidden=(16, 16)))
-    seen = {}
-    for sw in (1.0, 3.0):
-        cfg = LabTrainConfig(start_weight=sw, start_steps=2, **kw)
-        ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 4, stagger=False)
-        seen[sw] = []
-        for t in range(7):  # hold for 3 periods, then the motion
-            ep.state["t"][:] = t
-            w, scored = ep.weights()
-            assert bool(scored[0]) == (t >= 3)  # scored from the first period of the motion, either way
-            seen[sw].append(float(w[0]))
-    hold = LabTrainConfig().hold_weight
-    assert seen[1.0] == pytest.approx([hold] * 3 + [1.0] * 4)  # the shipped recipe: unchanged
-    assert seen[3.0] == pytest.approx([hold] * 3 + [3.0] * 2 + [1.0] * 2)
-    with pytest.raises(ValueError, match="start_weight and start_steps"):
-        LabTrainConfig(start_weight=-1.0)
+    cfg = LabTrainConfig(
+        batch_size=4, episode_steps=12, hold_steps=(3, 3), n_pool=4, model=lab_policy_config(hidden=(16, 16))
+    )
+    ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 4, stagger=False)
+    seen = []
+    for t in range(7):  # hold for 3 periods, then the motion
+        ep.state["t"][:] = t
+        w, scored = ep.weights()
+        assert bool(scored[0]) == (t >= 3)
+        seen.append(float(w[0]))
+    assert seen == pytest.approx([cfg.hold_weight] * 3 + [1.0] * 4)
 
 
 def test_train_cli_overrides_the_lab_recipe():
     from tdcr_lib.__main__ import train_overrides
     from tdcr_lib.control.control_obstacle import ObstacleTrainConfig
 
-    cfg = train_overrides(LabTrainConfig(), ["start_weight=2", "start_steps=3", "iterations=7"])
-    assert (cfg.start_weight, cfg.start_steps, cfg.iterations) == (2.0, 3, 7) and cfg.model.variant == "lab"
+    cfg = train_overrides(LabTrainConfig(), ["pause_fraction=0.5", "hold_weight=0.2", "iterations=7"])
+    assert (cfg.pause_fraction, cfg.hold_weight, cfg.iterations) == (0.5, 0.2, 7) and cfg.model.variant == "lab"
     with pytest.raises(SystemExit, match="'clearance_far' is not a numeric field"):  # an obstacle-policy key
         train_overrides(LabTrainConfig(), ["clearance_far=0.05"])
-    with pytest.raises(SystemExit, match="start_weight and start_steps"):
-        train_overrides(LabTrainConfig(), ["start_steps=-1"])
+    with pytest.raises(SystemExit, match=r"pause_fraction must be in \[0, 1\], got 2.0"):
+        train_overrides(LabTrainConfig(), ["pause_fraction=2"])
     mixed = train_overrides(LabTrainConfig(), ["quasi_static_fraction=0.25"])  # the mixed plant: told its plant
     assert mixed.quasi_static_fraction == 0.25 and mixed.model.plant_input
-    with pytest.raises(SystemExit, match="obstacle training does not average"):
-        train_overrides(ObstacleTrainConfig(), ["ema_decay=0.5"])
+    for cfg, key in ((LabTrainConfig(), "start_weight"), (ObstacleTrainConfig(), "ema_decay")):  # removed options
+        with pytest.raises(SystemExit, match=f"'{key}' was removed after commit {REMOVED_AT}.*check out {REMOVED_AT}"):
+            train_overrides(cfg, [f"{key}=2"])
+        with pytest.raises(TypeError, match=key):
+            type(cfg)(**{key: 2})
 
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
@@ -387,42 +388,6 @@ def test_attach_sets_the_shape_model_and_the_regimes_latency():
     assert policy.attach(engine, Regime.paper()) is policy
     assert policy.shape_model is engine and policy.latency == Regime.paper().latency == 0
     assert policy.attach(engine, Regime.lab()).latency == Regime.lab().latency == 1
-
-
-def test_weight_averaging_keeps_the_average_and_saves_the_raw_twin(prior_model, tmp_path):
-    """``ema_decay > 0``: the raw weights follow the same trajectory as without averaging (the
-    average is passive), both are scored at every evaluation, the checkpoint holds the
-    average's best and ``<name>.raw.pt`` the raw weights' best."""
-    cfg = LabTrainConfig(
-        iterations=30,
-        batch_size=16,
-        rollout=3,
-        lr=3e-3,
-        eval_every=15,
-        n_pool=16,
-        n_val=4,
-        episode_steps=20,
-        hold_steps=(5, 10),
-        payload_poses=64,
-        model=lab_policy_config(hidden=(32, 32)),
-    )
-    _, plain = train_lab_control_node(prior_model, cfg, progress=False)
-    avg_cfg = replace(cfg, ema_decay=0.9)
-    policy, hist = train_lab_control_node(prior_model, avg_cfg, progress=False, checkpoint=tmp_path / "lab.pt")
-    assert hist["val_raw_tip_error_mm"] == pytest.approx(plain["val_tip_error_mm"], rel=1e-9)
-    assert hist["val_tip_error_mm"] != pytest.approx(plain["val_tip_error_mm"], rel=1e-6)
-    record = load_checkpoint(tmp_path / "lab.pt", "control_node")
-    assert record["train_config"]["ema_decay"] == 0.9
-    assert record["raw_validation"] == pytest.approx(hist["val_raw_tip_error_mm"])
-    assert record["metrics"]["best_val_tip_error_mm"] == min(hist["val_tip_error_mm"])
-    raw = load_checkpoint(tmp_path / "lab.raw.pt", "control_node")
-    assert raw["metrics"]["best_val_tip_error_mm"] == min(plain["val_tip_error_mm"])
-    assert raw["train_config"]["ema_decay"] == 0.0 and "averaged_run" in raw
-    kept = model_from_checkpoint(record)
-    assert all(torch.equal(a, b) for a, b in zip(kept.parameters(), policy.parameters()))
-    assert not all(torch.equal(a, b) for a, b in zip(kept.parameters(), model_from_checkpoint(raw).parameters()))
-    with pytest.raises(ValueError, match=r"ema_decay must be in \[0, 1\), got 1.0"):
-        LabTrainConfig(ema_decay=1.0)
 
 
 def test_a_policy_told_its_plant_gets_it_from_attach_and_refuses_without():

@@ -244,8 +244,6 @@ def test_obstacle_config_checks_its_terms():
         ObstacleTrainConfig(contact_margin=0.02)
     with pytest.raises(ValueError, match="contact_weight -1"):
         ObstacleTrainConfig(contact_weight=-1.0)
-    with pytest.raises(ValueError, match="ema_decay must be 0, got 0.5"):
-        ObstacleTrainConfig(ema_decay=0.5)
     with pytest.raises(ValueError, match="obstacle-variant"):
         ObstacleTrainConfig(model=lab_policy_config())
 

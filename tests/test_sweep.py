@@ -210,6 +210,29 @@ def test_a_changed_default_makes_checkpoints_without_the_field_stale():
     assert _matches(_plain(old.to_dict()), record, _default_dict(old))
 
 
+def test_a_removed_option_away_from_its_no_op_makes_a_checkpoint_stale(tmp_path):
+    """The shipped lab policy records the removed options (``REMOVED_OPTIONS``) at their no-op
+    values and is done; the same record with one of them at another value trained a recipe no
+    config can ask for now, and is not."""
+    import shutil
+
+    import torch
+
+    src = repo_root() / "data" / "models"
+    job = next(j for j in shipped_jobs() if j.name == "control_node_lab_3seg")
+    for name in (job.name, *job.needs):
+        shutil.copy(src / f"{name}.pt", tmp_path / f"{name}.pt")
+    record = torch.load(src / f"{job.name}.pt", weights_only=True)
+    tc = record["train_config"]
+    assert (tc["start_weight"], tc["settle_steps"]) == (1.0, 0) and "ema_decay" not in tc  # trained before it existed
+    assert job_is_done(job, tmp_path) == (True, "done")
+    for key, value in (("start_weight", 3.0), ("ema_decay", 0.998), ("settle_steps", 20)):
+        torch.save({**record, "train_config": {**record["train_config"], key: value}}, tmp_path / f"{job.name}.pt")
+        assert job_is_done(job, tmp_path) == (False, f"trained with the removed option {key}={value!r}")
+    torch.save({**record, "train_config": {**record["train_config"], "start_steps": 3}}, tmp_path / f"{job.name}.pt")
+    assert job_is_done(job, tmp_path) == (True, "done")  # a no-op at start_weight 1
+
+
 def test_a_hinge_field_does_not_make_the_paper_term_policy_stale(tmp_path):
     """``clear_weight`` and the hinge's other fields change the clearance policy's training, not
     the paper-term policy's (it never reads them): a different value there is stale for the

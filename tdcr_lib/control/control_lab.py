@@ -47,7 +47,6 @@ import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -59,6 +58,7 @@ from .control_node import ControlNODE, ControlNODEConfig, finish_training, freez
 
 __all__ = [
     "LabTrainConfig",
+    "REMOVED_OPTIONS",
     "train_lab_control_node",
     "target_curves",
     "paused_clock",
@@ -108,17 +108,6 @@ class LabTrainConfig:
     hold_weight: float = 0.1
     """Weight of the tip error while an episode holds its first point (the approach from a
     random start; its errors of centimetres would otherwise dominate the gradient)."""
-    settle_steps: int = 0
-    """Periods after the hold still weighted ``hold_weight``. 0: the motion is scored from its
-    first period, as the tables score it; 20 (a first version) left the start of the motion
-    nearly unweighted, and the shipped policy of that version trailed by 2.5 mm there."""
-    start_weight: float = 1.0
-    """Weight of the tip error over the first ``start_steps`` periods of the motion, where the
-    reference leaves rest at full speed and the lab tables' max errors occur. 1: no extra weight
-    (the shipped recipe). Tried at 2 and 4 over 5 periods and 3 over 3: the max error at the
-    start falls, the ellipse and the unloaded helix track worse (README, beside notebook 03's
-    open targets)."""
-    start_steps: int = 5
     episode_steps: int = 120
     """Periods of each target curve (12 s at 10 Hz)."""
     hold_steps: tuple[int, int] = (40, 60)
@@ -195,16 +184,6 @@ class LabTrainConfig:
     n_val: int = 128
     eval_every: int = 250
     grad_clip: float = 1.0
-    ema_decay: float = 0.0
-    """Polyak averaging of the weights: an exponential moving average ``w_avg <- d w_avg +
-    (1 - d) w`` after every step. With ``d > 0`` each evaluation scores the averaged weights
-    (and, for the paired comparison, the raw ones: ``history["val_raw_tip_error_mm"]``) and the
-    kept weights are the average's best; the raw weights' best is saved beside the checkpoint
-    (``<name>.raw.pt``). Why: two seeds of one recipe differ by 5-7 % on the selection set
-    (README), more than longer training gains; averaging the weights is the cheapest remedy for
-    the step-to-step noise of a stochastic-gradient policy. Tried at 0.998 on two seeds: the
-    average scored worse than the raw weights on validation and on the selection set (README,
-    beside notebook 03's targets), so 0: off (the shipped recipe)."""
     seed: int = 0
     model: ControlNODEConfig = field(default_factory=lab_policy_config)
 
@@ -218,8 +197,6 @@ class LabTrainConfig:
         lo, hi = self.tau_range
         if not (0 < lo <= hi):
             raise ValueError(f"tau_range must be 0 < lo <= hi, got {self.tau_range}")
-        if self.start_weight < 0 or self.start_steps < 0:
-            raise ValueError(f"start_weight and start_steps must be >= 0, got {self.start_weight}, {self.start_steps}")
         if not (0 <= self.pause_fraction <= 1):
             raise ValueError(f"pause_fraction must be in [0, 1], got {self.pause_fraction}")
         if not (0 <= self.quasi_static_fraction <= 1):
@@ -229,8 +206,6 @@ class LabTrainConfig:
                 f"quasi_static_fraction {self.quasi_static_fraction} needs a policy told its plant "
                 "(model plant_input=True) and the lab plant beside it (actuation=True)"
             )
-        if not (0 <= self.ema_decay < 1):
-            raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
             raise ValueError(f"bad latency {self.latency} or frame_loss {self.frame_loss}")
 
@@ -239,6 +214,31 @@ class LabTrainConfig:
         out["model"] = self.model.to_dict()
         return out
 
+
+REMOVED_OPTIONS: dict[str, tuple[Any, str]] = {
+    "settle_steps": (
+        0,
+        "periods after the hold still weighted hold_weight; at 20 (the first recipe) the start of the "
+        "motion went nearly unweighted and the policy trailed by 2.5 mm there",
+    ),
+    "start_weight": (
+        1.0,
+        "extra weight on the tip error over the first start_steps periods of the motion; at 2-4 over "
+        "3-5 periods the start's max error fell and the ellipse and the unloaded helix tracked worse",
+    ),
+    "start_steps": (None, "the periods start_weight weighted (any value is a no-op at start_weight 1)"),
+    "ema_decay": (
+        0.0,
+        "an exponential moving average of the weights; at 0.998 on two seeds the average scored worse "
+        "than the raw weights on validation and on the selection set",
+    ),
+}
+"""Training options tried, not in the recipe, and removed: ``name: (no-op value, why it went)``.
+The shipped checkpoints record each at its no-op value (the value that trains as the recipe
+does now; None: any); README, beside notebook 03's targets, has the tables that decided. The
+last commit with them is :data:`REMOVED_AT`; check it out to train with one."""
+
+REMOVED_AT = "881b489"
 
 ABLATIONS = {
     "no_preview": "the policy sees only the next target (horizon 1), as the paper's",
@@ -582,10 +582,8 @@ class LabEpisodes:
 
     def weights(self) -> tuple[torch.Tensor, torch.Tensor]:
         st = self.state
-        first = st["hold"] + self.cfg.settle_steps
-        scored = st["t"] >= first
-        start = scored & (st["t"] < first + self.cfg.start_steps)  # the first periods of the motion
-        w = torch.where(start, self.cfg.start_weight, torch.where(scored, 1.0, self.cfg.hold_weight))
+        scored = st["t"] >= st["hold"]  # the motion is scored from its first period, as the tables score it
+        w = torch.where(scored, 1.0, self.cfg.hold_weight)
         return w.to(self.dtype), scored
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -734,8 +732,6 @@ class LabTraining:
     t0: float
     payload: PayloadResponse | None = None
     payload_fit: dict[str, float] | None = None
-    raw_best: tuple[float, dict] | None = None
-    """With ``cfg.ema_decay > 0``: the raw (not averaged) weights' best validation and state."""
 
     @classmethod
     def start(cls, shape_model, cfg: LabTrainConfig, *, with_actions: bool = False) -> LabTraining:
@@ -791,48 +787,21 @@ class LabTraining:
         period each) over ``cfg.rollout`` periods, takes one clipped Adam step on a cosine
         schedule and continues the episodes; every ``cfg.eval_every`` iterations (and the
         last, and with ``evaluate_first`` the first) ``validate() -> (score, message)`` is
-        recorded and logged. Returns ``(best score, its state_dict)``.
-
-        With ``cfg.ema_decay > 0`` the scored and kept weights are the moving average's (the
-        raw ones are scored too, into ``history["val_raw_tip_error_mm"]``, their best into
-        :attr:`raw_best`); ``validate`` must then be one that can run twice per evaluation."""
+        recorded and logged. Returns ``(best score, its state_dict)``."""
         policy = self.policy
         opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
         sched = cosine_schedule(opt, cfg.lr, cfg.lr_final, cfg.iterations)
         best, best_state, window = math.inf, None, []
-        params = list(policy.parameters())
-        average = [p.detach().clone() for p in params] if cfg.ema_decay > 0 else None
-        if average is not None:
-            history.setdefault("val_raw_tip_error_mm", [])
-            self.raw_best = (math.inf, None)
         bar = tqdm(range(1, cfg.iterations + 1), desc=f"Control-NODE ({name})", disable=not progress, leave=False)
         for it in bar:
             loss = torch.zeros((), dtype=episodes.dtype)
             for _ in range(cfg.rollout):
                 loss = loss + period_loss(episodes).mean()
             window.append(optimiser_step(policy, opt, sched, loss, episodes, cfg, it, f"{name} Control-NODE"))
-            if average is not None:
-                with torch.no_grad():
-                    for a, p in zip(average, params):
-                        a.lerp_(p, 1.0 - cfg.ema_decay)
             if it % cfg.eval_every == 0 or it == cfg.iterations or (evaluate_first and it == 1):
                 val, message = validate()
-                if average is not None:  # score the average in the policy's place, then put the raw weights back
-                    history["val_raw_tip_error_mm"].append(val)
-                    if val < self.raw_best[0]:
-                        self.raw_best = (val, copy.deepcopy(policy.state_dict()))
-                    raw = [p.detach().clone() for p in params]
-                    with torch.no_grad():
-                        for p, a in zip(params, average):
-                            p.copy_(a)
-                    val, avg_message = validate()
-                    message = f"raw {message}; averaged {avg_message}"
                 if record_evaluation(history, it, window, val, self.t0, bar) < best:
                     best, best_state = val, copy.deepcopy(policy.state_dict())
-                if average is not None:
-                    with torch.no_grad():
-                        for p, r in zip(params, raw):
-                            p.copy_(r)
                 window = []
                 log.info("it %d: loss %.5f, %s", it, history["loss"][-1], message)
         bar.close()
@@ -880,27 +849,6 @@ def train_lab_control_node(
         shape_model,
         checkpoint,
         run.commit,
-        extra={
-            **extra,
-            **({"raw_validation": list(history["val_raw_tip_error_mm"])} if run.raw_best is not None else {}),
-        },
+        extra=extra,
     )
-    if run.raw_best is not None and checkpoint is not None:  # the averaging's paired comparison
-        raw = ControlNODE(shape_model.spec, cfg.model, dtype=shape_model.dtype, seed=cfg.seed)
-        raw.latency = policy.latency
-        finish_training(
-            raw,
-            {**history, "val_tip_error_mm": list(history["val_raw_tip_error_mm"])},
-            run.raw_best[0],
-            run.raw_best[1],
-            run.t0,
-            replace(cfg, ema_decay=0.0),
-            shape_model,
-            Path(checkpoint).with_suffix(".raw.pt"),
-            run.commit,
-            extra={
-                **extra,
-                "averaged_run": "the raw weights of a training whose kept weights are their moving average",
-            },
-        )
     return policy, history

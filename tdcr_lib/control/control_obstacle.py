@@ -216,10 +216,6 @@ class ObstacleTrainConfig(LabTrainConfig):
         super().__post_init__()
         if self.model.variant != "obstacle":
             raise ValueError(f"the obstacle training needs an obstacle-variant policy, got {self.model.variant!r}")
-        if self.ema_decay > 0:  # its validate() records the clearance history: it cannot run twice an evaluation
-            raise ValueError(
-                f"the obstacle training does not average its weights: ema_decay must be 0, got {self.ema_decay}"
-            )
         if self.clearance_term not in CLEARANCE_TERMS:
             raise ValueError(f"clearance_term must be one of {sorted(CLEARANCE_TERMS)}, got {self.clearance_term!r}")
         if self.init not in ("lab", "scratch"):

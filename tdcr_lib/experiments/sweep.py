@@ -337,7 +337,7 @@ def _matches(want: dict, have: dict, defaults: dict) -> bool:
     return True
 
 
-AS_ADDED = {"start_weight": 1.0, "start_steps": 5, "pause_fraction": 0.0, "pause_steps": [3, 10]}
+AS_ADDED = {"pause_fraction": 0.0, "pause_steps": [3, 10]}
 """Training-config fields added after shipped checkpoints were trained, each with the value it
 was added at (what a checkpoint recorded without it trained with). A record that lacks one
 matches only that value, so changing such a field's default makes the older checkpoints stale
@@ -373,6 +373,19 @@ def _unread_fields(job: Job) -> tuple[str, ...]:
     return ()
 
 
+def _removed_options(job: Job, have: dict) -> dict:
+    """The options of a lab or obstacle policy's recorded train config that were removed
+    (:data:`~tdcr_lib.control.control_lab.REMOVED_OPTIONS`) and not at their no-op value: such a
+    checkpoint trained another recipe than any config can ask for now."""
+    if job.kind not in ("policy", "control_obstacle"):  # the lab recipe and the obstacle policy built on it
+        return {}
+    from ..control.control_lab import REMOVED_OPTIONS
+
+    return {
+        k: have[k] for k, (noop, _) in REMOVED_OPTIONS.items() if k in have and noop is not None and have[k] != noop
+    }
+
+
 def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
     """Whether ``models/<job.name>.pt`` is a valid checkpoint of this job; and why not."""
     from ..learning.checkpoint import CheckpointError, load_checkpoint
@@ -394,6 +407,8 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
             d.pop(key, None)
     if not _matches(want, have, defaults):
         return False, "trained with another config"
+    for key, value in _removed_options(job, have).items():
+        return False, f"trained with the removed option {key}={value!r}"
     # a policy is stale when a checkpoint it was made from has changed since (:data:`_NEED_DIGESTS`)
     for name, (key, legacy, role, stale) in zip(job.needs, _NEED_DIGESTS):
         if key not in record and legacy is None:  # recorded before the digest was, nothing to compare
