@@ -226,6 +226,44 @@ def test_lost_marker_passes_commands_for_blind_s_then_holds_then_stops():
     assert robot.stops == 1 and safe.summary()["hold"] == 2
 
 
+class Greedy:
+    """A policy that asks for far more than the rate limit every step (a dead-reckoned
+    ``skip`` too) and records what it is told went out."""
+
+    horizon = 1
+
+    def __init__(self, reach=0.5):
+        self.sent, self.asked, self.reach = [], [], reach
+
+    def act(self, obs, window):
+        self.asked.append(obs.actions + B * self.reach)
+        return self.asked[-1].clone()
+
+    def skip(self, obs, window):
+        return self.act(obs, window)
+
+    def command_sent(self, command):
+        self.sent.append(command.clone())
+
+
+def test_track_tells_the_policy_what_the_safety_layer_sent_and_holds_it():
+    """Through the safety layer the loop holds what went out (rate-limited, or held after
+    ``blind_s``) and tells a policy with ``command_sent`` every time it differs from its
+    command; straight onto the robot (nothing reports what it applied) nothing is told."""
+    robot = CountingSim(SPEC, dt=0.5, lose={4, 5})
+    policy = Greedy()
+    safe = SafetyLayer(robot, max_step=0.1, lost_timeout=1.0, blind_s=0.5)
+    track(policy, safe, np.full((4, 3), [0.0, 0.0, 0.2]), settle=2)
+    assert len(policy.sent) == len(robot.applied) == 6  # every step was rate-limited or held
+    for told, applied, asked in zip(policy.sent, robot.applied, policy.asked, strict=False):
+        assert torch.equal(told, applied) and not torch.equal(told, asked)
+    assert safe.summary()["hold"] == 1  # the last step: lost for 0.5 s, the command held
+    assert torch.equal(robot.applied[5], robot.applied[4]) and torch.equal(policy.sent[5], robot.applied[4])
+    direct = Greedy(reach=0.1)
+    track(direct, CountingSim(SPEC, dt=0.5), np.full((4, 3), [0.0, 0.0, 0.2]), settle=2)
+    assert direct.sent == []
+
+
 @pytest.mark.parametrize("blind", [-0.1, 1.5, float("nan")])
 def test_blind_s_outside_the_timeout_is_refused_by_value(blind):
     with pytest.raises(ValueError, match="blind_s must be in"):

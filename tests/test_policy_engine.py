@@ -49,7 +49,8 @@ def test_prior_dls_kernel_equals_the_torch_steps():
 @pytest.mark.parametrize("latency, plant", [(1, False), (2, False), (1, True), (0, True)])
 def test_engine_step_equals_the_float64_torch_policy(shape_node, latency, plant):
     """A float64 policy with untrained weights (every input matters): seen frames, a lost
-    frame and a batch of three give the torch step's commands to float64 rounding; a policy
+    frame, a command changed on its way out (``command_sent``) and a batch of three give the
+    torch step's commands to float64 rounding; a policy
     told its plant (``plant_input``) gets the same plant input in the engine."""
     policy = ControlNODE(SPEC, lab_policy_config(plant_input=plant), dtype=torch.float64, seed=4)
     regime = Regime.lab().replace(latency=latency) if latency else Regime.paper()
@@ -63,6 +64,10 @@ def test_engine_step_equals_the_float64_torch_policy(shape_node, latency, plant)
         b = engine.skip(obs, window) if t == 4 else engine.act(obs, window)
         assert b.dtype == torch.float64 and b.shape == (3, 9)
         torch.testing.assert_close(b, a, rtol=0, atol=1e-12)
+        if t == 5:  # a safety layer sent less than the command: both servo models are told
+            a = 0.9 * a
+            policy.command_sent(a)
+            engine.command_sent(a)
         q, tip = a, policy.shape_model(a).tip + 0.001 * (t % 3)
 
 
@@ -105,6 +110,13 @@ def test_engine_refuses_bad_input(shape_node):
     engine = lab.inference_engine(shape_node)
     q, tip, window = _inputs(1, 3, shape_node.inference_engine())
     assert engine.skip(Observation(tip=None, points=None, actions=q, time=0.0), window) is None  # nothing seen yet
+    engine.command_sent(q)  # before the first step: nothing to correct
+    engine.act(Observation(tip=torch.zeros(1, 3), points=None, actions=q, time=0.0), window)
+    with pytest.raises(ValueError, match=r"command_sent needs a finite \(1, 9\) command"):
+        engine.command_sent(torch.zeros(1, 8))
+    with pytest.raises(ValueError, match="command_sent needs a finite"):
+        engine.command_sent(torch.full((1, 9), float("nan")))
+    engine.reset()
     with pytest.raises(ValueError, match="no tip position"):
         engine.act(Observation(tip=None, points=None, actions=q, time=0.0), window)
     bad = q.clone()

@@ -97,6 +97,16 @@ class ControlNODEEngine:
             raise ValueError("the observation has no tip position (marker lost?)")
         return self._act(obs, targets, seen=True)
 
+    def command_sent(self, command: torch.Tensor) -> None:
+        """The command that went out instead of the last one (a safety layer or filter changed
+        it): the servo model reads it as the previous command, as :meth:`ControlNODE.command_sent`."""
+        st = self._state
+        if st is not None:
+            c = np.asarray(torch.as_tensor(command).detach().cpu().numpy(), dtype=np.float64)
+            if c.shape != st["command"].shape or not np.isfinite(c).all():
+                raise ValueError(f"command_sent needs a finite {st['command'].shape} command, got {c}")
+            st["command"] = c.copy()
+
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
         """A step without a frame: act on the held bias, told that the frame is missing
         (``None`` before the first frame: hold the command)."""

@@ -100,6 +100,13 @@ class ClearanceFilter:
         c = self.policy.skip(obs, targets) if hasattr(self.policy, "skip") else None
         return None if c is None else self._send(obs, c)
 
+    def command_sent(self, command: torch.Tensor) -> None:
+        """The command that went out instead of the filtered one (a safety layer downstream
+        changed it): the next filter step is anchored there, and the policy is told."""
+        self._anchor = torch.as_tensor(command, dtype=torch.float64).clone()
+        if hasattr(self.policy, "command_sent"):
+            self.policy.command_sent(command)
+
     # ------------------------------------------------------------------ the filter
     def _send(self, obs: Observation, command: torch.Tensor) -> torch.Tensor:
         anchor = self._anchor

@@ -111,7 +111,10 @@ def track(
     settling steps, so a preview shows the motion only in the last steps before it starts. A step
     whose measurement has no tip (a lost marker or frame) holds the last command without
     asking the policy to act (a policy's ``skip`` may give a dead-reckoned one); wrap the robot
-    in :class:`~tdcr_lib.robots.hardware.SafetyLayer` for a timeout. The robot is stopped on the way
+    in :class:`~tdcr_lib.robots.hardware.SafetyLayer` for a timeout. A robot that reports the actions it
+    ``last_applied`` (the safety layer: clamped, rate-limited or held) has the loop hold those, and a
+    policy with ``command_sent`` (the lab Control-NODE, whose servo model reads its previous
+    command) is told them wherever they differ from its command. The robot is stopped on the way
     out, also on an error or Ctrl-C; it is not closed (one connection serves many runs: close
     it, or leave its ``with`` block, when done).
 
@@ -161,6 +164,11 @@ def track(
                 command = policy.act(obs, window)
                 spent, decided = spent + time.perf_counter() - t0, decided + 1
             robot.apply(command)
+            sent = getattr(robot, "last_applied", None)  # a safety layer's clamp, rate limit or hold
+            if sent is not None and not torch.equal(sent, command.to(sent.dtype)):
+                command = sent  # what went out is what the loop holds next, and what the policy is told
+                if hasattr(policy, "command_sent"):
+                    policy.command_sent(command)
             obs = robot.measure()
             if step >= settle:
                 true_shape = getattr(robot, "shape", None)

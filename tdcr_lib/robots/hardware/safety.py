@@ -16,6 +16,9 @@
   whatever is commanded, and after ``lost_timeout`` seconds of loss it stops the robot and
   raises :class:`MarkerLostError`. ``blind_s = 0`` holds from the first lost frame; the
   default :data:`BLIND_S` (0.3 s) rides out up to three lost frames at 10 Hz.
+* **What went out**: :attr:`SafetyLayer.last_applied` is the actions last sent, so that a
+  controller that models its servos (the lab Control-NODE) is told a command the layer
+  changed (:func:`~tdcr_lib.control.tracking.track` does that).
 * **Stop on exit**: as a context manager it stops the robot on any exit, including an
   exception or Ctrl-C (``KeyboardInterrupt``), and then releases it (on hardware the
   serial port and the camera are closed).
@@ -106,6 +109,13 @@ class SafetyLayer(Robot):
     @property
     def marker_lost(self) -> bool:
         return self._lost_since is not None
+
+    @property
+    def last_applied(self) -> torch.Tensor | None:
+        """The actions last sent to the robot ``(B, 3n)`` (after the clamp, the rate limit or the
+        hold), ``None`` before :meth:`reset`: :func:`~tdcr_lib.control.tracking.track` tells the
+        policy (its ``command_sent``) where they differ from its command."""
+        return None if self._last is None else self._last.clone()
 
     def _event(self, kind: str, detail: str) -> None:
         self.events.append(SafetyEvent(self._time, kind, detail))
