@@ -93,10 +93,21 @@ def machine_info() -> dict[str, str]:
 
     cpu = platform.processor() or "unknown"
     try:
+        fields: dict[str, str] = {}
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
+            if not line.strip():  # the first processor's block is enough
                 break
+        if "model name" in fields:
+            # a virtual machine may name only the line ("AMD EPYC"): the family and model tell the
+            # generation, and the vector width picks the BLAS and OpenCV kernels, so the last bits
+            flags = set(fields.get("flags", "").split())
+            simd = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
+            cpu = (
+                f"{fields['model name']} (family {fields.get('cpu family', '?')}, "
+                f"model {fields.get('model', '?')}, {simd})"
+            )
     except OSError:
         pass
     import numba
