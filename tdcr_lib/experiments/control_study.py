@@ -716,12 +716,13 @@ def rerun_paper_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, 
 
 def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, log=print):
     """Notebook 03's rerun of the lab Control-NODE training (the shipped recipe at
-    ``iterations``; under ``fast`` a 256-curve pool, 16 validation episodes, evaluated every
-    20 iterations, a 512-pose payload calibration); returns the shipped lab policy."""
+    ``iterations``; under ``fast`` 32 episodes a batch, a 256-curve pool, 16 validation
+    episodes, evaluated every 20 iterations, a 512-pose payload calibration); returns the
+    shipped lab policy."""
     from ..control.control_lab import LabTrainConfig, train_lab_control_node
     from ..learning.checkpoint import pretrained_path
 
-    small = dict(eval_every=20, n_pool=256, n_val=16, payload_poses=512) if fast else {}
+    small = dict(batch_size=32, eval_every=20, n_pool=256, n_val=16, payload_poses=512) if fast else {}
     cfg = LabTrainConfig(iterations=iterations, seed=S.seed, **small) if iterations else None
     panels = [
         ("loss", "loss (mean between evaluations)", "log", None),
