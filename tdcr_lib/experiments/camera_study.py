@@ -276,7 +276,12 @@ def run_table3(
         def sim(batch, seed, regime=regime):
             return SimRobot(spec, regime=regime, batch=batch, seed=seed)
 
-        taus[key] = identify_servo_lag(make_robot(regime=regime, calibration=calibration))["tau"]
+        lag_robot = make_robot(regime=regime, calibration=calibration)
+        try:
+            taus[key] = identify_servo_lag(lag_robot)["tau"]
+        finally:  # as the table's robots: on hardware one shared connection, left open
+            if close_robots:
+                lag_robot.close()
         n_tune = n_points if key == "paper" else int(round(lab_period / regime.dt))
         chosen[key], _ = study.tune_classical(
             spec,
