@@ -59,6 +59,7 @@ from .control_node import ControlNODE, ControlNODEConfig, finish_training, freez
 __all__ = [
     "LabTrainConfig",
     "REMOVED_OPTIONS",
+    "REMOVED_AT",
     "train_lab_control_node",
     "target_curves",
     "paused_clock",

@@ -407,7 +407,9 @@ def job_is_done(job: Job, models: Path, fast: bool = False) -> tuple[bool, str]:
             d.pop(key, None)
     if not _matches(want, have, defaults):
         return False, "trained with another config"
-    for key, value in _removed_options(job, have).items():
+    removed = _removed_options(job, have)
+    if removed:
+        key, value = next(iter(removed.items()))
         return False, f"trained with the removed option {key}={value!r}"
     # a policy is stale when a checkpoint it was made from has changed since (:data:`_NEED_DIGESTS`)
     for name, (key, legacy, role, stale) in zip(job.needs, _NEED_DIGESTS):
