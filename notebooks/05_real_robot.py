@@ -41,7 +41,8 @@
 # 4. **Table III** in both regimes: the shipped Control-NODE and every classical controller of notebook 03
 #    tracking the trajectories with the camera in the loop, in the paper regime (the paper's quasi-static
 #    robot, exact camera) and the lab regime (lagging servos, backlash, an old frame, lost frames, the
-#    calibrated camera), where the lab Control-NODE of notebook 03 runs beside them;
+#    calibrated camera), with the lab Control-NODE of notebook 03 beside them in both (on the paper's
+#    robot it leads a servo lag that robot does not have, as in notebook 03's paper table);
 # 5. the **payload helix**: 0-20 g on the tip, not told to the controller;
 # 6. the loop rate (render, detect, policy, apply).
 #
@@ -206,7 +207,9 @@ else:
 # (camera-noise seeds and random start states, shared by every row); the error is the **true** tip against
 # the reference (on hardware: the tracked tip).
 #
-# * **paper regime**: each command reached within the period, the exact camera, 200 points per period;
+# * **paper regime**: each command reached within the period, the exact camera, 200 points per period
+#   (the lab Control-NODE runs here too, told no camera latency, as in notebook 03: it expects lagging
+#   servos, so on this robot it overshoots);
 # * **lab regime**: 10 Hz, lagging and speed-limited servos, backlash, the frame one period old, 2 % lost
 #   frames, the **calibrated** camera of section 3; the 10 s period (100 points).
 

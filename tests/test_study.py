@@ -96,6 +96,11 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
     assert [r[:2] for r in rows] == [["Circle", shape], ["Square", prior]]
     assert rows[0][2] == pytest.approx(0.56 / 0.8) and rows[1][2] == pytest.approx(0.56 / 0.8)
     assert rows[0][3] == pytest.approx(0.8) and rows[0][4] == 2.5
+    # each regime's paragraph names the lab policy where the regime ran it (both, since stop 42), else not
+    texts, _ = camera_study.summaries({"paper": ev}, "twin")
+    assert "lab Control-NODE 0.560 mm" in texts[0] and "Control-NODE 1.500 mm" in texts[0]
+    no_lab = study.Evaluation({k: v for k, v in ev.cells.items() if k[0] != "Control-NODE (lab)"})
+    assert "lab Control-NODE" not in camera_study.summaries({"paper": no_lab}, "twin")[0][0]
     with pytest.raises(ValueError, match="no uncompensated law"):
         study.best_uncompensated(study.Evaluation({("x", "circle"): _cell(1.0, 1.0)}), "circle")
 

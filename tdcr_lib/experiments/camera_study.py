@@ -264,8 +264,9 @@ def run_table3(
 ) -> tuple[dict, dict, dict]:
     """Every controller of notebook 03's tables on ``make_robot``'s robot in each regime: the
     classical gains tuned on the simulated robot of the regime (on a helix), the servo lag
-    identified on the robot itself; the lab regime adds the lab Control-NODE (or, given
-    ``lab_checkpoints``, those lab-policy checkpoints by path, ``"shipped"`` the shipped one).
+    identified on the robot itself; every regime adds the lab Control-NODE (or, given
+    ``lab_checkpoints``, those lab-policy checkpoints by path, ``"shipped"`` the shipped one),
+    told the regime's camera latency and that lag, as notebook 03 runs it in both regimes.
     ``policy`` None leaves out the paper's Control-NODE. ``seed`` + 100 seeds the tuning runs,
     ``seed`` + 1 the table's. Returns ``(evaluations, gains, identified lags)`` by regime name."""
     from .control_study import lab_policies
@@ -295,9 +296,10 @@ def run_table3(
             seed=seed + 100,
         )
         rows = {} if policy is None else {"Control-NODE": policy}
-        if key == "lab":  # the lab rig's policy (notebook 03, section 5) or the candidates, told the rig's lag
-            lab = lab_policies(spec, shape_node, regime, lab_checkpoints or ["shipped"], taus[key])
-            rows.update(lab if lab_checkpoints is not None else {"Control-NODE (lab)": lab["shipped"]})
+        # the lab rig's policy (notebook 03, section 5) or the candidates, told the regime's latency and
+        # the lag identified above; in the paper regime too, as notebook 03's paper table runs it
+        lab = lab_policies(spec, shape_node, regime, lab_checkpoints or ["shipped"], taus[key])
+        rows.update(lab if lab_checkpoints is not None else {"Control-NODE (lab)": lab["shipped"]})
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
@@ -462,9 +464,15 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
         classical = [c for c in ev.controllers if c in study.CLASSICAL]
         best_cl = min(classical, key=ev.mean_over_trajectories)
         cn, cl = ev.mean_over_trajectories("Control-NODE"), ev.mean_over_trajectories(best_cl)
+        lab_cn = (
+            f"lab Control-NODE {ev.mean_over_trajectories('Control-NODE (lab)'):.3f} mm; "
+            if "Control-NODE (lab)" in ev.controllers
+            else ""
+        )
         texts.append(
-            f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, best classical ({best_cl}) "
-            f"{cl:.3f} mm (ratio {cn / cl:.2f}); open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
+            f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, {lab_cn}best classical "
+            f"({best_cl}) {cl:.3f} mm (ratio {cn / cl:.2f}); "
+            f"open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
             "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + "."
         )
     ev_l = evs.get("lab")
