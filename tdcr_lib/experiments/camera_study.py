@@ -25,6 +25,7 @@ from ..control.tracking import track
 from ..report import markdown_table
 from ..robots.sim import SimRobot
 from . import plots, study
+from .control_study import LAB
 
 __all__ = [
     "camera_frame",
@@ -299,7 +300,7 @@ def run_table3(
         # the lab rig's policy (notebook 03, section 5) or the candidates, told the regime's latency and
         # the lag identified above; in the paper regime too, as notebook 03's paper table runs it
         lab = lab_policies(spec, shape_node, regime, lab_checkpoints or ["shipped"], taus[key])
-        rows.update(lab if lab_checkpoints is not None else {"Control-NODE (lab)": lab["shipped"]})
+        rows.update(lab if lab_checkpoints is not None else {LAB: lab["shipped"]})
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
@@ -464,11 +465,7 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
         classical = [c for c in ev.controllers if c in study.CLASSICAL]
         best_cl = min(classical, key=ev.mean_over_trajectories)
         cn, cl = ev.mean_over_trajectories("Control-NODE"), ev.mean_over_trajectories(best_cl)
-        lab_cn = (
-            f"lab Control-NODE {ev.mean_over_trajectories('Control-NODE (lab)'):.3f} mm; "
-            if "Control-NODE (lab)" in ev.controllers
-            else ""
-        )
+        lab_cn = f"lab Control-NODE {ev.mean_over_trajectories(LAB):.3f} mm; " if LAB in ev.controllers else ""
         texts.append(
             f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, {lab_cn}best classical "
             f"({best_cl}) {cl:.3f} mm (ratio {cn / cl:.2f}); "
@@ -476,9 +473,9 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
             "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + "."
         )
     ev_l = evs.get("lab")
-    if ev_l is None or "Control-NODE (lab)" not in ev_l.controllers:
+    if ev_l is None or LAB not in ev_l.controllers:
         return texts, None
-    lab = "Control-NODE (lab)"
+    lab = LAB
     lim = study.LAB_POLICY_TARGETS
     rows = []
     for t in ev_l.trajectories:
