@@ -164,6 +164,19 @@ def main(argv: list[str] | None = None) -> int:
         help="with --selection: also the twin in the lab regime with the camera in the loop (notebook 05's lab "
         "table) on the selection set's seeds",
     )
+    cand.add_argument(
+        "--tip-filter",
+        action="store_true",
+        help="with --twin: every robot behind TipFilter (the tracker's near-face-on frames weighted down), "
+        "every row alike",
+    )
+    cand.add_argument(
+        "--twin-seed",
+        type=int,
+        default=None,
+        help="with --twin: the seed of the twin's calibration, tuning and runs (default the twin selection "
+        "set's 2000; notebook 05 uses 0)",
+    )
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
@@ -247,6 +260,8 @@ def main(argv: list[str] | None = None) -> int:
         for flag in ("paper", "twin"):
             if getattr(args, flag) and not args.selection:
                 raise SystemExit(f"--{flag} scores on the selection set's seeds: give --selection too")
+        if (args.tip_filter or args.twin_seed is not None) and not args.twin:
+            raise SystemExit("--tip-filter and --twin-seed set the twin's runs: give --twin too")
         shape = load_pretrained("shape_node", n_segments=3)
         score = lab_selection_set if args.selection else score_lab_candidates
         print(score(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
@@ -261,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
 
             # as notebook 05: the safety layer's holds and rate limits stay in its events, not on the terminal
             logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)
-            print(twin_selection_set(RobotSpec.paper(3), shape, args.checkpoints))
+            kw = {} if args.twin_seed is None else {"seed": args.twin_seed}
+            print(twin_selection_set(RobotSpec.paper(3), shape, args.checkpoints, tip_filter=args.tip_filter, **kw))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

@@ -31,6 +31,8 @@ __all__ = [
     "camera_frame",
     "tracker_accuracy",
     "tracker_table",
+    "tracker_noise_by_view",
+    "VIEW_BINS",
     "plot_tracker",
     "safety_demo",
     "calibration_table",
@@ -136,6 +138,48 @@ def tracker_in_loop(frame_log: Sequence[Mapping[str, Any]]) -> tuple[dict[str, d
         ["tracker", "frames with a tip", "median (mm)", "99th pct (mm)", "> 2 mm", "> 3 mm", "max (mm)"], rows
     )
     return stats, md + f"\n{n_amb} of {len(frame_log)} frames had an ambiguous marker.\n"
+
+
+VIEW_BINS = (0.0, 10.0, 15.0, 20.0, 30.0, 40.0, 90.0)
+"""Degrees: the view-angle bins of :func:`tracker_noise_by_view`."""
+
+
+def tracker_noise_by_view(frame_log: Sequence[Mapping[str, Any]], view_noise=None) -> tuple[list[dict], str]:
+    """The tracked tip's error (as run, against the true tip) by the angle its marker was seen
+    at, over :class:`~tdcr_lib.robots.sim.TwinRobot`'s ``frame_log``: per :data:`VIEW_BINS` bin the
+    frames, the RMS of the error divided by sqrt(3) (the std per coordinate, comparable with
+    ``tip_std``), its 95th percentile and the tracker's own estimate there
+    (:class:`~tdcr_lib.robots.hardware.aruco.ViewNoise` at the bin's median angle). The error
+    includes the calibration's bias, so only the ratio between the bins speaks to the estimate.
+    Returns the rows and their markdown."""
+    from ..robots.hardware.aruco import ViewNoise
+
+    noise = ViewNoise() if view_noise is None else view_noise
+    v = np.array([f.get("view_angle", np.nan) for f in frame_log], float)
+    e = np.array([f["error_mm"] for f in frame_log], float)
+    ok = np.isfinite(v) & np.isfinite(e)
+    if not ok.any():
+        raise ValueError("tracker_noise_by_view: no frame with a tip and a view angle in the log")
+    v, e = v[ok], e[ok]
+    rows = []
+    for lo, hi in zip(VIEW_BINS[:-1], VIEW_BINS[1:]):
+        m = (v >= lo) & (v < hi)
+        if not m.any():
+            continue
+        rows.append(
+            {
+                "bin": f"{lo:g}-{hi:g}",
+                "frames": int(m.sum()),
+                "std_mm": float(np.sqrt(np.mean(e[m] ** 2) / 3)),
+                "p95_mm": float(np.percentile(e[m], 95)),
+                "estimate_mm": noise(float(np.median(v[m]))) * 1e3,
+            }
+        )
+    md = markdown_table(
+        ["view angle (deg)", "frames", "error std per coordinate (mm)", "95th pct of the error (mm)", "ViewNoise (mm)"],
+        [[r["bin"], r["frames"], r["std_mm"], r["p95_mm"], r["estimate_mm"]] for r in rows],
+    )
+    return rows, md
 
 
 def tracker_table(stats: Mapping[str, Any]) -> str:
@@ -587,6 +631,7 @@ def twin_selection_set(
     gains: Sequence[float] = study.GAINS,
     trajectories: Sequence[str] | None = None,
     start_s: float = 1.0,
+    tip_filter: bool = False,
     log=print,
 ) -> str:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) on the twin in the lab
@@ -598,17 +643,22 @@ def twin_selection_set(
     per candidate, with the count of the 12 tracking targets met, and last the max error over the
     trajectories from ``start_s`` into the motion on (not a target: it tells the start of the
     motion, where the reference leaves rest at full speed, from an error along the curve).
-    ``python -m tdcr_lib lab-candidates --selection --twin`` prints it."""
+    ``tip_filter``: every robot, for every row alike, behind
+    :class:`~tdcr_lib.robots.tip_filter.TipFilter` on ``shape_node`` (the tracker's near-face-on
+    frames weighted down).
+    ``python -m tdcr_lib lab-candidates --selection --twin [--tip-filter] [--twin-seed N]`` prints it."""
     from ..robots.hardware import SafetyLayer
     from ..robots.regime import Regime
     from ..robots.sim import TwinRobot, TwinScene, calibrate_twin
+    from ..robots.tip_filter import TipFilter
     from .control_study import tracking_target_head, tracking_target_row
 
     regime = Regime.lab()
     calibration = calibrate_twin(TwinScene(spec, seed=seed), seed=seed)
 
     def make_robot(payload=0.0, seed=seed, regime=regime, calibration=calibration):
-        return SafetyLayer(TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration))
+        robot = TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration)
+        return SafetyLayer(TipFilter(robot, shape_node, latency=robot.regime.latency) if tip_filter else robot)
 
     evs, _, _ = run_table3(
         spec,

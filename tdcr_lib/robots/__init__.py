@@ -5,6 +5,8 @@
 - :mod:`.regime`: ``Regime.paper()`` (the paper's quasi-static robot) and ``Regime.lab()`` (servo
   lag and speed limits, backlash, a late camera frame, lost frames, calibration error).
 - :mod:`.obstacles`: spheres and vertical posts, signed distances, the body's clearance.
+- :mod:`.tip_filter`: ``TipFilter``, each tracked tip weighted by the tracker's own noise
+  estimate against a shape model's tip (a measurement layer in front of every controller).
 - :mod:`.sim`: the PyBullet digital twin with a rendered camera and an ArUco marker on the tip.
 - :mod:`.hardware`: the real rig: camera, ArUco tip tracking, tendon motors over serial, the
   safety layer that stops the motors on any error (``tdcr_lib.hardware`` still imports it).

@@ -73,6 +73,10 @@ class Observation:
     obstacles: tuple = ()
     """The static obstacles of the robot's world (:mod:`tdcr_lib.robots.obstacles`), as the lab
     measured them once (as it measures its camera); empty for a free workspace."""
+    tip_std: torch.Tensor | None = None
+    """The sensor's own estimate of each tip's noise ``(B,)`` (m, std per coordinate), where it
+    reports one (the marker tracker: it grows where a marker is seen nearly face-on, see
+    :class:`~tdcr_lib.robots.hardware.aruco.ViewNoise`); ``None``: not reported, or no tip."""
 
 
 class Robot(abc.ABC):

@@ -561,8 +561,9 @@ class TwinRobot(Robot):
     the scene if the twin made it (pass ``scene=`` to share one). With ``frame_log`` (a list)
     every frame that reaches the tracker appends the tracked tip's error against the true tip
     (mm, NaN when not found), the error of the same tracker judging that frame alone (the
-    lower-error pose of an ambiguous marker, no prior) and whether the marker was ambiguous:
-    :func:`~tdcr_lib.experiments.camera_study.tracker_in_loop` tabulates them."""
+    lower-error pose of an ambiguous marker, no prior), whether the marker was ambiguous and
+    the angle it was seen at: :func:`~tdcr_lib.experiments.camera_study.tracker_in_loop` and
+    :func:`~tdcr_lib.experiments.camera_study.tracker_noise_by_view` tabulate them."""
 
     def __init__(
         self,
@@ -654,10 +655,14 @@ class TwinRobot(Robot):
                     "error_mm": np.nan if det is None else float(np.linalg.norm(det.tip - truth) * 1e3),
                     "alone_mm": np.nan if alone is None else float(np.linalg.norm(alone.tip - truth) * 1e3),
                     "ambiguous": det is not None and det.ambiguous,
+                    "view_angle": np.nan if det is None else float(det.view_angle),
                 }
             )
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
-        return Observation(tip=tip, points=None, actions=self._sim.actions, time=t, obstacles=self.obstacles)
+        std = None if det is None or det.tip_std is None else torch.tensor([det.tip_std], dtype=torch.float64)
+        return Observation(
+            tip=tip, points=None, actions=self._sim.actions, time=t, obstacles=self.obstacles, tip_std=std
+        )
 
     def release(self) -> None:
         """Close the scene if this twin made it (else take this twin's obstacles out of it)."""

@@ -43,7 +43,7 @@ import numpy as np
 
 from .calibration import CameraIntrinsics, RigidTransform
 
-__all__ = ["ArucoTracker", "TipDetection", "refine_corners", "cube_markers"]
+__all__ = ["ArucoTracker", "TipDetection", "ViewNoise", "refine_corners", "cube_markers"]
 
 
 def cube_markers(side: float, first_id: int = 0) -> dict[int, RigidTransform]:
@@ -135,6 +135,34 @@ def refine_corners(
     return np.asarray(out)
 
 
+@dataclass(frozen=True)
+class ViewNoise:
+    """The tracker's estimate of a detection's tip noise (m, std per coordinate) from the
+    angle at which its marker is seen: ``sigma`` where the marker is seen at ``face_on``
+    degrees or more off its normal, growing as ``face_on / view_angle`` closer to face-on,
+    at most ``max_factor`` times ``sigma``. Why: seen nearly face-on, the four corners of a
+    small square fix its tilt poorly, and the tip, half a cube's edge behind the face, moves
+    with the tilt. On the twin's frames in the lab regime (notebook 05's lab-policy runs,
+    2965 frames against the true tip) the error's RMS is 0.38-0.53 mm beyond 15 degrees and
+    0.78-0.91 mm at 5-15 degrees, about twice; ``sigma`` is the lab's nominal 0.33 mm
+    (``Regime.lab().tip_noise``), and only the ratio matters to :class:`~tdcr_lib.robots.tip_filter.TipFilter`."""
+
+    sigma: float = 0.00033
+    face_on: float = 20.0
+    max_factor: float = 2.24
+
+    def __post_init__(self) -> None:
+        if not (self.sigma > 0 and self.face_on > 0 and self.max_factor >= 1):
+            raise ValueError(
+                f"ViewNoise needs sigma > 0, face_on > 0 and max_factor >= 1, got "
+                f"{self.sigma}, {self.face_on}, {self.max_factor}"
+            )
+
+    def __call__(self, view_angle: float) -> float:
+        factor = self.face_on / max(float(view_angle), 1e-9)
+        return self.sigma * min(max(factor, 1.0), self.max_factor)
+
+
 @dataclass
 class TipDetection:
     tip: np.ndarray
@@ -155,6 +183,9 @@ class TipDetection:
     ambiguous: bool = False
     """The marker's two IPPE poses fitted about as well (the tracker's ``ambiguity_ratio``
     and ``ambiguity_px``); the one nearest the prior was taken, if there was one."""
+    tip_std: float | None = None
+    """The tracker's estimate of this tip's noise (m, std per coordinate): its
+    :class:`ViewNoise` at ``view_angle``."""
 
 
 class ArucoTracker:
@@ -171,7 +202,8 @@ class ArucoTracker:
     or seen more than ``max_view_angle`` degrees off the marker's normal (where the pose
     of a small marker becomes unreliable: on the twin's rendered frames the error grows
     from under 0.8 mm below 50 degrees to 2 mm at 60 and up to 9 mm beyond), are rejected
-    (``None``). ``ambiguity_ratio``, ``ambiguity_px`` and ``prior_frames``: the tilt ambiguity (module doc)."""
+    (``None``). ``ambiguity_ratio``, ``ambiguity_px`` and ``prior_frames``: the tilt ambiguity (module doc).
+    ``view_noise`` (default :class:`ViewNoise`) sets each detection's ``tip_std``."""
 
     def __init__(
         self,
@@ -190,8 +222,13 @@ class ArucoTracker:
         ambiguity_ratio: float = 3.0,
         ambiguity_px: float = 0.1,
         prior_frames: int = 10,
+        view_noise: ViewNoise | None = None,
     ) -> None:
         import cv2
+
+        self.view_noise = ViewNoise() if view_noise is None else view_noise
+        if not isinstance(self.view_noise, ViewNoise):
+            raise TypeError(f"view_noise must be a ViewNoise, got {type(view_noise).__name__}")
 
         if not ambiguity_ratio >= 1.0:
             raise ValueError(f"ambiguity_ratio must be at least 1, got {ambiguity_ratio}")
@@ -262,6 +299,7 @@ class ArucoTracker:
             self._prior_age += 1
         else:
             self._prior, self._prior_age = det.tip_rotation, 1
+            det.tip_std = self.view_noise(det.view_angle)
         return det
 
     def _detect(self, frame: np.ndarray, prior: np.ndarray | None, cv2) -> TipDetection | None:

@@ -111,12 +111,14 @@ class HardwareRobot(Robot):
         det = self.tracker.detect(frame)
         self.last_frame, self.last_detection = frame, det
         tip = None if det is None else torch.as_tensor(det.tip, dtype=torch.float64).unsqueeze(0)
+        std = getattr(det, "tip_std", None)
         return Observation(
             tip=tip,
             points=None,
             actions=self.readback(),
             time=self._clock() - (self._t0 if self._t0 is not None else self._clock()),
             obstacles=self.obstacles,
+            tip_std=None if std is None else torch.tensor([float(std)], dtype=torch.float64),
         )
 
     def readback(self) -> torch.Tensor:

@@ -27,7 +27,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -200,7 +200,7 @@ class SafetyLayer(Robot):
         elif self._lost_since is not None:
             self._event("marker_found", f"tip measured again after {obs.time - self._lost_since:.2f} s")
             self._lost_since = None
-        return Observation(tip=tip, points=obs.points, actions=obs.actions, time=obs.time, obstacles=obs.obstacles)
+        return replace(obs, tip=tip, tip_std=obs.tip_std if tip is not None else None)
 
     def measure(self) -> Observation:
         return self._watch(self.robot.measure())
