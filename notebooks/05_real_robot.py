@@ -33,8 +33,8 @@
 # It shows
 #
 # 1. the camera model and the tracker (pinhole projection, `solvePnP` with `SOLVEPNP_IPPE_SQUARE`, the
-#    marker-to-tip offset, the camera-to-base transform), a frame with the detected marker, and the
-#    tracker's accuracy across the workspace;
+#    marker-to-tip offset, the camera-to-base transform), a frame with the detected marker, the
+#    tracker's accuracy across the workspace, and the tip filter that weights its near-face-on frames down;
 # 2. the safety layer at work (clamps, rate limit, a lost marker held and then stopped);
 # 3. the camera **calibrated as a lab calibrates it** (chessboard intrinsics, a rigid fit on jig poses) and
 #    the tip error the calibration leaves;
@@ -66,6 +66,7 @@ from tdcr_lib.experiments import plots
 from tdcr_lib.report import fast_mode, figures_dir, write_section
 from tdcr_lib.robots.hardware import SafetyLayer, connect
 from tdcr_lib.robots.sim import TwinRobot, TwinScene, calibrate_twin
+from tdcr_lib.robots.tip_filter import TipFilter
 
 BACKEND = "twin"  # "twin" or "hardware"
 CONFIG = "robot.json"  # hardware only: serial port, camera, calibration files
@@ -80,15 +81,22 @@ REGIME_LAB = Regime.lab()  # twin: the lab rig simulated; hardware: what the con
 N_TRACKER = 20 if FAST else 200  # random poses for the tracker accuracy
 PAYLOADS_G = (0, 20) if FAST else (0, 5, 10, 15, 20)  # paper: 5-20 g, plus none
 HELIX_POINTS = 300  # helix samples (two turns)
+TIP_FILTER = True  # every robot behind TipFilter: the tracker's near-face-on frames weighted down (section 1)
 SEED = 0
 FIG = figures_dir()
 spec = RobotSpec.paper(3)
+shape_node = load_pretrained("shape_node", n_segments=3)  # the controllers' model, and the tip filter's
 print(f"tdcr_lib {tdcr_lib.__version__}, backend {BACKEND}, fast mode: {FAST}, figures -> {FIG}")
 
 
 if BACKEND not in ("twin", "hardware"):
     raise ValueError(f"BACKEND must be 'twin' or 'hardware', got {BACKEND!r}")
-ROBOT = connect(CONFIG, spec) if BACKEND == "hardware" else None  # one connection for every run, closed at the end
+# one connection for every run, closed at the end
+ROBOT = (
+    connect(CONFIG, spec, tip_filter=shape_node if TIP_FILTER else None, latency=REGIME_LAB.latency)
+    if BACKEND == "hardware"
+    else None
+)
 
 
 FRAMES = []  # every lab-regime twin frame: the tracked tip against the true one
@@ -98,7 +106,8 @@ def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
     # Through the safety layer: a fresh, seeded twin per run (closed after), or the one hardware connection
     if BACKEND == "twin":
         log = FRAMES if regime is REGIME_LAB else None
-        return SafetyLayer(TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration, frame_log=log))
+        twin = TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration, frame_log=log)
+        return SafetyLayer(TipFilter(twin, shape_node, latency=twin.regime.latency) if TIP_FILTER else twin)
     return ROBOT
 
 
@@ -134,6 +143,25 @@ def make_robot(payload=0.0, seed=0, regime=None, calibration=None):
 # this tracker misses by more than 2 and 3 mm beside the same tracker judging each frame alone. It does
 # not remove them all: in some frames the mirrored pose fits decisively better, and a frame that follows a
 # mirrored orientation is mirrored too.
+#
+# Near face-on the tracker is also simply **noisier**: the tilt of a small square is poorly fixed by its four
+# corners, and the tip, half a cube side behind the face, moves with the tilt, whichever pose is taken. The
+# tracker says so: each detection carries `tip_std`, its own noise estimate (`ViewNoise`),
+#
+# $$\sigma(\theta) = \sigma_0 \,\min\!\big(\max(\theta_0/\theta,\ 1),\ 2.24\big),\qquad \sigma_0 = 0.33\ \text{mm},\ \theta_0 = 20^\circ,$$
+#
+# for a marker seen $\theta$ degrees off its normal (section 4 tabulates the error by view angle beside it).
+# `TipFilter` turns that into a measurement layer in front of every controller alike. A frame shows the robot
+# $L$ periods ago (the latency); the Shape-NODE at the encoders of that moment gives the model's tip
+# $\hat{\mathbf p}$, and the offset $\mathbf b = \mathbf p_{frame} - \hat{\mathbf p}$ (payload sag, play,
+# calibration, model error) changes slowly while the frame's noise does not. The filter keeps a running offset
+# and moves it by the inverse-variance weight of each frame,
+#
+# $$\mathbf b \leftarrow \mathbf b + w\,(\mathbf p_{frame} - \hat{\mathbf p} - \mathbf b),\qquad w = \min\big(1,\ \sigma_0^2/\sigma(\theta)^2\big),$$
+#
+# and reports $\hat{\mathbf p} + \mathbf b$. A frame seen 20 degrees or more off face-on ($w = 1$) passes
+# unchanged, bit for bit; one seen face-on moves the offset by a fifth of what it shows. `TIP_FILTER = False`
+# runs every robot on the raw tracker.
 #
 # Depth comes from the marker's apparent size, so the corners must be right to a small fraction of a
 # pixel: 0.2 px on a 50 px marker at 0.25 m is a 1 mm depth error. `ArucoTracker` therefore refines each
@@ -216,7 +244,6 @@ else:
 # %%
 logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
 policy = load_pretrained("control_node", n_segments=3)
-shape_node = load_pretrained("shape_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()
 regimes = {"paper": Regime.paper(), "lab": REGIME_LAB} if BACKEND == "twin" else {"lab": REGIME_LAB}
 ev3, gains3, taus = cam.run_table3(
@@ -243,6 +270,7 @@ for key, table in tables3.items():
     display(Markdown(f"**Every controller, {key} regime** ({BACKEND}; RMSE per axis mean ± std over runs)\n\n{table}"))
 if BACKEND == "twin":  # the tracker over the lab regime's runs (section 1: the tilt ambiguity)
     display(Markdown("**The tracker in the loop**, lab regime, every frame\n\n" + cam.tracker_in_loop(FRAMES)[1]))
+    display(Markdown("**Its error by view angle**, against `ViewNoise`\n\n" + cam.tracker_noise_by_view(FRAMES)[1]))
 plots.tracking_panels(
     ev3[first],
     "Control-NODE",

@@ -402,6 +402,21 @@ def test_connect_builds_the_cube_tracker(tmp_path):
         assert sorted(safe.robot.tracker.markers) == [0, 1, 2, 3, 4, 5]
         safe.robot.close()
         assert fw.log[-1] == "STOP"
+    with FakeFirmware(9) as fw:  # with the tip filter between the robot and the safety layer
+        from tdcr_lib.robots.tip_filter import TipFilter
+        from tdcr_lib.rods.prior import prior_closed_form
+
+        safe = connect(
+            replace(HardwareConfig.load(path), port=fw.port),
+            SPEC,
+            camera=StillCamera(),
+            tip_filter=lambda a: prior_closed_form(a, SPEC),
+            latency=2,
+        )
+        assert isinstance(safe.robot, TipFilter) and safe.robot.latency == 2
+        assert sorted(safe.robot.tracker.markers) == [0, 1, 2, 3, 4, 5]  # the robot's attributes pass through
+        safe.close()
+        assert fw.log[-1] == "STOP"
     cfg["marker_layout"] = "ring"
     path.write_text(json.dumps(cfg))
     with pytest.raises(ValueError, match="marker_layout must be"):

@@ -224,9 +224,14 @@ def connect(
     *,
     camera: CameraSource | None = None,
     driver: TendonMotorDriver | None = None,
+    tip_filter=None,
+    latency: int = 1,
 ) -> SafetyLayer:
     """The lab robot from its config, wrapped in the safety layer. ``camera``/``driver``
-    replace the configured ones (a recorded video, a fake firmware)."""
+    replace the configured ones (a recorded video, a fake firmware). ``tip_filter`` (a shape
+    model, e.g. the Shape-NODE) puts :class:`~tdcr_lib.robots.tip_filter.TipFilter` between
+    the robot and the safety layer, pairing each frame with the encoders ``latency`` periods
+    old (the camera latency the controllers are told)."""
     cfg = config if isinstance(config, HardwareConfig) else HardwareConfig.load(config)
     spec = spec or RobotSpec.paper(cfg.n_segments)
     intrinsics = CameraIntrinsics.load(cfg.intrinsics)
@@ -252,4 +257,8 @@ def connect(
     robot = HardwareRobot(
         spec, drv, cam, tracker, motor_map=motor_map, dt=cfg.dt, settle_s=cfg.settle_s, obstacles=cfg.obstacles
     )
+    if tip_filter is not None:
+        from ..tip_filter import TipFilter
+
+        robot = TipFilter(robot, tip_filter, latency=latency)
     return SafetyLayer(robot, max_step=cfg.max_step, lost_timeout=cfg.lost_timeout, blind_s=cfg.blind_s)
