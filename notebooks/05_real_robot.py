@@ -309,11 +309,12 @@ plt.show()
 # %% [markdown]
 # ## 6. Loop rate, results and the targets
 #
-# The loop rate is the whole step (decide, apply, render or grab, detect) over each run's wall time. The
+# The loop rate is the whole step (decide, apply, render or grab, detect, filter) over each run's wall time. The
 # lab loop must hold its 10 Hz: under 100 ms a step for every controller. The table below prints this
 # run's step against that target, but the notebook does not stop on it: a wall clock read here measures
 # whatever else shares the machine (CI runs two notebooks at a time on two cores, and one such run once
-# read over 100 ms for a step the benchmark puts at 40). The measurement of record is the benchmark,
+# read over 100 ms for a step the benchmark then put at 40; behind the tip filter it puts it at 60). The
+# measurement of record is the benchmark,
 # `python -m tdcr_lib bench --only twin_lab` (`figures/benchmarks.md`), run on an otherwise idle machine.
 
 # %%

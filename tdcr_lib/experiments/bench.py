@@ -324,8 +324,9 @@ def bench_twin(fast: bool) -> list[tuple]:
 def bench_twin_lab(fast: bool) -> list[tuple]:
     """The lab regime's camera-in-the-loop step on the twin (10 Hz loop, lagging servos, the
     calibrated camera): decide, apply, render, detect, for the slowest row of the tracking
-    tables (the compensated Jacobian on the Shape-NODE) and the Control-NODE. Target: under
-    the 100 ms control period, so the loop holds 10 Hz."""
+    tables (the compensated Jacobian on the Shape-NODE) and the Control-NODE, each robot behind
+    :class:`~tdcr_lib.robots.tip_filter.TipFilter` as notebook 05 runs it. Target: under the
+    100 ms control period, so the loop holds 10 Hz."""
     from ..control.controllers import identify_servo_lag
     from ..control.tracking import reference_window
     from ..control.trajectories import circle
@@ -333,6 +334,7 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
     from ..robots.hardware import SafetyLayer
     from ..robots.regime import Regime
     from ..robots.sim import TwinRobot, TwinScene, calibrate_twin
+    from ..robots.tip_filter import TipFilter
     from .study import COMPENSATED, classical_controller
 
     spec, lab = RobotSpec.paper(3), Regime.lab()
@@ -353,7 +355,9 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
         ),
         ("Control-NODE", cnode),
     ):
-        safe = SafetyLayer(TwinRobot(spec, regime=lab, seed=0, calibration=calib))
+        safe = SafetyLayer(
+            TipFilter(TwinRobot(spec, regime=lab, seed=0, calibration=calib), shape_node, latency=lab.latency)
+        )
         obs = safe.reset()
         policy.reset(obs)
         ref = torch.as_tensor(circle(100))
@@ -369,7 +373,7 @@ def bench_twin_lab(fast: bool) -> list[tuple]:
         step = float(np.median(times)) * 1e3
         rows.append(
             (
-                f"twin, lab regime: whole loop step (decide, apply, render, detect), {label}",
+                f"twin, lab regime: whole loop step (decide, apply, render, detect, tip filter), {label}",
                 step,
                 "ms",
                 "< 100 (10 Hz)",

@@ -142,10 +142,13 @@ class ViewNoise:
     degrees or more off its normal, growing as ``face_on / view_angle`` closer to face-on,
     at most ``max_factor`` times ``sigma``. Why: seen nearly face-on, the four corners of a
     small square fix its tilt poorly, and the tip, half a cube's edge behind the face, moves
-    with the tilt. On the twin's frames in the lab regime (notebook 05's lab-policy runs,
-    2965 frames against the true tip) the error's RMS is 0.38-0.53 mm beyond 15 degrees and
-    0.78-0.91 mm at 5-15 degrees, about twice; ``sigma`` is the lab's nominal 0.33 mm
-    (``Regime.lab().tip_noise``), and only the ratio matters to :class:`~tdcr_lib.robots.tip_filter.TipFilter`."""
+    with the tilt. The numbers were read off the lab policy's 2965 frames of notebook 05's
+    lab-regime runs (a 3-D error RMS of 0.38-0.53 mm beyond 15 degrees, 0.78-0.91 mm at 5-15:
+    about twice); notebook 05 now tabulates every row's frames by view angle
+    (:func:`~tdcr_lib.experiments.camera_study.tracker_noise_by_view`: 0.21-0.29 mm per
+    coordinate beyond 20 degrees, 0.60 below 15). ``sigma`` is the lab's nominal 0.33 mm
+    (``Regime.lab().tip_noise``); only the ratio matters to
+    :class:`~tdcr_lib.robots.tip_filter.TipFilter`."""
 
     sigma: float = 0.00033
     face_on: float = 20.0
