@@ -148,3 +148,18 @@ def test_tracker_noise_by_view_bins_the_frame_log():
     assert "ViewNoise" in md
     with pytest.raises(ValueError, match="no frame"):
         tracker_noise_by_view([{"error_mm": float("nan"), "view_angle": float("nan")}])
+
+
+def test_a_shape_node_runs_through_its_compiled_engine_with_the_same_tips():
+    from tdcr_lib.pretrained import load_pretrained
+
+    shape = load_pretrained("shape_node", n_segments=3)
+    inner = Scripted([np.zeros(3)] * 4, [0.00033] * 4)
+    robot = TipFilter(inner, shape, latency=1)
+    assert robot._tip_of is not None
+    q = inner.q.clone()
+    with torch.no_grad():
+        module_tip = shape(q.float()).tip.double()
+    assert torch.allclose(robot._model_tip(q), module_tip, atol=1e-7)  # float32 module against float64 engine
+    assert robot._model_tip(q).dtype == torch.float64
+    assert TipFilter(inner, model)._tip_of is None  # any other model is called as it is

@@ -21,7 +21,10 @@ measurement layer, in front of every controller alike: wrap the robot before the
 
 Any model ``model(actions (B, 3n)) -> Shape`` serves (the Shape-NODE, or the Cosserat prior);
 the filter needs only its tip, and only its changes over a few periods matter, since the offset
-absorbs its constant error.
+absorbs its constant error. A :class:`~tdcr_lib.learning.shape_node.ShapeNODE` (``lie_euler``
+solver) is run through its compiled inference engine (float64, about 0.7 ms a call at batch 1
+against 5 ms for the module's float32 forward; the two tips agree to ~1e-8 m), since the filter
+runs once a control period, in front of a controller that runs the model again.
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ class TipFilter(Robot):
         if not sigma > 0:
             raise ValueError(f"sigma must be positive (m), got {sigma}")
         self.robot, self.model, self.latency, self.sigma = robot, model, int(latency), float(sigma)
+        self._tip_of = self._compiled(model)
         self.spec, self.dt = robot.spec, robot.dt
         self._tips: deque[torch.Tensor] = deque(maxlen=self.latency + 1)
         self._offset: torch.Tensor | None = None
@@ -66,7 +70,18 @@ class TipFilter(Robot):
             raise AttributeError(name)
         return getattr(self.robot, name)
 
+    @staticmethod
+    def _compiled(model: Callable) -> Callable | None:
+        """The model's compiled inference engine where it has one (a lie_euler Shape-NODE)."""
+        from ..learning.shape_node import ShapeNODE
+
+        if isinstance(model, ShapeNODE) and model.config.solver == "lie_euler":
+            return model.inference_engine()
+        return None
+
     def _model_tip(self, actions: torch.Tensor) -> torch.Tensor:
+        if self._tip_of is not None:
+            return self._tip_of(actions).tip
         with torch.no_grad():
             p = next(iter(self.model.parameters()), None) if isinstance(self.model, torch.nn.Module) else None
             q = actions.to(p.dtype if p is not None else torch.float64)
