@@ -72,10 +72,12 @@ class TipFilter(Robot):
 
     @staticmethod
     def _compiled(model: Callable) -> Callable | None:
-        """The model's compiled inference engine where it has one (a lie_euler Shape-NODE)."""
-        from ..learning.shape_node import ShapeNODE
+        """The model's compiled inference engine where it has one (a lie_euler Shape-NODE).
 
-        if isinstance(model, ShapeNODE) and model.config.solver == "lie_euler":
+        Duck-typed: the robots layer does not import the learning layer above it.
+        """
+        solver = getattr(getattr(model, "config", None), "solver", None)
+        if isinstance(model, torch.nn.Module) and solver == "lie_euler" and hasattr(model, "inference_engine"):
             return model.inference_engine()
         return None
 
