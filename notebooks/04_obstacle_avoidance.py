@@ -54,10 +54,14 @@ from tdcr_lib.robots.obstacles import Sphere
 
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
-N_RUNS = 5  # runs per scenario (random starts, noise seeds), in FAST too (batched, 5 cost little more than 1)
+N_RUNS = 5  # runs per scenario in section 5's tables (random starts, noise seeds), in FAST too (see below)
+N_SIDE_RUNS = (
+    2 if FAST else N_RUNS
+)  # runs per scenario in sections 7-8 and the no-obstacle table (no assertion reads them)
 N_TUNE_RUNS = 3  # runs per gain when tuning the Jacobian and its null-space gain, in FAST too
 N_MOVED = 1 if FAST else 2  # unseen obstacle positions per scenario
 PAPER_SCENARIOS = 2 if FAST else 4  # scenarios run in the paper regime
+MOVED_SCENARIOS = 2 if FAST else 4  # scenarios whose obstacle section 8 moves
 GAINS = study.GAINS  # the tuning grid of the tip gain (as notebook 03), in FAST too
 # Section 5's tables are the same size in FAST as in a full run: the clearance policy's lead over the
 # null-space Jacobian (section 10's assertion) is smaller than one run's spread and than what a coarser
@@ -296,9 +300,9 @@ def paper_rows():
 
 paper_refs = {t: tr.TRAJECTORIES[t](N_POINTS) for t in tr.TRAJECTORIES}
 scen_paper = dict(list(SCEN.items())[:PAPER_SCENARIOS])
-ev_paper = obs.run_scenarios(spec, paper_rows, scen_paper, paper_refs, paper, n_runs=N_RUNS, seed=SEED)
-title = f"Obstacle avoidance, paper regime ({N_RUNS} runs; mm)"
-table_paper = obs.write_obstacle_table(ev_paper, FIG, "table_obstacles_paper", title, regime="paper", runs=N_RUNS)
+ev_paper = obs.run_scenarios(spec, paper_rows, scen_paper, paper_refs, paper, n_runs=N_SIDE_RUNS, seed=SEED)
+title = f"Obstacle avoidance, paper regime ({N_SIDE_RUNS} runs; mm)"
+table_paper = obs.write_obstacle_table(ev_paper, FIG, "table_obstacles_paper", title, regime="paper", runs=N_SIDE_RUNS)
 display(Markdown(table_paper))
 
 # %% [markdown]
@@ -309,21 +313,24 @@ display(Markdown(table_paper))
 # policy beside the null-space Jacobian and the obstacle-free lab policy.
 
 # %%
-ev_moved, names_moved = obs.run_moved(spec, lab_rows, SCEN, lab_refs, lab, n_moved=N_MOVED, n_runs=N_RUNS, seed=SEED)
-title = f"Obstacle avoidance at unseen positions, lab regime ({N_RUNS} runs; mm)"
+scen_moved = dict(list(SCEN.items())[:MOVED_SCENARIOS])
+ev_moved, names_moved = obs.run_moved(
+    spec, lab_rows, scen_moved, lab_refs, lab, n_moved=N_MOVED, n_runs=N_SIDE_RUNS, seed=SEED
+)
+title = f"Obstacle avoidance at unseen positions, lab regime ({N_SIDE_RUNS} runs; mm)"
 table_moved = obs.write_obstacle_table(ev_moved, FIG, "table_obstacles_moved", title, names=names_moved)
 display(Markdown(table_moved))
 
 # %% [markdown]
 # What the obstacle training costs where there is nothing to avoid: the obstacle policies and the lab
-# policy on the circle and the square with **no obstacle** (lab regime, the same runs). The ratio to the
+# policy on the circle and the square with **no obstacle** (lab regime, section 8's number of runs). The ratio to the
 # lab policy separates the price of fine-tuning from the price of making room, which the scenario tables
 # above mix.
 
 # %%
 free_rows = {k: v for k, v in lab_rows().items() if k in (obs.FREE, obs.PAPER_TERM, obs.CLEARANCE)}
 ev_free, table_free = obs.run_free(
-    spec, free_rows, {t: lab_refs[t] for t in ("circle", "square")}, lab, n_runs=N_RUNS, seed=SEED
+    spec, free_rows, {t: lab_refs[t] for t in ("circle", "square")}, lab, n_runs=N_SIDE_RUNS, seed=SEED
 )
 display(Markdown(table_free))
 
