@@ -162,6 +162,18 @@ display(Markdown("**Table II** (Control-NODE, mm, pooled over runs; the paper's 
 display(Markdown("**Every controller, paper regime** (RMSE per axis, mean ± std over runs)\n\n" + compare_paper))
 
 # %% [markdown]
+# **Where the paper's policy loses its worst millimetres.** The robot is redundant: nine tendons for a
+# three-dimensional tip leave a six-dimensional null space, in which a policy that steers only the tip
+# is free to drift, and a tendon that reaches its bound (clipped by $\Pi_{\mathcal B}$) no longer helps
+# the tip. The table counts, over every run's scored steps, those with any action at its bound, and
+# splits the largest error between those steps and the rest.
+
+# %%
+SAT_ROWS = ["Control-NODE", cst.LAB, "Jacobian (Shape-NODE) + ff", study.OPEN_LOOP]
+saturation_md = study.saturation_table(ev_paper, SAT_ROWS, spec.action_bounds)
+display(Markdown("**Steps at a bound, paper regime**\n\n" + saturation_md))
+
+# %% [markdown]
 # ## 3. The tracking figure
 #
 # One run per trajectory: the reference as red dots, the robot's backbone every few steps coloured
@@ -395,7 +407,14 @@ targets_md = cst.lab_targets(ev_lab, ev_paper, sweep, pay_ratio, meta_lab, names
 display(Markdown(f"**The lab Control-NODE's targets** (decision time: `figures/benchmarks.md`)\n\n{targets_md}"))
 
 # %%
-tables = dict(table2=table2, compare_paper=compare_paper, table2_lab=table2_lab, targets=targets_md, recipe=recipe_md)
+tables = dict(
+    table2=table2,
+    compare_paper=compare_paper,
+    saturation=saturation_md,
+    table2_lab=table2_lab,
+    targets=targets_md,
+    recipe=recipe_md,
+)
 tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md)
 gains = {"paper": gains_paper, "lab": gains_lab}
 settings = dict(noise=NOISE, n_points=N_POINTS, lab_period=LAB_PERIOD, n_payload_runs=N_PAYLOAD_RUNS)

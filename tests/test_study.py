@@ -127,3 +127,26 @@ def test_notebook_05_exempts_only_its_wall_clock_target():
     assert "140.000" in targets.table() and "**not met**" in targets.table()
     fast = {"lab": {"Control-NODE": 30.0, "Jacobian (Shape-NODE)": 40.0}}
     assert camera_study.study_targets({"lab": ev}, {0.0: 1.0, 20.0: 1.2}, fast).missed == []
+
+
+def test_steps_at_a_bound_are_counted_and_their_errors_split_from_the_rest():
+    from tdcr_lib.control.tracking import TrackingResult
+
+    bounds = np.array(SPEC.action_bounds, dtype=float)
+    targets = np.zeros((4, 3))
+    tips = np.zeros((2, 4, 3))
+    tips[0, 1, 0], tips[1, 3, 0] = 0.004, 0.001  # 4 mm at a bound, 1 mm off it
+    acts = np.zeros((2, 4, bounds.size))
+    acts[0, 1, 7] = -bounds[7]  # one tendon at its (negative) bound
+    acts[1, 2, 0] = bounds[0] - 1e-3  # 1 mm inside: not at the bound
+    res = TrackingResult(targets=targets, tips=tips, measured=tips, actions=acts, shapes=None)
+    cell = study.Cell(results=[res], runs=[{"max_dist": 4.0}], decision_ms=0.0)
+    sat = cell.at_bounds(bounds)
+    assert sat.shape == (2, 4) and sat.sum() == 1 and sat[0, 1]
+    ev = study.Evaluation({("a", "circle"): cell})
+    md = study.saturation_table(ev, ["a"], bounds)
+    assert "| Circle | a | 12.5 | 4.00 | 1.00 |" in md
+    with pytest.raises(ValueError, match="bounds must be 9"):
+        cell.at_bounds(bounds[:3])
+    with pytest.raises(ValueError, match="positive finite"):
+        cell.at_bounds(np.full(9, np.nan))

@@ -541,7 +541,7 @@ def section(
     worst: float,
 ) -> str:
     """Notebook 03's part of ``results.md``: ``tables`` (``table2``, ``compare_paper``,
-    ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``) and
+    ``saturation``, ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``) and
     ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``dropout``) in their places."""
     m, ml = meta["metrics"], meta_lab["metrics"]
     k = lambda g: ", ".join(f"{c} K = {v:g}" for c, v in g.items())  # noqa: E731
@@ -561,6 +561,11 @@ Every controller in the same loop (RMSE per axis, mean ± std over runs; gains t
 
 {tables["compare_paper"]}
 {texts["paper"]}
+
+Steps with an action at its bound, paper regime (the robot is redundant: 9 tendons for a 3-D tip, so a
+controller may drift along the tip's null space until a tendon stops at its bound, where it no longer helps):
+
+{tables["saturation"]}
 
 **Lab regime** (`Regime.lab()`: 10 Hz, servo lag 0.15 s and speed limits 10/20 mm/s, 0.2 mm tendon backlash, the
 frame one period old, 2 % lost frames, calibrated camera; {lab_period:.0f} s period, 100 points; gains tuned again:

@@ -41,6 +41,7 @@ __all__ = [
     "trajectories_at",
     "write_table",
     "save_table",
+    "saturation_table",
     "describe_training",
     "Targets",
     "results_table",
@@ -139,6 +140,17 @@ class Cell:
         if not 0 <= int(step) < e.shape[1]:
             raise ValueError(f"step must be in [0, {e.shape[1]}), got {step}")
         return float(np.nanmax(e[:, int(step) :]))
+
+    def at_bounds(self, bounds, tol: float = 1e-6) -> np.ndarray:
+        """Whether any action the encoders read sits at its bound, at every run's scored step
+        ``(runs, T)``: ``bounds (3n,)`` the action bounds (m, symmetric), ``tol`` (m) the margin."""
+        acts = np.concatenate([r.actions for r in self.results], 0)  # (runs, T, 3n)
+        b = np.asarray(bounds, dtype=float).reshape(-1)
+        if b.shape[0] != acts.shape[-1] or not np.all(np.isfinite(b)) or np.any(b <= 0):
+            raise ValueError(f"bounds must be {acts.shape[-1]} positive finite values (m), got {b.tolist()}")
+        if not tol >= 0:
+            raise ValueError(f"tol must be >= 0 (m), got {tol}")
+        return (np.abs(acts) >= b - tol).any(-1)
 
     @property
     def min_clearance(self) -> float:
@@ -535,6 +547,27 @@ def paper_table(ev: Evaluation, controller: str, paper: Mapping[str, tuple], nam
     return markdown_table(
         ["trajectory", "RMSE x̃", "ỹ", "z̃", "STD x̃", "ỹ", "z̃", "paper RMSE x̃", "ỹ", "z̃", "paper STD x̃", "ỹ", "z̃"],
         rows,
+    )
+
+
+def saturation_table(ev: Evaluation, controllers, bounds, names=TRAJECTORY_NAMES) -> str:
+    """Markdown: for each trajectory and each of ``controllers``, the share of scored steps
+    (over every run) with an action at its bound (:meth:`Cell.at_bounds`), and the largest tip
+    error on those steps and on the others (mm; "—" where there are none). A redundant robot
+    (3n tendons, a 3-D tip) leaves a controller free to drift along the tip's null space; a
+    tendon at its bound then no longer helps the tip."""
+
+    def worst(err: np.ndarray, mask: np.ndarray) -> str:
+        return f"{np.nanmax(err[mask]):.2f}" if mask.any() else "—"
+
+    rows = []
+    for t in ev.trajectories:
+        for c in controllers:
+            cell = ev.cell(c, t)
+            sat, err = cell.at_bounds(bounds), cell.errors
+            rows.append([names.get(t, t), c, f"{100 * sat.mean():.1f}", worst(err, sat), worst(err, ~sat)])
+    return markdown_table(
+        ["trajectory", "controller", "steps at a bound (%)", "max error there (mm)", "max error elsewhere (mm)"], rows
     )
 
 
