@@ -55,9 +55,8 @@ from tdcr_lib.robots.obstacles import Sphere
 FAST = fast_mode()
 OBST_ITERATIONS = 20 if FAST else 2000  # obstacle-policy training here (about 20 min on 2 CPU cores)
 N_RUNS = 5  # runs per scenario in section 5's tables (random starts, noise seeds), in FAST too (see below)
-N_SIDE_RUNS = (
-    2 if FAST else N_RUNS
-)  # runs per scenario in sections 7-8 and the no-obstacle table (no assertion reads them)
+# runs per scenario in sections 7-8 and the no-obstacle table (no assertion reads them)
+N_SIDE_RUNS = 2 if FAST else N_RUNS
 N_TUNE_RUNS = 3  # runs per gain when tuning the Jacobian and its null-space gain, in FAST too
 N_MOVED = 1 if FAST else 2  # unseen obstacle positions per scenario
 PAPER_SCENARIOS = 2 if FAST else 4  # scenarios run in the paper regime
