@@ -339,6 +339,26 @@ ablation, abl_rows, abl_md = cst.effect_ablation(S, lab, abl_cols, gains_lab, ab
 display(Markdown(f"**Ablation of the lab regime** ({LAB_PERIOD:.0f} s period; mm)\n\n" + abl_md))
 
 # %% [markdown]
+# ### Which controller pays for which effect: one effect off at a time
+#
+# The table above switches one effect *on* and so cannot hold the lab Control-NODE, which was trained for the whole
+# rig (on a rig with no lag it leads a lag that is not there, as in the paper regime). Here each effect is switched
+# *off* with every other on (`Regime.without`), the lab policy beside the two classical laws, gains as tuned on the
+# full rig and the servo lag identified again on each variant: what each effect costs on top of the others, and who
+# pays for it. Two rows take away what the policy was trained to live with: the backlash (a rig with preloaded
+# tendons has none), and the backlash together with the camera noise, which leaves the deterministic part of the
+# rig: the lag, the speed limits, the latency, the calibration and the lost frames, all of which the compensated
+# law models.
+
+# %%
+budget_cols = list(dict.fromkeys((study.COMPENSATED, best_uncomp)))
+budget, budget_md = cst.effect_budget(S, lab, {cst.LAB: lab_policy}, budget_cols, gains_lab, abl_refs, LAB_PERIOD)
+assert lab_policy.latency == lab.latency, "the lab policy is attached to the full rig again"
+display(Markdown(f"**One effect off at a time** ({LAB_PERIOD:.0f} s period; mm)\n\n" + budget_md))
+budget_md_text = cst.budget_text(budget, cst.LAB, study.COMPENSATED)
+display(Markdown(budget_md_text))
+
+# %% [markdown]
 # ### Marker dropout
 #
 # The best controller of the 10 s table with 30 % of frames lost at random (the loop holds its last
@@ -400,6 +420,7 @@ texts = {
     "lab": cst.verdict(ev_lab, best_classical, "lab regime at the 10 s period", names),
     "why": cst.why_text(ev_paper, ev_lab, NOISE),
     "lab_policy": cst.lab_policy_text(ev_paper, ev_lab),
+    "effects": budget_md_text,
     "dropout": drop_md,
 }
 print("\n\n".join(texts.values()))
@@ -415,7 +436,7 @@ tables = dict(
     targets=targets_md,
     recipe=recipe_md,
 )
-tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md)
+tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md, effects=budget_md)
 gains = {"paper": gains_paper, "lab": gains_lab}
 settings = dict(noise=NOISE, n_points=N_POINTS, lab_period=LAB_PERIOD, n_payload_runs=N_PAYLOAD_RUNS)
 settings.update(sweep_traj=SWEEP_TRAJ, gains=gains, tau_nom=tau_nom, worst=worst)

@@ -58,6 +58,22 @@ def test_regime_profiles_and_ablation():
     assert LAB.speed_limits(2) == [0.02, 0.01, 0.01, 0.02, 0.01, 0.01]
 
 
+def test_without_switches_off_only_the_named_effects():
+    no_play = LAB.without("backlash")
+    assert no_play.backlash == 0 and no_play.name == "lab without backlash"
+    assert no_play.replace(backlash=LAB.backlash, name=LAB.name) == LAB  # nothing else changed
+    quiet = LAB.without("backlash", "noise")
+    assert quiet.tip_noise == 0 and quiet.backlash == 0 and quiet.servo_tau == LAB.servo_tau
+    assert quiet.latency == LAB.latency and quiet.calibration == "lab" and quiet.frame_loss == LAB.frame_loss
+    no_lag = LAB.without("lag")
+    assert no_lag.servo_tau == 0 and no_lag.tendon_speed is None and no_lag.latency == LAB.latency
+    assert LAB.without(*EFFECTS).replace(name="none") == LAB.only()
+    with pytest.raises(ValueError, match="wind"):
+        LAB.without("wind")
+    with pytest.raises(ValueError, match="needs effect"):
+        LAB.without()
+
+
 # ---------------------------------------------------------------- SimRobot in the lab
 def test_paper_regime_reaches_the_command_and_reports_it():
     robot = SimRobot(SPEC, noise=0.0)

@@ -146,3 +146,58 @@ def test_recipe_ablation_refuses_a_row_trained_at_another_budget(monkeypatch):
         cst.recipe_ablation(
             S, None, {"no_preview": ""}, {}, shipped, 10.0, sweep={}, pay_evs={}, n_payload_runs=1, payload_seed=0
         )
+
+
+def test_budget_text_says_who_wins_without_the_backlash():
+    from tdcr_lib.experiments.control_study import budget_text
+
+    rows = {
+        "all (lab)": {LAB: (0.47, 3.0), study.COMPENSATED: (0.58, 4.0)},
+        "without backlash": {LAB: (0.41, 2.1), study.COMPENSATED: (0.35, 1.5)},
+        "without backlash + noise": {LAB: (0.28, 1.8), study.COMPENSATED: (0.13, 0.8)},
+    }
+    budget = {k: _evaluation({c: {"circle": v} for c, v in row.items()}) for k, row in rows.items()}
+    text = budget_text(budget, LAB, study.COMPENSATED)
+    assert "0.470 mm against" in text and "(0.81x)" in text and "0.410 against 0.350 (1.17x)" in text
+    assert "(2.15x)" in text and "compensated law is the better controller" in text
+    budget["without backlash"] = _evaluation({LAB: {"circle": (0.30, 2.0)}, study.COMPENSATED: {"circle": (0.35, 1.5)}})
+    assert "stays ahead without the backlash" in budget_text(budget, LAB, study.COMPENSATED)
+
+
+def test_effect_budget_runs_every_variant_and_reattaches_the_policy(tmp_path):
+    import numpy as np
+
+    from tdcr_lib import Regime, RobotSpec, load_pretrained
+    from tdcr_lib.experiments import control_study as cst
+
+    spec, lab = RobotSpec.paper(3), Regime.lab()
+    shape_node = load_pretrained("shape_node", n_segments=3)
+    policy = load_pretrained("control_node", n_segments=3, variant="lab")
+    engine = shape_node.inference_engine()
+    policy.attach(engine, lab)
+    S = cst.Setup(spec, shape_node, gains=(1.0,), n_runs=1, n_tune_runs=1, seed=0, folder=tmp_path)
+    refs = {"circle": study.trajectories_at(10.0, lab.dt)["circle"][:3]}
+    with pytest.raises(ValueError, match="attach every policy"):
+        cst.effect_budget(
+            S, lab, {"bare": load_pretrained("control_node", n_segments=3, variant="lab")}, [], {}, refs, 10
+        )
+    seen = []
+    real = study.evaluate
+
+    def spy(rows, *a, **k):  # the latency each variant's policy was attached with
+        seen.append(rows[LAB].latency)
+        return real(rows, *a, **k)
+
+    cst.study.evaluate = spy
+    try:
+        budget, md = cst.effect_budget(S, lab, {LAB: policy}, [study.COMPENSATED], {study.COMPENSATED: 1.0}, refs, 10)
+    finally:
+        cst.study.evaluate = real
+    labels = ["all (lab)"] + ["without " + " + ".join(e.replace("_", " ") for e in x) for x in cst.LEFT_OUT]
+    assert list(budget) == labels and seen == [1, 1, 0, 1, 1, 1, 1, 1]
+    assert policy.latency == lab.latency and policy.shape_model is engine
+    for label, ev in budget.items():
+        row = next(line for line in md.splitlines() if line.startswith(f"| {label} |"))
+        assert f"{ev.summary(LAB)[0]:.3f} / {ev.summary(LAB)[1]:.2f}" in row
+        assert np.isfinite(ev.summary(study.COMPENSATED)[0])
+    assert (tmp_path / "table_lab_effects.md").read_text().count("\n| ") == len(labels) + 1

@@ -272,6 +272,87 @@ def effect_ablation(
     return ablation, rows, md
 
 
+LEFT_OUT = (("lag",), ("latency",), ("backlash",), ("calibration",), ("frame_loss",), ("noise",), ("backlash", "noise"))
+"""The leave-one-out ablation of the lab regime (:meth:`~tdcr_lib.robots.regime.Regime.without`):
+each effect switched off with all the others on, the tip noise too, and the backlash with the
+noise (what is left is the deterministic lag, latency and calibration)."""
+
+
+def effect_budget(
+    S: Setup,
+    regime,
+    policies: Mapping[str, Any],
+    classical: Sequence[str],
+    gains: Mapping,
+    refs: Mapping,
+    period: float,
+) -> tuple[dict, str]:
+    """Every controller with one lab effect switched *off* at a time (:data:`LEFT_OUT`), the
+    others on, beside the full rig: what each effect costs on top of the rest, and which
+    controller it is that pays. ``policies`` (lab-variant Control-NODEs) are attached to each
+    variant as a lab deploys them (its latency; their shape model kept) and to ``regime`` again
+    afterwards; ``classical`` rows keep the gains tuned on the full rig, the servo lag identified
+    again on each variant. Same seeds and runs as the 10 s table. Writes ``table_lab_effects.md``;
+    returns ``({label: evaluation}, markdown)``."""
+    engines = {c: p.shape_model for c, p in policies.items()}
+    if any(e is None for e in engines.values()):
+        raise ValueError("attach every policy (policy.attach(shape_model, regime)) before effect_budget")
+    budget = {}
+    try:
+        for effects in (None, *LEFT_OUT):
+            r = regime if effects is None else regime.without(*effects)
+            label = "all (lab)" if effects is None else "without " + " + ".join(e.replace("_", " ") for e in effects)
+            tau = identify_servo_lag(SimRobot(S.spec, regime=r))["tau"]
+            rows = {c: study.attach_policy(p, engines[c], r, servo_tau=tau) for c, p in policies.items()}
+            rows.update(
+                {
+                    c: study.classical_controller(c, S.spec, S.shape_node, gain=gains[c], regime=r, servo_tau=tau)
+                    for c in classical
+                }
+            )
+            budget[label] = study.evaluate(
+                rows, refs, make_sim(S.spec, r), spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False
+            )
+    finally:
+        tau = identify_servo_lag(SimRobot(S.spec, regime=regime))["tau"]
+        for c, p in policies.items():
+            study.attach_policy(p, engines[c], regime, servo_tau=tau)
+    names = [*policies, *classical]
+    rows = [
+        [label] + [f"{ev.summary(c)[0]:.3f} / {ev.summary(c)[1]:.2f}" for c in names] for label, ev in budget.items()
+    ]
+    md = markdown_table(["lab rig"] + [f"{c}: mean RMSE / max" for c in names], rows)
+    where = f"{period:.0f} s period ({', '.join(refs)}; {S.n_runs} runs; mm)"
+    title = f"Lab-regime ablation, one effect off at a time: {', '.join(names)}, {where}"
+    (S.folder / "table_lab_effects.md").write_text(f"# {title}\n\n{md}")
+    return budget, md
+
+
+def budget_text(budget: Mapping, policy: str, compensated: str) -> str:
+    """What the leave-one-out table says about ``policy`` against the ``compensated`` law, from
+    its numbers: the full rig, the rig without backlash, and without backlash and noise (the
+    deterministic lag, latency and calibration left)."""
+
+    def pair(label: str) -> tuple[float, float]:
+        ev = budget[label]
+        return ev.summary(policy)[0], ev.summary(compensated)[0]
+
+    (pf, cf), (pb, cb), (pd, cd) = pair("all (lab)"), pair("without backlash"), pair("without backlash + noise")
+    text = (
+        f"On the full rig {policy} tracks at {pf:.3f} mm against the {compensated}'s {cf:.3f} ({pf / cf:.2f}x). "
+        f"Without the backlash it is {pb:.3f} against {cb:.3f} ({pb / cb:.2f}x), and without the backlash and the "
+        f"noise (the lag, the latency, the calibration and the lost frames left) {pd:.3f} against {cd:.3f} "
+        f"({pd / cd:.2f}x). "
+    )
+    if pb > cb:
+        return text + (
+            "**On a rig without backlash the compensated law is the better controller**: it inverts the identified "
+            "lag and predicts over the latency exactly, while the policy's lead on the lab rig is what it learned to "
+            "do with the play it was trained on (0-0.4 mm, never told)."
+        )
+    return text + "The policy stays ahead without the backlash as well."
+
+
 def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float) -> tuple:
     """``controller`` with ``loss`` of the frames lost; returns the evaluation, the ratio of its
     mean RMSE to ``ev_base``'s (the same runs with the rig's own frame loss) and a sentence with
@@ -541,8 +622,8 @@ def section(
     worst: float,
 ) -> str:
     """Notebook 03's part of ``results.md``: ``tables`` (``table2``, ``compare_paper``,
-    ``saturation``, ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``) and
-    ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``dropout``) in their places."""
+    ``saturation``, ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``, ``effects``)
+    and ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``effects``, ``dropout``) in their places."""
     m, ml = meta["metrics"], meta_lab["metrics"]
     k = lambda g: ", ".join(f"{c} K = {v:g}" for c, v in g.items())  # noqa: E731
     return f"""## Trajectory tracking, Table II (notebook 03)
@@ -595,6 +676,11 @@ Speed sweep ({", ".join(S.names[t] for t in sweep_traj)}):
 Ablation (one effect at a time; mm):
 
 {tables["ablation"]}
+Ablation (one effect *off* at a time, every other on; mm), the lab Control-NODE beside the classical laws:
+
+{tables["effects"]}
+{texts["effects"]}
+
 {texts["dropout"]}
 
 Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.

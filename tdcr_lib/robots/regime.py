@@ -156,6 +156,19 @@ class Regime:
             out = replace(out, frame_loss=0.0)
         return out
 
+    def without(self, *effects: str) -> Regime:
+        """This regime with the named :data:`EFFECTS` switched off and the others as they are
+        (the complement of :meth:`only`), and with ``"noise"`` also the tip noise: the
+        leave-one-out ablation, what each effect costs on top of all the others."""
+        known = (*EFFECTS, "noise")
+        unknown = [e for e in effects if e not in known]
+        if unknown or not effects:
+            raise ValueError(f"without() needs effect(s) from {list(known)}, got {list(effects)}")
+        out = self.only(*(e for e in EFFECTS if e not in effects))
+        if "noise" in effects:
+            out = replace(out, tip_noise=0.0)
+        return replace(out, name=f"{self.name} without {' + '.join(effects)}")
+
     def replace(self, **changes) -> Regime:
         """A copy with ``changes`` (validated)."""
         return replace(self, **changes)
