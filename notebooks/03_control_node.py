@@ -359,6 +359,39 @@ budget_md_text = cst.budget_text(budget, cst.LAB, study.COMPENSATED)
 display(Markdown(budget_md_text))
 
 # %% [markdown]
+# ### The strongest classical baseline: the backlash, identified and inverted
+#
+# The table above says where the lab policy's lead comes from: without the backlash the compensated law is ahead. A
+# lab need not live with its backlash unknown: a **reversal test** measures it with the camera it has. Pull a tendon
+# by 2 mm and hold it (the rod then trails the encoder by $b/2$), let it back in 21 steps over 1 mm, wait 8 periods
+# after each (the lag and the late frame) and average 6 frames: the tip stays put until the encoder has come back by the
+# band $b$, then moves with it. Fitting the tip's travel along its motion as $y = k\max(0, s - b)$ gives $b$ per
+# channel (`identify_backlash`, the same code a lab runs on its robot). The compensated law then carries an estimate
+# of where the rod is, the play operator run on the encoders,
+# $\hat{\mathbf p}_k = \operatorname{clip}(\hat{\mathbf p}_{k-1}, \mathbf q_k - b/2, \mathbf q_k + b/2)$ on the tendons,
+# evaluates the model there, reads its step $\mathbf d$ as the rod's motion and commands the encoder past the band on
+# the side the rod moves to, $\mathbf q^\ast = \hat{\mathbf p}_k + \mathbf d + \operatorname{sign}(\mathbf d)\,b/2$
+# (the lag inverse and the speed limits then act on $\mathbf q^\ast - \mathbf q_k$). Its gain is tuned on the helix
+# like every classical row's; it runs in the 10 s table's runs and the sweep's 5 s runs beside the lab policy.
+
+# %%
+bl_fast = {n: r for n, r in study.trajectories_at(SWEEP_PERIODS[-1], lab.dt).items() if n in SWEEP_TRAJ}
+bl_found, bl_md = cst.backlash_baseline(
+    S, lab, {cst.LAB: lab_policy}, lab_refs, bl_fast, tr.helix(len(lab_refs["circle"])), tau_nom
+)
+cst.plot_reversal(bl_found["ident"], path=FIG / "fig_lab_backlash.png")
+plt.show()
+display(Markdown(f"**The backlash inverse beside the lab policy** (lab regime; mm)\n\n{bl_md}"))
+bl_text = cst.backlash_text(bl_found, cst.LAB)
+display(Markdown(bl_text))
+band_found = bl_found["ident"]["band"]
+assert abs(band_found - lab.backlash) < 2e-5, (
+    f"identified band {band_found * 1e3:.3f} mm, the rig's {lab.backlash * 1e3} mm"
+)
+bl_ten = bl_found["ten"]
+assert bl_ten.summary(cst.BACKLASH_INVERSE)[0] < bl_ten.summary(study.COMPENSATED)[0], "the inverse pays for itself"
+
+# %% [markdown]
 # ### Marker dropout
 #
 # The best controller of the 10 s table with 30 % of frames lost at random (the loop holds its last
@@ -421,6 +454,7 @@ texts = {
     "why": cst.why_text(ev_paper, ev_lab, NOISE),
     "lab_policy": cst.lab_policy_text(ev_paper, ev_lab),
     "effects": budget_md_text,
+    "backlash": bl_text,
     "dropout": drop_md,
 }
 print("\n\n".join(texts.values()))
@@ -436,7 +470,7 @@ tables = dict(
     targets=targets_md,
     recipe=recipe_md,
 )
-tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md, effects=budget_md)
+tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md, effects=budget_md, backlash=bl_md)
 gains = {"paper": gains_paper, "lab": gains_lab}
 settings = dict(noise=NOISE, n_points=N_POINTS, lab_period=LAB_PERIOD, n_payload_runs=N_PAYLOAD_RUNS)
 settings.update(sweep_traj=SWEEP_TRAJ, gains=gains, tau_nom=tau_nom, worst=worst)

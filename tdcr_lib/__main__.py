@@ -178,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         "set's 2000; notebook 05 uses 0)",
     )
 
+    sub.add_parser(
+        "backlash-baseline",
+        help="the compensated Jacobian with the identified backlash inverted beside the shipped lab policy "
+        "(figures/table_lab_backlash.md)",
+    )
+
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
         "--jobs",
@@ -278,6 +284,11 @@ def main(argv: list[str] | None = None) -> int:
             logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)
             kw = {} if args.twin_seed is None else {"seed": args.twin_seed}
             print(twin_selection_set(RobotSpec.paper(3), shape, args.checkpoints, tip_filter=args.tip_filter, **kw))
+        return 0
+    if args.command == "backlash-baseline":
+        from .experiments.control_study import run_backlash_baseline
+
+        print(run_backlash_baseline())
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

@@ -296,3 +296,106 @@ def test_a_policy_records_the_shape_model_it_was_trained_through_only_from_that_
     assert "shape_model_sha256" not in torch.load(other, weights_only=True)
     with pytest.raises(CheckpointError, match="other weights"):
         seal_shape_model(legacy, pretrained_path("shape_node", 3, "plain"))
+
+
+# ---------------------------------------------------------------- backlash: identification and inverse
+def test_identify_backlash_recovers_the_band_through_the_noisy_late_camera():
+    from tdcr_lib.control.controllers import identify_backlash
+
+    for band in (0.0002, 0.0004):
+        ident = identify_backlash(SimRobot(SPEC, regime=LAB.replace(backlash=band)), channels=[4])
+        assert ident["band"] == pytest.approx(band, abs=2e-5), ident["bands"]
+        assert ident["channels"] == [4] and min(ident["gains"]) > 1  # the tip moves faster than the tendon
+    assert identify_backlash(SimRobot(SPEC, regime=LAB.without("backlash")), channels=[1])["band"] < 2e-5
+
+
+class _Blind:
+    """A robot whose camera never sees the marker, counting its stops."""
+
+    def __init__(self):
+        self.robot, self.stops = SimRobot(SPEC, regime=LAB), 0
+        self.spec, self.dt = self.robot.spec, self.robot.dt
+
+    def reset(self, *a):
+        return self.robot.reset(*a)
+
+    def apply(self, c):
+        self.robot.apply(c)
+
+    def measure(self):
+        obs = self.robot.measure()
+        return Observation(tip=None, points=None, actions=obs.actions, time=obs.time)
+
+    def stop(self):
+        self.stops += 1
+        self.robot.stop()
+
+
+def test_identify_backlash_names_a_lost_marker_and_bad_arguments_and_stops_the_robot():
+    from tdcr_lib.control.controllers import identify_backlash
+
+    blind = _Blind()
+    with pytest.raises(RuntimeError, match="no tip in 6 frames on channel 2"):
+        identify_backlash(blind, channels=[2])
+    assert blind.stops == 1
+    with pytest.raises(ValueError, match="tendon action indices"):
+        identify_backlash(SimRobot(SPEC), channels=[0])  # an extension channel has no tendon
+    with pytest.raises(ValueError, match="span 0.003, amplitude 0.002"):
+        identify_backlash(SimRobot(SPEC), span=0.003)
+    with pytest.raises(RuntimeError, match="no motion past a band"):  # a band wider than the span
+        identify_backlash(
+            SimRobot(SPEC, regime=LAB.replace(backlash=0.0008)), channels=[1], span=0.0008, amplitude=0.002
+        )
+
+
+def test_backlash_inverse_commands_the_encoder_past_the_band_on_the_side_the_rod_moves_to():
+    b, half = 0.0004, 0.0002
+    kw = dict(compensate=True, dt=0.1, servo_tau=0.0, latency=0, damping=0.005)
+    inv, plain = JacobianPolicy(SPEC, backlash=b, **kw), JacobianPolicy(SPEC, **kw)
+    q0 = torch.zeros(1, 9, dtype=torch.float64)
+    q1 = q0.clone()
+    q1[0, [1, 2, 4, 5, 7, 8]] = torch.tensor([1e-3, -1e-3, 1e-3, -1e-3, 1e-3, -1e-3], dtype=torch.float64)
+    tendon = torch.tensor([j % 3 != 0 for j in range(9)])
+    rod = torch.where(tendon, q1 - half * torch.sign(q1), q1)  # the rod trails the encoders by half the band
+    tip = torch.tensor([[0.0, 0.0, 0.15]], dtype=torch.float64)
+    goal = torch.tensor([[[0.004, -0.003, 0.149]]], dtype=torch.float64)
+    inv.act(_obs(q0, tip), goal), plain.act(_obs(q0, tip), goal)
+    c_inv = inv.act(_obs(q1, tip), goal)
+    c_plain = plain.act(_obs(rod, tip), goal)  # the same law on the rod's position
+    step = c_plain - rod
+    expect = torch.where(tendon, c_plain + torch.sign(step) * half, c_plain)
+    assert torch.allclose(c_inv, expect, atol=1e-12)
+    moved = (c_inv - q1)[0, tendon]
+    continued, reversed_ = (
+        (torch.sign(step) == torch.sign(q1))[0, tendon],
+        (torch.sign(step) == -torch.sign(q1))[0, tendon],
+    )
+    assert continued.any() and reversed_.any()  # the goal moves some tendons on and takes others back
+    # on: the encoder moves by the rod's step; back: it first crosses the whole band
+    assert torch.allclose(moved[continued], step[0, tendon][continued], atol=1e-12)
+    assert torch.allclose(
+        moved[reversed_], step[0, tendon][reversed_] - b * torch.sign(q1[0, tendon][reversed_]), atol=1e-12
+    )
+    with pytest.raises(ValueError, match="needs compensate=True"):
+        JacobianPolicy(SPEC, backlash=b)
+    with pytest.raises(ValueError, match="backlash must be a dead band"):
+        JacobianPolicy(SPEC, backlash=-b, **kw)
+    with pytest.raises(ValueError, match="compensated row only"):
+        study.classical_controller(study.UNCOMPENSATED[0], SPEC, None, backlash=b)
+
+
+def test_backlash_inverse_tracks_better_than_the_compensated_law_on_a_rig_with_backlash():
+    from tdcr_lib.control.controllers import identify_backlash
+
+    rig = LAB.replace(backlash=0.0003, tip_noise=0.0, frame_loss=0.0)
+    band = identify_backlash(SimRobot(SPEC, regime=rig), channels=[1])["band"]
+    tau = identify_servo_lag(SimRobot(SPEC, regime=rig))["tau"]
+    ref = {"circle": study.trajectories_at(10.0, rig.dt)["circle"][:60]}
+    rows = {
+        name: study.classical_controller(study.COMPENSATED, SPEC, None, regime=rig, servo_tau=tau, backlash=b)
+        for name, b in (("plain", 0.0), ("inverse", band))
+    }
+    ev = study.evaluate(
+        rows, ref, lambda b, s: SimRobot(SPEC, batch=b, seed=s, regime=rig), spec=SPEC, n_runs=2, seed=3
+    )
+    assert ev.summary("inverse")[0] < 0.7 * ev.summary("plain")[0], (ev.summary("inverse"), ev.summary("plain"))

@@ -21,6 +21,16 @@ measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the p
 
       d = clip(J+ ((g_k - g_(k-1)) + K (g_(k-1) - x_now)), -v dt, v dt),   c = q + d / (1 - exp(-dt / tau))
 
+* ``backlash=b`` (with ``compensate``): a backlash inverse for a dead band ``b`` (m) a lab has
+  identified (:func:`identify_backlash`). The rod's position ``p`` is estimated from the
+  encoders by the same play operator the rig has (``p = clip(p, q - b/2, q + b/2)`` on the
+  tendon channels), the model is evaluated there (``x_now = x + J (p - p_then)``), the law's
+  step ``d`` is read as the rod's motion, and on a tendon channel the encoder is commanded past
+  the band on the side it moves to: ``q_target = p + d + sign(d) b/2``. The speed limit and the
+  lag inverse then act on ``q_target - q``. This is the classical compensation of a known
+  backlash (an inverse of the play operator); it cannot know which side of the band the rod
+  starts on and takes it centred.
+
 * ``feedback=False``: the paper's open-loop baseline. It never reads the measurement: it
   integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
   model's tip (which is ``J+ dx_ref`` once the model's tip is on the reference).
@@ -61,7 +71,7 @@ from ..robots.robot import Observation, Robot
 from ..rods.prior import prior_shape
 from ..rods.spec import RobotSpec
 
-__all__ = ["JacobianPolicy", "identify_servo_lag", "ServoIdentification"]
+__all__ = ["JacobianPolicy", "identify_servo_lag", "ServoIdentification", "identify_backlash", "BacklashIdentification"]
 
 
 class JacobianPolicy:
@@ -72,7 +82,8 @@ class JacobianPolicy:
     ``damping`` (m) is ``lambda``. ``compensate=True`` needs ``dt`` (s), ``servo_tau`` (s, the
     nominal lag) and optionally ``speed_limits`` (m/s per channel, ``None`` entries for none)
     and ``latency`` (control periods) -- what a lab knows from its datasheet and one step
-    response, never the simulator's hidden values."""
+    response, never the simulator's hidden values; ``backlash`` (m, default none) the dead
+    band a reversal test identified (:func:`identify_backlash`)."""
 
     horizon = 1
 
@@ -91,6 +102,7 @@ class JacobianPolicy:
         servo_tau: float | None = None,
         speed_limits: Sequence[float | None] | None = None,
         latency: int = 1,
+        backlash: float = 0.0,
         jacobian: str = "autograd",
         fd_step: float = 1e-6,
         avoid: bool = False,
@@ -119,6 +131,10 @@ class JacobianPolicy:
                 raise ValueError(f"compensate=True needs a nominal servo_tau >= 0 (s), got {servo_tau}")
             if int(latency) < 0:
                 raise ValueError(f"latency must be >= 0 control periods, got {latency}")
+        if not (math.isfinite(backlash) and backlash >= 0):
+            raise ValueError(f"backlash must be a dead band >= 0 (m), got {backlash}")
+        if backlash > 0 and not compensate:
+            raise ValueError(f"backlash={backlash} needs compensate=True (the inverse acts on the compensated law)")
         self.spec = spec
         self.model = model if model is not None else (lambda a: prior_shape(a, spec))
         self.gain, self.damping = float(gain), float(damping)
@@ -128,6 +144,8 @@ class JacobianPolicy:
             bool(compensate),
         )
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
+        self.backlash = float(backlash)
+        self._tendon = torch.tensor([j % 3 != 0 for j in range(spec.n_actions)])
         self.jacobian, self.fd_step = jacobian, float(fd_step)
         self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
         self._obstacles, self._grad_u = None, None
@@ -149,7 +167,19 @@ class JacobianPolicy:
         self._prev_goal: torch.Tensor | None = None
         self._q_hist: list[torch.Tensor] = []
         self._anchor: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._rod: torch.Tensor | None = None
         self._command = None if obs is None else obs.actions.to(torch.float64).clone()
+
+    def _rod_estimate(self, q: torch.Tensor) -> torch.Tensor:
+        """Where the rod is (``backlash > 0``): the play operator on the encoders ``q``, started
+        centred in the band; the encoders themselves without a backlash."""
+        if self.backlash == 0:
+            return q
+        if self._rod is None or self._rod.shape != q.shape:
+            self._rod = q.clone()
+        half = self.backlash / 2
+        self._rod = torch.where(self._tendon, torch.minimum(torch.maximum(self._rod, q - half), q + half), q)
+        return self._rod.clone()
 
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
         """A step without a tip: ``None`` (hold the last command), or for the compensated
@@ -158,11 +188,12 @@ class JacobianPolicy:
             return None
         q = obs.actions.to(torch.float64)
         self._set_obstacles(obs, q.shape[0])
-        self._remember(q)
-        x_last, q_last = self._anchor
-        _, jac = self._tip_and_jacobian(q)
-        x_now = x_last + (jac @ (q - q_last).unsqueeze(-1)).squeeze(-1)
-        return self._law(q, x_now, jac, targets)
+        p = self._rod_estimate(q)
+        self._remember(p)
+        x_last, p_last = self._anchor
+        _, jac = self._tip_and_jacobian(p)
+        x_now = x_last + (jac @ (p - p_last).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x_now, jac, targets, rod=p)
 
     def _remember(self, q: torch.Tensor) -> None:
         self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1) :]
@@ -226,15 +257,24 @@ class JacobianPolicy:
         q = obs.actions.to(torch.float64)
         x = obs.tip.to(torch.float64)
         self._set_obstacles(obs, q.shape[0])
-        _, jac = self._tip_and_jacobian(q)
-        if self.compensate:  # the tip now, from the encoders' motion since the frame was taken
-            self._remember(q)
+        p = self._rod_estimate(q) if self.compensate else q
+        _, jac = self._tip_and_jacobian(p)
+        if self.compensate:  # the tip now, from the encoders' (rod's) motion since the frame was taken
+            self._remember(p)
             self._anchor = (x.clone(), self._q_hist[0])
-            x = x + (jac @ (q - self._q_hist[0]).unsqueeze(-1)).squeeze(-1)
-        return self._law(q, x, jac, targets)
+            x = x + (jac @ (p - self._q_hist[0]).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x, jac, targets, rod=p)
 
-    def _law(self, q: torch.Tensor, x: torch.Tensor, jac: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        """The feedback law of the module doc on the tip ``x`` (measured, or predicted)."""
+    def _law(
+        self,
+        q: torch.Tensor,
+        x: torch.Tensor,
+        jac: torch.Tensor,
+        targets: torch.Tensor,
+        rod: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The feedback law of the module doc on the tip ``x`` (measured, or predicted); ``rod``:
+        the estimated rod position the step moves (``backlash > 0``)."""
         goal = targets[:, 0].to(torch.float64)
         prev = goal if self._prev_goal is None or self._prev_goal.shape != goal.shape else self._prev_goal
         self._prev_goal = goal.clone()
@@ -247,6 +287,10 @@ class JacobianPolicy:
             push = -self.avoid_gain * self._grad_u
             step = step + push - self._solve(jac, (jac @ push.unsqueeze(-1)).squeeze(-1))
         if self.compensate:
+            if self.backlash > 0 and rod is not None:  # the encoder past the band on the side the rod moves to
+                half = self.backlash / 2
+                target = rod + step + torch.sign(step) * half
+                step = torch.where(self._tendon, torch.where(step == 0, q, target) - q, step)
             if self.speed_limits is not None:
                 lim = self.speed_limits * self.dt
                 step = torch.maximum(torch.minimum(step, lim), -lim)
@@ -302,3 +346,109 @@ def identify_servo_lag(
         tau = float(minimize_scalar(sse, bounds=(1e-3, 10.0), method="bounded").x)
     resid = math.sqrt(sse(tau) / resp.size) if tau > 0 else float(np.sqrt(np.mean((resp - step) ** 2)))
     return ServoIdentification(tau=tau, residual=resid, channels=chans, step=step, dt=dt, response=resp.tolist())
+
+
+class BacklashIdentification(dict):
+    """What :func:`identify_backlash` found: ``band`` (m, the median over channels), per channel
+    ``bands`` (m), ``gains`` (m of tip per m of encoder past the band), ``residuals`` (m, RMS of
+    each fit), ``channels``, ``span`` (m), and the recorded reversals ``reversal`` (encoder
+    travel, m) and ``response`` (tip travel along the motion, m; channels x points)."""
+
+
+def identify_backlash(
+    robot: Robot,
+    *,
+    channels: Sequence[int] | None = None,
+    amplitude: float = 0.002,
+    span: float = 0.001,
+    n_points: int = 21,
+    settle: int = 8,
+    frames: int = 6,
+) -> BacklashIdentification:
+    """A tendon's dead band from a reversal test, the way a lab identifies it once, with the
+    camera: for each of ``channels`` (default every tendon channel) in turn, from rest pull the
+    tendon to ``amplitude`` (m) and hold (the rod then trails the encoder by half the band),
+    then let it back in ``n_points`` even steps over ``span`` (m); after each step wait
+    ``settle`` periods (the servo's lag and the camera's latency) and average the tip over
+    ``frames`` frames (lost frames skipped). The tip does not move until the encoder has come
+    back by the band ``b``, then moves with it: the travel along the motion is fitted by least
+    squares as ``y = k max(0, s - b)`` over ``b`` (``k`` linear). The camera's calibration
+    error is a fixed offset and cancels in the travel. The same code runs on the simulated
+    robot, the twin and the hardware; the robot is stopped afterwards, also on an error."""
+    from scipy.optimize import minimize_scalar
+
+    spec = robot.spec
+    chans = [j for j in range(spec.n_actions) if j % 3 != 0] if channels is None else [int(c) for c in channels]
+    if not chans or any(not (0 <= c < spec.n_actions and c % 3 != 0) for c in chans):
+        raise ValueError(
+            f"channels must be tendon action indices (j % 3 != 0) in [0, {spec.n_actions}), got {channels}"
+        )
+    bounds = np.asarray(spec.action_bounds)
+    if not (0 < span < amplitude < 0.9 * bounds[chans].min()):
+        raise ValueError(
+            f"need 0 < span < amplitude < 0.9 x the channels' bounds ({0.9 * bounds[chans].min():.4g} m), "
+            f"got span {span}, amplitude {amplitude}"
+        )
+    if int(n_points) < 5 or int(settle) < 1 or int(frames) < 1:
+        raise ValueError(f"need n_points >= 5, settle >= 1, frames >= 1; got {n_points}, {settle}, {frames}")
+    travel = np.linspace(0.0, span, int(n_points))
+    responses = []
+    try:
+        for c in chans:
+            obs = robot.reset()
+            cmd = torch.zeros(obs.actions.shape[0], spec.n_actions, dtype=torch.float64)
+            tips = []
+            for i, s in enumerate(travel):
+                cmd[:, c] = amplitude - s
+                for _ in range(int(settle) * (2 if i == 0 else 1)):
+                    robot.apply(cmd)
+                    robot.measure()
+                seen = []
+                for _ in range(int(frames)):
+                    robot.apply(cmd)
+                    tip = robot.measure().tip
+                    if tip is not None:
+                        seen.append(tip.to(torch.float64).mean(0).numpy())
+                if not seen:
+                    raise RuntimeError(
+                        f"identify_backlash: no tip in {frames} frames on channel {c} at travel {s * 1e3:.3f} mm "
+                        "(marker lost?)"
+                    )
+                tips.append(np.mean(seen, 0))
+            tips = np.asarray(tips)
+            move = tips - tips[0]
+            direction = move[-1] / max(np.linalg.norm(move[-1]), 1e-12)
+            responses.append(move @ direction)
+    finally:
+        robot.stop()
+    bands, gains, resid = [], [], []
+    for c, y in zip(chans, responses):
+
+        def fit(b, y=y):
+            f = np.maximum(0.0, travel - b)
+            k = float(f @ y) / max(float(f @ f), 1e-30)
+            return float(np.sum((y - k * f) ** 2)), k
+
+        grid = np.linspace(0.0, span * 0.8, 161)
+        b0 = grid[int(np.argmin([fit(b)[0] for b in grid]))]
+        step = grid[1] - grid[0]
+        b = float(minimize_scalar(lambda b: fit(b)[0], bounds=(max(0.0, b0 - step), b0 + step), method="bounded").x)
+        sse, k = fit(b)
+        if b >= 0.75 * span or k <= 0:
+            raise RuntimeError(
+                f"identify_backlash: channel {c} shows no motion past a band within the span "
+                f"({span * 1e3:.3f} mm; fitted band {b * 1e3:.3f} mm, gain {k:.3g}); use a larger span"
+            )
+        bands.append(b)
+        gains.append(k)
+        resid.append(math.sqrt(sse / len(y)))
+    return BacklashIdentification(
+        band=float(np.median(bands)),
+        bands=bands,
+        gains=gains,
+        residuals=resid,
+        channels=chans,
+        span=span,
+        reversal=travel.tolist(),
+        response=[np.asarray(y).tolist() for y in responses],
+    )

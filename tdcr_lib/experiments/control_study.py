@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..control import trajectories as tr
-from ..control.controllers import identify_servo_lag
+from ..control.controllers import identify_backlash, identify_servo_lag
 from ..report import markdown_table, repo_root
 from ..robots.regime import Regime
 from ..robots.sim import SimRobot
@@ -38,6 +38,11 @@ __all__ = [
     "speed_sweep",
     "effect_ablation",
     "dropout",
+    "BACKLASH_INVERSE",
+    "backlash_baseline",
+    "backlash_text",
+    "plot_reversal",
+    "run_backlash_baseline",
     "recipe_ablation",
     "payload_helix",
     "verdict",
@@ -353,6 +358,144 @@ def budget_text(budget: Mapping, policy: str, compensated: str) -> str:
     return text + "The policy stays ahead without the backlash as well."
 
 
+BACKLASH_INVERSE = "compensated Jacobian + backlash inverse (Shape-NODE)"
+"""The row of the compensated Jacobian with the identified backlash inverted (``JacobianPolicy(backlash=b)``)."""
+
+
+def backlash_baseline(
+    S: Setup,
+    regime,
+    policies: Mapping[str, Any],
+    refs: Mapping[str, np.ndarray],
+    fast_refs: Mapping[str, np.ndarray],
+    tune_ref: np.ndarray,
+    servo_tau: float,
+) -> tuple[dict, str]:
+    """The strongest classical row a lab can build from what it can measure: the compensated
+    Jacobian with the tendons' backlash, identified by a reversal test on the camera
+    (:func:`~tdcr_lib.control.controllers.identify_backlash` on ``regime``'s robot), inverted.
+    Its gain and the plain compensated law's are tuned on ``tune_ref`` (seed + 100) as the 10 s
+    table tunes them; both run beside ``policies`` (attached) on ``refs`` (seed) and ``fast_refs``
+    (seed + 5), as the 10 s table and the 5 s column of the speed sweep. Writes
+    ``table_lab_backlash.md``; returns ``(found, markdown)`` with ``found``: the identification,
+    the gains and the two evaluations."""
+    ident = identify_backlash(SimRobot(S.spec, regime=regime))
+    band = ident["band"]
+    sim = make_sim(S.spec, regime)
+
+    def make(name, b):
+        return lambda g: study.classical_controller(
+            name, S.spec, S.shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=b
+        )
+
+    makers = {study.COMPENSATED: make(study.COMPENSATED, 0.0), BACKLASH_INVERSE: make(study.COMPENSATED, band)}
+    gains = {
+        c: study.tune_gain(m, tune_ref, sim, S.gains, spec=S.spec, n_runs=S.n_tune_runs, seed=S.seed + 100)[0]
+        for c, m in makers.items()
+    }
+    rows = {**policies, **{c: m(gains[c]) for c, m in makers.items()}}
+    evs = {
+        "ten": study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False),
+        "fast": study.evaluate(rows, fast_refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + 5, progress=False),
+    }
+    ten, fast = evs["ten"], evs["fast"]
+    names = list(refs)
+    table = []
+    for c in rows:
+        label = c if c in policies else f"{c}, K = {gains[c]:g}"
+        table.append(
+            [label]
+            + [f"{ten.cell(c, t).mean_rmse:.3f} ({ten.cell(c, t).max_error:.1f})" for t in names]
+            + [f"{ev.summary(c)[0]:.3f} / {ev.summary(c)[1]:.2f}" for ev in (ten, fast)]
+        )
+    periods = [len(refs[names[0]]) * regime.dt, len(fast_refs[next(iter(fast_refs))]) * regime.dt]
+    head = ["controller", *(S.names.get(t, t) for t in names)]
+    head += [f"{periods[0]:.0f} s mean / max", f"{periods[1]:.0f} s mean / max ({', '.join(fast_refs)})"]
+    md = markdown_table(head, table)
+    title = (
+        f"Lab regime: the compensated Jacobian with the identified backlash ({band * 1e3:.3f} mm, reversal test) "
+        f"inverted, beside the lab policy; RMSE mean over axes (max error), {S.n_runs} runs, mm"
+    )
+    (S.folder / "table_lab_backlash.md").write_text(
+        f"# {title}\n\nRegenerate: `python -m tdcr_lib backlash-baseline`.\n\n{md}"
+    )
+    return {"ident": ident, "gains": gains, **evs}, md
+
+
+def plot_reversal(ident: Mapping, *, path: str | Path | None = None):
+    """The reversal test of :func:`~tdcr_lib.control.controllers.identify_backlash`: per channel
+    the tip's travel against the encoder's, with the fitted dead band and slope."""
+    travel = np.asarray(ident["reversal"]) * 1e3
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for c, y, b, k in zip(ident["channels"], ident["response"], ident["bands"], ident["gains"]):
+        (line,) = ax.plot(travel, np.asarray(y) * 1e3, "o", ms=3, label=f"channel {c}: band {b * 1e3:.3f} mm")
+        ax.plot(travel, k * np.maximum(0.0, travel - b * 1e3), "-", color=line.get_color(), lw=1)
+    ax.axvline(ident["band"] * 1e3, color="k", ls="--", lw=1, label=f"median band {ident['band'] * 1e3:.3f} mm")
+    ax.set(xlabel="encoder travel back from the pulled tendon (mm)", ylabel="tip travel along the motion (mm)")
+    ax.set_title("Reversal test: the tip stays until the encoder has crossed the backlash", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=130)
+    return fig
+
+
+def backlash_text(found: Mapping, policy: str) -> str:
+    """What :func:`backlash_baseline`'s table says about ``policy`` against the backlash inverse,
+    from its numbers."""
+    ten, fast = found["ten"], found["fast"]
+    b = BACKLASH_INVERSE
+    p10, b10, c10 = ten.summary(policy), ten.summary(b), ten.summary(study.COMPENSATED)
+    p5, b5 = fast.summary(policy), fast.summary(b)
+    per = [ten.cell(policy, t).mean_rmse / ten.cell(b, t).mean_rmse for t in ten.trajectories]
+    text = (
+        f"The reversal test finds a band of {found['ident']['band'] * 1e3:.3f} mm. Inverting it takes the compensated "
+        f"law from {c10[0]:.3f} to {b10[0]:.3f} mm mean RMSE at the 10 s period (max {c10[1]:.2f} -> {b10[1]:.2f} mm). "
+        f"{policy} is {p10[0]:.3f} mm (max {p10[1]:.2f}): {p10[0] / b10[0]:.2f}x the backlash inverse on the mean, "
+        f"{min(per):.2f}-{max(per):.2f}x per trajectory; at 5 s {p5[0]:.3f} against {b5[0]:.3f} mm "
+        f"(max {p5[1]:.2f} against {b5[1]:.2f}). "
+    )
+    if p10[0] > b10[0]:
+        text += (
+            f"**On RMSE the backlash inverse is the stronger controller: the lab policy loses to it**"
+            f"{' (it keeps the lower max error)' if p10[1] < b10[1] else ''}."
+        )
+    else:
+        text += "The lab policy stays ahead of the backlash inverse."
+    return text
+
+
+def run_backlash_baseline(folder: str | Path | None = None) -> str:
+    """:func:`backlash_baseline` with notebook 03's settings (its seeds, runs and gain grid,
+    reduced under ``TDCR_FAST=1``; the 10 s trajectories and the 5 s sweep's) and the shipped
+    lab policy, into ``folder`` (default :func:`~tdcr_lib.report.figures_dir`); returns the
+    table and its text. ``python -m tdcr_lib backlash-baseline`` runs it (about 4 min on 2 cores)."""
+    from ..pretrained import load_pretrained
+    from ..report import fast_mode, figures_dir
+    from ..rods.spec import RobotSpec
+
+    fast = fast_mode()
+    spec, regime = RobotSpec.paper(3), Regime.lab()
+    shape = load_pretrained("shape_node", n_segments=3)
+    S = Setup(
+        spec,
+        shape,
+        gains=(0.7, 1.0) if fast else study.GAINS,
+        n_runs=2 if fast else 5,
+        n_tune_runs=2 if fast else 3,
+        seed=0,
+        folder=Path(folder) if folder is not None else figures_dir(),
+    )
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    policies = lab_policies(spec, shape, regime, ["shipped"], servo_tau=tau)
+    policies = {LAB: policies["shipped"]}
+    refs = study.trajectories_at(10.0, regime.dt)
+    fast_all = study.trajectories_at(5.0, regime.dt)
+    fast_refs = {t: fast_all[t] for t in (("circle", "s_shape") if fast else fast_all)}
+    found, md = backlash_baseline(S, regime, policies, refs, fast_refs, tr.helix(len(refs["circle"])), tau)
+    return md + "\n" + backlash_text(found, LAB)
+
+
 def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float) -> tuple:
     """``controller`` with ``loss`` of the frames lost; returns the evaluation, the ratio of its
     mean RMSE to ``ev_base``'s (the same runs with the rig's own frame loss) and a sentence with
@@ -622,8 +765,9 @@ def section(
     worst: float,
 ) -> str:
     """Notebook 03's part of ``results.md``: ``tables`` (``table2``, ``compare_paper``,
-    ``saturation``, ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``, ``effects``)
-    and ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``effects``, ``dropout``) in their places."""
+    ``saturation``, ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``, ``effects``,
+    ``backlash``) and ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``effects``, ``backlash``,
+    ``dropout``) in their places."""
     m, ml = meta["metrics"], meta_lab["metrics"]
     k = lambda g: ", ".join(f"{c} K = {v:g}" for c, v in g.items())  # noqa: E731
     return f"""## Trajectory tracking, Table II (notebook 03)
@@ -681,11 +825,17 @@ Ablation (one effect *off* at a time, every other on; mm), the lab Control-NODE 
 {tables["effects"]}
 {texts["effects"]}
 
+The strongest classical row: the compensated Jacobian with the backlash identified by a reversal test and
+inverted (`table_lab_backlash.md`, `fig_lab_backlash.png`; mm):
+
+{tables["backlash"]}
+{texts["backlash"]}
+
 {texts["dropout"]}
 
 Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
 Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_policy_training.png`,
-`fig_lab_error.png`, `fig_speed_sweep.png`, `fig_lab_payload.png`.
+`fig_lab_error.png`, `fig_speed_sweep.png`, `fig_lab_payload.png`, `fig_lab_backlash.png`.
 Regenerate: `python -m tdcr_lib reproduce --only 03`.
 """
 

@@ -401,10 +401,12 @@ def classical_controller(
     regime=None,
     servo_tau: float = 0.0,
     avoid_gain: float | None = None,
+    backlash: float = 0.0,
 ):
     """The classical row ``name`` (one of :data:`CLASSICAL`) as a :class:`JacobianPolicy`.
     The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
-    latency, and the nominal ``servo_tau`` identified from a step response. The Shape-NODE
+    latency, and the nominal ``servo_tau`` identified from a step response; with ``backlash``
+    (m, a band identified by a reversal test) it also inverts the backlash. The Shape-NODE
     rows take ``shape_model``'s compiled engine where it has one (Jacobian by central
     differences) and pass any other model to autograd."""
     from ..control.controllers import JacobianPolicy
@@ -429,8 +431,11 @@ def classical_controller(
             servo_tau=servo_tau,
             speed_limits=regime.speed_limits(spec.n_segments),
             latency=regime.latency,
+            backlash=backlash,
             **kw,
         )
+    if backlash:
+        raise ValueError(f"backlash={backlash} is for the compensated row only, not {name!r}")
     if name in UNCOMPENSATED:
         return JacobianPolicy(spec, model, gain=gain, feedforward=name.endswith("+ ff"), **kw)
     raise ValueError(f"unknown classical controller {name!r}; known: {list(CLASSICAL)}")
