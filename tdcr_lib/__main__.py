@@ -178,10 +178,16 @@ def main(argv: list[str] | None = None) -> int:
         "set's 2000; notebook 05 uses 0)",
     )
 
-    sub.add_parser(
+    blb = sub.add_parser(
         "backlash-baseline",
         help="the compensated Jacobian with the identified backlash inverted beside the shipped lab policy "
         "(figures/table_lab_backlash.md)",
+    )
+    blb.add_argument(
+        "--robustness",
+        action="store_true",
+        help="also the payload helix at 0 and 20 g and the band misidentified by 0.5 and 1.5 x "
+        "(figures/table_lab_backlash_robustness.md)",
     )
 
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
@@ -288,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "backlash-baseline":
         from .experiments.control_study import run_backlash_baseline
 
-        print(run_backlash_baseline())
+        print(run_backlash_baseline(robustness=args.robustness))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

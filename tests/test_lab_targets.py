@@ -201,3 +201,58 @@ def test_effect_budget_runs_every_variant_and_reattaches_the_policy(tmp_path):
         assert f"{ev.summary(LAB)[0]:.3f} / {ev.summary(LAB)[1]:.2f}" in row
         assert np.isfinite(ev.summary(study.COMPENSATED)[0])
     assert (tmp_path / "table_lab_effects.md").read_text().count("\n| ") == len(labels) + 1
+
+
+def test_backlash_text_says_plainly_when_the_lab_policy_loses_to_the_backlash_inverse():
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, backlash_text
+
+    ten = {LAB: (0.47, 3.1), study.COMPENSATED: (0.58, 4.0), BACKLASH_INVERSE: (0.235, 1.0)}
+    fast = {LAB: (0.67, 3.3), study.COMPENSATED: (0.85, 5.5), BACKLASH_INVERSE: (0.28, 1.6)}
+    found = {
+        "ident": {"band": 0.000196},
+        "ten": _evaluation({c: {"circle": v, "square": (v[0] / 2, v[1])} for c, v in ten.items()}),
+        "fast": _evaluation({c: {"circle": v} for c, v in fast.items()}),
+    }
+    text = backlash_text(found, LAB)
+    assert "band of 0.196 mm" in text and "from 0.435 to 0.176 mm" in text and "max 4.00 -> 1.00 mm" in text
+    assert "2.00x the backlash inverse on the mean, 2.00-2.00x per trajectory" in text
+    assert "at 5 s 0.670 against 0.280 mm (max 3.30 against 1.60)" in text
+    assert "the lab policy loses to it" in text
+    found["ten"] = _evaluation({c: {"circle": (0.2 if c == LAB else 0.3, 1.0)} for c in ten})
+    assert "stays ahead of the backlash inverse" in backlash_text(found, LAB)
+
+
+def test_backlash_baseline_identifies_the_band_tunes_both_laws_and_writes_its_table(tmp_path):
+    from tdcr_lib import Regime, RobotSpec, load_pretrained
+    from tdcr_lib import trajectories as tr
+    from tdcr_lib.experiments import control_study as cst
+
+    spec, lab = RobotSpec.paper(3), Regime.lab()
+    shape_node = load_pretrained("shape_node", n_segments=3)
+    policy = load_pretrained("control_node", n_segments=3, variant="lab").attach(shape_node.inference_engine(), lab)
+    S = cst.Setup(spec, shape_node, gains=(0.5, 1.0), n_runs=1, n_tune_runs=1, seed=0, folder=tmp_path)
+    refs = {"circle": study.trajectories_at(10.0, lab.dt)["circle"][:20]}
+    fast = {"circle": study.trajectories_at(5.0, lab.dt)["circle"][:10]}
+    found, md = cst.backlash_baseline(S, lab, {LAB: policy}, refs, fast, tr.helix(20), 0.15)
+    assert found["ident"]["band"] == pytest.approx(lab.backlash, abs=2e-5)
+    assert set(found["gains"]) == {study.COMPENSATED, cst.BACKLASH_INVERSE} and set(found["gains"].values()) <= {
+        0.5,
+        1.0,
+    }
+    for c in (LAB, study.COMPENSATED, cst.BACKLASH_INVERSE):
+        row = next(line for line in md.splitlines() if line.startswith(f"| {c}"))
+        assert f"{found['ten'].summary(c)[0]:.3f} / {found['ten'].summary(c)[1]:.2f}" in row
+        assert f"{found['fast'].summary(c)[0]:.3f} / {found['fast'].summary(c)[1]:.2f}" in row
+    written = (tmp_path / "table_lab_backlash.md").read_text()
+    assert "0.196 mm, reversal test" in written and "python -m tdcr_lib backlash-baseline" in written
+    rob, rob_md = cst.backlash_robustness(
+        S, lab, {LAB: policy}, found, refs, 0.15, period=2.0, n_payload_runs=1, payload_seed=200
+    )
+    assert set(rob["payload"]) == {0, 20} and sorted(rob["bands"]) == [0.5, 1.0, 1.5]
+    assert rob["bands"][1.0] is found["ten"]  # the identified band's row is the table's own runs
+    for c in (LAB, study.COMPENSATED, cst.BACKLASH_INVERSE):
+        light, heavy = (rob["payload"][g].cell(c, "helix").mean_rmse for g in (0, 20))
+        assert f"| {c} | {light:.3f} | {heavy:.3f} | {heavy / light:.2f} |" in rob_md
+    band = found["ident"]["band"]
+    assert f"| 1.5 x ({band * 1.5e3:.3f} mm) | {rob['bands'][1.5].summary(cst.BACKLASH_INVERSE)[0]:.3f} |" in rob_md
+    assert "--robustness" in (tmp_path / "table_lab_backlash_robustness.md").read_text()

@@ -41,6 +41,7 @@ __all__ = [
     "BACKLASH_INVERSE",
     "backlash_baseline",
     "backlash_text",
+    "backlash_robustness",
     "plot_reversal",
     "run_backlash_baseline",
     "recipe_ablation",
@@ -440,6 +441,74 @@ def plot_reversal(ident: Mapping, *, path: str | Path | None = None):
     return fig
 
 
+def backlash_robustness(
+    S: Setup,
+    regime,
+    policies: Mapping[str, Any],
+    found: Mapping,
+    refs: Mapping[str, np.ndarray],
+    servo_tau: float,
+    *,
+    period: float,
+    n_payload_runs: int,
+    payload_seed: int,
+    factors: Sequence[float] = (0.5, 1.5),
+) -> tuple[dict, str]:
+    """Where :func:`backlash_baseline`'s inverse stands on what it was not tuned for: the helix
+    at ``period`` with no payload and with 20 g (``n_payload_runs`` runs from ``payload_seed``,
+    as notebook 03's payload table), beside ``policies`` and the plain compensated law; and the
+    band misidentified by each of ``factors`` on ``refs`` (the 10 s table's runs, seed). Gains
+    and band from ``found``. Writes ``table_lab_backlash_robustness.md``; returns
+    ``({"payload": {0: ev, 20: ev}, "bands": {factor: ev}}, markdown)``."""
+    band, gains = found["ident"]["band"], found["gains"]
+
+    def inverse(b):
+        return study.classical_controller(
+            study.COMPENSATED, S.spec, S.shape_node, gain=gains[BACKLASH_INVERSE], regime=regime,
+            servo_tau=servo_tau, backlash=b,
+        )  # fmt: skip
+
+    rows = {
+        **policies,
+        study.COMPENSATED: study.classical_controller(
+            study.COMPENSATED, S.spec, S.shape_node, gain=gains[study.COMPENSATED], regime=regime, servo_tau=servo_tau
+        ),
+        BACKLASH_INVERSE: inverse(band),
+    }
+    pay = _helix_payloads(rows, S.spec, regime, period, n_payload_runs, payload_seed, progress=False)
+    sim = make_sim(S.spec, regime)
+    bands = {
+        f: study.evaluate(
+            {BACKLASH_INVERSE: inverse(band * f)}, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False
+        )
+        for f in factors
+    }
+    bands[1.0] = found["ten"]
+    pay_rows = []
+    for c in rows:
+        light, heavy = pay[0].cell(c, "helix").mean_rmse, pay[20].cell(c, "helix").mean_rmse
+        pay_rows.append([c, f"{light:.3f}", f"{heavy:.3f}", f"{heavy / light:.2f}"])
+    band_rows = [
+        [
+            f"{f:g} x ({band * f * 1e3:.3f} mm)",
+            f"{bands[f].summary(BACKLASH_INVERSE)[0]:.3f}",
+            f"{bands[f].summary(BACKLASH_INVERSE)[1]:.2f}",
+        ]
+        for f in sorted(bands)
+    ]
+    md = (
+        f"Helix at the {period:.0f} s period, {n_payload_runs} runs per mass (mean RMSE, mm):\n\n"
+        + markdown_table(["controller", "0 g", "20 g", "20 g / 0 g"], pay_rows)
+        + f"\nThe inverse with its band misidentified ({period:.0f} s table's runs; mm):\n\n"
+        + markdown_table(["band given", "mean RMSE", "max error"], band_rows)
+    )
+    title = "Lab regime: the backlash inverse under an unknown payload and with a misidentified band"
+    (S.folder / "table_lab_backlash_robustness.md").write_text(
+        f"# {title}\n\nRegenerate: `python -m tdcr_lib backlash-baseline --robustness`.\n\n{md}"
+    )
+    return {"payload": pay, "bands": bands}, md
+
+
 def backlash_text(found: Mapping, policy: str) -> str:
     """What :func:`backlash_baseline`'s table says about ``policy`` against the backlash inverse,
     from its numbers."""
@@ -465,11 +534,13 @@ def backlash_text(found: Mapping, policy: str) -> str:
     return text
 
 
-def run_backlash_baseline(folder: str | Path | None = None) -> str:
+def run_backlash_baseline(folder: str | Path | None = None, *, robustness: bool = False) -> str:
     """:func:`backlash_baseline` with notebook 03's settings (its seeds, runs and gain grid,
     reduced under ``TDCR_FAST=1``; the 10 s trajectories and the 5 s sweep's) and the shipped
     lab policy, into ``folder`` (default :func:`~tdcr_lib.report.figures_dir`); returns the
-    table and its text. ``python -m tdcr_lib backlash-baseline`` runs it (about 4 min on 2 cores)."""
+    table and its text; with ``robustness``, also :func:`backlash_robustness` (the payload helix
+    at 0 and 20 g, 3 runs from seed 200, and the band given at 0.5 and 1.5 x). ``python -m
+    tdcr_lib backlash-baseline [--robustness]`` runs it (about 4 min on 2 cores, 7 with it)."""
     from ..pretrained import load_pretrained
     from ..report import fast_mode, figures_dir
     from ..rods.spec import RobotSpec
@@ -493,7 +564,14 @@ def run_backlash_baseline(folder: str | Path | None = None) -> str:
     fast_all = study.trajectories_at(5.0, regime.dt)
     fast_refs = {t: fast_all[t] for t in (("circle", "s_shape") if fast else fast_all)}
     found, md = backlash_baseline(S, regime, policies, refs, fast_refs, tr.helix(len(refs["circle"])), tau)
-    return md + "\n" + backlash_text(found, LAB)
+    out = md + "\n" + backlash_text(found, LAB)
+    if robustness:
+        runs = 1 if fast else 3
+        _, rob = backlash_robustness(
+            S, regime, policies, found, refs, tau, period=10.0, n_payload_runs=runs, payload_seed=200
+        )
+        out += "\n\n" + rob
+    return out
 
 
 def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float) -> tuple:
