@@ -54,6 +54,7 @@ from tqdm.auto import tqdm
 
 from ..learning.optim import cosine_schedule
 from ..report import git_commit
+from ..robots.robot import tendon_play
 from .control_node import ControlNODE, ControlNODEConfig, finish_training, freeze, record_evaluation
 
 __all__ = [
@@ -489,7 +490,7 @@ class LabEpisodes:
         spec = shape_model.spec
         self.dtype = dtype = shape_model.dtype
         self.bounds = torch.as_tensor(spec.action_bounds, dtype=dtype)
-        self.tendon = torch.tensor([j % 3 != 0 for j in range(spec.n_actions)])
+        self.tendon = spec.tendon_mask
         limits = [cfg.extension_speed, cfg.tendon_speed, cfg.tendon_speed] * spec.n_segments
         self.vmax = torch.tensor(limits, dtype=dtype) * cfg.dt
         self.batch = batch
@@ -621,8 +622,7 @@ class LabEpisodes:
             q_new = q + torch.maximum(torch.minimum(alpha * (c - q), self.vmax), -self.vmax)
             if self.mixed:  # the quasi-static episodes reach the command (their play is 0)
                 q_new = torch.where(st["qs"].unsqueeze(1), c, q_new)
-            half = st["play"] / 2
-            rod = torch.where(self.tendon, torch.minimum(torch.maximum(st["rod"], q_new - half), q_new + half), q_new)
+            rod = tendon_play(st["rod"], q_new, st["play"], self.tendon)
             rod = torch.maximum(torch.minimum(rod, self.bounds), -self.bounds)
         else:
             q_new, rod = c, c

@@ -67,7 +67,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 
-from ..robots.robot import Observation, Robot
+from ..robots.robot import Observation, Robot, tendon_play
 from ..rods.prior import prior_shape
 from ..rods.spec import RobotSpec
 
@@ -145,7 +145,7 @@ class JacobianPolicy:
         )
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
         self.backlash = float(backlash)
-        self._tendon = torch.tensor([j % 3 != 0 for j in range(spec.n_actions)])
+        self._tendon = spec.tendon_mask
         self.jacobian, self.fd_step = jacobian, float(fd_step)
         self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
         self._obstacles, self._grad_u = None, None
@@ -177,8 +177,7 @@ class JacobianPolicy:
             return q
         if self._rod is None or self._rod.shape != q.shape:
             self._rod = q.clone()
-        half = self.backlash / 2
-        self._rod = torch.where(self._tendon, torch.minimum(torch.maximum(self._rod, q - half), q + half), q)
+        self._rod = tendon_play(self._rod, q, self.backlash, self._tendon)
         return self._rod.clone()
 
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
@@ -271,10 +270,10 @@ class JacobianPolicy:
         x: torch.Tensor,
         jac: torch.Tensor,
         targets: torch.Tensor,
-        rod: torch.Tensor | None = None,
+        rod: torch.Tensor,
     ) -> torch.Tensor:
         """The feedback law of the module doc on the tip ``x`` (measured, or predicted); ``rod``:
-        the estimated rod position the step moves (``backlash > 0``)."""
+        the rod position the step moves (the encoders ``q`` themselves without a backlash)."""
         goal = targets[:, 0].to(torch.float64)
         prev = goal if self._prev_goal is None or self._prev_goal.shape != goal.shape else self._prev_goal
         self._prev_goal = goal.clone()
@@ -287,7 +286,7 @@ class JacobianPolicy:
             push = -self.avoid_gain * self._grad_u
             step = step + push - self._solve(jac, (jac @ push.unsqueeze(-1)).squeeze(-1))
         if self.compensate:
-            if self.backlash > 0 and rod is not None:  # the encoder past the band on the side the rod moves to
+            if self.backlash > 0:  # the encoder past the band on the side the rod moves to
                 half = self.backlash / 2
                 target = rod + step + torch.sign(step) * half
                 step = torch.where(self._tendon, torch.where(step == 0, q, target) - q, step)
@@ -316,7 +315,7 @@ def identify_servo_lag(
     from scipy.optimize import minimize_scalar
 
     spec = robot.spec
-    chans = [j for j in range(spec.n_actions) if j % 3 != 0] if channels is None else [int(c) for c in channels]
+    chans = spec.tendon_channels if channels is None else [int(c) for c in channels]
     if not chans or any(not 0 <= c < spec.n_actions for c in chans):
         raise ValueError(f"channels must be action indices in [0, {spec.n_actions}), got {channels}")
     bounds = np.asarray(spec.action_bounds)
@@ -378,11 +377,9 @@ def identify_backlash(
     from scipy.optimize import minimize_scalar
 
     spec = robot.spec
-    chans = [j for j in range(spec.n_actions) if j % 3 != 0] if channels is None else [int(c) for c in channels]
-    if not chans or any(not (0 <= c < spec.n_actions and c % 3 != 0) for c in chans):
-        raise ValueError(
-            f"channels must be tendon action indices (j % 3 != 0) in [0, {spec.n_actions}), got {channels}"
-        )
+    chans = spec.tendon_channels if channels is None else [int(c) for c in channels]
+    if not chans or any(c not in spec.tendon_channels for c in chans):
+        raise ValueError(f"channels must be tendon action indices {spec.tendon_channels}, got {channels}")
     bounds = np.asarray(spec.action_bounds)
     if not (0 < span < amplitude < 0.9 * bounds[chans].min()):
         raise ValueError(

@@ -379,7 +379,7 @@ def backlash_baseline(
     table tunes them; both run beside ``policies`` (attached) on ``refs`` (seed) and ``fast_refs``
     (seed + 5), as the 10 s table and the 5 s column of the speed sweep. Writes
     ``table_lab_backlash.md``; returns ``(found, markdown)`` with ``found``: the identification,
-    the gains and the two evaluations."""
+    the gains, the two tuned controllers and the two evaluations."""
     ident = identify_backlash(SimRobot(S.spec, regime=regime))
     band = ident["band"]
     sim = make_sim(S.spec, regime)
@@ -394,7 +394,8 @@ def backlash_baseline(
         c: study.tune_gain(m, tune_ref, sim, S.gains, spec=S.spec, n_runs=S.n_tune_runs, seed=S.seed + 100)[0]
         for c, m in makers.items()
     }
-    rows = {**policies, **{c: m(gains[c]) for c, m in makers.items()}}
+    controllers = {c: m(gains[c]) for c, m in makers.items()}
+    rows = {**policies, **controllers}
     evs = {
         "ten": study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False),
         "fast": study.evaluate(rows, fast_refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + 5, progress=False),
@@ -420,7 +421,7 @@ def backlash_baseline(
     (S.folder / "table_lab_backlash.md").write_text(
         f"# {title}\n\nRegenerate: `python -m tdcr_lib backlash-baseline`.\n\n{md}"
     )
-    return {"ident": ident, "gains": gains, **evs}, md
+    return {"ident": ident, "gains": gains, "controllers": controllers, **evs}, md
 
 
 def plot_reversal(ident: Mapping, *, path: str | Path | None = None):
@@ -457,8 +458,8 @@ def backlash_robustness(
     """Where :func:`backlash_baseline`'s inverse stands on what it was not tuned for: the helix
     at ``period`` with no payload and with 20 g (``n_payload_runs`` runs from ``payload_seed``,
     as notebook 03's payload table), beside ``policies`` and the plain compensated law; and the
-    band misidentified by each of ``factors`` on ``refs`` (the 10 s table's runs, seed). Gains
-    and band from ``found``. Writes ``table_lab_backlash_robustness.md``; returns
+    band misidentified by each of ``factors`` on ``refs`` (the 10 s table's runs, seed). Gains,
+    band and controllers from ``found``. Writes ``table_lab_backlash_robustness.md``; returns
     ``({"payload": {0: ev, 20: ev}, "bands": {factor: ev}}, markdown)``."""
     band, gains = found["ident"]["band"], found["gains"]
 
@@ -468,13 +469,7 @@ def backlash_robustness(
             servo_tau=servo_tau, backlash=b,
         )  # fmt: skip
 
-    rows = {
-        **policies,
-        study.COMPENSATED: study.classical_controller(
-            study.COMPENSATED, S.spec, S.shape_node, gain=gains[study.COMPENSATED], regime=regime, servo_tau=servo_tau
-        ),
-        BACKLASH_INVERSE: inverse(band),
-    }
+    rows = {**policies, **found["controllers"]}
     pay = _helix_payloads(rows, S.spec, regime, period, n_payload_runs, payload_seed, progress=False)
     sim = make_sim(S.spec, regime)
     bands = {

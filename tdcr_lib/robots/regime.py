@@ -30,7 +30,8 @@ measurements, per control period ``dt``:
 A controller may know ``dt`` and the speed limits (a lab has them from the motor
 datasheet) and the latency (it is measured once); it never reads ``servo_tau``,
 ``backlash`` or the payload: a lab identifies a nominal lag from a step response
-(:func:`tdcr_lib.control.controllers.identify_servo_lag`) and does not know its backlash.
+(:func:`tdcr_lib.control.controllers.identify_servo_lag`) and, to know its backlash, measures
+it by a reversal test (:func:`tdcr_lib.control.controllers.identify_backlash`).
 """
 
 from __future__ import annotations

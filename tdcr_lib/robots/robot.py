@@ -35,7 +35,17 @@ from ..rods.truth import truth_shape
 from .obstacles import check_obstacles
 from .regime import CALIB_CENTRE, Regime
 
-__all__ = ["Observation", "Robot", "SimRobot", "RobotError", "as_robot_actions"]
+__all__ = ["Observation", "Robot", "SimRobot", "RobotError", "as_robot_actions", "tendon_play"]
+
+
+def tendon_play(rod: torch.Tensor, q: torch.Tensor, band, tendon: torch.Tensor) -> torch.Tensor:
+    """The tendon backlash of :mod:`~tdcr_lib.robots.regime` (2), a play operator of dead band
+    ``band`` (m; a float or a tensor that broadcasts, e.g. ``(B, 1)``): where the rod at ``rod``
+    is after the encoders move to ``q``, on the channels of ``tendon`` (the others follow ``q``).
+    The simulator, the lab policy's training plant and the classical backlash inverse share it."""
+    half = band / 2
+    return torch.where(tendon, torch.minimum(torch.maximum(rod, q - half), q + half), q)
+
 
 log = logging.getLogger("tdcr_lib.robots.robot")
 
@@ -211,7 +221,7 @@ class SimRobot(Robot):
         self._bounds = torch.as_tensor(spec.action_bounds, dtype=torch.float64)
         limits = regime.speed_limits(spec.n_segments)
         self._vmax = torch.tensor([np.inf if v is None else v for v in limits], dtype=torch.float64)
-        self._tendon = torch.tensor([j % 3 != 0 for j in range(n)])
+        self._tendon = spec.tendon_mask
         self._calib = self._calibration_error()
         self._calib_centre = torch.tensor(CALIB_CENTRE, dtype=torch.float64)
 
@@ -341,9 +351,7 @@ class SimRobot(Robot):
         b = self.regime.backlash
         if b == 0:
             return q.clone()
-        half = b / 2
-        rod = self._rod if rod is None else rod
-        out = torch.where(self._tendon, torch.minimum(torch.maximum(rod, q - half), q + half), q)
+        out = tendon_play(self._rod if rod is None else rod, q, b, self._tendon)
         return torch.maximum(torch.minimum(out, self._bounds), -self._bounds)
 
     # ------------------------------------------------------------------ interface

@@ -185,6 +185,19 @@ class RobotSpec:
         return 3 * self.n_segments
 
     @property
+    def tendon_channels(self) -> list[int]:
+        """The action indices that are tendon displacements (index ``3 i`` of segment ``i`` is its
+        extension, ``3 i + 1`` and ``3 i + 2`` its tendons)."""
+        return [j for j in range(self.n_actions) if j % 3 != 0]
+
+    @property
+    def tendon_mask(self) -> torch.Tensor:
+        """``(3n,)`` bool, True on the :attr:`tendon_channels`."""
+        mask = torch.zeros(self.n_actions, dtype=torch.bool)
+        mask[self.tendon_channels] = True
+        return mask
+
+    @property
     def action_bounds(self) -> np.ndarray:
         """Per-action symmetric bound, shape ``(3n,)`` (m)."""
         per_segment = [self.extension_bound, self.tendon_bound, self.tendon_bound]
