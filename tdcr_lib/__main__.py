@@ -96,9 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument(
         "--variant",
         default="paper",
-        choices=["paper", "lab", "obstacle"],
+        choices=["paper", "lab", "lab_residual", "obstacle"],
         help="control_node: the paper's policy, the lab rig's (preview, trained through the actuation), "
-        "or the obstacle-aware lab policy (clearance inputs and term)",
+        "the lab rig's residual policy on the backlash inverse, or the obstacle-aware lab policy "
+        "(clearance inputs and term)",
     )
     train.add_argument(
         "--term",
@@ -335,15 +336,21 @@ def main(argv: list[str] | None = None) -> int:
                     flush=True,
                 )
             return 0
-        if args.kind == "control_node" and args.variant == "lab":
-            from .control.control_lab import LabTrainConfig, ablation_config, train_lab_control_node
+        if args.kind == "control_node" and args.variant in ("lab", "lab_residual"):
+            from .control.control_lab import (
+                LabTrainConfig,
+                ablation_config,
+                residual_lab_config,
+                train_lab_control_node,
+            )
             from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
             from .report import fast_mode
 
-            cfg = train_overrides(
-                LabTrainConfig() if args.ablation is None else ablation_config(args.ablation), args.set
-            )
+            if args.variant == "lab_residual" and args.ablation is not None:
+                raise SystemExit("--ablation is a row of the lab recipe (--variant lab), not of lab_residual")
+            base = residual_lab_config() if args.variant == "lab_residual" else LabTrainConfig()
+            cfg = train_overrides(base if args.ablation is None else ablation_config(args.ablation), args.set)
             if fast_mode():
                 cfg = replace(cfg, iterations=60, eval_every=20, n_pool=256, n_val=16, payload_poses=512)
             if args.iterations is not None:
@@ -351,11 +358,13 @@ def main(argv: list[str] | None = None) -> int:
             if args.set and args.out is None:
                 raise SystemExit("--set trains a candidate, not the shipped file: give --out")
             for k in args.segments or [3]:
-                name = pretrained_path("control_node", k, "lab" + (f"_{args.ablation}" if args.ablation else "")).name
+                name = pretrained_path(
+                    "control_node", k, args.variant + (f"_{args.ablation}" if args.ablation else "")
+                ).name
                 path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
                 _, hist = train_lab_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
                 print(
-                    f"{k} seg Control-NODE (lab): validation tip RMSE {hist['best_val_tip_error_mm']:.3f} mm, "
+                    f"{k} seg Control-NODE ({args.variant}): validation tip RMSE {hist['best_val_tip_error_mm']:.3f} mm, "
                     f"{hist['seconds_total'] / 60:.1f} min, wrote {path}",
                     flush=True,
                 )

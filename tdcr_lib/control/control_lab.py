@@ -65,6 +65,7 @@ __all__ = [
     "target_curves",
     "paused_clock",
     "lab_policy_config",
+    "residual_lab_config",
     "ABLATIONS",
     "ABLATION_METRIC",
     "ablation_config",
@@ -160,6 +161,10 @@ class LabTrainConfig:
     and alters what a command does. Its ablation row (``sag_offset``:
     the first recipe's constant ``offset_sag`` stand-in) is in notebook 03's recipe table. (0, 0):
     no payload model."""
+    band_error: float = 0.1
+    """A policy with a ``base_law`` is told the band a reversal test identified: the episode's
+    true band times a factor uniform in ``1 +- band_error`` (the test found 0.196, 0.094 and 0.396
+    mm for 0.2, 0.1 and 0.4 on the lab rig). Other policies draw nothing for it."""
     payload_poses: int = 8192
     """Poses of the payload calibration (truth solves with and without the weight)."""
     obs_noise: float = 0.00033
@@ -208,6 +213,13 @@ class LabTrainConfig:
                 f"quasi_static_fraction {self.quasi_static_fraction} needs a policy told its plant "
                 "(model plant_input=True) and the lab plant beside it (actuation=True)"
             )
+        if self.model.base_law != "none" and (self.quasi_static_fraction > 0 or not self.actuation):
+            raise ValueError(
+                f"a base-law policy ({self.model.base_law}) trains on the lab plant alone "
+                f"(actuation=True, quasi_static_fraction=0), got {self.actuation}, {self.quasi_static_fraction}"
+            )
+        if not (0 <= self.band_error < 1):
+            raise ValueError(f"band_error must be in [0, 1), got {self.band_error}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
             raise ValueError(f"bad latency {self.latency} or frame_loss {self.frame_loss}")
 
@@ -282,6 +294,21 @@ def ablation_config(name: str, base: LabTrainConfig | None = None) -> LabTrainCo
     if name == "sag_offset":
         return replace(base, payload_range=(0.0, 0.0), offset_sag=0.015)
     raise ValueError(f"unknown ablation {name!r}; known: {sorted(ABLATIONS)}")
+
+
+def residual_lab_config(**overrides: Any) -> LabTrainConfig:
+    """The residual lab policy's recipe (``train control_node --variant lab_residual``): the lab
+    recipe with a ``base_law="backlash_inverse"`` policy (``ControlNODEConfig.base_law``) whose
+    residual moves at most ``rate`` 0.05 of the bounds a period (the lab policy's 0.2 is its whole
+    command; the band it corrects is 0.2-0.4 mm, 1-3 % of the tendon bound), and ``gamma`` 0: the
+    law sets the motion, and a cost on the shape's change would have the residual brake it; the
+    true lag within ``tau_range`` 0.9-1.1 of the nominal: the law is told the lag a step response
+    identified, so the true one is off by the identification's error, not the lab recipe's +-33 %
+    (a lag unknown within +-33 % is what the plain policy is trained for; on it the law alone
+    scores 1.39 mm on the validation episodes, the plain policy 0.91, and 0.70 against 0.85 with
+    the lag known)."""
+    base = dict(model=lab_policy_config(base_law="backlash_inverse", rate=0.05), gamma=0.0, tau_range=(0.9, 1.1))
+    return LabTrainConfig(**{**base, **overrides})
 
 
 # ---------------------------------------------------------------------------- targets
@@ -496,6 +523,20 @@ class LabEpisodes:
         self.batch = batch
         self.latency = cfg.latency if cfg.actuation else 0
         self.mixed = cfg.quasi_static_fraction > 0  # some episodes on the quasi-static plant
+        self.law = None  # a residual policy's base law, one row per episode
+        if policy.config.base_law != "none":
+            from .controllers import JacobianPolicy
+
+            self.law = JacobianPolicy(
+                spec,
+                shape_model,
+                gain=policy.config.base_gain,
+                compensate=True,
+                dt=cfg.dt,
+                servo_tau=cfg.tau_nominal,
+                speed_limits=[cfg.extension_speed, cfg.tendon_speed, cfg.tendon_speed] * spec.n_segments,
+                latency=self.latency,
+            )
         self.state: dict[str, torch.Tensor] = {}
         self._reset(torch.ones(batch, dtype=torch.bool))
         if stagger:  # spread the episodes over their length so that resets do not come together
@@ -561,18 +602,25 @@ class LabEpisodes:
             new["plant"] = torch.where(qs.unsqueeze(1), 0.0, new["plant"])
         if self.draw_obstacles is not None:
             new["obstacles"] = self.draw_obstacles(traj, self.gen)
+        if self.law is not None:  # the band a reversal test would find, and the residual so far
+            new["band"] = play * (1 + cfg.band_error * (2 * self._rand(n, 1) - 1))
+            new["residual"] = torch.zeros_like(q0)
         if not self.state:
             self.state = new
-            return
-        for k, v in new.items():
-            old = self.state[k]
-            if old.ndim == 3 and k in ("tips", "true"):
-                old = old.clone()
-                old[:, mask] = v
-            else:
-                old = old.clone()
-                old[mask] = v
-            self.state[k] = old
+        else:
+            for k, v in new.items():
+                old = self.state[k]
+                if old.ndim == 3 and k in ("tips", "true"):
+                    old = old.clone()
+                    old[:, mask] = v
+                else:
+                    old = old.clone()
+                    old[mask] = v
+                self.state[k] = old
+        if self.law is not None:  # the new episodes' law at rest, its rod centred, its frame the true tip
+            st = self.state
+            self.law.band_rows = st["band"].to(torch.float64)
+            self.law.reset_rows(mask, st["q"], st["true"][-1], self.targets(1)[:, 0])
 
     def targets(self, extra: int) -> torch.Tensor:
         """``(B, extra, 3)`` targets from each episode's current period on (held first point,
@@ -605,6 +653,9 @@ class LabEpisodes:
             tips = torch.cat((st["tips"][1:], tip_model.unsqueeze(0)), 0)
             bias = torch.where(seen > 0, frame - (tips[fi, rows] if self.mixed else tips[0]), st["bias"])
         preview = self.targets(policy.config.horizon)
+        law = None
+        if self.law is not None:  # differentiated through, but for its Jacobian (a feature)
+            law = self.law.act_rows(q, frame, seen.squeeze(1) > 0, preview)
         c, z = policy.step_lab(
             policy.points_input(obs_shape.points),
             tip_model,
@@ -616,6 +667,8 @@ class LabEpisodes:
             st["z"],
             st.get("obstacles"),
             st.get("plant"),
+            law,
+            st.get("band"),
         )
         if cfg.actuation:
             alpha = 1.0 - torch.exp(-cfg.dt / st["tau"])
@@ -635,6 +688,10 @@ class LabEpisodes:
         points = policy.points_input(shape.points)
         err = true_tip - preview[:, 0]
         dc = c - st["command"]
+        if law is not None:  # a residual policy pays for changing its residual, not for the law's steps
+            residual = c - law.to(c.dtype)
+            dc = residual - st["residual"]
+            st["residual"] = residual
         dp = points - st["points"]
         w, _ = self.weights()
         true_hist = torch.cat((st["true"][1:], true_tip.unsqueeze(0)), 0)
@@ -656,6 +713,8 @@ class LabEpisodes:
         for k, v in self.state.items():
             if v.is_floating_point():
                 self.state[k] = v.detach()
+        if self.law is not None:
+            self.law.detach_state()
         done = self.state["t"] >= self.state["hold"] + self.cfg.episode_steps
         self._reset(done)
 
@@ -833,6 +892,7 @@ def train_lab_control_node(
         name="lab",
         period_loss=lambda ep: lab_loss_terms(cfg, *ep.step()),
         validate=validate,
+        evaluate_first=cfg.model.base_law != "none",  # the untrained residual policy is its law: a row to beat
         progress=progress,
     )
     extra = {

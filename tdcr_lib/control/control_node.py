@@ -62,6 +62,12 @@ PRIOR_FD_STEP = 1e-6
 """m, the central-difference step of the prior's tip Jacobian in :func:`prior_dls_steps`."""
 
 
+LAW_STEP_SCALE = 0.2
+"""Normalisation of a residual policy's law-step input ``c_law - q``, a fraction of the bounds."""
+BAND_SCALE = 0.0004
+"""m, normalisation of a residual policy's band input (the training's largest band)."""
+
+
 def prior_dls_steps(
     q: torch.Tensor,
     errors: torch.Tensor,
@@ -141,6 +147,22 @@ class ControlNODEConfig(NetworkConfig):
     Set by :meth:`ControlNODE.attach` from the regime and the identified lag. False: the
     shipped lab policy, which knows only its training plant."""
 
+    base_law: str = "none"
+    """Lab variant: ``"none"``, the policy's command is its own, ``q + r b tanh(pi)``;
+    ``"backlash_inverse"``, a residual policy on the strongest classical law of the lab rig,
+    the compensated Jacobian with the identified backlash inverted
+    (:class:`~tdcr_lib.control.controllers.JacobianPolicy` with ``compensate`` and ``backlash``
+    on the Shape-NODE, gain ``base_gain``): the command is ``c_law + r b tanh(pi)``, and the
+    network also sees the law's step ``c_law - q`` and the identified band. Why: that law tracks
+    the lab rig at half the plain policy's error (README, notebook 03), so the network starts from
+    its precision (its last layer's command rows start at zero: the untrained policy *is* the
+    law) and learns only what the law leaves: the coming targets, the payload, the band's error.
+    The policy is told the band a reversal test identified and the servo lag a step response
+    identified (:meth:`ControlNODE.attach`)."""
+    base_gain: float = 0.3
+    """``K`` of the base law (the lowest-error gain of the backlash inverse on the helix tuning runs,
+    0.187 mm against 0.213 at the shared grid's lowest, 0.5)."""
+
     clearance_scale: float = 0.02
     """Obstacle variant: normalisation (m) of the clearance inputs."""
     clearance_far: float = 0.05
@@ -163,6 +185,15 @@ class ControlNODEConfig(NetworkConfig):
             raise ValueError(f"bad Control-NODE architecture: {self}")
         if not (0 < self.rate <= 1):
             raise ValueError(f"rate must be in (0, 1], got {self.rate}")
+        if self.base_law not in ("none", "backlash_inverse"):
+            raise ValueError(f"base_law must be 'none' or 'backlash_inverse', got {self.base_law!r}")
+        if self.base_law != "none" and (self.variant != "lab" or self.plant_input):
+            raise ValueError(
+                f"base_law={self.base_law!r} is for the lab variant without plant_input, "
+                f"got variant={self.variant!r}, plant_input={self.plant_input}"
+            )
+        if not (math.isfinite(self.base_gain) and self.base_gain > 0):
+            raise ValueError(f"base_gain must be positive, got {self.base_gain}")
         if self.clearance_input not in ("clearance", "proximity"):
             raise ValueError(f"clearance_input must be 'clearance' or 'proximity', got {self.clearance_input!r}")
 
@@ -193,6 +224,7 @@ class ControlNODE(nn.Module):
             n_in += n_q * config.horizon if config.prior_steps else 0
             n_in += 4 * config.n_shape_points if config.variant == "obstacle" else 0  # clearance, direction
             n_in += 2 if config.plant_input else 0  # tau / dt, latency
+            n_in += n_q + 1 if config.base_law != "none" else 0  # the law's step, the band
         else:  # P, x, g, g - x, q, z
             n_in = 3 * config.n_shape_points + 3 + 3 + 3 + n_q + config.n_aug
         dims = [n_in, *config.hidden, n_q + config.n_aug]
@@ -201,6 +233,10 @@ class ControlNODE(nn.Module):
             self.layers = nn.ModuleList(
                 nn.Linear(i, o, dtype=dtype, device=device) for i, o in zip(dims[:-1], dims[1:])
             )
+            if config.base_law != "none":  # the untrained residual adds nothing: the policy is the law
+                with torch.no_grad():
+                    self.layers[-1].weight[:n_q].zero_()
+                    self.layers[-1].bias[:n_q].zero_()
         like = dict(dtype=dtype, device=device)
         self.register_buffer("bounds", torch.as_tensor(spec.action_bounds, **like), persistent=False)
         self.reach = spec.n_segments * (spec.l0 + spec.extension_bound)
@@ -212,6 +248,9 @@ class ControlNODE(nn.Module):
         self.plant: tuple[float, float] | None = None
         """Lab variant with ``plant_input``: ``(tau / dt, latency)`` of the robot it acts on
         (:meth:`attach`)."""
+        self.law = None
+        """With a ``base_law``: the :class:`~tdcr_lib.control.controllers.JacobianPolicy` it acts
+        on (:meth:`attach` builds it)."""
         self._z: torch.Tensor | None = None
         self._lab_state: dict[str, Any] | None = None
 
@@ -219,13 +258,43 @@ class ControlNODE(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.layers[0].weight.dtype
 
-    def attach(self, shape_model, regime, *, servo_tau: float | None = None) -> ControlNODE:
+    def attach(
+        self, shape_model, regime, *, servo_tau: float | None = None, backlash: float | None = None
+    ) -> ControlNODE:
         """Act through ``shape_model`` (a Shape-NODE or its ``inference_engine()``) on a robot
         in ``regime``, told its camera latency (periods; 0 for a quasi-static robot): how every
         notebook deploys a lab-variant policy. A policy with ``plant_input`` is also told the
         servo lag ``servo_tau`` (s) the lab identified (never the regime's true one), as
-        ``servo_tau / regime.dt``. Returns the policy."""
+        ``servo_tau / regime.dt``. A policy with a ``base_law`` is told the identified
+        ``servo_tau`` and ``backlash`` (m, :func:`~tdcr_lib.control.controllers.identify_backlash`)
+        and builds its law on ``shape_model`` (its compiled engine, Jacobian by central
+        differences, where it has one: as the classical row is built). Returns the policy."""
         self.shape_model, self.latency = shape_model, int(regime.latency)
+        if self.config.base_law != "none":
+            from .controllers import JacobianPolicy
+
+            for name, v in (("servo_tau", servo_tau), ("backlash", backlash)):
+                if v is None or not (math.isfinite(v) and v >= 0):
+                    raise ValueError(
+                        f"this policy acts on the backlash inverse: attach(..., {name}=value >= 0), got {v!r}"
+                    )
+            model, kw = shape_model, {}
+            if hasattr(shape_model, "inference_engine"):
+                model, kw = shape_model.inference_engine(), {"jacobian": "central"}
+            elif not isinstance(shape_model, nn.Module):
+                kw = {"jacobian": "central"}
+            self.law = JacobianPolicy(
+                self.spec,
+                model,
+                gain=self.config.base_gain,
+                compensate=True,
+                dt=regime.dt,
+                servo_tau=float(servo_tau),
+                speed_limits=regime.speed_limits(self.spec.n_segments),
+                latency=regime.latency,
+                backlash=float(backlash),
+                **kw,
+            )
         if self.config.plant_input:
             if servo_tau is None or not (math.isfinite(servo_tau) and servo_tau >= 0):
                 raise ValueError(
@@ -295,6 +364,8 @@ class ControlNODE(nn.Module):
         z: torch.Tensor,
         obstacles: torch.Tensor | None = None,
         plant: torch.Tensor | None = None,
+        law: torch.Tensor | None = None,
+        band: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One step of the lab variant. ``shape_in (B, 3k)`` and ``tip_model (B, 3)``: the
         Shape-NODE at the encoders ``q (B, 3n)``; ``bias (B, 3)``: the measured tip minus the
@@ -304,7 +375,9 @@ class ControlNODE(nn.Module):
         it). Returns the next command ``q + r b tanh(pi)`` (within the bounds) and ``z``.
         The obstacle variant also takes the packed ``obstacles (B, K, 6)``
         (:func:`tdcr_lib.robots.obstacles.pack`; ``K = 0`` for none). A policy with
-        ``plant_input`` takes ``plant (B, 2)``, ``(tau / dt, latency)`` per row."""
+        ``plant_input`` takes ``plant (B, 2)``, ``(tau / dt, latency)`` per row. A policy with a
+        ``base_law`` takes the law's command ``law (B, 3n)`` (gradients flow through it) and the
+        identified band ``band (B, 1)`` (m), and returns ``law + r b tanh(pi)``."""
         cfg = self.config
         if preview.shape[1] != cfg.horizon:
             raise ValueError(f"the lab policy takes {cfg.horizon} preview targets, got {preview.shape[1]}")
@@ -332,7 +405,14 @@ class ControlNODE(nn.Module):
                 got = None if plant is None else tuple(plant.shape)
                 raise ValueError(f"this policy takes its plant (B, 2) = (tau / dt, latency), got {got}")
             feats.append(plant.to(q.dtype))
-        return self._head(torch.cat(feats, 1), q, z)
+        base = q
+        if cfg.base_law != "none":
+            if law is None or band is None or law.shape != q.shape or band.shape != (q.shape[0], 1):
+                got = [None if t is None else tuple(t.shape) for t in (law, band)]
+                raise ValueError(f"this residual policy takes its law's command (B, 3n) and the band (B, 1), got {got}")
+            base = law.to(q.dtype)
+            feats += [(base - q).detach() / (LAW_STEP_SCALE * self.bounds), band.to(q.dtype) / BAND_SCALE]
+        return self._head(torch.cat(feats, 1), base, z)
 
     def clearance_features(self, shape_in: torch.Tensor, bias: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
         """The obstacle variant's input ``(B, 4k)``: for each of the ``k`` body points, with
@@ -367,12 +447,18 @@ class ControlNODE(nn.Module):
         (:class:`~tdcr_lib.control.policy_engine.ControlNODEEngine`). Only the lab variant."""
         from .policy_engine import ControlNODEEngine
 
+        if self.config.base_law != "none":
+            raise NotImplementedError(
+                f"the compiled engine has no base law ({self.config.base_law!r}): run this policy's torch act()"
+            )
         return ControlNODEEngine(self, shape_model, damping=PRIOR_DLS_DAMPING, fd_step=PRIOR_FD_STEP)
 
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:
         self._z = None
         self._lab_state = None
+        if self.law is not None:
+            self.law.reset(obs)
 
     def command_sent(self, command: torch.Tensor) -> None:
         """The command that went out instead of this policy's last one (a safety filter,
@@ -413,6 +499,9 @@ class ControlNODE(nn.Module):
                 from ..robots.obstacles import pack
 
                 obst = pack(obs.obstacles, q.shape[0], dtype=self.dtype, device=q.device)
+            law = band = None
+            if self.config.base_law != "none":
+                law, band = self._law_command(obs, targets, seen)
             c, st["z"] = self.step_lab(
                 self.points_input(shape.points.to(self.dtype)),
                 tip_model,
@@ -424,9 +513,24 @@ class ControlNODE(nn.Module):
                 st["z"],
                 obst,
                 self.plant_features(q.shape[0]),
+                law,
+                band,
             )
             st["command"] = c
         return c.double()
+
+    def _law_command(self, obs: Observation, targets: torch.Tensor, seen: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """The base law's command ``(B, 3n)`` for this step (dead-reckoned without a frame; the
+        encoders held before its first frame) and the band ``(B, 1)``, in the policy's dtype."""
+        if self.law is None:
+            raise RuntimeError(
+                "this policy acts on the backlash inverse: attach(shape_model, regime, servo_tau=, backlash=) first"
+            )
+        c = self.law.act(obs, targets) if seen else self.law.skip(obs, targets)
+        if c is None:
+            c = obs.actions.to(torch.float64)
+        band = torch.full((c.shape[0], 1), self.law.backlash, dtype=self.dtype, device=c.device)
+        return c.to(self.dtype), band
 
     def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
         """Closed-loop step: ``targets (B, M, 3)``, the first is the next goal."""

@@ -145,6 +145,9 @@ class JacobianPolicy:
         )
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
         self.backlash = float(backlash)
+        self.band_rows: torch.Tensor | None = None
+        """``(B, 1)`` m, a dead band per row in place of ``backlash`` (the lab training plant's
+        episodes, each with its own identified band); None: ``backlash`` for every row."""
         self._tendon = spec.tendon_mask
         self.jacobian, self.fd_step = jacobian, float(fd_step)
         self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
@@ -173,12 +176,67 @@ class JacobianPolicy:
     def _rod_estimate(self, q: torch.Tensor) -> torch.Tensor:
         """Where the rod is (``backlash > 0``): the play operator on the encoders ``q``, started
         centred in the band; the encoders themselves without a backlash."""
-        if self.backlash == 0:
+        if not self._inverts_backlash:
             return q
         if self._rod is None or self._rod.shape != q.shape:
             self._rod = q.clone()
-        self._rod = tendon_play(self._rod, q, self.backlash, self._tendon)
+        self._rod = tendon_play(self._rod, q, self._band, self._tendon)
         return self._rod.clone()
+
+    @property
+    def _inverts_backlash(self) -> bool:
+        return self.band_rows is not None or self.backlash > 0
+
+    @property
+    def _band(self):
+        return self.band_rows if self.band_rows is not None else self.backlash
+
+    def act_rows(self, q: torch.Tensor, frame: torch.Tensor, seen: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """The compensated law on a batch whose rows lost their frames independently (the lab
+        training plant): ``q (B, 3n)`` the encoders, ``frame (B, 3)`` the measured tips,
+        ``seen (B,)`` True where the frame arrived. A seen row acts as :meth:`act`, the others
+        as :meth:`skip` (dead-reckoned from their last frame); all rows seen or none is
+        :meth:`act` or :meth:`skip` on the whole batch. Returns the command ``(B, 3n)``."""
+        if not self.compensate:
+            raise ValueError("act_rows is the compensated law's (compensate=True)")
+        q = q.to(torch.float64)
+        frame = frame.to(torch.float64)
+        p = self._rod_estimate(q)
+        _, jac = self._tip_and_jacobian(p)
+        self._remember(p)
+        then = self._q_hist[0]
+        if self._anchor is None or self._anchor[0].shape != frame.shape:
+            x_a, p_a = frame.clone(), then
+        else:
+            s = seen.reshape(-1, 1).to(torch.bool)
+            x_a, p_a = torch.where(s, frame, self._anchor[0]), torch.where(s, then, self._anchor[1])
+        self._anchor = (x_a, p_a)
+        x = x_a + (jac @ (p - p_a).unsqueeze(-1)).squeeze(-1)
+        return self._law(q, x, jac, targets, rod=p)
+
+    def detach_state(self) -> None:
+        """Cut the autograd history of the carried state (the lab training's truncated
+        back-propagation: the law is differentiated through within a chunk, not across)."""
+        d = lambda t: None if t is None else t.detach()  # noqa: E731
+        self._rod, self._prev_goal = d(self._rod), d(self._prev_goal)
+        self._q_hist = [h.detach() for h in self._q_hist]
+        if self._anchor is not None:
+            self._anchor = (self._anchor[0].detach(), self._anchor[1].detach())
+
+    def reset_rows(self, mask: torch.Tensor, q: torch.Tensor, tip: torch.Tensor, goal: torch.Tensor) -> None:
+        """Restart the rows of ``mask (B,)`` (new episodes of the training plant) at rest at the
+        encoders ``q (B, 3n)``, the rod centred on them, with the last frame ``tip (B, 3)`` and
+        the previous target ``goal (B, 3)`` (no reference velocity fed forward at the start).
+        Only the masked rows of ``q``, ``tip`` and ``goal`` are read."""
+        m = mask.reshape(-1, 1).to(torch.bool)
+        q, tip, goal = q.to(torch.float64), tip.to(torch.float64), goal.to(torch.float64)
+        if self._prev_goal is not None and self._prev_goal.shape == goal.shape:
+            self._prev_goal = torch.where(m, goal, self._prev_goal)
+        if self._rod is not None and self._rod.shape == q.shape:
+            self._rod = torch.where(m, q, self._rod)
+        self._q_hist = [torch.where(m, q, h) for h in self._q_hist]
+        if self._anchor is not None and self._anchor[0].shape == tip.shape:
+            self._anchor = (torch.where(m, tip, self._anchor[0]), torch.where(m, q, self._anchor[1]))
 
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
         """A step without a tip: ``None`` (hold the last command), or for the compensated
@@ -286,8 +344,8 @@ class JacobianPolicy:
             push = -self.avoid_gain * self._grad_u
             step = step + push - self._solve(jac, (jac @ push.unsqueeze(-1)).squeeze(-1))
         if self.compensate:
-            if self.backlash > 0:  # the encoder past the band on the side the rod moves to
-                half = self.backlash / 2
+            if self._inverts_backlash:  # the encoder past the band on the side the rod moves to
+                half = self._band / 2
                 target = rod + step + torch.sign(step) * half
                 step = torch.where(self._tendon, torch.where(step == 0, q, target) - q, step)
             if self.speed_limits is not None:
