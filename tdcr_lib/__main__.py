@@ -364,7 +364,8 @@ def main(argv: list[str] | None = None) -> int:
                 path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
                 _, hist = train_lab_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
                 print(
-                    f"{k} seg Control-NODE ({args.variant}): validation tip RMSE {hist['best_val_tip_error_mm']:.3f} mm, "
+                    f"{k} seg Control-NODE ({args.variant}): validation tip RMSE "
+                    f"{hist['best_val_tip_error_mm']:.3f} mm, "
                     f"{hist['seconds_total'] / 60:.1f} min, wrote {path}",
                     flush=True,
                 )
