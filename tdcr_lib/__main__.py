@@ -191,6 +191,15 @@ def main(argv: list[str] | None = None) -> int:
         "(figures/table_lab_backlash_robustness.md)",
     )
 
+    rsp = sub.add_parser(
+        "residual-policy",
+        help="the residual lab policy on the backlash inverse beside its law and the lab policy "
+        "(figures/table_lab_residual.md)",
+    )
+    rsp.add_argument(
+        "--checkpoint", type=Path, default=None, help="a candidate's checkpoint (default: the shipped lab_residual)"
+    )
+
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
         "--jobs",
@@ -296,6 +305,11 @@ def main(argv: list[str] | None = None) -> int:
         from .experiments.control_study import run_backlash_baseline
 
         print(run_backlash_baseline(robustness=args.robustness))
+        return 0
+    if args.command == "residual-policy":
+        from .experiments.control_study import run_residual_study
+
+        print(run_residual_study(checkpoint=args.checkpoint))
         return 0
     if args.command == "obstacle-selection":
         from .experiments.obstacle_study import selection_set

@@ -256,3 +256,51 @@ def test_backlash_baseline_identifies_the_band_tunes_both_laws_and_writes_its_ta
     band = found["ident"]["band"]
     assert f"| 1.5 x ({band * 1.5e3:.3f} mm) | {rob['bands'][1.5].summary(cst.BACKLASH_INVERSE)[0]:.3f} |" in rob_md
     assert "--robustness" in (tmp_path / "table_lab_backlash_robustness.md").read_text()
+
+
+def test_residual_text_says_who_wins_from_its_numbers():
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, RESIDUAL, residual_text
+
+    ten = {LAB: (0.47, 3.1), BACKLASH_INVERSE: (0.2, 0.9), RESIDUAL: (0.16, 0.8)}
+    found = {
+        "gain": 0.3,
+        "ten": _evaluation({c: {"circle": v, "square": (v[0] / 2, v[1])} for c, v in ten.items()}),
+        "fast": _evaluation({c: {"circle": (2 * v[0], v[1])} for c, v in ten.items()}),
+        "payload": {
+            0: _evaluation({c: {"helix": (0.2, 1.0)} for c in ten}),
+            20: _evaluation({c: {"helix": (0.2 * k, 1.0)} for c, k in zip(ten, (1.0, 3.0, 1.5))}),
+        },
+    }
+    text = residual_text(found)
+    assert "tracks at 0.120 mm mean RMSE (max 0.80), its law alone (K = 0.3) at 0.150 (max 0.90)" in text
+    assert "0.80x the law on the mean, 0.80-0.80x per trajectory" in text and "0.34x Control-NODE (lab)" in text
+    assert "the residual's helix RMSE is 1.50x its 0 g one, the law's 3.00x, Control-NODE (lab)'s 1.00x" in text
+    assert "beats the strongest classical row at 10 s by 20 %" in text
+    found["ten"] = _evaluation({c: {"circle": (0.3 if c == RESIDUAL else 0.2, 1.0)} for c in ten})
+    assert "does not beat its law at 10 s (0.300 against 0.200 mm)" in residual_text(found)
+
+
+def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_ties_its_law(tmp_path):
+    from tdcr_lib import Regime, RobotSpec, load_pretrained
+    from tdcr_lib import trajectories as tr
+    from tdcr_lib.control.control_lab import lab_policy_config
+    from tdcr_lib.control.control_node import ControlNODE
+    from tdcr_lib.experiments import control_study as cst
+
+    spec, lab = RobotSpec.paper(3), Regime.lab()
+    shape_node = load_pretrained("shape_node", n_segments=3)
+    residual = ControlNODE(spec, lab_policy_config(hidden=(16, 16), base_law="backlash_inverse", rate=0.05))
+    S = cst.Setup(spec, shape_node, gains=(0.5, 1.0), n_runs=1, n_tune_runs=1, seed=0, folder=tmp_path)
+    refs = {"circle": study.trajectories_at(10.0, lab.dt)["circle"][:20]}
+    fast = {"circle": study.trajectories_at(5.0, lab.dt)["circle"][:10]}
+    found, md = cst.residual_study(
+        S, lab, {}, residual, refs, fast, tr.helix(20), 0.15, gains=(0.3,), period=2.0, n_payload_runs=1
+    )
+    assert residual.law.backlash == found["ident"]["band"] == pytest.approx(lab.backlash, abs=2e-5)
+    assert found["gain"] == 0.3 and found["rows"] == [cst.BACKLASH_INVERSE, cst.RESIDUAL]
+    for ev in (found["ten"], found["fast"], found["payload"][20]):  # zero residual: the same runs as its law
+        t = ev.trajectories[0]
+        assert ev.cell(cst.RESIDUAL, t).mean_rmse == pytest.approx(ev.cell(cst.BACKLASH_INVERSE, t).mean_rmse, abs=1e-6)
+    row = next(line for line in md.splitlines() if line.startswith(f"| {cst.RESIDUAL}"))
+    assert f"{found['ten'].summary(cst.RESIDUAL)[0]:.3f} / {found['ten'].summary(cst.RESIDUAL)[1]:.2f}" in row
+    assert "python -m tdcr_lib residual-policy" in (tmp_path / "table_lab_residual.md").read_text()

@@ -27,6 +27,11 @@ from ..robots.sim import SimRobot
 from . import plots, study
 
 __all__ = [
+    "RESIDUAL",
+    "INVERSE_GAINS",
+    "residual_study",
+    "residual_text",
+    "run_residual_study",
     "Setup",
     "LAB",
     "make_sim",
@@ -567,6 +572,154 @@ def run_backlash_baseline(folder: str | Path | None = None, *, robustness: bool 
         )
         out += "\n\n" + rob
     return out
+
+
+RESIDUAL = "Control-NODE (lab, residual on the backlash inverse)"
+INVERSE_GAINS = (0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
+"""The backlash inverse's gain grid in :func:`residual_study`: the shared grid
+(:data:`~tdcr_lib.experiments.study.GAINS`) bottoms out at 0.5, and the inverse, whose tip
+estimate is better, tracks best below it."""
+
+
+def residual_study(
+    S: Setup,
+    regime,
+    policies: Mapping[str, Any],
+    residual,
+    refs: Mapping[str, np.ndarray],
+    fast_refs: Mapping[str, np.ndarray],
+    tune_ref: np.ndarray,
+    servo_tau: float,
+    *,
+    gains: Sequence[float] = INVERSE_GAINS,
+    period: float = 10.0,
+    n_payload_runs: int = 3,
+    payload_seed: int = 200,
+) -> tuple[dict, str]:
+    """The residual lab policy (``base_law="backlash_inverse"``) beside the law it acts on and
+    ``policies``: the band identified by a reversal test on ``regime``'s robot, the law's gain
+    tuned on ``tune_ref`` (seed + 100) over ``gains``, the residual attached with that band and
+    ``servo_tau``; all on ``refs`` (the 10 s table's runs, seed), ``fast_refs`` (seed + 5, the
+    speed sweep's) and the helix at ``period`` with 0 and 20 g (``n_payload_runs`` runs from
+    ``payload_seed``, as notebook 03's payload table). Writes ``table_lab_residual.md``; returns
+    ``(found, markdown)`` with ``found``: the identification, the gain, the rows' names and the
+    evaluations ``ten``, ``fast``, ``payload`` ({0: ev, 20: ev})."""
+    ident = identify_backlash(SimRobot(S.spec, regime=regime))
+    band = ident["band"]
+    residual.attach(S.shape_node, regime, servo_tau=servo_tau, backlash=band)
+    if residual.config.base_gain not in gains:
+        gains = (*gains, residual.config.base_gain)
+    sim = make_sim(S.spec, regime)
+
+    def make(g):
+        return study.classical_controller(
+            study.COMPENSATED, S.spec, S.shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band
+        )
+
+    gain, _ = study.tune_gain(make, tune_ref, sim, gains, spec=S.spec, n_runs=S.n_tune_runs, seed=S.seed + 100)
+    rows = {**policies, BACKLASH_INVERSE: make(gain), RESIDUAL: residual}
+    ten = study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
+    fast = study.evaluate(rows, fast_refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + 5, progress=False)
+    pay = _helix_payloads(rows, S.spec, regime, period, n_payload_runs, payload_seed, progress=False)
+    names = list(refs)
+    table = []
+    for c in rows:
+        label = f"{c}, K = {gain:g}" if c == BACKLASH_INVERSE else c
+        light, heavy = pay[0].cell(c, "helix").mean_rmse, pay[20].cell(c, "helix").mean_rmse
+        table.append(
+            [label]
+            + [f"{ten.cell(c, t).mean_rmse:.3f} ({ten.cell(c, t).max_error:.1f})" for t in names]
+            + [f"{ev.summary(c)[0]:.3f} / {ev.summary(c)[1]:.2f}" for ev in (ten, fast)]
+            + [f"{light:.3f} / {heavy:.3f} ({heavy / light:.2f})"]
+        )
+    periods = [len(refs[names[0]]) * regime.dt, len(fast_refs[next(iter(fast_refs))]) * regime.dt]
+    head = ["controller", *(S.names.get(t, t) for t in names)]
+    head += [f"{periods[0]:.0f} s mean / max", f"{periods[1]:.0f} s mean / max", "helix 0 g / 20 g (ratio)"]
+    md = markdown_table(head, table)
+    title = (
+        f"Lab regime: the residual lab policy on the backlash inverse (band {band * 1e3:.3f} mm, reversal test) "
+        f"beside its law and the lab policy; RMSE mean over axes (max error), {S.n_runs} runs, mm"
+    )
+    (S.folder / "table_lab_residual.md").write_text(
+        f"# {title}\n\nRegenerate: `python -m tdcr_lib residual-policy`.\n\n{md}"
+    )
+    return {"ident": ident, "gain": gain, "rows": list(rows), "ten": ten, "fast": fast, "payload": pay}, md
+
+
+def residual_text(found: Mapping, policy: str = LAB) -> str:
+    """What :func:`residual_study`'s table says, from its numbers: the residual policy against
+    its law (the strongest classical row) and against ``policy``, who wins and by how much."""
+    ten, fast, pay = found["ten"], found["fast"], found["payload"]
+    r, b = RESIDUAL, BACKLASH_INVERSE
+    r10, b10, p10 = ten.summary(r), ten.summary(b), ten.summary(policy)
+    r5, b5 = fast.summary(r), fast.summary(b)
+    per = [ten.cell(r, t).mean_rmse / ten.cell(b, t).mean_rmse for t in ten.trajectories]
+
+    def ratio(c):
+        return pay[20].cell(c, "helix").mean_rmse / pay[0].cell(c, "helix").mean_rmse
+
+    text = (
+        f"At the 10 s period the residual policy tracks at {r10[0]:.3f} mm mean RMSE (max {r10[1]:.2f}), its law "
+        f"alone (K = {found['gain']:g}) at {b10[0]:.3f} (max {b10[1]:.2f}) and {policy} at {p10[0]:.3f} "
+        f"(max {p10[1]:.2f}): {r10[0] / b10[0]:.2f}x the law on the mean, {min(per):.2f}-{max(per):.2f}x per "
+        f"trajectory, and {r10[0] / p10[0]:.2f}x {policy}. At 5 s: {r5[0]:.3f} against {b5[0]:.3f} mm (max "
+        f"{r5[1]:.2f} against {b5[1]:.2f}). Under the 20 g payload the residual's helix RMSE is {ratio(r):.2f}x its "
+        f"0 g one, the law's {ratio(b):.2f}x, {policy}'s {ratio(policy):.2f}x. "
+    )
+    if r10[0] < b10[0]:
+        text += (
+            f"**The residual policy beats the strongest classical row at 10 s by {(1 - r10[0] / b10[0]) * 100:.0f} %.**"
+        )
+    else:
+        text += f"**The residual policy does not beat its law at 10 s ({r10[0]:.3f} against {b10[0]:.3f} mm).**"
+    return text
+
+
+def run_residual_study(folder: str | Path | None = None, *, checkpoint: str | Path | None = None) -> str:
+    """:func:`residual_study` with notebook 03's seeds and runs (reduced under ``TDCR_FAST=1``)
+    on the shipped residual policy (``load_pretrained("control_node", 3, variant="lab_residual")``)
+    or ``checkpoint``, beside the shipped lab policy, into ``folder`` (default
+    :func:`~tdcr_lib.report.figures_dir`); returns the table and its text. ``python -m tdcr_lib
+    residual-policy [--checkpoint PATH]`` runs it (about 8 min on 2 cores)."""
+    from ..learning.checkpoint import load_checkpoint
+    from ..pretrained import load_pretrained, model_from_checkpoint
+    from ..report import fast_mode, figures_dir
+    from ..rods.spec import RobotSpec
+
+    fast = fast_mode()
+    spec, regime = RobotSpec.paper(3), Regime.lab()
+    shape = load_pretrained("shape_node", n_segments=3)
+    S = Setup(
+        spec,
+        shape,
+        gains=study.GAINS,
+        n_runs=2 if fast else 5,
+        n_tune_runs=2 if fast else 3,
+        seed=0,
+        folder=Path(folder) if folder is not None else figures_dir(),
+    )
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    policies = {LAB: lab_policies(spec, shape, regime, ["shipped"], servo_tau=tau)["shipped"]}
+    if checkpoint is None:
+        residual = load_pretrained("control_node", n_segments=3, variant="lab_residual")
+    else:
+        residual = model_from_checkpoint(load_checkpoint(checkpoint, "control_node"), path=checkpoint)
+    refs = study.trajectories_at(10.0, regime.dt)
+    fast_all = study.trajectories_at(5.0, regime.dt)
+    fast_refs = {t: fast_all[t] for t in (("circle", "s_shape") if fast else fast_all)}
+    found, md = residual_study(
+        S,
+        regime,
+        policies,
+        residual,
+        refs,
+        fast_refs,
+        tr.helix(len(refs["circle"])),
+        tau,
+        gains=(0.3, 0.5) if fast else INVERSE_GAINS,
+        n_payload_runs=1 if fast else 3,
+    )
+    return md + "\n" + residual_text(found)
 
 
 def dropout(S: Setup, name: str, controller, regime, refs: Mapping, ev_base, loss: float) -> tuple:
