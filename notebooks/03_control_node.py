@@ -63,6 +63,7 @@ ITERATIONS = 200 if FAST else 10_000  # policy training here (paper: 10k; about 
 RETRAIN = False  # True: the run overwrites the shipped policy; False: it goes to build/
 LAB_ITERATIONS = 60 if FAST else 3000  # lab policy training here (about 25 min on 2 CPU cores)
 RETRAIN_LAB = False  # True: overwrite the shipped lab policy
+RESIDUAL_ITERATIONS = 60 if FAST else 0  # residual policy training here (0: the shipped curve only; 1500: 28 min)
 PAYLOADS_G = (0, 20) if FAST else (0, 5, 10, 15, 20)  # g, the unknown payload of the lab helix
 N_PAYLOAD_RUNS = 1 if FAST else 3  # runs per payload
 N_POINTS = 200  # samples per trajectory period (the task itself: not reduced)
@@ -392,6 +393,43 @@ bl_ten = bl_found["ten"]
 assert bl_ten.summary(cst.BACKLASH_INVERSE)[0] < bl_ten.summary(study.COMPENSATED)[0], "the inverse pays for itself"
 
 # %% [markdown]
+# ### A residual policy on the backlash inverse
+#
+# A law this precise is a better place for a learned policy to start than nothing. The **residual lab policy**
+# (`ControlNODEConfig(base_law="backlash_inverse")`) sends the backlash inverse's command plus a learned correction,
+#
+# $$\mathbf c_k = \Pi_{\mathcal B}\big(\mathbf c^{\text{law}}_k + r\,\mathbf b\odot\tanh(\pi_\theta)_q\big),\qquad r = 0.05,$$
+#
+# with $\pi_\theta$ given everything the lab policy is given, plus the law's step $\mathbf c^{\text{law}}_k - \mathbf q_k$ and the
+# band. Its last layer's command rows start at zero, so the untrained policy *is* the law, and the first point of its
+# training curve is the law's score. It trains by the lab recipe, with the law run inside every episode of the training
+# plant: its rod estimate, its late frames, its lost ones. The gradient flows through the law's arithmetic; the law's
+# Jacobian is treated as a feature. Three terms change, each with its reason:
+# * $\gamma$ = 0: the law sets the motion, and a cost on the shape's change would have the residual brake it;
+# * the command-change term is on the residual's change, not on the law's steps;
+# * the lag is known within 10 % and the band is told within 10 %, which is what a step response and a reversal test give. The
+#   lab policy instead assumes a lag unknown within $\pm$33 % and no band.
+#
+# Shipped: `data/models/control_node_lab_residual_3seg.pt`, made by
+# `python -m tdcr_lib train control_node --variant lab_residual`. Its 1500 iterations take about 28 min on 2 cores, so the
+# full run shows the shipped curve, and `TDCR_FAST=1` trains it again at reduced size to `build/`. The row it must beat
+# is the law at its best: the law's gain is tuned again on the helix over a grid that reaches down to 0.2, where the
+# shared grid stops at 0.5. All rows are run on the 10 s table's runs, on the sweep's 5 s runs, and on the helix with
+# 0 and 20 g.
+
+# %%
+res_policy = cst.rerun_residual_policy(S, RESIDUAL_ITERATIONS, retrain=False, fast=FAST)
+plt.show()
+res_found, res_md = cst.residual_study(
+    S, lab, {cst.LAB: lab_policy}, res_policy, lab_refs, bl_fast, tr.helix(len(lab_refs["circle"])), tau_nom,
+    gains=(0.3, 0.5) if FAST else cst.INVERSE_GAINS, n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200,
+)  # fmt: skip
+display(Markdown(f"**The residual policy beside its law and the lab policy** (lab regime; mm)\n\n{res_md}"))
+res_text = cst.residual_text(res_found, cst.LAB)
+display(Markdown(res_text))
+assert res_policy.law.backlash == res_found["ident"]["band"], "the residual acts on the identified band"
+
+# %% [markdown]
 # ### Marker dropout
 #
 # The best controller of the 10 s table with 30 % of frames lost at random (the loop holds its last
@@ -455,6 +493,7 @@ texts = {
     "lab_policy": cst.lab_policy_text(ev_paper, ev_lab),
     "effects": budget_md_text,
     "backlash": bl_text,
+    "residual": res_text,
     "dropout": drop_md,
 }
 print("\n\n".join(texts.values()))
@@ -470,7 +509,7 @@ tables = dict(
     targets=targets_md,
     recipe=recipe_md,
 )
-tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md, effects=budget_md, backlash=bl_md)
+tables.update(payload=pay_md, sweep=sweep_md, ablation=abl_md, effects=budget_md, backlash=bl_md, residual=res_md)
 gains = {"paper": gains_paper, "lab": gains_lab}
 settings = dict(noise=NOISE, n_points=N_POINTS, lab_period=LAB_PERIOD, n_payload_runs=N_PAYLOAD_RUNS)
 settings.update(sweep_traj=SWEEP_TRAJ, gains=gains, tau_nom=tau_nom, worst=worst)

@@ -241,6 +241,37 @@ def bench_control_node(fast: bool) -> list[tuple]:
             1.0,
         )
     )
+    # the residual lab policy: the backlash inverse (engine, central-difference Jacobian) then the policy
+    from ..robots.regime import Regime
+
+    res = ControlNODE(spec, lab_policy_config(base_law="backlash_inverse", rate=0.05), seed=0)
+    res.attach(policy.shape_model, Regime.lab(), servo_tau=0.15, backlash=0.0002)
+    res.reset(obs)
+    res.act(obs, window)
+    step = _median_time(lambda: res.act(obs, window), 51 if fast else 501)
+    rows.append(
+        _row(
+            "Control-NODE (lab, residual on the backlash inverse) control step, batch 1, torch `act` (the law on the "
+            "Shape-NODE engine, Jacobian by central differences, then the policy; no compiled engine yet)",
+            step * 1e3,
+            1.0,
+        )
+    )
+    try:
+        rec = load_checkpoint(pretrained_path("control_node", 3, "lab_residual"), "control_node")
+        m = rec["metrics"]
+        rows.append(
+            (
+                f"Control-NODE (lab, residual) full training, {rec['train_config']['iterations']} iterations "
+                "(recorded)",
+                m["seconds_total"] / 60,
+                "min",
+                "< 45",
+                "yes" if m["seconds_total"] / 60 < 45 else "NO",
+            )
+        )
+    except CheckpointError:
+        pass
     try:
         rec = load_checkpoint(pretrained_path("control_node", 3, "lab"), "control_node")
         m = rec["metrics"]

@@ -32,6 +32,7 @@ __all__ = [
     "residual_study",
     "residual_text",
     "run_residual_study",
+    "rerun_residual_policy",
     "Setup",
     "LAB",
     "make_sim",
@@ -992,8 +993,8 @@ def section(
 ) -> str:
     """Notebook 03's part of ``results.md``: ``tables`` (``table2``, ``compare_paper``,
     ``saturation``, ``table2_lab``, ``targets``, ``recipe``, ``payload``, ``sweep``, ``ablation``, ``effects``,
-    ``backlash``) and ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``effects``, ``backlash``,
-    ``dropout``) in their places."""
+    ``backlash``, ``residual``) and ``texts`` (``paper``, ``lab``, ``why``, ``lab_policy``, ``effects``,
+    ``backlash``, ``residual``, ``dropout``) in their places."""
     m, ml = meta["metrics"], meta_lab["metrics"]
     k = lambda g: ", ".join(f"{c} K = {v:g}" for c, v in g.items())  # noqa: E731
     return f"""## Trajectory tracking, Table II (notebook 03)
@@ -1057,11 +1058,18 @@ inverted (`table_lab_backlash.md`, `fig_lab_backlash.png`; mm):
 {tables["backlash"]}
 {texts["backlash"]}
 
+The residual lab policy on the backlash inverse, beside its law (gain tuned down to 0.2) and the lab policy
+(`table_lab_residual.md`, `fig_lab_residual_training.png`; mm):
+
+{tables["residual"]}
+{texts["residual"]}
+
 {texts["dropout"]}
 
 Largest Control-NODE RMSE of any axis in the paper regime: {worst:.3f} mm.
 Figures: `fig_traj.png`, `fig_control_training.png`, `fig_lab_actuation.png`, `fig_lab_policy_training.png`,
-`fig_lab_error.png`, `fig_speed_sweep.png`, `fig_lab_payload.png`, `fig_lab_backlash.png`.
+`fig_lab_error.png`, `fig_speed_sweep.png`, `fig_lab_payload.png`, `fig_lab_backlash.png`,
+`fig_lab_residual_training.png`.
 Regenerate: `python -m tdcr_lib reproduce --only 03`.
 """
 
@@ -1207,6 +1215,35 @@ def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, lo
         title="Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
         "(validation: held-out closed-loop episodes)",
         fig_path=S.folder / "fig_lab_policy_training.png",
+        log=log,
+    )
+
+
+def rerun_residual_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, log=print):
+    """Notebook 03's rerun of the residual lab policy's training (the recipe of
+    :func:`~tdcr_lib.control.control_lab.residual_lab_config` at ``iterations``, reduced under
+    ``fast`` as :func:`rerun_lab_policy`); returns the shipped residual policy."""
+    from ..control.control_lab import residual_lab_config, train_lab_control_node
+    from ..learning.checkpoint import pretrained_path
+
+    small = dict(batch_size=32, eval_every=20, n_pool=256, n_val=16, payload_poses=512) if fast else {}
+    cfg = residual_lab_config(iterations=iterations, seed=S.seed, **small) if iterations else None
+    panels = [
+        ("loss", "loss (mean between evaluations)", "log", None),
+        ("val_tip_error_mm", "validation tip RMSE (mm)", None, (0, 3.0)),
+    ]
+    return rerun_training(
+        train_lab_control_node,
+        S.shape_node,
+        cfg,
+        pretrained_path("control_node", S.spec.n_segments, "lab_residual"),
+        variant="lab_residual",
+        retrain=retrain,
+        fast=fast,
+        panels=panels,
+        title="Residual lab policy training: the backlash inverse plus a learned residual, through the Shape-NODE "
+        "and the lab actuation (the first point: the law alone)",
+        fig_path=S.folder / "fig_lab_residual_training.png",
         log=log,
     )
 
