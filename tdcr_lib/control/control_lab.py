@@ -108,6 +108,13 @@ class LabTrainConfig:
     """Shape change weight: a tenth of the paper's 200, which at the lab's tip speeds
     (2-6 mm per period) costs as much as a millimetre of tracking error and holds the
     robot back; at the paper's quasi-static 0.5 s steps it was a smoothness term."""
+    residual_weight: float = 0.0
+    """A policy with a ``base_law``: weight of ``|c - c_law|^2``, the residual's size, in the loss (per
+    period, like ``beta``). Why: the change term ``beta`` leaves a steady residual free, and the first
+    residual policy, trained without this term, kept one that made the tip trail the slow
+    trajectories. On its own training plant, with no payload and the tables' tip speeds, it scored
+    0.609 mm against the law's 0.366. The term makes the network leave the law only where that pays.
+    0: no such term (the only value for a policy without a base law)."""
     hold_weight: float = 0.1
     """Weight of the tip error while an episode holds its first point (the approach from a
     random start; its errors of centimetres would otherwise dominate the gradient)."""
@@ -218,6 +225,8 @@ class LabTrainConfig:
                 f"a base-law policy ({self.model.base_law}) trains on the lab plant alone "
                 f"(actuation=True, quasi_static_fraction=0), got {self.actuation}, {self.quasi_static_fraction}"
             )
+        if not (self.residual_weight >= 0) or (self.residual_weight > 0 and self.model.base_law == "none"):
+            raise ValueError(f"residual_weight must be >= 0 and needs a base-law policy, got {self.residual_weight}")
         if not (0 <= self.band_error < 1):
             raise ValueError(f"band_error must be in [0, 1), got {self.band_error}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
@@ -306,8 +315,13 @@ def residual_lab_config(**overrides: Any) -> LabTrainConfig:
     identified, so the true one is off by the identification's error, not the lab recipe's +-33 %
     (a lag unknown within +-33 % is what the plain policy is trained for; on it the law alone
     scores 1.39 mm on the validation episodes, the plain policy 0.91, and 0.70 against 0.85 with
-    the lag known)."""
-    base = dict(model=lab_policy_config(base_law="backlash_inverse", rate=0.05), gamma=0.0, tau_range=(0.9, 1.1))
+    the lag known); 1500 iterations (29.5 min on 2 cores; the validation still fell 1.5 % over its last 250)."""
+    base = dict(
+        model=lab_policy_config(base_law="backlash_inverse", rate=0.05),
+        gamma=0.0,
+        tau_range=(0.9, 1.1),
+        iterations=1500,
+    )
     return LabTrainConfig(**{**base, **overrides})
 
 
@@ -885,12 +899,18 @@ def train_lab_control_node(
         val = validate_lab(policy, shape_model, cfg, run.val_pool, payload=run.payload)
         return val, f"validation RMSE {val:.3f} mm"
 
+    def period_loss(ep):
+        terms = lab_loss_terms(cfg, *ep.step())
+        if cfg.residual_weight > 0:  # the residual's size (a base-law policy)
+            terms = terms + cfg.residual_weight * ep.state["residual"].pow(2).sum(-1)
+        return terms
+
     best, best_state = run.run(
         episodes,
         cfg,
         history,
         name="lab",
-        period_loss=lambda ep: lab_loss_terms(cfg, *ep.step()),
+        period_loss=period_loss,
         validate=validate,
         evaluate_first=cfg.model.base_law != "none",  # the untrained residual policy is its law: a row to beat
         progress=progress,
