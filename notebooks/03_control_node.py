@@ -425,7 +425,7 @@ res_found, res_md = cst.residual_study(
     gains=(0.3, 0.5) if FAST else cst.INVERSE_GAINS, n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200,
 )  # fmt: skip
 display(Markdown(f"**The residual policy beside its law and the lab policy** (lab regime; mm)\n\n{res_md}"))
-res_text = cst.residual_text(res_found, cst.LAB)
+res_text = cst.residual_text(res_found, cst.LAB, ev_lab)
 display(Markdown(res_text))
 assert res_policy.law.backlash == res_found["ident"]["band"], "the residual acts on the identified band"
 

@@ -276,6 +276,12 @@ def test_residual_text_says_who_wins_from_its_numbers():
     assert "0.80x the law on the mean, 0.80-0.80x per trajectory" in text and "0.34x Control-NODE (lab)" in text
     assert "the residual's helix RMSE is 1.50x its 0 g one, the law's 3.00x, Control-NODE (lab)'s 1.00x" in text
     assert "beats the strongest classical row at 10 s by 20 %" in text
+    # the issue's rows from the 10 s table of the same runs: per trajectory, against the targets
+    lab_rows = {c: {"circle": (0.4 + i, 5.0), "square": (0.1 + i, 5.0)} for i, c in enumerate(study.UNCOMPENSATED)}
+    lab_rows[study.COMPENSATED] = {"circle": (0.2, 4.0), "square": (0.1, 4.0)}
+    text = residual_text(found, LAB, _evaluation(lab_rows))
+    assert "best uncompensated law 0.40 / 0.80 (<= 0.7)" in text  # 0.16 / 0.4, 0.08 / 0.1
+    assert "compensated Jacobian 0.80 / 0.80 (<= 1.0), max error 0.8 / 0.8 mm (<= 3): 5 of 6 met" in text
     found["ten"] = _evaluation({c: {"circle": (0.3 if c == RESIDUAL else 0.2, 1.0)} for c in ten})
     assert "does not beat its law at 10 s (0.300 against 0.200 mm)" in residual_text(found)
 

@@ -112,8 +112,10 @@ class LabTrainConfig:
     """A policy with a ``base_law``: weight of ``|c - c_law|^2``, the residual's size, in the loss (per
     period, like ``beta``). Why: the change term ``beta`` leaves a steady residual free, and the first
     residual policy, trained without this term, kept one that made the tip trail the slow
-    trajectories. On its own training plant, with no payload and the tables' tip speeds, it scored
-    0.609 mm against the law's 0.366. The term makes the network leave the law only where that pays.
+    trajectories. On its own training plant, with no payload and the tables' tip speeds, it was
+    behind the law alone (issue 11's note). The term is meant to make the network leave the law
+    only where that pays. A candidate at 1000 tracked as the shipped policy does (0.399 against
+    0.395 mm at 10 s; README): too small beside the tracking term. A larger weight is untested.
     0: no such term (the only value for a policy without a base law)."""
     hold_weight: float = 0.1
     """Weight of the tip error while an episode holds its first point (the approach from a
@@ -681,8 +683,7 @@ class LabEpisodes:
             st["z"],
             st.get("obstacles"),
             st.get("plant"),
-            law,
-            st.get("band"),
+            **({} if law is None else {"law": law, "band": st["band"]}),
         )
         if cfg.actuation:
             alpha = 1.0 - torch.exp(-cfg.dt / st["tau"])

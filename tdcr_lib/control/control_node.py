@@ -499,9 +499,9 @@ class ControlNODE(nn.Module):
                 from ..robots.obstacles import pack
 
                 obst = pack(obs.obstacles, q.shape[0], dtype=self.dtype, device=q.device)
-            law = band = None
-            if self.config.base_law != "none":
-                law, band = self._law_command(obs, targets, seen)
+            residual = {}
+            if self.config.base_law != "none":  # the law's command and the band, for a residual policy
+                residual = dict(zip(("law", "band"), self._law_command(obs, targets, seen)))
             c, st["z"] = self.step_lab(
                 self.points_input(shape.points.to(self.dtype)),
                 tip_model,
@@ -513,8 +513,7 @@ class ControlNODE(nn.Module):
                 st["z"],
                 obst,
                 self.plant_features(q.shape[0]),
-                law,
-                band,
+                **residual,
             )
             st["command"] = c
         return c.double()

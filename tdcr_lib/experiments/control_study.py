@@ -647,9 +647,11 @@ def residual_study(
     return {"ident": ident, "gain": gain, "rows": list(rows), "ten": ten, "fast": fast, "payload": pay}, md
 
 
-def residual_text(found: Mapping, policy: str = LAB) -> str:
+def residual_text(found: Mapping, policy: str = LAB, ev_lab=None) -> str:
     """What :func:`residual_study`'s table says, from its numbers: the residual policy against
-    its law (the strongest classical row) and against ``policy``, who wins and by how much."""
+    its law (the strongest classical row) and against ``policy``, who wins and by how much; with
+    ``ev_lab`` (notebook 03's 10 s table, the same runs) also the residual's ratios to the rows
+    the issue's targets name, per trajectory, against :data:`~tdcr_lib.experiments.study.LAB_POLICY_TARGETS`."""
     ten, fast, pay = found["ten"], found["fast"], found["payload"]
     r, b = RESIDUAL, BACKLASH_INVERSE
     r10, b10, p10 = ten.summary(r), ten.summary(b), ten.summary(policy)
@@ -673,6 +675,19 @@ def residual_text(found: Mapping, policy: str = LAB) -> str:
         )
     else:
         text += f"**The residual policy does not beat its law at 10 s ({r10[0]:.3f} against {b10[0]:.3f} mm).**"
+    if ev_lab is not None:
+        lim, trajs = study.LAB_POLICY_TARGETS, ten.trajectories
+        unc = [ten.cell(r, t).mean_rmse / ev_lab.cell(study.best_uncompensated(ev_lab, t), t).mean_rmse for t in trajs]
+        comp = [ten.cell(r, t).mean_rmse / ev_lab.cell(study.COMPENSATED, t).mean_rmse for t in trajs]
+        mx = [ten.cell(r, t).max_error for t in trajs]
+        met = sum(u <= lim["to_uncompensated"] for u in unc) + sum(c <= lim["to_compensated"] for c in comp)
+        met += sum(m <= lim["max_error_mm"] for m in mx)
+        text += (
+            f" Against the rows the issue's targets name ({', '.join(trajs)}): RMSE over the best uncompensated law "
+            f"{' / '.join(f'{u:.2f}' for u in unc)} (<= {lim['to_uncompensated']}), over the compensated Jacobian "
+            f"{' / '.join(f'{c:.2f}' for c in comp)} (<= {lim['to_compensated']}), max error "
+            f"{' / '.join(f'{m:.1f}' for m in mx)} mm (<= {lim['max_error_mm']:g}): {met} of {3 * len(trajs)} met."
+        )
     return text
 
 
@@ -1241,8 +1256,7 @@ def rerun_residual_policy(S: Setup, iterations: int, *, retrain: bool, fast: boo
         retrain=retrain,
         fast=fast,
         panels=panels,
-        title="Residual lab policy training: the backlash inverse plus a learned residual, through the Shape-NODE "
-        "and the lab actuation (the first point: the law alone)",
+        title="Residual lab policy training (its first point: the backlash inverse alone)",
         fig_path=S.folder / "fig_lab_residual_training.png",
         log=log,
     )
