@@ -38,6 +38,13 @@ start, which the tables do not score either), 1 from the first period of the mot
 Validation: ``n_val`` held-out episodes run closed-loop through the same plant, scored
 after the hold and settling as the tracking tables are; the weights with the lowest mean
 tip RMSE are kept.
+
+A policy with a ``base_law`` (the residual policy, :func:`residual_lab_config`) is trained by
+the same loop with its law run inside every episode
+(:meth:`~tdcr_lib.control.controllers.JacobianPolicy.act_rows`: the episode's own rod estimate,
+late frames and lost frames, and the band it is told), differentiated through but for its
+Jacobian; its command-change term is on the residual's change, its first validation is scored
+before any step (the law alone), and ``residual_weight`` can price the residual's size.
 """
 
 from __future__ import annotations
