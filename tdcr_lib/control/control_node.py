@@ -271,27 +271,20 @@ class ControlNODE(nn.Module):
         differences, where it has one: as the classical row is built). Returns the policy."""
         self.shape_model, self.latency = shape_model, int(regime.latency)
         if self.config.base_law != "none":
-            from .controllers import JacobianPolicy
+            from .controllers import compensated_law, jacobian_model
 
             for name, v in (("servo_tau", servo_tau), ("backlash", backlash)):
                 if v is None or not (math.isfinite(v) and v >= 0):
                     raise ValueError(
                         f"this policy acts on the backlash inverse: attach(..., {name}=value >= 0), got {v!r}"
                     )
-            model, kw = shape_model, {}
-            if hasattr(shape_model, "inference_engine"):
-                model, kw = shape_model.inference_engine(), {"jacobian": "central"}
-            elif not isinstance(shape_model, nn.Module):
-                kw = {"jacobian": "central"}
-            self.law = JacobianPolicy(
+            model, kw = jacobian_model(shape_model)
+            self.law = compensated_law(
                 self.spec,
                 model,
+                regime,
                 gain=self.config.base_gain,
-                compensate=True,
-                dt=regime.dt,
                 servo_tau=float(servo_tau),
-                speed_limits=regime.speed_limits(self.spec.n_segments),
-                latency=regime.latency,
                 backlash=float(backlash),
                 **kw,
             )

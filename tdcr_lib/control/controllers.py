@@ -71,7 +71,15 @@ from ..robots.robot import Observation, Robot, tendon_play
 from ..rods.prior import prior_shape
 from ..rods.spec import RobotSpec
 
-__all__ = ["JacobianPolicy", "identify_servo_lag", "ServoIdentification", "identify_backlash", "BacklashIdentification"]
+__all__ = [
+    "JacobianPolicy",
+    "jacobian_model",
+    "compensated_law",
+    "identify_servo_lag",
+    "ServoIdentification",
+    "identify_backlash",
+    "BacklashIdentification",
+]
 
 
 class JacobianPolicy:
@@ -199,8 +207,14 @@ class JacobianPolicy:
         :meth:`act` or :meth:`skip` on the whole batch. Returns the command ``(B, 3n)``."""
         if not self.compensate:
             raise ValueError("act_rows is the compensated law's (compensate=True)")
-        q = q.to(torch.float64)
-        frame = frame.to(torch.float64)
+        return self._compensated(q.to(torch.float64), frame.to(torch.float64), seen, targets)
+
+    def _compensated(
+        self, q: torch.Tensor, frame: torch.Tensor, seen: torch.Tensor, targets: torch.Tensor
+    ) -> torch.Tensor:
+        """The compensated step (module doc) of :meth:`act` (every row seen), :meth:`skip` (none)
+        and :meth:`act_rows`: the rod estimate, the tip now from each row's last frame and the
+        rod's motion since, then the law."""
         p = self._rod_estimate(q)
         _, jac = self._tip_and_jacobian(p)
         self._remember(p)
@@ -245,12 +259,7 @@ class JacobianPolicy:
             return None
         q = obs.actions.to(torch.float64)
         self._set_obstacles(obs, q.shape[0])
-        p = self._rod_estimate(q)
-        self._remember(p)
-        x_last, p_last = self._anchor
-        _, jac = self._tip_and_jacobian(p)
-        x_now = x_last + (jac @ (p - p_last).unsqueeze(-1)).squeeze(-1)
-        return self._law(q, x_now, jac, targets, rod=p)
+        return self._compensated(q, self._anchor[0], torch.zeros(q.shape[0], dtype=torch.bool), targets)
 
     def _remember(self, q: torch.Tensor) -> None:
         self._q_hist = (self._q_hist + [q.clone()])[-(self.latency + 1) :]
@@ -314,13 +323,10 @@ class JacobianPolicy:
         q = obs.actions.to(torch.float64)
         x = obs.tip.to(torch.float64)
         self._set_obstacles(obs, q.shape[0])
-        p = self._rod_estimate(q) if self.compensate else q
-        _, jac = self._tip_and_jacobian(p)
         if self.compensate:  # the tip now, from the encoders' (rod's) motion since the frame was taken
-            self._remember(p)
-            self._anchor = (x.clone(), self._q_hist[0])
-            x = x + (jac @ (p - self._q_hist[0]).unsqueeze(-1)).squeeze(-1)
-        return self._law(q, x, jac, targets, rod=p)
+            return self._compensated(q, x, torch.ones(q.shape[0], dtype=torch.bool), targets)
+        _, jac = self._tip_and_jacobian(q)
+        return self._law(q, x, jac, targets, rod=q)
 
     def _law(
         self,
@@ -354,6 +360,39 @@ class JacobianPolicy:
             if self.servo_tau > 0:
                 step = step / (1.0 - math.exp(-self.dt / self.servo_tau))
         return self._clip(q + step)
+
+
+def jacobian_model(shape_model) -> tuple[Callable, dict]:
+    """``(model, JacobianPolicy keywords)`` for a law on ``shape_model``: its compiled engine with
+    the Jacobian by central differences where it has one (packing the weights takes a millisecond;
+    float64 and 2-3x faster at these batch sizes); autograd on a torch module and on ``None`` (the
+    prior); central differences on any other callable (an engine itself, which autograd cannot
+    differentiate)."""
+    if hasattr(shape_model, "inference_engine"):
+        return shape_model.inference_engine(), {"jacobian": "central"}
+    if shape_model is not None and not isinstance(shape_model, torch.nn.Module):
+        return shape_model, {"jacobian": "central"}
+    return shape_model, {}
+
+
+def compensated_law(
+    spec: RobotSpec, model, regime, *, gain: float, servo_tau: float, backlash: float = 0.0, **kw
+) -> JacobianPolicy:
+    """The compensated Jacobian on ``model`` given what a lab knows of ``regime`` (its period,
+    speed limits and latency) and what it identified: the nominal lag ``servo_tau`` (s) and, for
+    the backlash inverse, the band ``backlash`` (m). The tables' row and the residual policy's law."""
+    return JacobianPolicy(
+        spec,
+        model,
+        gain=gain,
+        compensate=True,
+        dt=regime.dt,
+        servo_tau=servo_tau,
+        speed_limits=regime.speed_limits(spec.n_segments),
+        latency=regime.latency,
+        backlash=backlash,
+        **kw,
+    )
 
 
 class ServoIdentification(dict):

@@ -369,6 +369,13 @@ BACKLASH_INVERSE = "compensated Jacobian + backlash inverse (Shape-NODE)"
 """The row of the compensated Jacobian with the identified backlash inverted (``JacobianPolicy(backlash=b)``)."""
 
 
+def _ten_fast_cells(c: str, names: Sequence[str], ten, fast) -> list[str]:
+    """Row ``c``'s cells in the backlash and residual tables: ``RMSE (max)`` per trajectory of
+    ``names`` in ``ten``, then ``mean / max`` of ``ten`` and of ``fast``."""
+    per = [f"{ten.cell(c, t).mean_rmse:.3f} ({ten.cell(c, t).max_error:.1f})" for t in names]
+    return per + [f"{ev.summary(c)[0]:.3f} / {ev.summary(c)[1]:.2f}" for ev in (ten, fast)]
+
+
 def backlash_baseline(
     S: Setup,
     regime,
@@ -411,11 +418,7 @@ def backlash_baseline(
     table = []
     for c in rows:
         label = c if c in policies else f"{c}, K = {gains[c]:g}"
-        table.append(
-            [label]
-            + [f"{ten.cell(c, t).mean_rmse:.3f} ({ten.cell(c, t).max_error:.1f})" for t in names]
-            + [f"{ev.summary(c)[0]:.3f} / {ev.summary(c)[1]:.2f}" for ev in (ten, fast)]
-        )
+        table.append([label, *_ten_fast_cells(c, names, ten, fast)])
     periods = [len(refs[names[0]]) * regime.dt, len(fast_refs[next(iter(fast_refs))]) * regime.dt]
     head = ["controller", *(S.names.get(t, t) for t in names)]
     head += [f"{periods[0]:.0f} s mean / max", f"{periods[1]:.0f} s mean / max ({', '.join(fast_refs)})"]
@@ -627,12 +630,7 @@ def residual_study(
     for c in rows:
         label = f"{c}, K = {gain:g}" if c == BACKLASH_INVERSE else c
         light, heavy = pay[0].cell(c, "helix").mean_rmse, pay[20].cell(c, "helix").mean_rmse
-        table.append(
-            [label]
-            + [f"{ten.cell(c, t).mean_rmse:.3f} ({ten.cell(c, t).max_error:.1f})" for t in names]
-            + [f"{ev.summary(c)[0]:.3f} / {ev.summary(c)[1]:.2f}" for ev in (ten, fast)]
-            + [f"{light:.3f} / {heavy:.3f} ({heavy / light:.2f})"]
-        )
+        table.append([label, *_ten_fast_cells(c, names, ten, fast), f"{light:.3f} / {heavy:.3f} ({heavy / light:.2f})"])
     periods = [len(refs[names[0]]) * regime.dt, len(fast_refs[next(iter(fast_refs))]) * regime.dt]
     head = ["controller", *(S.names.get(t, t) for t in names)]
     head += [f"{periods[0]:.0f} s mean / max", f"{periods[1]:.0f} s mean / max", "helix 0 g / 20 g (ratio)"]
@@ -1204,33 +1202,46 @@ def rerun_paper_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, 
     )
 
 
-def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, log=print):
-    """Notebook 03's rerun of the lab Control-NODE training (the shipped recipe at
-    ``iterations``; under ``fast`` 32 episodes a batch, a 256-curve pool, 16 validation
-    episodes, evaluated every 20 iterations, a 512-pose payload calibration); returns the
-    shipped lab policy."""
-    from ..control.control_lab import LabTrainConfig, train_lab_control_node
+def _rerun_lab_recipe(S: Setup, make_config, iterations: int, variant: str, title: str, fig: str, **kw):
+    """The rerun of a lab-plant recipe (``make_config(**fields) -> LabTrainConfig``) at
+    ``iterations`` (none: the shipped curve only; under ``kw["fast"]`` 32 episodes a batch, a
+    256-curve pool, 16 validation episodes, evaluated every 20 iterations, a 512-pose payload
+    calibration), through :func:`rerun_training`; returns the shipped ``variant``."""
+    from ..control.control_lab import train_lab_control_node
     from ..learning.checkpoint import pretrained_path
 
-    small = dict(batch_size=32, eval_every=20, n_pool=256, n_val=16, payload_poses=512) if fast else {}
-    cfg = LabTrainConfig(iterations=iterations, seed=S.seed, **small) if iterations else None
+    small = dict(batch_size=32, eval_every=20, n_pool=256, n_val=16, payload_poses=512) if kw["fast"] else {}
+    cfg = make_config(iterations=iterations, seed=S.seed, **small) if iterations else None
     panels = [
         ("loss", "loss (mean between evaluations)", "log", None),
         ("val_tip_error_mm", "validation tip RMSE (mm)", None, (0, 3.0)),
     ]
+    path = pretrained_path("control_node", S.spec.n_segments, variant)
     return rerun_training(
         train_lab_control_node,
         S.shape_node,
         cfg,
-        pretrained_path("control_node", S.spec.n_segments, "lab"),
-        variant="lab",
-        retrain=retrain,
-        fast=fast,
+        path,
+        variant=variant,
         panels=panels,
-        title="Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
-        "(validation: held-out closed-loop episodes)",
-        fig_path=S.folder / "fig_lab_policy_training.png",
-        log=log,
+        title=title,
+        fig_path=S.folder / fig,
+        **kw,
+    )
+
+
+def rerun_lab_policy(S: Setup, iterations: int, *, retrain: bool, fast: bool, log=print):
+    """Notebook 03's rerun of the lab Control-NODE training (the shipped recipe at
+    ``iterations``, reduced under ``fast``: :func:`_rerun_lab_recipe`); returns the shipped lab
+    policy."""
+    from ..control.control_lab import LabTrainConfig
+
+    title = (
+        "Lab Control-NODE training: episodes through the Shape-NODE and the randomised lab actuation "
+        "(validation: held-out closed-loop episodes)"
+    )
+    return _rerun_lab_recipe(
+        S, LabTrainConfig, iterations, "lab", title, "fig_lab_policy_training.png", retrain=retrain, fast=fast, log=log
     )
 
 
@@ -1238,26 +1249,18 @@ def rerun_residual_policy(S: Setup, iterations: int, *, retrain: bool, fast: boo
     """Notebook 03's rerun of the residual lab policy's training (the recipe of
     :func:`~tdcr_lib.control.control_lab.residual_lab_config` at ``iterations``, reduced under
     ``fast`` as :func:`rerun_lab_policy`); returns the shipped residual policy."""
-    from ..control.control_lab import residual_lab_config, train_lab_control_node
-    from ..learning.checkpoint import pretrained_path
+    from ..control.control_lab import residual_lab_config
 
-    small = dict(batch_size=32, eval_every=20, n_pool=256, n_val=16, payload_poses=512) if fast else {}
-    cfg = residual_lab_config(iterations=iterations, seed=S.seed, **small) if iterations else None
-    panels = [
-        ("loss", "loss (mean between evaluations)", "log", None),
-        ("val_tip_error_mm", "validation tip RMSE (mm)", None, (0, 3.0)),
-    ]
-    return rerun_training(
-        train_lab_control_node,
-        S.shape_node,
-        cfg,
-        pretrained_path("control_node", S.spec.n_segments, "lab_residual"),
-        variant="lab_residual",
+    title = "Residual lab policy training (its first point: the backlash inverse alone)"
+    return _rerun_lab_recipe(
+        S,
+        residual_lab_config,
+        iterations,
+        "lab_residual",
+        title,
+        "fig_lab_residual_training.png",
         retrain=retrain,
         fast=fast,
-        panels=panels,
-        title="Residual lab policy training (its first point: the backlash inverse alone)",
-        fig_path=S.folder / "fig_lab_residual_training.png",
         log=log,
     )
 

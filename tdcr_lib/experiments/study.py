@@ -407,33 +407,21 @@ def classical_controller(
     The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
     latency, and the nominal ``servo_tau`` identified from a step response; with ``backlash``
     (m, a band identified by a reversal test) it also inverts the backlash. The Shape-NODE
-    rows take ``shape_model``'s compiled engine where it has one (Jacobian by central
-    differences) and pass any other model to autograd."""
-    from ..control.controllers import JacobianPolicy
+    rows take ``shape_model`` as :func:`~tdcr_lib.control.controllers.jacobian_model` does: its
+    compiled engine where it has one (Jacobian by central differences), a torch model to autograd."""
+    from ..control.controllers import JacobianPolicy, compensated_law, jacobian_model
     from ..robots.regime import Regime
 
     regime = regime or Regime.paper()
     kw: dict = {} if avoid_gain is None else {"avoid": True, "avoid_gain": avoid_gain}  # null-space avoidance
     model = None
     if "Shape-NODE" in name:
-        model = shape_model
-        if hasattr(shape_model, "inference_engine"):  # packing the weights takes a millisecond
-            model, kw = shape_model.inference_engine(), {**kw, "jacobian": "central"}
+        model, jac = jacobian_model(shape_model)
+        kw.update(jac)
     if name == OPEN_LOOP:
         return JacobianPolicy(spec, model, feedback=False, **kw)
     if name == COMPENSATED:
-        return JacobianPolicy(
-            spec,
-            model,
-            gain=gain,
-            compensate=True,
-            dt=regime.dt,
-            servo_tau=servo_tau,
-            speed_limits=regime.speed_limits(spec.n_segments),
-            latency=regime.latency,
-            backlash=backlash,
-            **kw,
-        )
+        return compensated_law(spec, model, regime, gain=gain, servo_tau=servo_tau, backlash=backlash, **kw)
     if backlash:
         raise ValueError(f"backlash={backlash} is for the compensated row only, not {name!r}")
     if name in UNCOMPENSATED:
