@@ -344,40 +344,48 @@ def test_lab_candidates_score_the_shipped_policy_as_notebook_03_does():
 
 
 def test_lab_selection_set_scores_candidates_against_the_targets():
-    """``lab-candidates --selection``: the candidates beside the classical rows tuned on the
-    selection seeds, each row's 'targets met' agreeing with its own numbers (0.7, 1.0 and 3 mm
-    per trajectory, 5 mm at the fast period, 1.25 for the payload); the set's seeds are none of
-    notebook 03's."""
+    """``lab-candidates --selection``: the candidates (a residual policy among them, told the band
+    a reversal test finds) beside the classical rows tuned on the selection seeds, and the backlash
+    inverse as the last row; each row's 'targets met' agreeing with its own numbers (0.7, 1.0 and
+    3 mm per trajectory, 5 mm at the fast period, 1.25 for the payload); the set's seeds are none
+    of notebook 03's."""
     from tdcr_lib import load_pretrained
-    from tdcr_lib.experiments.control_study import SELECTION_SEED, lab_selection_set
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, SELECTION_SEED, lab_selection_set
     from tdcr_lib.experiments.study import LAB_POLICY_TARGETS as lim
+    from tdcr_lib.learning.checkpoint import pretrained_path
 
     assert SELECTION_SEED >= 1000  # notebook 03 uses 0, 5, 100 and 200
+    residual = str(pretrained_path("control_node", n_segments=3, variant="lab_residual"))
     table = lab_selection_set(
         SPEC,
         load_pretrained("shape_node", n_segments=3),
         Regime.lab(),
-        ["shipped"],
+        ["shipped", residual],
         n_runs=1,
         n_tune_runs=1,
         gains=(1.0,),
         helix_runs=1,
         period=3.0,
         fast_period=2.0,
+        inverse_gains=(0.3,),
         progress=False,
     )
     lines = table.splitlines()
-    assert "targets met" in lines[0] and len(lines) == 3
-    cells = [c.strip() for c in lines[2].strip("|").split("|")]
-    assert cells[0] == "shipped"
-    per = [[float(x) for x in c.split(" / ")] for c in cells[1:5]]
-    assert all(np.isfinite(v).all() and min(v) > 0 for v in per)
-    fast_max, ratio = float(cells[9]), float(cells[10])
-    met = sum(u <= lim["to_uncompensated"] for u, _, _ in per) + sum(r <= lim["to_compensated"] for _, r, _ in per)
-    met += sum(m <= lim["max_error_mm"] for _, _, m in per)
-    met += (fast_max <= lim["fast_max_error_mm"]) + (ratio <= lim["payload_ratio"])
-    assert cells[11] == f"{met} of 14"
-    assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)
+    assert "targets met" in lines[0] and len(lines) == 5
+    names = []
+    for line in lines[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        names.append(cells[0])
+        per = [[float(x) for x in c.split(" / ")] for c in cells[1:5]]
+        assert all(np.isfinite(v).all() and min(v) > 0 for v in per)
+        fast_max, ratio = float(cells[9]), float(cells[10])
+        met = sum(u <= lim["to_uncompensated"] for u, _, _ in per)
+        met += sum(r <= lim["to_compensated"] for _, r, _ in per)
+        met += sum(m <= lim["max_error_mm"] for _, _, m in per)
+        met += (fast_max <= lim["fast_max_error_mm"]) + (ratio <= lim["payload_ratio"])
+        assert cells[11] == f"{met} of 14"
+        assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)
+    assert names == ["shipped", residual, f"{BACKLASH_INVERSE}, K = 0.3"]
 
 
 def test_attach_sets_the_shape_model_and_the_regimes_latency():
@@ -526,3 +534,68 @@ def test_a_mixed_plant_training_checkpoints_and_scores_in_the_paper_regime(prior
         )
         assert row[5] == f"{met} of 3"
     assert "best feedback" in rows[2][0] and rows[3][0] == "open-loop J+ (Shape-NODE)"
+
+
+def test_episode_norm_weights_each_episode_by_its_own_error_level(prior_model):
+    """``episode_norm``: over the motion each episode's tip term is weighted by ``1 / (m_e + s^2)``
+    (``m_e`` its mean squared error per axis over its scored periods so far), scaled to mean 1
+    over the scored episodes; the hold keeps ``hold_weight``, and only scored periods add to
+    ``m_e``. At 0 the weights are the recipe's."""
+    with pytest.raises(ValueError, match="episode_norm must be a scale >= 0 \\(m\\), got -1"):
+        LabTrainConfig(episode_norm=-1.0)
+    with pytest.raises(ValueError, match="payload_zero_fraction must be in \\[0, 1\\], got 1.5"):
+        LabTrainConfig(payload_zero_fraction=1.5)
+    s = 2e-4
+    cfg = LabTrainConfig(
+        batch_size=4,
+        episode_steps=12,
+        hold_steps=(3, 3),
+        n_pool=4,
+        episode_norm=s,
+        model=lab_policy_config(hidden=(16, 16)),
+    )
+    gen = torch.Generator().manual_seed(0)
+    pool = target_curves(prior_model, 4, 20, dt=0.1, gen=gen)
+    ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 4, stagger=False)
+    ep.state["t"] = torch.tensor([0, 3, 3, 3])  # the first still holds
+    ep.state["sq"] = torch.tensor([5e-6, 0.0, 4e-8 * 2, 1e-6 * 4], dtype=ep.dtype)
+    ep.state["n_sq"] = torch.tensor([5.0, 0.0, 2.0, 4.0], dtype=ep.dtype)
+    w, scored = ep.weights()
+    inv = 1 / (torch.tensor([0.0, 4e-8, 1e-6], dtype=ep.dtype) + s**2)
+    assert scored.tolist() == [False, True, True, True]
+    assert float(w[0]) == pytest.approx(cfg.hold_weight)
+    assert torch.allclose(w[1:], inv / inv.mean()) and float(w[1:].mean()) == pytest.approx(1.0)
+    assert float(w[1]) > float(w[2]) > float(w[3])  # the more precise an episode so far, the more it counts
+    before = ep.state["sq"].clone()
+    err, _, _, _ = ep.step()
+    assert float(ep.state["sq"][0]) == float(before[0])  # the hold adds nothing
+    added = ep.state["sq"][1:] - before[1:]
+    assert torch.allclose(added, err[1:].detach().pow(2).mean(-1))
+    assert ep.state["n_sq"].tolist() == [5.0, 1.0, 3.0, 5.0]
+    plain = LabEpisodes(
+        ControlNODE(SPEC, cfg.model), prior_model, replace(cfg, episode_norm=0.0), pool, gen, 4, stagger=False
+    )
+    plain.state.update(t=ep.state["t"], sq=ep.state["sq"], n_sq=ep.state["n_sq"])
+    assert plain.weights()[0].tolist() == pytest.approx([cfg.hold_weight, 1.0, 1.0, 1.0])
+
+
+def test_payload_zero_fraction_leaves_that_share_of_the_episodes_unloaded(prior_model):
+    from tdcr_lib.control.control_lab import PayloadResponse
+
+    response = PayloadResponse(SPEC, mass=0.02, hidden=8)  # its values do not matter here, only the draw
+    gen = torch.Generator().manual_seed(0)
+    pool = target_curves(prior_model, 8, 20, dt=0.1, gen=gen)
+    masses = {}
+    for frac in (0.0, 0.5, 1.0):
+        cfg = LabTrainConfig(
+            batch_size=64,
+            episode_steps=12,
+            n_pool=8,
+            payload_zero_fraction=frac,
+            model=lab_policy_config(hidden=(16, 16)),
+        )
+        ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 64, stagger=False, payload=response)
+        masses[frac] = ep.state["mass"].squeeze(1)
+    assert (masses[0.0] > 0).all() and (masses[1.0] == 0).all()
+    zero = float((masses[0.5] == 0).float().mean())
+    assert 0.3 < zero < 0.7 and (masses[0.5][masses[0.5] > 0] <= 1).all()

@@ -124,6 +124,21 @@ class LabTrainConfig:
     only where that pays. A candidate at 1000 tracked as the shipped policy does (0.399 against
     0.395 mm at 10 s; README): too small beside the tracking term. A larger weight is untested.
     0: no such term (the only value for a policy without a base law)."""
+    episode_norm: float = 0.0
+    """m, ``s``: > 0 weights each episode's tip term, over its scored motion, by ``1 / (m_e + s^2)``
+    scaled to mean 1 over the batch's scored episodes, with ``m_e`` the episode's mean squared
+    tip error (per axis) over its scored periods so far (detached): each episode then counts by
+    its error relative to its own level, as ``log(m_e + s^2)`` would, not by its size. Why: the tables
+    average per-run errors of unloaded runs, and a squared error over episodes of 0-20 g lets the
+    loaded ones set the gradient (the law's error is 2.4x larger at 15-20 g than at 0-5 g on the
+    validation episodes, its square 6x): the first residual policy traded the unloaded precision
+    for the loaded, 1.08x its law's error at 0-5 g and 0.53x at 15-20 g there (issue 11's note).
+    ``s`` is the floor below which an episode's precision stops raising its weight. 0: every
+    episode by its squared error (the lab recipe)."""
+    payload_zero_fraction: float = 0.0
+    """Share of the episodes with no payload (the rest drawn in ``payload_range``). Why: the
+    tracking tables run an unloaded rig; a uniform draw puts few episodes where the law needs no
+    payload correction. 0: the uniform draw alone (no extra random draw)."""
     hold_weight: float = 0.1
     """Weight of the tip error while an episode holds its first point (the approach from a
     random start; its errors of centimetres would otherwise dominate the gradient)."""
@@ -236,6 +251,10 @@ class LabTrainConfig:
             )
         if not (self.residual_weight >= 0) or (self.residual_weight > 0 and self.model.base_law == "none"):
             raise ValueError(f"residual_weight must be >= 0 and needs a base-law policy, got {self.residual_weight}")
+        if not (math.isfinite(self.episode_norm) and self.episode_norm >= 0):
+            raise ValueError(f"episode_norm must be a scale >= 0 (m), got {self.episode_norm}")
+        if not (0 <= self.payload_zero_fraction <= 1):
+            raise ValueError(f"payload_zero_fraction must be in [0, 1], got {self.payload_zero_fraction}")
         if not (0 <= self.band_error < 1):
             raise ValueError(f"band_error must be in [0, 1), got {self.band_error}")
         if self.latency < 0 or not (0 <= self.frame_loss < 1):
@@ -595,6 +614,8 @@ class LabEpisodes:
         if self.payload is not None:
             lo_m, hi_m = cfg.payload_range
             mass = (lo_m + (hi_m - lo_m) * self._rand(n, 1)) / self.payload.mass
+            if cfg.payload_zero_fraction > 0:
+                mass = torch.where(self._rand(n, 1) < cfg.payload_zero_fraction, 0.0, mass)
         with torch.no_grad():
             shape = self.model(q0)
             sag = self._sag(q0, mass)
@@ -614,6 +635,8 @@ class LabEpisodes:
             "true": (shape.tip + offset + sag).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
             "mass": mass,  # the payload over the response's mass
             "points": self.policy.points_input(shape.points),
+            "sq": q0.new_zeros(n),  # the episode's summed squared tip error over its scored periods
+            "n_sq": q0.new_zeros(n),  # and their number (``episode_norm``)
         }
         if self.policy.config.plant_input:  # what the policy is told: (tau / dt, latency) of its plant
             lab = (cfg.tau_nominal / cfg.dt, float(self.latency)) if cfg.actuation else (0.0, 0.0)
@@ -654,9 +677,17 @@ class LabEpisodes:
         return self.pool[st["traj"][:, None], k]
 
     def weights(self) -> tuple[torch.Tensor, torch.Tensor]:
-        st = self.state
+        """``(B,)`` this period's tip-error weights and whether each episode's motion is scored:
+        ``hold_weight`` over the hold, 1 over the motion (with ``episode_norm``, each episode's
+        inverse running mean squared error plus ``s^2``, scaled to mean 1 over the scored ones)."""
+        st, cfg = self.state, self.cfg
         scored = st["t"] >= st["hold"]  # the motion is scored from its first period, as the tables score it
-        w = torch.where(scored, 1.0, self.cfg.hold_weight)
+        one = torch.ones_like(st["sq"])
+        if cfg.episode_norm > 0 and bool(scored.any()):
+            mean_sq = st["sq"] / st["n_sq"].clamp(min=1)
+            inv = 1.0 / (mean_sq + cfg.episode_norm**2)
+            one = inv / inv[scored].mean()
+        w = torch.where(scored, one, self.cfg.hold_weight)
         return w.to(self.dtype), scored
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -715,7 +746,8 @@ class LabEpisodes:
             dc = residual - st["residual"]
             st["residual"] = residual
         dp = points - st["points"]
-        w, _ = self.weights()
+        w, scored = self.weights()
+        sq = st["sq"] + torch.where(scored, err.detach().pow(2).mean(-1), 0.0)
         true_hist = torch.cat((st["true"][1:], true_tip.unsqueeze(0)), 0)
         st.update(
             q=q_new,
@@ -728,6 +760,8 @@ class LabEpisodes:
             points=points,
             offset=offset,
             t=st["t"] + 1,
+            sq=sq,
+            n_sq=st["n_sq"] + scored.to(sq.dtype),
         )
         return err, dc, dp, w
 

@@ -585,6 +585,23 @@ INVERSE_GAINS = (0.2, 0.3, 0.4, 0.5, 0.7, 1.0)
 estimate is better, tracks best below it."""
 
 
+def tuned_backlash_inverse(
+    S: Setup, regime, tune_ref: np.ndarray, servo_tau: float, band: float, gains: Sequence[float] = INVERSE_GAINS
+) -> tuple[float, Any]:
+    """The backlash inverse (the compensated Jacobian told ``servo_tau`` and the band ``band``, m)
+    with its gain tuned over ``gains`` on ``tune_ref`` (``S.n_tune_runs`` runs, seed + 100, as every
+    classical row is tuned): ``(gain, controller)``."""
+    sim = make_sim(S.spec, regime)
+
+    def make(g):
+        return study.classical_controller(
+            study.COMPENSATED, S.spec, S.shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band
+        )
+
+    gain, _ = study.tune_gain(make, tune_ref, sim, gains, spec=S.spec, n_runs=S.n_tune_runs, seed=S.seed + 100)
+    return gain, make(gain)
+
+
 def residual_study(
     S: Setup,
     regime,
@@ -614,14 +631,8 @@ def residual_study(
     if residual.config.base_gain not in gains:
         gains = (*gains, residual.config.base_gain)
     sim = make_sim(S.spec, regime)
-
-    def make(g):
-        return study.classical_controller(
-            study.COMPENSATED, S.spec, S.shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band
-        )
-
-    gain, _ = study.tune_gain(make, tune_ref, sim, gains, spec=S.spec, n_runs=S.n_tune_runs, seed=S.seed + 100)
-    rows = {**policies, BACKLASH_INVERSE: make(gain), RESIDUAL: residual}
+    gain, law = tuned_backlash_inverse(S, regime, tune_ref, servo_tau, band, gains)
+    rows = {**policies, BACKLASH_INVERSE: law, RESIDUAL: residual}
     ten = study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
     fast = study.evaluate(rows, fast_refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + 5, progress=False)
     pay = _helix_payloads(rows, S.spec, regime, period, n_payload_runs, payload_seed, progress=False)
@@ -1266,12 +1277,17 @@ def rerun_residual_policy(S: Setup, iterations: int, *, retrain: bool, fast: boo
 
 
 def lab_policies(
-    spec, shape_node, regime, checkpoints: Sequence[str | Path], servo_tau: float | None = None
+    spec,
+    shape_node,
+    regime,
+    checkpoints: Sequence[str | Path],
+    servo_tau: float | None = None,
+    backlash: float | None = None,
 ) -> dict[str, Any]:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) by name, each acting through
     the Shape-NODE's inference engine with the regime's latency, as notebook 03 runs them (and,
-    a policy told its plant, the servo lag identified on ``regime``'s robot: ``servo_tau``,
-    identified here when not given)."""
+    a policy told its plant, the servo lag identified on ``regime``'s robot: ``servo_tau``; a
+    residual policy, that and the band ``backlash``; identified here when not given)."""
     from ..learning.checkpoint import load_checkpoint
     from ..pretrained import load_pretrained, model_from_checkpoint
 
@@ -1282,7 +1298,7 @@ def lab_policies(
             p = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
         else:
             p = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
-        policies[str(path)] = study.attach_policy(p, engine, regime, servo_tau=servo_tau)
+        policies[str(path)] = study.attach_policy(p, engine, regime, servo_tau=servo_tau, backlash=backlash)
     return policies
 
 
@@ -1374,22 +1390,30 @@ def lab_selection_set(
     helix_runs: int = 3,
     period: float = 10.0,
     fast_period: float = 5.0,
+    inverse_gains: Sequence[float] = INVERSE_GAINS,
     progress: bool = True,
 ) -> str:
-    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) against the lab policy's
-    targets (issue 11) on the selection set (:data:`SELECTION_SEED`): the classical rows tuned on
-    the helix and run beside the candidates as notebook 03 runs them (:func:`run_regime`), the four
-    trajectories at ``period``, then at ``fast_period`` and the helix at 0 and 20 g. Returns a
-    markdown table, a row per candidate: per trajectory the RMSE over the best uncompensated
-    law's, over the compensated Jacobian's and the max error (mm; targets 0.7, 1.0, 3 mm), the
-    worst of each, the mean RMSE, the fast period's max error (target 5 mm), the 20 g / 0 g ratio
-    (target 1.25) and how many of those targets the candidate meets. This is what a recipe is
-    chosen on; ``python -m tdcr_lib lab-candidates --selection`` runs it."""
+    """Lab-policy checkpoints (``"shipped"``: the shipped lab policy; a residual policy is told the
+    band a reversal test finds on ``regime``'s robot) against the lab policy's targets (issue 11)
+    on the selection set (:data:`SELECTION_SEED`): the classical rows tuned on the helix and run
+    beside the candidates as notebook 03 runs them (:func:`run_regime`), the four trajectories at
+    ``period``, then at ``fast_period`` and the helix at 0 and 20 g. Returns a markdown table, a
+    row per candidate and last the backlash inverse (tuned over ``inverse_gains`` on the same
+    helix; the law a residual policy acts on, the strongest classical row): per trajectory the
+    RMSE over the best uncompensated law's, over the compensated Jacobian's and the max error
+    (mm; targets 0.7, 1.0, 3 mm), the worst of each, the mean RMSE, the fast period's max error
+    (target 5 mm), the 20 g / 0 g ratio (target 1.25) and how many of those targets the row
+    meets. This is what a recipe is chosen on; ``python -m tdcr_lib lab-candidates --selection``
+    runs it."""
     tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    policies = lab_policies(spec, shape_node, regime, checkpoints, tau)
+    band = identify_backlash(SimRobot(spec, regime=regime))["band"]
+    policies = lab_policies(spec, shape_node, regime, checkpoints, tau, band)
     S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = study.trajectories_at(period, regime.dt)
-    ev, _, _, _ = run_regime(S, policies, regime, refs, tr.helix(len(refs["circle"])), tau)
+    helix = tr.helix(len(refs["circle"]))
+    gain, law = tuned_backlash_inverse(S, regime, helix, tau, band, inverse_gains)
+    policies = {**policies, f"{BACKLASH_INVERSE}, K = {gain:g}": law}
+    ev, _, _, _ = run_regime(S, policies, regime, refs, helix, tau)
     fast = study.evaluate(
         policies,
         study.trajectories_at(fast_period, regime.dt),

@@ -379,17 +379,22 @@ GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 """The gain grid of :func:`tune_classical`."""
 
 
-def attach_policy(policy, shape_model, regime, *, servo_tau: float | None = None):
-    """``policy.attach(shape_model, regime, servo_tau=...)`` as the studies deploy a lab-variant
-    Control-NODE: a policy told its plant gets ``servo_tau``, or, when none is given, the lag
-    identified on a simulated robot of ``regime`` (a step response, as the lab identifies it).
-    Returns the policy."""
-    if policy.config.plant_input and servo_tau is None:
-        from ..control.controllers import identify_servo_lag
-        from ..robots.robot import SimRobot
+def attach_policy(policy, shape_model, regime, *, servo_tau: float | None = None, backlash: float | None = None):
+    """``policy.attach(shape_model, regime, ...)`` as the studies deploy a lab-variant
+    Control-NODE: a policy told its plant gets ``servo_tau``, and a residual policy (a
+    ``base_law``) ``servo_tau`` and the band ``backlash`` (m); what is not given is identified on
+    a simulated robot of ``regime`` as the lab identifies it (the lag by a step response, the band
+    by a reversal test). Returns the policy."""
+    from ..control.controllers import identify_backlash, identify_servo_lag
+    from ..robots.robot import SimRobot
 
+    residual = policy.config.base_law != "none"
+    if (policy.config.plant_input or residual) and servo_tau is None:
         servo_tau = identify_servo_lag(SimRobot(policy.spec, regime=regime))["tau"]
-    return policy.attach(shape_model, regime, servo_tau=servo_tau)
+    if residual and backlash is None:
+        backlash = identify_backlash(SimRobot(policy.spec, regime=regime))["band"]
+    kw = {"backlash": backlash} if residual else {}
+    return policy.attach(shape_model, regime, servo_tau=servo_tau, **kw)
 
 
 def classical_controller(
