@@ -15,7 +15,7 @@ def train_overrides(cfg, items):
     (``plant_input``), which a mixed plant needs."""
     from dataclasses import fields, replace
 
-    from .control.control_lab import REMOVED_AT, REMOVED_OPTIONS
+    from .control.control_lab import REMOVED_OPTIONS, removed_at
     from .control.control_obstacle import ObstacleTrainConfig, obstacle_policy_config
 
     numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
@@ -33,8 +33,8 @@ def train_overrides(cfg, items):
                 cfg = replace(cfg, **{key: numeric[key](value)})
             elif key in REMOVED_OPTIONS:
                 raise SystemExit(
-                    f"--set: {key!r} was removed after commit {REMOVED_AT} ({REMOVED_OPTIONS[key][1]}); "
-                    f"check out {REMOVED_AT} to train with it"
+                    f"--set: {key!r} was removed after commit {removed_at(key)} ({REMOVED_OPTIONS[key][1]}); "
+                    f"check out {removed_at(key)} to train with it"
                 )
             else:
                 raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)}{extra})")

@@ -187,6 +187,11 @@ def test_train_cli_overrides_the_lab_recipe():
             train_overrides(cfg, [f"{key}=2"])
         with pytest.raises(TypeError, match=key):
             type(cfg)(**{key: 2})
+    from tdcr_lib.control.control_lab import removed_at
+
+    with pytest.raises(SystemExit, match="'episode_norm' was removed after commit e72f147.*check out e72f147"):
+        train_overrides(LabTrainConfig(), ["episode_norm=0.0002"])  # removed later than the others
+    assert removed_at("episode_norm") == "e72f147" and removed_at("start_weight") == REMOVED_AT
 
 
 def test_training_learns_to_track_and_checkpoints(prior_model, tmp_path):
@@ -536,50 +541,9 @@ def test_a_mixed_plant_training_checkpoints_and_scores_in_the_paper_regime(prior
     assert "best feedback" in rows[2][0] and rows[3][0] == "open-loop J+ (Shape-NODE)"
 
 
-def test_episode_norm_weights_each_episode_by_its_own_error_level(prior_model):
-    """``episode_norm``: over the motion each episode's tip term is weighted by ``1 / (m_e + s^2)``
-    (``m_e`` its mean squared error per axis over its scored periods so far), scaled to mean 1
-    over the scored episodes; the hold keeps ``hold_weight``, and only scored periods add to
-    ``m_e``. At 0 the weights are the recipe's."""
-    with pytest.raises(ValueError, match="episode_norm must be a scale >= 0 \\(m\\), got -1"):
-        LabTrainConfig(episode_norm=-1.0)
+def test_payload_zero_fraction_leaves_that_share_of_the_episodes_unloaded(prior_model):
     with pytest.raises(ValueError, match="payload_zero_fraction must be in \\[0, 1\\], got 1.5"):
         LabTrainConfig(payload_zero_fraction=1.5)
-    s = 2e-4
-    cfg = LabTrainConfig(
-        batch_size=4,
-        episode_steps=12,
-        hold_steps=(3, 3),
-        n_pool=4,
-        episode_norm=s,
-        model=lab_policy_config(hidden=(16, 16)),
-    )
-    gen = torch.Generator().manual_seed(0)
-    pool = target_curves(prior_model, 4, 20, dt=0.1, gen=gen)
-    ep = LabEpisodes(ControlNODE(SPEC, cfg.model), prior_model, cfg, pool, gen, 4, stagger=False)
-    ep.state["t"] = torch.tensor([0, 3, 3, 3])  # the first still holds
-    ep.state["sq"] = torch.tensor([5e-6, 0.0, 4e-8 * 2, 1e-6 * 4], dtype=ep.dtype)
-    ep.state["n_sq"] = torch.tensor([5.0, 0.0, 2.0, 4.0], dtype=ep.dtype)
-    w, scored = ep.weights()
-    inv = 1 / (torch.tensor([0.0, 4e-8, 1e-6], dtype=ep.dtype) + s**2)
-    assert scored.tolist() == [False, True, True, True]
-    assert float(w[0]) == pytest.approx(cfg.hold_weight)
-    assert torch.allclose(w[1:], inv / inv.mean()) and float(w[1:].mean()) == pytest.approx(1.0)
-    assert float(w[1]) > float(w[2]) > float(w[3])  # the more precise an episode so far, the more it counts
-    before = ep.state["sq"].clone()
-    err, _, _, _ = ep.step()
-    assert float(ep.state["sq"][0]) == float(before[0])  # the hold adds nothing
-    added = ep.state["sq"][1:] - before[1:]
-    assert torch.allclose(added, err[1:].detach().pow(2).mean(-1))
-    assert ep.state["n_sq"].tolist() == [5.0, 1.0, 3.0, 5.0]
-    plain = LabEpisodes(
-        ControlNODE(SPEC, cfg.model), prior_model, replace(cfg, episode_norm=0.0), pool, gen, 4, stagger=False
-    )
-    plain.state.update(t=ep.state["t"], sq=ep.state["sq"], n_sq=ep.state["n_sq"])
-    assert plain.weights()[0].tolist() == pytest.approx([cfg.hold_weight, 1.0, 1.0, 1.0])
-
-
-def test_payload_zero_fraction_leaves_that_share_of_the_episodes_unloaded(prior_model):
     from tdcr_lib.control.control_lab import PayloadResponse
 
     response = PayloadResponse(SPEC, mass=0.02, hidden=8)  # its values do not matter here, only the draw

@@ -68,6 +68,8 @@ __all__ = [
     "LabTrainConfig",
     "REMOVED_OPTIONS",
     "REMOVED_AT",
+    "REMOVED_AT_BY_OPTION",
+    "removed_at",
     "train_lab_control_node",
     "target_curves",
     "paused_clock",
@@ -124,17 +126,6 @@ class LabTrainConfig:
     only where that pays. A candidate at 1000 tracked as the shipped policy does (0.399 against
     0.395 mm at 10 s; README): too small beside the tracking term. A larger weight is untested.
     0: no such term (the only value for a policy without a base law)."""
-    episode_norm: float = 0.0
-    """m, ``s``: > 0 weights each episode's tip term, over its scored motion, by ``1 / (m_e + s^2)``
-    scaled to mean 1 over the batch's scored episodes, with ``m_e`` the episode's mean squared
-    tip error (per axis) over its scored periods so far (detached): each episode then counts by
-    its error relative to its own level, as ``log(m_e + s^2)`` would, not by its size. Why: the tables
-    average per-run errors of unloaded runs, and a squared error over episodes of 0-20 g lets the
-    loaded ones set the gradient (the law's error is 2.4x larger at 15-20 g than at 0-5 g on the
-    validation episodes, its square 6x): the first residual policy traded the unloaded precision
-    for the loaded, 1.08x its law's error at 0-5 g and 0.53x at 15-20 g there (issue 11's note).
-    ``s`` is the floor below which an episode's precision stops raising its weight. 0: every
-    episode by its squared error (the lab recipe)."""
     payload_zero_fraction: float = 0.0
     """Share of the episodes with no payload (the rest drawn in ``payload_range``). Why: the
     tracking tables run an unloaded rig; a uniform draw puts few episodes where the law needs no
@@ -251,8 +242,6 @@ class LabTrainConfig:
             )
         if not (self.residual_weight >= 0) or (self.residual_weight > 0 and self.model.base_law == "none"):
             raise ValueError(f"residual_weight must be >= 0 and needs a base-law policy, got {self.residual_weight}")
-        if not (math.isfinite(self.episode_norm) and self.episode_norm >= 0):
-            raise ValueError(f"episode_norm must be a scale >= 0 (m), got {self.episode_norm}")
         if not (0 <= self.payload_zero_fraction <= 1):
             raise ValueError(f"payload_zero_fraction must be in [0, 1], got {self.payload_zero_fraction}")
         if not (0 <= self.band_error < 1):
@@ -283,13 +272,30 @@ REMOVED_OPTIONS: dict[str, tuple[Any, str]] = {
         "an exponential moving average of the weights; at 0.998 on two seeds the average scored worse "
         "than the raw weights on validation and on the selection set",
     ),
+    "episode_norm": (
+        0.0,
+        "the residual policy's tip term per episode by its own running error level (1 / (m_e + s^2), mean 1 "
+        "over the batch), meant to stop the loaded episodes setting the gradient; at s = 0.2 mm it tracked "
+        "worse everywhere: 0.433 mm mean at 10 s on the selection set against 0.400 without it, 1.17x its law "
+        "on unloaded validation episodes' 0-5 g bin against 1.08x",
+    ),
 }
 """Training options tried, not in the recipe, and removed: ``name: (no-op value, why it went)``.
 The shipped checkpoints record each at its no-op value (the value that trains as the recipe
 does now; None: any); README, beside notebook 03's targets, has the tables that decided. The
-last commit with them is :data:`REMOVED_AT`; check it out to train with one."""
+last commit with one is :func:`removed_at`; check it out to train with it."""
 
 REMOVED_AT = "881b489"
+"""The last commit with the first removed options (all but those of :data:`REMOVED_AT_BY_OPTION`)."""
+
+REMOVED_AT_BY_OPTION = {"episode_norm": "e72f147"}
+"""The last commit with each option removed later."""
+
+
+def removed_at(name: str) -> str:
+    """The last commit with the removed option ``name`` (:data:`REMOVED_OPTIONS`)."""
+    return REMOVED_AT_BY_OPTION.get(name, REMOVED_AT)
+
 
 ABLATIONS = {
     "no_preview": "the policy sees only the next target (horizon 1), as the paper's",
@@ -635,8 +641,6 @@ class LabEpisodes:
             "true": (shape.tip + offset + sag).unsqueeze(0).repeat(self.latency + 1, 1, 1),  # true tip history
             "mass": mass,  # the payload over the response's mass
             "points": self.policy.points_input(shape.points),
-            "sq": q0.new_zeros(n),  # the episode's summed squared tip error over its scored periods
-            "n_sq": q0.new_zeros(n),  # and their number (``episode_norm``)
         }
         if self.policy.config.plant_input:  # what the policy is told: (tau / dt, latency) of its plant
             lab = (cfg.tau_nominal / cfg.dt, float(self.latency)) if cfg.actuation else (0.0, 0.0)
@@ -677,17 +681,9 @@ class LabEpisodes:
         return self.pool[st["traj"][:, None], k]
 
     def weights(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B,)`` this period's tip-error weights and whether each episode's motion is scored:
-        ``hold_weight`` over the hold, 1 over the motion (with ``episode_norm``, each episode's
-        inverse running mean squared error plus ``s^2``, scaled to mean 1 over the scored ones)."""
-        st, cfg = self.state, self.cfg
+        st = self.state
         scored = st["t"] >= st["hold"]  # the motion is scored from its first period, as the tables score it
-        one = torch.ones_like(st["sq"])
-        if cfg.episode_norm > 0 and bool(scored.any()):
-            mean_sq = st["sq"] / st["n_sq"].clamp(min=1)
-            inv = 1.0 / (mean_sq + cfg.episode_norm**2)
-            one = inv / inv[scored].mean()
-        w = torch.where(scored, one, self.cfg.hold_weight)
+        w = torch.where(scored, 1.0, self.cfg.hold_weight)
         return w.to(self.dtype), scored
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -746,8 +742,7 @@ class LabEpisodes:
             dc = residual - st["residual"]
             st["residual"] = residual
         dp = points - st["points"]
-        w, scored = self.weights()
-        sq = st["sq"] + torch.where(scored, err.detach().pow(2).mean(-1), 0.0)
+        w, _ = self.weights()
         true_hist = torch.cat((st["true"][1:], true_tip.unsqueeze(0)), 0)
         st.update(
             q=q_new,
@@ -760,8 +755,6 @@ class LabEpisodes:
             points=points,
             offset=offset,
             t=st["t"] + 1,
-            sq=sq,
-            n_sq=st["n_sq"] + scored.to(sq.dtype),
         )
         return err, dc, dp, w
 

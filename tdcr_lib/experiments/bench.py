@@ -257,6 +257,20 @@ def bench_control_node(fast: bool) -> list[tuple]:
             1.0,
         )
     )
+    # of which the law: its Jacobian is the Shape-NODE engine at 2 * 3n + 1 stencil points
+    res.law.reset(obs)
+    res.law.act(obs, window)
+    step = _median_time(lambda: res.law.act(obs, window), 51 if fast else 501)
+    rows.append(
+        (
+            "of which its law alone (the backlash inverse, `JacobianPolicy.act`: the Shape-NODE engine at "
+            f"{2 * spec.n_actions + 1} stencil points for the central-difference Jacobian, the solve)",
+            step * 1e3,
+            "ms",
+            "-",
+            "-",
+        )
+    )
     try:
         rec = load_checkpoint(pretrained_path("control_node", 3, "lab_residual"), "control_node")
         m = rec["metrics"]
