@@ -10,7 +10,8 @@ from pathlib import Path
 
 def train_overrides(cfg, items):
     """``cfg`` (a LabTrainConfig or an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its
-    numeric fields, or, for the obstacle policy, of its ``clearance_far``; a bad key or value is
+    numeric fields, ``KEY=LO,HI`` of its numeric ranges (``speed_range=0.005,0.07``), or, for the
+    obstacle policy, of its ``clearance_far``; a bad key or value is
     an error naming it. ``quasi_static_fraction`` above 0 also gives the policy its plant input
     (``plant_input``), which a mixed plant needs."""
     from dataclasses import fields, replace
@@ -19,6 +20,13 @@ def train_overrides(cfg, items):
     from .control.control_obstacle import ObstacleTrainConfig, obstacle_policy_config
 
     numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
+    ranges = {  # (lo, hi) fields, given as KEY=LO,HI
+        f.name: type(getattr(cfg, f.name)[0])
+        for f in fields(cfg)
+        if isinstance(getattr(cfg, f.name), tuple)
+        and len(getattr(cfg, f.name)) == 2
+        and all(type(v) in (int, float) for v in getattr(cfg, f.name))
+    }
     extra = " or clearance_far" if isinstance(cfg, ObstacleTrainConfig) else ""
     for item in items:
         key, sep, value = item.partition("=")
@@ -31,13 +39,21 @@ def train_overrides(cfg, items):
                 cfg = replace(cfg, model=replace(cfg.model, plant_input=True), quasi_static_fraction=float(value))
             elif key in numeric:
                 cfg = replace(cfg, **{key: numeric[key](value)})
+            elif key in ranges:
+                parts = value.split(",")
+                if len(parts) != 2:
+                    raise SystemExit(f"--set {item}: {key} is a range, give {key}=LO,HI")
+                cfg = replace(cfg, **{key: tuple(ranges[key](v) for v in parts)})
             elif key in REMOVED_OPTIONS:
                 raise SystemExit(
                     f"--set: {key!r} was removed after commit {removed_at(key)} ({REMOVED_OPTIONS[key][1]}); "
                     f"check out {removed_at(key)} to train with it"
                 )
             else:
-                raise SystemExit(f"--set: {key!r} is not a numeric field (one of {sorted(numeric)}{extra})")
+                raise SystemExit(
+                    f"--set: {key!r} is not a numeric field (one of {sorted(numeric)}, or a range KEY=LO,HI: "
+                    f"{sorted(ranges)}{extra})"
+                )
         except ValueError as exc:
             raise SystemExit(f"--set {item}: {exc}") from exc
     return cfg
@@ -129,8 +145,9 @@ def main(argv: list[str] | None = None) -> int:
         action="extend",  # --set a=1 --set b=2 keeps both (a plain nargs="+" would keep only b=2)
         default=[],
         metavar="KEY=VALUE",
-        help="control_node --variant lab | obstacle: override numeric fields of LabTrainConfig or "
-        "ObstacleTrainConfig (and the obstacle policy's clearance_far, m), e.g. --set pause_fraction=0.5 or "
+        help="control_node --variant lab | lab_residual | obstacle: override numeric fields of LabTrainConfig or "
+        "ObstacleTrainConfig (and the obstacle policy's clearance_far, m), or a range as KEY=LO,HI, e.g. "
+        "--set pause_fraction=0.5, --set speed_range=0.005,0.07 or "
         "--set clear_weight=30 contact_weight=1000: how the candidates behind the shipped recipes were "
         "trained (write them elsewhere with --out)",
     )

@@ -180,6 +180,13 @@ def test_train_cli_overrides_the_lab_recipe():
         train_overrides(LabTrainConfig(), ["clearance_far=0.05"])
     with pytest.raises(SystemExit, match=r"pause_fraction must be in \[0, 1\], got 2.0"):
         train_overrides(LabTrainConfig(), ["pause_fraction=2"])
+    ranged = train_overrides(LabTrainConfig(), ["speed_range=0.005,0.07", "hold_steps=30,40"])  # KEY=LO,HI
+    assert ranged.speed_range == (0.005, 0.07) and ranged.hold_steps == (30, 40)
+    assert type(ranged.hold_steps[0]) is int
+    with pytest.raises(SystemExit, match="speed_range is a range, give speed_range=LO,HI"):
+        train_overrides(LabTrainConfig(), ["speed_range=0.07"])
+    with pytest.raises(SystemExit, match="tau_range must be 0 < lo <= hi"):
+        train_overrides(LabTrainConfig(), ["tau_range=1.2,0.8"])
     mixed = train_overrides(LabTrainConfig(), ["quasi_static_fraction=0.25"])  # the mixed plant: told its plant
     assert mixed.quasi_static_fraction == 0.25 and mixed.model.plant_input
     for cfg, key in ((LabTrainConfig(), "start_weight"), (ObstacleTrainConfig(), "ema_decay")):  # removed options
