@@ -390,12 +390,14 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
         names.append(cells[0])
         per = [[float(x) for x in c.split(" / ")] for c in cells[1:5]]
         assert all(np.isfinite(v).all() and min(v) > 0 for v in per)
-        fast_max, ratio = float(cells[9]), float(cells[10])
+        fast_max, ratio = float(cells[9]), float(cells[11])
+        light, heavy = (float(x) for x in cells[10].split(" / "))
+        assert ratio == pytest.approx(heavy / light, abs=2e-3)
         met = sum(u <= lim["to_uncompensated"] for u, _, _ in per)
         met += sum(r <= lim["to_compensated"] for _, r, _ in per)
         met += sum(m <= lim["max_error_mm"] for _, _, m in per)
         met += (fast_max <= lim["fast_max_error_mm"]) + (ratio <= lim["payload_ratio"])
-        assert cells[11] == f"{met} of 14"
+        assert cells[12] == f"{met} of 14"
         assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)
     assert names == ["shipped", residual, f"{BACKLASH_INVERSE}, K = 0.3"]
 

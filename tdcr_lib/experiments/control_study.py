@@ -1402,8 +1402,8 @@ def lab_selection_set(
     helix; the law a residual policy acts on, the strongest classical row): per trajectory the
     RMSE over the best uncompensated law's, over the compensated Jacobian's and the max error
     (mm; targets 0.7, 1.0, 3 mm), the worst of each, the mean RMSE, the fast period's max error
-    (target 5 mm), the 20 g / 0 g ratio (target 1.25) and how many of those targets the row
-    meets. This is what a recipe is chosen on; ``python -m tdcr_lib lab-candidates --selection``
+    (target 5 mm), the helix RMSE at 0 and 20 g and their ratio (target 1.25) and how many of
+    those targets the row meets. This is what a recipe is chosen on; ``python -m tdcr_lib lab-candidates --selection``
     runs it."""
     tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
     band = identify_backlash(SimRobot(spec, regime=regime))["band"]
@@ -1429,10 +1429,12 @@ def lab_selection_set(
     for c in policies:
         cells, checks = tracking_target_row(ev, c)
         fast_max = fast.max_over_trajectories(c)
-        ratio = pay[20].cell(c, "helix").mean_rmse / pay[0].cell(c, "helix").mean_rmse
-        checks += [fast_max <= lim["fast_max_error_mm"], ratio <= lim["payload_ratio"]]
-        rows.append([c] + cells + [f"{fast_max:.2f}", f"{ratio:.3f}", f"{sum(checks)} of {len(checks)}"])
-    head = tracking_target_head(ev, period) + [f"max, {fast_period:.0f} s", "20 g / 0 g", "targets met"]
+        light, heavy = pay[0].cell(c, "helix").mean_rmse, pay[20].cell(c, "helix").mean_rmse
+        checks += [fast_max <= lim["fast_max_error_mm"], heavy / light <= lim["payload_ratio"]]
+        cells += [f"{fast_max:.2f}", f"{light:.3f} / {heavy:.3f}", f"{heavy / light:.3f}"]
+        rows.append([c] + cells + [f"{sum(checks)} of {len(checks)}"])
+    head = tracking_target_head(ev, period) + [f"max, {fast_period:.0f} s", "helix 0 g / 20 g", "20 g / 0 g"]
+    head += ["targets met"]
     return markdown_table(head, rows)
 
 
