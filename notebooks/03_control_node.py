@@ -63,7 +63,7 @@ ITERATIONS = 200 if FAST else 10_000  # policy training here (paper: 10k; about 
 RETRAIN = False  # True: the run overwrites the shipped policy; False: it goes to build/
 LAB_ITERATIONS = 60 if FAST else 3000  # lab policy training here (about 25 min on 2 CPU cores)
 RETRAIN_LAB = False  # True: overwrite the shipped lab policy
-RESIDUAL_ITERATIONS = 60 if FAST else 0  # residual policy training here (0: the shipped curve only; 1500: 28 min)
+RESIDUAL_ITERATIONS = 60 if FAST else 0  # residual policy training here (0: the shipped curve only; 3000: 35-60 min)
 PAYLOADS_G = (0, 20) if FAST else (0, 5, 10, 15, 20)  # g, the unknown payload of the lab helix
 N_PAYLOAD_RUNS = 1 if FAST else 3  # runs per payload
 N_POINTS = 200  # samples per trajectory period (the task itself: not reduced)
@@ -404,14 +404,18 @@ assert bl_ten.summary(cst.BACKLASH_INVERSE)[0] < bl_ten.summary(study.COMPENSATE
 # band. Its last layer's command rows start at zero, so the untrained policy *is* the law, and the first point of its
 # training curve is the law's score. It trains by the lab recipe, with the law run inside every episode of the training
 # plant: its rod estimate, its late frames, its lost ones. The gradient flows through the law's arithmetic; the law's
-# Jacobian is treated as a feature. Three terms change, each with its reason:
+# Jacobian is treated as a feature. Four things change, each with its reason:
 # * $\gamma$ = 0: the law sets the motion, and a cost on the shape's change would have the residual brake it;
 # * the command-change term is on the residual's change, not on the law's steps;
 # * the lag is known within 10 % and the band is told within 10 %, which is what a step response and a reversal test give. The
-#   lab policy instead assumes a lag unknown within $\pm$33 % and no band.
+#   lab policy instead assumes a lag unknown within $\pm$33 % and no band;
+# * 30 % of the episodes carry no payload: on the uniform 0-20 g draw the residual learned to under-command (it trailed the
+#   path on the unloaded rig), which pays only under a load. This share and the 3000 iterations were chosen on the selection
+#   set (README: the residual candidates).
 #
 # Shipped: `data/models/control_node_lab_residual_3seg.pt`, made by
-# `python -m tdcr_lib train control_node --variant lab_residual`. Its 1500 iterations take about 28 min on 2 cores, so the
+# `python -m tdcr_lib train control_node --variant lab_residual`. Its 3000 iterations took 58.2 min at one thread beside
+# three other trainings on 2 cores (recorded in the file; about 33 min alone, estimated from the 1500-iteration runs), so the
 # full run shows the shipped curve, and `TDCR_FAST=1` trains it again at reduced size to `build/`. The row it must beat
 # is the law at its best: the law's gain is tuned again on the helix over a grid that reaches down to 0.2, where the
 # shared grid stops at 0.5. All rows are run on the 10 s table's runs, on the sweep's 5 s runs, and on the helix with

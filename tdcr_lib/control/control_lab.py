@@ -124,12 +124,21 @@ class LabTrainConfig:
     trajectories. On its own training plant, with no payload and the tables' tip speeds, it was
     behind the law alone (issue 11's note). The term is meant to make the network leave the law
     only where that pays. A candidate at 1000 tracked as the shipped policy does (0.399 against
-    0.395 mm at 10 s; README): too small beside the tracking term. A larger weight is untested.
+    0.395 mm at 10 s; README): too small beside the tracking term. At 10000 beside
+    ``payload_zero_fraction`` 0.3 it scored 0.284 mm against 0.301 without it on the selection set
+    (README: the residual candidates), still behind the law's 0.200; not in the shipped recipe.
     0: no such term (the only value for a policy without a base law)."""
     payload_zero_fraction: float = 0.0
     """Share of the episodes with no payload (the rest drawn in ``payload_range``). Why: the
-    tracking tables run an unloaded rig; a uniform draw puts few episodes where the law needs no
-    payload correction. 0: the uniform draw alone (no extra random draw)."""
+    tracking tables run an unloaded rig, and the residual policy trained on the uniform draw
+    under-commands there (it trails the path by 0.53 mm on unloaded slow curves of its training
+    plant, where its law does not trail), which pays only under a load. On the selection set
+    (README: the residual candidates) 0.3 and 0.5 bring its unloaded 10 s error from 0.400 to
+    0.301 and 0.259 mm (the law: 0.200) and its 20 g helix from 0.393 to about 0.54 mm (the law:
+    0.853), so at 1500 iterations the 20 g / 0 g target (1.25) is missed; at 0.3 and 3000
+    iterations (the residual recipe, :func:`residual_lab_config`) it is 0.327 mm at 10 s and 0.334 /
+    0.410 mm on the helix (1.23), every target met. 0: the uniform draw alone (no extra random draw;
+    the lab recipe)."""
     hold_weight: float = 0.1
     """Weight of the tip error while an episode holds its first point (the approach from a
     random start; its errors of centimetres would otherwise dominate the gradient)."""
@@ -349,12 +358,17 @@ def residual_lab_config(**overrides: Any) -> LabTrainConfig:
     identified, so the true one is off by the identification's error, not the lab recipe's +-33 %
     (a lag unknown within +-33 % is what the plain policy is trained for; on it the law alone
     scores 1.39 mm on the validation episodes, the plain policy 0.91, and 0.70 against 0.85 with
-    the lag known); 1500 iterations (29.5 min on 2 cores; the validation still fell 1.5 % over its last 250)."""
+    the lag known); ``payload_zero_fraction`` 0.3, a share of unloaded episodes (on the uniform draw
+    the policy under-commands the unloaded rig: the field's doc); 3000 iterations (the first
+    residual, 1500 iterations of the uniform draw, still improved over its last 250). Chosen on the
+    selection set (README: the residual candidates): the only candidate besides the first to meet
+    all 14 targets there, at 0.327 mm mean at 10 s against the first's 0.400."""
     base = dict(
         model=lab_policy_config(base_law="backlash_inverse", rate=0.05),
         gamma=0.0,
         tau_range=(0.9, 1.1),
-        iterations=1500,
+        payload_zero_fraction=0.3,
+        iterations=3000,
     )
     return LabTrainConfig(**{**base, **overrides})
 
