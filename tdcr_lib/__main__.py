@@ -20,13 +20,11 @@ def train_overrides(cfg, items):
     from .control.control_obstacle import ObstacleTrainConfig, obstacle_policy_config
 
     numeric = {f.name: type(getattr(cfg, f.name)) for f in fields(cfg) if type(getattr(cfg, f.name)) in (int, float)}
-    ranges = {  # (lo, hi) fields, given as KEY=LO,HI
-        f.name: type(getattr(cfg, f.name)[0])
-        for f in fields(cfg)
-        if isinstance(getattr(cfg, f.name), tuple)
-        and len(getattr(cfg, f.name)) == 2
-        and all(type(v) in (int, float) for v in getattr(cfg, f.name))
-    }
+    ranges = {}  # (lo, hi) fields, given as KEY=LO,HI
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if isinstance(v, tuple) and len(v) == 2 and all(type(x) in (int, float) for x in v):
+            ranges[f.name] = type(v[0])
     extra = " or clearance_far" if isinstance(cfg, ObstacleTrainConfig) else ""
     for item in items:
         key, sep, value = item.partition("=")

@@ -1403,8 +1403,8 @@ def lab_selection_set(
     RMSE over the best uncompensated law's, over the compensated Jacobian's and the max error
     (mm; targets 0.7, 1.0, 3 mm), the worst of each, the mean RMSE, the fast period's max error
     (target 5 mm), the helix RMSE at 0 and 20 g and their ratio (target 1.25) and how many of
-    those targets the row meets. This is what a recipe is chosen on; ``python -m tdcr_lib lab-candidates --selection``
-    runs it."""
+    those targets the row meets. This is what a recipe is chosen on; ``python -m tdcr_lib
+    lab-candidates --selection`` runs it."""
     tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
     band = identify_backlash(SimRobot(spec, regime=regime))["band"]
     policies = lab_policies(spec, shape_node, regime, checkpoints, tau, band)
