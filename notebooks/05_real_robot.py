@@ -62,6 +62,7 @@ import tdcr_lib
 from tdcr_lib import Regime, RobotSpec, load_pretrained, study
 from tdcr_lib import trajectories as tr
 from tdcr_lib.experiments import camera_study as cam
+from tdcr_lib.experiments import control_study as cst
 from tdcr_lib.experiments import plots
 from tdcr_lib.report import fast_mode, figures_dir, write_section
 from tdcr_lib.robots.hardware import SafetyLayer, connect
@@ -76,6 +77,7 @@ N_RUNS = 1 if FAST else 5  # runs per trajectory (paper: 5): camera-noise seeds 
 TABLE3_TRAJ = ("circle",) if FAST else tuple(study.TRAJECTORY_NAMES)  # Table III's trajectories
 LAB_PERIOD = 10.0  # s, the lab regime's trajectory period (100 samples at 10 Hz)
 GAINS = (0.85, 1.0) if FAST else study.GAINS  # the tuning grid of the classical gains (as notebook 03)
+INVERSE_GAINS = (0.3, 0.5) if FAST else cst.INVERSE_GAINS  # the backlash inverse's grid (as notebook 03)
 REGIME_LAB = Regime.lab()  # twin: the lab rig simulated; hardware: what the controllers are told
 # about your rig (dt, speed limits, latency): edit to your datasheet
 N_TRACKER = 20 if FAST else 200  # random poses for the tracker accuracy
@@ -239,14 +241,19 @@ else:
 #   (the lab Control-NODE runs here too, told no camera latency, as in notebook 03: it expects lagging
 #   servos, so on this robot it overshoots);
 # * **lab regime**: 10 Hz, lagging and speed-limited servos, backlash, the frame one period old, 2 % lost
-#   frames, the **calibrated** camera of section 3; the 10 s period (100 points).
+#   frames, the **calibrated** camera of section 3; the 10 s period (100 points). Here two more rows run, as in
+#   notebook 03: the strongest classical row, the compensated Jacobian with the **backlash inverse**, told a band
+#   identified on this robot by a reversal test watched by the camera (`identify_backlash`, the same code on the
+#   hardware) and its gain tuned on the simulated robot as the other gains are; and the **residual lab policy**
+#   acting on that law (`variant="lab_residual"`, notebook 03 section 5), told that band and lag.
 
 # %%
 logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
 policy = load_pretrained("control_node", n_segments=3)
 policy.shape_model = shape_node.inference_engine()
 regimes = {"paper": Regime.paper(), "lab": REGIME_LAB} if BACKEND == "twin" else {"lab": REGIME_LAB}
-ev3, gains3, taus = cam.run_table3(
+residual = load_pretrained("control_node", n_segments=3, variant="lab_residual")
+ev3, gains3, taus, bands3 = cam.run_table3(
     spec,
     shape_node,
     policy,
@@ -260,7 +267,10 @@ ev3, gains3, taus = cam.run_table3(
     n_runs=N_RUNS,
     seed=SEED,
     close_robots=BACKEND == "twin",
+    residual=residual,
+    inverse_gains=INVERSE_GAINS,
 )
+print(f"backlash identified on the {BACKEND}: " + ", ".join(f"{k} regime {b * 1e3:.3f} mm" for k, b in bands3.items()))
 first = next(iter(ev3))
 table3, tables3 = cam.write_table3(ev3, FIG, BACKEND)
 display(
@@ -321,9 +331,16 @@ plt.show()
 steps = cam.loop_steps(ev3, {k: r.dt for k, r in regimes.items()})
 slowest = {k: max(v, key=v.get) for k, v in steps.items()}
 texts, lab_rows = cam.summaries(ev3, BACKEND)
+res_rows = cam.target_rows(ev3["lab"], cst.RESIDUAL)
 print("\n".join(texts))
 targets = cam.study_targets(
-    ev3, rmse, steps, tracker=tracker_stats if BACKEND == "twin" else None, calibration=CALIB, lab_rows=lab_rows
+    ev3,
+    rmse,
+    steps,
+    tracker=tracker_stats if BACKEND == "twin" else None,
+    calibration=CALIB,
+    lab_rows=lab_rows,
+    residual_rows=res_rows,
 )
 display(Markdown(targets.table()))
 
@@ -367,4 +384,4 @@ if BACKEND == "hardware":
     ROBOT.close()  # the one connection: motors stopped, port and camera closed
 assert_missed = [m for m in targets.missed if not m.startswith(("lab Control-NODE", cam.TIMED_TARGET))]
 assert not assert_missed, f"targets missed: {assert_missed}"
-print("targets met (the lab Control-NODE's own targets are in the table above)")
+print("targets met (the lab policies' own targets, the lab Control-NODE's and the residual's, are in the table above)")

@@ -71,12 +71,13 @@ def _cell(rmse: float, max_dist: float) -> study.Cell:
     return study.Cell(results=[], runs=[run], decision_ms=0.0)
 
 
-def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks():
-    """Notebook 03's target table and notebook 05's (camera_study.summaries) name the same law
-    per trajectory: the best uncompensated one on that trajectory, not the best by mean."""
-    from tdcr_lib.experiments import camera_study
+PRIOR_FF, SHAPE_FF = "Jacobian (prior) + ff", "Jacobian (Shape-NODE) + ff"
 
-    prior, shape = "Jacobian (prior) + ff", "Jacobian (Shape-NODE) + ff"
+
+def _lab_evaluation() -> study.Evaluation:
+    """A lab-regime evaluation by hand: the prior's law best by mean (0.9 mm), the Shape-NODE's
+    on the circle; the compensated row 0.7, the lab policy 0.56 mm."""
+    prior, shape = PRIOR_FF, SHAPE_FF
     rmse = {  # the prior's law is best by mean (0.9), the Shape-NODE's on the circle
         ("circle", prior): 1.0,
         ("circle", shape): 0.8,
@@ -91,6 +92,28 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
         ev.cells[("Control-NODE (lab)", t)] = _cell(0.56, 2.5)
         ev.cells[("Control-NODE", t)] = _cell(1.5, 4.0)
         ev.cells[(study.OPEN_LOOP, t)] = _cell(3.0, 9.0)
+    return ev
+
+
+def _with_residual(ev: study.Evaluation) -> study.Evaluation:
+    """``ev`` plus the residual policy (0.40 / 0.52 mm, the square's max error 3.5 mm) and its law
+    (0.50 mm on both)."""
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, RESIDUAL
+
+    both = study.Evaluation(dict(ev.cells))
+    for t, (r, b) in {"circle": (0.40, 0.50), "square": (0.52, 0.50)}.items():
+        both.cells[(RESIDUAL, t)] = _cell(r, 3.5 if t == "square" else 1.0)
+        both.cells[(BACKLASH_INVERSE, t)] = _cell(b, 1.0)
+    return both
+
+
+def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks():
+    """Notebook 03's target table and notebook 05's (camera_study.summaries) name the same law
+    per trajectory: the best uncompensated one on that trajectory, not the best by mean."""
+    from tdcr_lib.experiments import camera_study
+
+    prior, shape = PRIOR_FF, SHAPE_FF
+    ev = _lab_evaluation()
     assert study.best_uncompensated(ev, "circle") == shape and study.best_uncompensated(ev, "square") == prior
     _, rows = camera_study.summaries({"lab": ev}, "twin")
     assert [r[:2] for r in rows] == [["Circle", shape], ["Square", prior]]
@@ -103,6 +126,18 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
     assert "lab Control-NODE" not in camera_study.summaries({"paper": no_lab}, "twin")[0][0]
     with pytest.raises(ValueError, match="no uncompensated law"):
         study.best_uncompensated(study.Evaluation({("x", "circle"): _cell(1.0, 1.0)}), "circle")
+    # with the residual policy and its law in the lab regime: its own target rows, and who wins
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, RESIDUAL
+
+    both = _with_residual(ev)
+    texts, lab_rows = camera_study.summaries({"lab": both}, "twin")
+    assert lab_rows == rows and len(texts) == 4
+    res_rows = camera_study.target_rows(both, RESIDUAL)
+    assert res_rows[0][2] == pytest.approx(0.40 / 0.8) and res_rows[1][3] == pytest.approx(0.52 / 0.7)
+    assert "**not met** (5 of 6)" in texts[2]  # the square's 3.5 mm max error
+    assert "**the residual beats it by 8 %**" in texts[3] and "0.80-1.04x per trajectory" in texts[3]
+    both.cells[(BACKLASH_INVERSE, "circle")] = _cell(0.30, 1.0)
+    assert "the residual does not beat its law** (1.15x)" in camera_study.summaries({"lab": both}, "twin")[0][3]
 
 
 def test_notebook_05_exempts_only_its_wall_clock_target():
@@ -127,6 +162,12 @@ def test_notebook_05_exempts_only_its_wall_clock_target():
     assert "140.000" in targets.table() and "**not met**" in targets.table()
     fast = {"lab": {"Control-NODE": 30.0, "Jacobian (Shape-NODE)": 40.0}}
     assert camera_study.study_targets({"lab": ev}, {0.0: 1.0, 20.0: 1.2}, fast).missed == []
+    # the residual policy's targets are reported under the same exempt prefix
+    from tdcr_lib.experiments.control_study import RESIDUAL
+
+    res_rows = camera_study.target_rows(_with_residual(_lab_evaluation()), RESIDUAL)
+    with_res = camera_study.study_targets({"lab": ev}, {0.0: 1.0, 20.0: 1.2}, fast, residual_rows=res_rows)
+    assert with_res.missed == ["lab Control-NODE (residual), Square: max error (mm)"]
 
 
 def test_steps_at_a_bound_are_counted_and_their_errors_split_from_the_rest():

@@ -44,6 +44,7 @@ __all__ = [
     "plot_payload",
     "loop_steps",
     "summaries",
+    "target_rows",
     "study_targets",
     "twin_selection_set",
     "TWIN_SELECTION_SEED",
@@ -305,18 +306,37 @@ def run_table3(
     seed: int,
     close_robots: bool,
     lab_checkpoints: Sequence[str | Path] | None = None,
+    backlash_inverse: bool = False,
+    residual=None,
+    inverse_gains: Sequence[float] | None = None,
     log=print,
-) -> tuple[dict, dict, dict]:
+) -> tuple[dict, dict, dict, dict]:
     """Every controller of notebook 03's tables on ``make_robot``'s robot in each regime: the
     classical gains tuned on the simulated robot of the regime (on a helix), the servo lag
     identified on the robot itself; every regime adds the lab Control-NODE (or, given
     ``lab_checkpoints``, those lab-policy checkpoints by path, ``"shipped"`` the shipped one),
     told the regime's camera latency and that lag, as notebook 03 runs it in both regimes.
     ``policy`` None leaves out the paper's Control-NODE. ``seed`` + 100 seeds the tuning runs,
-    ``seed`` + 1 the table's. Returns ``(evaluations, gains, identified lags)`` by regime name."""
-    from .control_study import lab_policies
+    ``seed`` + 1 the table's.
 
-    evs, chosen, taus = {}, {}, {}
+    ``backlash_inverse`` (or a ``residual`` policy given): in every regime but ``"paper"`` (which
+    has no backlash) the band is identified on the robot itself by a reversal test watched by the
+    camera (:func:`~tdcr_lib.control.controllers.identify_backlash`, as the lag), and the row
+    :data:`~tdcr_lib.experiments.control_study.BACKLASH_INVERSE`, the compensated Jacobian told
+    that band, is added with its gain tuned as the classical rows are, over ``inverse_gains``
+    (default :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`); a residual lab policy
+    (``base_law="backlash_inverse"``) runs as the row
+    :data:`~tdcr_lib.experiments.control_study.RESIDUAL` on that law (that lag and band). Its
+    gain is in the returned gains under the row's name.
+
+    Returns ``(evaluations, gains, identified lags, identified bands)`` by regime name (the bands
+    only where identified)."""
+    from ..control.controllers import identify_backlash
+    from .control_study import BACKLASH_INVERSE, INVERSE_GAINS, RESIDUAL, lab_policies
+
+    if residual is not None and residual.config.base_law == "none":
+        raise ValueError("residual: a lab policy with a base_law (the residual policy), got one without")
+    evs, chosen, taus, bands = {}, {}, {}, {}
     for key, regime in regimes.items():
 
         def sim(batch, seed, regime=regime):
@@ -341,11 +361,42 @@ def run_table3(
             seed=seed + 100,
         )
         rows = {} if policy is None else {"Control-NODE": policy}
+        inverse = (backlash_inverse or residual is not None) and key != "paper"
+        if inverse:  # the band from a reversal test on the robot itself, watched by the camera
+            band_robot = make_robot(regime=regime, calibration=calibration)
+            try:
+                bands[key] = identify_backlash(band_robot)["band"]
+            finally:
+                if close_robots:
+                    band_robot.close()
         # the lab rig's policy (notebook 03, section 5) or the candidates, told the regime's latency and
-        # the lag identified above; in the paper regime too, as notebook 03's paper table runs it
-        lab = lab_policies(spec, shape_node, regime, lab_checkpoints or ["shipped"], taus[key])
+        # the lag identified above (a residual candidate also the band); in the paper regime too, as
+        # notebook 03's paper table runs it
+        lab = lab_policies(spec, shape_node, regime, lab_checkpoints or ["shipped"], taus[key], bands.get(key))
         rows.update(lab if lab_checkpoints is not None else {LAB: lab["shipped"]})
+        if inverse:
+            if residual is not None:
+                rows[RESIDUAL] = residual.attach(
+                    shape_node.inference_engine(), regime, servo_tau=taus[key], backlash=bands[key]
+                )
+
+            def make_inverse(g, regime=regime, tau=taus[key], band=bands[key]):
+                return study.classical_controller(
+                    study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau, backlash=band
+                )
+
+            chosen[key][BACKLASH_INVERSE], _ = study.tune_gain(
+                make_inverse,
+                tr.helix(n_tune),
+                sim,
+                INVERSE_GAINS if inverse_gains is None else inverse_gains,
+                spec=spec,
+                n_runs=2,
+                seed=seed + 100,
+            )
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
+        if inverse:
+            rows[BACKLASH_INVERSE] = make_inverse(chosen[key][BACKLASH_INVERSE])
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
             if key == "paper"
@@ -364,10 +415,12 @@ def run_table3(
         )
         log(
             f"{key} regime: {len(rows)} controllers x {len(refs)} trajectories x {n_runs} runs with the camera in "
-            f"{(time.perf_counter() - t0) / 60:.1f} min; identified servo lag {taus[key]:.3f} s; gains "
+            f"{(time.perf_counter() - t0) / 60:.1f} min; identified servo lag {taus[key]:.3f} s"
+            + (f", backlash {bands[key] * 1e3:.3f} mm" if key in bands else "")
+            + "; gains "
             + ", ".join(f"{k} {v:g}" for k, v in chosen[key].items())
         )
-    return evs, chosen, taus
+    return evs, chosen, taus, bands
 
 
 def write_table3(evs: Mapping[str, Any], folder: str | Path, backend: str) -> tuple[str, dict[str, str]]:
@@ -495,14 +548,62 @@ def loop_steps(evs: Mapping[str, Any], dts: Mapping[str, float], settle_s: float
     }
 
 
+def target_rows(ev, name: str) -> list:
+    """``name``'s rows against the lab policy's targets in the lab-regime evaluation ``ev``
+    (:data:`~tdcr_lib.experiments.study.LAB_POLICY_TARGETS`), per trajectory:
+    ``[trajectory, best uncompensated law, RMSE / that law, RMSE / compensated, max error (mm)]``,
+    the law picked per trajectory as in notebook 03
+    (:func:`~tdcr_lib.experiments.study.best_uncompensated`)."""
+    rows = []
+    for t in ev.trajectories:
+        unc = study.best_uncompensated(ev, t)
+        rmse = ev.cell(name, t).mean_rmse
+        rows.append(
+            [
+                study.TRAJECTORY_NAMES[t],
+                unc,
+                rmse / ev.cell(unc, t).mean_rmse,
+                rmse / ev.cell(study.COMPENSATED, t).mean_rmse,
+                ev.cell(name, t).max_error,
+            ]
+        )
+    return rows
+
+
+def _target_paragraph(ev, name: str, label: str, backend: str) -> tuple[str, list]:
+    lim = study.LAB_POLICY_TARGETS
+    rows = target_rows(ev, name)
+    table = markdown_table(
+        [
+            "trajectory",
+            "best uncompensated law (on this trajectory)",
+            f"RMSE / best uncompensated (target <= {lim['to_uncompensated']})",
+            f"RMSE / compensated (target <= {lim['to_compensated']})",
+            f"max error, mm (target <= {lim['max_error_mm']:g})",
+        ],
+        rows,
+    )
+    met = sum(r[2] <= lim["to_uncompensated"] for r in rows) + sum(r[3] <= lim["to_compensated"] for r in rows)
+    met += sum(r[4] <= lim["max_error_mm"] for r in rows)
+    text = (
+        f"{label} with the camera in the loop ({backend}, lab regime): mean RMSE "
+        f"{ev.mean_over_trajectories(name):.3f} mm; its targets are "
+        + ("met" if met == 3 * len(rows) else f"**not met** ({met} of {3 * len(rows)})")
+        + ":\n\n"
+        + table
+    )
+    return text, rows
+
+
 def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | None]:
     """One paragraph per regime (the Control-NODE against the best classical row and the open
     loop; the best row per trajectory) and, for the lab regime, the lab Control-NODE against
-    its targets per trajectory (:data:`~tdcr_lib.experiments.study.LAB_POLICY_TARGETS`):
-    ``[trajectory, best uncompensated law, RMSE / that law, RMSE / compensated, max error (mm)]``,
-    the law picked per trajectory as in notebook 03
-    (:func:`~tdcr_lib.experiments.study.best_uncompensated`). Returns
-    ``(paragraphs, lab rows or None)``."""
+    its targets per trajectory (:func:`target_rows`); where the lab regime has the residual
+    policy and its law (:func:`run_table3` with a ``residual``), the same for the residual and a
+    paragraph on it against its law, the strongest classical row. Returns
+    ``(paragraphs, the lab Control-NODE's rows or None)``."""
+    from .control_study import BACKLASH_INVERSE, RESIDUAL
+
     names = study.TRAJECTORY_NAMES
     texts = []
     for key, ev in evs.items():
@@ -519,40 +620,22 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
     ev_l = evs.get("lab")
     if ev_l is None or LAB not in ev_l.controllers:
         return texts, None
-    lab = LAB
-    lim = study.LAB_POLICY_TARGETS
-    rows = []
-    for t in ev_l.trajectories:
-        unc = study.best_uncompensated(ev_l, t)
-        rows.append(
-            [
-                names[t],
-                unc,
-                ev_l.cell(lab, t).mean_rmse / ev_l.cell(unc, t).mean_rmse,
-                ev_l.cell(lab, t).mean_rmse / ev_l.cell(study.COMPENSATED, t).mean_rmse,
-                ev_l.cell(lab, t).max_error,
-            ]
+    text, rows = _target_paragraph(ev_l, LAB, "Lab Control-NODE", backend)
+    texts.append(text)
+    if {RESIDUAL, BACKLASH_INVERSE} <= set(ev_l.controllers):
+        texts.append(_target_paragraph(ev_l, RESIDUAL, "The residual lab policy", backend)[0])
+        r, b, p = (ev_l.mean_over_trajectories(c) for c in (RESIDUAL, BACKLASH_INVERSE, LAB))
+        per = [ev_l.cell(RESIDUAL, t).mean_rmse / ev_l.cell(BACKLASH_INVERSE, t).mean_rmse for t in ev_l.trajectories]
+        verdict = (
+            f"**the residual beats it by {(1 - r / b) * 100:.0f} %**"
+            if r < b
+            else f"**the residual does not beat its law** ({r / b:.2f}x)"
         )
-    table = markdown_table(
-        [
-            "trajectory",
-            "best uncompensated law (on this trajectory)",
-            f"RMSE / best uncompensated (target <= {lim['to_uncompensated']})",
-            f"RMSE / compensated (target <= {lim['to_compensated']})",
-            f"max error, mm (target <= {lim['max_error_mm']:g})",
-        ],
-        rows,
-    )
-    met = all(
-        r[2] <= lim["to_uncompensated"] and r[3] <= lim["to_compensated"] and r[4] <= lim["max_error_mm"] for r in rows
-    )
-    texts.append(
-        f"Lab Control-NODE with the camera in the loop ({backend}, lab regime): mean RMSE "
-        f"{ev_l.mean_over_trajectories(lab):.3f} mm; its targets are "
-        + ("met" if met else "**not met**")
-        + ":\n\n"
-        + table
-    )
+        texts.append(
+            f"Against the strongest classical row ({backend}, lab regime): the residual policy {r:.3f} mm, its law "
+            f"alone ({BACKLASH_INVERSE}, the band identified on this robot) {b:.3f} mm, the lab Control-NODE "
+            f"{p:.3f} mm; {verdict}, {min(per):.2f}-{max(per):.2f}x per trajectory."
+        )
     return texts, rows
 
 
@@ -564,6 +647,7 @@ def study_targets(
     tracker: Mapping[str, Any] | None = None,
     calibration=None,
     lab_rows: Sequence | None = None,
+    residual_rows: Sequence | None = None,
 ) -> study.Targets:
     """Notebook 05's targets, each with its number: Table III's Control-NODE at or below the
     paper's real robot on every cell (first regime); the heaviest payload's helix RMSE at most
@@ -572,7 +656,9 @@ def study_targets(
     calibration's reprojection RMS under 0.5 px, and the lab regime separating the controllers
     (the best classical row 1.2x worse than in the paper regime, open loop 1.5x worse than
     the best classical on every trajectory); the lab Control-NODE's own targets (``lab_rows``
-    of :func:`summaries`), whose names start with "lab Control-NODE"."""
+    of :func:`summaries`), whose names start with "lab Control-NODE"; and the same for the residual lab
+    policy (``residual_rows``, :func:`target_rows`), named "lab Control-NODE (residual), ..." (notebook 05
+    reports both policies' targets and stops on neither)."""
     targets = study.Targets()
     first = next(iter(evs))
     for n in evs[first].trajectories:
@@ -605,10 +691,11 @@ def study_targets(
             ol, bc = lab_ev.cell(study.OPEN_LOOP, t).mean_rmse, lab_ev.cell(best_lab, t).mean_rmse
             targets.check(f"lab, {t}: open loop > 1.5x the best classical", f"{ol:.3f} vs {bc:.3f} mm", ol > 1.5 * bc)
     lim = study.LAB_POLICY_TARGETS
-    for t, unc, to_unc, to_comp, max_err in lab_rows or ():
-        targets.at_most(f"lab Control-NODE, {t}: RMSE / best uncompensated ({unc})", to_unc, lim["to_uncompensated"])
-        targets.at_most(f"lab Control-NODE, {t}: RMSE / compensated", to_comp, lim["to_compensated"])
-        targets.at_most(f"lab Control-NODE, {t}: max error (mm)", max_err, lim["max_error_mm"])
+    for label, rows in (("lab Control-NODE", lab_rows), ("lab Control-NODE (residual)", residual_rows)):
+        for t, unc, to_unc, to_comp, max_err in rows or ():
+            targets.at_most(f"{label}, {t}: RMSE / best uncompensated ({unc})", to_unc, lim["to_uncompensated"])
+            targets.at_most(f"{label}, {t}: RMSE / compensated", to_comp, lim["to_compensated"])
+            targets.at_most(f"{label}, {t}: max error (mm)", max_err, lim["max_error_mm"])
     return targets
 
 
@@ -632,6 +719,7 @@ def twin_selection_set(
     trajectories: Sequence[str] | None = None,
     start_s: float = 1.0,
     tip_filter: bool = False,
+    inverse_gains: Sequence[float] | None = None,
     log=print,
 ) -> str:
     """Lab-policy checkpoints (``"shipped"``: the shipped lab policy) on the twin in the lab
@@ -640,10 +728,13 @@ def twin_selection_set(
     identified on the twin, the classical rows tuned on the simulated lab robot (on the helix),
     the trajectories at ``period``, from :data:`TWIN_SELECTION_SEED` by default, so nothing here
     is a table's run. Returns the markdown table of :func:`~tdcr_lib.experiments.control_study.tracking_target_row`
-    per candidate, with the count of the 12 tracking targets met, and last the max error over the
-    trajectories from ``start_s`` into the motion on (not a target: it tells the start of the
-    motion, where the reference leaves rest at full speed, from an error along the curve).
-    ``tip_filter``: every robot, for every row alike, behind
+    per candidate and, last, for the backlash inverse (the band identified on the twin by a
+    reversal test, its gain tuned on the simulated robot: the strongest classical row; a residual
+    candidate acts on that band), with the count of the 12 tracking targets met, and last the max
+    error over the trajectories from ``start_s`` into the motion on (not a target: it tells the
+    start of the motion, where the reference leaves rest at full speed, from an error along the
+    curve). ``inverse_gains``: the backlash inverse's gain grid (default
+    :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`). ``tip_filter``: every robot, for every row alike, behind
     :class:`~tdcr_lib.robots.tip_filter.TipFilter` on ``shape_node`` (the tracker's near-face-on
     frames weighted down).
     ``python -m tdcr_lib lab-candidates --selection --twin [--tip-filter] [--twin-seed N]`` prints it."""
@@ -651,7 +742,7 @@ def twin_selection_set(
     from ..robots.regime import Regime
     from ..robots.sim import TwinRobot, TwinScene, calibrate_twin
     from ..robots.tip_filter import TipFilter
-    from .control_study import tracking_target_head, tracking_target_row
+    from .control_study import BACKLASH_INVERSE, tracking_target_head, tracking_target_row
 
     regime = Regime.lab()
     calibration = calibrate_twin(TwinScene(spec, seed=seed), seed=seed)
@@ -660,7 +751,7 @@ def twin_selection_set(
         robot = TwinRobot(spec, payload, seed=seed, regime=regime, calibration=calibration)
         return SafetyLayer(TipFilter(robot, shape_node, latency=robot.regime.latency) if tip_filter else robot)
 
-    evs, _, _ = run_table3(
+    evs, chosen, _, _ = run_table3(
         spec,
         shape_node,
         None,
@@ -675,13 +766,16 @@ def twin_selection_set(
         seed=seed,
         close_robots=True,
         lab_checkpoints=checkpoints,
+        backlash_inverse=True,
+        inverse_gains=inverse_gains,
         log=log,
     )
-    ev, table = evs["lab"], []
+    ev, table, gains_by = evs["lab"], [], chosen["lab"]
     start = int(round(start_s / regime.dt))
-    for c in map(str, checkpoints):
+    for c in [*map(str, checkpoints), BACKLASH_INVERSE]:
         cells, checks = tracking_target_row(ev, c)
         late = max(ev.cell(c, t).max_error_from(start) for t in ev.trajectories)
-        table.append([c, *cells, f"{sum(checks)} of {len(checks)}", f"{late:.2f}"])
+        label = f"{c}, K = {gains_by[BACKLASH_INVERSE]:g}" if c == BACKLASH_INVERSE else c
+        table.append([label, *cells, f"{sum(checks)} of {len(checks)}", f"{late:.2f}"])
     head = tracking_target_head(ev, period) + ["targets met", f"max after the first {start_s:g} s"]
     return markdown_table(head, table)
