@@ -213,3 +213,27 @@ def test_unconverged_is_flagged_not_nan():
         sh = truth_shape(a, spec, payload=0.02, max_iter=0, tol=1e-30)
     assert not sh.converged.any()
     assert torch.isfinite(sh.points).all()
+
+
+def test_the_batched_solve_runs_on_torchs_thread_count():
+    """The rod solve's numba pool follows torch's thread count (a process held to one thread
+    does not start one numba thread per core), and the solution does not depend on it."""
+    import numba
+
+    from tdcr_lib.rods.truth import kernel_threads
+
+    spec = RobotSpec.paper(3)
+    a = random_actions(spec, 4)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        assert kernel_threads() == 1
+        one = truth_shape(a, spec, payload=0.01)
+        assert numba.get_num_threads() == 1
+        torch.set_num_threads(max(2, before))
+        assert kernel_threads() == min(numba.config.NUMBA_NUM_THREADS, max(2, before))
+        many = truth_shape(a, spec, payload=0.01)
+        assert numba.get_num_threads() == kernel_threads()
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(one.points, many.points)

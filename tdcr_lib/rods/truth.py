@@ -27,7 +27,7 @@ from .prior import sample_arc_lengths, segment_curvatures
 from .shape import Shape
 from .spec import RobotSpec, check_actions
 
-__all__ = ["truth_shape", "tendon_tensions", "solve_rod", "RodSolution"]
+__all__ = ["truth_shape", "tendon_tensions", "solve_rod", "RodSolution", "kernel_threads"]
 
 
 def tendon_tensions(actions: np.ndarray, spec: RobotSpec) -> np.ndarray:
@@ -64,6 +64,18 @@ class RodSolution:
     residual: np.ndarray  # (B,)
     converged: np.ndarray  # (B,) bool
     n_integrations: np.ndarray  # (B,)
+
+
+def kernel_threads() -> int:
+    """The threads the batched rod solve runs on: torch's thread count (``OMP_NUM_THREADS``, or
+    ``torch.set_num_threads``), at most numba's pool. Why: numba otherwise starts one thread per
+    core for its ``prange`` however many threads the process was given, and a process held to one
+    thread beside other work then oversubscribes the cores (a FAST notebook 03 beside a training
+    process once ran its 60-iteration lab-policy cell, about 60 s alone, past a 1500 s timeout;
+    stop 46 put it down to this, in the payload calibration's solves)."""
+    import numba
+
+    return max(1, min(int(numba.config.NUMBA_NUM_THREADS), torch.get_num_threads()))
 
 
 def _as_batch(value, bsz: int, name: str, width: int | None) -> np.ndarray:
@@ -145,6 +157,9 @@ def solve_rod(
         converged=np.zeros(bsz, dtype=np.bool_),
         nint=np.zeros(bsz, dtype=np.int64),
     )
+    import numba
+
+    numba.set_num_threads(kernel_threads())
     kernel.solve_batch(
         np.ascontiguousarray(seg_lengths),
         np.ascontiguousarray(tensions.reshape(bsz, -1)),
