@@ -415,7 +415,7 @@ assert bl_ten.summary(cst.BACKLASH_INVERSE)[0] < bl_ten.summary(study.COMPENSATE
 #
 # Shipped: `data/models/control_node_lab_residual_3seg.pt`, made by
 # `python -m tdcr_lib train control_node --variant lab_residual`. Its 3000 iterations took 58.2 min at one thread beside
-# three other trainings on 2 cores (recorded in the file); retrained alone at one thread they took 44.0 min, with
+# three other trainings on 2 cores; retrained alone at one thread they took 38.6 min (recorded in the file), with
 # bit-identical weights (README), so the full run shows the shipped curve, and `TDCR_FAST=1` trains it again at reduced size to `build/`. The row it must beat
 # is the law at its best: the law's gain is tuned again on the helix over a grid that reaches down to 0.2, where the
 # shared grid stops at 0.5. All rows are run on the 10 s table's runs, on the sweep's 5 s runs, and on the helix with
