@@ -140,6 +140,10 @@ plt.show()
 # (radius 30 mm, two turns), which no table evaluates. In the paper regime the compensated law has
 # nothing to compensate (no lag, no latency, no speed limit: it equals "+ ff"), and with $K = 1$ the
 # feedforward law equals plain feedback.
+#
+# The two lab policies of sections 5 and 6 run here too, as they would on a quasi-static robot: the lab
+# Control-NODE told the (zero) lag a step response finds, and the residual lab policy on its law, told the
+# lag and the band a reversal test finds (none). Their targets in this regime are in section 8.
 
 # %%
 policy.shape_model = shape_node.inference_engine()
@@ -148,8 +152,11 @@ assert paper.tip_noise == NOISE
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
 lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
 lab_policy_paper.attach(shape_node.inference_engine(), paper, servo_tau=tau_paper)
+# the residual lab policy (section 6), told the lag and the band its reversal test finds here (none)
+res_paper = load_pretrained("control_node", n_segments=3, variant="lab_residual")
+study.attach_policy(res_paper, shape_node.inference_engine(), paper, servo_tau=tau_paper)
 paper_refs = {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}
-policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper}
+policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper, cst.RESIDUAL: res_paper}
 ev_paper, gains_paper, tuning_md, rows_paper = cst.run_regime(
     S, policies, paper, paper_refs, tr.helix(N_POINTS), tau_paper
 )

@@ -29,8 +29,9 @@
 #    the outer ring; (b) tip payloads of 10 and 20 g (every model trained at 0 g);
 # 3. **policies**: a lab Control-NODE trained MPC-style through each shape model, and the paper's open-loop
 #    `J+ dx_ref` on each, on the truth robot in the lab regime (the main benchmark) and the paper regime,
-#    on the four trajectories and (c) two trajectories no controller met before, beside the strongest
-#    classical baseline (the compensated Jacobian) and the shipped lab policy; every policy at the shipped
+#    on the four trajectories and (c) two trajectories no controller met before, beside the compensated
+#    Jacobian, the strongest classical row (the backlash inverse, in the lab settings) and the shipped lab
+#    policy; every policy at the shipped
 #    lab policy's budget (3000 iterations through a 10k-iteration model), 3 seeds;
 # 4. where the paper's ordering (closed loop < neural ODE < RNN < end-to-end < open loop) holds here, and
 #    where it does not.
@@ -51,6 +52,7 @@ from tdcr_lib import RobotSpec, load_pretrained, study
 from tdcr_lib import comparison as cmp
 from tdcr_lib import trajectories as tr
 from tdcr_lib.experiments import comparison_study as cs
+from tdcr_lib.experiments import control_study as cst
 from tdcr_lib.experiments.sweep import POLICY_ITERATIONS, STUDY_SHAPE_ITERATIONS, TRACKING_SHAPE_ITERATIONS
 from tdcr_lib.report import fast_mode, figures_dir, repo_root, write_section
 
@@ -60,6 +62,7 @@ SEEDS = (0,) if FAST else (0, 1, 2)  # training seeds of the policies run here (
 N_RUNS = 1 if FAST else 5  # tracking runs per trajectory (random starts, noise seeds)
 N_TUNE_RUNS = 1 if FAST else 3  # runs per gain when tuning the classical baseline
 GAINS = (1.0,) if FAST else study.GAINS  # its gain grid (notebook 03's)
+INVERSE_GAINS = (0.5,) if FAST else cst.INVERSE_GAINS  # the backlash inverse's (notebook 03's)
 TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
 UNSEEN = ("triangle",) if FAST else tuple(tr.UNSEEN)
 PAPER_TRAJ = ("square",) if FAST else tuple(tr.TRAJECTORIES)
@@ -161,9 +164,11 @@ display(Markdown(quad_md))
 # budget (10,000 iterations), the policy's seed that of its model. Through the seed-0 Shape-NODE that
 # policy *is* the shipped lab policy: the same job (recipe, seed, budget, shape model), trained once. The
 # paper's open-loop baseline `J+ dx_ref` (it integrates its own commands and never reads the camera) runs
-# on each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (notebook
-# 03's strongest classical baseline, gain tuned here on the helix) and the **shipped lab policy** again,
-# acting through the Shape-NODE's float64 inference engine as notebook 03 runs it. Every controller meets
+# on each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (gain tuned
+# here on the helix), in the lab settings the **backlash inverse** (notebook 03's strongest classical row:
+# the compensated Jacobian told the dead band a reversal test identifies on the robot, its gain tuned on
+# the helix over notebook 03's grid), and the **shipped lab policy** again, acting through the
+# Shape-NODE's float64 inference engine as notebook 03 runs it. Every controller meets
 # the same start states and noise seeds; the tables give the mean RMSE over axes (mm), mean ± std over the
 # policies' seeds.
 #
@@ -188,8 +193,9 @@ setups = cs.settings(
 )
 shape_node = load_pretrained("shape_node", n_segments=3)
 track_rows, gains = cs.run_tracking(
-    spec, shape_node, setups, seeds=SEEDS, n_runs=N_RUNS, n_tune_runs=N_TUNE_RUNS, gains=GAINS, seed=SEED
-)
+    spec, shape_node, setups, seeds=SEEDS, n_runs=N_RUNS, n_tune_runs=N_TUNE_RUNS, gains=GAINS, seed=SEED,
+    inverse_gains=INVERSE_GAINS,
+)  # fmt: skip
 cmp.rows_csv(
     [{**r, "regime": n} for n, rows in track_rows.items() for r in rows], FIG / "table_comparison_tracking.csv"
 )
@@ -239,6 +245,9 @@ targets, closed, best_open, compensated = cs.study_targets(
 )
 targets_md = targets.table()
 display(Markdown(targets_md))
+inverse_md = cs.inverse_text(track_rows, SETTINGS, TRAJ)
+display(Markdown(inverse_md))
+assert inverse_md, "the lab settings run the backlash inverse"
 
 # %% [markdown]
 # ## 6. The sweep: what retraining the study costs
@@ -286,6 +295,8 @@ models apart):
 {same}
 
 {order_md}
+
+{inverse_md}
 
 **Targets**
 

@@ -22,6 +22,7 @@ __all__ = [
     "write_section",
     "assemble_results",
     "markdown_table",
+    "value_range",
     "write_csv",
     "git_commit",
     "machine_info",
@@ -132,6 +133,16 @@ def checkpoint_machine() -> dict[str, str]:
     info = {k: str(v) for k, v in machine_info().items()}
     info.pop("commit", None)
     return info
+
+
+def value_range(values, digits: int = 2) -> str:
+    """``"lo-hi"`` of ``values`` at ``digits`` decimals, one number where both print alike
+    (a single trajectory under ``TDCR_FAST=1``)."""
+    vals = [float(v) for v in values]
+    if not vals:
+        raise ValueError("value_range needs at least one value")
+    lo, hi = f"{min(vals):.{digits}f}", f"{max(vals):.{digits}f}"
+    return lo if lo == hi else f"{lo}-{hi}"
 
 
 def markdown_table(header: list[str], rows: list[list], digits: int = 3) -> str:

@@ -140,7 +140,11 @@ def _policy_rows(rmse, seeds=(0,), trajectories=("square", "triangle")):
     ]
 
 
-STUDY_REFS = ("compensated Jacobian (Shape-NODE)", "Control-NODE (lab), shipped")
+STUDY_REFS = (
+    "compensated Jacobian (Shape-NODE)",
+    "Control-NODE (lab), shipped",
+    "compensated Jacobian + backlash inverse (Shape-NODE)",
+)
 
 
 def test_policy_targets_over_seeds():
@@ -191,3 +195,45 @@ def test_policy_targets_over_seeds():
     assert "at most 0.0010 mm over 2 cells" in cs.same_policy_gap({"lab_hard": gap_rows})
     with pytest.raises(ValueError, match="no trajectory"):
         cs.same_policy_gap({"lab": [r for r in lab if r["seed"] == 1]})
+
+
+def test_the_backlash_inverse_row_is_reported_against_the_policies():
+    """Where a setting has the backlash inverse (notebook 06's lab settings), the targets gain a
+    reported row against it and the text names who wins, with the numbers; a setting without
+    it (the paper regime) says nothing about it."""
+    from tdcr_lib.experiments import comparison as cmp
+    from tdcr_lib.experiments import comparison_study as cs
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE
+
+    assert BACKLASH_INVERSE == STUDY_REFS[2]
+    base = {cs.open_loop(m): 5.0 for m in cmp.MODEL_NAMES} | {STUDY_REFS[0]: 0.9, STUDY_REFS[1]: 0.6}
+    policies = {cs.closed_loop(m): v for m, v in {"node": 0.5, "plain": 0.6, "mlp": 0.8, "rnn": 0.55}.items()}
+    lab = _policy_rows(base | policies | {BACKLASH_INVERSE: 0.25}, (0, 1, 2))
+    hard = _policy_rows(base | policies | {BACKLASH_INVERSE: 1.0}, (0, 1, 2))
+    paper = _policy_rows(base | policies, (0, 1, 2))
+    labels = {"lab_hard": "lab, hard", "lab": "lab, 10 s", "paper": "paper"}
+    targets, *_ = cs.study_targets(
+        [
+            {"model": m, "segments": k, "seed": 0, "setting": st, "rmse_mm": 1.0}
+            for m in cmp.MODEL_NAMES
+            for k in (3, 4)
+            for st in ("test", "inner", "outer", "payload_0g", "payload_20g")
+        ],
+        {"lab": lab, "lab_hard": hard, "paper": paper},
+        labels,
+        models=list(cmp.MODEL_NAMES),
+        trajectories=["square"],
+        unseen=["triangle"],
+        bench="/nonexistent.json",
+    )
+    got = {r[0]: (r[1], r[3]) for r in targets.rows}
+    inv = "the policy through the Shape-NODE beats the backlash inverse"
+    inv += " (the strongest classical row; reported, not asserted)"
+    assert got[f"lab, 10 s (3 seeds): {inv}"] == ("0.500 vs 0.250 mm", "**not met**")
+    assert got[f"lab, hard (3 seeds): {inv}"] == ("0.500 vs 1.000 mm", "met")
+    assert not any("backlash inverse" in k for k in got if k.startswith("paper"))
+    text = cs.inverse_text({"lab": lab, "lab_hard": hard, "paper": paper}, labels, ["square"])
+    assert "lab, hard: the backlash inverse 1.000 mm" in text and "the better policy beats it by 50 %" in text
+    assert "lab, 10 s: the backlash inverse 0.250 mm" in text and "the better one is 2.00x its RMSE" in text
+    assert "paper:" not in text
+    assert cs.inverse_text({"paper": paper}, {"paper": "paper"}, ["square"]) == ""

@@ -69,6 +69,57 @@ def test_lab_targets_judge_each_number_against_its_limit():
     assert len(targets.rows) == 3 * len(trajs) + 6 and len(targets.missed) == 6
 
 
+def test_lab_targets_report_the_residual_policy_in_the_paper_regime_apart():
+    """The residual lab policy, where notebook 03's paper table runs it, gets its own rows, labelled
+    reported; the issue's "better of the two shipped policies" still picks between the other two."""
+    from tdcr_lib.experiments.control_study import RESIDUAL
+
+    trajs = ("circle",)
+    lab = {LAB: (0.6, 2.9), study.COMPENSATED: (0.5, 2.0)} | {c: (1.0, 5.0) for c in study.UNCOMPENSATED}
+    ev_lab = _evaluation({c: {t: v for t in trajs} for c, v in lab.items()})
+    paper_rows = {"Control-NODE": (0.4, 1.5), LAB: (5.0, 40.0), RESIDUAL: (0.21, 1.2), study.OPEN_LOOP: (0.02, 0.1)}
+    paper_rows |= {c: (0.2, 0.8) for c in study.UNCOMPENSATED + (study.COMPENSATED,)}
+    ev_paper = _evaluation({c: {t: v for t in trajs} for c, v in paper_rows.items()})
+    targets = lab_targets(
+        ev_lab,
+        ev_paper,
+        {5.0: _evaluation({LAB: {"circle": (1.0, 4.0)}})},
+        {LAB: 1.0},
+        {"metrics": {"seconds_total": 60}},
+        study.TRAJECTORY_NAMES,
+    )
+    got = {r[0]: (r[1], r[3]) for r in targets.rows}
+    label = "paper regime, reported: the residual lab policy"
+    assert got[f"{label} / best feedback baseline (Jacobian (prior))"] == ("1.050", "met")
+    assert got[f"{label} / open loop (Shape-NODE)"] == ("10.500", "**not met**")
+    assert got[f"{label}: max error"] == ("1.200 mm", "met")
+    assert "paper regime: better policy (Control-NODE) / best feedback baseline (Jacobian (prior))" in got
+
+
+def test_tracking_targets_count_each_number_once_and_read_the_reference_rows():
+    """The one count behind notebook 05's target tables, the selection set's rows and the
+    residual policy's paragraph: per trajectory the ratios to the best uncompensated law (picked
+    on the reference evaluation) and to the compensated Jacobian, and the max error."""
+    lab = {
+        LAB: {"circle": (0.6, 2.9), "square": (0.8, 3.2)},
+        study.COMPENSATED: {"circle": (0.5, 2.0), "square": (0.9, 3.0)},
+        **{c: {"circle": (1.0 + i, 5.0), "square": (1.0 + i, 5.0)} for i, c in enumerate(study.UNCOMPENSATED)},
+    }
+    tt = study.tracking_targets(_evaluation(lab), LAB)
+    assert tt.trajectories == ("circle", "square") and tt.laws == (study.UNCOMPENSATED[0],) * 2
+    assert tt.to_uncompensated == pytest.approx((0.6, 0.8)) and tt.to_compensated == pytest.approx((1.2, 0.8 / 0.9))
+    assert tt.max_error == (2.9, 3.2)
+    assert tt.checks == [True, False, False, True, True, False] and (tt.met, tt.total) == (3, 6)
+    # another evaluation of the same runs holds the policy; the compared rows come from the reference,
+    # whose best uncompensated law on the square is the second one
+    ref = {k: dict(v) for k, v in lab.items() if k != LAB}
+    ref[study.UNCOMPENSATED[1]]["square"] = (0.4, 5.0)
+    other = _evaluation({LAB: {"circle": (0.3, 1.0), "square": (0.3, 1.0)}})
+    tt = study.tracking_targets(other, LAB, reference=_evaluation(ref))
+    assert tt.laws == (study.UNCOMPENSATED[0], study.UNCOMPENSATED[1])
+    assert tt.to_uncompensated == pytest.approx((0.3, 0.75)) and tt.met == 5
+
+
 def _claims_inputs():
     """check_claims' arguments for a lab regime in which every claim of notebook 03 holds."""
     from tdcr_lib.control.control_lab import ABLATIONS
@@ -215,7 +266,7 @@ def test_backlash_text_says_plainly_when_the_lab_policy_loses_to_the_backlash_in
     }
     text = backlash_text(found, LAB)
     assert "band of 0.196 mm" in text and "from 0.435 to 0.176 mm" in text and "max 4.00 -> 1.00 mm" in text
-    assert "2.00x the backlash inverse on the mean, 2.00-2.00x per trajectory" in text
+    assert "2.00x the backlash inverse on the mean, 2.00x per trajectory" in text
     assert "at 5 s 0.670 against 0.280 mm (max 3.30 against 1.60)" in text
     assert "the lab policy loses to it" in text
     found["ten"] = _evaluation({c: {"circle": (0.2 if c == LAB else 0.3, 1.0)} for c in ten})
@@ -273,7 +324,7 @@ def test_residual_text_says_who_wins_from_its_numbers():
     }
     text = residual_text(found)
     assert "tracks at 0.120 mm mean RMSE (max 0.80), its law alone (K = 0.3) at 0.150 (max 0.90)" in text
-    assert "0.80x the law on the mean, 0.80-0.80x per trajectory" in text and "0.34x Control-NODE (lab)" in text
+    assert "0.80x the law on the mean, 0.80x per trajectory" in text and "0.34x Control-NODE (lab)" in text
     assert "the residual's helix RMSE is 1.50x its 0 g one, the law's 3.00x, Control-NODE (lab)'s 1.00x" in text
     assert "beats the strongest classical row at 10 s by 20 %" in text
     # the issue's rows from the 10 s table of the same runs: per trajectory, against the targets

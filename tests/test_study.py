@@ -132,6 +132,8 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
     both = _with_residual(ev)
     texts, lab_rows = camera_study.summaries({"lab": both}, "twin")
     assert lab_rows == rows and len(texts) == 4
+    assert "best classical row but the backlash inverse (below)" in texts[0]
+    assert "best classical (" in camera_study.summaries({"lab": ev}, "twin")[0][0]
     res_rows = camera_study.target_rows(both, RESIDUAL)
     assert res_rows[0][2] == pytest.approx(0.40 / 0.8) and res_rows[1][3] == pytest.approx(0.52 / 0.7)
     assert "**not met** (5 of 6)" in texts[2]  # the square's 3.5 mm max error
@@ -191,3 +193,12 @@ def test_steps_at_a_bound_are_counted_and_their_errors_split_from_the_rest():
         cell.at_bounds(bounds[:3])
     with pytest.raises(ValueError, match="positive finite"):
         cell.at_bounds(np.full(9, np.nan))
+
+
+def test_a_range_of_ratios_prints_once_where_both_ends_print_alike():
+    from tdcr_lib.report import value_range
+
+    assert value_range([1.41, 1.98, 1.6]) == "1.41-1.98"
+    assert value_range([1.741]) == "1.74" and value_range([1.7401, 1.7399]) == "1.74"
+    with pytest.raises(ValueError, match="at least one"):
+        value_range([])

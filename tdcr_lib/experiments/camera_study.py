@@ -22,7 +22,7 @@ import torch
 from ..control import trajectories as tr
 from ..control.controllers import identify_servo_lag
 from ..control.tracking import track
-from ..report import markdown_table
+from ..report import markdown_table, value_range
 from ..robots.sim import SimRobot
 from . import plots, study
 from .control_study import LAB
@@ -332,7 +332,7 @@ def run_table3(
     Returns ``(evaluations, gains, identified lags, identified bands)`` by regime name (the bands
     only where identified)."""
     from ..control.controllers import identify_backlash
-    from .control_study import BACKLASH_INVERSE, INVERSE_GAINS, RESIDUAL, lab_policies
+    from .control_study import BACKLASH_INVERSE, INVERSE_GAINS, RESIDUAL, lab_policies, tuned_backlash_inverse
 
     if residual is not None and residual.config.base_law == "none":
         raise ValueError("residual: a lab policy with a base_law (the residual policy), got one without")
@@ -380,23 +380,20 @@ def run_table3(
                     shape_node.inference_engine(), regime, servo_tau=taus[key], backlash=bands[key]
                 )
 
-            def make_inverse(g, regime=regime, tau=taus[key], band=bands[key]):
-                return study.classical_controller(
-                    study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau, backlash=band
-                )
-
-            chosen[key][BACKLASH_INVERSE], _ = study.tune_gain(
-                make_inverse,
+            chosen[key][BACKLASH_INVERSE], inverse_law = tuned_backlash_inverse(
+                spec,
+                shape_node,
+                regime,
                 tr.helix(n_tune),
-                sim,
-                INVERSE_GAINS if inverse_gains is None else inverse_gains,
-                spec=spec,
+                taus[key],
+                bands[key],
+                gains=INVERSE_GAINS if inverse_gains is None else inverse_gains,
                 n_runs=2,
                 seed=seed + 100,
             )
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
         if inverse:
-            rows[BACKLASH_INVERSE] = make_inverse(chosen[key][BACKLASH_INVERSE])
+            rows[BACKLASH_INVERSE] = inverse_law
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
             if key == "paper"
@@ -554,20 +551,11 @@ def target_rows(ev, name: str) -> list:
     ``[trajectory, best uncompensated law, RMSE / that law, RMSE / compensated, max error (mm)]``,
     the law picked per trajectory as in notebook 03
     (:func:`~tdcr_lib.experiments.study.best_uncompensated`)."""
-    rows = []
-    for t in ev.trajectories:
-        unc = study.best_uncompensated(ev, t)
-        rmse = ev.cell(name, t).mean_rmse
-        rows.append(
-            [
-                study.TRAJECTORY_NAMES[t],
-                unc,
-                rmse / ev.cell(unc, t).mean_rmse,
-                rmse / ev.cell(study.COMPENSATED, t).mean_rmse,
-                ev.cell(name, t).max_error,
-            ]
-        )
-    return rows
+    t = study.tracking_targets(ev, name)
+    return [
+        [study.TRAJECTORY_NAMES[n], law, u, c, m]
+        for n, law, u, c, m in zip(t.trajectories, t.laws, t.to_uncompensated, t.to_compensated, t.max_error)
+    ]
 
 
 def _target_paragraph(ev, name: str, label: str, backend: str) -> tuple[str, list]:
@@ -583,8 +571,7 @@ def _target_paragraph(ev, name: str, label: str, backend: str) -> tuple[str, lis
         ],
         rows,
     )
-    met = sum(r[2] <= lim["to_uncompensated"] for r in rows) + sum(r[3] <= lim["to_compensated"] for r in rows)
-    met += sum(r[4] <= lim["max_error_mm"] for r in rows)
+    met = study.tracking_targets(ev, name).met
     text = (
         f"{label} with the camera in the loop ({backend}, lab regime): mean RMSE "
         f"{ev.mean_over_trajectories(name):.3f} mm; its targets are "
@@ -611,8 +598,12 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
         best_cl = min(classical, key=ev.mean_over_trajectories)
         cn, cl = ev.mean_over_trajectories("Control-NODE"), ev.mean_over_trajectories(best_cl)
         lab_cn = f"lab Control-NODE {ev.mean_over_trajectories(LAB):.3f} mm; " if LAB in ev.controllers else ""
+        # the backlash inverse is not among study.CLASSICAL (the paper's rows); where it ran, say so
+        best_label = "best classical" + (
+            " row but the backlash inverse (below)" if BACKLASH_INVERSE in ev.controllers else ""
+        )
         texts.append(
-            f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, {lab_cn}best classical "
+            f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, {lab_cn}{best_label} "
             f"({best_cl}) {cl:.3f} mm (ratio {cn / cl:.2f}); "
             f"open loop {ev.mean_over_trajectories(study.OPEN_LOOP):.3f} mm. "
             "Best row per trajectory: " + ", ".join(f"{names[t]}: {ev.best(t)}" for t in ev.trajectories) + "."
@@ -634,7 +625,7 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
         texts.append(
             f"Against the strongest classical row ({backend}, lab regime): the residual policy {r:.3f} mm, its law "
             f"alone ({BACKLASH_INVERSE}, the band identified on this robot) {b:.3f} mm, the lab Control-NODE "
-            f"{p:.3f} mm; {verdict}, {min(per):.2f}-{max(per):.2f}x per trajectory."
+            f"{p:.3f} mm; {verdict}, {value_range(per)}x per trajectory."
         )
     return texts, rows
 

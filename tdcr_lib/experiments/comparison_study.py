@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from ..control import trajectories as tr
-from ..control.controllers import identify_servo_lag
+from ..control.controllers import identify_backlash, identify_servo_lag
 from ..learning.checkpoint import CheckpointError, load_checkpoint
 from ..learning.data import load_dataset
 from ..report import markdown_table, repo_root
@@ -29,6 +29,7 @@ from ..robots.regime import Regime
 from ..rods.spec import RobotSpec
 from . import comparison as cmp
 from . import plots, study
+from .control_study import BACKLASH_INVERSE
 from .sweep import (
     POLICY_ITERATIONS,
     STUDY_SEEDS,
@@ -51,6 +52,7 @@ __all__ = [
     "run_tracking",
     "ordering",
     "study_targets",
+    "inverse_text",
     "sweep_cost",
     "same_policy_gap",
     "plot_training",
@@ -233,14 +235,20 @@ def run_tracking(
     gains: Sequence[float],
     seed: int,
     models: str | Path | None = None,
+    inverse_gains: Sequence[float] | None = None,
     log=print,
 ) -> tuple[dict[str, list[dict]], dict[str, float]]:
     """Every study policy (per training seed: 3000 iterations through each 10k-iteration shape
     model) and the paper's open loops on those models, and beside them the compensated Jacobian
-    (its gain tuned on the helix) and the shipped lab policy, in each setting on the truth robot;
-    the same starts and noise for every row. Returns the rows of
-    :func:`~tdcr_lib.experiments.comparison.tracking_rows` per setting and the chosen gains."""
+    (its gain tuned on the helix), the shipped lab policy and, where the rig has a backlash, the
+    backlash inverse (:data:`~tdcr_lib.experiments.control_study.BACKLASH_INVERSE`: the band from
+    a reversal test on the robot, its gain tuned on the helix over ``inverse_gains``, default
+    :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`), in each setting on the truth
+    robot; the same starts and noise for every row. Returns the rows of
+    :func:`~tdcr_lib.experiments.comparison.tracking_rows` per setting and the chosen gains
+    (the inverse's under ``"<setting>, backlash inverse"``)."""
     from ..pretrained import load_pretrained
+    from .control_study import INVERSE_GAINS, tuned_backlash_inverse
 
     require_sweep(models, tracking_jobs(seeds))
     rows, chosen = {}, {}
@@ -255,8 +263,22 @@ def run_tracking(
         chosen[name], _ = study.tune_gain(make, tune_ref, sim, gains, spec=spec, n_runs=n_tune_runs, seed=seed + 100)
         lab_policy = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab")
         lab_policy.attach(shape_node.inference_engine(), regime, servo_tau=tau)
+        reference_rows = {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy}
+        if regime.backlash > 0:  # the strongest classical row where there is a play to invert (not the paper's robot)
+            band = identify_backlash(sim(1, 0))["band"]
+            chosen[f"{name}, {BACKLASH_INVERSE}"], reference_rows[BACKLASH_INVERSE] = tuned_backlash_inverse(
+                spec,
+                shape_node,
+                regime,
+                tune_ref,
+                tau,
+                band,
+                gains=INVERSE_GAINS if inverse_gains is None else inverse_gains,
+                n_runs=n_tune_runs,
+                seed=seed + 100,
+            )
         references = study.evaluate(
-            {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy},
+            reference_rows,
             refs,
             sim,
             spec=spec,
@@ -268,9 +290,12 @@ def run_tracking(
             seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, models=models, servo_tau=tau
         )
         rows[name] = cmp.tracking_rows(evs, references)
+        inverse = chosen.get(f"{name}, {BACKLASH_INVERSE}")
         log(
-            f"{name} regime: {len(seeds)} seeds x 8 controllers + 2 references x {len(refs)} trajectories x "
-            f"{n_runs} runs, compensated gain {chosen[name]:g}, {time.perf_counter() - t0:.0f} s"
+            f"{name} regime: {len(seeds)} seeds x 8 controllers + {len(reference_rows)} references x {len(refs)} "
+            f"trajectories x {n_runs} runs, compensated gain {chosen[name]:g}"
+            + ("" if inverse is None else f", backlash inverse gain {inverse:g} (band {band * 1e3:.3f} mm)")
+            + f", {time.perf_counter() - t0:.0f} s"
         )
     return rows, chosen
 
@@ -356,7 +381,46 @@ def _policy_checks(
         f"{c['node']:.3f} vs {comp:.3f} mm",
         c["node"] < comp,
     )
+    if any(r["controller"] == BACKLASH_INVERSE for r in rows):
+        inv = _mean(rows, BACKLASH_INVERSE, trajectories)
+        targets.check(
+            f"{label} ({budget}): the policy through the Shape-NODE beats the backlash inverse (the strongest "
+            "classical row; reported, not asserted)",
+            f"{c['node']:.3f} vs {inv:.3f} mm",
+            c["node"] < inv,
+        )
     return c, best_open, comp
+
+
+def inverse_text(track_rows: Mapping[str, list], labels: Mapping[str, str], trajectories: Sequence[str]) -> str:
+    """One sentence per setting of ``labels`` that has the backlash inverse: the policy through the
+    Shape-NODE (mean over seeds and ``trajectories``), the shipped lab policy and the compensated
+    Jacobian against it, and by how much the best policy wins or loses; written from the numbers."""
+    parts = []
+    for setting, label in labels.items():
+        rows = track_rows[setting]
+        if not any(r["controller"] == BACKLASH_INVERSE for r in rows):
+            continue
+        node, lab, comp, inv = (
+            _mean(rows, c, trajectories)
+            for c in (closed_loop("node"), SHIPPED_LAB, study.COMPENSATED, BACKLASH_INVERSE)
+        )
+        best = min(node, lab)
+        verdict = (
+            f"the better policy beats it by {(1 - best / inv) * 100:.0f} %"
+            if best < inv
+            else f"**every policy loses to it**: the better one is {best / inv:.2f}x its RMSE"
+        )
+        parts.append(
+            f"{label}: the backlash inverse {inv:.3f} mm, the policy through the Shape-NODE {node:.3f} "
+            f"(mean over seeds), the shipped lab policy {lab:.3f}, the compensated Jacobian {comp:.3f}; {verdict}."
+        )
+    if not parts:
+        return ""
+    return (
+        "**Against the strongest classical row** (the backlash inverse, notebook 03: the compensated Jacobian told "
+        f"the band a reversal test identifies; mean RMSE over {', '.join(trajectories)}). " + " ".join(parts)
+    )
 
 
 def study_targets(
@@ -532,8 +596,8 @@ def plot_square_bars(
     track_rows: Mapping[str, list], labels: Mapping[str, str], n_seeds: int, *, path: str | Path | None = None
 ):
     """The paper's §V comparison on the square: ours (mean ± std over policy seeds) in each
-    setting of ``labels`` beside the paper's bars, and the compensated Jacobian and the
-    shipped lab policy of the last setting as lines."""
+    setting of ``labels`` beside the paper's bars, and the compensated Jacobian, the shipped lab
+    policy and (where it ran) the backlash inverse of the last setting as lines."""
     keys = cmp.PAPER_ORDER
     paper_v = [cmp.PAPER_SQUARE[k] for k in keys]
     fig, ax = plt.subplots(figsize=(8.4, 3.6))
@@ -561,7 +625,10 @@ def plot_square_bars(
         label="paper §V (its robot; ± its std over one run)",
     )
     last = list(labels)[-1]
-    for c, col in ((study.COMPENSATED, "C3"), (SHIPPED_LAB, "C2")):
+    lines = ((study.COMPENSATED, "C3"), (SHIPPED_LAB, "C2"), (BACKLASH_INVERSE, "C4"))
+    for c, col in lines:
+        if not any(r["controller"] == c for r in track_rows[last]):
+            continue
         v = cmp.seed_means(track_rows[last], c, ["square"])[0]
         ax.axhline(v, ls="--", lw=1, color=col, label=f"{c} ({labels[last]}): {v:.2f} mm")
     ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in keys], rotation=12, fontsize=8)

@@ -21,7 +21,7 @@ import torch
 
 from ..control import trajectories as tr
 from ..control.controllers import identify_backlash, identify_servo_lag
-from ..report import markdown_table, repo_root
+from ..report import markdown_table, repo_root, value_range
 from ..robots.regime import Regime
 from ..robots.sim import SimRobot
 from . import plots, study
@@ -525,7 +525,7 @@ def backlash_text(found: Mapping, policy: str) -> str:
         f"The reversal test finds a band of {found['ident']['band'] * 1e3:.3f} mm. Inverting it takes the compensated "
         f"law from {c10[0]:.3f} to {b10[0]:.3f} mm mean RMSE at the 10 s period (max {c10[1]:.2f} -> {b10[1]:.2f} mm). "
         f"{policy} is {p10[0]:.3f} mm (max {p10[1]:.2f}): {p10[0] / b10[0]:.2f}x the backlash inverse on the mean, "
-        f"{min(per):.2f}-{max(per):.2f}x per trajectory; at 5 s {p5[0]:.3f} against {b5[0]:.3f} mm "
+        f"{value_range(per)}x per trajectory; at 5 s {p5[0]:.3f} against {b5[0]:.3f} mm "
         f"(max {p5[1]:.2f} against {b5[1]:.2f}). "
     )
     if p10[0] > b10[0]:
@@ -586,19 +586,28 @@ estimate is better, tracks best below it."""
 
 
 def tuned_backlash_inverse(
-    S: Setup, regime, tune_ref: np.ndarray, servo_tau: float, band: float, gains: Sequence[float] = INVERSE_GAINS
+    spec,
+    shape_node,
+    regime,
+    tune_ref: np.ndarray,
+    servo_tau: float,
+    band: float,
+    *,
+    gains: Sequence[float] = INVERSE_GAINS,
+    n_runs: int,
+    seed: int,
 ) -> tuple[float, Any]:
-    """The backlash inverse (the compensated Jacobian told ``servo_tau`` and the band ``band``, m)
-    with its gain tuned over ``gains`` on ``tune_ref`` (``S.n_tune_runs`` runs, seed + 100, as every
+    """The backlash inverse (the compensated Jacobian on ``shape_node`` told ``servo_tau`` and the
+    band ``band``, m) with its gain tuned over ``gains`` on ``tune_ref`` (``n_runs`` runs of the
+    truth robot in ``regime`` from ``seed``; the callers pass their setup's seed + 100, as every
     classical row is tuned): ``(gain, controller)``."""
-    sim = make_sim(S.spec, regime)
 
     def make(g):
         return study.classical_controller(
-            study.COMPENSATED, S.spec, S.shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band
+            study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band
         )
 
-    gain, _ = study.tune_gain(make, tune_ref, sim, gains, spec=S.spec, n_runs=S.n_tune_runs, seed=S.seed + 100)
+    gain, _ = study.tune_gain(make, tune_ref, make_sim(spec, regime), gains, spec=spec, n_runs=n_runs, seed=seed)
     return gain, make(gain)
 
 
@@ -631,7 +640,9 @@ def residual_study(
     if residual.config.base_gain not in gains:
         gains = (*gains, residual.config.base_gain)
     sim = make_sim(S.spec, regime)
-    gain, law = tuned_backlash_inverse(S, regime, tune_ref, servo_tau, band, gains)
+    gain, law = tuned_backlash_inverse(
+        S.spec, S.shape_node, regime, tune_ref, servo_tau, band, gains=gains, n_runs=S.n_tune_runs, seed=S.seed + 100
+    )
     rows = {**policies, BACKLASH_INVERSE: law, RESIDUAL: residual}
     ten = study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
     fast = study.evaluate(rows, fast_refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + 5, progress=False)
@@ -673,7 +684,7 @@ def residual_text(found: Mapping, policy: str = LAB, ev_lab=None) -> str:
     text = (
         f"At the 10 s period the residual policy tracks at {r10[0]:.3f} mm mean RMSE (max {r10[1]:.2f}), its law "
         f"alone (K = {found['gain']:g}) at {b10[0]:.3f} (max {b10[1]:.2f}) and {policy} at {p10[0]:.3f} "
-        f"(max {p10[1]:.2f}): {r10[0] / b10[0]:.2f}x the law on the mean, {min(per):.2f}-{max(per):.2f}x per "
+        f"(max {p10[1]:.2f}): {r10[0] / b10[0]:.2f}x the law on the mean, {value_range(per)}x per "
         f"trajectory, and {r10[0] / p10[0]:.2f}x {policy}. At 5 s: {r5[0]:.3f} against {b5[0]:.3f} mm (max "
         f"{r5[1]:.2f} against {b5[1]:.2f}). Under the 20 g payload the residual's helix RMSE is {ratio(r):.2f}x its "
         f"0 g one, the law's {ratio(b):.2f}x, {policy}'s {ratio(policy):.2f}x. "
@@ -685,17 +696,13 @@ def residual_text(found: Mapping, policy: str = LAB, ev_lab=None) -> str:
     else:
         text += f"**The residual policy does not beat its law at 10 s ({r10[0]:.3f} against {b10[0]:.3f} mm).**"
     if ev_lab is not None:
-        lim, trajs = study.LAB_POLICY_TARGETS, ten.trajectories
-        unc = [ten.cell(r, t).mean_rmse / ev_lab.cell(study.best_uncompensated(ev_lab, t), t).mean_rmse for t in trajs]
-        comp = [ten.cell(r, t).mean_rmse / ev_lab.cell(study.COMPENSATED, t).mean_rmse for t in trajs]
-        mx = [ten.cell(r, t).max_error for t in trajs]
-        met = sum(u <= lim["to_uncompensated"] for u in unc) + sum(c <= lim["to_compensated"] for c in comp)
-        met += sum(m <= lim["max_error_mm"] for m in mx)
+        lim, tt = study.LAB_POLICY_TARGETS, study.tracking_targets(ten, r, reference=ev_lab)
+        trajs, unc, comp, mx = tt.trajectories, tt.to_uncompensated, tt.to_compensated, tt.max_error
         text += (
             f" Against the rows the issue's targets name ({', '.join(trajs)}): RMSE over the best uncompensated law "
             f"{' / '.join(f'{u:.2f}' for u in unc)} (<= {lim['to_uncompensated']}), over the compensated Jacobian "
             f"{' / '.join(f'{c:.2f}' for c in comp)} (<= {lim['to_compensated']}), max error "
-            f"{' / '.join(f'{m:.1f}' for m in mx)} mm (<= {lim['max_error_mm']:g}): {met} of {3 * len(trajs)} met."
+            f"{' / '.join(f'{m:.1f}' for m in mx)} mm (<= {lim['max_error_mm']:g}): {tt.met} of {tt.total} met."
         )
     return text
 
@@ -908,7 +915,9 @@ def lab_targets(
     period at most 0.7x the best uncompensated law, at most the compensated Jacobian and within
     3 mm; within 5 mm at the sweep's fastest period; in the paper regime the better policy
     within 1.1x the best feedback baseline and open loop and within 2 mm; the heaviest payload
-    at most 1.25x none; the training at most 45 min."""
+    at most 1.25x none; the training at most 45 min. Where the paper regime has the residual lab
+    policy, its own paper-regime rows too, labelled reported (the issue's target names the two
+    other policies)."""
     targets, lim = study.Targets(), study.LAB_POLICY_TARGETS
     for n in ev_lab.trajectories:
         unc = study.best_uncompensated(ev_lab, n)
@@ -934,20 +943,19 @@ def lab_targets(
     better = min(("Control-NODE", LAB), key=ev_paper.mean_over_trajectories)
     feedback = [c for c in ev_paper.controllers if c in study.CLASSICAL and c != study.OPEN_LOOP]
     best_fb = min(feedback, key=ev_paper.mean_over_trajectories)
-    b = ev_paper.mean_over_trajectories(better)
-    targets.at_most(
-        f"paper regime: better policy ({better}) / best feedback baseline ({best_fb})",
-        b / ev_paper.mean_over_trajectories(best_fb),
-        lim["paper_to_baseline"],
-    )
-    targets.at_most(
-        f"paper regime: better policy ({better}) / open loop (Shape-NODE), the best baseline",
-        b / ev_paper.mean_over_trajectories(study.OPEN_LOOP),
-        lim["paper_to_baseline"],
-    )
-    targets.at_most(
-        f"paper regime: {better} max error", ev_paper.max_over_trajectories(better), lim["paper_max_error_mm"], " mm"
-    )
+    fb, ol = ev_paper.mean_over_trajectories(best_fb), ev_paper.mean_over_trajectories(study.OPEN_LOOP)
+    # the issue's target is on the better of the two policies above; the residual lab policy, a third
+    # shipped policy, is reported beside it where the paper table ran it
+    paper_rows = [(better, f"paper regime: better policy ({better})", f"paper regime: {better} max error")]
+    if RESIDUAL in ev_paper.controllers:
+        label = "paper regime, reported: the residual lab policy"
+        paper_rows.append((RESIDUAL, label, f"{label}: max error"))
+    for c, label, max_label in paper_rows:
+        m = ev_paper.mean_over_trajectories(c)
+        targets.at_most(f"{label} / best feedback baseline ({best_fb})", m / fb, lim["paper_to_baseline"])
+        tail = ", the best baseline" if c == better else ""
+        targets.at_most(f"{label} / open loop (Shape-NODE){tail}", m / ol, lim["paper_to_baseline"])
+        targets.at_most(max_label, ev_paper.max_over_trajectories(c), lim["paper_max_error_mm"], " mm")
     targets.at_most("lab payload helix: 20 g RMSE / 0 g RMSE", pay_ratio[LAB], lim["payload_ratio"])
     targets.at_most(
         "lab policy full training (min, recorded)",
@@ -981,7 +989,8 @@ def why_text(ev_paper, ev_lab, noise: float) -> str:
 
 def lab_policy_text(ev_paper, ev_lab) -> str:
     """The lab Control-NODE against the compensated Jacobian, the best uncompensated law and the
-    paper's policy in both regimes, written from the numbers."""
+    paper's policy in both regimes, and the residual lab policy in the paper regime where it ran;
+    written from the numbers."""
     unc = min(study.UNCOMPENSATED, key=ev_lab.mean_over_trajectories)
     feedback = [c for c in ev_paper.controllers if c in study.CLASSICAL and c != study.OPEN_LOOP]
     best_fb = min(feedback, key=ev_paper.mean_over_trajectories)
@@ -996,6 +1005,12 @@ def lab_policy_text(ev_paper, ev_lab) -> str:
         f"{m(LAB):.3f} mm (trained for a lagging 10 Hz rig, it over-drives a robot that reaches every command), the "
         f"paper's policy {m('Control-NODE'):.3f} mm, the best feedback law {m(best_fb):.3f} mm and open loop "
         f"{m(study.OPEN_LOOP):.3f} mm."
+    ) + (
+        ""
+        if RESIDUAL not in ev_paper.controllers
+        else f" The residual lab policy, on a law that has no lag or play to compensate here, tracks at "
+        f"{m(RESIDUAL):.3f} mm (max {ev_paper.max_over_trajectories(RESIDUAL):.2f} mm): "
+        f"{m(RESIDUAL) / m(best_fb):.2f}x the best feedback law and {m(RESIDUAL) / m(study.OPEN_LOOP):.1f}x open loop."
     )
 
 
@@ -1411,7 +1426,9 @@ def lab_selection_set(
     S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = study.trajectories_at(period, regime.dt)
     helix = tr.helix(len(refs["circle"]))
-    gain, law = tuned_backlash_inverse(S, regime, helix, tau, band, inverse_gains)
+    gain, law = tuned_backlash_inverse(
+        spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100
+    )
     policies = {**policies, f"{BACKLASH_INVERSE}, K = {gain:g}": law}
     ev, _, _, _ = run_regime(S, policies, regime, refs, helix, tau)
     fast = study.evaluate(
@@ -1443,13 +1460,9 @@ def tracking_target_row(ev, c: str) -> tuple[list[str], list[bool]]:
     rows): per trajectory its RMSE over the best uncompensated law's, over the compensated
     Jacobian's and its max error (mm), then the worst of each and the mean RMSE; and whether each
     of those per-trajectory numbers meets the lab policy's target (0.7, 1.0, 3 mm)."""
-    lim = study.LAB_POLICY_TARGETS
-    names = list(ev.trajectories)
-    unc = [ev.cell(c, n).mean_rmse / ev.cell(study.best_uncompensated(ev, n), n).mean_rmse for n in names]
-    comp = [ev.cell(c, n).mean_rmse / ev.cell(study.COMPENSATED, n).mean_rmse for n in names]
-    peak = [ev.cell(c, n).max_error for n in names]
-    checks = [u <= lim["to_uncompensated"] for u in unc] + [r <= lim["to_compensated"] for r in comp]
-    checks += [m <= lim["max_error_mm"] for m in peak]
+    tt = study.tracking_targets(ev, c)
+    unc, comp, peak = tt.to_uncompensated, tt.to_compensated, tt.max_error
+    checks = tt.checks
     cells = [f"{u:.3f} / {r:.3f} / {m:.2f}" for u, r, m in zip(unc, comp, peak)]
     cells += [f"{max(unc):.3f}", f"{max(comp):.3f}", f"{max(peak):.2f}", f"{ev.mean_over_trajectories(c):.3f}"]
     return cells, checks

@@ -375,6 +375,55 @@ at most ``paper_to_baseline`` x the best baseline, its max error at most
 ``paper_max_error_mm``. The full training at most ``training_min`` minutes on 2 cores."""
 
 
+@dataclass(frozen=True)
+class TrackingTargets:
+    """A policy's tracking numbers against :data:`LAB_POLICY_TARGETS`, per trajectory of an
+    evaluation (:func:`tracking_targets`): the best uncompensated law (``laws``), the RMSE over
+    that law's and over the compensated Jacobian's, and the max error (mm)."""
+
+    trajectories: tuple[str, ...]
+    laws: tuple[str, ...]
+    to_uncompensated: tuple[float, ...]
+    to_compensated: tuple[float, ...]
+    max_error: tuple[float, ...]
+
+    @property
+    def checks(self) -> list[bool]:
+        """Whether each number meets its target: the ratios to the uncompensated laws, then to
+        the compensated Jacobian, then the max errors, each in trajectory order."""
+        lim = LAB_POLICY_TARGETS
+        return (
+            [u <= lim["to_uncompensated"] for u in self.to_uncompensated]
+            + [c <= lim["to_compensated"] for c in self.to_compensated]
+            + [m <= lim["max_error_mm"] for m in self.max_error]
+        )
+
+    @property
+    def met(self) -> int:
+        return sum(self.checks)
+
+    @property
+    def total(self) -> int:
+        return 3 * len(self.trajectories)
+
+
+def tracking_targets(ev, name: str, reference=None) -> TrackingTargets:
+    """``name``'s :class:`TrackingTargets` in the evaluation ``ev``; the rows it is compared with
+    (the best uncompensated law per trajectory, :func:`best_uncompensated`, and the compensated
+    Jacobian) are read from ``reference`` (default ``ev``; another evaluation of the same runs)."""
+    ref = ev if reference is None else reference
+    trajs = tuple(ev.trajectories)
+    laws = tuple(best_uncompensated(ref, t) for t in trajs)
+    rmse = [ev.cell(name, t).mean_rmse for t in trajs]
+    return TrackingTargets(
+        trajs,
+        laws,
+        tuple(r / ref.cell(u, t).mean_rmse for r, u, t in zip(rmse, laws, trajs)),
+        tuple(r / ref.cell(COMPENSATED, t).mean_rmse for r, t in zip(rmse, trajs)),
+        tuple(ev.cell(name, t).max_error for t in trajs),
+    )
+
+
 GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 """The gain grid of :func:`tune_classical`."""
 
