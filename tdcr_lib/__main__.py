@@ -92,13 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--out", type=Path, default=None)
 
     train = sub.add_parser("train", help="train the study's models and write data/models/ (the shipped files)")
-    train.add_argument("kind", choices=["shape_node", "control_node"])
+    train.add_argument("kind", choices=["shape_node", "control_node", "jacobian_net"])
     train.add_argument(
         "--segments",
         type=int,
         nargs="+",
         default=None,
-        help="robots (default: 1-4 for shape_node, 3 for control_node, as in the paper)",
+        help="robots (default: 1-4 for shape_node, 3 for control_node and jacobian_net, as in the paper)",
     )
     train.add_argument(
         "--variants",
@@ -135,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         "--iterations",
         type=int,
         default=None,
-        help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60)",
+        help="default: the paper's 10k (control_node --variant lab: 3000; TDCR_FAST=1: 60; jacobian_net: 20k Adam "
+        "steps, TDCR_FAST=1: 500)",
     )
     train.add_argument(
         "--set",
@@ -215,6 +216,12 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", type=Path, default=None, help="a candidate's checkpoint (default: the shipped lab_residual)"
     )
 
+    jc = sub.add_parser(
+        "jacobian-check",
+        help="the backlash inverse and the residual lab policy with their law on the Shape-NODE's central "
+        "differences and on the fitted Jacobian (the shipped JacobianNet, or --checkpoint), on the selection set",
+    )
+    jc.add_argument("--checkpoint", type=Path, default=None, help="a JacobianNet checkpoint (default: the shipped)")
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
         "--jobs",
@@ -335,11 +342,45 @@ def main(argv: list[str] | None = None) -> int:
         shape = load_pretrained("shape_node", n_segments=3)
         print(selection_set(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
         return 0
+    if args.command == "jacobian-check":
+        from .experiments.control_study import fitted_jacobian_check
+        from .learning.checkpoint import load_checkpoint
+        from .pretrained import load_pretrained, model_from_checkpoint
+
+        shape = load_pretrained("shape_node", n_segments=3)
+        if args.checkpoint is None:
+            net = load_pretrained("jacobian_net", n_segments=3)
+        else:
+            net = model_from_checkpoint(load_checkpoint(args.checkpoint, "jacobian_net"), path=args.checkpoint)
+        print(fitted_jacobian_check(shape.spec, shape, net))
+        return 0
     if args.command == "train":
         from dataclasses import replace
 
         from .learning.shape_training import ShapeTrainConfig, train_study_models
 
+        if args.kind == "jacobian_net":
+            from .learning.checkpoint import pretrained_path
+            from .learning.jacobian_net import JacobianTrainConfig, train_jacobian_net
+            from .pretrained import load_pretrained
+            from .report import fast_mode
+
+            cfg = JacobianTrainConfig()
+            if fast_mode():
+                cfg = replace(cfg, n_train=2000, n_val=500, iterations=500, eval_every=100)
+            if args.iterations is not None:
+                cfg = replace(cfg, iterations=args.iterations)
+            for k in args.segments or [3]:
+                name = pretrained_path("jacobian_net", k).name
+                path = (args.out / "models" if args.out else pretrained_path("jacobian_net", k).parent) / name
+                _, m = train_jacobian_net(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
+                print(
+                    f"{k} seg JacobianNet: held-out relative error median {m['val_median']:.4f}, 95th percentile "
+                    f"{m['val_p95']:.4f}, max {m['val_max']:.4f}; {m['seconds_data'] / 60:.1f} min for the "
+                    f"Shape-NODE's Jacobians, {m['seconds_total'] / 60:.1f} min in all; wrote {path}",
+                    flush=True,
+                )
+            return 0
         if args.kind == "control_node" and args.variant == "obstacle":
             from .control.control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
             from .learning.checkpoint import pretrained_path

@@ -46,6 +46,15 @@ def model_from_checkpoint(
         dt = dtype or next(iter(sd.values())).dtype
         model = ControlNODE(record["spec_obj"], config, dtype=dt, device=device)
         model.latency = int(record.get("latency", 1))  # the lab variant's camera latency (periods)
+    elif kind == "jacobian_net":
+        from .learning.jacobian_net import JacobianNet, JacobianNetConfig
+
+        try:
+            config = JacobianNetConfig.from_dict(record["model_config"])
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: invalid JacobianNet config ({exc})") from exc
+        dt = dtype or torch.float64  # stored in half precision (its STORAGE_DTYPE), computed in float64
+        model = JacobianNet(record["spec_obj"], config, dtype=dt, device=device)
     else:
         raise CheckpointError(f"{path}: unknown model kind {kind!r}")
     try:
@@ -76,10 +85,13 @@ def load_pretrained(
     ``load_pretrained("control_node", n_segments=3, variant="lab")`` -> the lab rig's policy
     (:mod:`tdcr_lib.control.control_lab`); ``variant="obstacle"`` the obstacle-aware one and
     ``"obstacle_paper"`` the same trained with the paper's binary term
-    (:mod:`tdcr_lib.control.control_obstacle`). Metadata (config, metrics,
+    (:mod:`tdcr_lib.control.control_obstacle`); ``load_pretrained("jacobian_net", n_segments=3)`` the
+    network fitted to the Shape-NODE's tip Jacobian (:mod:`tdcr_lib.learning.jacobian_net`). Metadata (config, metrics,
     dataset, git commit) is on ``model.checkpoint_metadata``."""
-    if kind not in ("shape_node", "control_node"):
-        raise ValueError(f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node'")
+    if kind not in ("shape_node", "control_node", "jacobian_net"):
+        raise ValueError(
+            f"unknown pretrained model kind {kind!r}; available: 'shape_node', 'control_node', 'jacobian_net'"
+        )
     path = pretrained_path(kind, n_segments, variant, study=study)
     if not path.is_file():
         raise CheckpointError(

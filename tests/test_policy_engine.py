@@ -71,6 +71,39 @@ def test_engine_step_equals_the_float64_torch_policy(shape_node, latency, plant)
         q, tip = a, policy.shape_model(a).tip + 0.001 * (t % 3)
 
 
+@pytest.mark.parametrize("fitted", [False, True])
+def test_engine_runs_the_residual_policy_with_its_law(shape_node, fitted):
+    """A residual policy (``base_law``) in the engine: its own copy of the attached law (central
+    differences on the Shape-NODE, or a fitted ``jacobian_net``) acts beside the compiled step, and
+    the commands are the float64 torch policy's, over seen and lost frames and a changed command."""
+    from tdcr_lib.learning.jacobian_net import JacobianNet, JacobianNetConfig
+
+    policy = ControlNODE(SPEC, lab_policy_config(base_law="backlash_inverse", rate=0.05), dtype=torch.float64, seed=4)
+    with torch.no_grad():  # a residual that is not zero, so that every input matters
+        policy.layers[-1].weight.normal_(0.0, 0.05)
+        policy.layers[-1].bias.normal_(0.0, 0.05)
+    net = JacobianNet(SPEC, JacobianNetConfig(width=16, depth=1), seed=1) if fitted else None
+    policy.attach(shape_node.inference_engine(), Regime.lab(), servo_tau=0.15, backlash=2e-4, jacobian_net=net)
+    assert policy.law.jacobian_net is net
+    engine = policy.inference_engine(shape_node)
+    q, tip, window = _inputs(3, 1, policy.shape_model)
+    for t in range(8):
+        obs = Observation(tip=None if t == 4 else tip, points=None, actions=q, time=0.1 * t)
+        a = policy.skip(obs, window) if t == 4 else policy.act(obs, window)
+        b = engine.skip(obs, window) if t == 4 else engine.act(obs, window)
+        torch.testing.assert_close(b, a, rtol=0, atol=1e-12)
+        if t == 5:
+            a = 0.9 * a
+            policy.command_sent(a)
+            engine.command_sent(a)
+        q, tip = a, policy.shape_model(a).tip + 0.001 * (t % 3)
+    engine.reset()  # the engine's law starts again too: the first step after a reset repeats
+    obs = Observation(tip=tip, points=None, actions=q, time=0.0)
+    first = engine.act(obs, window)
+    engine.reset()
+    torch.testing.assert_close(engine.act(obs, window), first, rtol=0, atol=0)
+
+
 def test_engine_equals_the_shipped_policy_within_float32_rounding(shape_node):
     policy = load_pretrained("control_node", n_segments=3, variant="lab")
     policy.shape_model = shape_node.inference_engine()

@@ -141,8 +141,10 @@ def test_the_residual_policy_refuses_what_it_cannot_act_on(prior_model):
     )
     with pytest.raises(RuntimeError, match="acts on the backlash inverse: attach"):
         policy.act(obs, torch.zeros(1, 5, 3, dtype=torch.float64))
-    with pytest.raises(NotImplementedError, match="no base law"):
+    with pytest.raises(ValueError, match="acts on a base law: attach"):
         policy.inference_engine(prior_model)
+    with pytest.raises(ValueError, match="jacobian_net is for a policy with a base law"):
+        ControlNODE(SPEC, lab_policy_config()).attach(prior_model, REGIME, jacobian_net=lambda a: a)
     z = torch.zeros(1, 9)
     with pytest.raises(
         ValueError, match=r"takes its law's command \(B, 3n\) and the band \(B, 1\), got \[None, None\]"

@@ -139,13 +139,20 @@ def lab_step(
     damping,
     fd_step,
     plant,
+    law,
+    band,
+    law_scale,
+    band_scale,
 ):
     """One step of the lab policy for a batch: ``q (B, 3n)`` the encoders, ``shape_pts (B, k, 3)``
     the Shape-NODE's downsampled backbone, ``tip_model (B, 3)`` its tip, ``bias (B, 3)``,
     ``seen (B,)`` 1 or 0, ``preview (B, M, 3)``, ``command (B, 3n)``, ``z (B, a)``; the
     network's transposed ``weights`` and ``biases`` (typed lists); ``plant (p,)`` the plant input,
-    the same for every row (empty for a policy without one). Returns the next command
-    (within the bounds) and ``z``: :meth:`ControlNODE.step_lab` and ``_head``."""
+    the same for every row (empty for a policy without one); ``law (B, 3n)`` the base law's
+    command of a residual policy (shape ``(0, 0)`` for none), its identified ``band`` (m) and the
+    scales of those two inputs. Returns the next command (the law's, or the encoders, plus the
+    network's step, within the bounds) and ``z``: :meth:`ControlNODE.step_lab` and ``_head``."""
+    residual = law.shape[0] > 0
     bsz, n = q.shape
     k = shape_pts.shape[1]
     m_h = preview.shape[1]
@@ -191,6 +198,12 @@ def lab_step(
         for i in range(plant.shape[0]):
             x[b, col] = plant[i]
             col += 1
+        if residual:
+            for i in range(n):
+                x[b, col] = (law[b, i] - q[b, i]) / (law_scale * bounds[i])
+                col += 1
+            x[b, col] = band / band_scale
+            col += 1
         if col != n_in:
             raise ValueError("the features do not match the network's input width")
     act = x
@@ -203,7 +216,8 @@ def lab_step(
     z_next = np.empty((bsz, n_aug))
     for b in range(bsz):
         for i in range(n):
-            v = q[b, i] + rate * bounds[i] * out[b, i]
+            base = law[b, i] if residual else q[b, i]
+            v = base + rate * bounds[i] * out[b, i]
             q_next[b, i] = max(min(v, bounds[i]), -bounds[i])
         for i in range(n_aug):
             if leak == 0.0:

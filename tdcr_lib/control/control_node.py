@@ -259,7 +259,13 @@ class ControlNODE(nn.Module):
         return self.layers[0].weight.dtype
 
     def attach(
-        self, shape_model, regime, *, servo_tau: float | None = None, backlash: float | None = None
+        self,
+        shape_model,
+        regime,
+        *,
+        servo_tau: float | None = None,
+        backlash: float | None = None,
+        jacobian_net=None,
     ) -> ControlNODE:
         """Act through ``shape_model`` (a Shape-NODE or its ``inference_engine()``) on a robot
         in ``regime``, told its camera latency (periods; 0 for a quasi-static robot): how every
@@ -268,7 +274,11 @@ class ControlNODE(nn.Module):
         ``servo_tau / regime.dt``. A policy with a ``base_law`` is told the identified
         ``servo_tau`` and ``backlash`` (m, :func:`~tdcr_lib.control.controllers.identify_backlash`)
         and builds its law on ``shape_model`` (its compiled engine, Jacobian by central
-        differences, where it has one: as the classical row is built). Returns the policy."""
+        differences, where it has one: as the classical row is built), or with ``jacobian_net`` (a
+        :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`) on that network's Jacobian. Returns the
+        policy."""
+        if jacobian_net is not None and self.config.base_law == "none":
+            raise ValueError("jacobian_net is for a policy with a base law (the residual policy's law)")
         self.shape_model, self.latency = shape_model, int(regime.latency)
         if self.config.base_law != "none":
             from .controllers import compensated_law, jacobian_model
@@ -286,6 +296,7 @@ class ControlNODE(nn.Module):
                 gain=self.config.base_gain,
                 servo_tau=float(servo_tau),
                 backlash=float(backlash),
+                jacobian_net=jacobian_net,
                 **kw,
             )
         if self.config.plant_input:
@@ -437,13 +448,11 @@ class ControlNODE(nn.Module):
         (``shape_model``: a :class:`~tdcr_lib.learning.shape_node.ShapeNODE` or its
         ``inference_engine()``) for the control loop of a rig: the same ``act``/``skip``
         interface and decision, without the torch step's per-operation overhead
-        (:class:`~tdcr_lib.control.policy_engine.ControlNODEEngine`). Only the lab variant."""
+        (:class:`~tdcr_lib.control.policy_engine.ControlNODEEngine`). Only the lab variant; a
+        residual policy (a ``base_law``) runs its attached law in torch beside it (on a
+        ``jacobian_net``, :meth:`attach`, that law costs a tenth of a millisecond)."""
         from .policy_engine import ControlNODEEngine
 
-        if self.config.base_law != "none":
-            raise NotImplementedError(
-                f"the compiled engine has no base law ({self.config.base_law!r}): run this policy's torch act()"
-            )
         return ControlNODEEngine(self, shape_model, damping=PRIOR_DLS_DAMPING, fd_step=PRIOR_FD_STEP)
 
     # ------------------------------------------------------------------ closed loop

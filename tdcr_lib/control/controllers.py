@@ -50,7 +50,9 @@ measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the p
 Commands are kept ``margin`` (fraction) inside the bounds. The Jacobian comes from
 autograd (a differentiable torch model, the prior) or from central differences
 (``jacobian="central"``: any callable, e.g. the Shape-NODE's compiled engine, which is
-float64 and 2-3x faster at these batch sizes).
+float64 and 2-3x faster at these batch sizes), or from a network fitted to the model's Jacobian
+(``jacobian_net``, :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`: one small pass where
+central differences run the model at ``2 * 3n + 1`` points; the feedback laws only).
 
 On a step without a measured tip (a lost frame) :func:`~tdcr_lib.control.tracking.track` calls
 :meth:`JacobianPolicy.skip`: the uncompensated and open-loop variants return ``None`` (the
@@ -113,6 +115,7 @@ class JacobianPolicy:
         backlash: float = 0.0,
         jacobian: str = "autograd",
         fd_step: float = 1e-6,
+        jacobian_net: Callable | None = None,
         avoid: bool = False,
         avoid_gain: float = 0.004,
         avoid_distance: float = 0.015,
@@ -123,6 +126,11 @@ class JacobianPolicy:
             raise ValueError(f"jacobian must be 'autograd' or 'central', got {jacobian!r}")
         if not fd_step > 0:
             raise ValueError(f"fd_step must be positive (m), got {fd_step}")
+        if jacobian_net is not None and (not feedback or avoid):
+            raise ValueError(
+                "jacobian_net gives the Jacobian only: the open loop needs the model's tip and avoid its "
+                "backbone, so neither runs on it"
+            )
         if avoid:
             if not feedback:
                 raise ValueError("avoid=True needs feedback (the open-loop baseline reads no observation)")
@@ -158,6 +166,10 @@ class JacobianPolicy:
         episodes, each with its own identified band); None: ``backlash`` for every row."""
         self._tendon = spec.tendon_mask
         self.jacobian, self.fd_step = jacobian, float(fd_step)
+        self.jacobian_net = jacobian_net
+        """``jacobian_net(a (B, 3n)) -> (B, 3, 3n)`` in place of the model's Jacobian (a
+        :class:`~tdcr_lib.learning.jacobian_net.JacobianNet` fitted to the Shape-NODE's: one small
+        network pass instead of the model at ``2 * 3n + 1`` points); None: the model's."""
         self.avoid, self.avoid_gain, self.avoid_distance = bool(avoid), float(avoid_gain), float(avoid_distance)
         self._obstacles, self._grad_u = None, None
         n = spec.n_actions
@@ -275,6 +287,10 @@ class JacobianPolicy:
         """The model's tip ``(B, 3)`` and Jacobian ``(B, 3, 3n)`` at ``a (B, 3n)``; with
         ``avoid`` and obstacles, also stores ``grad_q U`` ``(B, 3n)`` in ``self._grad_u``."""
         obst = self._obstacles if self.avoid else None
+        if self.jacobian_net is not None:  # the law reads no tip from the model (feedback, no avoid)
+            with torch.no_grad():
+                jac = self.jacobian_net(a.to(torch.float64)).to(torch.float64)
+            return torch.full((a.shape[0], 3), math.nan, dtype=torch.float64), jac
         if self.jacobian == "central":
             b, n = a.shape
             eye = self.fd_step * torch.eye(n, dtype=torch.float64)

@@ -14,6 +14,7 @@ torch policy; the engine is the path for a real control loop, where the decision
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,10 @@ class ControlNODEEngine:
             raise ValueError(
                 f"the compiled engine implements the lab policy, this one is the {cfg.variant!r} variant "
                 "(use its act(); the paper policy's torch step meets its time target)"
+            )
+        if cfg.base_law != "none" and policy.law is None:
+            raise ValueError(
+                "this policy acts on a base law: attach(shape_model, regime, servo_tau=, backlash=) before the engine"
             )
         if cfg.plant_input and policy.plant is None:
             raise ValueError(
@@ -84,11 +89,20 @@ class ControlNODEEngine:
             # the plant input (tau / dt, latency), copied as the weights are
             plant=np.asarray(policy.plant if cfg.plant_input else (), dtype=np.float64),
         )
+        from .control_node import BAND_SCALE, LAW_STEP_SCALE
+
+        self._const.update(law_scale=float(LAW_STEP_SCALE), band_scale=float(BAND_SCALE))
+        self._law = None
+        if cfg.base_law != "none":  # the residual policy's law, its own copy (reset() gives it fresh state)
+            self._law = copy.copy(policy.law)
+            self._law.reset(None)
         self._step = _policy_kernel.lab_step
         self._state: dict[str, Any] | None = None
 
     def reset(self, obs: Observation | None = None) -> None:
         self._state = None
+        if self._law is not None:
+            self._law.reset(obs)
 
     def act(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor:
         """Closed-loop step: ``targets (B, M, 3)`` (m), the first is the next goal -> the
@@ -139,6 +153,11 @@ class ControlNODEEngine:
                 raise ValueError(f"the measured tip must be finite with shape ({bsz}, 3), got {tip}")
             st["bias"] = tip - st["tips"][0]
         flag = np.full(bsz, 1.0 if seen else 0.0)
+        law, band = np.zeros((0, 0)), 0.0
+        if self._law is not None:  # the law's command this step (dead-reckoned without a frame), as the torch policy
+            c = self._law.act(obs, targets) if seen else self._law.skip(obs, targets)
+            law = q.copy() if c is None else np.ascontiguousarray(c.detach().cpu().numpy(), dtype=np.float64)
+            band = float(self._law.backlash)
         command, st["z"] = self._step(
             q,
             np.ascontiguousarray(points[:, self._idx]),
@@ -150,6 +169,8 @@ class ControlNODEEngine:
             st["z"],
             self._weights,
             self._biases,
+            law=law,
+            band=band,
             **self._const,
         )
         st["command"] = command

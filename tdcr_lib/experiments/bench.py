@@ -252,7 +252,7 @@ def bench_control_node(fast: bool) -> list[tuple]:
     rows.append(
         _row(
             "Control-NODE (lab, residual on the backlash inverse) control step, batch 1, torch `act` (the law on the "
-            "Shape-NODE engine, Jacobian by central differences, then the policy; no compiled engine yet)",
+            "Shape-NODE engine, Jacobian by central differences, then the policy)",
             step * 1e3,
             1.0,
         )
@@ -269,6 +269,40 @@ def bench_control_node(fast: bool) -> list[tuple]:
             "ms",
             "-",
             "-",
+        )
+    )
+    # the same policy with its law on a fitted Jacobian (the shipped JacobianNet's architecture; the time
+    # does not depend on the weights): torch act, its law alone, then the compiled engine with that law
+    from ..learning.jacobian_net import JacobianNet
+
+    net = JacobianNet(spec, seed=0)
+    arch = "@".join(str(layer.out_features) for layer in net.layers[:-1])
+    res.attach(policy.shape_model, Regime.lab(), servo_tau=0.15, backlash=0.0002, jacobian_net=net)
+    res.reset(obs)
+    res.act(obs, window)
+    step = _median_time(lambda: res.act(obs, window), 51 if fast else 501)
+    rows.append(
+        _row(
+            f"Control-NODE (lab, residual) control step, batch 1, torch `act`, its law on a fitted Jacobian "
+            f"(`attach(..., jacobian_net=)`: a {arch} JacobianNet in place of the {2 * spec.n_actions + 1} stencil "
+            "points)",
+            step * 1e3,
+            1.0,
+        )
+    )
+    res.law.reset(obs)
+    res.law.act(obs, window)
+    step = _median_time(lambda: res.law.act(obs, window), 51 if fast else 501)
+    rows.append(("of which its law alone, on the fitted Jacobian", step * 1e3, "ms", "-", "-"))
+    engine = res.inference_engine(policy.shape_model)
+    engine.act(obs, window)
+    step = _median_time(lambda: engine.act(obs, window), 51 if fast else 501)
+    rows.append(
+        _row(
+            "Control-NODE (lab, residual) control step, batch 1, compiled engine (`policy.inference_engine`) beside "
+            "its law on the fitted Jacobian (torch)",
+            step * 1e3,
+            1.0,
         )
     )
     try:

@@ -1474,6 +1474,61 @@ def tracking_target_head(ev, period: float) -> list[str]:
     return head + ["worst /unc.", "worst /comp.", f"max, {period:.0f} s", f"mean, {period:.0f} s"]
 
 
+def fitted_jacobian_check(
+    spec,
+    shape_node,
+    jacobian_net,
+    *,
+    seed: int = SELECTION_SEED,
+    n_runs: int = 5,
+    gain: float = 0.3,
+    period: float = 10.0,
+    helix_runs: int = 3,
+    progress: bool = True,
+) -> str:
+    """What a fitted Jacobian (``jacobian_net``, :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`)
+    changes in the closed loop: the backlash inverse (gain ``gain``, the one the selection helix
+    picks) and the shipped residual lab policy, each with its law on the Shape-NODE's central
+    differences (the tables' rows) and on the fitted Jacobian, on the selection set's runs
+    (:data:`SELECTION_SEED`) in the lab regime at ``period`` and on the helix at 0 and 20 g, the
+    lag and band identified on the robot. Returns a markdown table (mm) with each fitted row's
+    ratio to its central-difference row; ``python -m tdcr_lib jacobian-check`` prints it."""
+    from ..pretrained import load_pretrained
+
+    regime = Regime.lab()
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    band = identify_backlash(SimRobot(spec, regime=regime))["band"]
+    engine = shape_node.inference_engine()
+    rows = {}
+    for label, net in (("central differences", None), ("fitted Jacobian", jacobian_net)):
+        law_kw = {} if net is None else {"jacobian_net": net}
+        rows[f"{BACKLASH_INVERSE}, K = {gain:g}, {label}"] = study.classical_controller(
+            study.COMPENSATED, spec, shape_node, gain=gain, regime=regime, servo_tau=tau, backlash=band, **law_kw
+        )
+        res = load_pretrained("control_node", n_segments=spec.n_segments, variant="lab_residual")
+        rows[f"{RESIDUAL}, {label}"] = res.attach(engine, regime, servo_tau=tau, backlash=band, **law_kw)
+    refs = study.trajectories_at(period, regime.dt)
+    ev = study.evaluate(rows, refs, make_sim(spec, regime), spec=spec, n_runs=n_runs, seed=seed, progress=progress)
+    pay = _helix_payloads(rows, spec, regime, period, helix_runs, seed + 200, progress=progress)
+    names = list(rows)
+    table = []
+    for i, c in enumerate(names):
+        ref = names[i - 2] if i >= 2 else None  # the same row on central differences
+        mean, helix0, helix20 = ev.mean_over_trajectories(c), pay[0].cell(c, "helix"), pay[20].cell(c, "helix")
+        table.append(
+            [
+                c,
+                *(f"{ev.cell(c, t).mean_rmse:.3f}" for t in ev.trajectories),
+                f"{mean:.3f}",
+                f"{ev.max_over_trajectories(c):.2f}",
+                f"{helix0.mean_rmse:.3f} / {helix20.mean_rmse:.3f}",
+                "-" if ref is None else f"{mean / ev.mean_over_trajectories(ref):.3f}",
+            ]
+        )
+    head = ["row", *(study.TRAJECTORY_NAMES[t] for t in ev.trajectories), "mean", "max", "helix 0 g / 20 g"]
+    return markdown_table(head + ["mean / central differences"], table)
+
+
 def paper_selection_set(
     spec,
     shape_node,

@@ -456,13 +456,16 @@ def classical_controller(
     servo_tau: float = 0.0,
     avoid_gain: float | None = None,
     backlash: float = 0.0,
+    jacobian_net=None,
 ):
     """The classical row ``name`` (one of :data:`CLASSICAL`) as a :class:`JacobianPolicy`.
     The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
     latency, and the nominal ``servo_tau`` identified from a step response; with ``backlash``
     (m, a band identified by a reversal test) it also inverts the backlash. The Shape-NODE
     rows take ``shape_model`` as :func:`~tdcr_lib.control.controllers.jacobian_model` does: its
-    compiled engine where it has one (Jacobian by central differences), a torch model to autograd."""
+    compiled engine where it has one (Jacobian by central differences), a torch model to autograd;
+    with ``jacobian_net`` (a :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`) the compensated
+    row takes its Jacobian from that network instead."""
     from ..control.controllers import JacobianPolicy, compensated_law, jacobian_model
     from ..robots.regime import Regime
 
@@ -475,7 +478,11 @@ def classical_controller(
     if name == OPEN_LOOP:
         return JacobianPolicy(spec, model, feedback=False, **kw)
     if name == COMPENSATED:
+        if jacobian_net is not None:
+            kw["jacobian_net"] = jacobian_net
         return compensated_law(spec, model, regime, gain=gain, servo_tau=servo_tau, backlash=backlash, **kw)
+    if jacobian_net is not None:
+        raise ValueError(f"jacobian_net is for the compensated row only, not {name!r}")
     if backlash:
         raise ValueError(f"backlash={backlash} is for the compensated row only, not {name!r}")
     if name in UNCOMPENSATED:
