@@ -346,13 +346,21 @@ def main(argv: list[str] | None = None) -> int:
         from .experiments.control_study import fitted_jacobian_check
         from .learning.checkpoint import load_checkpoint
         from .pretrained import load_pretrained, model_from_checkpoint
+        from .report import figures_dir, git_commit
 
         shape = load_pretrained("shape_node", n_segments=3)
         if args.checkpoint is None:
             net = load_pretrained("jacobian_net", n_segments=3)
         else:
             net = model_from_checkpoint(load_checkpoint(args.checkpoint, "jacobian_net"), path=args.checkpoint)
-        print(fitted_jacobian_check(shape.spec, shape, net))
+        md = fitted_jacobian_check(shape.spec, shape, net)
+        out = figures_dir() / "table_fitted_jacobian.md"
+        out.write_text(
+            "# The law and the residual lab policy on a fitted Jacobian (`python -m tdcr_lib jacobian-check`)\n\n"
+            f"Lab regime, SimRobot, the selection set's runs (seeds from 1000), 10 s period; mean RMSE over axes "
+            f"(mm). JacobianNet: {args.checkpoint or 'the shipped one'}; commit `{git_commit()}`.\n\n{md}"
+        )
+        print(md, f"\nwrote {out}", sep="\n")
         return 0
     if args.command == "train":
         from dataclasses import replace
