@@ -438,7 +438,8 @@ def study_targets(
     per setting of ``labels``, the policy targets of :func:`_policy_checks` on ``track_rows``
     (:func:`run_tracking`); the sweep's speed-up (from ``figures/benchmarks.json``). Returns the
     targets, and per setting the closed loops' mean RMSE, the best open loop's and the
-    compensated Jacobian's (the strongest classical row in the same loop)."""
+    compensated Jacobian's (the classical row asserted against; where a setting has the backlash
+    inverse, the strongest classical row, its comparison is a reported row of the targets)."""
     M = cmp.MODEL_NAMES
     s_sum = cmp.summarise(shape_rows)
     targets = study.Targets()
