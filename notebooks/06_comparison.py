@@ -327,7 +327,8 @@ for k in (3, 4):
     assert best == "node", f"{k} seg: the Shape-NODE is not the most accurate shape model ({best} is)"
 for setting in SETTINGS:
     assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"
-    # the strongest classical row in the same loop: the compensated Jacobian on the shipped Shape-NODE
+    # the compensated Jacobian on the shipped Shape-NODE in the same loop (the backlash inverse, stronger,
+    # is reported above: every policy loses to it)
     assert closed[setting]["node"] < compensated[setting], (
         f"{setting}: the policy through the Shape-NODE ({closed[setting]['node']:.3f} mm) lost to the compensated "
         f"Jacobian ({compensated[setting]:.3f} mm)"

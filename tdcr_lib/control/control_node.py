@@ -453,7 +453,14 @@ class ControlNODE(nn.Module):
         ``jacobian_net``, :meth:`attach`, that law costs a tenth of a millisecond)."""
         from .policy_engine import ControlNODEEngine
 
-        return ControlNODEEngine(self, shape_model, damping=PRIOR_DLS_DAMPING, fd_step=PRIOR_FD_STEP)
+        return ControlNODEEngine(
+            self,
+            shape_model,
+            damping=PRIOR_DLS_DAMPING,
+            fd_step=PRIOR_FD_STEP,
+            law_scale=LAW_STEP_SCALE,
+            band_scale=BAND_SCALE,
+        )
 
     # ------------------------------------------------------------------ closed loop
     def reset(self, obs: Observation) -> None:

@@ -32,7 +32,16 @@ class ControlNODEEngine:
     policy or the shape model do not reach the engine. CPU, float64, no gradients. (``policy`` is
     not imported here: ``control_node`` builds the engine.)"""
 
-    def __init__(self, policy: Any, shape_model: Any, *, damping: float, fd_step: float) -> None:
+    def __init__(
+        self,
+        policy: Any,
+        shape_model: Any,
+        *,
+        damping: float,
+        fd_step: float,
+        law_scale: float = 0.0,
+        band_scale: float = 0.0,
+    ) -> None:
         from ..learning._node_kernel import as_typed_list
         from ..learning.shape_node import ShapeNODE, ShapeNODEEngine
         from . import _policy_kernel
@@ -89,9 +98,10 @@ class ControlNODEEngine:
             # the plant input (tau / dt, latency), copied as the weights are
             plant=np.asarray(policy.plant if cfg.plant_input else (), dtype=np.float64),
         )
-        from .control_node import BAND_SCALE, LAW_STEP_SCALE
-
-        self._const.update(law_scale=float(LAW_STEP_SCALE), band_scale=float(BAND_SCALE))
+        # a residual policy's two extra inputs, scaled by control_node's constants (passed in: no import back)
+        if cfg.base_law != "none" and not (law_scale > 0 and band_scale > 0):
+            raise ValueError(f"a residual policy needs law_scale and band_scale > 0, got {law_scale}, {band_scale}")
+        self._const.update(law_scale=float(law_scale), band_scale=float(band_scale))
         self._law = None
         if cfg.base_law != "none":  # the residual policy's law, its own copy (reset() gives it fresh state)
             self._law = copy.copy(policy.law)
