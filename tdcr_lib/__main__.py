@@ -8,6 +8,15 @@ import sys
 from pathlib import Path
 
 
+def trained_path(out, kind: str, n_segments: int, variant: str | None = None):
+    """Where ``train`` writes a model: the shipped file's path, or the same name under
+    ``out/models`` for a candidate (``--out``)."""
+    from .learning.checkpoint import pretrained_path
+
+    shipped = pretrained_path(kind, n_segments, variant)
+    return out / "models" / shipped.name if out else shipped
+
+
 def train_overrides(cfg, items):
     """``cfg`` (a LabTrainConfig or an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its
     numeric fields, ``KEY=LO,HI`` of its numeric ranges (``speed_range=0.005,0.07``), or, for the
@@ -368,7 +377,6 @@ def main(argv: list[str] | None = None) -> int:
         from .learning.shape_training import ShapeTrainConfig, train_study_models
 
         if args.kind == "jacobian_net":
-            from .learning.checkpoint import pretrained_path
             from .learning.jacobian_net import JacobianTrainConfig, train_jacobian_net
             from .pretrained import load_pretrained
             from .report import fast_mode
@@ -379,8 +387,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
             for k in args.segments or [3]:
-                name = pretrained_path("jacobian_net", k).name
-                path = (args.out / "models" if args.out else pretrained_path("jacobian_net", k).parent) / name
+                path = trained_path(args.out, "jacobian_net", k)
                 _, m = train_jacobian_net(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
                 print(
                     f"{k} seg JacobianNet: held-out relative error median {m['val_median']:.4f}, 95th percentile "
@@ -391,7 +398,6 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.kind == "control_node" and args.variant == "obstacle":
             from .control.control_obstacle import ObstacleTrainConfig, train_obstacle_control_node
-            from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
             from .report import fast_mode
 
@@ -404,8 +410,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit("--set trains a candidate, not the shipped file: give --out")
             for k in args.segments or [3]:
                 variant = "obstacle" + ("" if args.term == "hinge" else f"_{args.term}")
-                name = pretrained_path("control_node", k, variant).name
-                path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
+                path = trained_path(args.out, "control_node", k, variant)
                 _, hist = train_obstacle_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
                 print(
                     f"{k} seg Control-NODE (obstacle, {args.term}): validation RMSE {hist['val_rmse_mm'][-1]:.3f} mm, "
@@ -421,7 +426,6 @@ def main(argv: list[str] | None = None) -> int:
                 residual_lab_config,
                 train_lab_control_node,
             )
-            from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
             from .report import fast_mode
 
@@ -436,10 +440,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.set and args.out is None:
                 raise SystemExit("--set trains a candidate, not the shipped file: give --out")
             for k in args.segments or [3]:
-                name = pretrained_path(
-                    "control_node", k, args.variant + (f"_{args.ablation}" if args.ablation else "")
-                ).name
-                path = (args.out / "models" if args.out else pretrained_path("control_node", k).parent) / name
+                variant = args.variant + (f"_{args.ablation}" if args.ablation else "")
+                path = trained_path(args.out, "control_node", k, variant)
                 _, hist = train_lab_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
                 print(
                     f"{k} seg Control-NODE ({args.variant}): validation tip RMSE "
@@ -450,16 +452,13 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.kind == "control_node":
             from .control.control_node import ControlTrainConfig, train_control_node
-            from .learning.checkpoint import pretrained_path
             from .pretrained import load_pretrained
 
             cfg = ControlTrainConfig()
             if args.iterations is not None:
                 cfg = replace(cfg, iterations=args.iterations)
             for k in args.segments or [3]:
-                path = (
-                    args.out / "models" if args.out else pretrained_path("control_node", k).parent
-                ) / pretrained_path("control_node", k).name
+                path = trained_path(args.out, "control_node", k)
                 _, hist = train_control_node(load_pretrained("shape_node", n_segments=k), cfg, checkpoint=path)
                 print(
                     f"{k} seg Control-NODE: validation tip error {hist['best_val_tip_error_mm']:.3f} mm, "

@@ -75,6 +75,14 @@ def bench_prior(fast: bool) -> list[tuple]:
     return rows
 
 
+def _step_ms(policy, obs, window, fast: bool) -> float:
+    """A policy's median closed-loop step (ms) at ``obs``, ``window``, after a reset and one
+    warm-up step (first calls compile or fill caches)."""
+    policy.reset(obs)
+    policy.act(obs, window)
+    return _median_time(lambda: policy.act(obs, window), 51 if fast else 501) * 1e3
+
+
 def _row(name: str, ms: float, target_ms: float | None) -> tuple:
     if target_ms is None:
         return (name, ms, "ms", "-", "-")
@@ -246,26 +254,20 @@ def bench_control_node(fast: bool) -> list[tuple]:
 
     res = ControlNODE(spec, lab_policy_config(base_law="backlash_inverse", rate=0.05), seed=0)
     res.attach(policy.shape_model, Regime.lab(), servo_tau=0.15, backlash=0.0002)
-    res.reset(obs)
-    res.act(obs, window)
-    step = _median_time(lambda: res.act(obs, window), 51 if fast else 501)
     rows.append(
         _row(
             "Control-NODE (lab, residual on the backlash inverse) control step, batch 1, torch `act` (the law on the "
             "Shape-NODE engine, Jacobian by central differences, then the policy)",
-            step * 1e3,
+            _step_ms(res, obs, window, fast),
             1.0,
         )
     )
     # of which the law: its Jacobian is the Shape-NODE engine at 2 * 3n + 1 stencil points
-    res.law.reset(obs)
-    res.law.act(obs, window)
-    step = _median_time(lambda: res.law.act(obs, window), 51 if fast else 501)
     rows.append(
         (
             "of which its law alone (the backlash inverse, `JacobianPolicy.act`: the Shape-NODE engine at "
             f"{2 * spec.n_actions + 1} stencil points for the central-difference Jacobian, the solve)",
-            step * 1e3,
+            _step_ms(res.law, obs, window, fast),
             "ms",
             "-",
             "-",
@@ -278,30 +280,23 @@ def bench_control_node(fast: bool) -> list[tuple]:
     net = JacobianNet(spec, seed=0)
     arch = "@".join(str(layer.out_features) for layer in net.layers[:-1])
     res.attach(policy.shape_model, Regime.lab(), servo_tau=0.15, backlash=0.0002, jacobian_net=net)
-    res.reset(obs)
-    res.act(obs, window)
-    step = _median_time(lambda: res.act(obs, window), 51 if fast else 501)
     rows.append(
         _row(
             f"Control-NODE (lab, residual) control step, batch 1, torch `act`, its law on a fitted Jacobian "
             f"(`attach(..., jacobian_net=)`: a {arch} JacobianNet in place of the {2 * spec.n_actions + 1} stencil "
             "points)",
-            step * 1e3,
+            _step_ms(res, obs, window, fast),
             1.0,
         )
     )
-    res.law.reset(obs)
-    res.law.act(obs, window)
-    step = _median_time(lambda: res.law.act(obs, window), 51 if fast else 501)
-    rows.append(("of which its law alone, on the fitted Jacobian", step * 1e3, "ms", "-", "-"))
-    engine = res.inference_engine(policy.shape_model)
-    engine.act(obs, window)
-    step = _median_time(lambda: engine.act(obs, window), 51 if fast else 501)
+    rows.append(
+        ("of which its law alone, on the fitted Jacobian", _step_ms(res.law, obs, window, fast), "ms", "-", "-")
+    )
     rows.append(
         _row(
             "Control-NODE (lab, residual) control step, batch 1, compiled engine (`policy.inference_engine`) beside "
             "its law on the fitted Jacobian (torch)",
-            step * 1e3,
+            _step_ms(res.inference_engine(policy.shape_model), obs, window, fast),
             1.0,
         )
     )

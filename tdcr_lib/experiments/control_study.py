@@ -919,20 +919,13 @@ def lab_targets(
     policy, its own paper-regime rows too, labelled reported (the issue's target names the two
     other policies)."""
     targets, lim = study.Targets(), study.LAB_POLICY_TARGETS
-    for n in ev_lab.trajectories:
-        unc = study.best_uncompensated(ev_lab, n)
-        lab = ev_lab.cell(LAB, n)
-        targets.at_most(
-            f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})",
-            lab.mean_rmse / ev_lab.cell(unc, n).mean_rmse,
-            lim["to_uncompensated"],
-        )
-        targets.at_most(
-            f"lab 10 s, {names[n]}: RMSE / compensated Jacobian",
-            lab.mean_rmse / ev_lab.cell(study.COMPENSATED, n).mean_rmse,
-            lim["to_compensated"],
-        )
-        targets.at_most(f"lab 10 s, {names[n]}: max error", lab.max_error, lim["max_error_mm"], " mm")
+    tt = study.tracking_targets(ev_lab, LAB)
+    for n, unc, to_unc, to_comp, peak in zip(
+        tt.trajectories, tt.laws, tt.to_uncompensated, tt.to_compensated, tt.max_error
+    ):
+        targets.at_most(f"lab 10 s, {names[n]}: RMSE / best uncompensated ({unc})", to_unc, lim["to_uncompensated"])
+        targets.at_most(f"lab 10 s, {names[n]}: RMSE / compensated Jacobian", to_comp, lim["to_compensated"])
+        targets.at_most(f"lab 10 s, {names[n]}: max error", peak, lim["max_error_mm"], " mm")
     fast_p = min(sweep)
     targets.at_most(
         f"lab {fast_p:.0f} s: max error ({', '.join(sweep[fast_p].trajectories)})",
