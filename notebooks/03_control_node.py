@@ -152,9 +152,11 @@ assert paper.tip_noise == NOISE
 tau_paper = identify_servo_lag(SimRobot(spec, regime=paper))["tau"]
 lab_policy_paper = load_pretrained("control_node", n_segments=3, variant="lab")  # its rig's latency: none here
 lab_policy_paper.attach(shape_node.inference_engine(), paper, servo_tau=tau_paper)
-# the residual lab policy (section 6), told the lag and the band its reversal test finds here (none)
+# the residual lab policy (section 6), told the lag and the band its reversal test finds here (none); its law's
+# Jacobian from the network fitted to the Shape-NODE's (section 6), as in every table of this notebook
+jac_net = load_pretrained("jacobian_net", n_segments=3)
 res_paper = load_pretrained("control_node", n_segments=3, variant="lab_residual")
-study.attach_policy(res_paper, shape_node.inference_engine(), paper, servo_tau=tau_paper)
+study.attach_policy(res_paper, shape_node.inference_engine(), paper, servo_tau=tau_paper, jacobian_net=jac_net)
 paper_refs = {n: f(N_POINTS) for n, f in tr.TRAJECTORIES.items()}
 policies = {"Control-NODE": policy, cst.LAB: lab_policy_paper, cst.RESIDUAL: res_paper}
 ev_paper, gains_paper, tuning_md, rows_paper = cst.run_regime(
@@ -427,18 +429,33 @@ assert bl_ten.summary(cst.BACKLASH_INVERSE)[0] < bl_ten.summary(study.COMPENSATE
 # is the law at its best: the law's gain is tuned again on the helix over a grid that reaches down to 0.2, where the
 # shared grid stops at 0.5. All rows are run on the 10 s table's runs, on the sweep's 5 s runs, and on the helix with
 # 0 and 20 g.
+#
+# **The law's Jacobian.** Built as the classical rows are, the law would take the Shape-NODE's tip Jacobian by central
+# differences: $2 \cdot 3n + 1 = 19$ passes of the Shape-NODE engine a step, most of a decision that then misses the 1 ms
+# target (`figures/benchmarks.md`). Here the residual's law takes it from `JacobianNet`, a small network fitted to those
+# central differences (`load_pretrained("jacobian_net", n_segments=3)`, made by `python -m tdcr_lib train jacobian_net`;
+# its held-out error is printed below), in this table and in the paper-regime one. The law's own row keeps central
+# differences, the baseline at its strongest. `python -m tdcr_lib jacobian-check` runs both Jacobians under the law and
+# the residual on the selection set (README: the fitted Jacobian).
 
 # %%
+jm = jac_net.checkpoint_metadata["metrics"]
+print(
+    f"fitted Jacobian: relative Frobenius error on {jac_net.checkpoint_metadata['train_config']['n_val']} held-out "
+    f"actions {jm['val_median'] * 100:.2f} % median, {jm['val_p95'] * 100:.2f} % p95, {jm['val_max'] * 100:.1f} % max"
+)
 res_policy = cst.rerun_residual_policy(S, RESIDUAL_ITERATIONS, retrain=False, fast=FAST)
 plt.show()
 res_found, res_md = cst.residual_study(
     S, lab, {cst.LAB: lab_policy}, res_policy, lab_refs, bl_fast, tr.helix(len(lab_refs["circle"])), tau_nom,
     gains=(0.3, 0.5) if FAST else cst.INVERSE_GAINS, n_payload_runs=N_PAYLOAD_RUNS, payload_seed=SEED + 200,
+    jacobian_net=jac_net,
 )  # fmt: skip
 display(Markdown(f"**The residual policy beside its law and the lab policy** (lab regime; mm)\n\n{res_md}"))
 res_text = cst.residual_text(res_found, cst.LAB, ev_lab)
 display(Markdown(res_text))
 assert res_policy.law.backlash == res_found["ident"]["band"], "the residual acts on the identified band"
+assert res_policy.law.jacobian_net is jac_net, "the residual's law runs on the fitted Jacobian"
 
 # %% [markdown]
 # ### Marker dropout

@@ -245,7 +245,9 @@ else:
 #   notebook 03: the strongest classical row, the compensated Jacobian with the **backlash inverse**, told a band
 #   identified on this robot by a reversal test watched by the camera (`identify_backlash`, the same code on the
 #   hardware) and its gain tuned on the simulated robot as the other gains are; and the **residual lab policy**
-#   acting on that law (`variant="lab_residual"`, notebook 03 section 5), told that band and lag.
+#   acting on that law (`variant="lab_residual"`, notebook 03 section 6), told that band and lag, its law's Jacobian
+#   from the fitted network (`load_pretrained("jacobian_net", n_segments=3)`) as in notebook 03; the law's own row keeps
+#   central differences.
 
 # %%
 logging.getLogger("tdcr_lib.robots.hardware.safety").setLevel(logging.ERROR)  # the events stay in safe.events
@@ -269,6 +271,7 @@ ev3, gains3, taus, bands3 = cam.run_table3(
     close_robots=BACKEND == "twin",
     residual=residual,
     inverse_gains=INVERSE_GAINS,
+    jacobian_net=load_pretrained("jacobian_net", n_segments=3),
 )
 print(f"backlash identified on the {BACKEND}: " + ", ".join(f"{k} regime {b * 1e3:.3f} mm" for k, b in bands3.items()))
 first = next(iter(ev3))

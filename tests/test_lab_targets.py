@@ -361,3 +361,52 @@ def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_t
     row = next(line for line in md.splitlines() if line.startswith(f"| {cst.RESIDUAL}"))
     assert f"{found['ten'].summary(cst.RESIDUAL)[0]:.3f} / {found['ten'].summary(cst.RESIDUAL)[1]:.2f}" in row
     assert "python -m tdcr_lib residual-policy" in (tmp_path / "table_lab_residual.md").read_text()
+
+
+def test_residual_study_runs_the_residuals_law_on_a_given_fitted_jacobian_and_the_laws_row_on_central_differences(
+    tmp_path,
+):
+    from tdcr_lib import Regime, RobotSpec, load_pretrained
+    from tdcr_lib import trajectories as tr
+    from tdcr_lib.control.control_lab import lab_policy_config
+    from tdcr_lib.control.control_node import ControlNODE
+    from tdcr_lib.experiments import control_study as cst
+
+    spec, lab = RobotSpec.paper(3), Regime.lab()
+    shape_node = load_pretrained("shape_node", n_segments=3)
+    net = load_pretrained("jacobian_net", n_segments=3)
+    residual = ControlNODE(spec, lab_policy_config(hidden=(16, 16), base_law="backlash_inverse", rate=0.05))
+    S = cst.Setup(spec, shape_node, gains=(0.5, 1.0), n_runs=1, n_tune_runs=1, seed=0, folder=tmp_path)
+    refs = {"circle": study.trajectories_at(10.0, lab.dt)["circle"][:20]}
+    fast = {"circle": study.trajectories_at(5.0, lab.dt)["circle"][:10]}
+    found, _ = cst.residual_study(
+        S, lab, {}, residual, refs, fast, tr.helix(20), 0.15, gains=(0.3,), period=2.0, n_payload_runs=1,
+        jacobian_net=net,
+    )  # fmt: skip
+    assert residual.law.jacobian_net is net
+    assert (
+        "the residual's law on the fitted Jacobian (JacobianNet), the law's row on central differences"
+        in (tmp_path / "table_lab_residual.md").read_text()
+    )
+    # the untrained residual is its law on the fitted Jacobian: close to the law's row on central differences
+    # (the shipped fit moves the law's selection-set mean by under 1 %), yet not the same runs
+    a, b = (found["ten"].cell(c, "circle").mean_rmse for c in (cst.RESIDUAL, cst.BACKLASH_INVERSE))
+    assert a != b and a == pytest.approx(b, rel=0.1)
+
+
+def test_attach_policy_gives_a_residuals_law_the_fitted_jacobian_and_a_policy_without_a_law_refuses_it():
+    from tdcr_lib import Regime, RobotSpec, load_pretrained
+    from tdcr_lib.control.control_lab import lab_policy_config
+    from tdcr_lib.control.control_node import ControlNODE
+
+    spec, lab = RobotSpec.paper(3), Regime.lab()
+    engine = load_pretrained("shape_node", n_segments=3).inference_engine()
+    net = load_pretrained("jacobian_net", n_segments=3)
+    residual = ControlNODE(spec, lab_policy_config(hidden=(16, 16), base_law="backlash_inverse", rate=0.05))
+    study.attach_policy(residual, engine, lab, servo_tau=0.15, backlash=2e-4, jacobian_net=net)
+    assert residual.law.jacobian_net is net and residual.law.backlash == 2e-4
+    study.attach_policy(residual, engine, lab, servo_tau=0.15, backlash=2e-4)
+    assert residual.law.jacobian_net is None
+    plain = ControlNODE(spec, lab_policy_config(hidden=(16, 16)))
+    with pytest.raises(ValueError, match="jacobian_net is for a policy with a base law"):
+        study.attach_policy(plain, engine, lab, servo_tau=0.15, jacobian_net=net)

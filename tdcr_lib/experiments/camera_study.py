@@ -309,6 +309,7 @@ def run_table3(
     backlash_inverse: bool = False,
     residual=None,
     inverse_gains: Sequence[float] | None = None,
+    jacobian_net=None,
     log=print,
 ) -> tuple[dict, dict, dict, dict]:
     """Every controller of notebook 03's tables on ``make_robot``'s robot in each regime: the
@@ -326,8 +327,10 @@ def run_table3(
     that band, is added with its gain tuned as the classical rows are, over ``inverse_gains``
     (default :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`); a residual lab policy
     (``base_law="backlash_inverse"``) runs as the row
-    :data:`~tdcr_lib.experiments.control_study.RESIDUAL` on that law (that lag and band). Its
-    gain is in the returned gains under the row's name.
+    :data:`~tdcr_lib.experiments.control_study.RESIDUAL` on that law (that lag and band; the
+    law's Jacobian from ``jacobian_net`` where given, a
+    :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`, as notebook 03 runs it). Its gain is in
+    the returned gains under the row's name.
 
     Returns ``(evaluations, gains, identified lags, identified bands)`` by regime name (the bands
     only where identified)."""
@@ -377,7 +380,11 @@ def run_table3(
         if inverse:
             if residual is not None:
                 rows[RESIDUAL] = residual.attach(
-                    shape_node.inference_engine(), regime, servo_tau=taus[key], backlash=bands[key]
+                    shape_node.inference_engine(),
+                    regime,
+                    servo_tau=taus[key],
+                    backlash=bands[key],
+                    jacobian_net=jacobian_net,
                 )
 
             chosen[key][BACKLASH_INVERSE], inverse_law = tuned_backlash_inverse(

@@ -563,12 +563,13 @@ def plot_bent_shape(nets: Mapping[str, Any], test, *, path: str | Path | None = 
         ax.set_ylabel("xyz"[b] + " (mm)")
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
-    axs[0].legend(fontsize=7)
+    handles, names = axs[0].get_legend_handles_labels()  # one legend under both panels, clear of the curves
+    fig.legend(handles, names, loc="lower center", ncol=len(names), fontsize=7, frameon=False)
     fig.suptitle(
         f"The most bent {test.spec.n_segments}-segment test shape and each model's prediction (seed 0, study budget)",
         fontsize=9,
     )
-    return plots.save_figure(fig, path)
+    return plots.save_figure(fig, path, rect=(0, 0.07, 1, 1))
 
 
 def plot_growth(shape_rows: list[dict], models: Sequence[str], *, path: str | Path | None = None):
@@ -601,7 +602,7 @@ def plot_square_bars(
     policy and (where it ran) the backlash inverse of the last setting as lines."""
     keys = cmp.PAPER_ORDER
     paper_v = [cmp.PAPER_SQUARE[k] for k in keys]
-    fig, ax = plt.subplots(figsize=(8.4, 3.6))
+    fig, ax = plt.subplots(figsize=(8.4, 5.2))
     xs = np.arange(len(keys))
     w = 0.8 / (len(labels) + 1)
     for j, (setting, label) in enumerate(labels.items()):
@@ -634,7 +635,8 @@ def plot_square_bars(
         ax.axhline(v, ls="--", lw=1, color=col, label=f"{c} ({labels[last]}): {v:.2f} mm")
     ax.set_xticks(xs, [cmp.PAPER_ROW[k] for k in keys], rotation=12, fontsize=8)
     ax.set_ylabel("square, mean RMSE (mm)")
-    ax.legend(fontsize=7)
+    handles, names = ax.get_legend_handles_labels()  # under the axes: inside, it covers the paper's error bars
+    fig.legend(handles, names, loc="lower center", ncol=1, fontsize=7, frameon=False)
     ax.grid(alpha=0.3, axis="y")
     ax.set_title("The paper's comparison on the square: its numbers beside ours", fontsize=9)
-    return plots.save_figure(fig, path)
+    return plots.save_figure(fig, path, rect=(0, 0.25, 1, 1))

@@ -625,6 +625,7 @@ def residual_study(
     period: float = 10.0,
     n_payload_runs: int = 3,
     payload_seed: int = 200,
+    jacobian_net=None,
 ) -> tuple[dict, str]:
     """The residual lab policy (``base_law="backlash_inverse"``) beside the law it acts on and
     ``policies``: the band identified by a reversal test on ``regime``'s robot, the law's gain
@@ -636,7 +637,7 @@ def residual_study(
     evaluations ``ten``, ``fast``, ``payload`` ({0: ev, 20: ev})."""
     ident = identify_backlash(SimRobot(S.spec, regime=regime))
     band = ident["band"]
-    residual.attach(S.shape_node, regime, servo_tau=servo_tau, backlash=band)
+    residual.attach(S.shape_node, regime, servo_tau=servo_tau, backlash=band, jacobian_net=jacobian_net)
     if residual.config.base_gain not in gains:
         gains = (*gains, residual.config.base_gain)
     sim = make_sim(S.spec, regime)
@@ -659,7 +660,9 @@ def residual_study(
     md = markdown_table(head, table)
     title = (
         f"Lab regime: the residual lab policy on the backlash inverse (band {band * 1e3:.3f} mm, reversal test) "
-        f"beside its law and the lab policy; RMSE mean over axes (max error), {S.n_runs} runs, mm"
+        f"beside its law and the lab policy; RMSE mean over axes (max error), {S.n_runs} runs, mm; the residual's "
+        f"law on {'the fitted Jacobian (JacobianNet)' if jacobian_net is not None else 'central differences'}, the "
+        "law's row on central differences"
     )
     (S.folder / "table_lab_residual.md").write_text(
         f"# {title}\n\nRegenerate: `python -m tdcr_lib residual-policy`.\n\n{md}"
@@ -710,7 +713,8 @@ def residual_text(found: Mapping, policy: str = LAB, ev_lab=None) -> str:
 def run_residual_study(folder: str | Path | None = None, *, checkpoint: str | Path | None = None) -> str:
     """:func:`residual_study` with notebook 03's seeds and runs (reduced under ``TDCR_FAST=1``)
     on the shipped residual policy (``load_pretrained("control_node", 3, variant="lab_residual")``)
-    or ``checkpoint``, beside the shipped lab policy, into ``folder`` (default
+    or ``checkpoint`` (its law on the shipped fitted Jacobian, as notebook 03 runs it), beside the
+    shipped lab policy, into ``folder`` (default
     :func:`~tdcr_lib.report.figures_dir`); returns the table and its text. ``python -m tdcr_lib
     residual-policy [--checkpoint PATH]`` runs it (about 8 min on 2 cores)."""
     from ..learning.checkpoint import load_checkpoint
@@ -750,6 +754,7 @@ def run_residual_study(folder: str | Path | None = None, *, checkpoint: str | Pa
         tau,
         gains=(0.3, 0.5) if fast else INVERSE_GAINS,
         n_payload_runs=1 if fast else 3,
+        jacobian_net=load_pretrained("jacobian_net", n_segments=3),
     )
     return md + "\n" + residual_text(found)
 

@@ -428,12 +428,22 @@ GAINS = (0.5, 0.7, 0.85, 1.0, 1.15, 1.3)
 """The gain grid of :func:`tune_classical`."""
 
 
-def attach_policy(policy, shape_model, regime, *, servo_tau: float | None = None, backlash: float | None = None):
+def attach_policy(
+    policy,
+    shape_model,
+    regime,
+    *,
+    servo_tau: float | None = None,
+    backlash: float | None = None,
+    jacobian_net=None,
+):
     """``policy.attach(shape_model, regime, ...)`` as the studies deploy a lab-variant
     Control-NODE: a policy told its plant gets ``servo_tau``, and a residual policy (a
-    ``base_law``) ``servo_tau`` and the band ``backlash`` (m); what is not given is identified on
-    a simulated robot of ``regime`` as the lab identifies it (the lag by a step response, the band
-    by a reversal test). Returns the policy."""
+    ``base_law``) ``servo_tau`` and the band ``backlash`` (m), and its law the Jacobian of
+    ``jacobian_net`` where given (a :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`; else
+    central differences on ``shape_model``); what is not given is identified on a simulated robot
+    of ``regime`` as the lab identifies it (the lag by a step response, the band by a reversal
+    test). Returns the policy."""
     from ..control.controllers import identify_backlash, identify_servo_lag
     from ..robots.robot import SimRobot
 
@@ -443,6 +453,8 @@ def attach_policy(policy, shape_model, regime, *, servo_tau: float | None = None
     if residual and backlash is None:
         backlash = identify_backlash(SimRobot(policy.spec, regime=regime))["band"]
     kw = {"backlash": backlash} if residual else {}
+    if jacobian_net is not None:  # a policy without a base law refuses it (attach says so)
+        kw["jacobian_net"] = jacobian_net
     return policy.attach(shape_model, regime, servo_tau=servo_tau, **kw)
 
 
