@@ -42,6 +42,7 @@ from ..learning.optim import cosine_schedule
 from ..learning.shape_node import NetworkConfig
 from ..report import checkpoint_machine, git_commit
 from ..robots.robot import Observation
+from ..rods.differences import central_difference, central_stencil
 from ..rods.spec import RobotSpec
 
 __all__ = [
@@ -82,13 +83,11 @@ def prior_dls_steps(
     from ..rods.prior import prior_closed_form
 
     with torch.no_grad():
-        b, n = q.shape
+        n = q.shape[1]
         lim = torch.as_tensor(spec.action_bounds, dtype=torch.float64, device=q.device) - 2 * fd_step
         a = torch.maximum(torch.minimum(q.to(torch.float64), lim), -lim)  # keep the stencil inside the bounds
-        eye = fd_step * torch.eye(n, dtype=torch.float64, device=q.device)
-        x = torch.cat((a.unsqueeze(1) + eye, a.unsqueeze(1) - eye), 1).reshape(-1, n)
-        tips = prior_closed_form(x, spec, points_per_segment=2).tip.reshape(b, 2 * n, 3)
-        jac = (tips[:, :n] - tips[:, n:]).transpose(1, 2) / (2 * fd_step)  # (B, 3, n)
+        tips = prior_closed_form(central_stencil(a, fd_step), spec, points_per_segment=2).tip
+        jac = central_difference(tips, n, fd_step).transpose(1, 2)  # (B, 3, n)
         jjt = jac @ jac.transpose(1, 2) + damping**2 * torch.eye(3, dtype=torch.float64, device=q.device)
         sol = torch.linalg.solve(jjt, errors.to(torch.float64).transpose(1, 2))  # (B, 3, M)
         return (jac.transpose(1, 2) @ sol).transpose(1, 2).to(q.dtype)

@@ -70,6 +70,7 @@ import numpy as np
 import torch
 
 from ..robots.robot import Observation, Robot, tendon_play
+from ..rods.differences import central_difference, central_stencil
 from ..rods.prior import prior_shape
 from ..rods.spec import RobotSpec
 
@@ -293,16 +294,14 @@ class JacobianPolicy:
             return torch.full((a.shape[0], 3), math.nan, dtype=torch.float64), jac
         if self.jacobian == "central":
             b, n = a.shape
-            eye = self.fd_step * torch.eye(n, dtype=torch.float64)
-            x = torch.cat([a.unsqueeze(1), a.unsqueeze(1) + eye, a.unsqueeze(1) - eye], 1).reshape(-1, n)
-            shape = self.model(x.to(self._dtype))
-            tips = shape.tip.to(torch.float64).reshape(b, 2 * n + 1, 3)
-            jac = (tips[:, 1 : n + 1] - tips[:, n + 1 :]).transpose(1, 2) / (2 * self.fd_step)
+            shape = self.model(central_stencil(a, self.fd_step, centre=True).to(self._dtype))
+            tips = shape.tip.to(torch.float64)
+            jac = central_difference(tips, n, self.fd_step, centre=True).transpose(1, 2)
             if obst is not None:
                 pts = shape.points.to(torch.float64)
-                u = self._potential(pts, obst.repeat_interleave(2 * n + 1, 0)).reshape(b, 2 * n + 1)
-                self._grad_u = (u[:, 1 : n + 1] - u[:, n + 1 :]) / (2 * self.fd_step)
-            return tips[:, 0], jac
+                u = self._potential(pts, obst.repeat_interleave(2 * n + 1, 0))
+                self._grad_u = central_difference(u, n, self.fd_step, centre=True)
+            return tips.reshape(b, 2 * n + 1, 3)[:, 0], jac
         a = a.detach().requires_grad_(True)
         with torch.enable_grad():
             shape = self.model(a.to(self._dtype))

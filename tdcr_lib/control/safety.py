@@ -46,6 +46,7 @@ import torch
 
 from ..robots.obstacles import pack, signed_distance
 from ..robots.robot import Observation
+from ..rods.differences import central_difference, central_stencil
 
 __all__ = ["ClearanceFilter"]
 
@@ -140,7 +141,6 @@ class ClearanceFilter:
                     f"the {name} must be finite (B, {n}), got {tuple(t.shape)} "
                     f"with {int((~torch.isfinite(t)).sum())} non-finite entries"
                 )
-        b = c0.shape[0]
         obst = obstacles.to(torch.float64)
         inside = torch.maximum(torch.minimum(c0, self.bounds), -self.bounds)
         short = self.clearances(inside, obst) < self.margin  # (B, N): the proposal's body in the margin
@@ -149,10 +149,9 @@ class ClearanceFilter:
         near = (clear < self.margin + self.band) | short
         if not bool(near.any()):
             return command, False
-        stencil = torch.cat([torch.zeros(1, n), torch.eye(n), -torch.eye(n)]).to(torch.float64) * self.fd_step
-        x = (q.unsqueeze(1) + stencil).reshape(-1, n)
-        cl = self.clearances(x, obst.repeat_interleave(2 * n + 1, 0)).reshape(b, 2 * n + 1, -1)
-        g = ((cl[:, 1 : n + 1] - cl[:, n + 1 :]) / (2 * self.fd_step)).transpose(1, 2)  # (B, N, n)
+        x = central_stencil(q, self.fd_step, centre=True)
+        cl = self.clearances(x, obst.repeat_interleave(2 * n + 1, 0))
+        g = central_difference(cl, n, self.fd_step, centre=True).transpose(1, 2)  # (B, N, n)
         # g_i . (c - q) >= need_i for the near points: a point outside the margin may approach it, one
         # already inside (a start there, or a point near the fixed base that no command moves) may not
         # come closer; d = 0 always meets them, so the programme is feasible

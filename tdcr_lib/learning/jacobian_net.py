@@ -37,6 +37,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from ..rods.differences import central_difference, central_stencil
 from ..rods.spec import RobotSpec
 
 __all__ = [
@@ -158,14 +159,11 @@ def central_jacobians(
     their ``2 * 3n`` neighbours) a call: the stencil of the law's ``jacobian="central"``."""
     a = torch.as_tensor(actions, dtype=torch.float64)
     b, n = a.shape
-    eye = fd_step * torch.eye(n, dtype=torch.float64)
     out = torch.empty(b, 3, n, dtype=torch.float64)
     starts = range(0, b, chunk)
     for i in tqdm(starts, desc="Shape-NODE Jacobians", disable=not progress, leave=False):
-        c = a[i : i + chunk]
-        x = torch.cat([c.unsqueeze(1) + eye, c.unsqueeze(1) - eye], 1).reshape(-1, n)
-        tips = model(x).tip.to(torch.float64).reshape(c.shape[0], 2 * n, 3)
-        out[i : i + chunk] = (tips[:, :n] - tips[:, n:]).transpose(1, 2) / (2 * fd_step)
+        tips = model(central_stencil(a[i : i + chunk], fd_step)).tip.to(torch.float64)
+        out[i : i + chunk] = central_difference(tips, n, fd_step).transpose(1, 2)
     return out
 
 
