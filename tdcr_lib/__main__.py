@@ -228,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     jc = sub.add_parser(
         "jacobian-check",
         help="the backlash inverse and the residual lab policy with their law on the Shape-NODE's central "
-        "differences and on the fitted Jacobian (the shipped JacobianNet, or --checkpoint), on the selection set",
+        "differences and on the fitted Jacobian (the shipped JacobianNet, or --checkpoint), on the selection set "
+        "(TDCR_FAST=1: one run a cell, into build/fast/figures)",
     )
     jc.add_argument("--checkpoint", type=Path, default=None, help="a JacobianNet checkpoint (default: the shipped)")
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
@@ -355,19 +356,22 @@ def main(argv: list[str] | None = None) -> int:
         from .experiments.control_study import fitted_jacobian_check
         from .learning.checkpoint import load_checkpoint
         from .pretrained import load_pretrained, model_from_checkpoint
-        from .report import figures_dir, git_commit
+        from .report import fast_mode, figures_dir, git_commit
 
         shape = load_pretrained("shape_node", n_segments=3)
         if args.checkpoint is None:
             net = load_pretrained("jacobian_net", n_segments=3)
         else:
             net = model_from_checkpoint(load_checkpoint(args.checkpoint, "jacobian_net"), path=args.checkpoint)
-        md = fitted_jacobian_check(shape.spec, shape, net)
+        fast = fast_mode()  # TDCR_FAST=1: one run a trajectory and mass (about a fifth of the time)
+        n_runs, helix_runs = (1, 1) if fast else (5, 3)
+        md = fitted_jacobian_check(shape.spec, shape, net, n_runs=n_runs, helix_runs=helix_runs)
         out = figures_dir() / "table_fitted_jacobian.md"
         out.write_text(
             "# The law and the residual lab policy on a fitted Jacobian (`python -m tdcr_lib jacobian-check`)\n\n"
-            f"Lab regime, SimRobot, the selection set's runs (seeds from 1000), 10 s period; mean RMSE over axes "
-            f"(mm). JacobianNet: {args.checkpoint or 'the shipped one'}; commit `{git_commit()}`.\n\n{md}"
+            f"Lab regime, SimRobot, the selection set's runs (seeds from 1000; {n_runs} a trajectory, {helix_runs} a "
+            f"mass on the helix), 10 s period; mean RMSE over axes (mm). JacobianNet: "
+            f"{args.checkpoint or 'the shipped one'}; commit `{git_commit()}`.\n\n{md}"
         )
         print(md, f"\nwrote {out}", sep="\n")
         return 0

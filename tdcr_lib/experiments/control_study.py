@@ -1487,7 +1487,8 @@ def fitted_jacobian_check(
     """What a fitted Jacobian (``jacobian_net``, :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`)
     changes in the closed loop: the backlash inverse (gain ``gain``, the one the selection helix
     picks) and the shipped residual lab policy, each with its law on the Shape-NODE's central
-    differences (the tables' rows) and on the fitted Jacobian, on the selection set's runs
+    differences (as the tables run the law's own row) and on the fitted Jacobian (as they run the
+    residual's law), on the selection set's runs
     (:data:`SELECTION_SEED`) in the lab regime at ``period`` and on the helix at 0 and 20 g, the
     lag and band identified on the robot. Returns a markdown table (mm) with each fitted row's
     ratio to its central-difference row; ``python -m tdcr_lib jacobian-check`` prints it."""
