@@ -284,7 +284,7 @@ def bench_control_node(fast: bool) -> list[tuple]:
         _row(
             f"Control-NODE (lab, residual) control step, batch 1, torch `act`, its law on a fitted Jacobian "
             f"(`attach(..., jacobian_net=)`: a {arch} JacobianNet in place of the {2 * spec.n_actions + 1} stencil "
-            "points)",
+            "points; as notebooks 03 and 05 run it)",
             _step_ms(res, obs, window, fast),
             1.0,
         )
@@ -295,7 +295,7 @@ def bench_control_node(fast: bool) -> list[tuple]:
     rows.append(
         _row(
             "Control-NODE (lab, residual) control step, batch 1, compiled engine (`policy.inference_engine`) beside "
-            "its law on the fitted Jacobian (torch)",
+            "its law on the fitted Jacobian (torch): the tables' decision, for a rig's loop",
             _step_ms(res.inference_engine(policy.shape_model), obs, window, fast),
             1.0,
         )
