@@ -31,6 +31,15 @@ measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the p
   backlash (an inverse of the play operator); it cannot know which side of the band the rod
   starts on and takes it centred.
 
+* ``offset_weight=w < 1`` (with ``compensate``): the frame is read through the model. Each
+  frame ``x`` is paired with the model's tip at the rod estimate of the moment it shows,
+  ``f(p_then)``; their difference, the offset (a payload's sag, the calibration's and the
+  model's error), changes slowly while the camera's noise changes every frame, so a running
+  offset moves toward each frame's by ``w``, ``o <- o + w ((x - f(p_then)) - o)`` (the first
+  frame sets it), and the law acts on ``f(p_then) + o`` in place of ``x``. ``w = 1`` is the
+  frame as measured. Pairing at the rod estimate, not the encoders, matters: the encoders'
+  offset jumps by the band at every reversal. It costs one more model evaluation a step.
+
 * ``feedback=False``: the paper's open-loop baseline. It never reads the measurement: it
   integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
   model's tip (which is ``J+ dx_ref`` once the model's tip is on the reference).
@@ -120,6 +129,7 @@ class JacobianPolicy:
         avoid: bool = False,
         avoid_gain: float = 0.004,
         avoid_distance: float = 0.015,
+        offset_weight: float = 1.0,
     ) -> None:
         if not (math.isfinite(gain) and gain > 0):
             raise ValueError(f"gain must be positive, got {gain}")
@@ -150,6 +160,12 @@ class JacobianPolicy:
                 raise ValueError(f"latency must be >= 0 control periods, got {latency}")
         if not (math.isfinite(backlash) and backlash >= 0):
             raise ValueError(f"backlash must be a dead band >= 0 (m), got {backlash}")
+        if not (math.isfinite(offset_weight) and 0 < offset_weight <= 1):
+            raise ValueError(f"offset_weight must be in (0, 1] (1: each frame as measured), got {offset_weight!r}")
+        if offset_weight < 1 and not compensate:
+            raise ValueError(
+                f"offset_weight={offset_weight} needs compensate=True (it filters the compensated law's frames)"
+            )
         if backlash > 0 and not compensate:
             raise ValueError(f"backlash={backlash} needs compensate=True (the inverse acts on the compensated law)")
         self.spec = spec
@@ -162,6 +178,7 @@ class JacobianPolicy:
         )
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
         self.backlash = float(backlash)
+        self.offset_weight = float(offset_weight)
         self.band_rows: torch.Tensor | None = None
         """``(B, 1)`` m, a dead band per row in place of ``backlash`` (the lab training plant's
         episodes, each with its own identified band); None: ``backlash`` for every row."""
@@ -192,6 +209,7 @@ class JacobianPolicy:
         self._q_hist: list[torch.Tensor] = []
         self._anchor: tuple[torch.Tensor, torch.Tensor] | None = None
         self._rod: torch.Tensor | None = None
+        self._offset: torch.Tensor | None = None
         self._command = None if obs is None else obs.actions.to(torch.float64).clone()
 
     def _rod_estimate(self, q: torch.Tensor) -> torch.Tensor:
@@ -232,6 +250,8 @@ class JacobianPolicy:
         _, jac = self._tip_and_jacobian(p)
         self._remember(p)
         then = self._q_hist[0]
+        if self.offset_weight < 1:
+            frame = self._through_model(frame, then, seen)
         if self._anchor is None or self._anchor[0].shape != frame.shape:
             x_a, p_a = frame.clone(), then
         else:
@@ -241,6 +261,22 @@ class JacobianPolicy:
         x = x_a + (jac @ (p - p_a).unsqueeze(-1)).squeeze(-1)
         return self._law(q, x, jac, targets, rod=p)
 
+    def _model_tip(self, a: torch.Tensor) -> torch.Tensor:
+        return self.model(a.to(self._dtype)).tip.to(torch.float64)
+
+    def _through_model(self, frame: torch.Tensor, then: torch.Tensor, seen: torch.Tensor) -> torch.Tensor:
+        """``offset_weight``'s frame (module doc): the model's tip at ``then`` (the rod estimate
+        of the frame's moment) plus the running offset, moved toward this frame's on the rows
+        ``seen``. The rows not seen keep their offset (their frame is not read)."""
+        tip_then = self._model_tip(then)
+        raw = frame.to(torch.float64) - tip_then
+        if self._offset is None or self._offset.shape != raw.shape:
+            self._offset = raw
+        else:
+            s = seen.reshape(-1, 1).to(torch.bool)
+            self._offset = torch.where(s, self._offset + self.offset_weight * (raw - self._offset), self._offset)
+        return tip_then + self._offset
+
     def detach_state(self) -> None:
         """Cut the autograd history of the carried state (the lab training's truncated
         back-propagation: the law is differentiated through within a chunk, not across)."""
@@ -249,6 +285,7 @@ class JacobianPolicy:
         self._q_hist = [h.detach() for h in self._q_hist]
         if self._anchor is not None:
             self._anchor = (self._anchor[0].detach(), self._anchor[1].detach())
+        self._offset = d(self._offset)
 
     def reset_rows(self, mask: torch.Tensor, q: torch.Tensor, tip: torch.Tensor, goal: torch.Tensor) -> None:
         """Restart the rows of ``mask (B,)`` (new episodes of the training plant) at rest at the
@@ -264,6 +301,8 @@ class JacobianPolicy:
         self._q_hist = [torch.where(m, q, h) for h in self._q_hist]
         if self._anchor is not None and self._anchor[0].shape == tip.shape:
             self._anchor = (torch.where(m, tip, self._anchor[0]), torch.where(m, q, self._anchor[1]))
+        if self._offset is not None and self._offset.shape == tip.shape:  # the restart's frame sets the offset
+            self._offset = torch.where(m, tip - self._model_tip(q), self._offset)
 
     def skip(self, obs: Observation, targets: torch.Tensor) -> torch.Tensor | None:
         """A step without a tip: ``None`` (hold the last command), or for the compensated
