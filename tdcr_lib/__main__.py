@@ -225,6 +225,11 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", type=Path, default=None, help="a candidate's checkpoint (default: the shipped lab_residual)"
     )
 
+    sub.add_parser(
+        "offset-filter",
+        help="the backlash inverse reading its frames through the model (a filtered, optionally gated offset) "
+        "beside the residual lab policy, on the selection set, lab and paper regime: figures/table_offset_filter.md",
+    )
     jc = sub.add_parser(
         "jacobian-check",
         help="the backlash inverse and the residual lab policy with their law on the Shape-NODE's central "
@@ -351,6 +356,11 @@ def main(argv: list[str] | None = None) -> int:
 
         shape = load_pretrained("shape_node", n_segments=3)
         print(selection_set(RobotSpec.paper(3), shape, Regime.lab(), args.checkpoints))
+        return 0
+    if args.command == "offset-filter":
+        from .experiments.control_study import run_offset_filter_study
+
+        print(run_offset_filter_study())
         return 0
     if args.command == "jacobian-check":
         from .experiments.control_study import fitted_jacobian_check

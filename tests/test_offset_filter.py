@@ -23,7 +23,9 @@ def test_an_offset_weight_outside_0_1_is_refused_naming_it(w):
 def test_an_offset_weight_needs_the_compensated_law():
     with pytest.raises(ValueError, match="offset_weight=0.1 needs compensate=True"):
         JacobianPolicy(SPEC, offset_weight=0.1)
-    with pytest.raises(ValueError, match="offset_weight=0.1 is for the compensated row only"):
+    with pytest.raises(
+        ValueError, match=r"offset filter \(offset_weight=0.1, offset_gate=None\) is for the compensated"
+    ):
         study.classical_controller(study.OPEN_LOOP, SPEC, None, offset_weight=0.1)
 
 
@@ -74,3 +76,33 @@ def test_reading_the_frames_through_the_model_cuts_the_camera_noise_in_the_paper
         run = track(law, SimRobot(SPEC, regime=paper, batch=2, seed=4), ref, settle=10)
         rmse[w] = float(np.mean([run.metrics[f"rmse_{a}"] for a in "xyz"]))
     assert rmse[0.1] < 0.7 * rmse[1.0], rmse
+
+
+def test_the_gate_takes_an_innovation_the_noise_cannot_explain_at_once_and_noise_at_its_square():
+    law = compensated_law(SPEC, None, LAB, gain=0.5, servo_tau=0.15, offset_weight=0.03, offset_gate=5.0)
+    then = torch.zeros(1, 9, dtype=torch.float64)
+    tip = prior_shape(then, SPEC).tip.to(torch.float64)
+    seen = torch.ones(1, dtype=torch.bool)
+    law._through_model(tip, then, seen)  # the first frame: offset 0
+    sigma = law.offset_noise
+    small = torch.tensor([[2 * sigma, 0.0, 0.0]], dtype=torch.float64)  # (2 / 5)^2 = 0.16 of it taken
+    torch.testing.assert_close(law._through_model(tip + small, then, seen) - tip, 0.16 * small, rtol=1e-12, atol=0)
+    law._offset = torch.zeros(1, 3, dtype=torch.float64)
+    tiny = small / 20  # (0.1 / 5)^2 = 0.0004, under the floor: the weight 0.03
+    torch.testing.assert_close(law._through_model(tip + tiny, then, seen) - tip, 0.03 * tiny, rtol=1e-12, atol=0)
+    law._offset = torch.zeros(1, 3, dtype=torch.float64)
+    jump = torch.tensor([[0.0, 6 * sigma, 0.0]], dtype=torch.float64)  # beyond 5 sigma: all of it
+    torch.testing.assert_close(law._through_model(tip + jump, then, seen) - tip, jump, rtol=1e-12, atol=0)
+
+
+def test_a_bad_gate_or_noise_is_refused_naming_it():
+    with pytest.raises(ValueError, match="offset_gate must be a positive multiple of the noise, got -1"):
+        compensated_law(SPEC, None, LAB, gain=0.5, servo_tau=0.15, offset_weight=0.1, offset_gate=-1.0)
+    with pytest.raises(ValueError, match="offset_gate needs offset_weight < 1"):
+        compensated_law(SPEC, None, LAB, gain=0.5, servo_tau=0.15, offset_gate=5.0)
+    with pytest.raises(ValueError, match="offset_noise must be a positive distance"):
+        compensated_law(SPEC, None, LAB, gain=0.5, servo_tau=0.15, offset_weight=0.1, offset_noise=0.0)
+    with pytest.raises(
+        ValueError, match=r"offset filter \(offset_weight=1.0, offset_gate=5.0\) is for the compensated"
+    ):
+        study.classical_controller(study.OPEN_LOOP, SPEC, None, offset_gate=5.0)

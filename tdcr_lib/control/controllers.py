@@ -38,7 +38,11 @@ measured tip ``x`` and the reference ``g_k`` (the next target; ``g_(k-1)`` the p
   offset moves toward each frame's by ``w``, ``o <- o + w ((x - f(p_then)) - o)`` (the first
   frame sets it), and the law acts on ``f(p_then) + o`` in place of ``x``. ``w = 1`` is the
   frame as measured. Pairing at the rod estimate, not the encoders, matters: the encoders'
-  offset jumps by the band at every reversal. It costs one more model evaluation a step.
+  offset jumps by the band at every reversal. It costs one more model evaluation a step. With
+  ``offset_gate=c`` the weight grows with the innovation ``r = (x - f(p_then)) - o`` against
+  the camera's nominal noise ``offset_noise`` (sigma), ``w_k = clip((|r| / (c sigma))^2, w, 1)``:
+  a change the noise cannot explain (a payload's sag moving with the pose) is taken at once,
+  frame-to-frame noise only by about ``3 / c^2``.
 
 * ``feedback=False``: the paper's open-loop baseline. It never reads the measurement: it
   integrates its own commands, ``c_k = c_(k-1) + J+ (g_k - f(c_(k-1)))``, with ``f`` the
@@ -130,6 +134,8 @@ class JacobianPolicy:
         avoid_gain: float = 0.004,
         avoid_distance: float = 0.015,
         offset_weight: float = 1.0,
+        offset_gate: float | None = None,
+        offset_noise: float = 0.00033,
     ) -> None:
         if not (math.isfinite(gain) and gain > 0):
             raise ValueError(f"gain must be positive, got {gain}")
@@ -166,6 +172,13 @@ class JacobianPolicy:
             raise ValueError(
                 f"offset_weight={offset_weight} needs compensate=True (it filters the compensated law's frames)"
             )
+        if offset_gate is not None:
+            if not (math.isfinite(offset_gate) and offset_gate > 0):
+                raise ValueError(f"offset_gate must be a positive multiple of the noise, got {offset_gate!r}")
+            if offset_weight >= 1:
+                raise ValueError("offset_gate needs offset_weight < 1 (the weight of an innovation the noise explains)")
+        if not (math.isfinite(offset_noise) and offset_noise > 0):
+            raise ValueError(f"offset_noise must be a positive distance (m), got {offset_noise!r}")
         if backlash > 0 and not compensate:
             raise ValueError(f"backlash={backlash} needs compensate=True (the inverse acts on the compensated law)")
         self.spec = spec
@@ -179,6 +192,8 @@ class JacobianPolicy:
         self.dt, self.servo_tau, self.latency = dt, servo_tau, int(latency)
         self.backlash = float(backlash)
         self.offset_weight = float(offset_weight)
+        self.offset_gate = None if offset_gate is None else float(offset_gate)
+        self.offset_noise = float(offset_noise)
         self.band_rows: torch.Tensor | None = None
         """``(B, 1)`` m, a dead band per row in place of ``backlash`` (the lab training plant's
         episodes, each with its own identified band); None: ``backlash`` for every row."""
@@ -274,7 +289,11 @@ class JacobianPolicy:
             self._offset = raw
         else:
             s = seen.reshape(-1, 1).to(torch.bool)
-            self._offset = torch.where(s, self._offset + self.offset_weight * (raw - self._offset), self._offset)
+            r = raw - self._offset
+            w = self.offset_weight
+            if self.offset_gate is not None:  # an innovation the noise cannot explain is taken at once
+                w = ((r.norm(dim=-1, keepdim=True) / (self.offset_gate * self.offset_noise)) ** 2).clamp(w, 1.0)
+            self._offset = torch.where(s, self._offset + w * r, self._offset)
         return tip_then + self._offset
 
     def detach_state(self) -> None:

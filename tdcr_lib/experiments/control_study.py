@@ -30,6 +30,9 @@ __all__ = [
     "RESIDUAL",
     "INVERSE_GAINS",
     "residual_study",
+    "offset_filter_study",
+    "run_offset_filter_study",
+    "OFFSET_VARIANTS",
     "residual_text",
     "run_residual_study",
     "rerun_residual_policy",
@@ -1564,3 +1567,113 @@ def paper_selection_set(
     rows.append([study.OPEN_LOOP, f"{ol:.3f}", f"{ev.max_over_trajectories(study.OPEN_LOOP):.2f}", "", "1", ""])
     head = ["policy (paper regime)", "mean RMSE", "max", "/ best feedback", "/ open loop", "targets met"]
     return markdown_table(head, rows)
+
+
+OFFSET_VARIANTS = {
+    "frames as measured": {},
+    "offset weight 0.1": {"offset_weight": 0.1},
+    "offset weight 0.03, gate 5 sigma": {"offset_weight": 0.03, "offset_gate": 5.0},
+    "offset weight 0.03, gate 8 sigma": {"offset_weight": 0.03, "offset_gate": 8.0},
+}
+"""The backlash inverse's frame readings :func:`offset_filter_study` scores (keyword arguments of
+:func:`~tdcr_lib.experiments.study.classical_controller`; the first is the tables' row)."""
+
+
+def offset_filter_study(
+    spec,
+    shape_node,
+    *,
+    variants: Mapping[str, Mapping[str, float]] = OFFSET_VARIANTS,
+    gains: Sequence[float] = INVERSE_GAINS,
+    seed: int = SELECTION_SEED,
+    n_runs: int = 5,
+    n_tune_runs: int = 3,
+    helix_runs: int = 3,
+    residual=None,
+    progress: bool = True,
+) -> tuple[dict, str]:
+    """The backlash inverse reading its frames through the model (``offset_weight``,
+    ``offset_gate``: module doc of :mod:`~tdcr_lib.control.controllers`) in each of ``variants``,
+    its gain tuned per variant over ``gains`` on the helix (seed + 100) as every classical row is,
+    on the selection set's runs (:data:`SELECTION_SEED`: no table's): the lab regime at 10 s
+    (seed) and 5 s (seed + 5), the helix at 0 and 20 g (seed + 200), and the paper regime (200
+    points a trajectory, its lag identified there, no band). ``residual`` (a residual lab policy)
+    runs beside them in both regimes, on the tables' law (frames as measured). Returns
+    ``(found, markdown)``: per row the mean RMSE and max error (mm) of each setting; ``found``
+    holds the gains and evaluations. ``python -m tdcr_lib offset-filter`` prints it."""
+    out: dict[str, Any] = {"gains": {}, "evaluations": {}}
+    names = {v: f"{BACKLASH_INVERSE}, {v}" for v in variants}
+    settings = {}
+    for key, regime in (("lab", Regime.lab()), ("paper", Regime.paper())):
+        tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+        band = identify_backlash(SimRobot(spec, regime=regime))["band"] if regime.backlash > 0 else 0.0
+        sim = make_sim(spec, regime)
+        if key == "lab":
+            refs = study.trajectories_at(10.0, regime.dt)
+            tune_ref = tr.helix(len(refs["circle"]))
+        else:
+            refs = {n: f(200) for n, f in tr.TRAJECTORIES.items()}
+            tune_ref = tr.helix(200)
+        rows = {}
+        for v, kw in variants.items():
+
+            def make(g, kw=kw, regime=regime, tau=tau, band=band):
+                return study.classical_controller(
+                    study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau, backlash=band, **kw
+                )
+
+            g, _ = study.tune_gain(make, tune_ref, sim, gains, spec=spec, n_runs=n_tune_runs, seed=seed + 100)
+            out["gains"][(key, v)] = g
+            rows[names[v]] = make(g)
+        if residual is not None:
+            rows[RESIDUAL] = study.attach_policy(
+                residual, shape_node.inference_engine(), regime, servo_tau=tau, backlash=band
+            )
+        evs = {"10 s" if key == "lab" else "paper": study.evaluate(
+            rows, refs, sim, spec=spec, n_runs=n_runs, seed=seed, progress=progress
+        )}  # fmt: skip
+        if key == "lab":
+            fast_refs = study.trajectories_at(5.0, regime.dt)
+            evs["5 s"] = study.evaluate(
+                rows, fast_refs, sim, spec=spec, n_runs=n_runs, seed=seed + 5, progress=progress
+            )
+            pay = _helix_payloads(rows, spec, regime, 10.0, helix_runs, seed + 200, progress=progress)
+            evs["helix 0 g"], evs["helix 20 g"] = pay[0], pay[20]
+        settings.update(evs)
+    out["evaluations"] = settings
+    table = []
+    for c in [*names.values(), *([RESIDUAL] if residual is not None else [])]:
+        v = next((v for v, n in names.items() if n == c), None)
+        gain = "-" if v is None else " / ".join(f"{out['gains'][(k, v)]:g}" for k in ("lab", "paper"))
+        cells = [f"{ev.mean_over_trajectories(c):.3f} ({ev.max_over_trajectories(c):.2f})" for ev in settings.values()]
+        table.append([c, gain, *cells])
+    head = ["row", "K (lab / paper)", *(f"{k}: mean (max)" for k in settings)]
+    return out, markdown_table(head, table)
+
+
+def run_offset_filter_study(folder: str | Path | None = None) -> str:
+    """:func:`offset_filter_study` on the shipped Shape-NODE beside the shipped residual lab
+    policy (reduced under ``TDCR_FAST=1``: two variants, one run a cell, two gains), written to
+    ``table_offset_filter.md`` in ``folder`` (default :func:`~tdcr_lib.report.figures_dir`);
+    returns the table. ``python -m tdcr_lib offset-filter`` runs it (about 15 min on one core)."""
+    from ..pretrained import load_pretrained
+    from ..report import fast_mode, figures_dir, git_commit
+    from ..rods.spec import RobotSpec
+
+    fast = fast_mode()
+    spec = RobotSpec.paper(3)
+    shape = load_pretrained("shape_node", n_segments=3)
+    residual = load_pretrained("control_node", n_segments=3, variant="lab_residual")
+    two = {k: OFFSET_VARIANTS[k] for k in ("frames as measured", "offset weight 0.03, gate 5 sigma")}
+    kw = {"variants": two, "gains": (0.5, 1.0), "n_runs": 1, "n_tune_runs": 1, "helix_runs": 1} if fast else {}
+    found, md = offset_filter_study(spec, shape, residual=residual, progress=not fast, **kw)
+    folder = Path(folder) if folder is not None else figures_dir()
+    runs = kw.get("n_runs", 5)
+    (folder / "table_offset_filter.md").write_text(
+        "# The backlash inverse reading its frames through the model (`python -m tdcr_lib offset-filter`)\n\n"
+        f"SimRobot, the selection set's runs (seeds from {SELECTION_SEED}; {runs} a trajectory), mean RMSE over axes "
+        f"and the four trajectories (max error), mm; each variant's gain tuned on the helix; "
+        f"commit `{git_commit()}`.\n\n"
+        f"{md}\n"
+    )
+    return md

@@ -470,6 +470,7 @@ def classical_controller(
     backlash: float = 0.0,
     jacobian_net=None,
     offset_weight: float = 1.0,
+    offset_gate: float | None = None,
 ):
     """The classical row ``name`` (one of :data:`CLASSICAL`) as a :class:`JacobianPolicy`.
     The compensated one is given what a lab knows: ``regime.dt``, its speed limits and its
@@ -479,7 +480,8 @@ def classical_controller(
     compiled engine where it has one (Jacobian by central differences), a torch model to autograd;
     with ``jacobian_net`` (a :class:`~tdcr_lib.learning.jacobian_net.JacobianNet`) the compensated
     row takes its Jacobian from that network instead; with ``offset_weight`` below 1 it reads each
-    frame through the model, its offset filtered (:class:`~tdcr_lib.control.controllers.JacobianPolicy`)."""
+    frame through the model, its offset filtered (gated by ``offset_gate``, the camera noise's
+    multiple; :class:`~tdcr_lib.control.controllers.JacobianPolicy`)."""
     from ..control.controllers import JacobianPolicy, compensated_law, jacobian_model
     from ..robots.regime import Regime
 
@@ -489,8 +491,11 @@ def classical_controller(
     if "Shape-NODE" in name:
         model, jac = jacobian_model(shape_model)
         kw.update(jac)
-    if offset_weight != 1.0 and name != COMPENSATED:
-        raise ValueError(f"offset_weight={offset_weight} is for the compensated row only, not {name!r}")
+    if (offset_weight != 1.0 or offset_gate is not None) and name != COMPENSATED:
+        raise ValueError(
+            f"the offset filter (offset_weight={offset_weight}, offset_gate={offset_gate}) is for the compensated "
+            f"row only, not {name!r}"
+        )
     if name == OPEN_LOOP:
         return JacobianPolicy(spec, model, feedback=False, **kw)
     if name == COMPENSATED:
@@ -498,6 +503,8 @@ def classical_controller(
             kw["jacobian_net"] = jacobian_net
         if offset_weight != 1.0:
             kw["offset_weight"] = offset_weight
+        if offset_gate is not None:
+            kw["offset_gate"] = offset_gate
         return compensated_law(spec, model, regime, gain=gain, servo_tau=servo_tau, backlash=backlash, **kw)
     if jacobian_net is not None:
         raise ValueError(f"jacobian_net is for the compensated row only, not {name!r}")
