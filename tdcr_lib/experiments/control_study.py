@@ -1573,6 +1573,7 @@ OFFSET_VARIANTS = {
     "frames as measured": {},
     "offset weight 0.1": {"offset_weight": 0.1},
     "offset weight 0.03, gate 5 sigma": {"offset_weight": 0.03, "offset_gate": 5.0},
+    "offset weight 0.03, gate 6 sigma": {"offset_weight": 0.03, "offset_gate": 6.0},
     "offset weight 0.03, gate 8 sigma": {"offset_weight": 0.03, "offset_gate": 8.0},
 }
 """The backlash inverse's frame readings :func:`offset_filter_study` scores (keyword arguments of
