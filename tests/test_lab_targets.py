@@ -337,7 +337,8 @@ def test_residual_text_says_who_wins_from_its_numbers():
     assert "does not beat its law at 10 s (0.300 against 0.200 mm)" in residual_text(found)
 
 
-def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_ties_its_law(tmp_path):
+def _small_residual_study(tmp_path, **kw):
+    """residual_study on an untrained small residual policy, one short run a cell: ``(residual, lab, found, md)``."""
     from tdcr_lib import Regime, RobotSpec, load_pretrained
     from tdcr_lib import trajectories as tr
     from tdcr_lib.control.control_lab import lab_policy_config
@@ -351,8 +352,15 @@ def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_t
     refs = {"circle": study.trajectories_at(10.0, lab.dt)["circle"][:20]}
     fast = {"circle": study.trajectories_at(5.0, lab.dt)["circle"][:10]}
     found, md = cst.residual_study(
-        S, lab, {}, residual, refs, fast, tr.helix(20), 0.15, gains=(0.3,), period=2.0, n_payload_runs=1
+        S, lab, {}, residual, refs, fast, tr.helix(20), 0.15, gains=(0.3,), period=2.0, n_payload_runs=1, **kw
     )
+    return residual, lab, found, md
+
+
+def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_ties_its_law(tmp_path):
+    from tdcr_lib.experiments import control_study as cst
+
+    residual, lab, found, md = _small_residual_study(tmp_path)
     assert residual.law.backlash == found["ident"]["band"] == pytest.approx(lab.backlash, abs=2e-5)
     assert found["gain"] == 0.3 and found["rows"] == [cst.BACKLASH_INVERSE, cst.RESIDUAL]
     for ev in (found["ten"], found["fast"], found["payload"][20]):  # zero residual: the same runs as its law
@@ -366,23 +374,11 @@ def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_t
 def test_residual_study_runs_the_residuals_law_on_a_given_fitted_jacobian_and_the_laws_row_on_central_differences(
     tmp_path,
 ):
-    from tdcr_lib import Regime, RobotSpec, load_pretrained
-    from tdcr_lib import trajectories as tr
-    from tdcr_lib.control.control_lab import lab_policy_config
-    from tdcr_lib.control.control_node import ControlNODE
+    from tdcr_lib import load_pretrained
     from tdcr_lib.experiments import control_study as cst
 
-    spec, lab = RobotSpec.paper(3), Regime.lab()
-    shape_node = load_pretrained("shape_node", n_segments=3)
     net = load_pretrained("jacobian_net", n_segments=3)
-    residual = ControlNODE(spec, lab_policy_config(hidden=(16, 16), base_law="backlash_inverse", rate=0.05))
-    S = cst.Setup(spec, shape_node, gains=(0.5, 1.0), n_runs=1, n_tune_runs=1, seed=0, folder=tmp_path)
-    refs = {"circle": study.trajectories_at(10.0, lab.dt)["circle"][:20]}
-    fast = {"circle": study.trajectories_at(5.0, lab.dt)["circle"][:10]}
-    found, _ = cst.residual_study(
-        S, lab, {}, residual, refs, fast, tr.helix(20), 0.15, gains=(0.3,), period=2.0, n_payload_runs=1,
-        jacobian_net=net,
-    )  # fmt: skip
+    residual, _, found, _ = _small_residual_study(tmp_path, jacobian_net=net)
     assert residual.law.jacobian_net is net
     assert (
         "the residual's law on the fitted Jacobian (JacobianNet), the law's row on central differences"
