@@ -599,15 +599,17 @@ def tuned_backlash_inverse(
     gains: Sequence[float] = INVERSE_GAINS,
     n_runs: int,
     seed: int,
+    **law_kw,
 ) -> tuple[float, Any]:
     """The backlash inverse (the compensated Jacobian on ``shape_node`` told ``servo_tau`` and the
     band ``band``, m) with its gain tuned over ``gains`` on ``tune_ref`` (``n_runs`` runs of the
     truth robot in ``regime`` from ``seed``; the callers pass their setup's seed + 100, as every
-    classical row is tuned): ``(gain, controller)``."""
+    classical row is tuned; ``law_kw``, further arguments of the law, e.g. its offset filter):
+    ``(gain, controller)``."""
 
     def make(g):
         return study.classical_controller(
-            study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band
+            study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=servo_tau, backlash=band, **law_kw
         )
 
     gain, _ = study.tune_gain(make, tune_ref, make_sim(spec, regime), gains, spec=spec, n_runs=n_runs, seed=seed)
@@ -1617,15 +1619,9 @@ def offset_filter_study(
             tune_ref = tr.helix(200)
         rows = {}
         for v, kw in variants.items():
-
-            def make(g, kw=kw, regime=regime, tau=tau, band=band):
-                return study.classical_controller(
-                    study.COMPENSATED, spec, shape_node, gain=g, regime=regime, servo_tau=tau, backlash=band, **kw
-                )
-
-            g, _ = study.tune_gain(make, tune_ref, sim, gains, spec=spec, n_runs=n_tune_runs, seed=seed + 100)
-            out["gains"][(key, v)] = g
-            rows[names[v]] = make(g)
+            out["gains"][(key, v)], rows[names[v]] = tuned_backlash_inverse(
+                spec, shape_node, regime, tune_ref, tau, band, gains=gains, n_runs=n_tune_runs, seed=seed + 100, **kw
+            )
         if residual is not None:
             rows[RESIDUAL] = study.attach_policy(
                 residual, shape_node.inference_engine(), regime, servo_tau=tau, backlash=band
