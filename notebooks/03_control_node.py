@@ -32,7 +32,8 @@
 # 4. puts the strongest classical controllers in the same loop: damped-least-squares Jacobian
 #    control on the prior and on the Shape-NODE, with and without reference feedforward, a
 #    variant that compensates the actuation, and the paper's open-loop baseline, each gain tuned
-#    on a trajectory that is not evaluated;
+#    on a trajectory that is not evaluated (in the lab regime also that variant with the backlash
+#    inverted and, the strongest of all, the same law reading its frames through the model);
 # 5. repeats it all in the **lab regime**, the main benchmark: servos that lag and have a speed limit,
 #    tendon backlash, a camera frame one period old, lost frames, a calibrated camera; with a
 #    sweep over three speeds, an ablation that switches on one effect at a time, and marker dropout;
@@ -437,6 +438,22 @@ assert bl_ten.summary(cst.BACKLASH_INVERSE)[0] < bl_ten.summary(study.COMPENSATE
 # its held-out error is printed below), in this table and in the paper-regime one. The law's own row keeps central
 # differences, the baseline at its strongest. `python -m tdcr_lib jacobian-check` runs both Jacobians under the law and
 # the residual on the selection set (README: the fitted Jacobian).
+#
+# **The strongest classical row: the law reading its frames through the model.** The law above takes each late, noisy
+# frame as it comes. A lab can do better with the model it already has: the frame of moment $k-1$ is the Shape-NODE's
+# tip at the law's rod estimate of that moment plus an offset $\mathbf o$ (the model's error and any payload's sag), and the
+# law tracks with $\hat{\mathbf x}_{k-1} = \mathbf f(\hat{\mathbf p}_{k-1}) + \mathbf o_k$ in place of the frame, the offset moved
+# toward each frame's,
+#
+# $$\mathbf o_k = \mathbf o_{k-1} + w_k\,\boldsymbol\nu_k,\quad \boldsymbol\nu_k = \mathbf y_{k-1} - \mathbf f(\hat{\mathbf p}_{k-1}) - \mathbf o_{k-1},\qquad
+# w_k = \operatorname{clip}\big((\lVert\boldsymbol\nu_k\rVert / (c\,\sigma))^2,\ w,\ 1\big),$$
+#
+# with $w$ = 0.03, $c$ = 6 and $\sigma$ = 0.33 mm, the camera's noise: an innovation the noise explains moves the offset
+# a little, one it cannot (a payload hung on, a model error that grows) is taken at once. Pairing the frame with the rod
+# estimate, not the encoders, matters: at a reversal the encoders cross the band while the rod stands still. These
+# settings were chosen on the selection set, where this row was ahead of the law in every column
+# (`figures/table_offset_filter.md`, `python -m tdcr_lib offset-filter`); its gain is tuned on the helix over the same grid
+# as the law's. It runs in the table below as `cst.OFFSET_INVERSE`, and it is the row the policies must beat.
 
 # %%
 jm = jac_net.checkpoint_metadata["metrics"]
@@ -456,6 +473,10 @@ res_text = cst.residual_text(res_found, cst.LAB, ev_lab)
 display(Markdown(res_text))
 assert res_policy.law.backlash == res_found["ident"]["band"], "the residual acts on the identified band"
 assert res_policy.law.jacobian_net is jac_net, "the residual's law runs on the fitted Jacobian"
+res_ten = res_found["ten"]
+assert res_ten.summary(cst.OFFSET_INVERSE)[0] < res_ten.summary(cst.BACKLASH_INVERSE)[0], (
+    "reading the frames through the model pays for itself at 10 s"
+)
 
 # %% [markdown]
 # ### Marker dropout

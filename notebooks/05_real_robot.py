@@ -241,10 +241,13 @@ else:
 #   (the lab Control-NODE runs here too, told no camera latency, as in notebook 03: it expects lagging
 #   servos, so on this robot it overshoots);
 # * **lab regime**: 10 Hz, lagging and speed-limited servos, backlash, the frame one period old, 2 % lost
-#   frames, the **calibrated** camera of section 3; the 10 s period (100 points). Here two more rows run, as in
-#   notebook 03: the strongest classical row, the compensated Jacobian with the **backlash inverse**, told a band
-#   identified on this robot by a reversal test watched by the camera (`identify_backlash`, the same code on the
-#   hardware) and its gain tuned on the simulated robot as the other gains are; and the **residual lab policy**
+#   frames, the **calibrated** camera of section 3; the 10 s period (100 points). Here three more rows run, as in
+#   notebook 03: the compensated Jacobian with the **backlash inverse**, told a band identified on this robot by a
+#   reversal test watched by the camera (`identify_backlash`, the same code on the hardware) and its gain tuned on
+#   the simulated robot as the other gains are; the strongest classical row, that law **reading its frames through
+#   the model** (the offset filter of notebook 03, section 6: each frame compared with the Shape-NODE's tip at the
+#   law's rod estimate, the offset between them filtered and gated by the camera's noise), tuned the same way; and
+#   the **residual lab policy**
 #   acting on that law (`variant="lab_residual"`, notebook 03 section 6), told that band and lag, its law's Jacobian
 #   from the fitted network (`load_pretrained("jacobian_net", n_segments=3)`) as in notebook 03; the law's own row keeps
 #   central differences.

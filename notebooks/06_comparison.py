@@ -30,8 +30,8 @@
 # 3. **policies**: a lab Control-NODE trained MPC-style through each shape model, and the paper's open-loop
 #    `J+ dx_ref` on each, on the truth robot in the lab regime (the main benchmark) and the paper regime,
 #    on the four trajectories and (c) two trajectories no controller met before, beside the compensated
-#    Jacobian, the strongest classical row (the backlash inverse, in the lab settings) and the shipped lab
-#    policy; every policy at the shipped
+#    Jacobian, in the lab settings the backlash inverse and the strongest classical row (that law reading
+#    its frames through the model), and the shipped lab policy; every policy at the shipped
 #    lab policy's budget (3000 iterations through a 10k-iteration model), 3 seeds;
 # 4. where the paper's ordering (closed loop < neural ODE < RNN < end-to-end < open loop) holds here, and
 #    where it does not.
@@ -165,9 +165,10 @@ display(Markdown(quad_md))
 # policy *is* the shipped lab policy: the same job (recipe, seed, budget, shape model), trained once. The
 # paper's open-loop baseline `J+ dx_ref` (it integrates its own commands and never reads the camera) runs
 # on each model too. In the same loop: the **compensated Jacobian** on the shipped Shape-NODE (gain tuned
-# here on the helix), in the lab settings the **backlash inverse** (notebook 03's strongest classical row:
-# the compensated Jacobian told the dead band a reversal test identifies on the robot, its gain tuned on
-# the helix over notebook 03's grid), and the **shipped lab policy** again, acting through the
+# here on the helix), in the lab settings the **backlash inverse** (notebook 03: the compensated Jacobian
+# told the dead band a reversal test identifies on the robot, its gain tuned on the helix over notebook
+# 03's grid) and notebook 03's strongest classical row, that law **reading its frames through the model**
+# (its offset filtered), tuned the same way, and the **shipped lab policy** again, acting through the
 # Shape-NODE's float64 inference engine as notebook 03 runs it. Every controller meets
 # the same start states and noise seeds; the tables give the mean RMSE over axes (mm), mean ± std over the
 # policies' seeds.
@@ -327,8 +328,8 @@ for k in (3, 4):
     assert best == "node", f"{k} seg: the Shape-NODE is not the most accurate shape model ({best} is)"
 for setting in SETTINGS:
     assert max(closed[setting].values()) < best_open[setting], f"{setting}: a closed loop lost to open-loop J+"
-    # the compensated Jacobian on the shipped Shape-NODE in the same loop (the backlash inverse, stronger,
-    # is reported above: every policy loses to it)
+    # the compensated Jacobian on the shipped Shape-NODE in the same loop (the backlash inverses, stronger,
+    # are reported above, with who wins)
     assert closed[setting]["node"] < compensated[setting], (
         f"{setting}: the policy through the Shape-NODE ({closed[setting]['node']:.3f} mm) lost to the compensated "
         f"Jacobian ({compensated[setting]:.3f} mm)"

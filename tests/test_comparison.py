@@ -144,6 +144,7 @@ STUDY_REFS = (
     "compensated Jacobian (Shape-NODE)",
     "Control-NODE (lab), shipped",
     "compensated Jacobian + backlash inverse (Shape-NODE)",
+    "compensated Jacobian + backlash inverse + offset filter (Shape-NODE)",
 )
 
 
@@ -212,13 +213,14 @@ def test_the_backlash_inverse_row_is_reported_against_the_policies():
     hard = _policy_rows(base | policies | {BACKLASH_INVERSE: 1.0}, (0, 1, 2))
     paper = _policy_rows(base | policies, (0, 1, 2))
     labels = {"lab_hard": "lab, hard", "lab": "lab, 10 s", "paper": "paper"}
+    shape = [
+        {"model": m, "segments": k, "seed": 0, "setting": st, "rmse_mm": 1.0}
+        for m in cmp.MODEL_NAMES
+        for k in (3, 4)
+        for st in ("test", "inner", "outer", "payload_0g", "payload_20g")
+    ]
     targets, *_ = cs.study_targets(
-        [
-            {"model": m, "segments": k, "seed": 0, "setting": st, "rmse_mm": 1.0}
-            for m in cmp.MODEL_NAMES
-            for k in (3, 4)
-            for st in ("test", "inner", "outer", "payload_0g", "payload_20g")
-        ],
+        shape,
         {"lab": lab, "lab_hard": hard, "paper": paper},
         labels,
         models=list(cmp.MODEL_NAMES),
@@ -227,13 +229,31 @@ def test_the_backlash_inverse_row_is_reported_against_the_policies():
         bench="/nonexistent.json",
     )
     got = {r[0]: (r[1], r[3]) for r in targets.rows}
-    inv = "the policy through the Shape-NODE beats the backlash inverse"
-    inv += " (the strongest classical row; reported, not asserted)"
+    inv = "the policy through the Shape-NODE beats the backlash inverse; reported, not asserted"
     assert got[f"lab, 10 s (3 seeds): {inv}"] == ("0.500 vs 0.250 mm", "**not met**")
     assert got[f"lab, hard (3 seeds): {inv}"] == ("0.500 vs 1.000 mm", "met")
     assert not any("backlash inverse" in k for k in got if k.startswith("paper"))
     text = cs.inverse_text({"lab": lab, "lab_hard": hard, "paper": paper}, labels, ["square"])
     assert "lab, hard: the backlash inverse 1.000 mm" in text and "the better policy beats it by 50 %" in text
     assert "lab, 10 s: the backlash inverse 0.250 mm" in text and "the better one is 2.00x its RMSE" in text
+    assert "offset filter" not in text.split(")", 1)[1]  # neither setting ran the offset-filtered row
     assert "paper:" not in text
     assert cs.inverse_text({"paper": paper}, {"paper": "paper"}, ["square"]) == ""
+    # with the offset-filtered row: its own reported target, and the verdict against the stronger of the two
+    off = STUDY_REFS[3]
+    assert cs.OFFSET_INVERSE == off
+    lab = _policy_rows(base | policies | {BACKLASH_INVERSE: 0.25, off: 0.2}, (0, 1, 2))
+    hard = _policy_rows(base | policies | {BACKLASH_INVERSE: 1.0, off: 1.25}, (0, 1, 2))
+    targets, *_ = cs.study_targets(
+        shape, {"lab": lab, "lab_hard": hard, "paper": paper}, labels, models=list(cmp.MODEL_NAMES),
+        trajectories=["square"], unseen=["triangle"], bench="/nonexistent.json",
+    )  # fmt: skip
+    got = {r[0]: (r[1], r[3]) for r in targets.rows}
+    strong = "the policy through the Shape-NODE beats the backlash inverse with the offset filter (the strongest"
+    strong += " classical row); reported, not asserted"
+    assert got[f"lab, 10 s (3 seeds): {strong}"] == ("0.500 vs 0.200 mm", "**not met**")
+    assert got[f"lab, hard (3 seeds): {strong}"] == ("0.500 vs 1.250 mm", "met")
+    text = cs.inverse_text({"lab": lab, "lab_hard": hard, "paper": paper}, labels, ["square"])
+    assert "lab, 10 s: the backlash inverse 0.250 mm, with the offset filter 0.200" in text
+    assert "row (the stronger: the offset filter) **every policy loses to it**: the better one is 2.50x" in text
+    assert "row (the stronger: without it) the better policy beats it by 50 %" in text

@@ -3,6 +3,7 @@ target read from ``study.LAB_POLICY_TARGETS`` and judged on its own numbers, on 
 evaluations whose cells say exactly what each row must show; and notebook 03's claims
 (``check_claims``), which stop the notebook at the first that fails."""
 
+import numpy as np
 import pytest
 
 from tdcr_lib.experiments import study
@@ -337,6 +338,37 @@ def test_residual_text_says_who_wins_from_its_numbers():
     assert "does not beat its law at 10 s (0.300 against 0.200 mm)" in residual_text(found)
 
 
+def test_residual_text_weighs_the_residual_against_the_offset_filtered_law_when_it_ran():
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, OFFSET_INVERSE, RESIDUAL, residual_text
+
+    def found_with(ten, heavy):
+        return {
+            "gain": 0.3,
+            "offset_gain": 0.7,
+            "ten": _evaluation({c: {"circle": v} for c, v in ten.items()}),
+            "fast": _evaluation({c: {"circle": (2 * v[0], v[1])} for c, v in ten.items()}),
+            "payload": {
+                0: _evaluation({c: {"helix": (0.2, 1.0)} for c in ten}),
+                20: _evaluation({c: {"helix": (h, 1.0)} for c, h in zip(ten, heavy)}),
+            },
+        }
+
+    # the residual beats its law but loses to the offset filter
+    ten = {LAB: (0.47, 3.1), BACKLASH_INVERSE: (0.2, 0.9), OFFSET_INVERSE: (0.15, 0.8), RESIDUAL: (0.18, 0.8)}
+    text = residual_text(found_with(ten, (0.2, 0.6, 0.5, 0.3)))
+    assert "offset filter, K = 0.7) tracks at 0.150 mm (max 0.80) at 10 s, 0.75x the law, and at 0.300" in text
+    assert "its helix RMSE is 2.50x its 0 g one, 0.500 against the residual's 0.300 mm" in text
+    assert "The residual beats its law at 10 s by 10 %, **and it loses to the strongest classical row" in text
+    assert f"({OFFSET_INVERSE}): 1.20x its RMSE at 10 s (0.180 against 0.150 mm).**" in text
+    # the residual ahead of both: the verdict names the offset-filtered row as the strongest
+    ten[RESIDUAL] = (0.12, 0.7)
+    text = residual_text(found_with(ten, (0.2, 0.6, 0.5, 0.3)))
+    assert f"beats the strongest classical row ({OFFSET_INVERSE}) at 10 s by 20 %" in text
+    # the offset filter worse than the law: the law stays the strongest row
+    ten[OFFSET_INVERSE], ten[RESIDUAL] = (0.25, 0.8), (0.22, 0.8)
+    assert "does not beat its law at 10 s (0.220 against 0.200 mm)" in residual_text(found_with(ten, (0.2,) * 4))
+
+
 def _small_residual_study(tmp_path, **kw):
     """residual_study on an untrained small residual policy, one short run a cell: ``(residual, lab, found, md)``."""
     from tdcr_lib import Regime, RobotSpec, load_pretrained
@@ -362,7 +394,12 @@ def test_residual_study_attaches_the_identified_band_and_an_untrained_residual_t
 
     residual, lab, found, md = _small_residual_study(tmp_path)
     assert residual.law.backlash == found["ident"]["band"] == pytest.approx(lab.backlash, abs=2e-5)
-    assert found["gain"] == 0.3 and found["rows"] == [cst.BACKLASH_INVERSE, cst.RESIDUAL]
+    assert found["gain"] == 0.3 and found["offset_gain"] == 0.3
+    assert found["rows"] == [cst.BACKLASH_INVERSE, cst.OFFSET_INVERSE, cst.RESIDUAL]
+    # the strongest classical row is the same law reading its frames through the model: other runs than the law's
+    law, off = (found["ten"].cell(c, "circle").mean_rmse for c in (cst.BACKLASH_INVERSE, cst.OFFSET_INVERSE))
+    assert off != law and np.isfinite(off)
+    assert f"| {cst.OFFSET_INVERSE}, K = 0.3 |" in md
     for ev in (found["ten"], found["fast"], found["payload"][20]):  # zero residual: the same runs as its law
         t = ev.trajectories[0]
         assert ev.cell(cst.RESIDUAL, t).mean_rmse == pytest.approx(ev.cell(cst.BACKLASH_INVERSE, t).mean_rmse, abs=1e-6)
@@ -381,7 +418,7 @@ def test_residual_study_runs_the_residuals_law_on_a_given_fitted_jacobian_and_th
     residual, _, found, _ = _small_residual_study(tmp_path, jacobian_net=net)
     assert residual.law.jacobian_net is net
     assert (
-        "the residual's law on the fitted Jacobian (JacobianNet), the law's row on central differences"
+        "the residual's law on the fitted Jacobian (JacobianNet), the laws' rows on central differences"
         in (tmp_path / "table_lab_residual.md").read_text()
     )
     # the untrained residual is its law on the fitted Jacobian: close to the law's row on central differences

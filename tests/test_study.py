@@ -140,6 +140,19 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
     assert "**the residual beats it by 8 %**" in texts[3] and "0.80-1.04x per trajectory" in texts[3]
     both.cells[(BACKLASH_INVERSE, "circle")] = _cell(0.30, 1.0)
     assert "the residual does not beat its law** (1.15x)" in camera_study.summaries({"lab": both}, "twin")[0][3]
+    assert "Against the strongest classical row" not in texts[3]  # no offset-filtered row ran
+    # with the strongest classical row, the law reading its frames through the model
+    from tdcr_lib.experiments.control_study import OFFSET_INVERSE
+
+    for t, v in {"circle": 0.30, "square": 0.34}.items():
+        both.cells[(OFFSET_INVERSE, t)] = _cell(v, 1.0)
+    texts = camera_study.summaries({"lab": both}, "twin")[0]
+    assert "best classical row but the backlash inverse and its offset filter (below)" in texts[0]
+    assert f"({OFFSET_INVERSE}): 0.320 mm, 0.80x the law; **both policies lose to it**" in texts[3]
+    assert "(the residual 1.44x, the lab Control-NODE 1.75x)" in texts[3]
+    for t in ("circle", "square"):
+        both.cells[(OFFSET_INVERSE, t)] = _cell(0.92, 1.0)
+    assert "**the residual beats it by 50 %**" in camera_study.summaries({"lab": both}, "twin")[0][3]
 
 
 def test_notebook_05_exempts_only_its_wall_clock_target():

@@ -325,7 +325,9 @@ def run_table3(
     camera (:func:`~tdcr_lib.control.controllers.identify_backlash`, as the lag), and the row
     :data:`~tdcr_lib.experiments.control_study.BACKLASH_INVERSE`, the compensated Jacobian told
     that band, is added with its gain tuned as the classical rows are, over ``inverse_gains``
-    (default :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`); a residual lab policy
+    (default :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`), and beside it the
+    strongest classical row, :data:`~tdcr_lib.experiments.control_study.OFFSET_INVERSE` (that law
+    reading its frames through the model), tuned the same way; a residual lab policy
     (``base_law="backlash_inverse"``) runs as the row
     :data:`~tdcr_lib.experiments.control_study.RESIDUAL` on that law (that lag and band; the
     law's Jacobian from ``jacobian_net`` where given, a
@@ -335,7 +337,15 @@ def run_table3(
     Returns ``(evaluations, gains, identified lags, identified bands)`` by regime name (the bands
     only where identified)."""
     from ..control.controllers import identify_backlash
-    from .control_study import BACKLASH_INVERSE, INVERSE_GAINS, RESIDUAL, lab_policies, tuned_backlash_inverse
+    from .control_study import (
+        BACKLASH_INVERSE,
+        INVERSE_GAINS,
+        OFFSET_FILTER,
+        OFFSET_INVERSE,
+        RESIDUAL,
+        lab_policies,
+        tuned_backlash_inverse,
+    )
 
     if residual is not None and residual.config.base_law == "none":
         raise ValueError("residual: a lab policy with a base_law (the residual policy), got one without")
@@ -387,20 +397,23 @@ def run_table3(
                     jacobian_net=jacobian_net,
                 )
 
-            chosen[key][BACKLASH_INVERSE], inverse_law = tuned_backlash_inverse(
-                spec,
-                shape_node,
-                regime,
-                tr.helix(n_tune),
-                taus[key],
-                bands[key],
-                gains=INVERSE_GAINS if inverse_gains is None else inverse_gains,
-                n_runs=2,
-                seed=seed + 100,
-            )
+            inverse_laws = {}
+            for name, law_kw in ((BACKLASH_INVERSE, {}), (OFFSET_INVERSE, OFFSET_FILTER)):
+                chosen[key][name], inverse_laws[name] = tuned_backlash_inverse(
+                    spec,
+                    shape_node,
+                    regime,
+                    tr.helix(n_tune),
+                    taus[key],
+                    bands[key],
+                    gains=INVERSE_GAINS if inverse_gains is None else inverse_gains,
+                    n_runs=2,
+                    seed=seed + 100,
+                    **law_kw,
+                )
         rows.update(study.classical_controllers(spec, shape_node, chosen[key], regime=regime, servo_tau=taus[key]))
         if inverse:
-            rows[BACKLASH_INVERSE] = inverse_law
+            rows.update(inverse_laws)
         refs = (
             {n: tr.TRAJECTORIES[n](n_points) for n in trajectories}
             if key == "paper"
@@ -596,7 +609,7 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
     policy and its law (:func:`run_table3` with a ``residual``), the same for the residual and a
     paragraph on it against its law, the strongest classical row. Returns
     ``(paragraphs, the lab Control-NODE's rows or None)``."""
-    from .control_study import BACKLASH_INVERSE, RESIDUAL
+    from .control_study import BACKLASH_INVERSE, OFFSET_INVERSE, RESIDUAL
 
     names = study.TRAJECTORY_NAMES
     texts = []
@@ -609,6 +622,8 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
         best_label = "best classical" + (
             " row but the backlash inverse (below)" if BACKLASH_INVERSE in ev.controllers else ""
         )
+        if OFFSET_INVERSE in ev.controllers:
+            best_label = best_label.replace("(below)", "and its offset filter (below)")
         texts.append(
             f"{key.capitalize()} regime ({backend}): Control-NODE {cn:.3f} mm mean RMSE, {lab_cn}{best_label} "
             f"({best_cl}) {cl:.3f} mm (ratio {cn / cl:.2f}); "
@@ -629,11 +644,26 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
             if r < b
             else f"**the residual does not beat its law** ({r / b:.2f}x)"
         )
-        texts.append(
-            f"Against the strongest classical row ({backend}, lab regime): the residual policy {r:.3f} mm, its law "
-            f"alone ({BACKLASH_INVERSE}, the band identified on this robot) {b:.3f} mm, the lab Control-NODE "
+        text = (
+            f"Against its law ({backend}, lab regime): the residual policy {r:.3f} mm, its law alone "
+            f"({BACKLASH_INVERSE}, the band identified on this robot) {b:.3f} mm, the lab Control-NODE "
             f"{p:.3f} mm; {verdict}, {value_range(per)}x per trajectory."
         )
+        if (
+            OFFSET_INVERSE in ev_l.controllers
+        ):  # the strongest classical row: the law reading its frames through the model
+            o = ev_l.mean_over_trajectories(OFFSET_INVERSE)
+            best = min((r, "the residual"), (p, "the lab Control-NODE"))
+            verdict = (
+                f"**{best[1]} beats it by {(1 - best[0] / o) * 100:.0f} %**"
+                if best[0] < o
+                else f"**both policies lose to it** (the residual {r / o:.2f}x, the lab Control-NODE {p / o:.2f}x)"
+            )
+            text += (
+                f" Against the strongest classical row, that law reading its frames through the model "
+                f"({OFFSET_INVERSE}): {o:.3f} mm, {o / b:.2f}x the law; {verdict}."
+            )
+        texts.append(text)
     return texts, rows
 
 

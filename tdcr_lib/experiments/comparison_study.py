@@ -29,7 +29,7 @@ from ..robots.regime import Regime
 from ..rods.spec import RobotSpec
 from . import comparison as cmp
 from . import plots, study
-from .control_study import BACKLASH_INVERSE
+from .control_study import BACKLASH_INVERSE, OFFSET_FILTER, OFFSET_INVERSE
 from .sweep import (
     POLICY_ITERATIONS,
     STUDY_SEEDS,
@@ -244,9 +244,11 @@ def run_tracking(
     backlash inverse (:data:`~tdcr_lib.experiments.control_study.BACKLASH_INVERSE`: the band from
     a reversal test on the robot, its gain tuned on the helix over ``inverse_gains``, default
     :data:`~tdcr_lib.experiments.control_study.INVERSE_GAINS`), in each setting on the truth
-    robot; the same starts and noise for every row. Returns the rows of
+    robot, and beside it the strongest classical row, that law reading its frames through the model
+    (:data:`~tdcr_lib.experiments.control_study.OFFSET_INVERSE`), tuned the same way; the same
+    starts and noise for every row. Returns the rows of
     :func:`~tdcr_lib.experiments.comparison.tracking_rows` per setting and the chosen gains
-    (the inverse's under ``"<setting>, backlash inverse"``)."""
+    (the inverses' under ``"<setting>, <row>"``)."""
     from ..pretrained import load_pretrained
     from .control_study import INVERSE_GAINS, tuned_backlash_inverse
 
@@ -266,17 +268,19 @@ def run_tracking(
         reference_rows = {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy}
         if regime.backlash > 0:  # the strongest classical row where there is a play to invert (not the paper's robot)
             band = identify_backlash(sim(1, 0))["band"]
-            chosen[f"{name}, {BACKLASH_INVERSE}"], reference_rows[BACKLASH_INVERSE] = tuned_backlash_inverse(
-                spec,
-                shape_node,
-                regime,
-                tune_ref,
-                tau,
-                band,
-                gains=INVERSE_GAINS if inverse_gains is None else inverse_gains,
-                n_runs=n_tune_runs,
-                seed=seed + 100,
-            )
+            for row, law_kw in ((BACKLASH_INVERSE, {}), (OFFSET_INVERSE, OFFSET_FILTER)):
+                chosen[f"{name}, {row}"], reference_rows[row] = tuned_backlash_inverse(
+                    spec,
+                    shape_node,
+                    regime,
+                    tune_ref,
+                    tau,
+                    band,
+                    gains=INVERSE_GAINS if inverse_gains is None else inverse_gains,
+                    n_runs=n_tune_runs,
+                    seed=seed + 100,
+                    **law_kw,
+                )
         references = study.evaluate(
             reference_rows,
             refs,
@@ -290,11 +294,15 @@ def run_tracking(
             seeds, regime, refs, sim, spec=spec, n_runs=n_runs, seed=seed, models=models, servo_tau=tau
         )
         rows[name] = cmp.tracking_rows(evs, references)
-        inverse = chosen.get(f"{name}, {BACKLASH_INVERSE}")
+        inverse, offset = (chosen.get(f"{name}, {row}") for row in (BACKLASH_INVERSE, OFFSET_INVERSE))
         log(
             f"{name} regime: {len(seeds)} seeds x 8 controllers + {len(reference_rows)} references x {len(refs)} "
             f"trajectories x {n_runs} runs, compensated gain {chosen[name]:g}"
-            + ("" if inverse is None else f", backlash inverse gain {inverse:g} (band {band * 1e3:.3f} mm)")
+            + (
+                ""
+                if inverse is None
+                else f", backlash inverse gain {inverse:g}, offset-filtered {offset:g} (band {band * 1e3:.3f} mm)"
+            )
             + f", {time.perf_counter() - t0:.0f} s"
         )
     return rows, chosen
@@ -381,21 +389,25 @@ def _policy_checks(
         f"{c['node']:.3f} vs {comp:.3f} mm",
         c["node"] < comp,
     )
-    if any(r["controller"] == BACKLASH_INVERSE for r in rows):
-        inv = _mean(rows, BACKLASH_INVERSE, trajectories)
-        targets.check(
-            f"{label} ({budget}): the policy through the Shape-NODE beats the backlash inverse (the strongest "
-            "classical row; reported, not asserted)",
-            f"{c['node']:.3f} vs {inv:.3f} mm",
-            c["node"] < inv,
-        )
+    for row, what in (
+        (BACKLASH_INVERSE, "the backlash inverse"),
+        (OFFSET_INVERSE, "the backlash inverse with the offset filter (the strongest classical row)"),
+    ):
+        if any(r["controller"] == row for r in rows):
+            inv = _mean(rows, row, trajectories)
+            targets.check(
+                f"{label} ({budget}): the policy through the Shape-NODE beats {what}; reported, not asserted",
+                f"{c['node']:.3f} vs {inv:.3f} mm",
+                c["node"] < inv,
+            )
     return c, best_open, comp
 
 
 def inverse_text(track_rows: Mapping[str, list], labels: Mapping[str, str], trajectories: Sequence[str]) -> str:
     """One sentence per setting of ``labels`` that has the backlash inverse: the policy through the
     Shape-NODE (mean over seeds and ``trajectories``), the shipped lab policy and the compensated
-    Jacobian against it, and by how much the best policy wins or loses; written from the numbers."""
+    Jacobian against it and (where it ran) against the inverse with the offset filter, and by how
+    much the best policy wins or loses to the stronger of the two; written from the numbers."""
     parts = []
     for setting, label in labels.items():
         rows = track_rows[setting]
@@ -405,21 +417,33 @@ def inverse_text(track_rows: Mapping[str, list], labels: Mapping[str, str], traj
             _mean(rows, c, trajectories)
             for c in (closed_loop("node"), SHIPPED_LAB, study.COMPENSATED, BACKLASH_INVERSE)
         )
+        offset = (
+            _mean(rows, OFFSET_INVERSE, trajectories) if any(r["controller"] == OFFSET_INVERSE for r in rows) else None
+        )
+        strongest = inv if offset is None else min(inv, offset)
         best = min(node, lab)
         verdict = (
-            f"the better policy beats it by {(1 - best / inv) * 100:.0f} %"
-            if best < inv
-            else f"**every policy loses to it**: the better one is {best / inv:.2f}x its RMSE"
+            f"the better policy beats it by {(1 - best / strongest) * 100:.0f} %"
+            if best < strongest
+            else f"**every policy loses to it**: the better one is {best / strongest:.2f}x its RMSE"
+        )
+        which = "" if offset is None else f", with the offset filter {offset:.3f}"
+        stronger = (
+            ""
+            if offset is None
+            else (" (the stronger: the offset filter)" if offset < inv else " (the stronger: without it)")
         )
         parts.append(
-            f"{label}: the backlash inverse {inv:.3f} mm, the policy through the Shape-NODE {node:.3f} "
-            f"(mean over seeds), the shipped lab policy {lab:.3f}, the compensated Jacobian {comp:.3f}; {verdict}."
+            f"{label}: the backlash inverse {inv:.3f} mm{which}, the policy through the Shape-NODE {node:.3f} "
+            f"(mean over seeds), the shipped lab policy {lab:.3f}, the compensated Jacobian {comp:.3f}; "
+            f"against the strongest classical row{stronger} {verdict}."
         )
     if not parts:
         return ""
     return (
-        "**Against the strongest classical row** (the backlash inverse, notebook 03: the compensated Jacobian told "
-        f"the band a reversal test identifies; mean RMSE over {', '.join(trajectories)}). " + " ".join(parts)
+        "**Against the strongest classical rows** (the backlash inverse, notebook 03: the compensated Jacobian told "
+        "the band a reversal test identifies, and the same law reading its frames through the model, its offset "
+        f"filtered; mean RMSE over {', '.join(trajectories)}). " + " ".join(parts)
     )
 
 
@@ -599,7 +623,8 @@ def plot_square_bars(
 ):
     """The paper's §V comparison on the square: ours (mean ± std over policy seeds) in each
     setting of ``labels`` beside the paper's bars, and the compensated Jacobian, the shipped lab
-    policy and (where it ran) the backlash inverse of the last setting as lines."""
+    policy and (where they ran) the backlash inverse and its offset-filtered row of the last
+    setting as lines."""
     keys = cmp.PAPER_ORDER
     paper_v = [cmp.PAPER_SQUARE[k] for k in keys]
     fig, ax = plt.subplots(figsize=(8.4, 5.2))
@@ -627,7 +652,7 @@ def plot_square_bars(
         label="paper §V (its robot; ± its std over one run)",
     )
     last = list(labels)[-1]
-    lines = ((study.COMPENSATED, "C3"), (SHIPPED_LAB, "C2"), (BACKLASH_INVERSE, "C4"))
+    lines = ((study.COMPENSATED, "C3"), (SHIPPED_LAB, "C2"), (BACKLASH_INVERSE, "C4"), (OFFSET_INVERSE, "C5"))
     for c, col in lines:
         if not any(r["controller"] == c for r in track_rows[last]):
             continue

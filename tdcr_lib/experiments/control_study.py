@@ -48,6 +48,8 @@ __all__ = [
     "effect_ablation",
     "dropout",
     "BACKLASH_INVERSE",
+    "OFFSET_INVERSE",
+    "OFFSET_FILTER",
     "backlash_baseline",
     "backlash_text",
     "backlash_robustness",
@@ -371,6 +373,18 @@ def budget_text(budget: Mapping, policy: str, compensated: str) -> str:
 BACKLASH_INVERSE = "compensated Jacobian + backlash inverse (Shape-NODE)"
 """The row of the compensated Jacobian with the identified backlash inverted (``JacobianPolicy(backlash=b)``)."""
 
+OFFSET_FILTER = {"offset_weight": 0.03, "offset_gate": 6.0}
+"""The offset filter of :data:`OFFSET_INVERSE` (keyword arguments of
+:func:`~tdcr_lib.experiments.study.classical_controller`): each frame read through the model, the
+running offset moved by 0.03 of an innovation the camera noise explains and at once by one 6 sigma
+beyond it. Chosen on the selection set among :data:`OFFSET_VARIANTS`, where it was ahead of the
+backlash inverse in every column (``figures/table_offset_filter.md``; ``python -m tdcr_lib
+offset-filter``)."""
+
+OFFSET_INVERSE = "compensated Jacobian + backlash inverse + offset filter (Shape-NODE)"
+"""The strongest classical row: the backlash inverse reading its frames through the model
+(:data:`OFFSET_FILTER`), its gain tuned on the helix as every classical row's."""
+
 
 def _ten_fast_cells(c: str, names: Sequence[str], ten, fast) -> list[str]:
     """Row ``c``'s cells in the backlash and residual tables: ``RMSE (max)`` per trajectory of
@@ -632,31 +646,46 @@ def residual_study(
     payload_seed: int = 200,
     jacobian_net=None,
 ) -> tuple[dict, str]:
-    """The residual lab policy (``base_law="backlash_inverse"``) beside the law it acts on and
-    ``policies``: the band identified by a reversal test on ``regime``'s robot, the law's gain
+    """The residual lab policy (``base_law="backlash_inverse"``) beside the law it acts on, the
+    strongest classical row (:data:`OFFSET_INVERSE`, that law reading its frames through the model)
+    and ``policies``: the band identified by a reversal test on ``regime``'s robot, each law's gain
     tuned on ``tune_ref`` (seed + 100) over ``gains``, the residual attached with that band and
     ``servo_tau``; all on ``refs`` (the 10 s table's runs, seed), ``fast_refs`` (seed + 5, the
     speed sweep's) and the helix at ``period`` with 0 and 20 g (``n_payload_runs`` runs from
     ``payload_seed``, as notebook 03's payload table). Writes ``table_lab_residual.md``; returns
-    ``(found, markdown)`` with ``found``: the identification, the gain, the rows' names and the
-    evaluations ``ten``, ``fast``, ``payload`` ({0: ev, 20: ev})."""
+    ``(found, markdown)`` with ``found``: the identification, the law's gain (``gain``) and the
+    offset-filtered law's (``offset_gain``), the rows' names and the evaluations ``ten``,
+    ``fast``, ``payload`` ({0: ev, 20: ev})."""
     ident = identify_backlash(SimRobot(S.spec, regime=regime))
     band = ident["band"]
     residual.attach(S.shape_node, regime, servo_tau=servo_tau, backlash=band, jacobian_net=jacobian_net)
     if residual.config.base_gain not in gains:
         gains = (*gains, residual.config.base_gain)
     sim = make_sim(S.spec, regime)
-    gain, law = tuned_backlash_inverse(
-        S.spec, S.shape_node, regime, tune_ref, servo_tau, band, gains=gains, n_runs=S.n_tune_runs, seed=S.seed + 100
-    )
-    rows = {**policies, BACKLASH_INVERSE: law, RESIDUAL: residual}
+    tuned = {
+        c: tuned_backlash_inverse(
+            S.spec,
+            S.shape_node,
+            regime,
+            tune_ref,
+            servo_tau,
+            band,
+            gains=gains,
+            n_runs=S.n_tune_runs,
+            seed=S.seed + 100,
+            **kw,
+        )  # fmt: skip
+        for c, kw in ((BACKLASH_INVERSE, {}), (OFFSET_INVERSE, OFFSET_FILTER))
+    }
+    gain, law = tuned[BACKLASH_INVERSE]
+    rows = {**policies, BACKLASH_INVERSE: law, OFFSET_INVERSE: tuned[OFFSET_INVERSE][1], RESIDUAL: residual}
     ten = study.evaluate(rows, refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed, progress=False)
     fast = study.evaluate(rows, fast_refs, sim, spec=S.spec, n_runs=S.n_runs, seed=S.seed + 5, progress=False)
     pay = _helix_payloads(rows, S.spec, regime, period, n_payload_runs, payload_seed, progress=False)
     names = list(refs)
     table = []
     for c in rows:
-        label = f"{c}, K = {gain:g}" if c == BACKLASH_INVERSE else c
+        label = f"{c}, K = {tuned[c][0]:g}" if c in tuned else c
         light, heavy = pay[0].cell(c, "helix").mean_rmse, pay[20].cell(c, "helix").mean_rmse
         table.append([label, *_ten_fast_cells(c, names, ten, fast), f"{light:.3f} / {heavy:.3f} ({heavy / light:.2f})"])
     periods = [len(refs[names[0]]) * regime.dt, len(fast_refs[next(iter(fast_refs))]) * regime.dt]
@@ -665,19 +694,22 @@ def residual_study(
     md = markdown_table(head, table)
     title = (
         f"Lab regime: the residual lab policy on the backlash inverse (band {band * 1e3:.3f} mm, reversal test) "
-        f"beside its law and the lab policy; RMSE mean over axes (max error), {S.n_runs} runs, mm; the residual's "
-        f"law on {'the fitted Jacobian (JacobianNet)' if jacobian_net is not None else 'central differences'}, the "
-        "law's row on central differences"
+        f"beside its law, the law reading its frames through the model (the offset filter) and the lab policy; RMSE "
+        f"mean over axes (max error), {S.n_runs} runs, mm; the residual's law on "
+        f"{'the fitted Jacobian (JacobianNet)' if jacobian_net is not None else 'central differences'}, the laws' "
+        "rows on central differences"
     )
     (S.folder / "table_lab_residual.md").write_text(
         f"# {title}\n\nRegenerate: `python -m tdcr_lib residual-policy`.\n\n{md}"
     )
-    return {"ident": ident, "gain": gain, "rows": list(rows), "ten": ten, "fast": fast, "payload": pay}, md
+    found = {"ident": ident, "gain": gain, "offset_gain": tuned[OFFSET_INVERSE][0], "rows": list(rows)}
+    return {**found, "ten": ten, "fast": fast, "payload": pay}, md
 
 
 def residual_text(found: Mapping, policy: str = LAB, ev_lab=None) -> str:
     """What :func:`residual_study`'s table says, from its numbers: the residual policy against
-    its law (the strongest classical row) and against ``policy``, who wins and by how much; with
+    its law, against the strongest classical row (the better of the law and, where it ran,
+    :data:`OFFSET_INVERSE`, at 10 s) and against ``policy``, who wins and by how much; with
     ``ev_lab`` (notebook 03's 10 s table, the same runs) also the residual's ratios to the rows
     the issue's targets name, per trajectory, against :data:`~tdcr_lib.experiments.study.LAB_POLICY_TARGETS`."""
     ten, fast, pay = found["ten"], found["fast"], found["payload"]
@@ -697,12 +729,34 @@ def residual_text(found: Mapping, policy: str = LAB, ev_lab=None) -> str:
         f"{r5[1]:.2f} against {b5[1]:.2f}). Under the 20 g payload the residual's helix RMSE is {ratio(r):.2f}x its "
         f"0 g one, the law's {ratio(b):.2f}x, {policy}'s {ratio(policy):.2f}x. "
     )
-    if r10[0] < b10[0]:
+    o = OFFSET_INVERSE
+    strongest = min([c for c in (b, o) if c in ten.controllers], key=lambda c: ten.summary(c)[0])
+    if o in ten.controllers:
+        o10, o5 = ten.summary(o), fast.summary(o)
+        heavy = {c: pay[20].cell(c, "helix").mean_rmse for c in (r, o)}
         text += (
-            f"**The residual policy beats the strongest classical row at 10 s by {(1 - r10[0] / b10[0]) * 100:.0f} %.**"
+            f"The law reading its frames through the model (the offset filter, K = {found['offset_gain']:g}) tracks "
+            f"at {o10[0]:.3f} mm (max {o10[1]:.2f}) at 10 s, {o10[0] / b10[0]:.2f}x the law, and at {o5[0]:.3f} "
+            f"(max {o5[1]:.2f}) at 5 s; under 20 g its helix RMSE is {ratio(o):.2f}x its 0 g one, {heavy[o]:.3f} "
+            f"against the residual's {heavy[r]:.3f} mm. "
         )
-    else:
+    s10 = ten.summary(strongest)[0]
+    if r10[0] < s10:
+        name = "" if strongest == b else f" ({strongest})"
+        gain = (1 - r10[0] / s10) * 100
+        text += f"**The residual policy beats the strongest classical row{name} at 10 s by {gain:.0f} %.**"
+    elif strongest == b:
         text += f"**The residual policy does not beat its law at 10 s ({r10[0]:.3f} against {b10[0]:.3f} mm).**"
+    else:
+        law = (
+            f"The residual beats its law at 10 s by {(1 - r10[0] / b10[0]) * 100:.0f} %, "
+            if r10[0] < b10[0]
+            else f"The residual does not beat its law at 10 s ({r10[0]:.3f} against {b10[0]:.3f} mm), "
+        )
+        text += (
+            law + f"**and it loses to the strongest classical row ({strongest}): {r10[0] / s10:.2f}x its RMSE at 10 s "
+            f"({r10[0]:.3f} against {s10:.3f} mm).**"
+        )
     if ev_lab is not None:
         lim, tt = study.LAB_POLICY_TARGETS, study.tracking_targets(ten, r, reference=ev_lab)
         trajs, unc, comp, mx = tt.trajectories, tt.to_uncompensated, tt.to_compensated, tt.max_error
@@ -1575,7 +1629,7 @@ OFFSET_VARIANTS = {
     "frames as measured": {},
     "offset weight 0.1": {"offset_weight": 0.1},
     "offset weight 0.03, gate 5 sigma": {"offset_weight": 0.03, "offset_gate": 5.0},
-    "offset weight 0.03, gate 6 sigma": {"offset_weight": 0.03, "offset_gate": 6.0},
+    "offset weight 0.03, gate 6 sigma": OFFSET_FILTER,
     "offset weight 0.03, gate 8 sigma": {"offset_weight": 0.03, "offset_gate": 8.0},
 }
 """The backlash inverse's frame readings :func:`offset_filter_study` scores (keyword arguments of
