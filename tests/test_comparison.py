@@ -249,8 +249,9 @@ def test_the_backlash_inverse_row_is_reported_against_the_policies():
         trajectories=["square"], unseen=["triangle"], bench="/nonexistent.json",
     )  # fmt: skip
     got = {r[0]: (r[1], r[3]) for r in targets.rows}
-    strong = "the policy through the Shape-NODE beats the backlash inverse with the offset filter (the strongest"
-    strong += " classical row); reported, not asserted"
+    strong = (
+        "the policy through the Shape-NODE beats the backlash inverse with the offset filter; reported, not asserted"
+    )
     assert got[f"lab, 10 s (3 seeds): {strong}"] == ("0.500 vs 0.200 mm", "**not met**")
     assert got[f"lab, hard (3 seeds): {strong}"] == ("0.500 vs 1.250 mm", "met")
     text = cs.inverse_text({"lab": lab, "lab_hard": hard, "paper": paper}, labels, ["square"])

@@ -148,11 +148,13 @@ def test_the_best_uncompensated_law_is_picked_per_trajectory_in_both_notebooks()
         both.cells[(OFFSET_INVERSE, t)] = _cell(v, 1.0)
     texts = camera_study.summaries({"lab": both}, "twin")[0]
     assert "best classical row but the backlash inverse and its offset filter (below)" in texts[0]
-    assert f"({OFFSET_INVERSE}): 0.320 mm, 0.80x the law; **both policies lose to it**" in texts[3]
-    assert "(the residual 1.44x, the lab Control-NODE 1.75x)" in texts[3]
-    for t in ("circle", "square"):
-        both.cells[(OFFSET_INVERSE, t)] = _cell(0.92, 1.0)
-    assert "**the residual beats it by 50 %**" in camera_study.summaries({"lab": both}, "twin")[0][3]
+    assert f"({OFFSET_INVERSE}, notebook 03's offset filter): 0.320 mm, 0.80x the law, the strongest" in texts[3]
+    assert "**both policies lose to it** (the residual 1.44x, the lab Control-NODE 1.75x)" in texts[3]
+    for t in ("circle", "square"):  # weaker than the law (0.40 mm), ahead of both policies: the law stays strongest
+        both.cells[(OFFSET_INVERSE, t)] = _cell(0.5, 1.0)
+    text = camera_study.summaries({"lab": both}, "twin")[0][3]
+    assert "0.500 mm, 1.25x the law: **on this robot it is weaker than the law**, which stays" in text
+    assert "(the residual 0.92x it, the lab Control-NODE 1.12x)" in text and "beats it by" not in text
 
 
 def test_notebook_05_exempts_only_its_wall_clock_target():

@@ -649,20 +649,25 @@ def summaries(evs: Mapping[str, Any], backend: str) -> tuple[list[str], list | N
             f"({BACKLASH_INVERSE}, the band identified on this robot) {b:.3f} mm, the lab Control-NODE "
             f"{p:.3f} mm; {verdict}, {value_range(per)}x per trajectory."
         )
-        if (
-            OFFSET_INVERSE in ev_l.controllers
-        ):  # the strongest classical row: the law reading its frames through the model
+        if OFFSET_INVERSE in ev_l.controllers:  # the law reading its frames through the model (notebook 03)
             o = ev_l.mean_over_trajectories(OFFSET_INVERSE)
-            best = min((r, "the residual"), (p, "the lab Control-NODE"))
-            verdict = (
-                f"**{best[1]} beats it by {(1 - best[0] / o) * 100:.0f} %**"
-                if best[0] < o
-                else f"**both policies lose to it** (the residual {r / o:.2f}x, the lab Control-NODE {p / o:.2f}x)"
-            )
             text += (
-                f" Against the strongest classical row, that law reading its frames through the model "
-                f"({OFFSET_INVERSE}): {o:.3f} mm, {o / b:.2f}x the law; {verdict}."
+                f" The same law reading its frames through the model ({OFFSET_INVERSE}, notebook 03's offset "
+                f"filter): {o:.3f} mm, {o / b:.2f}x the law"
             )
+            if o < b:
+                best = min((r, "the residual"), (p, "the lab Control-NODE"))
+                verdict = (
+                    f"**{best[1]} beats it by {(1 - best[0] / o) * 100:.0f} %**"
+                    if best[0] < o
+                    else f"**both policies lose to it** (the residual {r / o:.2f}x, the lab Control-NODE {p / o:.2f}x)"
+                )
+                text += f", the strongest classical row here; {verdict}."
+            else:
+                text += (
+                    f": **on this robot it is weaker than the law**, which stays the strongest classical row (the "
+                    f"residual {r / o:.2f}x it, the lab Control-NODE {p / o:.2f}x)."
+                )
         texts.append(text)
     return texts, rows
 

@@ -391,7 +391,7 @@ def _policy_checks(
     )
     for row, what in (
         (BACKLASH_INVERSE, "the backlash inverse"),
-        (OFFSET_INVERSE, "the backlash inverse with the offset filter (the strongest classical row)"),
+        (OFFSET_INVERSE, "the backlash inverse with the offset filter"),
     ):
         if any(r["controller"] == row for r in rows):
             inv = _mean(rows, row, trajectories)
