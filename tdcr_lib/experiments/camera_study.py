@@ -338,10 +338,8 @@ def run_table3(
     only where identified)."""
     from ..control.controllers import identify_backlash
     from .control_study import (
-        BACKLASH_INVERSE,
         INVERSE_GAINS,
-        OFFSET_FILTER,
-        OFFSET_INVERSE,
+        INVERSE_ROWS,
         RESIDUAL,
         lab_policies,
         tuned_backlash_inverse,
@@ -398,7 +396,7 @@ def run_table3(
                 )
 
             inverse_laws = {}
-            for name, law_kw in ((BACKLASH_INVERSE, {}), (OFFSET_INVERSE, OFFSET_FILTER)):
+            for name, law_kw in INVERSE_ROWS.items():
                 chosen[key][name], inverse_laws[name] = tuned_backlash_inverse(
                     spec,
                     shape_node,

@@ -29,7 +29,7 @@ from ..robots.regime import Regime
 from ..rods.spec import RobotSpec
 from . import comparison as cmp
 from . import plots, study
-from .control_study import BACKLASH_INVERSE, OFFSET_FILTER, OFFSET_INVERSE
+from .control_study import BACKLASH_INVERSE, INVERSE_ROWS, OFFSET_INVERSE
 from .sweep import (
     POLICY_ITERATIONS,
     STUDY_SEEDS,
@@ -268,7 +268,7 @@ def run_tracking(
         reference_rows = {study.COMPENSATED: make(chosen[name]), SHIPPED_LAB: lab_policy}
         if regime.backlash > 0:  # the strongest classical row where there is a play to invert (not the paper's robot)
             band = identify_backlash(sim(1, 0))["band"]
-            for row, law_kw in ((BACKLASH_INVERSE, {}), (OFFSET_INVERSE, OFFSET_FILTER)):
+            for row, law_kw in INVERSE_ROWS.items():
                 chosen[f"{name}, {row}"], reference_rows[row] = tuned_backlash_inverse(
                     spec,
                     shape_node,

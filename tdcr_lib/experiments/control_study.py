@@ -50,6 +50,7 @@ __all__ = [
     "BACKLASH_INVERSE",
     "OFFSET_INVERSE",
     "OFFSET_FILTER",
+    "INVERSE_ROWS",
     "backlash_baseline",
     "backlash_text",
     "backlash_robustness",
@@ -382,8 +383,12 @@ backlash inverse in every column (``figures/table_offset_filter.md``; ``python -
 offset-filter``)."""
 
 OFFSET_INVERSE = "compensated Jacobian + backlash inverse + offset filter (Shape-NODE)"
-"""The strongest classical row: the backlash inverse reading its frames through the model
+"""The backlash inverse reading its frames through the model
 (:data:`OFFSET_FILTER`), its gain tuned on the helix as every classical row's."""
+
+INVERSE_ROWS = {BACKLASH_INVERSE: {}, OFFSET_INVERSE: OFFSET_FILTER}
+"""The backlash-inverse rows every lab table runs, each with its keyword arguments of
+:func:`tuned_backlash_inverse` (the law reading its frames as measured, and through the model)."""
 
 
 def _ten_fast_cells(c: str, names: Sequence[str], ten, fast) -> list[str]:
@@ -675,7 +680,7 @@ def residual_study(
             seed=S.seed + 100,
             **kw,
         )  # fmt: skip
-        for c, kw in ((BACKLASH_INVERSE, {}), (OFFSET_INVERSE, OFFSET_FILTER))
+        for c, kw in INVERSE_ROWS.items()
     }
     gain, law = tuned[BACKLASH_INVERSE]
     rows = {**policies, BACKLASH_INVERSE: law, OFFSET_INVERSE: tuned[OFFSET_INVERSE][1], RESIDUAL: residual}
