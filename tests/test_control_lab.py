@@ -357,12 +357,17 @@ def test_lab_candidates_score_the_shipped_policy_as_notebook_03_does():
 
 def test_lab_selection_set_scores_candidates_against_the_targets():
     """``lab-candidates --selection``: the candidates (a residual policy among them, told the band
-    a reversal test finds) beside the classical rows tuned on the selection seeds, and the backlash
-    inverse as the last row; each row's 'targets met' agreeing with its own numbers (0.7, 1.0 and
-    3 mm per trajectory, 5 mm at the fast period, 1.25 for the payload); the set's seeds are none
-    of notebook 03's."""
+    a reversal test finds) beside the classical rows tuned on the selection seeds, and the two
+    backlash-inverse rows (frames as measured, through the model) last; each row's 'targets met'
+    agreeing with its own numbers (0.7, 1.0 and 3 mm per trajectory, 5 mm at the fast period,
+    1.25 for the payload); the set's seeds are none of notebook 03's."""
     from tdcr_lib import load_pretrained
-    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, SELECTION_SEED, lab_selection_set
+    from tdcr_lib.experiments.control_study import (
+        BACKLASH_INVERSE,
+        OFFSET_INVERSE,
+        SELECTION_SEED,
+        lab_selection_set,
+    )
     from tdcr_lib.experiments.study import LAB_POLICY_TARGETS as lim
     from tdcr_lib.learning.checkpoint import pretrained_path
 
@@ -383,7 +388,7 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
         progress=False,
     )
     lines = table.splitlines()
-    assert "targets met" in lines[0] and len(lines) == 5
+    assert "targets met" in lines[0] and len(lines) == 6
     names = []
     for line in lines[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
@@ -399,7 +404,7 @@ def test_lab_selection_set_scores_candidates_against_the_targets():
         met += (fast_max <= lim["fast_max_error_mm"]) + (ratio <= lim["payload_ratio"])
         assert cells[12] == f"{met} of 14"
         assert float(cells[5]) == pytest.approx(max(u for u, _, _ in per), abs=1e-3)
-    assert names == ["shipped", residual, f"{BACKLASH_INVERSE}, K = 0.3"]
+    assert names == ["shipped", residual, f"{BACKLASH_INVERSE}, K = 0.3", f"{OFFSET_INVERSE}, K = 0.3"]
 
 
 def test_attach_sets_the_shape_model_and_the_regimes_latency():

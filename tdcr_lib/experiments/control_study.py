@@ -1467,8 +1467,8 @@ def lab_selection_set(
     on the selection set (:data:`SELECTION_SEED`): the classical rows tuned on the helix and run
     beside the candidates as notebook 03 runs them (:func:`run_regime`), the four trajectories at
     ``period``, then at ``fast_period`` and the helix at 0 and 20 g. Returns a markdown table, a
-    row per candidate and last the backlash inverse (tuned over ``inverse_gains`` on the same
-    helix; the law a residual policy acts on, the strongest classical row): per trajectory the
+    row per candidate and last the two backlash-inverse rows (:data:`INVERSE_ROWS`, each tuned over
+    ``inverse_gains`` on the same helix: the laws a residual policy acts on): per trajectory the
     RMSE over the best uncompensated law's, over the compensated Jacobian's and the max error
     (mm; targets 0.7, 1.0, 3 mm), the worst of each, the mean RMSE, the fast period's max error
     (target 5 mm), the helix RMSE at 0 and 20 g and their ratio (target 1.25) and how many of
@@ -1480,10 +1480,11 @@ def lab_selection_set(
     S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = study.trajectories_at(period, regime.dt)
     helix = tr.helix(len(refs["circle"]))
-    gain, law = tuned_backlash_inverse(
-        spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100
-    )
-    policies = {**policies, f"{BACKLASH_INVERSE}, K = {gain:g}": law}
+    for row, kw in INVERSE_ROWS.items():  # the laws a residual policy can act on, tuned as the tables tune them
+        gain, law = tuned_backlash_inverse(
+            spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100, **kw
+        )
+        policies = {**policies, f"{row}, K = {gain:g}": law}
     ev, _, _, _ = run_regime(S, policies, regime, refs, helix, tau)
     fast = study.evaluate(
         policies,
