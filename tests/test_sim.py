@@ -159,12 +159,12 @@ def test_the_twin_calibrated_as_a_lab_does_and_driven_in_the_lab_regime():
 
 def test_twin_selection_set_scores_candidates_with_the_camera_in_the_loop():
     """``lab-candidates --selection --twin``: the candidates and the classical rows on the
-    calibrated twin in the lab regime, through the safety layer, on the selection seeds, the
-    backlash inverse (its band identified on the twin) last; a row's 'targets met' agrees with its
+    calibrated twin in the lab regime, through the safety layer, on the selection seeds, the two
+    backlash-inverse rows (the band identified on the twin) last; a row's 'targets met' agrees with its
     own numbers (0.7, 1.0 and 3 mm per trajectory)."""
     from tdcr_lib import load_pretrained
     from tdcr_lib.experiments.camera_study import TWIN_SELECTION_SEED, twin_selection_set
-    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, OFFSET_INVERSE
     from tdcr_lib.experiments.study import LAB_POLICY_TARGETS as lim
 
     assert TWIN_SELECTION_SEED >= 1000  # notebook 05 uses 0, 1 and 100
@@ -180,8 +180,9 @@ def test_twin_selection_set_scores_candidates_with_the_camera_in_the_loop():
         log=lambda *a: None,
     )
     lines = table.splitlines()
-    assert "targets met" in lines[0] and "Circle" in lines[0] and len(lines) == 4
-    assert lines[3].startswith(f"| {BACKLASH_INVERSE}, K = 0.3 |")  # the strongest classical row, last
+    assert "targets met" in lines[0] and "Circle" in lines[0] and len(lines) == 5
+    assert lines[3].startswith(f"| {BACKLASH_INVERSE}, K = 0.3 |")  # the laws a residual acts on, last
+    assert lines[4].startswith(f"| {OFFSET_INVERSE}, K = 0.3 |")
     cells = [c.strip() for c in lines[2].strip("|").split("|")]
     assert cells[0] == "shipped"
     unc, comp, peak = (float(x) for x in cells[1].split(" / "))

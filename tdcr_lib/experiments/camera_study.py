@@ -759,9 +759,10 @@ def twin_selection_set(
     identified on the twin, the classical rows tuned on the simulated lab robot (on the helix),
     the trajectories at ``period``, from :data:`TWIN_SELECTION_SEED` by default, so nothing here
     is a table's run. Returns the markdown table of :func:`~tdcr_lib.experiments.control_study.tracking_target_row`
-    per candidate and, last, for the backlash inverse (the band identified on the twin by a
-    reversal test, its gain tuned on the simulated robot: the strongest classical row; a residual
-    candidate acts on that band), with the count of the 12 tracking targets met, and last the max
+    per candidate and, last, for the two backlash-inverse rows
+    (:data:`~tdcr_lib.experiments.control_study.INVERSE_ROWS`:
+    the band identified on the twin by a reversal test, the gain tuned on the simulated robot; a
+    residual candidate acts on that band), with the count of the 12 tracking targets met, and last the max
     error over the trajectories from ``start_s`` into the motion on (not a target: it tells the
     start of the motion, where the reference leaves rest at full speed, from an error along the
     curve). ``inverse_gains``: the backlash inverse's gain grid (default
@@ -773,7 +774,7 @@ def twin_selection_set(
     from ..robots.regime import Regime
     from ..robots.sim import TwinRobot, TwinScene, calibrate_twin
     from ..robots.tip_filter import TipFilter
-    from .control_study import BACKLASH_INVERSE, tracking_target_head, tracking_target_row
+    from .control_study import INVERSE_ROWS, tracking_target_head, tracking_target_row
 
     regime = Regime.lab()
     calibration = calibrate_twin(TwinScene(spec, seed=seed), seed=seed)
@@ -803,10 +804,10 @@ def twin_selection_set(
     )
     ev, table, gains_by = evs["lab"], [], chosen["lab"]
     start = int(round(start_s / regime.dt))
-    for c in [*map(str, checkpoints), BACKLASH_INVERSE]:
+    for c in [*map(str, checkpoints), *INVERSE_ROWS]:
         cells, checks = tracking_target_row(ev, c)
         late = max(ev.cell(c, t).max_error_from(start) for t in ev.trajectories)
-        label = f"{c}, K = {gains_by[BACKLASH_INVERSE]:g}" if c == BACKLASH_INVERSE else c
+        label = f"{c}, K = {gains_by[c]:g}" if c in INVERSE_ROWS else c
         table.append([label, *cells, f"{sum(checks)} of {len(checks)}", f"{late:.2f}"])
     head = tracking_target_head(ev, period) + ["targets met", f"max after the first {start_s:g} s"]
     return markdown_table(head, table)
