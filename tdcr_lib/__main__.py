@@ -19,8 +19,7 @@ def trained_path(out, kind: str, n_segments: int, variant: str | None = None):
 
 def train_overrides(cfg, items):
     """``cfg`` (a LabTrainConfig or an ObstacleTrainConfig) with ``KEY=VALUE`` overrides of its
-    numeric fields, ``KEY=LO,HI`` of its numeric ranges (``speed_range=0.005,0.07``), for the
-    residual policy of its ``base_law`` and ``base_gain`` (``base_law=offset_inverse``), or, for the
+    numeric fields, ``KEY=LO,HI`` of its numeric ranges (``speed_range=0.005,0.07``), or, for the
     obstacle policy, of its ``clearance_far``; a bad key or value is
     an error naming it. ``quasi_static_fraction`` above 0 also gives the policy its plant input
     (``plant_input``), which a mixed plant needs."""
@@ -46,8 +45,12 @@ def train_overrides(cfg, items):
             elif key == "quasi_static_fraction" and float(value) > 0:  # a mixed plant: the policy is told which
                 cfg = replace(cfg, model=replace(cfg.model, plant_input=True), quasi_static_fraction=float(value))
             elif key in ("base_law", "base_gain") and getattr(cfg.model, "base_law", "none") != "none":
-                # the residual policy's law (control_node.BASE_LAWS) and its gain
-                cfg = replace(cfg, model=replace(cfg.model, **{key: value if key == "base_law" else float(value)}))
+                from .control.control_node import REMOVED_BASE_LAW, REMOVED_BASE_LAW_AT
+
+                raise SystemExit(
+                    f"--set {key}: the residual's law is the backlash inverse at K 0.3; base_law='offset_inverse' "
+                    f"{REMOVED_BASE_LAW}; check out {REMOVED_BASE_LAW_AT} to train it"
+                )
             elif key in numeric:
                 cfg = replace(cfg, **{key: numeric[key](value)})
             elif key in ranges:

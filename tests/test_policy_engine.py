@@ -71,16 +71,14 @@ def test_engine_step_equals_the_float64_torch_policy(shape_node, latency, plant)
         q, tip = a, policy.shape_model(a).tip + 0.001 * (t % 3)
 
 
-@pytest.mark.parametrize(
-    "fitted, base_law", [(False, "backlash_inverse"), (True, "backlash_inverse"), (False, "offset_inverse")]
-)
-def test_engine_runs_the_residual_policy_with_its_law(shape_node, fitted, base_law):
+@pytest.mark.parametrize("fitted", [False, True])
+def test_engine_runs_the_residual_policy_with_its_law(shape_node, fitted):
     """A residual policy (``base_law``) in the engine: its own copy of the attached law (central
     differences on the Shape-NODE, or a fitted ``jacobian_net``) acts beside the compiled step, and
     the commands are the float64 torch policy's, over seen and lost frames and a changed command."""
     from tdcr_lib.learning.jacobian_net import JacobianNet, JacobianNetConfig
 
-    policy = ControlNODE(SPEC, lab_policy_config(base_law=base_law, rate=0.05), dtype=torch.float64, seed=4)
+    policy = ControlNODE(SPEC, lab_policy_config(base_law="backlash_inverse", rate=0.05), dtype=torch.float64, seed=4)
     with torch.no_grad():  # a residual that is not zero, so that every input matters
         policy.layers[-1].weight.normal_(0.0, 0.05)
         policy.layers[-1].bias.normal_(0.0, 0.05)

@@ -1,9 +1,6 @@
-"""The residual lab policy (``ControlNODEConfig.base_law="backlash_inverse"``, or
-``"offset_inverse"``: that law reading its frames through the model): its base law run
+"""The residual lab policy (``ControlNODEConfig.base_law="backlash_inverse"``): its base law run
 per episode in the training plant (``JacobianPolicy.act_rows`` / ``reset_rows``), the untrained
 policy being exactly that law, its training and its checkpoint, and the errors it raises."""
-
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -19,7 +16,7 @@ from tdcr_lib.control.control_lab import (
     train_lab_control_node,
 )
 from tdcr_lib.control.control_node import ControlNODE, ControlNODEConfig
-from tdcr_lib.control.controllers import OFFSET_FILTER, JacobianPolicy
+from tdcr_lib.control.controllers import JacobianPolicy
 from tdcr_lib.control.tracking import track
 from tdcr_lib.experiments import study
 from tdcr_lib.learning.checkpoint import load_checkpoint
@@ -31,8 +28,8 @@ B = torch.as_tensor(SPEC.action_bounds, dtype=torch.float64)
 REGIME = Regime.lab()
 
 
-def residual_model(base_law="backlash_inverse", **kw):
-    return lab_policy_config(hidden=(16, 16), base_law=base_law, rate=0.05, **kw)
+def residual_model(**kw):
+    return lab_policy_config(hidden=(16, 16), base_law="backlash_inverse", rate=0.05, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -110,21 +107,15 @@ def test_reset_rows_restarts_only_the_masked_rows():
         )
 
 
-@pytest.mark.parametrize("base_law", ["backlash_inverse", "offset_inverse"])
-def test_the_untrained_residual_policy_is_its_law_in_closed_loop(prior_model, base_law):
-    policy = ControlNODE(SPEC, residual_model(base_law), seed=0)
+def test_the_untrained_residual_policy_is_its_law_in_closed_loop(prior_model):
+    policy = ControlNODE(SPEC, residual_model(), seed=0)
     policy.attach(prior_model, REGIME, servo_tau=0.15, backlash=2e-4)
     assert policy.law.backlash == 2e-4 and policy.law.gain == 0.3 and policy.law.jacobian == "central"  # the engine
-    filt = OFFSET_FILTER if base_law == "offset_inverse" else {}
-    assert (policy.law.offset_weight, policy.law.offset_gate) == (
-        filt.get("offset_weight", 1.0),
-        filt.get("offset_gate"),
-    )
     ref = tr.circle(15)
     kw = dict(regime=REGIME.replace(frame_loss=0.3), batch=2, seed=3)
     ours = track(policy, SimRobot(SPEC, **kw), ref, settle=5)
     row = study.classical_controller(
-        study.COMPENSATED, SPEC, prior_model, gain=0.3, regime=REGIME, servo_tau=0.15, backlash=2e-4, **filt
+        study.COMPENSATED, SPEC, prior_model, gain=0.3, regime=REGIME, servo_tau=0.15, backlash=2e-4
     )  # the classical row of the tables
     base = track(row, SimRobot(SPEC, **kw), ref, settle=5)
     assert ours.held_steps == base.held_steps > 0  # lost frames: both dead-reckon
@@ -133,10 +124,10 @@ def test_the_untrained_residual_policy_is_its_law_in_closed_loop(prior_model, ba
 
 
 def test_the_residual_policy_refuses_what_it_cannot_act_on(prior_model):
-    with pytest.raises(
-        ValueError, match=r"base_law must be one of \('none', 'backlash_inverse', 'offset_inverse'\), got 'pid'"
-    ):
+    with pytest.raises(ValueError, match="base_law must be 'none' or 'backlash_inverse', got 'pid'"):
         ControlNODEConfig(variant="lab", base_law="pid")
+    with pytest.raises(ValueError, match="'offset_inverse' .* removed after commit bf6e844.*check out bf6e844"):
+        ControlNODEConfig(variant="lab", base_law="offset_inverse")  # tried, not in the recipe: where to find it
     with pytest.raises(ValueError, match="for the lab variant without plant_input, got variant='paper'"):
         ControlNODEConfig(variant="paper", base_law="backlash_inverse")
     with pytest.raises(ValueError, match="base_gain must be positive, got -1"):
@@ -231,73 +222,9 @@ def test_residual_training_scores_its_law_first_and_checkpoints(prior_model, tmp
     assert all(torch.equal(a, b) for a, b in zip(again.parameters(), policy.parameters()))
 
 
-def test_the_offset_residual_reads_its_frames_through_the_model_as_its_law(prior_model):
-    """``base_law="offset_inverse"``: the training plant's law is the offset-filtered backlash
-    inverse, and the policy's tip bias input is the law's filtered frame minus the model's tip
-    then (held over lost frames), not the raw frame's; the deployed policy reads it the same way."""
-    cfg = residual_lab_config(
-        batch_size=8,
-        episode_steps=12,
-        hold_steps=(2, 2),
-        n_pool=8,
-        frame_loss=0.3,
-        model=residual_model("offset_inverse"),
-    )
-    policy = ControlNODE(SPEC, cfg.model)
-    gen = torch.Generator().manual_seed(0)
-    pool = target_curves(prior_model, 8, 20, dt=cfg.dt, gen=gen)
-    ep = LabEpisodes(policy, prior_model, cfg, pool, gen, 8, stagger=False)
-    assert (ep.law.offset_weight, ep.law.offset_gate) == (OFFSET_FILTER["offset_weight"], OFFSET_FILTER["offset_gate"])
-    n_seen = n_held = 0
-    for _ in range(6):
-        held = ep.state["bias"].clone()
-        ep.step()
-        read = ep.law.read_frame.to(held.dtype) - ep.state["tips"][0]  # the law's frame minus the model then
-        bias = ep.state["bias"]
-        seen = torch.isclose(bias, read, rtol=0, atol=1e-12).all(1)
-        assert torch.equal(bias[~seen], held[~seen])  # a row without its frame holds its bias
-        n_seen, n_held = n_seen + int(seen.sum()), n_held + int((~seen).sum())
-    assert n_seen > 0 and n_held > 0, (n_seen, n_held)  # both kinds of rows were checked
-    # the filtered input moves less: per period its change is under half the raw frame's (the
-    # 0.33 mm noise; what is left is the rod moving within the band against the encoders)
-    long = replace(cfg, episode_steps=40, frame_loss=0.0)  # every frame arrives: each step reads one
-    steps = {}
-    for name in ("backlash_inverse", "offset_inverse"):
-        run = LabEpisodes(
-            ControlNODE(SPEC, residual_model(name)), prior_model, long, pool, torch.Generator().manual_seed(0), 8, False
-        )
-        moves = []
-        for k in range(30):
-            before = run.state["bias"].clone()
-            with torch.no_grad():
-                run.step()
-            if k >= 5:  # past the first frames, which set the offset
-                moves.append((run.state["bias"] - before).norm(dim=1))
-        steps[name] = float(torch.cat(moves).mean())
-    assert steps["offset_inverse"] < 0.5 * steps["backlash_inverse"], steps
-    # deployed: the torch policy's bias input is the law's read frame minus the model's tip then
-    deployed = ControlNODE(SPEC, residual_model("offset_inverse"), seed=0)
-    deployed.attach(prior_model, REGIME, servo_tau=0.15, backlash=2e-4)
-    qs, _, goals = sequence(n_steps=4, batch=2)
-    gen = torch.Generator().manual_seed(1)  # frames within the camera's noise of the model (none is gated)
-    frames = [prior_model(q).tip.detach().double() + 2e-4 * torch.randn(2, 3, generator=gen) for q in qs]
-    window = torch.cat([g.repeat(1, deployed.config.horizon, 1) for g in goals[:1]], 0)
-    for k, (q, x) in enumerate(zip(qs, frames)):
-        deployed.act(Observation(tip=x, points=None, actions=q, time=0.0), window)
-        st = deployed._lab_state
-        expected = deployed.law.read_frame.to(deployed.dtype) - st["tips"][0]
-        assert torch.equal(st["bias"], expected)
-        if k:  # the first frame sets the offset (is read as measured); the later ones are filtered
-            assert not torch.allclose(st["bias"], x.to(deployed.dtype) - st["tips"][0])
-
-
-def test_train_cli_sets_the_residual_policys_law():
+def test_train_cli_names_where_the_removed_base_law_is():
     from tdcr_lib.__main__ import train_overrides
-    from tdcr_lib.control.control_lab import LabTrainConfig
 
-    cfg = train_overrides(residual_lab_config(), ["base_law=offset_inverse", "base_gain=0.5"])
-    assert cfg.model.base_law == "offset_inverse" and cfg.model.base_gain == 0.5
-    with pytest.raises(SystemExit, match="base_law must be one of"):
-        train_overrides(residual_lab_config(), ["base_law=pid"])
-    with pytest.raises(SystemExit, match="'base_law' is not a numeric field"):
-        train_overrides(LabTrainConfig(), ["base_law=offset_inverse"])  # the plain lab policy has no law
+    for item in ("base_law=offset_inverse", "base_gain=0.5"):
+        with pytest.raises(SystemExit, match="removed after commit bf6e844.*check out bf6e844 to train it"):
+            train_overrides(residual_lab_config(), [item])

@@ -587,7 +587,7 @@ class LabEpisodes:
         self.mixed = cfg.quasi_static_fraction > 0  # some episodes on the quasi-static plant
         self.law = None  # a residual policy's base law, one row per episode
         if policy.config.base_law != "none":
-            from .controllers import OFFSET_FILTER, JacobianPolicy
+            from .controllers import JacobianPolicy
 
             self.law = JacobianPolicy(
                 spec,
@@ -598,7 +598,6 @@ class LabEpisodes:
                 servo_tau=cfg.tau_nominal,
                 speed_limits=[cfg.extension_speed, cfg.tendon_speed, cfg.tendon_speed] * spec.n_segments,
                 latency=self.latency,
-                **(OFFSET_FILTER if policy.config.base_law == "offset_inverse" else {}),
             )
         self.state: dict[str, torch.Tensor] = {}
         self._reset(torch.ones(batch, dtype=torch.bool))
@@ -721,8 +720,6 @@ class LabEpisodes:
         law = None
         if self.law is not None:  # differentiated through, but for its Jacobian (a feature)
             law = self.law.act_rows(q, frame, seen.squeeze(1) > 0, preview)
-            if policy.config.base_law == "offset_inverse":  # the policy reads the frame as its law does
-                bias = torch.where(seen > 0, self.law.read_frame.to(self.dtype) - tips[0], st["bias"])
         c, z = policy.step_lab(
             policy.points_input(obs_shape.points),
             tip_model,

@@ -63,8 +63,15 @@ PRIOR_FD_STEP = 1e-6
 """m, the central-difference step of the prior's tip Jacobian in :func:`prior_dls_steps`."""
 
 
-BASE_LAWS = ("none", "backlash_inverse", "offset_inverse")
-"""The laws a lab policy can act on as a residual (``ControlNODEConfig.base_law``)."""
+REMOVED_BASE_LAW_AT = "bf6e844"
+"""The last commit with ``base_law="offset_inverse"``."""
+REMOVED_BASE_LAW = (
+    "(the residual on the offset-filtered backlash inverse, reading its frames through the model as its law) "
+    f"was tried and removed after commit {REMOVED_BASE_LAW_AT}: on the selection set it tracked at 0.347 mm "
+    "mean at 10 s against the shipped residual's 0.327 and its own law's 0.162, and lost the payload target "
+    "(20 g / 0 g 1.357 against 1.228; README, the residual candidates)"
+)
+"""Why ``base_law="offset_inverse"`` went (the error a config or checkpoint asking for it raises)."""
 
 LAW_STEP_SCALE = 0.2
 """Normalisation of a residual policy's law-step input ``c_law - q``, a fraction of the bounds."""
@@ -160,14 +167,7 @@ class ControlNODEConfig(NetworkConfig):
     its precision (its last layer's command rows start at zero: the untrained policy *is* the
     law) and learns only what the law leaves: the coming targets, the payload, the band's error.
     The policy is told the band a reversal test identified and the servo lag a step response
-    identified (:meth:`ControlNODE.attach`). ``"offset_inverse"``, the same on that law reading
-    its frames through the model (:data:`~tdcr_lib.control.controllers.OFFSET_FILTER`, the lab
-    tables' strongest classical row on SimRobot), and the network reads them the same way: its
-    tip bias input is the law's filtered frame minus the model's tip then, not the raw frame's.
-    Why: the raw frame carries the camera's 0.33 mm noise into the residual's inputs every
-    period, the filtered one a small part of it (on the training plant the input's change per
-    period falls to under half, the rest being the rod moving within the band:
-    ``tests/test_residual_policy.py``)."""
+    identified (:meth:`ControlNODE.attach`)."""
     base_gain: float = 0.3
     """``K`` of the base law (the lowest-error gain of the backlash inverse on the helix tuning runs,
     0.187 mm against 0.213 at the shared grid's lowest, 0.5)."""
@@ -194,8 +194,12 @@ class ControlNODEConfig(NetworkConfig):
             raise ValueError(f"bad Control-NODE architecture: {self}")
         if not (0 < self.rate <= 1):
             raise ValueError(f"rate must be in (0, 1], got {self.rate}")
-        if self.base_law not in BASE_LAWS:
-            raise ValueError(f"base_law must be one of {BASE_LAWS}, got {self.base_law!r}")
+        if self.base_law == "offset_inverse":
+            raise ValueError(
+                f"base_law='offset_inverse' {REMOVED_BASE_LAW}; check out {REMOVED_BASE_LAW_AT} to load or train it"
+            )
+        if self.base_law not in ("none", "backlash_inverse"):
+            raise ValueError(f"base_law must be 'none' or 'backlash_inverse', got {self.base_law!r}")
         if self.base_law != "none" and (self.variant != "lab" or self.plant_input):
             raise ValueError(
                 f"base_law={self.base_law!r} is for the lab variant without plant_input, "
@@ -290,7 +294,7 @@ class ControlNODE(nn.Module):
             raise ValueError("jacobian_net is for a policy with a base law (the residual policy's law)")
         self.shape_model, self.latency = shape_model, int(regime.latency)
         if self.config.base_law != "none":
-            from .controllers import OFFSET_FILTER, compensated_law, jacobian_model
+            from .controllers import compensated_law, jacobian_model
 
             for name, v in (("servo_tau", servo_tau), ("backlash", backlash)):
                 if v is None or not (math.isfinite(v) and v >= 0):
@@ -298,8 +302,6 @@ class ControlNODE(nn.Module):
                         f"this policy acts on the backlash inverse: attach(..., {name}=value >= 0), got {v!r}"
                     )
             model, kw = jacobian_model(shape_model)
-            if self.config.base_law == "offset_inverse":
-                kw.update(OFFSET_FILTER)
             self.law = compensated_law(
                 self.spec,
                 model,
@@ -511,17 +513,17 @@ class ControlNODE(nn.Module):
             shape = self.shape_model(q.double() if not isinstance(self.shape_model, nn.Module) else q)
             tip_model = shape.tip.to(self.dtype)
             st["tips"] = (st["tips"] + [tip_model])[-(self.latency + 1) :]
-            residual = {}
-            if self.config.base_law != "none":  # the law's command and the band, for a residual policy
-                residual = dict(zip(("law", "band"), self._law_command(obs, targets, seen)))
             if seen:  # the frame shows the robot ``latency`` periods ago: pair it with the model's tip then
-                st["bias"] = self._frame_read(obs.tip).to(self.dtype) - st["tips"][0]
+                st["bias"] = obs.tip.to(self.dtype) - st["tips"][0]
             flag = q.new_full((q.shape[0], 1), 1.0 if seen else 0.0)
             obst = None
             if self.config.variant == "obstacle":
                 from ..robots.obstacles import pack
 
                 obst = pack(obs.obstacles, q.shape[0], dtype=self.dtype, device=q.device)
+            residual = {}
+            if self.config.base_law != "none":  # the law's command and the band, for a residual policy
+                residual = dict(zip(("law", "band"), self._law_command(obs, targets, seen)))
             c, st["z"] = self.step_lab(
                 self.points_input(shape.points.to(self.dtype)),
                 tip_model,
@@ -537,13 +539,6 @@ class ControlNODE(nn.Module):
             )
             st["command"] = c
         return c.double()
-
-    def _frame_read(self, tip: torch.Tensor) -> torch.Tensor:
-        """The frame as the policy reads it: the measured ``tip``, or on the offset-filtered law
-        (``base_law="offset_inverse"``) the law's filtered frame of this step."""
-        if self.config.base_law == "offset_inverse":
-            return self.law.read_frame.to(tip.device)
-        return tip
 
     def _law_command(self, obs: Observation, targets: torch.Tensor, seen: bool) -> tuple[torch.Tensor, torch.Tensor]:
         """The base law's command ``(B, 3n)`` for this step (dead-reckoned without a frame; the

@@ -98,15 +98,6 @@ __all__ = [
 ]
 
 
-OFFSET_FILTER = {"offset_weight": 0.03, "offset_gate": 6.0}
-"""The offset filter of the lab tables' strongest classical row (``JacobianPolicy`` keywords, with
-``compensate`` and ``backlash``): each frame read through the model, the running offset moved by
-0.03 of an innovation the camera noise explains and at once by one 6 sigma beyond it. Chosen on the
-selection set among ``control_study.OFFSET_VARIANTS``, where it was ahead of the backlash inverse in
-every column (``figures/table_offset_filter.md``; ``python -m tdcr_lib offset-filter``); the law of
-the residual policy ``base_law="offset_inverse"`` as well."""
-
-
 class JacobianPolicy:
     """Resolved-rate damped-least-squares tip control on ``model`` (default: the prior);
     see the module doc for the variants.
@@ -234,10 +225,6 @@ class JacobianPolicy:
         self._anchor: tuple[torch.Tensor, torch.Tensor] | None = None
         self._rod: torch.Tensor | None = None
         self._offset: torch.Tensor | None = None
-        self.read_frame: torch.Tensor | None = None
-        """The compensated law's last frame as it read it ``(B, 3)``, detached: the measured tip, or
-        with ``offset_weight < 1`` the model's tip then plus the running offset (a residual policy
-        on this law reads its frames the same way: ``ControlNODEConfig.base_law``)."""
         self._command = None if obs is None else obs.actions.to(torch.float64).clone()
 
     def _rod_estimate(self, q: torch.Tensor) -> torch.Tensor:
@@ -280,7 +267,6 @@ class JacobianPolicy:
         then = self._q_hist[0]
         if self.offset_weight < 1:
             frame = self._through_model(frame, then, seen)
-        self.read_frame = frame.detach().clone()
         if self._anchor is None or self._anchor[0].shape != frame.shape:
             x_a, p_a = frame.clone(), then
         else:

@@ -157,20 +157,17 @@ class ControlNODEEngine:
             }
         points, tip_model, _ = self.shape_model.arrays(q)
         st["tips"] = (st["tips"] + [tip_model])[-(self.latency + 1) :]
-        if seen:
+        if seen:  # the frame shows the robot ``latency`` periods ago: pair it with the model's tip then
             tip = np.asarray(torch.as_tensor(obs.tip).detach().cpu().numpy(), dtype=np.float64)
             if tip.shape != (bsz, 3) or not np.isfinite(tip).all():
                 raise ValueError(f"the measured tip must be finite with shape ({bsz}, 3), got {tip}")
+            st["bias"] = tip - st["tips"][0]
+        flag = np.full(bsz, 1.0 if seen else 0.0)
         law, band = np.zeros((0, 0)), 0.0
         if self._law is not None:  # the law's command this step (dead-reckoned without a frame), as the torch policy
             c = self._law.act(obs, targets) if seen else self._law.skip(obs, targets)
             law = q.copy() if c is None else np.ascontiguousarray(c.detach().cpu().numpy(), dtype=np.float64)
             band = float(self._law.backlash)
-            if seen and self.config.base_law == "offset_inverse":  # the frame as the law read it (through the model)
-                tip = self._law.read_frame.cpu().numpy().astype(np.float64)
-        if seen:  # the frame shows the robot ``latency`` periods ago: pair it with the model's tip then
-            st["bias"] = tip - st["tips"][0]
-        flag = np.full(bsz, 1.0 if seen else 0.0)
         command, st["z"] = self._step(
             q,
             np.ascontiguousarray(points[:, self._idx]),

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..control import trajectories as tr
-from ..control.controllers import OFFSET_FILTER, identify_backlash, identify_servo_lag
+from ..control.controllers import identify_backlash, identify_servo_lag
 from ..report import markdown_table, repo_root, value_range
 from ..robots.regime import Regime
 from ..robots.sim import SimRobot
@@ -374,9 +374,17 @@ def budget_text(budget: Mapping, policy: str, compensated: str) -> str:
 BACKLASH_INVERSE = "compensated Jacobian + backlash inverse (Shape-NODE)"
 """The row of the compensated Jacobian with the identified backlash inverted (``JacobianPolicy(backlash=b)``)."""
 
+OFFSET_FILTER = {"offset_weight": 0.03, "offset_gate": 6.0}
+"""The offset filter of :data:`OFFSET_INVERSE` (keyword arguments of
+:func:`~tdcr_lib.experiments.study.classical_controller`): each frame read through the model, the
+running offset moved by 0.03 of an innovation the camera noise explains and at once by one 6 sigma
+beyond it. Chosen on the selection set among :data:`OFFSET_VARIANTS`, where it was ahead of the
+backlash inverse in every column (``figures/table_offset_filter.md``; ``python -m tdcr_lib
+offset-filter``)."""
+
 OFFSET_INVERSE = "compensated Jacobian + backlash inverse + offset filter (Shape-NODE)"
 """The backlash inverse reading its frames through the model
-(:data:`~tdcr_lib.control.controllers.OFFSET_FILTER`), its gain tuned on the helix as every classical row's."""
+(:data:`OFFSET_FILTER`), its gain tuned on the helix as every classical row's."""
 
 INVERSE_ROWS = {BACKLASH_INVERSE: {}, OFFSET_INVERSE: OFFSET_FILTER}
 """The backlash-inverse rows every lab table runs, each with its keyword arguments of
