@@ -244,6 +244,15 @@ def main(argv: list[str] | None = None) -> int:
         "(TDCR_FAST=1: one run a cell, into build/fast/figures)",
     )
     jc.add_argument("--checkpoint", type=Path, default=None, help="a JacobianNet checkpoint (default: the shipped)")
+    trl = sub.add_parser(
+        "trailing",
+        help="the residual lab policy's tip error split along and across the path beside its law's, on the "
+        "selection set (unloaded, the helix at 0 and 20 g) and on its training plant: figures/table_trailing.md "
+        "(TDCR_FAST=1: one run a cell, 16 plant episodes, into build/fast/figures)",
+    )
+    trl.add_argument(
+        "checkpoints", nargs="*", type=Path, help="residual policy checkpoints (default: the shipped lab_residual)"
+    )
     sw = sub.add_parser("sweep", help="run the study's trainings as independent jobs (Ray when installed)")
     sw.add_argument(
         "--jobs",
@@ -389,6 +398,36 @@ def main(argv: list[str] | None = None) -> int:
             f"Lab regime, SimRobot, the selection set's runs (seeds from 1000; {n_runs} a trajectory, {helix_runs} a "
             f"mass on the helix), 10 s period; mean RMSE over axes (mm). JacobianNet: "
             f"{args.checkpoint or 'the shipped one'}; commit `{git_commit()}`.\n\n{md}"
+        )
+        print(md, f"\nwrote {out}", sep="\n")
+        return 0
+    if args.command == "trailing":
+        from .experiments.control_study import trailing_table
+        from .pretrained import load_pretrained, pretrained_path
+        from .report import fast_mode, figures_dir, git_commit
+        from .robots.regime import Regime
+
+        shape = load_pretrained("shape_node", n_segments=3)
+        paths = args.checkpoints or [pretrained_path("control_node", n_segments=3, variant="lab_residual")]
+        fast = fast_mode()  # TDCR_FAST=1: one run a cell, a small plant
+        n_runs, helix_runs = (1, 1) if fast else (5, 3)
+        md = trailing_table(
+            shape.spec,
+            shape,
+            Regime.lab(),
+            paths,
+            n_runs=n_runs,
+            n_tune_runs=1 if fast else 3,
+            helix_runs=helix_runs,
+            plant_episodes=16 if fast else None,
+            payload_poses=512 if fast else None,
+        )
+        out = figures_dir() / "table_trailing.md"
+        out.write_text(
+            "# Along and across the path: the residual lab policy and its law (`python -m tdcr_lib trailing`)\n\n"
+            f"Mean RMSE over axes and the mean along-track error (positive: the tip ahead of the reference, "
+            f"negative: trailing it), mm; {n_runs} runs a trajectory, {helix_runs} a mass on the helix. "
+            f"Checkpoints: {', '.join(map(str, paths))}; commit `{git_commit()}`.\n\n{md}"
         )
         print(md, f"\nwrote {out}", sep="\n")
         return 0

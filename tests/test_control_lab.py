@@ -577,3 +577,51 @@ def test_payload_zero_fraction_leaves_that_share_of_the_episodes_unloaded(prior_
     assert (masses[0.0] > 0).all() and (masses[1.0] == 0).all()
     zero = float((masses[0.5] == 0).float().mean())
     assert 0.3 < zero < 0.7 and (masses[0.5][masses[0.5] > 0] <= 1).all()
+
+
+def test_trailing_table_splits_the_residual_and_its_law_along_the_path():
+    """``python -m tdcr_lib trailing``: the shipped residual and the two backlash-inverse rows on
+    the robot (RMSE as the selection set scores them, the along-track mean signed), and on the
+    training plant the residual beside its law alone, unloaded and under the 0-20 g draw; a bad
+    trajectory name or no checkpoint is refused by name."""
+    from tdcr_lib import load_pretrained
+    from tdcr_lib.experiments.control_study import BACKLASH_INVERSE, OFFSET_INVERSE, trailing_table
+    from tdcr_lib.learning.checkpoint import pretrained_path
+
+    shape = load_pretrained("shape_node", n_segments=3)
+    residual = pretrained_path("control_node", n_segments=3, variant="lab_residual")
+    md = trailing_table(
+        SPEC,
+        shape,
+        Regime.lab(),
+        [residual],
+        n_runs=1,
+        n_tune_runs=1,
+        helix_runs=1,
+        period=3.0,
+        inverse_gains=(0.3,),
+        plant_episodes=4,
+        payload_poses=16,
+        trajectories=("circle",),
+        progress=False,
+    )
+    robot, plant = md.split("On the training plant")
+    rows = [line for line in robot.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [r.split("|")[1].strip() for r in rows] == [
+        "residual lab policy (shipped)",
+        f"{BACKLASH_INVERSE}, K = 0.3",
+        f"{OFFSET_INVERSE}, K = 0.3",
+    ]
+    for r in rows:
+        cells = [c.strip() for c in r.strip("|").split("|")][1:]
+        assert len(cells) == 8 and all(np.isfinite(float(c)) for c in cells)
+        assert cells[1][0] in "+-" and float(cells[0]) > 0 and float(cells[5]) > 0
+    prows = [line for line in plant.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [r.split("|")[1].strip() for r in prows] == [
+        "residual lab policy (shipped): its law alone",
+        "residual lab policy (shipped)",
+    ]
+    with pytest.raises(ValueError, match="unknown trajectories.*'spiral'"):
+        trailing_table(SPEC, shape, Regime.lab(), [residual], trajectories=("spiral",))
+    with pytest.raises(ValueError, match="at least one checkpoint"):
+        trailing_table(SPEC, shape, Regime.lab(), [])

@@ -228,3 +228,61 @@ def test_train_cli_names_where_the_removed_base_law_is():
     for item in ("base_law=offset_inverse", "base_gain=0.5"):
         with pytest.raises(SystemExit, match="removed after commit bf6e844.*check out bf6e844 to train it"):
             train_overrides(residual_lab_config(), [item])
+
+
+def test_law_alone_commands_exactly_the_law_and_leaves_the_policy_as_it_was():
+    """The diagnostic copy of a residual policy: every step its command is the law's (the residual's
+    outputs zeroed), its weights are its own, the trained policy is untouched; a policy without a
+    base law has no law to be alone."""
+    policy = ControlNODE(SPEC, residual_model(), seed=0)
+    with torch.no_grad():
+        policy.layers[-1].weight.normal_(0, 0.1)  # a "trained" residual
+    before = [p.clone() for p in policy.parameters()]
+    alone = policy.law_alone()
+    assert all(torch.equal(a, b) for a, b in zip(before, policy.parameters()))
+    assert alone.shape_model is None and alone.law is None
+    gen = torch.Generator().manual_seed(1)
+    n, k = 4, policy.config.n_shape_points
+    q = (torch.rand(n, 9, generator=gen, dtype=torch.float64) * 2 - 1) * 0.2 * B
+    law_c = q + (torch.rand(n, 9, generator=gen, dtype=torch.float64) - 0.5) * 0.01 * B
+    args = (
+        torch.rand(n, 3 * k, generator=gen, dtype=torch.float64) * 0.1,
+        torch.tensor([[0.0, 0.0, 0.14]]).repeat(n, 1).double(),
+        torch.zeros(n, 3, dtype=torch.float64),
+        torch.ones(n, 1, dtype=torch.float64),
+        torch.full((n, policy.config.horizon, 3), 0.14, dtype=torch.float64),
+        q,
+        q.clone(),
+        torch.zeros(n, policy.config.n_aug, dtype=torch.float64),
+    )
+    policy, alone = policy.double(), alone.double()
+    c_alone, _ = alone.step_lab(*args, law=law_c, band=torch.full((n, 1), 2e-4, dtype=torch.float64))
+    c_trained, _ = policy.step_lab(*args, law=law_c, band=torch.full((n, 1), 2e-4, dtype=torch.float64))
+    assert torch.allclose(c_alone, law_c.clamp(-B, B), atol=1e-12)
+    assert (c_trained - law_c).abs().max() > 1e-6  # the trained copy does leave its law
+    with pytest.raises(ValueError, match="no.*base law|has none"):
+        ControlNODE(SPEC, lab_policy_config(hidden=(16, 16)), seed=0).law_alone()
+
+
+def test_the_shipped_residual_trails_where_its_law_does_not_on_the_training_plant():
+    """``plant_trailing`` on the residual recipe's plant, unloaded smooth curves at the 10 s
+    tables' speeds (:data:`TRAILING_PLANT`): the shipped residual's tip is behind the reference
+    along the path by more than a tenth of a millimetre more than its law's, which does not trail
+    (README: why the residual loses unloaded); the RMSE is validate_lab's scoring."""
+    from dataclasses import replace
+
+    from tdcr_lib import load_pretrained
+    from tdcr_lib.control.control_lab import TRAILING_PLANT, plant_trailing, validate_lab
+
+    shape = load_pretrained("shape_node", n_segments=3)
+    policy = load_pretrained("control_node", n_segments=3, variant="lab_residual")
+    cfg = replace(residual_lab_config(**TRAILING_PLANT), payload_zero_fraction=1.0, payload_range=(0.0, 0.0), n_val=16)
+    law_only = plant_trailing(policy.law_alone(), shape, cfg)
+    ours = plant_trailing(policy, shape, cfg)
+    assert set(ours) >= {"along_mm", "along_rms_mm", "cross_rms_mm", "bias_mm", "moving_steps", "rmse_mm"}
+    assert ours["moving_steps"] == law_only["moving_steps"] > 16 * 100
+    assert abs(law_only["along_mm"]) < 0.1 and ours["along_mm"] < law_only["along_mm"] - 0.1
+    length = cfg.episode_steps + cfg.model.horizon + 1
+    kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=0.0, pause_fraction=0.0)
+    pool = target_curves(shape, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed), **kw)
+    assert ours["rmse_mm"] == pytest.approx(validate_lab(policy, shape, cfg, pool), rel=1e-6)  # float32 sums

@@ -193,3 +193,36 @@ def test_track_previews_the_reference_as_the_robot_meets_it():
     np.testing.assert_allclose(w[4], ref[:3])  # the first scored step
     np.testing.assert_allclose(w[5], ref[1:4])
     np.testing.assert_allclose(w[-1], [ref[5], ref[5], ref[5]])  # the last point repeated
+
+
+def test_along_track_errors_split_a_trailing_tip_from_its_sideways_offset():
+    """A tip 0.5 mm behind a reference moving along x and 0.2 mm beside it: along -0.5, across 0.2,
+    the bias their norm; ahead is positive; the steps at rest and the unmeasured ones are left out;
+    (B, T, 3) references are accepted; bad input is refused by name."""
+    from tdcr_lib.control.tracking import along_track_errors
+
+    t = np.arange(20) * 0.004  # 4 mm a step along x
+    ref = np.stack([t, np.zeros_like(t), np.full_like(t, 0.1)], -1)
+    tips = np.repeat((ref + [-0.0005, 0.0002, 0.0])[None], 2, 0)
+    out = along_track_errors(tips, ref)
+    assert out["along_mm"] == pytest.approx(-0.5) and out["along_rms_mm"] == pytest.approx(0.5)
+    assert out["cross_rms_mm"] == pytest.approx(0.2) and out["moving_steps"] == 40
+    assert out["bias_mm"] == pytest.approx(np.hypot(0.5, 0.2))
+    ahead = along_track_errors(np.repeat((ref + [0.0003, 0.0, 0.0])[None], 2, 0), np.repeat(ref[None], 2, 0))
+    assert ahead["along_mm"] == pytest.approx(0.3)
+    held = ref.copy()
+    held[10:] = held[10]  # the reference stops at step 10: the steps after it have no direction
+    lost = tips.copy()
+    lost[0, 3] = np.nan
+    part = along_track_errors(lost, held)
+    assert part["moving_steps"] == 2 * 11 - 1 and part["along_mm"] == pytest.approx(-0.5)
+    rest = along_track_errors(tips, np.repeat(ref[:1], 20, 0))
+    assert rest["moving_steps"] == 0 and np.isnan(rest["along_mm"])
+    with pytest.raises(ValueError, match=r"tips must be \(B, T, 3\)"):
+        along_track_errors(tips[0], ref)
+    with pytest.raises(ValueError, match="targets must be"):
+        along_track_errors(tips, ref[:5])
+    with pytest.raises(ValueError, match="finite"):
+        along_track_errors(tips, np.where(np.arange(20)[:, None] == 3, np.nan, ref))
+    with pytest.raises(ValueError, match="moving"):
+        along_track_errors(tips, ref, moving=-1.0)

@@ -80,6 +80,8 @@ __all__ = [
     "ablation_config",
     "LabEpisodes",
     "validate_lab",
+    "TRAILING_PLANT",
+    "plant_trailing",
     "lab_loss_terms",
     "optimiser_step",
     "LabTraining",
@@ -813,6 +815,57 @@ def validate_lab(
             if on_step is not None:
                 on_step(ep, scored)
     return float(torch.sqrt(sq / max(count, 1)).mean()) * 1e3
+
+
+TRAILING_PLANT: dict[str, Any] = {
+    "corner_fraction": 0.0,
+    "pause_fraction": 0.0,
+    "offset_drift": 0.0,
+    "speed_range": (0.016, 0.063),
+}
+"""The training plant of :func:`plant_trailing` (``LabTrainConfig`` fields over the recipe's):
+smooth curves, no corners and no stops, at the mean tip speeds of the 10 s tables (16-63 mm/s),
+the episode's offset constant. What is left is the lag, the play, the late and noisy frame and
+the payload, so a steady error along the path is the policy's, not the curve's."""
+
+
+def plant_trailing(
+    policy, shape_model, cfg: LabTrainConfig, *, payload: PayloadResponse | None = None
+) -> dict[str, float]:
+    """``policy`` on ``cfg``'s held-out episodes (:func:`validate_lab`'s, on the same curves
+    and random streams), its tip error split along and across each target curve
+    (:func:`~tdcr_lib.control.tracking.along_track_errors`, mm) with its RMSE (``rmse_mm``,
+    mean over axes, as :func:`validate_lab` scores it). ``payload``: the payload response the
+    episodes draw their loads through (``cfg.payload_range``; ``cfg.payload_zero_fraction`` 1
+    for none). Where the training plant tells why a residual trails: run it and its
+    :meth:`~tdcr_lib.control.control_node.ControlNODE.law_alone` on the same episodes."""
+    from .tracking import along_track_errors
+
+    length = cfg.episode_steps + cfg.model.horizon + 1
+    kw = dict(dt=cfg.dt, speed_range=cfg.speed_range, corner_fraction=cfg.corner_fraction)
+    kw.update(pause_fraction=cfg.pause_fraction, pause_steps=cfg.pause_steps)
+    val_pool = target_curves(shape_model, cfg.n_val, length, gen=torch.Generator().manual_seed(30_000 + cfg.seed), **kw)
+    policy.latency = cfg.latency if cfg.actuation else 0
+    gen = torch.Generator().manual_seed(20_000 + cfg.seed)
+    ep = LabEpisodes(
+        policy, shape_model, replace(cfg, hold_steps=(50, 50)), val_pool, gen, val_pool.shape[0], False, payload=payload
+    )
+    ep.state["traj"] = torch.arange(val_pool.shape[0])
+    errs, refs = [], []
+    with torch.no_grad():
+        for _ in range(50 + cfg.episode_steps):
+            _, scored = ep.weights()
+            goal = ep.targets(1)[:, 0]
+            err, _, _, _ = ep.step()
+            if bool(scored.all()):  # every episode holds 50 periods: all are scored together
+                errs.append(err)
+                refs.append(goal)
+    if not errs:
+        raise ValueError(f"no scored period: episode_steps must be >= 1, got {cfg.episode_steps}")
+    err, ref = torch.stack(errs, 1).double(), torch.stack(refs, 1).double()  # (B, T, 3)
+    out = along_track_errors((ref + err).numpy(), ref.numpy())
+    out["rmse_mm"] = float(err.pow(2).mean((0, 1)).sqrt().mean()) * 1e3
+    return out
 
 
 def lab_loss_terms(

@@ -271,6 +271,26 @@ class ControlNODE(nn.Module):
     def dtype(self) -> torch.dtype:
         return self.layers[0].weight.dtype
 
+    def law_alone(self) -> ControlNODE:
+        """A residual policy (a ``base_law``) with its residual's outputs zeroed: a copy that
+        commands exactly its law, inside the same plant, state and bounds, as the untrained
+        residual does. A diagnostic (what the residual adds on the same episodes). The copy
+        shares no weights or state with this policy and is not attached: :meth:`attach` it as
+        this one is before a closed loop."""
+        if self.config.base_law == "none":
+            raise ValueError("law_alone is for a policy with a base law; this one has none")
+        held = self.shape_model, self.law, self._lab_state
+        self.shape_model = self.law = self._lab_state = None
+        try:
+            twin = copy.deepcopy(self)
+        finally:
+            self.shape_model, self.law, self._lab_state = held
+        n_q = self.spec.n_actions
+        with torch.no_grad():
+            twin.layers[-1].weight[:n_q].zero_()
+            twin.layers[-1].bias[:n_q].zero_()
+        return twin
+
     def attach(
         self,
         shape_model,

@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from ..robots.obstacles import clearance as body_clearance
 from ..robots.robot import Robot
 
-__all__ = ["track", "TrackingResult", "tracking_errors", "clearance_metrics"]
+__all__ = ["track", "TrackingResult", "tracking_errors", "along_track_errors", "clearance_metrics"]
 
 log = logging.getLogger("tdcr_lib.control.tracking")
 
@@ -82,6 +82,55 @@ def tracking_errors(tips: np.ndarray, targets: np.ndarray) -> dict[str, float]:
     dist = np.linalg.norm(flat, axis=1)
     out["mean_dist"], out["max_dist"] = float(dist.mean()), float(dist.max())
     return out
+
+
+def along_track_errors(tips: np.ndarray, targets: np.ndarray, *, moving: float = 1e-4) -> dict[str, float]:
+    """The tip error split along and across the reference's direction of motion, in mm.
+
+    ``tips (B, T, 3)``; ``targets (T, 3)`` (one reference for every robot) or ``(B, T, 3)``. The
+    direction ``u`` at each step is the reference's central difference, and only the steps where
+    the reference moves more than ``moving`` metres a step are counted (at rest there is no
+    direction). With ``e = tip - target``: ``along_mm``, the mean of ``e . u`` (positive: the tip
+    is ahead of the reference, negative: it trails), ``along_rms_mm`` and ``cross_rms_mm``, the
+    RMS of ``e . u`` and of the rest of ``e``; ``bias_mm``, the mean over robots of the norm of each
+    robot's mean error vector (over all its steps); ``moving_steps``, the steps counted. A
+    controller that under-commands a moving target trails it: ``along_mm`` tells that from noise,
+    which averages out of it. Steps with NaN tips (not measured) are left out."""
+    tips = np.asarray(tips, dtype=float)
+    targets = np.asarray(targets, dtype=float)
+    if tips.ndim != 3 or tips.shape[-1] != 3:
+        raise ValueError(f"tips must be (B, T, 3), got {tips.shape}")
+    if targets.shape not in (tips.shape[1:], tips.shape):
+        raise ValueError(f"targets must be (T, 3) or (B, T, 3) for tips {tips.shape}, got {targets.shape}")
+    if tips.shape[1] < 2:
+        raise ValueError(f"along-track errors need at least 2 steps, got {tips.shape[1]}")
+    if not np.isfinite(targets).all():
+        raise ValueError("targets must be finite")
+    if not (np.isfinite(moving) and moving >= 0):
+        raise ValueError(f"moving must be a non-negative step length (m), got {moving!r}")
+    ref = np.broadcast_to(targets, tips.shape)
+    v = np.gradient(ref, axis=1)
+    speed = np.linalg.norm(v, axis=-1)
+    u = v / np.maximum(speed, 1e-12)[..., None]
+    err = (tips - ref) * 1e3
+    seen = np.isfinite(err).all(-1)
+    keep = seen & (speed > moving)
+    along = (err * u).sum(-1)
+    cross = err - along[..., None] * u
+    count = seen.sum(1)  # (B,)
+    mean_vec = np.where(seen[..., None], err, 0.0).sum(1) / np.maximum(count, 1)[:, None]
+    bias = np.linalg.norm(mean_vec, axis=-1)[count > 0]
+    n = int(keep.sum())
+    if n == 0:
+        nan = float("nan")
+        return {"along_mm": nan, "along_rms_mm": nan, "cross_rms_mm": nan, "bias_mm": nan, "moving_steps": 0}
+    return {
+        "along_mm": float(along[keep].mean()),
+        "along_rms_mm": float(np.sqrt((along[keep] ** 2).mean())),
+        "cross_rms_mm": float(np.sqrt((cross[keep] ** 2).sum(-1).mean())),
+        "bias_mm": float(np.mean(bias)),
+        "moving_steps": n,
+    }
 
 
 def clearance_metrics(clearance: np.ndarray, start_clearance: np.ndarray) -> dict[str, float]:

@@ -30,6 +30,7 @@ __all__ = [
     "RESIDUAL",
     "INVERSE_GAINS",
     "residual_study",
+    "trailing_table",
     "offset_filter_study",
     "run_offset_filter_study",
     "OFFSET_VARIANTS",
@@ -1516,6 +1517,120 @@ def lab_selection_set(
     head = tracking_target_head(ev, period) + [f"max, {fast_period:.0f} s", "helix 0 g / 20 g", "20 g / 0 g"]
     head += ["targets met"]
     return markdown_table(head, rows)
+
+
+def trailing_table(
+    spec,
+    shape_node,
+    regime,
+    checkpoints: Sequence[str | Path],
+    *,
+    seed: int = SELECTION_SEED,
+    n_runs: int = 5,
+    n_tune_runs: int = 3,
+    helix_runs: int = 3,
+    period: float = 10.0,
+    inverse_gains: Sequence[float] = INVERSE_GAINS,
+    plant_episodes: int | None = None,
+    payload_poses: int | None = None,
+    trajectories: Sequence[str] | None = None,
+    progress: bool = True,
+) -> str:
+    """Why a residual lab policy loses to its law unloaded and wins under a payload: the tip
+    error split along and across the path (:func:`~tdcr_lib.control.tracking.along_track_errors`;
+    along > 0: the tip ahead of the reference, < 0: trailing it), mm.
+
+    *On the robot*: the residual checkpoints and the two backlash-inverse rows
+    (:data:`INVERSE_ROWS`, tuned on the selection helix as :func:`lab_selection_set` tunes them,
+    the lag and band identified on ``regime``'s robot) on the selection set's runs (``seed``),
+    the four trajectories at ``period`` unloaded, and the helix at 0 and 20 g (the selection
+    table's runs, so its RMSE cells repeat that table's). *On the training plant*
+    (:data:`~tdcr_lib.control.control_lab.TRAILING_PLANT`, the shipped residual recipe's
+    plant on smooth curves at the 10 s tables' speeds): each checkpoint and its law alone
+    (:meth:`~tdcr_lib.control.control_node.ControlNODE.law_alone`) on the same held-out
+    episodes, unloaded and with the recipe's 0-20 g draw. ``plant_episodes``, ``payload_poses``:
+    the plant's episode count and payload calibration (default: the recipe's); ``trajectories``:
+    a subset of the four (names of :data:`~tdcr_lib.experiments.study.TRAJECTORY_NAMES`). The
+    shipped residual's rows are labelled so; a candidate's by its path. Returns markdown;
+    ``python -m tdcr_lib trailing`` writes it to ``figures/table_trailing.md``."""
+    from dataclasses import replace
+
+    from ..control import control_lab as cl
+    from ..control.tracking import along_track_errors
+    from ..learning.checkpoint import load_checkpoint
+    from ..pretrained import model_from_checkpoint, pretrained_path
+
+    if not checkpoints:
+        raise ValueError("trailing_table needs at least one checkpoint (a residual lab policy)")
+    unknown = [n for n in trajectories or () if n not in study.TRAJECTORY_NAMES]
+    if unknown:
+        raise ValueError(
+            f"unknown trajectories {unknown}; the tracking trajectories are {list(study.TRAJECTORY_NAMES)}"
+        )
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    band = identify_backlash(SimRobot(spec, regime=regime))["band"]
+    policies = lab_policies(spec, shape_node, regime, checkpoints, tau, band)
+    shipped = pretrained_path("control_node", spec.n_segments, "lab_residual").resolve()
+    label = {str(p): "residual lab policy (shipped)" if Path(p).resolve() == shipped else str(p) for p in checkpoints}
+    policies = {label[k]: v for k, v in policies.items()}
+    names = tuple(study.TRAJECTORY_NAMES) if trajectories is None else tuple(trajectories)
+    refs = study.trajectories_at(period, regime.dt, names)
+    helix = tr.helix(int(round(period / regime.dt)))
+    for row, kw in INVERSE_ROWS.items():
+        gain, law = tuned_backlash_inverse(
+            spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100, **kw
+        )
+        policies = {**policies, f"{row}, K = {gain:g}": law}
+    ev = study.evaluate(policies, refs, make_sim(spec, regime), spec=spec, n_runs=n_runs, seed=seed, progress=progress)
+    pay = _helix_payloads(policies, spec, regime, period, helix_runs, seed + 200, progress=progress)
+
+    def split(cell) -> list[str]:
+        a = along_track_errors(np.concatenate([r.tips for r in cell.results], 0), cell.results[0].targets)
+        return [f"{cell.mean_rmse:.3f}", f"{a['along_mm']:+.3f}", f"{a['cross_rms_mm']:.3f}"]
+
+    rows = []
+    for c in policies:
+        tracks = [ev.cell(c, n) for n in ev.trajectories]
+        tips = [np.concatenate([r.tips for r in cell.results], 0) for cell in tracks]
+        along = np.mean([along_track_errors(t, cell.results[0].targets)["along_mm"] for t, cell in zip(tips, tracks)])
+        cells = [f"{ev.mean_over_trajectories(c):.3f}", f"{along:+.3f}"]
+        rows.append([c, *cells, *split(pay[0].cell(c, "helix")), *split(pay[20].cell(c, "helix"))])
+    what = "four trajectories" if trajectories is None else ", ".join(names)
+    head = ["row", f"{what}, {period:g} s: mean RMSE", "along (mean over them)"]
+    head += [f"helix {g} g: {k}" for g in (0, 20) for k in ("RMSE", "along", "cross-track RMS")]
+    robot_md = markdown_table(head, rows)
+
+    plant_rows = []
+    base = cl.residual_lab_config(**cl.TRAILING_PLANT)
+    if plant_episodes is not None:
+        base = replace(base, n_val=int(plant_episodes))
+    poses = base.payload_poses if payload_poses is None else int(payload_poses)
+    response, _ = cl.fit_payload_response(
+        spec,
+        mass=base.payload_range[1],
+        poses=poses,
+        steps=3000 if poses >= 4096 else 300,
+        seed=base.seed,
+        dtype=shape_node.dtype,
+    )
+    for path in checkpoints:
+        pol = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
+        variants = {label[str(path)]: pol}
+        if pol.config.base_law != "none":
+            variants = {f"{label[str(path)]}: its law alone": pol.law_alone(), **variants}
+        for name, p in variants.items():
+            cells = []
+            for zero in (1.0, 0.0):
+                r = cl.plant_trailing(p, shape_node, replace(base, payload_zero_fraction=zero), payload=response)
+                cells += [f"{r['rmse_mm']:.3f}", f"{r['along_mm']:+.3f}", f"{r['cross_rms_mm']:.3f}"]
+            plant_rows.append([name, *cells])
+    head = ["policy"] + [f"{w}: {k}" for w in ("unloaded", "0-20 g") for k in ("RMSE", "along", "cross-track RMS")]
+    plant_md = markdown_table(head, plant_rows)
+    return (
+        f"On the robot ({regime.name} regime, selection seeds from {seed}; lag {tau:.3f} s and band "
+        f"{band * 1e3:.3f} mm identified on it):\n\n{robot_md}\n\nOn the training plant (the residual "
+        f"recipe's, smooth curves at 16-63 mm/s, {base.n_val} held-out episodes):\n\n{plant_md}\n"
+    )
 
 
 def tracking_target_row(ev, c: str) -> tuple[list[str], list[bool]]:
