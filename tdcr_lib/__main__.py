@@ -404,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "trailing":
         from .experiments.control_study import trailing_table
         from .pretrained import load_pretrained, pretrained_path
-        from .report import fast_mode, figures_dir, git_commit
+        from .report import fast_mode, figures_dir, git_commit, repo_root
         from .robots.regime import Regime
 
         shape = load_pretrained("shape_node", n_segments=3)
@@ -422,12 +422,17 @@ def main(argv: list[str] | None = None) -> int:
             plant_episodes=16 if fast else None,
             payload_poses=512 if fast else None,
         )
+
+        def shown(p):  # a path inside the repository as the repository names it
+            p = Path(p).resolve()
+            return str(p.relative_to(repo_root())) if p.is_relative_to(repo_root()) else str(p)
+
         out = figures_dir() / "table_trailing.md"
         out.write_text(
             "# Along and across the path: the residual lab policy and its law (`python -m tdcr_lib trailing`)\n\n"
             f"Mean RMSE over axes and the mean along-track error (positive: the tip ahead of the reference, "
             f"negative: trailing it), mm; {n_runs} runs a trajectory, {helix_runs} a mass on the helix. "
-            f"Checkpoints: {', '.join(map(str, paths))}; commit `{git_commit()}`.\n\n{md}"
+            f"Checkpoints: {', '.join(map(shown, paths))}; commit `{git_commit()}`.\n\n{md}"
         )
         print(md, f"\nwrote {out}", sep="\n")
         return 0
