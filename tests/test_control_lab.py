@@ -618,7 +618,7 @@ def test_trailing_table_splits_the_residual_and_its_law_along_the_path():
         assert cells[1][0] in "+-" and float(cells[0]) > 0 and float(cells[5]) > 0
     prows = [line for line in plant.splitlines() if line.startswith("| ") and "---" not in line][1:]
     assert [r.split("|")[1].strip() for r in prows] == [
-        "residual lab policy (shipped): its law alone",
+        "its law alone (backlash_inverse, K = 0.3)",
         "residual lab policy (shipped)",
     ]
     with pytest.raises(ValueError, match="unknown trajectories.*'spiral'"):

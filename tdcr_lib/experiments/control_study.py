@@ -1613,11 +1613,17 @@ def trailing_table(
         seed=base.seed,
         dtype=shape_node.dtype,
     )
+    laws = set()  # a law alone once per (law, gain): it is the same on every checkpoint that shares it
     for path in checkpoints:
         pol = model_from_checkpoint(load_checkpoint(path, "control_node"), path=path)
         variants = {label[str(path)]: pol}
-        if pol.config.base_law != "none":
-            variants = {f"{label[str(path)]}: its law alone": pol.law_alone(), **variants}
+        law_key = (pol.config.base_law, pol.config.base_gain)
+        if pol.config.base_law != "none" and law_key not in laws:
+            laws.add(law_key)
+            variants = {
+                f"its law alone ({pol.config.base_law}, K = {pol.config.base_gain:g})": pol.law_alone(),
+                **variants,
+            }
         for name, p in variants.items():
             cells = []
             for zero in (1.0, 0.0):
