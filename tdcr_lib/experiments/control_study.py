@@ -1455,6 +1455,23 @@ tuning), 1005 (5 s) and 1200 (the helix), so a recipe picked on it is scored on 
 without having seen their runs."""
 
 
+def _selection_rows(spec, shape_node, regime, checkpoints, helix, *, seed, n_tune_runs, inverse_gains):
+    """What the selection tables set up alike: the lag and band identified on ``regime``'s robot,
+    the checkpoints' policies told them (:func:`lab_policies`) and the two backlash-inverse rows
+    (:data:`INVERSE_ROWS`) tuned over ``inverse_gains`` on ``helix`` (seed + 100, as the tables
+    tune them): ``(tau, band, candidates, laws)``, the two row dicts in table order."""
+    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
+    band = identify_backlash(SimRobot(spec, regime=regime))["band"]
+    candidates = lab_policies(spec, shape_node, regime, checkpoints, tau, band)
+    laws = {}
+    for row, kw in INVERSE_ROWS.items():  # the laws a residual policy can act on
+        gain, law = tuned_backlash_inverse(
+            spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100, **kw
+        )
+        laws[f"{row}, K = {gain:g}"] = law
+    return tau, band, candidates, laws
+
+
 def lab_selection_set(
     spec,
     shape_node,
@@ -1483,17 +1500,13 @@ def lab_selection_set(
     (target 5 mm), the helix RMSE at 0 and 20 g and their ratio (target 1.25) and how many of
     those targets the row meets. This is what a recipe is chosen on; ``python -m tdcr_lib
     lab-candidates --selection`` runs it."""
-    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    band = identify_backlash(SimRobot(spec, regime=regime))["band"]
-    policies = lab_policies(spec, shape_node, regime, checkpoints, tau, band)
     S = Setup(spec, shape_node, gains=gains, n_runs=n_runs, n_tune_runs=n_tune_runs, seed=seed, folder=Path("."))
     refs = study.trajectories_at(period, regime.dt)
     helix = tr.helix(len(refs["circle"]))
-    for row, kw in INVERSE_ROWS.items():  # the laws a residual policy can act on, tuned as the tables tune them
-        gain, law = tuned_backlash_inverse(
-            spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100, **kw
-        )
-        policies = {**policies, f"{row}, K = {gain:g}": law}
+    tau, _, candidates, laws = _selection_rows(
+        spec, shape_node, regime, checkpoints, helix, seed=seed, n_tune_runs=n_tune_runs, inverse_gains=inverse_gains
+    )
+    policies = {**candidates, **laws}
     ev, _, _, _ = run_regime(S, policies, regime, refs, helix, tau)
     fast = study.evaluate(
         policies,
@@ -1567,20 +1580,15 @@ def trailing_table(
         raise ValueError(
             f"unknown trajectories {unknown}; the tracking trajectories are {list(study.TRAJECTORY_NAMES)}"
         )
-    tau = identify_servo_lag(SimRobot(spec, regime=regime))["tau"]
-    band = identify_backlash(SimRobot(spec, regime=regime))["band"]
-    policies = lab_policies(spec, shape_node, regime, checkpoints, tau, band)
-    shipped = pretrained_path("control_node", spec.n_segments, "lab_residual").resolve()
-    label = {str(p): "residual lab policy (shipped)" if Path(p).resolve() == shipped else str(p) for p in checkpoints}
-    policies = {label[k]: v for k, v in policies.items()}
     names = tuple(study.TRAJECTORY_NAMES) if trajectories is None else tuple(trajectories)
     refs = study.trajectories_at(period, regime.dt, names)
     helix = tr.helix(int(round(period / regime.dt)))
-    for row, kw in INVERSE_ROWS.items():
-        gain, law = tuned_backlash_inverse(
-            spec, shape_node, regime, helix, tau, band, gains=inverse_gains, n_runs=n_tune_runs, seed=seed + 100, **kw
-        )
-        policies = {**policies, f"{row}, K = {gain:g}": law}
+    tau, band, candidates, laws = _selection_rows(
+        spec, shape_node, regime, checkpoints, helix, seed=seed, n_tune_runs=n_tune_runs, inverse_gains=inverse_gains
+    )
+    shipped = pretrained_path("control_node", spec.n_segments, "lab_residual").resolve()
+    label = {str(p): "residual lab policy (shipped)" if Path(p).resolve() == shipped else str(p) for p in checkpoints}
+    policies = {**{label[k]: v for k, v in candidates.items()}, **laws}
     ev = study.evaluate(policies, refs, make_sim(spec, regime), spec=spec, n_runs=n_runs, seed=seed, progress=progress)
     pay = _helix_payloads(policies, spec, regime, period, helix_runs, seed + 200, progress=progress)
 
